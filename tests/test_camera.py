@@ -1,0 +1,222 @@
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tests.helpers import image_grid_with_corners, random_camera, random_pose, random_rotation
+from workbench.camera import (
+    check_rigid_transform,
+    check_rotation,
+    compose_poses,
+    invert_pose,
+    is_rotation,
+    matrix_to_quat,
+    pixel_rays,
+    pose_from_tum,
+    pose_to_tum,
+    project,
+    quat_to_matrix,
+    transform_points,
+    undistort_pixels,
+)
+from workbench.structs import Camera, Distortion, Intrinsics
+
+STRONG_BARREL = Distortion(k1=-0.4)
+
+
+def cv2_project(camera: Camera, points: np.ndarray) -> np.ndarray:
+    T = camera.T_cam_from_world
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    uv, _ = cv2.projectPoints(
+        points.reshape(-1, 1, 3), rvec, T[:3, 3].copy(), camera.intrinsics.K, camera.distortion.coeffs
+    )
+    return uv.reshape(-1, 2)
+
+
+def cv2_undistort(camera: Camera, uv: np.ndarray) -> np.ndarray:
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100000, 1e-14)
+    out = cv2.undistortPoints(
+        uv.reshape(-1, 1, 2), camera.intrinsics.K, camera.distortion.coeffs, criteria=criteria
+    )
+    return out.reshape(-1, 2)
+
+
+def points_in_front(camera: Camera, rng, n=500) -> np.ndarray:
+    """World points that land in (and a bit beyond) the image."""
+    K = camera.intrinsics
+    xy = rng.uniform(-0.6, 0.6, (n, 2)) * [K.width / K.fx, K.height / K.fy]
+    z = rng.uniform(0.3, 30.0, n)
+    cam = np.column_stack([xy * z[:, None], z])
+    return transform_points(camera.T_world_from_cam, cam)
+
+
+def strong_barrel_camera(rng) -> Camera:
+    # 640x480 with f = 700: the image corners sit at r_d = 0.57, inside the invertible region
+    # of k1 = -0.4 (its fold is at r_d = 0.609).
+    return Camera(Intrinsics(700, 700, 319.5, 239.5, 640, 480), STRONG_BARREL, random_pose(rng))
+
+
+# ----------------------------------------------------------------------------- projection
+
+
+@pytest.mark.parametrize("trial", range(40))
+def test_project_matches_opencv(trial):
+    rng = np.random.default_rng(trial)
+    camera = strong_barrel_camera(rng) if trial % 5 == 0 else random_camera(rng)
+    points = points_in_front(camera, rng)
+    uv, valid = project(camera, points)
+    assert valid.all()
+    np.testing.assert_allclose(uv, cv2_project(camera, points), rtol=0, atol=1e-9)
+
+
+def test_project_shapes_and_single_point(rng):
+    camera = random_camera(rng)
+    uv, valid = project(camera, camera.center + camera.T_world_from_cam[:3, 2])  # 1 m ahead
+    assert uv.shape == (1, 2) and valid.shape == (1,) and valid[0]
+    K = camera.intrinsics
+    np.testing.assert_allclose(uv[0], [K.cx, K.cy], atol=1e-9)
+    uv, valid = project(camera, np.zeros((0, 3)))
+    assert uv.shape == (0, 2) and valid.shape == (0,)
+
+
+def test_project_behind_camera_is_invalid_not_wrapped(rng):
+    camera = random_camera(rng)
+    ahead = camera.T_world_from_cam[:3, 2]
+    points = np.stack([camera.center + ahead, camera.center - ahead, camera.center])
+    points = np.vstack([points, camera.center + camera.T_world_from_cam[:3, 0]])  # on the plane
+    uv, valid = project(camera, points)
+    assert valid.tolist() == [True, False, False, False]
+    assert np.isnan(uv[1:]).all()
+
+
+def test_project_errors():
+    camera = Camera(Intrinsics(500, 500, 320, 240, 640, 480))
+    with pytest.raises(ValueError, match=r"expected shape \(N, 3\)"):
+        project(camera, np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="row 1 is not finite"):
+        project(camera, [[0, 0, 1], [np.nan, 0, 1]])
+    bad = Camera(camera.intrinsics, T_world_from_cam=np.full((4, 4), -np.inf))
+    with pytest.raises(ValueError, match="non-finite"):
+        project(bad, [[0, 0, 1]])
+
+
+# ----------------------------------------------------------------------------- undistortion
+
+
+@pytest.mark.parametrize("trial", range(40))
+def test_undistort_matches_opencv_run_to_convergence(trial):
+    rng = np.random.default_rng(1000 + trial)
+    camera = strong_barrel_camera(rng) if trial % 4 == 0 else random_camera(rng)
+    uv = image_grid_with_corners(camera, 300, rng)
+    ours = undistort_pixels(camera, uv)
+    ref = cv2_undistort(camera, uv)
+    K = camera.intrinsics
+    err_px = np.abs(ours - ref) * [K.fx, K.fy]
+    assert err_px.max() < 1e-6
+
+
+def test_undistort_is_exact_where_opencv_default_is_not(rng):
+    camera = strong_barrel_camera(rng)
+    K = camera.intrinsics
+    corner = np.array([[0.0, 0.0]])
+    ours = undistort_pixels(camera, corner)
+    # Re-distorting our answer lands on the input pixel.
+    T = camera.T_world_from_cam
+    world = transform_points(T, np.array([[ours[0, 0], ours[0, 1], 1.0]]))
+    back, _ = project(camera, world)
+    assert np.abs(back - corner).max() < 1e-9
+    # OpenCV's default (5 fixed-point iterations) leaves a visible error there.
+    default = cv2.undistortPoints(corner.reshape(-1, 1, 2), K.K, camera.distortion.coeffs).reshape(-1, 2)
+    assert np.abs((default - ours) * K.fx).max() > 0.05
+
+
+def test_undistort_outside_lens_model_is_nan_with_warning():
+    # Past the fold of k1 = -0.4 (r_d > 0.609) no ideal point maps there.
+    camera = Camera(Intrinsics(300, 300, 320, 240, 640, 480), STRONG_BARREL)
+    with pytest.warns(RuntimeWarning, match="no pre-image"):
+        xy = undistort_pixels(camera, [[320, 240], [0, 0]])
+    assert np.isfinite(xy[0]).all() and np.isnan(xy[1]).all()
+
+
+def test_undistort_without_distortion_is_pinhole():
+    camera = Camera(Intrinsics(500, 400, 320, 240, 640, 480))
+    xy = undistort_pixels(camera, [[820, 640]])
+    np.testing.assert_allclose(xy, [[1.0, 1.0]], atol=0)
+
+
+@pytest.mark.parametrize("trial", range(20))
+def test_pixel_ray_pixel_round_trip(trial):
+    rng = np.random.default_rng(2000 + trial)
+    camera = strong_barrel_camera(rng) if trial % 3 == 0 else random_camera(rng)
+    uv = image_grid_with_corners(camera, 300, rng)
+    origins, directions = pixel_rays(camera, uv)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(origins, np.broadcast_to(camera.center, origins.shape), atol=0)
+    depth = rng.uniform(0.5, 50.0, (len(uv), 1))
+    back, valid = project(camera, origins + depth * directions)
+    assert valid.all()
+    assert np.abs(back - uv).max() < 1e-6
+
+
+# ----------------------------------------------------------------------------- poses
+
+
+def test_invert_and_compose(rng):
+    A, B = random_pose(rng), random_pose(rng)
+    np.testing.assert_allclose(compose_poses(A, invert_pose(A)), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(invert_pose(A), np.linalg.inv(A), atol=1e-12)
+    np.testing.assert_allclose(compose_poses(A, B), A @ B, atol=0)
+    points = rng.normal(size=(10, 3))
+    np.testing.assert_allclose(
+        transform_points(compose_poses(A, B), points),
+        transform_points(A, transform_points(B, points)),
+        atol=1e-12,
+    )
+    np.testing.assert_array_equal(compose_poses(), np.eye(4))
+
+
+def test_quaternions_match_scipy(rng):
+    for _ in range(200):
+        q = rng.normal(size=4)
+        R = quat_to_matrix(q)
+        np.testing.assert_allclose(R, Rotation.from_quat(q).as_matrix(), atol=1e-12)
+        back = matrix_to_quat(R)
+        assert back[3] >= 0
+        q_unit = q / np.linalg.norm(q)
+        assert min(np.abs(back - q_unit).max(), np.abs(back + q_unit).max()) < 1e-12
+
+
+def test_quaternion_edge_cases():
+    for R in (np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])):
+        np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-15)
+    with pytest.raises(ValueError, match="zero norm"):
+        quat_to_matrix([0, 0, 0, 0])
+    with pytest.raises(ValueError, match="4 finite values"):
+        quat_to_matrix([0, 0, 1])
+
+
+def test_tum_round_trip(rng):
+    T = random_pose(rng)
+    np.testing.assert_allclose(pose_from_tum(pose_to_tum(T)), T, atol=1e-12)
+    values = [1, 2, 3, 0, 0, np.sin(0.25), np.cos(0.25)]  # 0.5 rad about z
+    T = pose_from_tum(values)
+    np.testing.assert_allclose(T[:3, 3], [1, 2, 3])
+    np.testing.assert_allclose(T[:2, :2], [[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
+    with pytest.raises(ValueError, match="expected 7 values"):
+        pose_from_tum([1, 2, 3])
+
+
+def test_rotation_checks(rng):
+    R = random_rotation(rng)
+    assert is_rotation(R)
+    assert not is_rotation(-R)  # a reflection
+    assert not is_rotation(2 * R)
+    assert not is_rotation(np.full((3, 3), np.nan))
+    with pytest.raises(ValueError, match="det"):
+        check_rotation(-R, "pose.txt")
+    with pytest.raises(ValueError, match="pose.txt: not a rotation"):
+        check_rotation(R * 1.01, "pose.txt")
+    T = random_pose(rng)
+    T[3, 0] = 1
+    with pytest.raises(ValueError, match="last row"):
+        check_rigid_transform(T)

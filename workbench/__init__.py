@@ -1,0 +1,1 @@
+"""Workbench: 2D-3D object detection on reconstructions."""

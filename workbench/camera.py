@@ -1,0 +1,386 @@
+"""Camera model and pose helpers, numpy float64, batched over N points.
+
+The model is OpenCV's pinhole camera with the 5-coefficient Brown-Conrady distortion
+(k1, k2, p1, p2, k3), the one the coral paper means (its printed tangential terms have
+typos). For a point (X, Y, Z) in the camera frame with Z > 0, x = X / Z, y = Y / Z,
+r^2 = x^2 + y^2 and
+
+    x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)
+    y_d = y (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y^2) + 2 p2 x y
+    u = fx x_d + cx,  v = fy y_d + cy.
+
+``project`` agrees with cv2.projectPoints to floating-point rounding. ``undistort_pixels``
+inverts the distortion with Newton's method on the analytic Jacobian, iterated until the
+re-distorted pixel is within ``tol_px`` of the input; unlike OpenCV's default (a fixed 5
+fixed-point iterations) it converges on strong lenses too. Points outside the lens model's
+invertible region (past the fold of strong barrel distortion) have no pre-image: they come
+back as NaN with a warning, never as a wrong value.
+
+Written by hand because OpenCV offers no batched float64 inverse with a convergence test
+and no pose helpers in TUM order; cv2 is the test oracle.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+
+from workbench.structs import Camera, Distortion
+
+__all__ = [
+    "as_points",
+    "invert_pose",
+    "compose_poses",
+    "transform_points",
+    "is_rotation",
+    "check_rotation",
+    "is_rigid_transform",
+    "check_rigid_transform",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "pose_from_tum",
+    "pose_to_tum",
+    "pose_from_Rt",
+    "distort_normalized",
+    "undistort_normalized",
+    "project_camera_points",
+    "project",
+    "undistort_pixels",
+    "pixel_rays",
+]
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def as_points(points: Any, dim: int, name: str = "points") -> np.ndarray:
+    """Validate and return an (N, dim) float64 array; a single (dim,) point becomes (1, dim)."""
+    array = np.asarray(points, dtype=np.float64)
+    if array.ndim == 1 and array.shape[0] == dim:
+        array = array[None, :]
+    if array.ndim != 2 or array.shape[1] != dim:
+        raise ValueError(f"{name}: expected shape (N, {dim}), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(array), axis=1))[0])
+        raise ValueError(f"{name}: row {bad} is not finite ({array[bad].tolist()})")
+    return array
+
+
+def _as_matrix(T: Any, shape: tuple[int, int], name: str) -> np.ndarray:
+    array = np.asarray(T, dtype=np.float64)
+    if array.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
+    return array
+
+
+def is_rotation(R: Any, atol: float = 1e-6) -> bool:
+    """True for a finite (3, 3) matrix with R^T R = I (within atol) and det(R) = +1."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        return False
+    if np.max(np.abs(R.T @ R - np.eye(3))) > atol:
+        return False
+    return bool(abs(np.linalg.det(R) - 1.0) <= 3 * atol)
+
+
+def check_rotation(R: Any, name: str = "R", atol: float = 1e-6) -> np.ndarray:
+    """Return R as float64 (3, 3) or raise ValueError saying what is wrong with it."""
+    R = _as_matrix(R, (3, 3), name)
+    if not np.all(np.isfinite(R)):
+        raise ValueError(f"{name}: rotation has non-finite entries")
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if err > atol:
+        raise ValueError(f"{name}: not a rotation, max |R^T R - I| = {err:.3g} > {atol:g}")
+    det = float(np.linalg.det(R))
+    if abs(det - 1.0) > 3 * atol:
+        raise ValueError(f"{name}: not a rotation, det(R) = {det:.6g} (a reflection?)")
+    return R
+
+
+def is_rigid_transform(T: Any, atol: float = 1e-6) -> bool:
+    """True for a finite (4, 4) [R t; 0 0 0 1] with R a rotation."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > atol:
+        return False
+    return is_rotation(T[:3, :3], atol)
+
+
+def check_rigid_transform(T: Any, name: str = "T", atol: float = 1e-6) -> np.ndarray:
+    """Return T as float64 (4, 4) or raise ValueError saying what is wrong with it."""
+    T = _as_matrix(T, (4, 4), name)
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name}: pose has non-finite entries")
+    if np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])) > atol:
+        raise ValueError(f"{name}: last row must be [0 0 0 1], got {T[3].tolist()}")
+    check_rotation(T[:3, :3], name, atol)
+    return T
+
+
+# --------------------------------------------------------------------------- poses
+
+
+def pose_from_Rt(R: Any, t: Any) -> np.ndarray:
+    """(4, 4) rigid transform from a (3, 3) rotation and a (3,) translation."""
+    T = np.eye(4)
+    T[:3, :3] = _as_matrix(R, (3, 3), "R")
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert_pose(T: Any) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform, using R^T rather than a general inverse."""
+    T = _as_matrix(T, (4, 4), "T")
+    R, t = T[:3, :3], T[:3, 3]
+    inv = np.eye(4)
+    inv[:3, :3] = R.T
+    inv[:3, 3] = -R.T @ t
+    return inv
+
+
+def compose_poses(*transforms: Any) -> np.ndarray:
+    """compose_poses(T_a_from_b, T_b_from_c, ...) -> T_a_from_c (left-to-right product)."""
+    if not transforms:
+        return np.eye(4)
+    result = _as_matrix(transforms[0], (4, 4), "T[0]").copy()
+    for i, T in enumerate(transforms[1:], start=1):
+        result = result @ _as_matrix(T, (4, 4), f"T[{i}]")
+    return result
+
+
+def transform_points(T_b_from_a: Any, points_a: Any) -> np.ndarray:
+    """(N, 3) points in frame a -> (N, 3) points in frame b."""
+    T = _as_matrix(T_b_from_a, (4, 4), "T")
+    points = as_points(points_a, 3)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def quat_to_matrix(q: Any) -> np.ndarray:
+    """Unit quaternion (qx, qy, qz, qw) -> (3, 3) rotation. The input is normalised first."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"quaternion: expected 4 finite values (qx, qy, qz, qw), got {q.tolist()}")
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-12:
+        raise ValueError("quaternion: zero norm")
+    x, y, z, w = q / norm
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R: Any) -> np.ndarray:
+    """(3, 3) rotation -> unit quaternion (qx, qy, qz, qw) with qw >= 0 (Shepperd's method)."""
+    R = check_rotation(R)
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    candidates = np.array([trace, R[0, 0], R[1, 1], R[2, 2]])
+    k = int(np.argmax(candidates))
+    if k == 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    elif k == 1:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif k == 2:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def pose_from_tum(values: Any) -> np.ndarray:
+    """TUM line values (tx ty tz qx qy qz qw) -> (4, 4) T_world_from_cam."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    if values.shape != (7,):
+        raise ValueError(f"TUM pose: expected 7 values (tx ty tz qx qy qz qw), got {values.size}")
+    return pose_from_Rt(quat_to_matrix(values[3:]), values[:3])
+
+
+def pose_to_tum(T: Any) -> np.ndarray:
+    """(4, 4) rigid transform -> (7,) tx ty tz qx qy qz qw."""
+    T = check_rigid_transform(T)
+    return np.concatenate([T[:3, 3], matrix_to_quat(T[:3, :3])])
+
+
+# --------------------------------------------------------------------------- distortion
+
+
+def distort_normalized(xy: np.ndarray, distortion: Distortion) -> np.ndarray:
+    """(N, 2) ideal normalised coordinates -> (N, 2) distorted normalised coordinates."""
+    k1, k2, p1, p2, k3 = distortion.coeffs
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    a1 = 2.0 * x * y
+    xd = x * radial + p1 * a1 + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + p2 * a1
+    return np.stack([xd, yd], axis=1)
+
+
+def _distortion_jacobian(xy: np.ndarray, distortion: Distortion) -> np.ndarray:
+    """(N, 2, 2) Jacobian d(x_d, y_d) / d(x, y)."""
+    k1, k2, p1, p2, k3 = distortion.coeffs
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r^2
+    J = np.empty((len(xy), 2, 2))
+    J[:, 0, 0] = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+    J[:, 0, 1] = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+    J[:, 1, 0] = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+    J[:, 1, 1] = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+    return J
+
+
+def undistort_normalized(
+    xy_distorted: np.ndarray,
+    distortion: Distortion,
+    tol: float = 1e-13,
+    max_iter: int = 50,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Invert ``distort_normalized`` by damped Newton iteration.
+
+    Args:
+        xy_distorted: (N, 2) distorted normalised coordinates.
+        tol: convergence threshold on |distort(x) - x_d| in normalised units.
+    Returns:
+        xy (N, 2) ideal normalised coordinates and converged (N,) bool. A point converges only
+        on the invertible side of the lens (radial factor and its radial derivative positive,
+        det J > 0), so a root beyond a barrel lens' fold is never returned.
+    """
+    target = np.asarray(xy_distorted, dtype=np.float64)
+    xy = target.copy()
+    if distortion.is_zero:
+        return xy, np.ones(len(xy), dtype=bool)
+    residual = distort_normalized(xy, distortion) - target
+    err = np.linalg.norm(residual, axis=1)
+    active = err > tol
+    for _ in range(max_iter):
+        if not active.any():
+            break
+        idx = np.flatnonzero(active)
+        J = _distortion_jacobian(xy[idx], distortion)
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        safe = np.where(np.abs(det) < 1e-300, 1e-300, det)
+        rx, ry = residual[idx, 0], residual[idx, 1]
+        step = np.stack(
+            [(J[:, 1, 1] * rx - J[:, 0, 1] * ry) / safe, (-J[:, 1, 0] * rx + J[:, 0, 0] * ry) / safe],
+            axis=1,
+        )
+        # Backtrack: halve the step until the residual does not grow.
+        scale = np.ones(len(idx))
+        for _ in range(30):
+            trial = xy[idx] - scale[:, None] * step
+            trial_res = distort_normalized(trial, distortion) - target[idx]
+            trial_err = np.linalg.norm(trial_res, axis=1)
+            worse = ~(trial_err <= err[idx])
+            if not worse.any():
+                break
+            scale[worse] *= 0.5
+        xy[idx] = trial
+        residual[idx] = trial_res
+        err[idx] = trial_err
+        active[idx] = trial_err > tol
+    # A root counts only on the lens' invertible side: the radial factor and the radial
+    # derivative d(r * radial)/dr both positive, and the 2D Jacobian not folded.
+    k1, k2, _, _, k3 = distortion.coeffs
+    r2 = np.sum(xy * xy, axis=1)
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    radial_slope = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
+    J = _distortion_jacobian(xy, distortion)
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    converged = (
+        (err <= tol) & (radial > 0) & (radial_slope > 0) & (det > 0) & np.all(np.isfinite(xy), axis=1)
+    )
+    return xy, converged
+
+
+# --------------------------------------------------------------------------- projection
+
+
+def project_camera_points(camera: Camera, points_cam: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Project (N, 3) points given in the camera frame.
+
+    Returns:
+        uv (N, 2) pixels (NaN where not valid) and valid (N,) bool, False for points behind
+        or on the camera plane (Z <= 0).
+    """
+    points = as_points(points_cam, 3, "points_cam")
+    z = points[:, 2]
+    valid = z > 0.0
+    uv = np.full((len(points), 2), np.nan)
+    if valid.any():
+        xy = points[valid, :2] / z[valid, None]
+        xy_d = distort_normalized(xy, camera.distortion)
+        K = camera.intrinsics
+        uv[valid, 0] = K.fx * xy_d[:, 0] + K.cx
+        uv[valid, 1] = K.fy * xy_d[:, 1] + K.cy
+    return uv, valid
+
+
+def project(camera: Camera, points_world: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Project (N, 3) world points to (N, 2) distorted pixels.
+
+    Returns (uv, valid); valid is False for points behind or on the camera plane, whose uv is
+    NaN (never a wrapped-around value as cv2.projectPoints gives).
+    """
+    points = as_points(points_world, 3, "points_world")
+    T = camera.T_world_from_cam
+    if not np.all(np.isfinite(T)):
+        raise ValueError("project: camera pose has non-finite entries (an invalid frame?)")
+    R, t = T[:3, :3], T[:3, 3]
+    points_cam = (points - t) @ R  # R^T (X - t), row-wise
+    return project_camera_points(camera, points_cam)
+
+
+def undistort_pixels(
+    camera: Camera, uv: Any, tol_px: float = 1e-9, max_iter: int = 50
+) -> np.ndarray:
+    """(N, 2) distorted pixels -> (N, 2) ideal normalised image coordinates (x, y) = (X/Z, Y/Z).
+
+    Iterates until re-distorting the result lands within ``tol_px`` pixels of the input.
+    Pixels with no pre-image under the lens model come back as NaN, with a RuntimeWarning
+    that says how many.
+    """
+    uv = as_points(uv, 2, "uv")
+    K = camera.intrinsics
+    xy_d = np.stack([(uv[:, 0] - K.cx) / K.fx, (uv[:, 1] - K.cy) / K.fy], axis=1)
+    tol = tol_px / max(K.fx, K.fy)
+    xy, converged = undistort_normalized(xy_d, camera.distortion, tol=tol, max_iter=max_iter)
+    if not converged.all():
+        n_bad = int((~converged).sum())
+        first = uv[np.flatnonzero(~converged)[0]].tolist()
+        warnings.warn(
+            f"undistort_pixels: {n_bad} of {len(uv)} pixels have no pre-image under the lens "
+            f"model (first: {first}); returned as NaN",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        xy[~converged] = np.nan
+    return xy
+
+
+def pixel_rays(camera: Camera, uv: Any, tol_px: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) distorted pixels -> world rays: origins (N, 3) (the camera centre) and unit
+    directions (N, 3). Pixels with no pre-image get NaN directions (see undistort_pixels)."""
+    xy = undistort_pixels(camera, uv, tol_px=tol_px)
+    T = camera.T_world_from_cam
+    if not np.all(np.isfinite(T)):
+        raise ValueError("pixel_rays: camera pose has non-finite entries (an invalid frame?)")
+    d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+    directions = d_cam @ T[:3, :3].T
+    origins = np.broadcast_to(T[:3, 3], directions.shape).copy()
+    return origins, directions
