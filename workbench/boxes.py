@@ -1,0 +1,421 @@
+"""3D boxes: corners and control points, 2D IoU, exact oriented 3D IoU, NMS.
+
+``iou_3d`` is exact for any two oriented boxes: box b is expressed in a's local frame
+(centred on a, so coordinates near 1e5 m lose no precision), clipped by a's six face
+planes (Sutherland-Hodgman on every face, plus the cap polygon each plane cuts), and the
+volume of the resulting convex polytope is summed as pyramids from an interior point.
+``iou_3d_upright`` is the vectorised fast path for boxes rotated about +z only: the exact
+rotated-rectangle intersection area (the same clipping in 2D, batched over pairs) times
+the height overlap.
+
+Written by hand: OpenCV's rotatedRectangleIntersection works in float32 and one pair at a
+time, scipy's HalfspaceIntersection needs an interior point and fails on touching boxes,
+and PyTorch3D's box3d_overlap is not installable here. They serve as test references where
+available (cv2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from workbench.structs import CORNER_SIGNS, Box3D
+
+__all__ = [
+    "Box3D",
+    "CORNER_SIGNS",
+    "BOX_FACES",
+    "as_boxes_2d",
+    "box2d_from_points",
+    "iou_2d",
+    "intersection_volume",
+    "iou_3d",
+    "rotated_rectangle_intersection_area",
+    "iou_3d_upright",
+    "iou_3d_matrix",
+    "nms_2d",
+    "nms_3d",
+    "boxes_to_arrays",
+]
+
+# The 6 faces of a box as corner indices, each in cyclic order.
+BOX_FACES = np.array(
+    [
+        [0, 3, 2, 1],  # z-
+        [4, 5, 6, 7],  # z+
+        [0, 1, 5, 4],  # y-
+        [3, 7, 6, 2],  # y+
+        [0, 4, 7, 3],  # x-
+        [1, 2, 6, 5],  # x+
+    ]
+)
+
+# Snap tolerance for plane tests, relative to the boxes' scale: points this close to a
+# plane are treated as on it, so touching and coincident faces make no slivers.
+_REL_EPS = 1e-12
+
+
+# --------------------------------------------------------------------------- 2D boxes
+
+
+def as_boxes_2d(boxes: Any, name: str = "boxes") -> np.ndarray:
+    """Validate (N, 4) x1, y1, x2, y2 boxes: finite, x2 >= x1, y2 >= y1."""
+    array = np.asarray(boxes, dtype=np.float64)
+    if array.ndim == 1 and array.shape[0] == 4:
+        array = array[None]
+    if array.ndim != 2 or array.shape[1] != 4:
+        raise ValueError(f"{name}: expected shape (N, 4) as x1, y1, x2, y2, got {array.shape}")
+    finite = np.all(np.isfinite(array), axis=1)
+    if not finite.all():
+        raise ValueError(f"{name}: row {int(np.flatnonzero(~finite)[0])} is not finite")
+    inverted = (array[:, 2] < array[:, 0]) | (array[:, 3] < array[:, 1])
+    if inverted.any():
+        i = int(np.flatnonzero(inverted)[0])
+        raise ValueError(f"{name}: row {i} has x2 < x1 or y2 < y1 ({array[i].tolist()})")
+    return array
+
+
+def box2d_from_points(uv: Any) -> np.ndarray:
+    """(N, 2) pixels -> (4,) enclosing box x1, y1, x2, y2."""
+    uv = np.asarray(uv, dtype=np.float64)
+    if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) == 0:
+        raise ValueError(f"box2d_from_points: expected (N >= 1, 2) points, got {uv.shape}")
+    return np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+
+
+def iou_2d(boxes_a: Any, boxes_b: Any) -> np.ndarray:
+    """Pairwise IoU of axis-aligned boxes, (N, 4) x (M, 4) -> (N, M).
+
+    Continuous coordinates (area = (x2 - x1) (y2 - y1)), as COCO; boxes of zero area have
+    IoU 0 with everything.
+    """
+    a = as_boxes_2d(boxes_a, "boxes_a")
+    b = as_boxes_2d(boxes_b, "boxes_b")
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    w = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    h = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.clip(w, 0, None) * np.clip(h, 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+    return np.clip(iou, 0.0, 1.0)
+
+
+# --------------------------------------------------------------------------- exact 3D
+
+
+def _clip_polytope(faces: list[np.ndarray], normal: np.ndarray, offset: float, eps: float):
+    """Keep the part of a convex polytope (list of (k, 3) face polygons) with n.x <= offset."""
+    distances = []
+    for face in faces:
+        s = face @ normal - offset
+        s[np.abs(s) <= eps] = 0.0
+        distances.append(s)
+    all_s = np.concatenate(distances)
+    if not np.any(all_s > 0):
+        return faces  # entirely inside (a face may lie on the plane: no cap, no duplicate)
+    if not np.any(all_s < 0):
+        return []  # entirely outside, or touching the plane only
+    kept: list[np.ndarray] = []
+    cap: list[np.ndarray] = []
+    for face, s in zip(faces, distances, strict=True):
+        if np.all(s >= 0):
+            cap.extend(face[s == 0])
+            continue
+        out = []
+        k = len(face)
+        for i in range(k):
+            j = (i + 1) % k
+            si, sj = s[i], s[j]
+            if si <= 0:
+                out.append(face[i])
+                if si == 0:
+                    cap.append(face[i])
+            if (si < 0 < sj) or (sj < 0 < si):
+                q = face[i] + (si / (si - sj)) * (face[j] - face[i])
+                out.append(q)
+                cap.append(q)
+        if len(out) >= 3:
+            kept.append(np.asarray(out))
+    if len(cap) >= 3:
+        points = np.asarray(cap)
+        centroid = points.mean(axis=0)
+        # Order the cap's points by angle in the plane.
+        helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.cross(normal, helper)
+        u /= np.linalg.norm(u)
+        v = np.cross(normal, u)
+        rel = points - centroid
+        order = np.argsort(np.arctan2(rel @ v, rel @ u), kind="stable")
+        kept.append(points[order])
+    return kept
+
+
+def _polytope_volume(faces: list[np.ndarray]) -> float:
+    """Volume of a convex polytope from its face polygons (any consistent cyclic order)."""
+    if len(faces) < 4:
+        return 0.0
+    reference = np.mean(np.vstack(faces), axis=0)
+    volume = 0.0
+    for face in faces:
+        p0 = face[0] - reference
+        rel = face - face[0]
+        area_vector = 0.5 * np.sum(np.cross(rel[1:-1], rel[2:]), axis=0)
+        volume += abs(float(area_vector @ p0)) / 3.0
+    return volume
+
+
+def intersection_volume(a: Box3D, b: Box3D) -> float:
+    """Exact volume of the intersection of two oriented boxes (m^3)."""
+    if a.volume == 0.0 or b.volume == 0.0:
+        return 0.0
+    half_a = 0.5 * a.size
+    # b's corners in a's local frame; differences of centres first, so large coordinates
+    # cancel exactly before any rotation.
+    rel_center = a.R.T @ (b.center - a.center)
+    rel_R = a.R.T @ b.R
+    corners_b = (CORNER_SIGNS * (0.5 * b.size)) @ rel_R.T + rel_center
+    # Quick reject on a's axes (exact separating-axis test for these 3 axes).
+    if np.any(corners_b.min(axis=0) >= half_a) or np.any(corners_b.max(axis=0) <= -half_a):
+        return 0.0
+    eps = _REL_EPS * float(max(a.size.max(), b.size.max()))
+    faces = [corners_b[f] for f in BOX_FACES]
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            normal = np.zeros(3)
+            normal[axis] = sign
+            faces = _clip_polytope(faces, normal, float(half_a[axis]), eps)
+            if len(faces) < 4:
+                return 0.0
+    return min(_polytope_volume(faces), a.volume, b.volume)
+
+
+def _iou_from_volumes(inter: float, vol_a: float, vol_b: float) -> float:
+    union = vol_a + vol_b - inter
+    if union <= 0.0 or inter <= 0.0:
+        return 0.0
+    return min(1.0, inter / union)
+
+
+def _same_box(a: Box3D, b: Box3D) -> bool:
+    return (
+        np.array_equal(a.center, b.center)
+        and np.array_equal(a.size, b.size)
+        and np.array_equal(a.R, b.R)
+    )
+
+
+def iou_3d(a: Box3D, b: Box3D) -> float:
+    """Exact IoU of two oriented boxes, in [0, 1]; 0 for degenerate (zero-volume) boxes."""
+    vol_a, vol_b = a.volume, b.volume
+    if vol_a == 0.0 or vol_b == 0.0:
+        return 0.0
+    if _same_box(a, b):
+        return 1.0
+    return _iou_from_volumes(intersection_volume(a, b), vol_a, vol_b)
+
+
+# --------------------------------------------------------------------------- upright fast path
+
+
+def _clip_polygons_halfplane(poly: np.ndarray, count: np.ndarray, axis: int, sign: float, limit):
+    """Clip a batch of convex polygons (P, M, 2) with counts (P,) to sign * p[axis] <= limit."""
+    P, M, _ = poly.shape
+    idx = np.arange(M)
+    nxt_idx = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
+    nxt = np.take_along_axis(poly, nxt_idx[..., None], axis=1)
+    valid = idx[None, :] < count[:, None]
+    s = sign * poly[..., axis] - limit[:, None]
+    s_next = sign * nxt[..., axis] - limit[:, None]
+    keep = valid & (s <= 0)
+    cross = valid & (((s < 0) & (s_next > 0)) | ((s > 0) & (s_next < 0)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(cross, s / np.where(cross, s - s_next, 1.0), 0.0)
+    inter = poly + t[..., None] * (nxt - poly)
+    out = np.empty((P, 2 * M, 2))
+    out[:, 0::2] = poly
+    out[:, 1::2] = inter
+    mask = np.empty((P, 2 * M), dtype=bool)
+    mask[:, 0::2] = keep
+    mask[:, 1::2] = cross
+    order = np.argsort(~mask, axis=1, kind="stable")
+    out = np.take_along_axis(out, order[..., None], axis=1)
+    new_count = mask.sum(axis=1)
+    width = max(int(new_count.max()) if P else 0, 1)
+    return out[:, :width], new_count
+
+
+def rotated_rectangle_intersection_area(
+    center_a: Any, size_a: Any, angle_a: Any, center_b: Any, size_b: Any, angle_b: Any
+) -> np.ndarray:
+    """Exact intersection areas of P pairs of rotated rectangles.
+
+    Args: centres (P, 2), full sizes (P, 2), angles (P,) in radians (counter-clockwise).
+    Returns: (P,) areas.
+    """
+    ca = np.asarray(center_a, np.float64).reshape(-1, 2)
+    cb = np.asarray(center_b, np.float64).reshape(-1, 2)
+    sa = np.asarray(size_a, np.float64).reshape(-1, 2)
+    sb = np.asarray(size_b, np.float64).reshape(-1, 2)
+    ta = np.asarray(angle_a, np.float64).reshape(-1)
+    tb = np.asarray(angle_b, np.float64).reshape(-1)
+    P = len(ca)
+    if not all(len(x) == P for x in (cb, sa, sb, ta, tb)):
+        raise ValueError("rotated_rectangle_intersection_area: inputs differ in length")
+    # b in a's frame.
+    cos_a, sin_a = np.cos(ta), np.sin(ta)
+    d = cb - ca
+    rel = np.stack([cos_a * d[:, 0] + sin_a * d[:, 1], -sin_a * d[:, 0] + cos_a * d[:, 1]], axis=1)
+    dt = tb - ta
+    cos_d, sin_d = np.cos(dt), np.sin(dt)
+    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
+    local = signs[None] * (0.5 * sb)[:, None, :]
+    poly = np.stack(
+        [
+            cos_d[:, None] * local[..., 0] - sin_d[:, None] * local[..., 1],
+            sin_d[:, None] * local[..., 0] + cos_d[:, None] * local[..., 1],
+        ],
+        axis=-1,
+    ) + rel[:, None, :]
+    count = np.full(P, 4)
+    half = 0.5 * sa
+    for axis in (0, 1):
+        for sign in (1.0, -1.0):
+            poly, count = _clip_polygons_halfplane(poly, count, axis, sign, half[:, axis])
+    # Shoelace over the first `count` vertices; padding slots repeat vertex 0.
+    M = poly.shape[1]
+    pad = np.arange(M)[None, :] >= count[:, None]
+    poly = np.where(pad[..., None], poly[:, :1, :], poly)
+    rolled = np.roll(poly, -1, axis=1)
+    area = 0.5 * np.abs(np.sum(poly[..., 0] * rolled[..., 1] - poly[..., 1] * rolled[..., 0], axis=1))
+    area = np.where(count >= 3, area, 0.0)
+    return np.minimum(area, np.minimum(sa.prod(axis=1), sb.prod(axis=1)))
+
+
+def iou_3d_upright(
+    center_a: Any, size_a: Any, yaw_a: Any, center_b: Any, size_b: Any, yaw_b: Any
+) -> np.ndarray:
+    """Exact IoU of P pairs of upright boxes (rotated by yaw about +z).
+
+    Args: centres (P, 3), full sizes (P, 3), yaws (P,). Returns (P,) IoU in [0, 1].
+    """
+    ca = np.asarray(center_a, np.float64).reshape(-1, 3)
+    cb = np.asarray(center_b, np.float64).reshape(-1, 3)
+    sa = np.asarray(size_a, np.float64).reshape(-1, 3)
+    sb = np.asarray(size_b, np.float64).reshape(-1, 3)
+    ya = np.asarray(yaw_a, np.float64).reshape(-1)
+    yb = np.asarray(yaw_b, np.float64).reshape(-1)
+    for name, arr in (("center_a", ca), ("size_a", sa), ("center_b", cb), ("size_b", sb)):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"iou_3d_upright: {name} is not finite")
+    if np.any(sa < 0) or np.any(sb < 0):
+        raise ValueError("iou_3d_upright: sizes must be non-negative")
+    # Work relative to a's centre so large coordinates cancel first.
+    rel_b = cb - ca
+    zero = np.zeros_like(ca)
+    area = rotated_rectangle_intersection_area(zero[:, :2], sa[:, :2], ya, rel_b[:, :2], sb[:, :2], yb)
+    top = np.minimum(0.5 * sa[:, 2], rel_b[:, 2] + 0.5 * sb[:, 2])
+    bottom = np.maximum(-0.5 * sa[:, 2], rel_b[:, 2] - 0.5 * sb[:, 2])
+    inter = area * np.clip(top - bottom, 0.0, None)
+    vol_a, vol_b = sa.prod(axis=1), sb.prod(axis=1)
+    inter = np.minimum(inter, np.minimum(vol_a, vol_b))
+    union = vol_a + vol_b - inter
+    ok = (vol_a > 0) & (vol_b > 0) & (union > 0)
+    iou = np.where(ok, inter / np.where(ok, union, 1.0), 0.0)
+    same = (
+        np.all(ca == cb, axis=1)
+        & np.all(sa == sb, axis=1)
+        & (np.cos(ya) == np.cos(yb))
+        & (np.sin(ya) == np.sin(yb))
+    )
+    iou = np.where(same & ok, 1.0, iou)
+    return np.clip(iou, 0.0, 1.0)
+
+
+def boxes_to_arrays(boxes: Sequence[Box3D]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stack boxes into centres (N, 3), sizes (N, 3), rotations (N, 3, 3)."""
+    if len(boxes) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    return (
+        np.stack([b.center for b in boxes]),
+        np.stack([b.size for b in boxes]),
+        np.stack([b.R for b in boxes]),
+    )
+
+
+def iou_3d_matrix(boxes_a: Sequence[Box3D], boxes_b: Sequence[Box3D]) -> np.ndarray:
+    """Pairwise exact 3D IoU, (N,) x (M,) boxes -> (N, M); vectorised when all are upright."""
+    n, m = len(boxes_a), len(boxes_b)
+    if n == 0 or m == 0:
+        return np.zeros((n, m))
+    if all(b.is_upright() for b in boxes_a) and all(b.is_upright() for b in boxes_b):
+        ca, sa, Ra = boxes_to_arrays(boxes_a)
+        cb, sb, Rb = boxes_to_arrays(boxes_b)
+        ya = np.arctan2(Ra[:, 1, 0], Ra[:, 0, 0])
+        yb = np.arctan2(Rb[:, 1, 0], Rb[:, 0, 0])
+        iou = iou_3d_upright(
+            np.repeat(ca, m, 0), np.repeat(sa, m, 0), np.repeat(ya, m),
+            np.tile(cb, (n, 1)), np.tile(sb, (n, 1)), np.tile(yb, n),
+        )  # fmt: skip
+        return iou.reshape(n, m)
+    out = np.zeros((n, m))
+    for i, a in enumerate(boxes_a):
+        for j, b in enumerate(boxes_b):
+            out[i, j] = iou_3d(a, b)
+    return out
+
+
+# --------------------------------------------------------------------------- NMS
+
+
+def _greedy_nms(iou: np.ndarray, scores: np.ndarray, threshold: float, classes) -> np.ndarray:
+    order = np.argsort(-scores, kind="stable")
+    suppressed = np.zeros(len(scores), dtype=bool)
+    keep = []
+    for i in order:
+        if suppressed[i]:
+            continue
+        keep.append(i)
+        overlap = iou[i] > threshold
+        if classes is not None:
+            overlap &= classes == classes[i]
+        suppressed |= overlap
+    return np.asarray(keep, dtype=np.int64)
+
+
+def _check_nms_inputs(n: int, scores: Any, threshold: float, classes: Any):
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if len(scores) != n:
+        raise ValueError(f"nms: {n} boxes but {len(scores)} scores")
+    if not np.all(np.isfinite(scores)):
+        raise ValueError(f"nms: score {int(np.flatnonzero(~np.isfinite(scores))[0])} is not finite")
+    if not (0.0 <= threshold <= 1.0) or math.isnan(threshold):
+        raise ValueError(f"nms: iou_threshold must lie in [0, 1], got {threshold}")
+    if classes is not None:
+        classes = np.asarray(classes)
+        if len(classes) != n:
+            raise ValueError(f"nms: {n} boxes but {len(classes)} class labels")
+    return scores, classes
+
+
+def nms_2d(boxes: Any, scores: Any, iou_threshold: float = 0.5, classes: Any = None) -> np.ndarray:
+    """Greedy non-maximum suppression of (N, 4) boxes; a box is dropped when its IoU with a
+    higher-scoring kept box exceeds ``iou_threshold`` (and, with ``classes``, shares its class).
+
+    Returns kept indices in decreasing score order (ties keep input order).
+    """
+    boxes = as_boxes_2d(boxes)
+    scores, classes = _check_nms_inputs(len(boxes), scores, iou_threshold, classes)
+    return _greedy_nms(iou_2d(boxes, boxes), scores, iou_threshold, classes)
+
+
+def nms_3d(
+    boxes: Sequence[Box3D], scores: Any, iou_threshold: float = 0.25, classes: Any = None
+) -> np.ndarray:
+    """Greedy NMS on exact 3D IoU; same rules and return value as ``nms_2d``."""
+    scores, classes = _check_nms_inputs(len(boxes), scores, iou_threshold, classes)
+    return _greedy_nms(iou_3d_matrix(boxes, boxes), scores, iou_threshold, classes)
