@@ -39,6 +39,7 @@ __all__ = [
     "check_rotation",
     "is_rigid_transform",
     "check_rigid_transform",
+    "nearest_rotation",
     "quat_to_matrix",
     "matrix_to_quat",
     "pose_from_tum",
@@ -119,6 +120,15 @@ def check_rigid_transform(T: Any, name: str = "T", atol: float = 1e-6) -> np.nda
         raise ValueError(f"{name}: last row must be [0 0 0 1], got {T[3].tolist()}")
     check_rotation(T[:3, :3], name, atol)
     return T
+
+
+def nearest_rotation(R: Any) -> np.ndarray:
+    """The rotation closest to R in the Frobenius norm (SVD projection), for poses stored with
+    few digits; check R first with ``check_rotation`` so real errors are not hidden."""
+    R = _as_matrix(R, (3, 3), "R")
+    U, _, Vt = np.linalg.svd(R)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
 
 
 # --------------------------------------------------------------------------- poses

@@ -1,0 +1,215 @@
+"""COCO detection JSON: ground-truth files (images, annotations, categories) and result
+files (a list of detections), read into pandas tables and written back.
+
+Rules for bad input (each raises DataFormatError naming the file and the entry):
+missing keys, a bbox that is not 4 finite numbers or has negative width / height, an
+annotation whose image or category is not declared, duplicate ids; in results, a non-finite
+score, and (when the ground truth is given) an image_id or category_id it does not have.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from workbench.dataio.atomic import write_text_atomic
+from workbench.dataio.errors import DataFormatError
+
+
+@dataclass(frozen=True)
+class CocoDataset:
+    images: pd.DataFrame  # id, file_name, width, height
+    annotations: pd.DataFrame  # id, image_id, category_id, x, y, w, h, area, iscrowd (+ extras)
+    categories: pd.DataFrame  # id, name, supercategory
+
+
+def _load(path: Path) -> Any:
+    if not path.is_file():
+        raise DataFormatError(path, "file not found")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err
+
+
+def _bbox(path: Path, entry: dict, where: str) -> tuple[float, float, float, float]:
+    box = entry.get("bbox")
+    if not isinstance(box, list | tuple) or len(box) != 4:
+        raise DataFormatError(path, "bbox must be a list of 4 numbers [x, y, w, h]", key=f"{where}.bbox")
+    try:
+        x, y, w, h = (float(v) for v in box)
+    except (TypeError, ValueError) as err:
+        raise DataFormatError(path, f"bbox is not numeric: {box}", key=f"{where}.bbox") from err
+    if not all(math.isfinite(v) for v in (x, y, w, h)):
+        raise DataFormatError(path, f"bbox is not finite: {box}", key=f"{where}.bbox")
+    if w < 0 or h < 0:
+        raise DataFormatError(path, f"bbox has negative width or height: {box}", key=f"{where}.bbox")
+    return x, y, w, h
+
+
+def _require(path: Path, entry: Any, keys: tuple[str, ...], where: str) -> None:
+    if not isinstance(entry, dict):
+        raise DataFormatError(path, "expected a JSON object", key=where or None)
+    for key in keys:
+        if key not in entry:
+            raise DataFormatError(path, "missing key", key=f"{where}.{key}" if where else key)
+
+
+def read_coco(path: str | Path) -> CocoDataset:
+    """Read a COCO ground-truth file."""
+    path = Path(path)
+    data = _load(path)
+    _require(path, data, ("images", "annotations", "categories"), "")
+    images = []
+    for i, img in enumerate(data["images"]):
+        _require(path, img, ("id",), f"images[{i}]")
+        images.append(
+            {
+                "id": int(img["id"]),
+                "file_name": str(img.get("file_name", "")),
+                "width": int(img.get("width", 0)),
+                "height": int(img.get("height", 0)),
+            }
+        )
+    categories = []
+    for i, cat in enumerate(data["categories"]):
+        _require(path, cat, ("id", "name"), f"categories[{i}]")
+        categories.append(
+            {"id": int(cat["id"]), "name": str(cat["name"]), "supercategory": str(cat.get("supercategory", ""))}
+        )
+    image_ids = {img["id"] for img in images}
+    category_ids = {cat["id"] for cat in categories}
+    if len(image_ids) != len(images):
+        raise DataFormatError(path, "duplicate image ids", key="images")
+    if len(category_ids) != len(categories):
+        raise DataFormatError(path, "duplicate category ids", key="categories")
+    annotations = []
+    for i, ann in enumerate(data["annotations"]):
+        where = f"annotations[{i}]"
+        _require(path, ann, ("id", "image_id", "category_id", "bbox"), where)
+        x, y, w, h = _bbox(path, ann, where)
+        if int(ann["image_id"]) not in image_ids:
+            raise DataFormatError(path, f"image_id {ann['image_id']} is not in images", key=where)
+        if int(ann["category_id"]) not in category_ids:
+            raise DataFormatError(path, f"category_id {ann['category_id']} is not in categories", key=where)
+        row = {
+            "id": int(ann["id"]),
+            "image_id": int(ann["image_id"]),
+            "category_id": int(ann["category_id"]),
+            "x": x, "y": y, "w": w, "h": h,
+            "area": float(ann.get("area", w * h)),
+            "iscrowd": int(ann.get("iscrowd", 0)),
+            "ignore": int(ann.get("ignore", 0)),
+        }  # fmt: skip
+        annotations.append(row)
+    ann_df = pd.DataFrame(
+        annotations, columns=["id", "image_id", "category_id", "x", "y", "w", "h", "area", "iscrowd", "ignore"]
+    )
+    if ann_df["id"].duplicated().any():
+        raise DataFormatError(path, f"duplicate annotation id {int(ann_df['id'][ann_df['id'].duplicated()].iloc[0])}", key="annotations")
+    return CocoDataset(
+        pd.DataFrame(images, columns=["id", "file_name", "width", "height"]),
+        ann_df,
+        pd.DataFrame(categories, columns=["id", "name", "supercategory"]),
+    )
+
+
+def read_coco_results(path: str | Path, gt: CocoDataset | None = None) -> pd.DataFrame:
+    """Read a COCO result file (list of {image_id, category_id, bbox, score}) -> DataFrame with
+    image_id, category_id, x, y, w, h, score. With ``gt``, unknown images / categories are errors."""
+    path = Path(path)
+    data = _load(path)
+    if not isinstance(data, list):
+        raise DataFormatError(path, "a COCO result file is a JSON list of detections")
+    image_ids = set(gt.images["id"]) if gt is not None else None
+    category_ids = set(gt.categories["id"]) if gt is not None else None
+    rows = []
+    for i, det in enumerate(data):
+        where = f"[{i}]"
+        _require(path, det, ("image_id", "category_id", "bbox", "score"), where)
+        x, y, w, h = _bbox(path, det, where)
+        try:
+            score = float(det["score"])
+        except (TypeError, ValueError) as err:
+            raise DataFormatError(path, f"score is not a number: {det['score']!r}", key=f"{where}.score") from err
+        if not math.isfinite(score):
+            raise DataFormatError(path, f"score is not finite: {score}", key=f"{where}.score")
+        image_id, category_id = int(det["image_id"]), int(det["category_id"])
+        if image_ids is not None and image_id not in image_ids:
+            raise DataFormatError(path, f"image_id {image_id} is not in the ground truth", key=where)
+        if category_ids is not None and category_id not in category_ids:
+            raise DataFormatError(path, f"category_id {category_id} is not in the ground truth", key=where)
+        rows.append((image_id, category_id, x, y, w, h, score))
+    return pd.DataFrame(rows, columns=["image_id", "category_id", "x", "y", "w", "h", "score"])
+
+
+def coco_to_dict(dataset: CocoDataset) -> dict:
+    """The COCO JSON structure of a dataset (bbox back to [x, y, w, h])."""
+    annotations = []
+    for row in dataset.annotations.itertuples(index=False):
+        annotations.append(
+            {
+                "id": int(row.id),
+                "image_id": int(row.image_id),
+                "category_id": int(row.category_id),
+                "bbox": [float(row.x), float(row.y), float(row.w), float(row.h)],
+                "area": float(row.area),
+                "iscrowd": int(row.iscrowd),
+                **({"ignore": int(row.ignore)} if int(getattr(row, "ignore", 0)) else {}),
+            }
+        )
+    return {
+        "images": [
+            {"id": int(r.id), "file_name": r.file_name, "width": int(r.width), "height": int(r.height)}
+            for r in dataset.images.itertuples(index=False)
+        ],
+        "annotations": annotations,
+        "categories": [
+            {"id": int(r.id), "name": r.name, "supercategory": r.supercategory}
+            for r in dataset.categories.itertuples(index=False)
+        ],
+    }
+
+
+def write_coco(path: str | Path, dataset: CocoDataset) -> Path:
+    """Write a COCO ground-truth file atomically."""
+    return write_text_atomic(path, json.dumps(coco_to_dict(dataset)))
+
+
+def write_coco_results(path: str | Path, results: pd.DataFrame) -> Path:
+    """Write a COCO result file (columns image_id, category_id, x, y, w, h, score)."""
+    entries = [
+        {
+            "image_id": int(r.image_id),
+            "category_id": int(r.category_id),
+            "bbox": [float(r.x), float(r.y), float(r.w), float(r.h)],
+            "score": float(r.score),
+        }
+        for r in results.itertuples(index=False)
+    ]
+    return write_text_atomic(path, json.dumps(entries))
+
+
+def results_to_detections(results: pd.DataFrame, categories: pd.DataFrame) -> pd.DataFrame:
+    """COCO results -> the detections table (frame_id, class, score, x1, y1, x2, y2)."""
+    names = dict(zip(categories["id"], categories["name"], strict=True))
+    missing = set(results["category_id"]) - set(names)
+    if missing:
+        raise ValueError(f"results_to_detections: category ids {sorted(missing)} have no name")
+    return pd.DataFrame(
+        {
+            "frame_id": results["image_id"].astype(np.int64),
+            "class": results["category_id"].map(names),
+            "score": results["score"].astype(np.float64),
+            "x1": results["x"],
+            "y1": results["y"],
+            "x2": results["x"] + results["w"],
+            "y2": results["y"] + results["h"],
+        }
+    )

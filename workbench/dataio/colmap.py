@@ -1,0 +1,156 @@
+"""COLMAP text models: cameras.txt, images.txt, points3D.txt.
+
+COLMAP stores cam_from_world poses as (qw qx qy qz tx ty tz) and puts pixel (0, 0) at the
+corner of the top-left pixel; OpenCV (and the workbench) put it at that pixel's centre, so
+principal points are shifted by -0.5 px on reading. Supported camera models are those that
+map onto OpenCV's 5-coefficient model: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from workbench.camera import invert_pose, pose_from_Rt, quat_to_matrix
+from workbench.dataio.errors import DataFormatError
+from workbench.dataio.textfiles import parse_floats, read_lines
+from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
+
+# model name -> number of parameters
+CAMERA_MODELS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, "OPENCV": 8}
+
+
+def _camera_from_params(model: str, width: int, height: int, p: np.ndarray) -> tuple[Intrinsics, Distortion]:
+    if model == "SIMPLE_PINHOLE":
+        f, cx, cy = p
+        fx = fy = f
+        dist = Distortion()
+    elif model == "PINHOLE":
+        fx, fy, cx, cy = p
+        dist = Distortion()
+    elif model == "SIMPLE_RADIAL":
+        f, cx, cy, k = p
+        fx = fy = f
+        dist = Distortion(k1=k)
+    elif model == "RADIAL":
+        f, cx, cy, k1, k2 = p
+        fx = fy = f
+        dist = Distortion(k1=k1, k2=k2)
+    else:  # OPENCV
+        fx, fy, cx, cy, k1, k2, p1, p2 = p
+        dist = Distortion(k1, k2, p1, p2)
+    return Intrinsics(fx, fy, cx - 0.5, cy - 0.5, width, height), dist
+
+
+@dataclass(frozen=True)
+class ColmapModel:
+    cameras: dict[int, tuple[Intrinsics, Distortion]]
+    images: pd.DataFrame  # image_id, name, camera_id, T_world_from_cam (16 floats), n_points2d
+    points3d: pd.DataFrame  # point_id, x, y, z, r, g, b, error, track_length
+
+    def frames(self) -> list[Frame]:
+        frames = []
+        for row in self.images.itertuples(index=False):
+            intrinsics, distortion = self.cameras[row.camera_id]
+            T = np.asarray(row.T_world_from_cam).reshape(4, 4)
+            frames.append(Frame(int(row.image_id), Camera(intrinsics, distortion, T), 0.0, str(row.name)))
+        return frames
+
+    def to_scene(self, name: str, image_root: str | Path | None = None) -> Scene:
+        """A Scene with the registered images as frames and the sparse points as a
+        vertex-only mesh (coloured)."""
+        pts = self.points3d
+        mesh = Mesh(
+            pts[["x", "y", "z"]].to_numpy(),
+            np.zeros((0, 3), np.int64),
+            pts[["r", "g", "b"]].to_numpy().astype(np.uint8),
+        )
+        return Scene(name, mesh, tuple(self.frames()), source="colmap", up_axis="-y", root=image_root)
+
+
+def read_cameras_txt(path: str | Path) -> dict[int, tuple[Intrinsics, Distortion]]:
+    path = Path(path)
+    cameras = {}
+    for line, fields in read_lines(path):
+        if len(fields) < 4:
+            raise DataFormatError(path, f"camera line has {len(fields)} fields, expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]", line=line)
+        model = fields[1]
+        if model not in CAMERA_MODELS:
+            raise DataFormatError(
+                path, f"camera model {model} is not supported (supported: {', '.join(CAMERA_MODELS)})", line=line
+            )
+        params = parse_floats(path, line, fields[4:], "camera parameters")
+        if len(params) != CAMERA_MODELS[model]:
+            raise DataFormatError(path, f"{model} takes {CAMERA_MODELS[model]} parameters, got {len(params)}", line=line)
+        try:
+            camera_id, width, height = int(fields[0]), int(fields[2]), int(fields[3])
+            cameras[camera_id] = _camera_from_params(model, width, height, params)
+        except ValueError as err:
+            raise DataFormatError(path, str(err), line=line) from err
+    return cameras
+
+
+def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFrame:
+    """images.txt: two lines per image; the second (2D points) may be empty."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, "file not found")
+    rows = []
+    lines = path.read_text().splitlines()
+    number = 0
+    while number < len(lines):
+        text = lines[number].strip()
+        number += 1
+        if not text or text.startswith("#"):
+            continue
+        fields = text.split()
+        if len(fields) < 10:
+            raise DataFormatError(path, f"image line has {len(fields)} fields, expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME", line=number)
+        values = parse_floats(path, number, fields[1:8], "pose")
+        qw, qx, qy, qz = values[:4]
+        norm = float(np.linalg.norm(values[:4]))
+        if not np.isfinite(norm) or abs(norm - 1.0) > 1e-3:
+            raise DataFormatError(path, f"quaternion norm {norm:.6g} is not 1 (not a rotation)", line=number)
+        T_cam_from_world = pose_from_Rt(quat_to_matrix([qx, qy, qz, qw]), values[4:7])
+        camera_id = int(fields[8])
+        if cameras is not None and camera_id not in cameras:
+            raise DataFormatError(path, f"camera id {camera_id} is not in cameras.txt", line=number)
+        points_line = lines[number].strip() if number < len(lines) else ""
+        number += 1
+        n_points = len(points_line.split()) // 3
+        rows.append(
+            {
+                "image_id": int(fields[0]),
+                "name": " ".join(fields[9:]),
+                "camera_id": camera_id,
+                "T_world_from_cam": invert_pose(T_cam_from_world).reshape(16).tolist(),
+                "n_points2d": n_points,
+            }
+        )
+    return pd.DataFrame(rows, columns=["image_id", "name", "camera_id", "T_world_from_cam", "n_points2d"])
+
+
+def read_points3d_txt(path: str | Path) -> pd.DataFrame:
+    path = Path(path)
+    rows = []
+    for line, fields in read_lines(path):
+        if len(fields) < 8 or (len(fields) - 8) % 2:
+            raise DataFormatError(path, f"point line has {len(fields)} fields, expected POINT3D_ID X Y Z R G B ERROR TRACK[]", line=line)
+        values = parse_floats(path, line, fields[1:8], "point")
+        rows.append((int(fields[0]), *values[:3], *values[3:6].astype(int), values[6], (len(fields) - 8) // 2))
+    return pd.DataFrame(rows, columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"])
+
+
+def read_colmap_model(model_dir: str | Path) -> ColmapModel:
+    model_dir = Path(model_dir)
+    cameras = read_cameras_txt(model_dir / "cameras.txt")
+    images = read_images_txt(model_dir / "images.txt", cameras)
+    points_path = model_dir / "points3D.txt"
+    if points_path.exists():
+        points = read_points3d_txt(points_path)
+    else:
+        points = pd.DataFrame(columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"])
+    return ColmapModel(cameras, images, points)
