@@ -23,5 +23,7 @@ def rng():
 @pytest.fixture
 def shared_data():
     if not SHARED_DATA.is_dir():
-        pytest.skip(f"real data folder {SHARED_DATA} is absent (it sits beside the repository in CI)")
+        pytest.skip(
+            f"real data folder {SHARED_DATA} is absent (it sits beside the repository in CI)"
+        )
     return SHARED_DATA

@@ -34,7 +34,16 @@ def random_box(rng, upright=False, spread=1.0) -> Box3D:
 def test_corner_order_follows_architecture():
     box = Box3D([0, 0, 0], [2, 4, 6])
     expected = np.array(
-        [[-1, -2, -3], [1, -2, -3], [1, 2, -3], [-1, 2, -3], [-1, -2, 3], [1, -2, 3], [1, 2, 3], [-1, 2, 3]],
+        [
+            [-1, -2, -3],
+            [1, -2, -3],
+            [1, 2, -3],
+            [-1, 2, -3],
+            [-1, -2, 3],
+            [1, -2, 3],
+            [1, 2, 3],
+            [-1, 2, 3],
+        ],
         dtype=float,
     )
     np.testing.assert_array_equal(box.corners(), expected)
@@ -117,7 +126,9 @@ def test_rotated_square_closed_form(axis):
     # regular octagon of area 2 (sqrt 2 - 1) s^2, so IoU = 1 / sqrt(2).
     cube = Box3D([3.0, -2.0, 1.0], [2.0, 2.0, 2.0])
     turned = Box3D(cube.center, cube.size, Rotation.from_euler(axis, 45, degrees=True).as_matrix())
-    assert math.isclose(intersection_volume(cube, turned), 2 * (math.sqrt(2) - 1) * 8, rel_tol=1e-12)
+    assert math.isclose(
+        intersection_volume(cube, turned), 2 * (math.sqrt(2) - 1) * 8, rel_tol=1e-12
+    )
     assert math.isclose(iou_3d(cube, turned), 1 / math.sqrt(2), rel_tol=1e-12)
 
 
@@ -176,7 +187,11 @@ def test_never_above_one_never_nan(rng):
     for _ in range(300):
         a = random_box(rng, spread=0.3)
         # Nested and coincident-face cases alongside random ones.
-        b = random_box(rng, spread=0.3) if rng.random() < 0.7 else Box3D(a.center, a.size * 0.5, a.R)
+        b = (
+            random_box(rng, spread=0.3)
+            if rng.random() < 0.7
+            else Box3D(a.center, a.size * 0.5, a.R)
+        )
         values.append(iou_3d(a, b))
     values = np.array(values)
     assert np.all(np.isfinite(values)) and values.max() <= 1.0 and values.min() >= 0.0

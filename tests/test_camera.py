@@ -28,7 +28,11 @@ def cv2_project(camera: Camera, points: np.ndarray) -> np.ndarray:
     T = camera.T_cam_from_world
     rvec, _ = cv2.Rodrigues(T[:3, :3])
     uv, _ = cv2.projectPoints(
-        points.reshape(-1, 1, 3), rvec, T[:3, 3].copy(), camera.intrinsics.K, camera.distortion.coeffs
+        points.reshape(-1, 1, 3),
+        rvec,
+        T[:3, 3].copy(),
+        camera.intrinsics.K,
+        camera.distortion.coeffs,
     )
     return uv.reshape(-1, 2)
 
@@ -126,7 +130,9 @@ def test_undistort_is_exact_where_opencv_default_is_not(rng):
     back, _ = project(camera, world)
     assert np.abs(back - corner).max() < 1e-9
     # OpenCV's default (5 fixed-point iterations) leaves a visible error there.
-    default = cv2.undistortPoints(corner.reshape(-1, 1, 2), K.K, camera.distortion.coeffs).reshape(-1, 2)
+    default = cv2.undistortPoints(corner.reshape(-1, 1, 2), K.K, camera.distortion.coeffs).reshape(
+        -1, 2
+    )
     assert np.abs((default - ours) * K.fx).max() > 0.05
 
 

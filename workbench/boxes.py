@@ -236,17 +236,20 @@ def _clip_polygons_halfplane(poly: np.ndarray, count: np.ndarray, axis: int, sig
     with np.errstate(invalid="ignore", divide="ignore"):
         t = np.where(cross, s / np.where(cross, s - s_next, 1.0), 0.0)
     inter = poly + t[..., None] * (nxt - poly)
-    out = np.empty((P, 2 * M, 2))
-    out[:, 0::2] = poly
-    out[:, 1::2] = inter
+    candidates = np.empty((P, 2 * M, 2))
+    candidates[:, 0::2] = poly
+    candidates[:, 1::2] = inter
     mask = np.empty((P, 2 * M), dtype=bool)
     mask[:, 0::2] = keep
     mask[:, 1::2] = cross
-    order = np.argsort(~mask, axis=1, kind="stable")
-    out = np.take_along_axis(out, order[..., None], axis=1)
-    new_count = mask.sum(axis=1)
+    # Compact the emitted vertices to the front, keeping their cyclic order.
+    slot = np.cumsum(mask, axis=1) - 1
+    new_count = slot[:, -1] + 1
     width = max(int(new_count.max()) if P else 0, 1)
-    return out[:, :width], new_count
+    out = np.zeros((P, width, 2))
+    rows, cols = np.nonzero(mask)
+    out[rows, slot[rows, cols]] = candidates[rows, cols]
+    return out, new_count
 
 
 def rotated_rectangle_intersection_area(
@@ -274,13 +277,16 @@ def rotated_rectangle_intersection_area(
     cos_d, sin_d = np.cos(dt), np.sin(dt)
     signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
     local = signs[None] * (0.5 * sb)[:, None, :]
-    poly = np.stack(
-        [
-            cos_d[:, None] * local[..., 0] - sin_d[:, None] * local[..., 1],
-            sin_d[:, None] * local[..., 0] + cos_d[:, None] * local[..., 1],
-        ],
-        axis=-1,
-    ) + rel[:, None, :]
+    poly = (
+        np.stack(
+            [
+                cos_d[:, None] * local[..., 0] - sin_d[:, None] * local[..., 1],
+                sin_d[:, None] * local[..., 0] + cos_d[:, None] * local[..., 1],
+            ],
+            axis=-1,
+        )
+        + rel[:, None, :]
+    )
     count = np.full(P, 4)
     half = 0.5 * sa
     for axis in (0, 1):
@@ -291,7 +297,9 @@ def rotated_rectangle_intersection_area(
     pad = np.arange(M)[None, :] >= count[:, None]
     poly = np.where(pad[..., None], poly[:, :1, :], poly)
     rolled = np.roll(poly, -1, axis=1)
-    area = 0.5 * np.abs(np.sum(poly[..., 0] * rolled[..., 1] - poly[..., 1] * rolled[..., 0], axis=1))
+    area = 0.5 * np.abs(
+        np.sum(poly[..., 0] * rolled[..., 1] - poly[..., 1] * rolled[..., 0], axis=1)
+    )
     area = np.where(count >= 3, area, 0.0)
     return np.minimum(area, np.minimum(sa.prod(axis=1), sb.prod(axis=1)))
 
@@ -316,11 +324,19 @@ def iou_3d_upright(
         raise ValueError("iou_3d_upright: sizes must be non-negative")
     # Work relative to a's centre so large coordinates cancel first.
     rel_b = cb - ca
-    zero = np.zeros_like(ca)
-    area = rotated_rectangle_intersection_area(zero[:, :2], sa[:, :2], ya, rel_b[:, :2], sb[:, :2], yb)
     top = np.minimum(0.5 * sa[:, 2], rel_b[:, 2] + 0.5 * sb[:, 2])
     bottom = np.maximum(-0.5 * sa[:, 2], rel_b[:, 2] - 0.5 * sb[:, 2])
-    inter = area * np.clip(top - bottom, 0.0, None)
+    height = np.clip(top - bottom, 0.0, None)
+    # Only pairs whose footprints' circumcircles meet and whose heights overlap can intersect.
+    reach = 0.5 * (np.hypot(sa[:, 0], sa[:, 1]) + np.hypot(sb[:, 0], sb[:, 1]))
+    candidate = (height > 0) & (np.hypot(rel_b[:, 0], rel_b[:, 1]) < reach)
+    area = np.zeros(len(ca))
+    if candidate.any():
+        idx = np.flatnonzero(candidate)
+        area[idx] = rotated_rectangle_intersection_area(
+            np.zeros((len(idx), 2)), sa[idx, :2], ya[idx], rel_b[idx, :2], sb[idx, :2], yb[idx]
+        )
+    inter = area * height
     vol_a, vol_b = sa.prod(axis=1), sb.prod(axis=1)
     inter = np.minimum(inter, np.minimum(vol_a, vol_b))
     union = vol_a + vol_b - inter

@@ -286,7 +286,10 @@ def undistort_normalized(
         safe = np.where(np.abs(det) < 1e-300, 1e-300, det)
         rx, ry = residual[idx, 0], residual[idx, 1]
         step = np.stack(
-            [(J[:, 1, 1] * rx - J[:, 0, 1] * ry) / safe, (-J[:, 1, 0] * rx + J[:, 0, 0] * ry) / safe],
+            [
+                (J[:, 1, 1] * rx - J[:, 0, 1] * ry) / safe,
+                (-J[:, 1, 0] * rx + J[:, 0, 0] * ry) / safe,
+            ],
             axis=1,
         )
         # Backtrack: halve the step until the residual does not grow.
@@ -312,7 +315,11 @@ def undistort_normalized(
     J = _distortion_jacobian(xy, distortion)
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
     converged = (
-        (err <= tol) & (radial > 0) & (radial_slope > 0) & (det > 0) & np.all(np.isfinite(xy), axis=1)
+        (err <= tol)
+        & (radial > 0)
+        & (radial_slope > 0)
+        & (det > 0)
+        & np.all(np.isfinite(xy), axis=1)
     )
     return xy, converged
 

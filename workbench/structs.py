@@ -77,9 +77,13 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
-            object.__setattr__(self, name, _require_finite(getattr(self, name), f"Intrinsics.{name}"))
+            object.__setattr__(
+                self, name, _require_finite(getattr(self, name), f"Intrinsics.{name}")
+            )
         if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"Intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+            raise ValueError(
+                f"Intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}"
+            )
         for name in ("width", "height"):
             value = getattr(self, name)
             if int(value) != value or int(value) <= 0:
@@ -115,7 +119,9 @@ class Distortion:
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "p1", "p2", "k3"):
-            object.__setattr__(self, name, _require_finite(getattr(self, name), f"Distortion.{name}"))
+            object.__setattr__(
+                self, name, _require_finite(getattr(self, name), f"Distortion.{name}")
+            )
 
     @property
     def coeffs(self) -> np.ndarray:
@@ -224,9 +230,11 @@ class Mesh:
         vertices = np.array(self.vertices, dtype=np.float64, copy=True)
         if vertices.ndim != 2 or vertices.shape[1] != 3:
             raise ValueError(f"Mesh.vertices: expected shape (V, 3), got {vertices.shape}")
-        faces = np.array(self.faces, dtype=np.int64, copy=True).reshape(-1, 3) if np.size(
-            self.faces
-        ) else np.zeros((0, 3), np.int64)
+        faces = (
+            np.array(self.faces, dtype=np.int64, copy=True).reshape(-1, 3)
+            if np.size(self.faces)
+            else np.zeros((0, 3), np.int64)
+        )
         n = len(vertices)
         if faces.size and (faces.min() < 0 or faces.max() >= n):
             raise ValueError(
@@ -299,7 +307,9 @@ class Scene:
         object.__setattr__(self, "frames", tuple(self.frames))
         object.__setattr__(self, "classes", tuple(str(c) for c in self.classes))
         if self.up_axis not in ("+x", "-x", "+y", "-y", "+z", "-z"):
-            raise ValueError(f"Scene.up_axis must be one of +x -x +y -y +z -z, got {self.up_axis!r}")
+            raise ValueError(
+                f"Scene.up_axis must be one of +x -x +y -y +z -z, got {self.up_axis!r}"
+            )
         ids = [f.frame_id for f in self.frames]
         if len(set(ids)) != len(ids):
             raise ValueError(f"Scene {self.name!r}: frame ids are not unique")

@@ -20,7 +20,12 @@ from workbench.dataio.coco import (
     write_coco_results,
 )
 from workbench.dataio.colmap import read_colmap_model
-from workbench.dataio.kitti import box_from_kitti, read_calib, read_object_labels, read_tracking_labels
+from workbench.dataio.kitti import (
+    box_from_kitti,
+    read_calib,
+    read_object_labels,
+    read_tracking_labels,
+)
 from workbench.dataio.ply import write_ply_mesh
 from workbench.dataio.scannet import read_scannet
 from workbench.dataio.tum import associate, read_trajectory, read_tum_rgbd
@@ -33,20 +38,32 @@ def write_scannet(tmp_path, rng, poses):
     scan = tmp_path / "scene0000_00"
     scan.mkdir()
     vertices = rng.normal(size=(12, 3))
-    write_ply_mesh(scan / "scene0000_00_vh_clean_2.ply", Mesh(vertices, [[0, 1, 2], [3, 4, 5]], np.full((12, 3), 128)))
+    write_ply_mesh(
+        scan / "scene0000_00_vh_clean_2.ply",
+        Mesh(vertices, [[0, 1, 2], [3, 4, 5]], np.full((12, 3), 128)),
+    )
     seg_indices = [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3]
-    (scan / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(json.dumps({"sceneId": "scene0000_00", "segIndices": seg_indices}))
+    (scan / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(
+        json.dumps({"sceneId": "scene0000_00", "segIndices": seg_indices})
+    )
     groups = [
         {"id": 0, "objectId": 0, "segments": [0, 2], "label": "chair"},
         {"id": 1, "objectId": 1, "segments": [1], "label": "table"},
     ]
-    (scan / "scene0000_00.aggregation.json").write_text(json.dumps({"sceneId": "scene0000_00", "segGroups": groups}))
+    (scan / "scene0000_00.aggregation.json").write_text(
+        json.dumps({"sceneId": "scene0000_00", "segGroups": groups})
+    )
     (scan / "intrinsic").mkdir()
-    np.savetxt(scan / "intrinsic" / "intrinsic_color.txt", np.array([[1170.2, 0, 647.8, 0], [0, 1170.2, 483.8, 0], [0, 0, 1, 0], [0, 0, 0, 1]]))
+    np.savetxt(
+        scan / "intrinsic" / "intrinsic_color.txt",
+        np.array([[1170.2, 0, 647.8, 0], [0, 1170.2, 483.8, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+    )
     (scan / "pose").mkdir()
     (scan / "color").mkdir()
     for i, T in enumerate(poses):
-        (scan / "pose" / f"{i}.txt").write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in T))
+        (scan / "pose" / f"{i}.txt").write_text(
+            "\n".join(" ".join(repr(float(v)) for v in row) for row in T)
+        )
         cv2.imwrite(str(scan / "color" / f"{i}.jpg"), np.zeros((968, 1296, 3), np.uint8))
     return scan
 
@@ -78,12 +95,22 @@ def test_scannet_missing_keys_and_counts(tmp_path, rng):
     (scan / "scene0000_00.aggregation.json").write_text(json.dumps({"sceneId": "x"}))
     with pytest.raises(DataFormatError, match=r"aggregation.json \[segGroups\]: missing key"):
         read_scannet(scan)
-    scan2 = write_scannet(tmp_path / "b", rng, [random_pose(rng)]) if (tmp_path / "b").mkdir() is None else None
-    (scan2 / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(json.dumps({"segIndices": [0, 1]}))
-    with pytest.raises(DataFormatError, match=r"segs.json \[segIndices\]: 2 segment indices for 12 mesh vertices"):
+    scan2 = (
+        write_scannet(tmp_path / "b", rng, [random_pose(rng)])
+        if (tmp_path / "b").mkdir() is None
+        else None
+    )
+    (scan2 / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(
+        json.dumps({"segIndices": [0, 1]})
+    )
+    with pytest.raises(
+        DataFormatError, match=r"segs.json \[segIndices\]: 2 segment indices for 12 mesh vertices"
+    ):
         read_scannet(scan2)
     (scan2 / "pose" / "0.txt").write_text("1 0 0\n0 1 0")
-    (scan2 / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(json.dumps({"segIndices": [0] * 12}))
+    (scan2 / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(
+        json.dumps({"segIndices": [0] * 12})
+    )
     with pytest.raises(DataFormatError, match=r"pose/0.txt: 6 numbers, expected 16"):
         read_scannet(scan2)
 
@@ -97,12 +124,18 @@ def write_tum(root, rng, n=20):
     rgb = t0 + np.arange(n) * (1 / 30)
     depth = rgb + rng.uniform(-0.004, 0.004, n)
     gt_t = t0 - 0.5 + np.arange(int((n / 30 + 1) * 100)) * 0.01
-    (root / "rgb.txt").write_text("# color images\n" + "".join(f"{t:.6f} rgb/{t:.6f}.png\n" for t in rgb))
-    (root / "depth.txt").write_text("# depth\n" + "".join(f"{t:.6f} depth/{t:.6f}.png\n" for t in depth))
+    (root / "rgb.txt").write_text(
+        "# color images\n" + "".join(f"{t:.6f} rgb/{t:.6f}.png\n" for t in rgb)
+    )
+    (root / "depth.txt").write_text(
+        "# depth\n" + "".join(f"{t:.6f} depth/{t:.6f}.png\n" for t in depth)
+    )
     lines = []
     for t in gt_t:
         angle = 0.3 * (t - t0)
-        lines.append(f"{t:.4f} {t - t0:.6f} 0 1 0 0 {np.sin(angle / 2):.9f} {np.cos(angle / 2):.9f}\n")
+        lines.append(
+            f"{t:.4f} {t - t0:.6f} 0 1 0 0 {np.sin(angle / 2):.9f} {np.cos(angle / 2):.9f}\n"
+        )
     (root / "groundtruth.txt").write_text("# timestamp tx ty tz qx qy qz qw\n" + "".join(lines))
     return rgb, depth
 
@@ -130,10 +163,14 @@ def test_tum_bad_lines(tmp_path, rng):
     gt = tmp_path / "seq" / "groundtruth.txt"
     lines = gt.read_text().splitlines()
     gt.write_text("\n".join([*lines[:3], "1305031229.5 1 2 3 0 0 0", *lines[3:]]))
-    with pytest.raises(DataFormatError, match=r"groundtruth.txt:4: TUM pose .* has 7 fields, expected 8"):
+    with pytest.raises(
+        DataFormatError, match=r"groundtruth.txt:4: TUM pose .* has 7 fields, expected 8"
+    ):
         read_trajectory(gt)
     gt.write_text("\n".join([*lines[:3], "1305031229.5 1 2 3 0 0 0 2", *lines[3:]]))
-    with pytest.raises(DataFormatError, match=r"groundtruth.txt:4: quaternion norm 2.0000 is not 1"):
+    with pytest.raises(
+        DataFormatError, match=r"groundtruth.txt:4: quaternion norm 2.0000 is not 1"
+    ):
         read_trajectory(gt)
 
 
@@ -161,10 +198,14 @@ def test_kitti_labels_and_box_convention(tmp_path):
 
 def test_kitti_wrong_field_counts(tmp_path):
     (tmp_path / "l.txt").write_text(KITTI_LINE + "\n" + " ".join(KITTI_LINE.split()[:14]) + "\n")
-    with pytest.raises(DataFormatError, match=r"l.txt:2: KITTI object label has 14 fields, expected 15 or 16"):
+    with pytest.raises(
+        DataFormatError, match=r"l.txt:2: KITTI object label has 14 fields, expected 15 or 16"
+    ):
         read_object_labels(tmp_path / "l.txt")
     (tmp_path / "t.txt").write_text("0 1 " + KITTI_LINE + " 0.5 0.5\n")
-    with pytest.raises(DataFormatError, match=r"t.txt:1: KITTI tracking label has 19 fields, expected 17 or 18"):
+    with pytest.raises(
+        DataFormatError, match=r"t.txt:1: KITTI tracking label has 19 fields, expected 17 or 18"
+    ):
         read_tracking_labels(tmp_path / "t.txt")
     (tmp_path / "c.txt").write_text("P2: 1 2 3\n")
     with pytest.raises(DataFormatError, match=r"c.txt:1: P2 has 3 values, expected 12"):
@@ -180,7 +221,9 @@ def test_kitti_wrong_field_counts(tmp_path):
 def write_bop(scene_dir, R):
     scene_dir.mkdir(parents=True)
     K = [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1]
-    (scene_dir / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": K, "depth_scale": 1.0}}))
+    (scene_dir / "scene_camera.json").write_text(
+        json.dumps({"0": {"cam_K": K, "depth_scale": 1.0}})
+    )
     gt = {"0": [{"cam_R_m2c": list(np.ravel(R)), "cam_t_m2c": [10.0, -20.0, 800.0], "obj_id": 5}]}
     (scene_dir / "scene_gt.json").write_text(json.dumps(gt))
     return gt
@@ -201,7 +244,9 @@ def test_bop_missing_key_and_bad_rotation(tmp_path):
     with pytest.raises(DataFormatError, match=r"scene_gt.json \[0\[0\].obj_id\]: missing key"):
         read_bop_scene(tmp_path / "a")
     write_bop(tmp_path / "b", np.diag([1.0, 1.0, -1.0]))
-    with pytest.raises(DataFormatError, match=r"scene_gt.json \[0\[0\].cam_R_m2c\]: not a rotation, det"):
+    with pytest.raises(
+        DataFormatError, match=r"scene_gt.json \[0\[0\].cam_R_m2c\]: not a rotation, det"
+    ):
         read_bop_scene(tmp_path / "b")
 
 
@@ -210,9 +255,19 @@ def test_bop_missing_key_and_bad_rotation(tmp_path):
 
 def coco_dict():
     return {
-        "images": [{"id": 1, "file_name": "a.png", "width": 640, "height": 480}, {"id": 2, "file_name": "b.png", "width": 640, "height": 480}],
+        "images": [
+            {"id": 1, "file_name": "a.png", "width": 640, "height": 480},
+            {"id": 2, "file_name": "b.png", "width": 640, "height": 480},
+        ],
         "annotations": [
-            {"id": 1, "image_id": 1, "category_id": 3, "bbox": [10, 20, 30, 40], "area": 1200, "iscrowd": 0},
+            {
+                "id": 1,
+                "image_id": 1,
+                "category_id": 3,
+                "bbox": [10, 20, 30, 40],
+                "area": 1200,
+                "iscrowd": 0,
+            },
             {"id": 2, "image_id": 2, "category_id": 3, "bbox": [0, 0, 5, 5], "iscrowd": 1},
         ],
         "categories": [{"id": 3, "name": "chair", "supercategory": "furniture"}],
@@ -226,9 +281,23 @@ def test_coco_round_trip(tmp_path):
     assert data.annotations["area"].tolist() == [1200.0, 25.0]
     write_coco(tmp_path / "out.json", data)
     again = read_coco(tmp_path / "out.json")
-    for a, b in ((data.images, again.images), (data.annotations, again.annotations), (data.categories, again.categories)):
+    for a, b in (
+        (data.images, again.images),
+        (data.annotations, again.annotations),
+        (data.categories, again.categories),
+    ):
         pd.testing.assert_frame_equal(a, b)
-    results = pd.DataFrame({"image_id": [1], "category_id": [3], "x": [1.0], "y": [2.0], "w": [3.0], "h": [4.0], "score": [0.5]})
+    results = pd.DataFrame(
+        {
+            "image_id": [1],
+            "category_id": [3],
+            "x": [1.0],
+            "y": [2.0],
+            "w": [3.0],
+            "h": [4.0],
+            "score": [0.5],
+        }
+    )
     write_coco_results(tmp_path / "res.json", results)
     back = read_coco_results(tmp_path / "res.json", data)
     pd.testing.assert_frame_equal(back, results)
@@ -240,7 +309,10 @@ def test_coco_round_trip(tmp_path):
     "mutate, message",
     [
         (lambda d: d["annotations"][0].pop("bbox"), r"\[annotations\[0\].bbox\]: missing key"),
-        (lambda d: d["annotations"][1].update(bbox=[0, 0, -1, 5]), r"\[annotations\[1\].bbox\]: bbox has negative width"),
+        (
+            lambda d: d["annotations"][1].update(bbox=[0, 0, -1, 5]),
+            r"\[annotations\[1\].bbox\]: bbox has negative width",
+        ),
         (lambda d: d["annotations"][1].update(image_id=9), r"image_id 9 is not in images"),
         (lambda d: d.pop("categories"), r"\[categories\]: missing key"),
         (lambda d: d["annotations"][1].update(id=1), r"duplicate annotation id 1"),
@@ -257,13 +329,19 @@ def test_coco_bad_ground_truth(tmp_path, mutate, message):
 def test_coco_bad_results(tmp_path):
     (tmp_path / "gt.json").write_text(json.dumps(coco_dict()))
     gt = read_coco(tmp_path / "gt.json")
-    (tmp_path / "r.json").write_text('[{"image_id": 1, "category_id": 3, "bbox": [0, 0, 1, 1], "score": NaN}]')
+    (tmp_path / "r.json").write_text(
+        '[{"image_id": 1, "category_id": 3, "bbox": [0, 0, 1, 1], "score": NaN}]'
+    )
     with pytest.raises(DataFormatError, match=r"r.json \[\[0\].score\]: score is not finite"):
         read_coco_results(tmp_path / "r.json", gt)
-    (tmp_path / "r.json").write_text('[{"image_id": 7, "category_id": 3, "bbox": [0, 0, 1, 1], "score": 0.5}]')
+    (tmp_path / "r.json").write_text(
+        '[{"image_id": 7, "category_id": 3, "bbox": [0, 0, 1, 1], "score": 0.5}]'
+    )
     with pytest.raises(DataFormatError, match=r"image_id 7 is not in the ground truth"):
         read_coco_results(tmp_path / "r.json", gt)
-    (tmp_path / "r.json").write_text('[{"image_id": 1, "category_id": 3, "bbox": [0, 0, 1, 1], "score": 0.5')
+    (tmp_path / "r.json").write_text(
+        '[{"image_id": 1, "category_id": 3, "bbox": [0, 0, 1, 1], "score": 0.5'
+    )
     with pytest.raises(DataFormatError, match=r"r.json:1: invalid JSON"):
         read_coco_results(tmp_path / "r.json", gt)
 
@@ -283,7 +361,9 @@ def write_colmap(model_dir, camera, image_line_override=None):
     qx, qy, qz, qw = (float(v) for v in matrix_to_quat(T[:3, :3]))
     T = T.tolist()
     line = f"7 {qw!r} {qx!r} {qy!r} {qz!r} {T[0][3]!r} {T[1][3]!r} {T[2][3]!r} 1 img 007.png"
-    (model_dir / "images.txt").write_text(f"# Image list\n{image_line_override or line}\n100.0 200.0 -1 10 20 3\n")
+    (model_dir / "images.txt").write_text(
+        f"# Image list\n{image_line_override or line}\n100.0 200.0 -1 10 20 3\n"
+    )
     (model_dir / "points3D.txt").write_text("# points\n3 0.5 1.5 2.5 255 128 0 0.7 7 0\n")
 
 
@@ -296,7 +376,9 @@ def test_colmap_model_matches_camera_and_pixel_convention(tmp_path, rng):
     assert frame.camera.intrinsics == camera.intrinsics
     np.testing.assert_allclose(frame.camera.T_world_from_cam, camera.T_world_from_cam, atol=1e-12)
     points = transform_points(camera.T_world_from_cam, rng.uniform([-1, -1, 2], [1, 1, 6], (20, 3)))
-    np.testing.assert_allclose(project(frame.camera, points)[0], project(camera, points)[0], atol=1e-9)
+    np.testing.assert_allclose(
+        project(frame.camera, points)[0], project(camera, points)[0], atol=1e-9
+    )
     assert model.images.iloc[0].n_points2d == 2
     assert model.points3d.iloc[0][["x", "y", "z"]].tolist() == [0.5, 1.5, 2.5]
     scene = model.to_scene("sparse")
@@ -309,8 +391,12 @@ def test_colmap_bad_input(tmp_path, rng):
     with pytest.raises(DataFormatError, match=r"images.txt:2: quaternion norm 2 is not 1"):
         read_colmap_model(tmp_path / "a")
     write_colmap(tmp_path / "b", camera)
-    (tmp_path / "b" / "cameras.txt").write_text("1 OPENCV_FISHEYE 640 480 500 500 320 240 0 0 0 0\n")
-    with pytest.raises(DataFormatError, match=r"cameras.txt:1: camera model OPENCV_FISHEYE is not supported"):
+    (tmp_path / "b" / "cameras.txt").write_text(
+        "1 OPENCV_FISHEYE 640 480 500 500 320 240 0 0 0 0\n"
+    )
+    with pytest.raises(
+        DataFormatError, match=r"cameras.txt:1: camera model OPENCV_FISHEYE is not supported"
+    ):
         read_colmap_model(tmp_path / "b")
     write_colmap(tmp_path / "c", camera, image_line_override="7 1 0 0 0 0 0 0 2 img.png")
     with pytest.raises(DataFormatError, match=r"images.txt:2: camera id 2 is not in cameras.txt"):

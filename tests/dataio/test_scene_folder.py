@@ -17,22 +17,33 @@ def make_scene(rng, n_frames=3) -> tuple[Scene, dict]:
     vertices = rng.normal(size=(50, 3))
     faces = rng.integers(0, 50, size=(80, 3))
     mesh = Mesh(
-        vertices, faces, rng.integers(0, 256, (50, 3)), rng.integers(-1, 4, 50), rng.integers(-1, 3, 50)
+        vertices,
+        faces,
+        rng.integers(0, 256, (50, 3)),
+        rng.integers(-1, 4, 50),
+        rng.integers(-1, 3, 50),
     )
     frames, images = [], {}
     for i in range(n_frames):
         cam = random_camera(rng)
         K = cam.intrinsics
-        small = Camera(type(K)(K.fx / 10, K.fy / 10, 15.5, 11.5, 32, 24), cam.distortion, cam.T_world_from_cam)
+        small = Camera(
+            type(K)(K.fx / 10, K.fy / 10, 15.5, 11.5, 32, 24), cam.distortion, cam.T_world_from_cam
+        )
         frames.append(Frame(i * 10, small, timestamp=0.1 * i, valid=i != 1))
         images[i * 10] = {
             "color": rng.integers(0, 256, (24, 32, 3)).astype(np.uint8),
             "depth": np.round(rng.uniform(0.5, 5.0, (24, 32)) * 1000) / 1000,
             "instance": rng.integers(-1, 5, (24, 32)),
         }
-    boxes = [Box3D.from_upright(rng.normal(size=3), rng.uniform(0.5, 2, 3), rng.uniform(-3, 3)) for _ in range(3)]
+    boxes = [
+        Box3D.from_upright(rng.normal(size=3), rng.uniform(0.5, 2, 3), rng.uniform(-3, 3))
+        for _ in range(3)
+    ]
     truth = boxes_to_table(boxes, "demo", [0, 1, 2], ["chair", "table", "chair"])
-    scene = Scene("demo", mesh, tuple(frames), ("chair", "table", "bed"), "+z", "test", 1000.0, truth)
+    scene = Scene(
+        "demo", mesh, tuple(frames), ("chair", "table", "bed"), "+z", "test", 1000.0, truth
+    )
     return scene, images
 
 
@@ -48,9 +59,15 @@ def test_scene_folder_round_trip_is_exact(tmp_path, rng):
         assert ours.frame_id == theirs.frame_id and ours.timestamp == theirs.timestamp
         assert ours.valid == theirs.valid
         arrays = images[ours.frame_id]
-        np.testing.assert_array_equal(read_color(frame_image_path(back, ours, "color")), arrays["color"])
-        np.testing.assert_allclose(read_depth(frame_image_path(back, ours, "depth"), 1000.0), arrays["depth"], atol=1e-6)
-        np.testing.assert_array_equal(read_instance(frame_image_path(back, ours, "instance")), arrays["instance"])
+        np.testing.assert_array_equal(
+            read_color(frame_image_path(back, ours, "color")), arrays["color"]
+        )
+        np.testing.assert_allclose(
+            read_depth(frame_image_path(back, ours, "depth"), 1000.0), arrays["depth"], atol=1e-6
+        )
+        np.testing.assert_array_equal(
+            read_instance(frame_image_path(back, ours, "instance")), arrays["instance"]
+        )
     pd.testing.assert_frame_equal(back.truth, scene.truth)
     restored = boxes_from_table(back.truth)
     assert all(a == b for a, b in zip(restored, boxes_from_table(scene.truth), strict=True))
@@ -87,12 +104,16 @@ def test_index_with_non_rotation_pose_is_an_error(tmp_path, rng):
     T[:3, :3] *= 2
     table.at[0, "T_world_from_cam"] = T.reshape(16).tolist()
     table.to_parquet(out / "frames" / "index.parquet")
-    with pytest.raises(DataFormatError, match=r"index.parquet: row 0 \(frame 0\): valid frame whose pose"):
+    with pytest.raises(
+        DataFormatError, match=r"index.parquet: row 0 \(frame 0\): valid frame whose pose"
+    ):
         read_scene(out)
 
 
 def test_ply_round_trip_and_truncation(tmp_path, rng):
-    mesh = Mesh(rng.normal(size=(20, 3)), rng.integers(0, 20, (30, 3)), rng.integers(0, 256, (20, 3)))
+    mesh = Mesh(
+        rng.normal(size=(20, 3)), rng.integers(0, 20, (30, 3)), rng.integers(0, 256, (20, 3))
+    )
     path = write_ply_mesh(tmp_path / "m.ply", mesh)
     back, props = read_ply_mesh(path)
     assert back == Mesh(mesh.vertices, mesh.faces, mesh.vertex_colors)

@@ -21,7 +21,9 @@ def test_bop_meshes_projected_with_gt_pose_match_bbox_obj(shared_data):
         mesh = models[row.obj_id]
         # The model's extent agrees with models_info (both in metres).
         extent = mesh.vertices.max(0) - mesh.vertices.min(0)
-        expected = info.set_index("obj_id").loc[row.obj_id, ["size_x", "size_y", "size_z"]].to_numpy(float)
+        expected = (
+            info.set_index("obj_id").loc[row.obj_id, ["size_x", "size_y", "size_z"]].to_numpy(float)
+        )
         np.testing.assert_allclose(extent, expected, rtol=0.02)
         points_cam = transform_points(scene.object_pose(row), mesh.vertices)
         uv, valid = project_camera_points(camera, points_cam)

@@ -15,7 +15,9 @@ def test_tum_poses_parse_and_associate_with_listed_frames(shared_data):
     scene = read_tum_rgbd(root, only_existing_images=True)
     assert scene.frames and scene.frames[0].camera.intrinsics.fx == 517.3
     listed = [f for _, f in read_lines(root / "associations_staged_subset.txt")]
-    assert [(f.color_path, f.depth_path) for f in scene.frames] == [(row[1], row[3]) for row in listed]
+    assert [(f.color_path, f.depth_path) for f in scene.frames] == [
+        (row[1], row[3]) for row in listed
+    ]
     for frame in scene.frames:
         assert frame.valid and is_rigid_transform(frame.camera.T_world_from_cam)
         # The interpolated pose lies between the mocap samples around the frame (10 ms apart).

@@ -39,7 +39,9 @@ def _get(path: Path, mapping: Any, key: str, where: str, length: int | None = No
     value = mapping[key]
     if length is not None:
         if not isinstance(value, list) or len(value) != length:
-            raise DataFormatError(path, f"expected a list of {length} numbers", key=f"{where}.{key}")
+            raise DataFormatError(
+                path, f"expected a list of {length} numbers", key=f"{where}.{key}"
+            )
         try:
             value = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError) as err:
@@ -108,7 +110,9 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
             try:
                 check_rotation(R, "cam_R_w2c", FILE_ROTATION_ATOL)
             except ValueError as err:
-                raise DataFormatError(camera_path, str(err).split(": ", 1)[-1], key=f"{im_key}.cam_R_w2c") from err
+                raise DataFormatError(
+                    camera_path, str(err).split(": ", 1)[-1], key=f"{im_key}.cam_R_w2c"
+                ) from err
             R = nearest_rotation(R)
             t = _get(camera_path, entry, "cam_t_w2c", im_key, 3) * MM
             T = invert_pose(pose_from_Rt(R, t))
@@ -128,7 +132,9 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
             try:
                 check_rotation(R.reshape(3, 3), "cam_R_m2c", FILE_ROTATION_ATOL)
             except ValueError as err:
-                raise DataFormatError(gt_path, str(err).split(": ", 1)[-1], key=f"{where}.cam_R_m2c") from err
+                raise DataFormatError(
+                    gt_path, str(err).split(": ", 1)[-1], key=f"{where}.cam_R_m2c"
+                ) from err
             R = nearest_rotation(R.reshape(3, 3)).reshape(9)
             row = {
                 "im_id": int(im_key),
@@ -141,7 +147,9 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
                 try:
                     entry = info[im_key][k]
                 except (KeyError, IndexError) as err:
-                    raise DataFormatError(info_path, "no entry for this gt instance", key=where) from err
+                    raise DataFormatError(
+                        info_path, "no entry for this gt instance", key=where
+                    ) from err
                 row["bbox_obj"] = _get(info_path, entry, "bbox_obj", where, 4).tolist()
                 row["bbox_visib"] = _get(info_path, entry, "bbox_visib", where, 4).tolist()
                 for key in ("px_count_all", "px_count_valid", "px_count_visib", "visib_fract"):

@@ -23,7 +23,9 @@ def boxes_to_table(
     """Box3D list -> DataFrame with BOX_COLUMNS (plus any ``extra`` equal-length columns)."""
     n = len(boxes)
     if len(object_ids) != n or len(classes) != n:
-        raise ValueError(f"boxes_to_table: {n} boxes, {len(object_ids)} ids, {len(classes)} classes")
+        raise ValueError(
+            f"boxes_to_table: {n} boxes, {len(object_ids)} ids, {len(classes)} classes"
+        )
     rows = {
         "scene": [scene] * n,
         "object_id": np.asarray(object_ids, dtype=np.int64),
@@ -39,7 +41,9 @@ def boxes_to_table(
     }
     for key, values in extra.items():
         if len(values) != n:
-            raise ValueError(f"boxes_to_table: column {key!r} has {len(values)} values for {n} boxes")
+            raise ValueError(
+                f"boxes_to_table: column {key!r} has {len(values)} values for {n} boxes"
+            )
         rows[key] = list(values)
     return pd.DataFrame(rows)
 

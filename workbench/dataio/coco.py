@@ -41,7 +41,9 @@ def _load(path: Path) -> Any:
 def _bbox(path: Path, entry: dict, where: str) -> tuple[float, float, float, float]:
     box = entry.get("bbox")
     if not isinstance(box, list | tuple) or len(box) != 4:
-        raise DataFormatError(path, "bbox must be a list of 4 numbers [x, y, w, h]", key=f"{where}.bbox")
+        raise DataFormatError(
+            path, "bbox must be a list of 4 numbers [x, y, w, h]", key=f"{where}.bbox"
+        )
     try:
         x, y, w, h = (float(v) for v in box)
     except (TypeError, ValueError) as err:
@@ -49,7 +51,9 @@ def _bbox(path: Path, entry: dict, where: str) -> tuple[float, float, float, flo
     if not all(math.isfinite(v) for v in (x, y, w, h)):
         raise DataFormatError(path, f"bbox is not finite: {box}", key=f"{where}.bbox")
     if w < 0 or h < 0:
-        raise DataFormatError(path, f"bbox has negative width or height: {box}", key=f"{where}.bbox")
+        raise DataFormatError(
+            path, f"bbox has negative width or height: {box}", key=f"{where}.bbox"
+        )
     return x, y, w, h
 
 
@@ -81,7 +85,11 @@ def read_coco(path: str | Path) -> CocoDataset:
     for i, cat in enumerate(data["categories"]):
         _require(path, cat, ("id", "name"), f"categories[{i}]")
         categories.append(
-            {"id": int(cat["id"]), "name": str(cat["name"]), "supercategory": str(cat.get("supercategory", ""))}
+            {
+                "id": int(cat["id"]),
+                "name": str(cat["name"]),
+                "supercategory": str(cat.get("supercategory", "")),
+            }
         )
     image_ids = {img["id"] for img in images}
     category_ids = {cat["id"] for cat in categories}
@@ -97,7 +105,9 @@ def read_coco(path: str | Path) -> CocoDataset:
         if int(ann["image_id"]) not in image_ids:
             raise DataFormatError(path, f"image_id {ann['image_id']} is not in images", key=where)
         if int(ann["category_id"]) not in category_ids:
-            raise DataFormatError(path, f"category_id {ann['category_id']} is not in categories", key=where)
+            raise DataFormatError(
+                path, f"category_id {ann['category_id']} is not in categories", key=where
+            )
         row = {
             "id": int(ann["id"]),
             "image_id": int(ann["image_id"]),
@@ -109,10 +119,15 @@ def read_coco(path: str | Path) -> CocoDataset:
         }  # fmt: skip
         annotations.append(row)
     ann_df = pd.DataFrame(
-        annotations, columns=["id", "image_id", "category_id", "x", "y", "w", "h", "area", "iscrowd", "ignore"]
+        annotations,
+        columns=["id", "image_id", "category_id", "x", "y", "w", "h", "area", "iscrowd", "ignore"],
     )
     if ann_df["id"].duplicated().any():
-        raise DataFormatError(path, f"duplicate annotation id {int(ann_df['id'][ann_df['id'].duplicated()].iloc[0])}", key="annotations")
+        raise DataFormatError(
+            path,
+            f"duplicate annotation id {int(ann_df['id'][ann_df['id'].duplicated()].iloc[0])}",
+            key="annotations",
+        )
     return CocoDataset(
         pd.DataFrame(images, columns=["id", "file_name", "width", "height"]),
         ann_df,
@@ -137,14 +152,20 @@ def read_coco_results(path: str | Path, gt: CocoDataset | None = None) -> pd.Dat
         try:
             score = float(det["score"])
         except (TypeError, ValueError) as err:
-            raise DataFormatError(path, f"score is not a number: {det['score']!r}", key=f"{where}.score") from err
+            raise DataFormatError(
+                path, f"score is not a number: {det['score']!r}", key=f"{where}.score"
+            ) from err
         if not math.isfinite(score):
             raise DataFormatError(path, f"score is not finite: {score}", key=f"{where}.score")
         image_id, category_id = int(det["image_id"]), int(det["category_id"])
         if image_ids is not None and image_id not in image_ids:
-            raise DataFormatError(path, f"image_id {image_id} is not in the ground truth", key=where)
+            raise DataFormatError(
+                path, f"image_id {image_id} is not in the ground truth", key=where
+            )
         if category_ids is not None and category_id not in category_ids:
-            raise DataFormatError(path, f"category_id {category_id} is not in the ground truth", key=where)
+            raise DataFormatError(
+                path, f"category_id {category_id} is not in the ground truth", key=where
+            )
         rows.append((image_id, category_id, x, y, w, h, score))
     return pd.DataFrame(rows, columns=["image_id", "category_id", "x", "y", "w", "h", "score"])
 
@@ -166,7 +187,12 @@ def coco_to_dict(dataset: CocoDataset) -> dict:
         )
     return {
         "images": [
-            {"id": int(r.id), "file_name": r.file_name, "width": int(r.width), "height": int(r.height)}
+            {
+                "id": int(r.id),
+                "file_name": r.file_name,
+                "width": int(r.width),
+                "height": int(r.height),
+            }
             for r in dataset.images.itertuples(index=False)
         ],
         "annotations": annotations,

@@ -23,7 +23,9 @@ from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 CAMERA_MODELS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, "OPENCV": 8}
 
 
-def _camera_from_params(model: str, width: int, height: int, p: np.ndarray) -> tuple[Intrinsics, Distortion]:
+def _camera_from_params(
+    model: str, width: int, height: int, p: np.ndarray
+) -> tuple[Intrinsics, Distortion]:
     if model == "SIMPLE_PINHOLE":
         f, cx, cy = p
         fx = fy = f
@@ -56,7 +58,9 @@ class ColmapModel:
         for row in self.images.itertuples(index=False):
             intrinsics, distortion = self.cameras[row.camera_id]
             T = np.asarray(row.T_world_from_cam).reshape(4, 4)
-            frames.append(Frame(int(row.image_id), Camera(intrinsics, distortion, T), 0.0, str(row.name)))
+            frames.append(
+                Frame(int(row.image_id), Camera(intrinsics, distortion, T), 0.0, str(row.name))
+            )
         return frames
 
     def to_scene(self, name: str, image_root: str | Path | None = None) -> Scene:
@@ -68,7 +72,9 @@ class ColmapModel:
             np.zeros((0, 3), np.int64),
             pts[["r", "g", "b"]].to_numpy().astype(np.uint8),
         )
-        return Scene(name, mesh, tuple(self.frames()), source="colmap", up_axis="-y", root=image_root)
+        return Scene(
+            name, mesh, tuple(self.frames()), source="colmap", up_axis="-y", root=image_root
+        )
 
 
 def read_cameras_txt(path: str | Path) -> dict[int, tuple[Intrinsics, Distortion]]:
@@ -76,15 +82,25 @@ def read_cameras_txt(path: str | Path) -> dict[int, tuple[Intrinsics, Distortion
     cameras = {}
     for line, fields in read_lines(path):
         if len(fields) < 4:
-            raise DataFormatError(path, f"camera line has {len(fields)} fields, expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]", line=line)
+            raise DataFormatError(
+                path,
+                f"camera line has {len(fields)} fields, expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]",
+                line=line,
+            )
         model = fields[1]
         if model not in CAMERA_MODELS:
             raise DataFormatError(
-                path, f"camera model {model} is not supported (supported: {', '.join(CAMERA_MODELS)})", line=line
+                path,
+                f"camera model {model} is not supported (supported: {', '.join(CAMERA_MODELS)})",
+                line=line,
             )
         params = parse_floats(path, line, fields[4:], "camera parameters")
         if len(params) != CAMERA_MODELS[model]:
-            raise DataFormatError(path, f"{model} takes {CAMERA_MODELS[model]} parameters, got {len(params)}", line=line)
+            raise DataFormatError(
+                path,
+                f"{model} takes {CAMERA_MODELS[model]} parameters, got {len(params)}",
+                line=line,
+            )
         try:
             camera_id, width, height = int(fields[0]), int(fields[2]), int(fields[3])
             cameras[camera_id] = _camera_from_params(model, width, height, params)
@@ -108,12 +124,18 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
             continue
         fields = text.split()
         if len(fields) < 10:
-            raise DataFormatError(path, f"image line has {len(fields)} fields, expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME", line=number)
+            raise DataFormatError(
+                path,
+                f"image line has {len(fields)} fields, expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME",
+                line=number,
+            )
         values = parse_floats(path, number, fields[1:8], "pose")
         qw, qx, qy, qz = values[:4]
         norm = float(np.linalg.norm(values[:4]))
         if not np.isfinite(norm) or abs(norm - 1.0) > 1e-3:
-            raise DataFormatError(path, f"quaternion norm {norm:.6g} is not 1 (not a rotation)", line=number)
+            raise DataFormatError(
+                path, f"quaternion norm {norm:.6g} is not 1 (not a rotation)", line=number
+            )
         T_cam_from_world = pose_from_Rt(quat_to_matrix([qx, qy, qz, qw]), values[4:7])
         camera_id = int(fields[8])
         if cameras is not None and camera_id not in cameras:
@@ -130,7 +152,9 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
                 "n_points2d": n_points,
             }
         )
-    return pd.DataFrame(rows, columns=["image_id", "name", "camera_id", "T_world_from_cam", "n_points2d"])
+    return pd.DataFrame(
+        rows, columns=["image_id", "name", "camera_id", "T_world_from_cam", "n_points2d"]
+    )
 
 
 def read_points3d_txt(path: str | Path) -> pd.DataFrame:
@@ -138,10 +162,24 @@ def read_points3d_txt(path: str | Path) -> pd.DataFrame:
     rows = []
     for line, fields in read_lines(path):
         if len(fields) < 8 or (len(fields) - 8) % 2:
-            raise DataFormatError(path, f"point line has {len(fields)} fields, expected POINT3D_ID X Y Z R G B ERROR TRACK[]", line=line)
+            raise DataFormatError(
+                path,
+                f"point line has {len(fields)} fields, expected POINT3D_ID X Y Z R G B ERROR TRACK[]",
+                line=line,
+            )
         values = parse_floats(path, line, fields[1:8], "point")
-        rows.append((int(fields[0]), *values[:3], *values[3:6].astype(int), values[6], (len(fields) - 8) // 2))
-    return pd.DataFrame(rows, columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"])
+        rows.append(
+            (
+                int(fields[0]),
+                *values[:3],
+                *values[3:6].astype(int),
+                values[6],
+                (len(fields) - 8) // 2,
+            )
+        )
+    return pd.DataFrame(
+        rows, columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"]
+    )
 
 
 def read_colmap_model(model_dir: str | Path) -> ColmapModel:
@@ -152,5 +190,7 @@ def read_colmap_model(model_dir: str | Path) -> ColmapModel:
     if points_path.exists():
         points = read_points3d_txt(points_path)
     else:
-        points = pd.DataFrame(columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"])
+        points = pd.DataFrame(
+            columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"]
+        )
     return ColmapModel(cameras, images, points)

@@ -8,7 +8,9 @@ from pathlib import Path
 class DataFormatError(ValueError):
     """Bad input data. ``str(err)`` reads ``FILE[:LINE | [KEY]]: PROBLEM``."""
 
-    def __init__(self, path: str | Path, problem: str, *, line: int | None = None, key: str | None = None):
+    def __init__(
+        self, path: str | Path, problem: str, *, line: int | None = None, key: str | None = None
+    ):
         self.path = Path(path)
         self.line = line
         self.key = key

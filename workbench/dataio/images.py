@@ -44,7 +44,9 @@ def read_color(path: str | Path) -> np.ndarray:
 def write_color(path: str | Path, rgb: np.ndarray) -> None:
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"{path}: colour image must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        raise ValueError(
+            f"{path}: colour image must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}"
+        )
     _imwrite(Path(path), rgb[:, :, ::-1])
 
 
@@ -54,7 +56,9 @@ def read_depth(path: str | Path, depth_scale: float) -> np.ndarray:
 
     raw = _imread(Path(path), cv2.IMREAD_UNCHANGED)
     if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise DataFormatError(path, f"depth must be a 16-bit single-channel PNG, got {raw.dtype} {raw.shape}")
+        raise DataFormatError(
+            path, f"depth must be a 16-bit single-channel PNG, got {raw.dtype} {raw.shape}"
+        )
     return (raw.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
 
 

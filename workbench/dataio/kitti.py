@@ -25,7 +25,11 @@ OBJECT_COLUMNS = (
 )  # fmt: skip
 CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3),
                 "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4)}  # fmt: skip
-_CALIB_ALIASES = {"R_rect": "R0_rect", "Tr_velo_cam": "Tr_velo_to_cam", "Tr_imu_velo": "Tr_imu_to_velo"}
+_CALIB_ALIASES = {
+    "R_rect": "R0_rect",
+    "Tr_velo_cam": "Tr_velo_to_cam",
+    "Tr_imu_velo": "Tr_imu_to_velo",
+}
 
 
 def _object_row(path: Path, line: int, fields: list[str]) -> dict:
@@ -84,14 +88,24 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
             calib[name] = values
             continue
         if values.size != shape[0] * shape[1]:
-            raise DataFormatError(path, f"{name} has {values.size} values, expected {shape[0] * shape[1]}", line=line)
+            raise DataFormatError(
+                path, f"{name} has {values.size} values, expected {shape[0] * shape[1]}", line=line
+            )
         calib[name] = values.reshape(shape)
     if "P2" not in calib:
         raise DataFormatError(path, "missing projection matrix", key="P2")
     return calib
 
 
-def box_from_kitti(h: float, w: float, l: float, x: float, y: float, z: float, rotation_y: float) -> Box3D:  # noqa: E741
+def box_from_kitti(
+    h: float,
+    w: float,
+    l: float,  # noqa: E741 (KITTI's own name for the length)
+    x: float,
+    y: float,
+    z: float,
+    rotation_y: float,
+) -> Box3D:
     """KITTI dimensions / bottom-centre location / rotation_y -> Box3D in the rectified camera frame."""
     c, s = math.cos(rotation_y), math.sin(rotation_y)
     R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
@@ -116,4 +130,6 @@ def camera_from_projection(P: np.ndarray, width: int, height: int) -> Camera:
     K = P[:, :3]
     t = np.linalg.solve(K, P[:, 3])
     T_cam_from_rect = pose_from_Rt(np.eye(3), t)
-    return Camera(Intrinsics.from_K(K, width, height), T_world_from_cam=invert_pose(T_cam_from_rect))
+    return Camera(
+        Intrinsics.from_K(K, width, height), T_world_from_cam=invert_pose(T_cam_from_rect)
+    )

@@ -47,7 +47,9 @@ def _faces_from_element(path: Path, face_element, n_vertices: int) -> np.ndarray
         for i, polygon in enumerate(column):
             polygon = np.asarray(polygon, dtype=np.int64)
             if len(polygon) < 3:
-                raise DataFormatError(path, f"face {i} has {len(polygon)} vertices (< 3)", key="face")
+                raise DataFormatError(
+                    path, f"face {i} has {len(polygon)} vertices (< 3)", key="face"
+                )
             for k in range(1, len(polygon) - 1):
                 triangles.append((polygon[0], polygon[k], polygon[k + 1]))
         faces = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
@@ -93,7 +95,9 @@ def read_ply_mesh(path: str | Path, scale: float = 1.0) -> tuple[Mesh, dict[str,
     return Mesh(vertices, faces, colors), properties
 
 
-def write_ply_mesh(path: str | Path, mesh: Mesh, extra_vertex_properties: dict | None = None) -> Path:
+def write_ply_mesh(
+    path: str | Path, mesh: Mesh, extra_vertex_properties: dict | None = None
+) -> Path:
     """Write a binary little-endian PLY (float64 coordinates, so a round trip is exact)."""
     import plyfile
 

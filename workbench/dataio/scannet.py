@@ -55,7 +55,9 @@ def read_vertex_labels(
     seg_indices = np.asarray(segs["segIndices"], dtype=np.int64)
     if seg_indices.shape != (n_vertices,):
         raise DataFormatError(
-            segs_path, f"{seg_indices.size} segment indices for {n_vertices} mesh vertices", key="segIndices"
+            segs_path,
+            f"{seg_indices.size} segment indices for {n_vertices} mesh vertices",
+            key="segIndices",
         )
     aggregation = _load_json(aggregation_path)
     if not isinstance(aggregation, dict) or "segGroups" not in aggregation:
@@ -95,7 +97,9 @@ def _frame_number(path: Path) -> int:
     return int(match.group(1))
 
 
-def read_scannet_frames(frames_dir: str | Path, frame_step: int = 1, image_size: tuple[int, int] | None = None) -> list[Frame]:
+def read_scannet_frames(
+    frames_dir: str | Path, frame_step: int = 1, image_size: tuple[int, int] | None = None
+) -> list[Frame]:
     """Frames exported by SensReader: pose/*.txt, intrinsic/intrinsic_color.txt, color/*.jpg."""
     import cv2
 
@@ -105,7 +109,9 @@ def read_scannet_frames(frames_dir: str | Path, frame_step: int = 1, image_size:
     if not pose_files:
         raise DataFormatError(frames_dir / "pose", "no pose files")
     if image_size is None:
-        colors = sorted((frames_dir / "color").glob("*.jpg")) + sorted((frames_dir / "color").glob("*.png"))
+        colors = sorted((frames_dir / "color").glob("*.jpg")) + sorted(
+            (frames_dir / "color").glob("*.png")
+        )
         image_size = SCANNET_COLOR_SIZE
         if colors:
             image = cv2.imread(str(colors[0]), cv2.IMREAD_UNCHANGED)
@@ -126,10 +132,16 @@ def read_scannet_frames(frames_dir: str | Path, frame_step: int = 1, image_size:
             T = T.copy()
             T[:3, :3] = nearest_rotation(T[:3, :3])
         color = next(
-            (f"color/{number}{ext}" for ext in (".jpg", ".png") if (frames_dir / "color" / f"{number}{ext}").is_file()),
+            (
+                f"color/{number}{ext}"
+                for ext in (".jpg", ".png")
+                if (frames_dir / "color" / f"{number}{ext}").is_file()
+            ),
             "",
         )
-        frames.append(Frame(number, Camera(intrinsics, T_world_from_cam=T), float(number), color, valid=valid))
+        frames.append(
+            Frame(number, Camera(intrinsics, T_world_from_cam=T), float(number), color, valid=valid)
+        )
     return frames
 
 
@@ -146,13 +158,17 @@ def read_scannet(
         raise DataFormatError(scan_dir, "scan folder not found")
     mesh_path = _find(scan_dir, ["*_vh_clean_2.ply"], "mesh (*_vh_clean_2.ply)")
     scan_name = mesh_path.name[: -len("_vh_clean_2.ply")]
-    segs_path = _find(scan_dir, [f"{scan_name}_vh_clean_2.0.010000.segs.json", "*.segs.json"], "segs.json")
+    segs_path = _find(
+        scan_dir, [f"{scan_name}_vh_clean_2.0.010000.segs.json", "*.segs.json"], "segs.json"
+    )
     aggregation_path = _find(
         scan_dir, [f"{scan_name}.aggregation.json", f"{scan_name}_vh_clean.aggregation.json", "*.aggregation.json"],
         "aggregation.json",
     )  # fmt: skip
     mesh, _ = read_ply_mesh(mesh_path)
-    instance_id, class_id, classes = read_vertex_labels(segs_path, aggregation_path, mesh.n_vertices, classes)
+    instance_id, class_id, classes = read_vertex_labels(
+        segs_path, aggregation_path, mesh.n_vertices, classes
+    )
     mesh = Mesh(mesh.vertices, mesh.faces, mesh.vertex_colors, instance_id, class_id)
     frames_dir = Path(frames_dir) if frames_dir is not None else scan_dir
     frames: list[Frame] = []

@@ -1,14 +1,14 @@
 """The scene folder (ARCHITECTURE.md), written atomically and read back exactly.
 
-    SCENE/
-      scene.json              name, up_axis, classes, source, depth_scale, format_version
-      mesh.ply                binary PLY, float64 vertices (exact round trip)
-      mesh_labels.npz         per-vertex instance_id, class_id (int32, -1 = none)
-      frames/index.parquet    one row per frame: frame_id, timestamp, color_path, depth_path,
-                              instance_path, fx, fy, cx, cy, width, height, k1, k2, p1, p2, k3,
-                              T_world_from_cam (16 floats, row-major), valid
-      frames/color|depth|instance/*.png
-      truth/objects.parquet   true boxes of generated scenes (evaluation only)
+SCENE/
+  scene.json              name, up_axis, classes, source, depth_scale, format_version
+  mesh.ply                binary PLY, float64 vertices (exact round trip)
+  mesh_labels.npz         per-vertex instance_id, class_id (int32, -1 = none)
+  frames/index.parquet    one row per frame: frame_id, timestamp, color_path, depth_path,
+                          instance_path, fx, fy, cx, cy, width, height, k1, k2, p1, p2, k3,
+                          T_world_from_cam (16 floats, row-major), valid
+  frames/color|depth|instance/*.png
+  truth/objects.parquet   true boxes of generated scenes (evaluation only)
 """
 
 from __future__ import annotations
@@ -61,7 +61,9 @@ def frames_to_table(frames: tuple[Frame, ...] | list[Frame]) -> pd.DataFrame:
     return table.astype({"frame_id": "int64", "width": "int64", "height": "int64", "valid": "bool"})
 
 
-def frames_from_table(table: pd.DataFrame, source: str | Path = "frames/index.parquet") -> list[Frame]:
+def frames_from_table(
+    table: pd.DataFrame, source: str | Path = "frames/index.parquet"
+) -> list[Frame]:
     """Index table -> frames; a row marked valid must carry a rigid pose."""
     missing = [c for c in INDEX_COLUMNS if c not in table.columns]
     if missing:
@@ -70,12 +72,15 @@ def frames_from_table(table: pd.DataFrame, source: str | Path = "frames/index.pa
     for i, row in enumerate(table.itertuples(index=False)):
         T = np.asarray(row.T_world_from_cam, dtype=np.float64)
         if T.size != 16:
-            raise DataFormatError(source, f"row {i}: T_world_from_cam has {T.size} values, expected 16")
+            raise DataFormatError(
+                source, f"row {i}: T_world_from_cam has {T.size} values, expected 16"
+            )
         T = T.reshape(4, 4)
         valid = bool(row.valid)
         if valid and not is_rigid_transform(T):
             raise DataFormatError(
-                source, f"row {i} (frame {row.frame_id}): valid frame whose pose is not a rigid transform"
+                source,
+                f"row {i} (frame {row.frame_id}): valid frame whose pose is not a rigid transform",
             )
         try:
             camera = Camera(
@@ -107,7 +112,8 @@ def write_scene(
 ) -> Path:
     """Write ``scene`` as a scene folder, atomically.
 
-    Image files already referenced by frames are copied from ``scene.root``. Arrays in
+    Image files already referenced by frames are copied from ``scene.root`` to
+    ``frames/<kind>/<frame_id:06d>.<ext>``. Arrays in
     ``images_by_frame[frame_id]`` under "color" (H, W, 3 uint8), "depth" (H, W metres) or
     "instance" (H, W ids, -1 = none) are written as PNGs and the frames' paths set to them.
     """
@@ -116,7 +122,11 @@ def write_scene(
     with atomic_directory(out_dir, overwrite=overwrite) as tmp:
         frames = []
         for frame in scene.frames:
-            paths = {"color": frame.color_path, "depth": frame.depth_path, "instance": frame.instance_path}
+            paths = {
+                "color": frame.color_path,
+                "depth": frame.depth_path,
+                "instance": frame.instance_path,
+            }
             arrays = images_by_frame.get(frame.frame_id, {})
             for kind in ("color", "depth", "instance"):
                 rel = f"frames/{kind}/{frame.frame_id:06d}.png"
@@ -139,9 +149,11 @@ def write_scene(
                     source = Path(scene.root) / paths[kind]
                     if not source.is_file():
                         raise DataFormatError(source, f"image of frame {frame.frame_id} not found")
-                    target = tmp / paths[kind]
+                    rel = f"frames/{kind}/{frame.frame_id:06d}{source.suffix.lower()}"
+                    target = tmp / rel
                     target.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(source, target)
+                    paths[kind] = rel
             frames.append(
                 Frame(
                     frame.frame_id, frame.camera, frame.timestamp,
@@ -196,7 +208,9 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
             raise DataFormatError(meta_path, "missing key", key=key)
     version = meta.get("format_version", FORMAT_VERSION)
     if version > FORMAT_VERSION:
-        raise DataFormatError(meta_path, f"format_version {version} is newer than this reader ({FORMAT_VERSION})")
+        raise DataFormatError(
+            meta_path, f"format_version {version} is newer than this reader ({FORMAT_VERSION})"
+        )
     mesh = None
     mesh_path = scene_dir / "mesh.ply"
     if load_mesh and mesh_path.exists():
@@ -213,7 +227,13 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
                             f"{labels[key].shape[0]} labels for {mesh.n_vertices} vertices",
                             key=key,
                         )
-                mesh = Mesh(mesh.vertices, mesh.faces, mesh.vertex_colors, labels["instance_id"], labels["class_id"])
+                mesh = Mesh(
+                    mesh.vertices,
+                    mesh.faces,
+                    mesh.vertex_colors,
+                    labels["instance_id"],
+                    labels["class_id"],
+                )
     index_path = scene_dir / "frames" / "index.parquet"
     frames: list[Frame] = []
     if index_path.exists():
@@ -242,7 +262,9 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
 
 def frame_image_path(scene: Scene, frame: Frame, kind: str) -> Path | None:
     """Absolute path of a frame's "color", "depth" or "instance" image, or None."""
-    rel = {"color": frame.color_path, "depth": frame.depth_path, "instance": frame.instance_path}[kind]
+    rel = {"color": frame.color_path, "depth": frame.depth_path, "instance": frame.instance_path}[
+        kind
+    ]
     if not rel:
         return None
     if scene.root is None:

@@ -31,10 +31,14 @@ def parse_floats(path: Path, line: int, fields: list[str], what: str = "value") 
         raise DataFormatError(path, f"{what}: {err}", line=line) from err
 
 
-def expect_fields(path: Path, line: int, fields: list[str], counts: tuple[int, ...], what: str) -> None:
+def expect_fields(
+    path: Path, line: int, fields: list[str], counts: tuple[int, ...], what: str
+) -> None:
     if len(fields) not in counts:
         expected = " or ".join(str(c) for c in counts)
-        raise DataFormatError(path, f"{what} has {len(fields)} fields, expected {expected}", line=line)
+        raise DataFormatError(
+            path, f"{what} has {len(fields)} fields, expected {expected}", line=line
+        )
 
 
 def read_matrix_file(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
@@ -45,7 +49,9 @@ def read_matrix_file(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     tokens = path.read_text().split()
     want = shape[0] * shape[1]
     if len(tokens) != want:
-        raise DataFormatError(path, f"{len(tokens)} numbers, expected {want} ({shape[0]}x{shape[1]})")
+        raise DataFormatError(
+            path, f"{len(tokens)} numbers, expected {want} ({shape[0]}x{shape[1]})"
+        )
     try:
         values = np.array([float(t) for t in tokens], dtype=np.float64)
     except ValueError as err:

@@ -52,7 +52,9 @@ def read_trajectory(path: str | Path) -> pd.DataFrame:
             raise DataFormatError(path, "pose has non-finite values", line=line)
         norm = float(np.linalg.norm(values[4:]))
         if abs(norm - 1.0) > 1e-2:
-            raise DataFormatError(path, f"quaternion norm {norm:.4f} is not 1 (not a rotation)", line=line)
+            raise DataFormatError(
+                path, f"quaternion norm {norm:.4f} is not 1 (not a rotation)", line=line
+            )
         rows.append(values)
     table = pd.DataFrame(rows, columns=["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"])
     if not table["timestamp"].is_monotonic_increasing:
@@ -60,7 +62,9 @@ def read_trajectory(path: str | Path) -> pd.DataFrame:
     return table
 
 
-def associate(first: np.ndarray, second: np.ndarray, max_difference: float = 0.02, offset: float = 0.0):
+def associate(
+    first: np.ndarray, second: np.ndarray, max_difference: float = 0.02, offset: float = 0.0
+):
     """Greedy one-to-one association of two timestamp lists, as TUM's associate.py.
 
     Returns (i, j) index pairs sorted by i.
@@ -133,7 +137,14 @@ def read_tum_rgbd(
         raise DataFormatError(root, "sequence folder not found")
     if camera is None:
         name = root.name.replace("_", "")
-        camera = next((k for k in ("freiburg1", "freiburg2", "freiburg3") if k in name or f"fr{k[-1]}" in name), "ros_default")
+        camera = next(
+            (
+                k
+                for k in ("freiburg1", "freiburg2", "freiburg3")
+                if k in name or f"fr{k[-1]}" in name
+            ),
+            "ros_default",
+        )
     intrinsics, distortion = TUM_CAMERAS[camera] if isinstance(camera, str) else camera
     rgb = read_file_list(root / "rgb.txt")
     depth = read_file_list(root / "depth.txt")
