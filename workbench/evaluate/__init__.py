@@ -1,0 +1,1 @@
+"""Evaluation: AP variants identical to pycocotools and the VOC devkit, 3D metrics, tables."""
