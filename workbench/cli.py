@@ -2,6 +2,7 @@
 
     workbench info SCENE                       summary of a scene folder
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
+    workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
 
 Bad input ends with one line naming the file, the place and the problem (exit code 2), not a
 traceback.
@@ -71,6 +72,82 @@ def cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _coco_to_voc_tables(gt, results):
+    """COCO files -> VOC tables; crowd regions become "difficult" (neither TP nor FP)."""
+    import pandas as pd
+
+    names = dict(zip(gt.categories["id"], gt.categories["name"], strict=True))
+    ann = gt.annotations
+    gt_table = pd.DataFrame(
+        {
+            "image_id": ann["image_id"],
+            "class": ann["category_id"].map(names),
+            "x1": ann["x"],
+            "y1": ann["y"],
+            "x2": ann["x"] + ann["w"],
+            "y2": ann["y"] + ann["h"],
+            "difficult": ann["iscrowd"].astype(bool),
+        }
+    )
+    det_table = pd.DataFrame(
+        {
+            "image_id": results["image_id"],
+            "class": results["category_id"].map(names),
+            "score": results["score"],
+            "x1": results["x"],
+            "y1": results["y"],
+            "x2": results["x"] + results["w"],
+            "y2": results["y"] + results["h"],
+        }
+    )
+    return gt_table, det_table
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from workbench.dataio.atomic import write_text_atomic
+    from workbench.dataio.coco import read_coco, read_coco_results
+
+    gt = read_coco(args.gt)
+    results = read_coco_results(args.detections, gt)
+    if args.metric == "coco":
+        from workbench.evaluate.coco import CocoEvalConfig, evaluate_coco
+
+        config = CocoEvalConfig(iou_thresholds=tuple(args.iou)) if args.iou else CocoEvalConfig()
+        result = evaluate_coco(gt, results, config)
+        for name, value in result.stats.items():
+            print(f"{name:<6} {value:8.4f}")
+        per_class = result.per_class()
+        print(per_class.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+        summary = {
+            "metric": "coco",
+            **result.stats,
+            "per_class": dict(zip(per_class["class"], per_class["AP"], strict=True)),
+        }
+    else:
+        from workbench.evaluate.voc import mean_ap_over_thresholds
+
+        thresholds = tuple(args.iou) if args.iou else (0.5,)
+        gt_table, det_table = _coco_to_voc_tables(gt, results)
+        table = mean_ap_over_thresholds(gt_table, det_table, thresholds, args.metric)
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+        overall = table[table["class"] == "mAP"].iloc[0]
+        per_class = table[table["class"] != "mAP"].set_index("class")
+        summary = {
+            "metric": args.metric,
+            "iou_thresholds": list(thresholds),
+            "mAP": float(overall["mean"]),
+            "per_class": {
+                str(k): {c: float(v) for c, v in row.items()} for k, row in per_class.iterrows()
+            },
+        }
+    if args.out:
+        write_text_atomic(args.out, json.dumps(summary, indent=2, allow_nan=True) + "\n")
+        print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench",
@@ -90,6 +167,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"
     )
     imp.set_defaults(func=cmd_import)
+    ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
+    ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")
+    ev.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")
+    ev.add_argument("--metric", choices=("coco", "voc07", "voc"), default="coco")
+    ev.add_argument(
+        "--iou",
+        type=float,
+        nargs="+",
+        default=None,
+        help="IoU thresholds (coco: replaces .50:.05:.95)",
+    )
+    ev.add_argument("--out", type=Path, default=None, help="write the summary numbers as JSON")
+    ev.set_defaults(func=cmd_evaluate)
     return parser
 
 
@@ -103,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args))
-    except (DataFormatError, FileExistsError) as err:
+    except (DataFormatError, FileExistsError, ValueError) as err:
         print(f"workbench {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -1,7 +1,12 @@
 import numpy as np
 import pytest
 
-from tests.evaluate.coco_cases import dataset_from_dict, pycocotools_eval, random_case, results_frame
+from tests.evaluate.coco_cases import (
+    dataset_from_dict,
+    pycocotools_eval,
+    random_case,
+    results_frame,
+)
 from workbench.evaluate.coco import STAT_NAMES, CocoEvalConfig, evaluate_coco
 
 pytest.importorskip("pycocotools")
@@ -12,7 +17,11 @@ def compare(data, results):
     ref = pycocotools_eval(data, results)
     ref_stats = dict(zip(STAT_NAMES, ref.stats, strict=True))
     for name in STAT_NAMES:
-        assert abs(ours.stats[name] - ref_stats[name]) <= 1e-12, (name, ours.stats[name], ref_stats[name])
+        assert abs(ours.stats[name] - ref_stats[name]) <= 1e-12, (
+            name,
+            ours.stats[name],
+            ref_stats[name],
+        )
     np.testing.assert_array_equal(ours.precision, ref.eval["precision"])
     np.testing.assert_array_equal(ours.recall, ref.eval["recall"])
     np.testing.assert_array_equal(ours.scores, ref.eval["scores"])
@@ -24,7 +33,14 @@ def test_identical_to_pycocotools_on_random_cases(seed):
     rng = np.random.default_rng(seed)
     data, results = random_case(rng)
     if not results:  # pycocotools' loadRes cannot take an empty result list
-        results = [{"image_id": data["images"][0]["id"], "category_id": data["categories"][0]["id"], "bbox": [1.0, 1.0, 5.0, 5.0], "score": 0.5}]
+        results = [
+            {
+                "image_id": data["images"][0]["id"],
+                "category_id": data["categories"][0]["id"],
+                "bbox": [1.0, 1.0, 5.0, 5.0],
+                "score": 0.5,
+            }
+        ]
     compare(data, results)
 
 
@@ -38,8 +54,22 @@ def test_hand_worked_case():
     data = {
         "images": [{"id": 1, "file_name": "", "width": 100, "height": 100}],
         "annotations": [
-            {"id": 1, "image_id": 1, "category_id": 1, "bbox": [0, 0, 50, 50], "area": 2500, "iscrowd": 0},
-            {"id": 2, "image_id": 1, "category_id": 1, "bbox": [60, 60, 30, 30], "area": 900, "iscrowd": 0},
+            {
+                "id": 1,
+                "image_id": 1,
+                "category_id": 1,
+                "bbox": [0, 0, 50, 50],
+                "area": 2500,
+                "iscrowd": 0,
+            },
+            {
+                "id": 2,
+                "image_id": 1,
+                "category_id": 1,
+                "bbox": [60, 60, 30, 30],
+                "area": 900,
+                "iscrowd": 0,
+            },
         ],
         "categories": [{"id": 1, "name": "a", "supercategory": ""}],
     }
@@ -62,10 +92,28 @@ def test_unknown_image_and_category_rules():
     rng = np.random.default_rng(3)
     data, results = random_case(rng, n_images=3, n_cats=2)
     gt = dataset_from_dict(data)
-    bad = results_frame([{"image_id": 10_000, "category_id": data["categories"][0]["id"], "bbox": [0, 0, 1, 1], "score": 1.0}])
+    bad = results_frame(
+        [
+            {
+                "image_id": 10_000,
+                "category_id": data["categories"][0]["id"],
+                "bbox": [0, 0, 1, 1],
+                "score": 1.0,
+            }
+        ]
+    )
     with pytest.raises(ValueError, match="image_id 10000"):
         evaluate_coco(gt, bad)
-    other = results_frame([{"image_id": data["images"][0]["id"], "category_id": 999, "bbox": [0, 0, 1, 1], "score": 1.0}])
+    other = results_frame(
+        [
+            {
+                "image_id": data["images"][0]["id"],
+                "category_id": 999,
+                "bbox": [0, 0, 1, 1],
+                "score": 1.0,
+            }
+        ]
+    )
     with pytest.raises(ValueError, match="category_id 999"):
         evaluate_coco(gt, other)
     dropped = evaluate_coco(gt, other, CocoEvalConfig(unknown_categories="drop"))
@@ -87,8 +135,22 @@ def test_iou_ties_go_to_the_later_ground_truth_as_in_pycocotools():
     data = {
         "images": [{"id": 1, "file_name": "", "width": 100, "height": 100}],
         "annotations": [
-            {"id": 1, "image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "area": 100, "iscrowd": 0},
-            {"id": 2, "image_id": 1, "category_id": 1, "bbox": [2, 0, 10, 10], "area": 100, "iscrowd": 0},
+            {
+                "id": 1,
+                "image_id": 1,
+                "category_id": 1,
+                "bbox": [0, 0, 10, 10],
+                "area": 100,
+                "iscrowd": 0,
+            },
+            {
+                "id": 2,
+                "image_id": 1,
+                "category_id": 1,
+                "bbox": [2, 0, 10, 10],
+                "area": 100,
+                "iscrowd": 0,
+            },
         ],
         "categories": [{"id": 1, "name": "a", "supercategory": ""}],
     }

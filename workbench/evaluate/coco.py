@@ -36,15 +36,32 @@ import pandas as pd
 
 from workbench.dataio.coco import CocoDataset
 
-STAT_NAMES = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl")
+STAT_NAMES = (
+    "AP",
+    "AP50",
+    "AP75",
+    "APs",
+    "APm",
+    "APl",
+    "AR1",
+    "AR10",
+    "AR100",
+    "ARs",
+    "ARm",
+    "ARl",
+)
 
 
 def _default_iou_thresholds() -> tuple[float, ...]:
-    return tuple(np.linspace(0.5, 0.95, int(np.round((0.95 - 0.5) / 0.05)) + 1, endpoint=True).tolist())
+    return tuple(
+        np.linspace(0.5, 0.95, int(np.round((0.95 - 0.5) / 0.05)) + 1, endpoint=True).tolist()
+    )
 
 
 def _default_recall_thresholds() -> tuple[float, ...]:
-    return tuple(np.linspace(0.0, 1.00, int(np.round((1.00 - 0.0) / 0.01)) + 1, endpoint=True).tolist())
+    return tuple(
+        np.linspace(0.0, 1.00, int(np.round((1.00 - 0.0) / 0.01)) + 1, endpoint=True).tolist()
+    )
 
 
 @dataclass(frozen=True)
@@ -54,7 +71,12 @@ class CocoEvalConfig:
     iou_thresholds: tuple[float, ...] = field(default_factory=_default_iou_thresholds)
     recall_thresholds: tuple[float, ...] = field(default_factory=_default_recall_thresholds)
     max_dets: tuple[int, ...] = (1, 10, 100)
-    area_ranges: tuple[tuple[float, float], ...] = ((0.0, 1e10), (0.0, 32.0**2), (32.0**2, 96.0**2), (96.0**2, 1e10))
+    area_ranges: tuple[tuple[float, float], ...] = (
+        (0.0, 1e10),
+        (0.0, 32.0**2),
+        (32.0**2, 96.0**2),
+        (96.0**2, 1e10),
+    )
     area_labels: tuple[str, ...] = ("all", "small", "medium", "large")
     unknown_categories: str = "error"  # or "drop", as pycocotools does silently
 
@@ -96,15 +118,30 @@ class CocoEvalResult:
         thr = np.asarray(self.config.iou_thresholds)
         hit = np.flatnonzero(np.isclose(thr, iou_threshold))
         if not len(hit):
-            raise ValueError(f"iou_threshold {iou_threshold} is not one of {self.config.iou_thresholds}")
+            raise ValueError(
+                f"iou_threshold {iou_threshold} is not one of {self.config.iou_thresholds}"
+            )
         rec = np.asarray(self.config.recall_thresholds)
         frames = []
         for k, name in enumerate(self.category_names):
             prec = self.precision[hit[0], :, k, 0, -1]
             if np.all(prec < 0):
                 continue
-            frames.append(pd.DataFrame({"class": name, "iou_threshold": iou_threshold, "recall": rec, "precision": prec}))
-        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["class", "iou_threshold", "recall", "precision"])
+            frames.append(
+                pd.DataFrame(
+                    {
+                        "class": name,
+                        "iou_threshold": iou_threshold,
+                        "recall": rec,
+                        "precision": prec,
+                    }
+                )
+            )
+        return (
+            pd.concat(frames, ignore_index=True)
+            if frames
+            else pd.DataFrame(columns=["class", "iou_threshold", "recall", "precision"])
+        )
 
     def summary_table(self) -> pd.DataFrame:
         return pd.DataFrame({"metric": list(self.stats), "value": list(self.stats.values())})
@@ -150,9 +187,15 @@ def _match_bucket(groups: _Groups, iou_thr: np.ndarray, area_ranges: np.ndarray)
     B, G = groups.gt_area.shape
     D = groups.det_box.shape[1]
     A, T = len(area_ranges), len(iou_thr)
-    iou = _box_iou_pairs(groups.det_box[:, :, None, :], groups.gt_box[:, None, :, :], groups.gt_crowd[:, None, :])
+    iou = _box_iou_pairs(
+        groups.det_box[:, :, None, :], groups.gt_box[:, None, :, :], groups.gt_crowd[:, None, :]
+    )
     area = groups.gt_area
-    gt_ignore = groups.gt_crowd[None] | (area[None] < area_ranges[:, 0, None, None]) | (area[None] > area_ranges[:, 1, None, None])
+    gt_ignore = (
+        groups.gt_crowd[None]
+        | (area[None] < area_ranges[:, 0, None, None])
+        | (area[None] > area_ranges[:, 1, None, None])
+    )
     taken = np.zeros((A, T, B, G), dtype=bool)
     matched = np.zeros((A, T, B, D), dtype=bool)
     matched_ignored = np.zeros((A, T, B, D), dtype=bool)
@@ -197,7 +240,9 @@ def _flat_positions(index_lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarr
     return flat, group, np.arange(len(flat)) - starts
 
 
-def _pad_groups(gt_index: list[np.ndarray], det_index: list[np.ndarray], gt: dict, det: dict) -> _Groups:
+def _pad_groups(
+    gt_index: list[np.ndarray], det_index: list[np.ndarray], gt: dict, det: dict
+) -> _Groups:
     B = len(gt_index)
     G = max(1, max(len(g) for g in gt_index))
     D = max(1, max(len(d) for d in det_index))
@@ -220,7 +265,9 @@ def _pad_groups(gt_index: list[np.ndarray], det_index: list[np.ndarray], gt: dic
     return out
 
 
-def evaluate_coco(gt: CocoDataset, results: pd.DataFrame, config: CocoEvalConfig | None = None) -> CocoEvalResult:
+def evaluate_coco(
+    gt: CocoDataset, results: pd.DataFrame, config: CocoEvalConfig | None = None
+) -> CocoEvalResult:
     """COCO bbox evaluation of ``results`` (image_id, category_id, x, y, w, h, score)."""
     config = config or CocoEvalConfig()
     iou_thr = np.asarray(config.iou_thresholds, dtype=np.float64)
@@ -245,7 +292,9 @@ def evaluate_coco(gt: CocoDataset, results: pd.DataFrame, config: CocoEvalConfig
     if unknown_cats.any():
         if config.unknown_categories == "error":
             bad = int(results.loc[unknown_cats, "category_id"].iloc[0])
-            raise ValueError(f"detection of category_id {bad}, which the ground truth does not have")
+            raise ValueError(
+                f"detection of category_id {bad}, which the ground truth does not have"
+            )
         results = results[~unknown_cats].reset_index(drop=True)
 
     ann = gt.annotations.reset_index(drop=True)
@@ -273,7 +322,11 @@ def evaluate_coco(gt: CocoDataset, results: pd.DataFrame, config: CocoEvalConfig
     starts = np.searchsorted(det_sorted_key, det_sorted_key, side="left")
     det_rank_sorted = np.arange(len(det_order)) - starts
     keep = det_rank_sorted < max_dets[-1]
-    det_order, det_rank_sorted, det_sorted_key = det_order[keep], det_rank_sorted[keep], det_sorted_key[keep]
+    det_order, det_rank_sorted, det_sorted_key = (
+        det_order[keep],
+        det_rank_sorted[keep],
+        det_sorted_key[keep],
+    )
     det_rank = np.full(len(det_score), -1, np.int64)
     det_rank[det_order] = det_rank_sorted
 
@@ -309,9 +362,13 @@ def evaluate_coco(gt: CocoDataset, results: pd.DataFrame, config: CocoEvalConfig
             det_matched[:, :, flat] = matched[:, :, b, pos]
             det_matched_ignored[:, :, flat] = matched_ignored[:, :, b, pos]
 
-    out_of_range = (det_area[None] < area_ranges[:, 0, None]) | (det_area[None] > area_ranges[:, 1, None])  # (A, N)
+    out_of_range = (det_area[None] < area_ranges[:, 0, None]) | (
+        det_area[None] > area_ranges[:, 1, None]
+    )  # (A, N)
     det_ignored = det_matched_ignored | (~det_matched & out_of_range[:, None, :])
-    gt_area_ignored = (gt_arr["area"][None] < area_ranges[:, 0, None]) | (gt_arr["area"][None] > area_ranges[:, 1, None])
+    gt_area_ignored = (gt_arr["area"][None] < area_ranges[:, 0, None]) | (
+        gt_arr["area"][None] > area_ranges[:, 1, None]
+    )
     gt_counted = ~(gt_arr["crowd"][None] | gt_area_ignored)  # (A, n_gt)
 
     precision = -np.ones((T, R, K, A, M))
@@ -364,11 +421,19 @@ def evaluate_coco(gt: CocoDataset, results: pd.DataFrame, config: CocoEvalConfig
                     scores[t, :, k, a, m] = ss
     stats = _summarize(precision, recall, config)
     return CocoEvalResult(
-        stats, precision, recall, scores, tuple(int(c) for c in category_ids), tuple(cats["name"].astype(str)), config
+        stats,
+        precision,
+        recall,
+        scores,
+        tuple(int(c) for c in category_ids),
+        tuple(cats["name"].astype(str)),
+        config,
     )
 
 
-def _summarize(precision: np.ndarray, recall: np.ndarray, config: CocoEvalConfig) -> dict[str, float]:
+def _summarize(
+    precision: np.ndarray, recall: np.ndarray, config: CocoEvalConfig
+) -> dict[str, float]:
     """pycocotools' summarize(): the 12 numbers."""
     iou_thr = np.asarray(config.iou_thresholds)
     labels = list(config.area_labels)
