@@ -160,3 +160,16 @@ def test_iou_ties_go_to_the_later_ground_truth_as_in_pycocotools():
     ]
     ours = compare(data, results)
     assert ours.recall[0, 0, 0, -1] == 1.0 and ours.recall[1, 0, 0, -1] == 0.5
+
+
+def test_ignore_flag_is_overwritten_like_pycocotools_unless_asked():
+    rng = np.random.default_rng(11)
+    data, results = random_case(rng, n_images=8, n_cats=2)
+    gt = dataset_from_dict(data)
+    flagged = gt.annotations.copy()
+    flagged["ignore"] = (np.arange(len(flagged)) % 3 == 0).astype(int)
+    gt_flagged = type(gt)(gt.images, flagged, gt.categories)
+    res = results_frame(results)
+    assert evaluate_coco(gt_flagged, res).stats == evaluate_coco(gt, res).stats
+    honoured = evaluate_coco(gt_flagged, res, CocoEvalConfig(use_ignore_flag=True))
+    assert honoured.stats != evaluate_coco(gt, res).stats

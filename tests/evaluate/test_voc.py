@@ -119,3 +119,23 @@ def test_bad_input():
         evaluate_voc(gt, det)
     with pytest.raises(ValueError, match="metric"):
         evaluate_voc(gt, det, metric="coco")
+
+
+def test_mark_ignored_flags_with_reasons():
+    from workbench.evaluate.voc import mark_ignored
+
+    gt, det = frames(
+        [
+            (1, "a", 0, 0, 10, 10, False),
+            (1, "a", 20, 20, 30, 30, False),
+            (1, "a", 40, 40, 42, 42, False),
+        ],
+        [(1, "a", 0.9, 20, 20, 30, 30)],
+    )
+    gt["visibility"] = [1.0, 0.2, 1.0]
+    flagged = mark_ignored(gt, min_visibility=0.5, area_range=(10, 1e9))
+    assert flagged["difficult"].tolist() == [False, True, True]
+    assert flagged["ignore_reason"].tolist() == ["", "visibility < 0.5", "area outside [10, 1e+09]"]
+    # The detection of the low-visibility box is neither TP nor FP; one truth box remains.
+    row = evaluate_voc(flagged, det).per_class.iloc[0]
+    assert (row.tp, row.fp, row.n_gt) == (0, 0, 1)

@@ -79,6 +79,8 @@ class CocoEvalConfig:
     )
     area_labels: tuple[str, ...] = ("all", "small", "medium", "large")
     unknown_categories: str = "error"  # or "drop", as pycocotools does silently
+    # pycocotools overwrites a ground truth's "ignore" with "iscrowd"; True honours it too.
+    use_ignore_flag: bool = False
 
     def __post_init__(self) -> None:
         if len(self.area_ranges) != len(self.area_labels):
@@ -174,6 +176,7 @@ class _Groups:
     gt_box: np.ndarray  # (B, G, 4)
     gt_area: np.ndarray  # (B, G)
     gt_crowd: np.ndarray  # (B, G) bool
+    gt_flagged: np.ndarray  # (B, G) bool, ignored whatever the area
     gt_valid: np.ndarray  # (B, G) bool
     det_box: np.ndarray  # (B, D, 4)
     det_valid: np.ndarray  # (B, D) bool
@@ -192,7 +195,7 @@ def _match_bucket(groups: _Groups, iou_thr: np.ndarray, area_ranges: np.ndarray)
     )
     area = groups.gt_area
     gt_ignore = (
-        groups.gt_crowd[None]
+        groups.gt_flagged[None]
         | (area[None] < area_ranges[:, 0, None, None])
         | (area[None] > area_ranges[:, 1, None, None])
     )
@@ -250,6 +253,7 @@ def _pad_groups(
         gt_box=np.zeros((B, G, 4)),
         gt_area=np.zeros((B, G)),
         gt_crowd=np.zeros((B, G), bool),
+        gt_flagged=np.zeros((B, G), bool),
         gt_valid=np.zeros((B, G), bool),
         det_box=np.zeros((B, D, 4)),
         det_valid=np.zeros((B, D), bool),
@@ -258,6 +262,7 @@ def _pad_groups(
     out.gt_box[b, pos] = gt["box"][flat]
     out.gt_area[b, pos] = gt["area"][flat]
     out.gt_crowd[b, pos] = gt["crowd"][flat]
+    out.gt_flagged[b, pos] = gt["flagged"][flat]
     out.gt_valid[b, pos] = True
     flat, b, pos = _flat_positions(det_index)
     out.det_box[b, pos] = det["box"][flat]
@@ -305,6 +310,9 @@ def evaluate_coco(
         "area": ann["area"].to_numpy(np.float64),
         "crowd": ann["iscrowd"].to_numpy().astype(bool),
     }
+    gt_arr["flagged"] = gt_arr["crowd"].copy()
+    if config.use_ignore_flag and "ignore" in ann.columns:
+        gt_arr["flagged"] |= ann["ignore"].to_numpy().astype(bool)
     det_img = results["image_id"].map(image_pos).to_numpy(np.int64)
     det_cat = results["category_id"].map(cat_pos).to_numpy(np.int64)
     det_score = results["score"].to_numpy(np.float64)
@@ -369,7 +377,7 @@ def evaluate_coco(
     gt_area_ignored = (gt_arr["area"][None] < area_ranges[:, 0, None]) | (
         gt_arr["area"][None] > area_ranges[:, 1, None]
     )
-    gt_counted = ~(gt_arr["crowd"][None] | gt_area_ignored)  # (A, n_gt)
+    gt_counted = ~(gt_arr["flagged"][None] | gt_area_ignored)  # (A, n_gt)
 
     precision = -np.ones((T, R, K, A, M))
     recall = -np.ones((T, K, A, M))

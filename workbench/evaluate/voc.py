@@ -221,3 +221,37 @@ def mean_ap_over_thresholds(
     table["mean"] = table.mean(axis=1, skipna=False)
     overall = table.mean(axis=0, skipna=True).rename("mAP")
     return pd.concat([table, overall.to_frame().T]).rename_axis("class").reset_index()
+
+
+def mark_ignored(
+    gt: pd.DataFrame,
+    min_visibility: float | None = None,
+    area_range: tuple[float, float] | None = None,
+    visibility_column: str = "visibility",
+) -> pd.DataFrame:
+    """Flag ground truth that evaluation should ignore (``difficult`` = neither TP nor FP)
+    rather than drop, with the reason in ``ignore_reason``: already difficult, visibility
+    below ``min_visibility`` (a fraction in [0, 1]), or box area outside ``area_range``."""
+    out = gt.copy()
+    difficult = (
+        out["difficult"].to_numpy(bool) if "difficult" in out.columns else np.zeros(len(out), bool)
+    )
+    reason = np.where(difficult, "difficult", "")
+    if min_visibility is not None:
+        if visibility_column not in out.columns:
+            raise ValueError(f"mark_ignored: no {visibility_column!r} column for min_visibility")
+        low = out[visibility_column].to_numpy(np.float64) < min_visibility
+        reason = np.where(low & (reason == ""), f"visibility < {min_visibility:g}", reason)
+        difficult = difficult | low
+    if area_range is not None:
+        area = (out["x2"] - out["x1"]).to_numpy(np.float64) * (out["y2"] - out["y1"]).to_numpy(
+            np.float64
+        )
+        outside = (area < area_range[0]) | (area > area_range[1])
+        reason = np.where(
+            outside & (reason == ""), f"area outside [{area_range[0]:g}, {area_range[1]:g}]", reason
+        )
+        difficult = difficult | outside
+    out["difficult"] = difficult
+    out["ignore_reason"] = reason
+    return out
