@@ -160,29 +160,41 @@ def write_scene(
                     paths["color"], paths["depth"], paths["instance"], frame.valid,
                 )
             )  # fmt: skip
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "name": scene.name,
-            "up_axis": scene.up_axis,
-            "classes": list(scene.classes),
-            "source": scene.source,
-            "depth_scale": scene.depth_scale,
-            "n_frames": len(frames),
-        }
-        (tmp / "scene.json").write_text(json.dumps(meta, indent=2) + "\n")
-        if scene.mesh is not None:
-            write_ply_mesh(tmp / "mesh.ply", scene.mesh)
-            n = scene.mesh.n_vertices
-            none = np.full(n, -1, np.int32)
-            inst = scene.mesh.instance_id if scene.mesh.instance_id is not None else none
-            cls = scene.mesh.class_id if scene.mesh.class_id is not None else none
-            np.savez(tmp / "mesh_labels.npz", instance_id=inst, class_id=cls)
-        (tmp / "frames").mkdir(exist_ok=True)
-        frames_to_table(frames).to_parquet(tmp / "frames" / "index.parquet", index=False)
-        if scene.truth is not None:
-            (tmp / "truth").mkdir(exist_ok=True)
-            pd.DataFrame(scene.truth).to_parquet(tmp / "truth" / "objects.parquet", index=False)
+        write_scene_files(tmp, Scene(**{**scene.__dict__, "frames": tuple(frames)}))
     return out_dir
+
+
+def write_scene_files(folder: str | Path, scene: Scene, extra_labels: Mapping[str, np.ndarray] | None = None) -> None:
+    """Write everything but the images into ``folder`` (scene.json, mesh, labels, frame index,
+    truth). The frames' image paths must already point at files inside ``folder``. Callers
+    that stream frames to disk use this inside ``atomic_directory``. ``extra_labels`` adds
+    arrays to mesh_labels.npz (for example per-face labels)."""
+    folder = Path(folder)
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "name": scene.name,
+        "up_axis": scene.up_axis,
+        "classes": list(scene.classes),
+        "source": scene.source,
+        "depth_scale": scene.depth_scale,
+        "n_frames": len(scene.frames),
+    }
+    (folder / "scene.json").write_text(json.dumps(meta, indent=2) + "\n")
+    if scene.mesh is not None:
+        write_ply_mesh(folder / "mesh.ply", scene.mesh)
+        n = scene.mesh.n_vertices
+        none = np.full(n, -1, np.int32)
+        arrays = {
+            "instance_id": scene.mesh.instance_id if scene.mesh.instance_id is not None else none,
+            "class_id": scene.mesh.class_id if scene.mesh.class_id is not None else none,
+        }
+        arrays.update(extra_labels or {})
+        np.savez(folder / "mesh_labels.npz", **arrays)
+    (folder / "frames").mkdir(exist_ok=True)
+    frames_to_table(list(scene.frames)).to_parquet(folder / "frames" / "index.parquet", index=False)
+    if scene.truth is not None:
+        (folder / "truth").mkdir(exist_ok=True)
+        pd.DataFrame(scene.truth).to_parquet(folder / "truth" / "objects.parquet", index=False)
 
 
 def _read_json(path: Path) -> Any:
