@@ -31,7 +31,9 @@ class Degradation:
 
 
 def _o3d_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
-    return np.asarray(mesh.vertices, dtype=np.float64).copy(), np.asarray(mesh.triangles, dtype=np.int64).copy()
+    return np.asarray(mesh.vertices, dtype=np.float64).copy(), np.asarray(
+        mesh.triangles, dtype=np.int64
+    ).copy()
 
 
 def box(size, subdivisions: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -46,14 +48,18 @@ def box(size, subdivisions: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return _o3d_arrays(mesh)
 
 
-def cylinder(radius: float, height: float, resolution: int = 24, split: int = 4) -> tuple[np.ndarray, np.ndarray]:
+def cylinder(
+    radius: float, height: float, resolution: int = 24, split: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed cylinder about +z, centred at the origin."""
     import open3d as o3d
 
     return _o3d_arrays(o3d.geometry.TriangleMesh.create_cylinder(radius, height, resolution, split))
 
 
-def cone(radius: float, height: float, resolution: int = 24, split: int = 4) -> tuple[np.ndarray, np.ndarray]:
+def cone(
+    radius: float, height: float, resolution: int = 24, split: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
     """Cone about +z with its base at z = 0."""
     import open3d as o3d
 
@@ -81,7 +87,9 @@ def rotation_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def placed(part: tuple[np.ndarray, np.ndarray], R=None, t=(0, 0, 0)) -> tuple[np.ndarray, np.ndarray]:
+def placed(
+    part: tuple[np.ndarray, np.ndarray], R=None, t=(0, 0, 0)
+) -> tuple[np.ndarray, np.ndarray]:
     vertices, faces = part
     R = np.eye(3) if R is None else np.asarray(R)
     return vertices @ R.T + np.asarray(t, dtype=np.float64), faces
@@ -157,7 +165,9 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- truth
 
 
-def tight_upright_box(local_vertices: np.ndarray, R_world_from_local: np.ndarray, t_world_from_local) -> Box3D:
+def tight_upright_box(
+    local_vertices: np.ndarray, R_world_from_local: np.ndarray, t_world_from_local
+) -> Box3D:
     """The smallest box aligned with the object's own axes around its vertices (exact: its
     faces touch the extreme vertices)."""
     lo, hi = local_vertices.min(axis=0), local_vertices.max(axis=0)
@@ -186,7 +196,9 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return pose_from_Rt(np.column_stack([x, y, z]), eye)
 
 
-def perturb_pose(T: np.ndarray, rng: np.random.Generator, rot_sigma_rad: float, trans_sigma_m: float) -> np.ndarray:
+def perturb_pose(
+    T: np.ndarray, rng: np.random.Generator, rot_sigma_rad: float, trans_sigma_m: float
+) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     delta = Rotation.from_rotvec(rng.normal(0, rot_sigma_rad, 3)).as_matrix()

@@ -73,7 +73,9 @@ class IndoorDegradations:
     pose_noise: Degradation = Degradation(True, 0.3)  # degrees; translation sigma = strength cm
 
     def off(self) -> IndoorDegradations:
-        return IndoorDegradations(*(replace(getattr(self, f), enabled=False) for f in self.__dataclass_fields__))
+        return IndoorDegradations(
+            *(replace(getattr(self, f), enabled=False) for f in self.__dataclass_fields__)
+        )
 
     def only(self, name: str) -> IndoorDegradations:
         off = self.off()
@@ -90,7 +92,9 @@ class IndoorRoomsConfig:
     n_frames: int = 150
     width: int = 640
     height: int = 480
-    subdivisions: int = 3  # midpoint-subdivision levels of box parts (4 ** n triangles per face pair)
+    subdivisions: int = (
+        3  # midpoint-subdivision levels of box parts (4 ** n triangles per face pair)
+    )
     degradations: IndoorDegradations = IndoorDegradations()
     progress: bool = True
 
@@ -98,7 +102,14 @@ class IndoorRoomsConfig:
     def intrinsics(self) -> Intrinsics:
         # ScanNet's depth camera (577.6 px at 640x480), scaled to the image size.
         scale = self.width / 640.0
-        return Intrinsics(577.59 * scale, 578.73 * scale, (self.width - 1) / 2, (self.height - 1) / 2, self.width, self.height)
+        return Intrinsics(
+            577.59 * scale,
+            578.73 * scale,
+            (self.width - 1) / 2,
+            (self.height - 1) / 2,
+            self.width,
+            self.height,
+        )
 
 
 PRESETS = {
@@ -128,9 +139,20 @@ def _furniture_parts(kind: str, size: np.ndarray, rng: np.random.Generator, sub:
         add(placed(box((sx, sy, 0.05), sub), t=(0, 0, seat_h + 0.025)), "seat")
         for ix in (-1, 1):
             for iy in (-1, 1):
-                add(placed(box((leg, leg, seat_h), max(sub - 2, 0)), t=(ix * (sx - leg) / 2, iy * (sy - leg) / 2, seat_h / 2)), "leg")
+                add(
+                    placed(
+                        box((leg, leg, seat_h), max(sub - 2, 0)),
+                        t=(ix * (sx - leg) / 2, iy * (sy - leg) / 2, seat_h / 2),
+                    ),
+                    "leg",
+                )
         back_h = sz - seat_h - 0.05
-        add(placed(box((sx, 0.05, back_h), sub), t=(0, (sy - 0.05) / 2, seat_h + 0.05 + back_h / 2)), "back")
+        add(
+            placed(
+                box((sx, 0.05, back_h), sub), t=(0, (sy - 0.05) / 2, seat_h + 0.05 + back_h / 2)
+            ),
+            "back",
+        )
     elif kind == "table":
         style = rng.choice(["rect", "square", "round"], p=[0.5, 0.25, 0.25])
         shape = str(style)
@@ -153,14 +175,25 @@ def _furniture_parts(kind: str, size: np.ndarray, rng: np.random.Generator, sub:
             add(placed(box((sx, sy, top), sub), t=(0, 0, sz - top / 2)), "top")
             for ix in (-1, 1):
                 for iy in (-1, 1):
-                    add(placed(box((leg, leg, sz - top), max(sub - 2, 0)), t=(ix * (sx / 2 - leg), iy * (sy / 2 - leg), (sz - top) / 2)), "leg")
+                    add(
+                        placed(
+                            box((leg, leg, sz - top), max(sub - 2, 0)),
+                            t=(ix * (sx / 2 - leg), iy * (sy / 2 - leg), (sz - top) / 2),
+                        ),
+                        "leg",
+                    )
     elif kind == "couch":
         base_h = 0.45 * sz
         arm_w = 0.15 * sx / 1.9
         add(placed(box((sx, sy, base_h), sub), t=(0, 0, base_h / 2)), "base")
         add(placed(box((sx, 0.22 * sy, sz), sub), t=(0, sy / 2 - 0.11 * sy, sz / 2)), "back")
         for side in (-1, 1):
-            add(placed(box((arm_w, sy, 0.65 * sz), sub), t=(side * (sx / 2 - arm_w / 2), 0, 0.325 * sz)), "arm")
+            add(
+                placed(
+                    box((arm_w, sy, 0.65 * sz), sub), t=(side * (sx / 2 - arm_w / 2), 0, 0.325 * sz)
+                ),
+                "arm",
+            )
     elif kind == "cabinet":
         add(placed(box((sx, sy, sz), sub), t=(0, 0, sz / 2)), "body")
     elif kind == "bed":
@@ -189,7 +222,11 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
     """Sample sizes, yaws and positions without interpenetration (footprints 0.1 m apart)."""
     L, W = config.room_size
     placed_objects = []
-    order = [k for k in ("bed", "couch", "cabinet", "table", "chair") for _ in range(config.counts.get(k, 0))]
+    order = [
+        k
+        for k in ("bed", "couch", "cabinet", "table", "chair")
+        for _ in range(config.counts.get(k, 0))
+    ]
     for kind in order:
         size = np.array([rng.uniform(*r) for r in SIZE_RANGES[kind]])
         against_wall = kind in ("cabinet", "bed", "couch") and rng.random() < 0.8
@@ -210,17 +247,33 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
             else:
                 yaw = rng.uniform(-math.pi, math.pi)
                 reach = 0.5 * math.hypot(size[0], size[1])
-                center = (rng.uniform(-L / 2 + reach, L / 2 - reach), rng.uniform(-W / 2 + reach, W / 2 - reach))
+                center = (
+                    rng.uniform(-L / 2 + reach, L / 2 - reach),
+                    rng.uniform(-W / 2 + reach, W / 2 - reach),
+                )
             ok = True
             for other in placed_objects:
                 area = rotated_rectangle_intersection_area(
-                    [center], [size[:2] + 0.1], [yaw], [other["center"]], [other["size"][:2] + 0.1], [other["yaw"]]
+                    [center],
+                    [size[:2] + 0.1],
+                    [yaw],
+                    [other["center"]],
+                    [other["size"][:2] + 0.1],
+                    [other["yaw"]],
                 )[0]
                 if area > 0:
                     ok = False
                     break
             if ok:
-                placed_objects.append({"kind": kind, "size": size, "yaw": yaw, "center": center, "against_wall": against_wall})
+                placed_objects.append(
+                    {
+                        "kind": kind,
+                        "size": size,
+                        "yaw": yaw,
+                        "center": center,
+                        "against_wall": against_wall,
+                    }
+                )
                 break
     return placed_objects
 
@@ -255,13 +308,17 @@ def build_scene(config: IndoorRoomsConfig):
 
                 extra = int(rng.integers(0, extra_levels + 1))
                 if extra:
-                    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces))
+                    m = o3d.geometry.TriangleMesh(
+                        o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces)
+                    )
                     m = m.subdivide_midpoint(extra)
                     vertices, faces = np.asarray(m.vertices).copy(), np.asarray(m.triangles).copy()
             local_all.append(vertices)
             builder.add(placed((vertices, faces), R, t), object_id, class_id, albedo, tag)
         truth_boxes.append(tight_upright_box(np.vstack(local_all), R, t))
-        rows.append({"shape": shape, "symmetry": str(symmetry), "against_wall": obj["against_wall"]})
+        rows.append(
+            {"shape": shape, "symmetry": str(symmetry), "against_wall": obj["against_wall"]}
+        )
     clean = builder.build()
     truth = truth_table(
         config.name, truth_boxes, list(range(len(objects))), [o["kind"] for o in objects],
@@ -273,7 +330,9 @@ def build_scene(config: IndoorRoomsConfig):
     return clean, degraded, truth
 
 
-def degrade(clean: dict, part_names: list[str], config: IndoorRoomsConfig, rng: np.random.Generator) -> dict:
+def degrade(
+    clean: dict, part_names: list[str], config: IndoorRoomsConfig, rng: np.random.Generator
+) -> dict:
     """ScanNet-like defects on the reconstruction (see the module docstring)."""
     deg = config.degradations
     mesh = dict(clean)
@@ -286,8 +345,19 @@ def degrade(clean: dict, part_names: list[str], config: IndoorRoomsConfig, rng: 
         keep &= ~(down & (rng.random(len(keep)) < deg.missing_bottoms.strength))
     if deg.wall_sides.active:
         L, W = config.room_size
-        gap = np.stack([L / 2 - centroid[:, 0], L / 2 + centroid[:, 0], W / 2 - centroid[:, 1], W / 2 + centroid[:, 1]], 1)
-        facing = np.stack([normals[:, 0] > 0.9, normals[:, 0] < -0.9, normals[:, 1] > 0.9, normals[:, 1] < -0.9], 1)
+        gap = np.stack(
+            [
+                L / 2 - centroid[:, 0],
+                L / 2 + centroid[:, 0],
+                W / 2 - centroid[:, 1],
+                W / 2 + centroid[:, 1],
+            ],
+            1,
+        )
+        facing = np.stack(
+            [normals[:, 0] > 0.9, normals[:, 0] < -0.9, normals[:, 1] > 0.9, normals[:, 1] < -0.9],
+            1,
+        )
         near_wall = np.any(facing & (gap < 0.2), axis=1) & is_object_face
         keep &= ~(near_wall & (rng.random(len(keep)) < deg.wall_sides.strength))
     if deg.thin_legs.active and "leg" in part_names:
@@ -322,7 +392,9 @@ def camera_path(config: IndoorRoomsConfig, rng: np.random.Generator) -> list[np.
     height = rng.uniform(1.4, 1.6)
     for i in range(n):
         s = phase + 2 * math.pi * i / n
-        eye = np.array([0.3 * L * math.cos(s), 0.3 * W * math.sin(s), height + 0.03 * math.sin(7 * s)])
+        eye = np.array(
+            [0.3 * L * math.cos(s), 0.3 * W * math.sin(s), height + 0.03 * math.sin(7 * s)]
+        )
         # Look across the room with a sweep, slightly down at the furniture.
         look = s + math.pi + 0.6 * math.sin(3 * s) + rng.normal(0, 0.02)
         target = eye + np.array([math.cos(look), math.sin(look), -0.5 + 0.1 * math.sin(5 * s)])
@@ -338,7 +410,14 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     rng = np.random.default_rng(config.seed)
     clean, degraded, truth = build_scene(config)
-    renderer = Renderer(clean["vertices"], clean["faces"], clean["face_instance"], clean["face_class"], clean["face_albedo"], noise_seed=config.seed)
+    renderer = Renderer(
+        clean["vertices"],
+        clean["faces"],
+        clean["face_instance"],
+        clean["face_class"],
+        clean["face_albedo"],
+        noise_seed=config.seed,
+    )
     intrinsics = config.intrinsics
     path_rng = np.random.default_rng([config.seed, 1])
     noise_rng = np.random.default_rng([config.seed, 2])
@@ -348,7 +427,9 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     del rng
     with atomic_directory(out_dir) as tmp:
         frames = []
-        for i in progress(range(len(poses)), len(poses), f"{config.name}: rendering", config.progress):
+        for i in progress(
+            range(len(poses)), len(poses), f"{config.name}: rendering", config.progress
+        ):
             camera = Camera(intrinsics, Distortion(), poses[i])
             frame = renderer.render(camera, noise_rng, shading)
             rel = {k: f"frames/{k}/{i:06d}.png" for k in ("color", "depth", "instance")}
@@ -359,19 +440,45 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
             images.write_instance(tmp / rel["instance"], frame.instance_id)
             stored = poses[i]
             if deg.pose_noise.active:
-                stored = perturb_pose(stored, noise_rng, math.radians(deg.pose_noise.strength), deg.pose_noise.strength / 100)
-            frames.append(Frame(i, Camera(intrinsics, Distortion(), stored), i / 30.0, rel["color"], rel["depth"], rel["instance"]))
+                stored = perturb_pose(
+                    stored,
+                    noise_rng,
+                    math.radians(deg.pose_noise.strength),
+                    deg.pose_noise.strength / 100,
+                )
+            frames.append(
+                Frame(
+                    i,
+                    Camera(intrinsics, Distortion(), stored),
+                    i / 30.0,
+                    rel["color"],
+                    rel["depth"],
+                    rel["instance"],
+                )
+            )
         mesh = Mesh(
             degraded["vertices"], degraded["faces"], vertex_colors(degraded),
             degraded["vertex_instance"], degraded["vertex_class"],
         )  # fmt: skip
-        scene = Scene(config.name, mesh, tuple(frames), CLASSES, "+z", f"recipe:indoor_rooms seed={config.seed}", 1000.0, truth)
+        scene = Scene(
+            config.name,
+            mesh,
+            tuple(frames),
+            CLASSES,
+            "+z",
+            f"recipe:indoor_rooms seed={config.seed}",
+            1000.0,
+            truth,
+        )
         write_scene_files(tmp, scene)
         import pandas as pd
 
-        pd.DataFrame({"frame_id": range(len(poses)), "T_world_from_cam": [p.reshape(16).tolist() for p in poses]}).to_parquet(
-            tmp / "truth" / "poses.parquet", index=False
-        )
+        pd.DataFrame(
+            {
+                "frame_id": range(len(poses)),
+                "T_world_from_cam": [p.reshape(16).tolist() for p in poses],
+            }
+        ).to_parquet(tmp / "truth" / "poses.parquet", index=False)
         _write_clean_mesh(tmp, clean)
     return out_dir
 
@@ -389,4 +496,8 @@ def _write_clean_mesh(folder: Path, clean: dict) -> None:
     from workbench.dataio.ply import write_ply_mesh
 
     write_ply_mesh(folder / "truth" / "clean_mesh.ply", Mesh(clean["vertices"], clean["faces"]))
-    np.savez(folder / "truth" / "clean_mesh_labels.npz", instance_id=clean["vertex_instance"], class_id=clean["vertex_class"])
+    np.savez(
+        folder / "truth" / "clean_mesh_labels.npz",
+        instance_id=clean["vertex_instance"],
+        class_id=clean["vertex_class"],
+    )

@@ -2,6 +2,7 @@
 
     workbench info SCENE                       summary of a scene folder
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
+    workbench recipe NAME --preset tiny|default --seed N --out DIR
     workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
 
 Bad input ends with one line naming the file, the place and the problem (exit code 2), not a
@@ -148,6 +149,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_recipe(args: argparse.Namespace) -> int:
+    import time
+
+    import data_recipes
+    from workbench.dataio.scene_folder import read_scene
+
+    start = time.perf_counter()
+    out = data_recipes.run(
+        args.name, args.out, preset=args.preset, seed=args.seed, progress=not args.quiet
+    )
+    print(_summary(read_scene(out)))
+    print(f"wrote {out} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench",
@@ -167,6 +183,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"
     )
     imp.set_defaults(func=cmd_import)
+    rec = sub.add_parser("recipe", help="generate a procedural scene (the embedded default data)")
+    rec.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd"))
+    rec.add_argument("--preset", choices=("tiny", "default"), default="default")
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument(
+        "--out", type=Path, required=True, help="scene folder to write (replaced atomically)"
+    )
+    rec.add_argument("--quiet", action="store_true", help="no progress bar")
+    rec.set_defaults(func=cmd_recipe)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
     ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")
     ev.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")

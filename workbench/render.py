@@ -29,15 +29,19 @@ MISS = np.uint32(0xFFFFFFFF)
 class WaterModel:
     """Underwater colour: I = J exp(-beta d) + B (1 - exp(-beta d)), d the range in metres."""
 
-    attenuation: tuple[float, float, float] = (0.40, 0.10, 0.07)  # red is absorbed first
-    backscatter: tuple[float, float, float] = (0.05, 0.25, 0.32)
+    attenuation: tuple[float, float, float] = (0.25, 0.06, 0.04)  # 1/m; red is absorbed first
+    backscatter: tuple[float, float, float] = (0.02, 0.14, 0.2)
 
 
 @dataclass(frozen=True)
 class ShadingConfig:
     ambient: float = 0.3
     diffuse: float = 0.7
-    light_dir_cam: tuple[float, float, float] = (0.25, 0.6, 1.0)  # direction the light travels, camera frame (from above-left)
+    light_dir_cam: tuple[float, float, float] = (
+        0.25,
+        0.6,
+        1.0,
+    )  # direction the light travels, camera frame (from above-left)
     texture_scale: float = 0.07  # metres per texture period (baked into face albedo)
     texture_strength: float = 0.12
     noise_std: float = 2.0  # grey levels
@@ -143,8 +147,12 @@ class Renderer:
         self.vertices = vertices
         self.faces = faces
         # A trailing entry answers misses (index -1 after the uint32 wrap is handled below).
-        self.face_instance = np.append(_per_face(face_instance, n, -1, np.int32, "face_instance"), np.int32(-1))
-        self.face_class = np.append(_per_face(face_class, n, -1, np.int32, "face_class"), np.int32(-1))
+        self.face_instance = np.append(
+            _per_face(face_instance, n, -1, np.int32, "face_instance"), np.int32(-1)
+        )
+        self.face_class = np.append(
+            _per_face(face_class, n, -1, np.int32, "face_class"), np.int32(-1)
+        )
         albedo = _per_face(face_albedo, n, 0.6, np.float32, "face_albedo")
         if albedo.ndim == 1:
             albedo = np.repeat(albedo[:, None], 3, axis=1)
@@ -152,7 +160,11 @@ class Renderer:
             # A procedural texture baked per face (from its centroid), so frames pay nothing.
             centroid = vertices[faces].mean(axis=1)
             k = 2 * np.pi / texture_scale
-            pattern = np.sin(k * centroid[:, 0]) * np.sin(k * centroid[:, 1] + 1.3) * np.sin(k * centroid[:, 2] + 2.1)
+            pattern = (
+                np.sin(k * centroid[:, 0])
+                * np.sin(k * centroid[:, 1] + 1.3)
+                * np.sin(k * centroid[:, 2] + 2.1)
+            )
             albedo = albedo * (1 + texture_strength * pattern)[:, None].astype(np.float32)
         self.face_albedo = np.vstack([albedo, np.zeros((1, 3), np.float32)]).astype(np.float32)
         self._noise_seed = noise_seed
@@ -167,7 +179,10 @@ class Renderer:
         key = (intrinsics, distortion)
         rays = self._ray_cache.get(key)
         if rays is None:
-            u, v = np.meshgrid(np.arange(intrinsics.width, dtype=np.float64), np.arange(intrinsics.height, dtype=np.float64))
+            u, v = np.meshgrid(
+                np.arange(intrinsics.width, dtype=np.float64),
+                np.arange(intrinsics.height, dtype=np.float64),
+            )
             uv = np.stack([u.ravel(), v.ravel()], axis=1)
             camera = Camera(intrinsics, distortion)
             import warnings
@@ -200,7 +215,11 @@ class Renderer:
         import open3d as o3d
 
         answer = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
-        return answer["t_hit"].numpy(), answer["primitive_ids"].numpy(), answer["primitive_normals"].numpy()
+        return (
+            answer["t_hit"].numpy(),
+            answer["primitive_ids"].numpy(),
+            answer["primitive_normals"].numpy(),
+        )
 
     def render(
         self,
@@ -227,9 +246,13 @@ class Renderer:
         light = self._light_world(camera, shading)
         water = shading.water is not None
         if with_rgb:
-            lit = self.face_albedo * (
-                np.float32(shading.ambient) + np.float32(shading.diffuse) * np.abs(face_normal @ light)
-            )[:, None]
+            lit = (
+                self.face_albedo
+                * (
+                    np.float32(shading.ambient)
+                    + np.float32(shading.diffuse) * np.abs(face_normal @ light)
+                )[:, None]
+            )
             if not water:
                 lit = np.clip(lit * np.float32(255.0), 0, 255).astype(np.uint8)
                 lit[-1] = np.clip(np.asarray(shading.background) * 255.0, 0, 255).astype(np.uint8)
@@ -252,9 +275,13 @@ class Renderer:
             n_obj[np.einsum("ij,ij->i", n_obj, rays[closer, 3:]) > 0] *= -1
             movable_normals.append((closer, n_obj))
             if with_rgb:
-                shade = np.asarray(obj.albedo, np.float32)[None] * (
-                    np.float32(shading.ambient) + np.float32(shading.diffuse) * np.clip(n_obj @ light, 0, 1)
-                )[:, None]
+                shade = (
+                    np.asarray(obj.albedo, np.float32)[None]
+                    * (
+                        np.float32(shading.ambient)
+                        + np.float32(shading.diffuse) * np.clip(n_obj @ light, 0, 1)
+                    )[:, None]
+                )
                 color[closer] = shade if water else np.clip(shade * 255.0, 0, 255).astype(np.uint8)
         depth = np.where(hit, t_hit, np.float32(0))
         rgb = self._finish_color(camera, color, depth, hit, shading, rng) if with_rgb else None
@@ -282,12 +309,17 @@ class Renderer:
     @staticmethod
     def _light_world(camera: Camera, shading: ShadingConfig) -> np.ndarray:
         light = np.asarray(shading.light_dir_cam, np.float64)
-        return (-(camera.T_world_from_cam[:3, :3] @ (light / np.linalg.norm(light)))).astype(np.float32)
+        return (-(camera.T_world_from_cam[:3, :3] @ (light / np.linalg.norm(light)))).astype(
+            np.float32
+        )
 
     def _cast_movable(self, obj: MovableMesh, rays: np.ndarray, T_world_from_obj: np.ndarray):
         import open3d as o3d
 
-        R, t = T_world_from_obj[:3, :3].astype(np.float32), T_world_from_obj[:3, 3].astype(np.float32)
+        R, t = (
+            T_world_from_obj[:3, :3].astype(np.float32),
+            T_world_from_obj[:3, 3].astype(np.float32),
+        )
         local = np.empty_like(rays)
         local[:, :3] = (rays[:, :3] - t) @ R
         local[:, 3:] = rays[:, 3:] @ R

@@ -164,7 +164,9 @@ def write_scene(
     return out_dir
 
 
-def write_scene_files(folder: str | Path, scene: Scene, extra_labels: Mapping[str, np.ndarray] | None = None) -> None:
+def write_scene_files(
+    folder: str | Path, scene: Scene, extra_labels: Mapping[str, np.ndarray] | None = None
+) -> None:
     """Write everything but the images into ``folder`` (scene.json, mesh, labels, frame index,
     truth). The frames' image paths must already point at files inside ``folder``. Callers
     that stream frames to disk use this inside ``atomic_directory``. ``extra_labels`` adds

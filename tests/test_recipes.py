@@ -1,0 +1,151 @@
+"""The procedural recipes: determinism, exact truth, degradations, scene folders."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import data_recipes
+from data_recipes import indoor_rooms, reef_survey, worksite_rgbd
+from data_recipes.common import Degradation
+from workbench.dataio.box_table import boxes_from_table
+from workbench.dataio.images import read_depth, read_instance
+from workbench.dataio.scene_folder import frame_image_path, read_scene
+
+
+def folder_bytes(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+@pytest.mark.parametrize("name", data_recipes.RECIPES)
+def test_same_seed_same_bytes_different_seed_differs(name, tmp_path):
+    a = data_recipes.run(name, tmp_path / "a", preset="tiny", seed=1, progress=False)
+    b = data_recipes.run(name, tmp_path / "b", preset="tiny", seed=1, progress=False)
+    c = data_recipes.run(name, tmp_path / "c", preset="tiny", seed=2, progress=False)
+    bytes_a, bytes_b = folder_bytes(a), folder_bytes(b)
+    assert bytes_a.keys() == bytes_b.keys() and len(bytes_a) > 10
+    assert bytes_a == bytes_b
+    bytes_c = folder_bytes(c)
+    assert bytes_c["mesh.ply"] != bytes_a["mesh.ply"]
+    scene = read_scene(a)
+    assert scene.truth is not None and len(scene.truth) >= 5 and len(scene.frames) >= 4
+    frame = scene.frames[0]
+    depth = read_depth(frame_image_path(scene, frame, "depth"), scene.depth_scale)
+    instance = read_instance(frame_image_path(scene, frame, "instance"))
+    assert (
+        depth.shape
+        == instance.shape
+        == (frame.camera.intrinsics.height, frame.camera.intrinsics.width)
+    )
+    assert (depth > 0).mean() > 0.3
+    known = set(scene.truth["object_id"])
+    if (a / "truth" / "tracks.parquet").exists():  # people walking through the worksite
+        import pandas as pd
+
+        known |= set(pd.read_parquet(a / "truth" / "tracks.parquet")["object_id"])
+    assert set(np.unique(instance)) - {-1} <= known
+
+
+def object_vertices(recipe, config):
+    if recipe is indoor_rooms:
+        clean, _, truth = recipe.build_scene(config)
+        return clean["vertices"], clean["vertex_instance"], truth
+    if recipe is reef_survey:
+        mesh, truth, _ = recipe.build_scene(config)
+        return mesh["vertices"], mesh["vertex_instance"], truth
+    mesh, truth, added, _ = recipe.build_scene(config)
+    vertices = np.vstack([mesh["vertices"], added.vertices])
+    instance = np.concatenate(
+        [mesh["vertex_instance"], np.full(len(added.vertices), added.instance_id)]
+    )
+    return vertices, instance, truth
+
+
+@pytest.mark.parametrize(
+    "recipe", [indoor_rooms, reef_survey, worksite_rgbd], ids=lambda r: r.__name__.split(".")[-1]
+)
+def test_truth_boxes_are_exact(recipe):
+    config = recipe.PRESETS["tiny"]
+    vertices, instance, truth = object_vertices(recipe, config)
+    for box, object_id in zip(boxes_from_table(truth), truth["object_id"], strict=True):
+        local = (vertices[instance == object_id] - box.center) @ box.R
+        half = box.size / 2
+        assert np.all(np.abs(local) <= half + 1e-9)  # contains every clean vertex
+        for axis in range(3):  # and each face touches them within 1 mm
+            assert half[axis] - local[:, axis].max() < 1e-3
+            assert local[:, axis].min() + half[axis] < 1e-3
+
+
+def test_indoor_objects_do_not_interpenetrate_and_sizes_in_range():
+    from workbench.boxes import iou_3d_matrix
+
+    for seed in range(3):
+        config = replace(indoor_rooms.PRESETS["default"], seed=seed)
+        _, _, truth = indoor_rooms.build_scene(config)
+        boxes = boxes_from_table(truth)
+        iou = iou_3d_matrix(boxes, boxes)
+        np.fill_diagonal(iou, 0)
+        assert iou.max() == 0.0
+        for row in truth.itertuples(index=False):
+            (lx, hx), (ly, hy), (lz, hz) = indoor_rooms.SIZE_RANGES[row[2]]
+            assert lz - 1e-9 <= row.sz <= hz + 0.02
+        assert set(truth["symmetry"]) <= {"1", "2", "4", "continuous"}
+
+
+def test_indoor_degradations_are_switchable():
+    base = indoor_rooms.PRESETS["tiny"]
+    off = replace(base, degradations=base.degradations.off())
+    clean, degraded, _ = indoor_rooms.build_scene(off)
+    np.testing.assert_array_equal(clean["vertices"], degraded["vertices"])
+    assert len(clean["faces"]) == len(degraded["faces"])
+    bottoms = replace(base, degradations=base.degradations.only("missing_bottoms"))
+    clean_b, degraded_b, _ = indoor_rooms.build_scene(bottoms)
+    assert len(degraded_b["faces"]) < len(clean_b["faces"])
+    # Only downward-facing object faces were removed.
+    from data_recipes.common import face_normals
+
+    n_clean = face_normals(clean_b["vertices"], clean_b["faces"])
+    down = (n_clean[:, 2] < -0.9) & (clean_b["face_instance"] >= 0)
+    assert len(clean_b["faces"]) - len(degraded_b["faces"]) <= down.sum()
+    noise = replace(
+        base, degradations=replace(base.degradations.off(), vertex_noise=Degradation(True, 0.01))
+    )
+    clean_n, degraded_n, _ = indoor_rooms.build_scene(noise)
+    assert 0.005 < np.std(degraded_n["vertices"] - clean_n["vertices"]) < 0.015
+
+
+def test_reef_frames_are_a_distorted_stereo_pair(tmp_path):
+    out = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    scene = read_scene(out)
+    left, right = scene.frames[0], scene.frames[1]
+    assert left.camera.distortion.k1 < -0.2
+    baseline = np.linalg.norm(left.camera.center - right.camera.center)
+    assert baseline == pytest.approx(0.12)
+    labels = np.load(out / "mesh_labels.npz")
+    coral = labels["face_class_id_true"] >= 0
+    error = np.mean(labels["face_class_id"][coral] != labels["face_class_id_true"][coral])
+    assert 0.04 < error < 0.12  # 10 % of coral faces relabelled (some to their own class)
+
+
+def test_worksite_odometry_drifts_and_object_appears(tmp_path):
+    config = replace(worksite_rgbd.PRESETS["tiny"], n_frames=12)
+    out = worksite_rgbd.main(config, tmp_path / "ws")
+    scene = read_scene(out)
+    import pandas as pd
+
+    true = pd.read_parquet(out / "truth" / "poses.parquet")
+    drift = [
+        np.linalg.norm(np.asarray(t).reshape(4, 4)[:3, 3] - f.camera.T_world_from_cam[:3, 3])
+        for t, f in zip(true["T_world_from_cam"], scene.frames, strict=True)
+    ]
+    assert drift[0] == 0 and drift[-1] > 0
+    first = int(scene.truth["first_frame"].max())
+    added_id = int(scene.truth.loc[scene.truth["first_frame"].idxmax(), "object_id"])
+    assert 0 < first < 12
+    mesh_ids = set(np.unique(scene.mesh.instance_id)) - {-1}
+    assert added_id not in mesh_ids  # the prior map predates the added object
+    tracks = pd.read_parquet(out / "truth" / "tracks.parquet")
+    assert len(tracks) == 12 * config.n_people
