@@ -59,6 +59,7 @@ class RenderedFrame:
     _face_normals: np.ndarray = field(repr=False, default=None)  # (F + 1, 3), last row zeros
     _ray_directions: np.ndarray = field(repr=False, default=None)  # (H*W, 3) world
     _movable_normals: tuple = field(repr=False, default=())  # (flat pixel index, normals)
+    _source: tuple = field(repr=False, default=())  # (renderer, camera) to rebuild the rays
 
     @property
     def normal(self) -> np.ndarray:
@@ -66,10 +67,35 @@ class RenderedFrame:
         gathered on first use, as most consumers never need them."""
         H, W = self.depth.shape
         normals = np.take(self._face_normals, self.face_id.ravel(), axis=0)
-        normals[np.einsum("ij,ij->i", normals, self._ray_directions) > 0] *= -1
+        directions = self._ray_directions
+        if directions is None:
+            renderer, camera = self._source
+            directions = renderer.rays(camera)[:, 3:]
+        normals[np.einsum("ij,ij->i", normals, directions) > 0] *= -1
         for index, values in self._movable_normals:
             normals[index] = values
         return normals.reshape(H, W, 3)
+
+
+_BLAS_CONTROLLER = None
+
+
+def single_threaded_blas():
+    """Context that keeps OpenBLAS to one thread. Its worker threads keep spinning after a
+    large multithreaded call and take the cores from Embree's threads: ray casts measured
+    1.5x slower right after one (benchmarks/bench_render.py)."""
+    global _BLAS_CONTROLLER
+    if _BLAS_CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS_CONTROLLER = ThreadpoolController()
+    return _BLAS_CONTROLLER.limit(limits=1, user_api="blas")
+
+
+def _rotate_into(vectors: np.ndarray, R: np.ndarray, out: np.ndarray) -> None:
+    """out = vectors @ R.T for (N, 3) float32."""
+    with single_threaded_blas():
+        np.matmul(vectors, np.asarray(R, dtype=np.float32).T, out=out)
 
 
 def _check_mesh(vertices, faces, name):
@@ -196,17 +222,29 @@ class Renderer:
             self._ray_cache[key] = rays
         return rays
 
-    def rays(self, camera: Camera) -> np.ndarray:
+    def rays(self, camera: Camera, out: np.ndarray | None = None) -> np.ndarray:
         """(H*W, 6) float32 world rays [origin, direction]; direction has camera-z = 1, so the
-        hit parameter t is the depth along z."""
+        hit parameter t is the depth along z. ``out`` reuses a buffer (no fresh pages)."""
         T = camera.T_world_from_cam
         if not np.all(np.isfinite(T)):
             raise ValueError("Renderer: camera pose has non-finite entries (an invalid frame?)")
         d_cam = self.camera_rays(camera.intrinsics, camera.distortion)
-        rays = np.empty((len(d_cam), 6), dtype=np.float32)
-        rays[:, :3] = T[:3, 3]
-        np.matmul(d_cam, T[:3, :3].T.astype(np.float32), out=rays[:, 3:])
+        rays = np.empty((len(d_cam), 6), dtype=np.float32) if out is None else out
+        rays[:, :3] = T[:3, 3].astype(np.float32)
+        with single_threaded_blas():
+            np.matmul(d_cam, T[:3, :3].T.astype(np.float32), out=rays[:, 3:])
         return rays
+
+    def _ray_columns(
+        self, intrinsics: Intrinsics, distortion: Distortion
+    ) -> tuple[np.ndarray, np.ndarray]:
+        key = ("columns", intrinsics, distortion)
+        columns = self._ray_cache.get(key)
+        if columns is None:
+            d_cam = self.camera_rays(intrinsics, distortion)
+            columns = (np.ascontiguousarray(d_cam[:, 0]), np.ascontiguousarray(d_cam[:, 1]))
+            self._ray_cache[key] = columns
+        return columns
 
     # ---------------------------------------------------------------- render
 
@@ -233,30 +271,17 @@ class Renderer:
         shading = shading or ShadingConfig()
         K = camera.intrinsics
         H, W = K.height, K.width
-        rays = self.rays(camera)
-        t_hit, prim, _ = self.cast(rays)
+        key = ("buffer", K, camera.distortion)
+        buffer = self._ray_cache.get(key)
+        if buffer is None:
+            buffer = self._ray_cache[key] = np.empty((K.width * K.height, 6), dtype=np.float32)
+        rays = self.rays(camera, out=buffer)
+        t_hit, prim, normals = self.cast(rays)
         face = prim.view(np.int32)  # Embree's miss id 0xFFFFFFFF reads as -1
-        # Faces are planar: one two-sided Lambert term per face and frame, so the per-pixel
-        # work is a gather.
-        face_normal = self._unit_face_normals()
         # np.take: 3x faster than fancy indexing for these gathers.
         instance = np.take(self.face_instance, face)
         klass = np.take(self.face_class, face)
-        color = None
-        light = self._light_world(camera, shading)
-        water = shading.water is not None
-        if with_rgb:
-            lit = (
-                self.face_albedo
-                * (
-                    np.float32(shading.ambient)
-                    + np.float32(shading.diffuse) * np.abs(face_normal @ light)
-                )[:, None]
-            )
-            if not water:
-                lit = np.clip(lit * np.float32(255.0), 0, 255).astype(np.uint8)
-                lit[-1] = np.clip(np.asarray(shading.background) * 255.0, 0, 255).astype(np.uint8)
-            color = np.take(lit, face, axis=0)
+        albedo = np.take(self.face_albedo, face, axis=0) if with_rgb else None
         movable_normals = []
         hit = face >= 0
         for obj, T_world_from_obj in movable:
@@ -274,26 +299,30 @@ class Renderer:
             n_obj = n_obj[closer]
             n_obj[np.einsum("ij,ij->i", n_obj, rays[closer, 3:]) > 0] *= -1
             movable_normals.append((closer, n_obj))
+            normals[closer] = n_obj
             if with_rgb:
-                shade = (
-                    np.asarray(obj.albedo, np.float32)[None]
-                    * (
-                        np.float32(shading.ambient)
-                        + np.float32(shading.diffuse) * np.clip(n_obj @ light, 0, 1)
-                    )[:, None]
-                )
-                color[closer] = shade if water else np.clip(shade * 255.0, 0, 255).astype(np.uint8)
+                albedo[closer] = np.asarray(obj.albedo, np.float32)
         depth = np.where(hit, t_hit, np.float32(0))
-        rgb = self._finish_color(camera, color, depth, hit, shading, rng) if with_rgb else None
+        rgb = None
+        if with_rgb:
+            # Two-sided Lambert from a light fixed to the camera.
+            light = self._light_world(camera, shading)
+            with single_threaded_blas():
+                intensity = np.abs(normals @ light)
+            intensity *= np.float32(shading.diffuse)
+            intensity += np.float32(shading.ambient)
+            albedo *= intensity[:, None]
+            rgb = self._finish_color(camera, albedo, depth, hit, shading, rng)
         return RenderedFrame(
             depth.reshape(H, W),
             face.reshape(H, W),
             instance.reshape(H, W),
             klass.reshape(H, W),
             None if rgb is None else rgb.reshape(H, W, 3),
-            face_normal,
-            rays[:, 3:],
+            self._unit_face_normals(),
+            rays[:, 3:].copy() if movable else None,
             tuple(movable_normals),
+            (self, camera),
         )
 
     def _unit_face_normals(self) -> np.ndarray:
@@ -316,17 +345,18 @@ class Renderer:
     def _cast_movable(self, obj: MovableMesh, rays: np.ndarray, T_world_from_obj: np.ndarray):
         import open3d as o3d
 
-        R, t = (
-            T_world_from_obj[:3, :3].astype(np.float32),
-            T_world_from_obj[:3, 3].astype(np.float32),
-        )
+        R, t = T_world_from_obj[:3, :3], T_world_from_obj[:3, 3].astype(np.float32)
         local = np.empty_like(rays)
-        local[:, :3] = (rays[:, :3] - t) @ R
-        local[:, 3:] = rays[:, 3:] @ R
+        _rotate_into(rays[:, :3] - t, R.T, local[:, :3])
+        _rotate_into(rays[:, 3:], R.T, local[:, 3:])
         answer = obj.scene().cast_rays(o3d.core.Tensor.from_numpy(local))
-        return answer["t_hit"].numpy(), answer["primitive_normals"].numpy() @ R.T
+        normals = answer["primitive_normals"].numpy()
+        world = np.empty_like(normals)
+        _rotate_into(normals, R, world)
+        return answer["t_hit"].numpy(), world
 
     def _finish_color(self, camera, color, depth, hit, shading: ShadingConfig, rng):
+        """Linear colour in [0, 1] (N, 3) -> noisy uint8."""
         if shading.water is not None:
             d_cam = self.camera_rays(camera.intrinsics, camera.distortion)
             ranges = depth * np.linalg.norm(d_cam, axis=1)
@@ -335,13 +365,13 @@ class Renderer:
             transmission = np.exp(-ranges[:, None] * beta[None, :])
             color = color * transmission + backscatter * (1 - transmission)
             color[~hit] = backscatter
-            color = np.clip(color * np.float32(255.0), 0, 255).astype(np.uint8)
-        if not (shading.noise_std and rng is not None):
-            return color
-        noisy = color.astype(np.int16)
-        noisy += self._sensor_noise(color.size, rng, shading.noise_std).reshape(color.shape)
-        np.clip(noisy, 0, 255, out=noisy)
-        return noisy.astype(np.uint8)
+        else:
+            color[~hit] = np.asarray(shading.background, np.float32)
+        color *= np.float32(255.0)
+        if shading.noise_std and rng is not None:
+            color += self._sensor_noise(color.size, rng, shading.noise_std).reshape(color.shape)
+        np.clip(color, 0, 255, out=color)
+        return color.astype(np.uint8)
 
     def _sensor_noise(self, n: int, rng: np.random.Generator, std: float) -> np.ndarray:
         """Gaussian pixel noise rounded to grey levels: a window at a random offset into a
@@ -350,7 +380,7 @@ class Renderer:
         key = (n, float(std))
         if getattr(self, "_noise_key", None) != key:
             bank_rng = np.random.default_rng(self._noise_seed)
-            self._noise_bank = np.round(bank_rng.standard_normal(4 * n) * std).astype(np.int16)
+            self._noise_bank = np.round(bank_rng.standard_normal(4 * n) * std).astype(np.float32)
             self._noise_key = key
         offset = int(rng.integers(0, len(self._noise_bank) - n))
         return self._noise_bank[offset : offset + n]
