@@ -1,6 +1,6 @@
 """A preview picture of scene folders: colour, depth and instance images of one frame each.
 
-    python -m data_recipes.preview SCENE_DIR [SCENE_DIR ...] --out docs/recipes.png [--frame K]
+python -m data_recipes.preview SCENE_DIR [SCENE_DIR ...] --out docs/recipes.png [--frame K]
 """
 
 from __future__ import annotations
@@ -33,7 +33,10 @@ def preview(scene_dirs: list[Path], out: Path, frame_index: int = 0, width: int 
         lut = rng.integers(40, 255, (int(instance.max()) + 2, 3)).astype(np.uint8)
         inst_rgb = lut[instance + 1]
         inst_rgb[instance < 0] = 0
-        tiles = [cv2.resize(t, (width, width * t.shape[0] // t.shape[1]), interpolation=cv2.INTER_AREA) for t in (color, depth_rgb, inst_rgb)]
+        tiles = [
+            cv2.resize(t, (width, width * t.shape[0] // t.shape[1]), interpolation=cv2.INTER_AREA)
+            for t in (color, depth_rgb, inst_rgb)
+        ]
         rows.append(np.hstack(tiles))
     picture = np.vstack(rows)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@
     workbench info SCENE                       summary of a scene folder
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
     workbench recipe NAME --preset tiny|default --seed N --out DIR
+    workbench labels SCENE_DIR... --out DIR [--config FILE] [--workers N] [--force]
     workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
 
 Bad input ends with one line naming the file, the place and the problem (exit code 2), not a
@@ -164,6 +165,31 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_labels(args: argparse.Namespace) -> int:
+    import json
+
+    from workbench.labels.pipeline import LabelConfig
+    from workbench.labels.run import ProcessExecutor, label_scenes
+
+    config = LabelConfig()
+    if args.config:
+        path = Path(args.config)
+        try:
+            config = LabelConfig.from_dict(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError, TypeError, ValueError) as err:
+            raise ValueError(f"{path}: {err}") from err
+    summary = label_scenes(
+        list(args.scenes),
+        args.out,
+        config,
+        ProcessExecutor(args.workers),
+        progress=not args.quiet,
+        force=args.force,
+    )
+    print(summary.to_string(index=False))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench",
@@ -192,6 +218,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
     rec.set_defaults(func=cmd_recipe)
+    lab = sub.add_parser("labels", help="label scenes: boxes, 9 control points per frame, filters")
+    lab.add_argument("scenes", nargs="+", type=Path, help="scene folders")
+    lab.add_argument(
+        "--out", type=Path, required=True, help="dataset folder (one sub-folder per scene)"
+    )
+    lab.add_argument("--config", type=Path, default=None, help="JSON with LabelConfig fields")
+    lab.add_argument("--workers", type=int, default=2, help="scenes labelled in parallel processes")
+    lab.add_argument(
+        "--force", action="store_true", help="relabel even when inputs and config are unchanged"
+    )
+    lab.add_argument("--quiet", action="store_true")
+    lab.set_defaults(func=cmd_labels)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
     ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")
     ev.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")

@@ -1,0 +1,230 @@
+import json
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import data_recipes
+from data_recipes import indoor_rooms
+from data_recipes.common import box as box_mesh
+from data_recipes.common import look_at, placed
+from workbench.boxes import iou_3d
+from workbench.dataio.box_table import boxes_from_table
+from workbench.dataio.coco import read_coco
+from workbench.dataio.scene_folder import read_scene
+from workbench.labels.export import SSP_CORNER_ORDER
+from workbench.labels.pipeline import LabelConfig, label_scene
+from workbench.labels.run import SerialExecutor, label_scenes
+from workbench.render import Renderer
+from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
+
+INTR = Intrinsics(300, 300, 159.5, 119.5, 320, 240)
+
+
+def cube_scene(frames_poses, with_occluder=False):
+    """A 1 m cube object (instance 0, class 'crate') on the origin, an optional wall in front."""
+    parts = [(placed(box_mesh((1, 1, 1), 2), t=(0, 0, 0.5)), 0, 0)]
+    if with_occluder:
+        parts.append((placed(box_mesh((0.2, 3, 3), 1), t=(1.6, 0, 1.5)), 1, 1))
+    vertices, faces, inst, cls, n = [], [], [], [], 0
+    for (v, f), i, c in parts:
+        vertices.append(v)
+        faces.append(f + n)
+        inst.append(np.full(len(v), i))
+        cls.append(np.full(len(v), c))
+        n += len(v)
+    mesh = Mesh(
+        np.vstack(vertices), np.vstack(faces), None, np.concatenate(inst), np.concatenate(cls)
+    )
+    frames = [
+        Frame(i, Camera(INTR, Distortion(), T), valid=valid)
+        for i, (T, valid) in enumerate(frames_poses)
+    ]
+    return Scene("cubes", mesh, tuple(frames), ("crate", "wall"))
+
+
+def test_each_reason_with_its_value():
+    eye = np.array([4.0, 0.0, 0.5])
+    poses = [
+        (look_at(eye, [0, 0, 0.5]), True),  # kept
+        (look_at(eye, [8, 0, 0.5]), True),  # looking away: behind the camera
+        (look_at(eye, [0, 2.8, 0.5]), True),  # centre outside the image
+        (look_at(eye, [0, 1.8, 0.5]), True),  # centre in, corners out
+        (np.full((4, 4), -np.inf), False),  # invalid pose
+        (look_at([60.0, 0, 0.5], [0, 0, 0.5]), True),  # far away: too small
+    ]
+    result = label_scene(cube_scene(poses), LabelConfig(min_box_px=10))
+    reasons = result.frame_labels.set_index("frame_id")["reason"].to_dict()
+    assert reasons == {
+        0: "kept",
+        1: "behind_camera",
+        2: "centre_outside",
+        3: "corners_outside",
+        4: "invalid_pose",
+        5: "too_small",
+    }
+    rows = result.frame_labels.set_index("frame_id")
+    assert rows.loc[1, "reason_value"] < 0  # centre z in the camera frame
+    assert rows.loc[2, "reason_value"] > 0  # px outside
+    assert rows.loc[3, "reason_value"] < 5  # corners inside
+    assert rows.loc[5, "reason_value"] < 10  # the box's shorter side, px
+    kept = rows.loc[0]
+    assert kept.kept and kept.visible_fraction_depth > 0.99 and kept.visible_fraction_mask > 0.3
+    assert kept.corners_in_image == 8
+
+
+def test_occlusion_is_measured_both_ways():
+    eye = np.array([4.0, 0.0, 0.5])
+    scene = cube_scene([(look_at(eye, [0, 0, 0.5]), True)], with_occluder=True)
+    # The wall stands between camera and cube, hiding it (the wall is instance 1).
+    result = label_scene(scene, LabelConfig(size_ratio_range=(0.5, 2.0)))
+    row = result.frame_labels.set_index("object_id").loc[0]
+    assert row.reason == "occluded"
+    assert row.visible_fraction_depth < 0.05 and row.visible_fraction_mask < 0.05
+    assert row.reason_value > 0.95
+
+
+def test_depth_estimate_matches_true_visible_fraction_on_clean_scene(tmp_path):
+    base = indoor_rooms.PRESETS["tiny"]
+    config = replace(base, degradations=base.degradations.off(), n_frames=6, progress=False)
+    out = indoor_rooms.main(config, tmp_path / "clean")
+    scene = read_scene(out)
+    result = label_scene(
+        scene, LabelConfig(max_occluded_fraction=1.0, size_ratio_range=(0.01, 100))
+    )
+    clean, _, _ = indoor_rooms.build_scene(config)
+    errors_depth, errors_mask = [], []
+    pad = 400
+    for frame in scene.frames:
+        K = frame.camera.intrinsics
+        big = Intrinsics(K.fx, K.fy, K.cx + pad, K.cy + pad, K.width + 2 * pad, K.height + 2 * pad)
+        full = Renderer(clean["vertices"], clean["faces"], clean["face_instance"]).render(
+            Camera(big, Distortion(), frame.camera.T_world_from_cam), with_rgb=False
+        )
+        in_image = full.instance_id[pad : pad + K.height, pad : pad + K.width]
+        for row in result.frame_labels[
+            (result.frame_labels["frame_id"] == frame.frame_id)
+            & result.frame_labels["visible_fraction_depth"].notna()
+        ].itertuples():
+            alone_faces = clean["faces"][clean["face_instance"] == row.object_id]
+            alone = Renderer(clean["vertices"], alone_faces).render(
+                Camera(big, Distortion(), frame.camera.T_world_from_cam), with_rgb=False
+            )
+            n_alone = (alone.face_id >= 0).sum()
+            if n_alone < 50:
+                continue
+            truth = (in_image == row.object_id).sum() / n_alone
+            errors_depth.append(abs(row.visible_fraction_depth - truth))
+            errors_mask.append(abs(row.visible_fraction_mask - truth))
+    assert len(errors_depth) >= 5
+    assert max(errors_depth) < 0.05
+    assert np.mean(errors_mask) > np.mean(errors_depth)  # the vertex test is the rougher one
+
+
+def test_against_generator_truth_clean_and_degraded():
+    base = indoor_rooms.PRESETS["default"]
+    ious = {}
+    for label, degradations in (
+        ("clean", base.degradations.off()),
+        ("degraded", base.degradations),
+    ):
+        config = replace(base, degradations=degradations, n_frames=1, progress=False)
+        clean, degraded, truth = indoor_rooms.build_scene(config)
+        mesh = Mesh(
+            degraded["vertices"],
+            degraded["faces"],
+            None,
+            degraded["vertex_instance"],
+            degraded["vertex_class"],
+        )
+        scene = Scene("truth-check", mesh, (), indoor_rooms.CLASSES, "+z")
+        result = label_scene(scene, LabelConfig(fit=replace(LabelConfig().fit, method="min_area")))
+        ours = dict(zip(result.objects["object_id"], boxes_from_table(result.objects), strict=True))
+        ious[label] = [
+            iou_3d(ours[o], b)
+            for o, b in zip(truth["object_id"], boxes_from_table(truth), strict=True)
+        ]
+    # Clean: the reconstruction is the generator's mesh, so calipers give the true box.
+    assert min(ious["clean"]) > 0.999
+    # Degraded (missing leg bottoms, noise, tilt; see the README table): measured median 0.85.
+    assert np.median(ious["degraded"]) > 0.7
+
+
+def test_outputs_skip_and_atomicity(tmp_path):
+    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
+    summary = label_scenes(
+        [scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False
+    )
+    name = read_scene(scene_dir).name
+    out = tmp_path / "labels" / name
+    for f in (
+        "objects.parquet",
+        "frame_labels.parquet",
+        "sweeps.parquet",
+        "coco.json",
+        "manifest.json",
+    ):
+        assert (out / f).is_file()
+    frame_labels = pd.read_parquet(out / "frame_labels.parquet")
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert (
+        manifest["n_labels_kept"]
+        == int(frame_labels["kept"].sum())
+        == summary.loc[0, "labels_kept"]
+    )
+    assert sum(manifest["counts"].values()) == len(frame_labels) + int(
+        (~pd.read_parquet(out / "objects.parquet")["kept"]).sum()
+    )
+    coco = read_coco(out / "coco.json")
+    assert len(coco.annotations) == manifest["n_labels_kept"]
+    raw = json.loads((out / "coco.json").read_text())
+    assert all(len(a["keypoints"]) == 27 for a in raw["annotations"])
+    # singleshotpose: 21 numbers, centroid then corners in their order.
+    kept = frame_labels[frame_labels["kept"]].iloc[0]
+    line = (out / "singleshotpose" / f"{int(kept.frame_id):06d}.txt").read_text().splitlines()
+    values = np.array(
+        [
+            float(x)
+            for x in line[
+                [
+                    int(r.object_id)
+                    for r in frame_labels[
+                        (frame_labels.frame_id == kept.frame_id) & frame_labels.kept
+                    ].itertuples()
+                ].index(int(kept.object_id))
+            ].split()
+        ]
+    )
+    assert len(values) == 21
+    K = read_scene(scene_dir).frames[0].camera.intrinsics
+    assert values[1] == pytest.approx(kept.u8 / K.width, abs=1e-6)
+    c = SSP_CORNER_ORDER[1]
+    assert values[5] == pytest.approx(kept[f"u{c}"] / K.width, abs=1e-6)
+    # A second run with the same inputs and config skips the scene.
+    again = label_scenes(
+        [scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False
+    )
+    assert again.loc[0, "status"] == "skipped (unchanged)"
+    changed = label_scenes(
+        [scene_dir],
+        tmp_path / "labels",
+        LabelConfig(min_box_px=11),
+        executor=SerialExecutor(),
+        progress=False,
+    )
+    assert changed.loc[0, "status"] == "labelled"
+
+
+def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
+    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
+    import workbench.labels.export as export
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(export, "singleshotpose_lines", boom)
+    with pytest.raises(KeyboardInterrupt):
+        label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False)
+    assert not any(p.name.endswith(("_s0", "tiny_s0")) for p in (tmp_path / "labels").glob("*"))
+    assert [p for p in (tmp_path / "labels").glob("*") if not p.name.startswith(".")] == []
