@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps
+.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks
 
 setup: system-deps $(STAMP)
 
@@ -37,8 +37,33 @@ lint: setup
 	$(VENV)/bin/ruff check workbench tests data_recipes benchmarks
 	$(VENV)/bin/ruff format --check workbench tests data_recipes benchmarks
 
+# The default dataset: the recipe scenes (generated once per seed) and their labels.
+DATA ?= data
+SCENES := $(DATA)/scenes/indoor_rooms_s0 $(DATA)/scenes/indoor_rooms_s1 $(DATA)/scenes/indoor_rooms_s2 \
+	$(DATA)/scenes/reef_survey_s0 $(DATA)/scenes/worksite_rgbd_s0
+
+$(DATA)/scenes/%/scene.json: | setup
+	@name=$*; recipe=$${name%_s*}; seed=$${name##*_s}; \
+	$(VENV)/bin/workbench recipe $$recipe --preset default --seed $$seed --out $(DATA)/scenes/$$name --quiet | tail -1
+
+scenes: $(addsuffix /scene.json,$(SCENES))
+
+labels: scenes
+	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --workers 2
+
+# Review recordings of the default dataset (every 3rd frame keeps them to tens of MB).
+recordings: labels
+	@mkdir -p recordings
+	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --quiet --record recordings/labels.rrd --record-frame-step 3 > /dev/null
+	@ls -la recordings/
+	@echo "open one with: .venv/bin/rerun recordings/<file>.rrd"
+
+notebooks: setup
+	$(VENV)/bin/marimo edit notebooks/
+
 bench: setup
 	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done
+	@echo "== benchmarks/labels_vs_truth.py"; $(PY) benchmarks/labels_vs_truth.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

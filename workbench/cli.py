@@ -71,6 +71,13 @@ def cmd_import(args: argparse.Namespace) -> int:
     out = write_scene(scene, args.out)
     print(_summary(scene))
     print(f"wrote {out}")
+    if args.record:
+        from workbench.dataio.scene_folder import read_scene
+        from workbench.viz import record_scene
+
+        print(
+            f"recording: {record_scene(read_scene(out), args.record)}  (open with: rerun {args.record})"
+        )
     return 0
 
 
@@ -160,8 +167,13 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     out = data_recipes.run(
         args.name, args.out, preset=args.preset, seed=args.seed, progress=not args.quiet
     )
-    print(_summary(read_scene(out)))
+    scene = read_scene(out)
+    print(_summary(scene))
     print(f"wrote {out} in {time.perf_counter() - start:.1f} s")
+    if args.record:
+        from workbench.viz import record_scene
+
+        print(f"recording: {record_scene(scene, args.record)}  (open with: rerun {args.record})")
     return 0
 
 
@@ -187,7 +199,38 @@ def cmd_labels(args: argparse.Namespace) -> int:
         force=args.force,
     )
     print(summary.to_string(index=False))
+    if args.record:
+        record_label_runs(
+            args.scenes, args.out, Path(args.record), frame_step=args.record_frame_step
+        )
     return 0
+
+
+def record_label_runs(
+    scene_dirs, labels_dir: Path, record: Path, frame_step: int = 1
+) -> list[Path]:
+    """One recording per labelled scene: RECORD itself for one scene, RECORD-<scene>.rrd for more."""
+    import pandas as pd
+
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.labels.pipeline import LabelResult
+    from workbench.viz import record_labels
+
+    written = []
+    for scene_dir in scene_dirs:
+        scene = read_scene(scene_dir)
+        folder = Path(labels_dir) / scene.name
+        tables = [
+            pd.read_parquet(folder / f"{name}.parquet")
+            for name in ("objects", "frame_labels", "sweeps")
+        ]
+        path = (
+            record if len(scene_dirs) == 1 else record.with_name(f"{record.stem}-{scene.name}.rrd")
+        )
+        record_labels(scene, LabelResult(*tables), path, frame_step=frame_step)
+        print(f"recording: {path}  (open with: rerun {path})")
+        written.append(path)
+    return written
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -208,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument(
         "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"
     )
+    imp.add_argument(
+        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
+    )
     imp.set_defaults(func=cmd_import)
     rec = sub.add_parser("recipe", help="generate a procedural scene (the embedded default data)")
     rec.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd"))
@@ -217,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, required=True, help="scene folder to write (replaced atomically)"
     )
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
+    rec.add_argument(
+        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
+    )
     rec.set_defaults(func=cmd_recipe)
     lab = sub.add_parser("labels", help="label scenes: boxes, 9 control points per frame, filters")
     lab.add_argument("scenes", nargs="+", type=Path, help="scene folders")
@@ -229,6 +278,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--force", action="store_true", help="relabel even when inputs and config are unchanged"
     )
     lab.add_argument("--quiet", action="store_true")
+    lab.add_argument(
+        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the labels"
+    )
+    lab.add_argument("--record-frame-step", type=int, default=1, help="record every N-th frame")
     lab.set_defaults(func=cmd_labels)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
     ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")

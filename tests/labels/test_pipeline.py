@@ -123,6 +123,7 @@ def test_depth_estimate_matches_true_visible_fraction_on_clean_scene(tmp_path):
 
 
 def test_against_generator_truth_clean_and_degraded():
+    """Calipers on the default room (seed 0), without and with the degradations."""
     base = indoor_rooms.PRESETS["default"]
     ious = {}
     for label, degradations in (
@@ -147,8 +148,9 @@ def test_against_generator_truth_clean_and_degraded():
         ]
     # Clean: the reconstruction is the generator's mesh, so calipers give the true box.
     assert min(ious["clean"]) > 0.999
-    # Degraded (missing leg bottoms, noise, tilt; see the README table): measured median 0.85.
-    assert np.median(ious["degraded"]) > 0.7
+    # All degradations on (README table: calipers median 0.68-0.77 over seeds 0-4, 0.733 for
+    # seed 0; the loss is mostly the legs' missing lower half, which shortens every box).
+    assert 0.65 < np.median(ious["degraded"]) < 0.8
 
 
 def test_outputs_skip_and_atomicity(tmp_path):
@@ -228,3 +230,39 @@ def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
         label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False)
     assert not any(p.name.endswith(("_s0", "tiny_s0")) for p in (tmp_path / "labels").glob("*"))
     assert [p for p in (tmp_path / "labels").glob("*") if not p.name.startswith(".")] == []
+
+
+def test_calipers_survive_missing_bottoms_and_uneven_density_pca_does_not():
+    """Two rows of the README table, on seeds 0-1: where PCA's axis drifts, the exact
+    minimum footprint stays on the true box."""
+    from workbench.labels.fitting import FitConfig
+    from workbench.labels.pipeline import extract_objects, fit_objects
+
+    base = replace(indoor_rooms.PRESETS["default"], n_frames=1, progress=False)
+    for name in ("uneven_density", "missing_bottoms"):
+        per_method = {}
+        for method in ("pca", "min_area"):
+            values = []
+            for seed in (0, 1):
+                config = replace(base, seed=seed, degradations=base.degradations.only(name))
+                _, degraded, truth = indoor_rooms.build_scene(config)
+                mesh = Mesh(
+                    degraded["vertices"],
+                    degraded["faces"],
+                    None,
+                    degraded["vertex_instance"],
+                    degraded["vertex_class"],
+                )
+                scene = Scene("t", mesh, (), indoor_rooms.CLASSES, "+z")
+                objects = extract_objects(scene)
+                fit_objects(objects, scene, LabelConfig(fit=FitConfig(method=method)))
+                ours = {o.object_id: o.box for o in objects}
+                values += [
+                    iou_3d(ours[o], b)
+                    for o, b in zip(truth["object_id"], boxes_from_table(truth), strict=True)
+                ]
+            per_method[method] = np.percentile(values, 10)
+        assert per_method["min_area"] > 0.99
+        assert per_method["pca"] <= per_method["min_area"]
+        if name == "uneven_density":  # README table: PCA's 10th percentile 0.55 over 5 seeds
+            assert per_method["pca"] < 0.9, per_method

@@ -100,4 +100,7 @@ def label_scenes(
         iterator = tqdm(iterator, total=len(jobs), desc="scenes", unit="scene")
     for row in iterator:
         rows.append(row)
-    return pd.DataFrame(rows).fillna(0)
+    table = pd.DataFrame(rows)
+    counts = [c for c in table.columns if c.startswith("n_")]
+    table[counts] = table[counts].fillna(0).astype(int)
+    return table[[c for c in table.columns if c != "status"] + ["status"]]
