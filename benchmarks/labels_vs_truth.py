@@ -90,13 +90,6 @@ def main(seeds: int) -> None:
     print(f"\nobjects where the calipers' footprint exceeds the sweep's: {violations}")
 
 
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seeds", type=int, default=5)
-    main(parser.parse_args().seeds)
-    print_occlusion()
-
-
 def occlusion_errors(
     degraded: bool, n_frames: int = 12, tolerance: float = 0.015
 ) -> tuple[float, float, int]:
@@ -176,3 +169,10 @@ def print_occlusion() -> None:
             print(
                 f"| {'degraded' if degraded else 'clean'} | {tolerance * 1000:g} mm | {d:.3f} | {m:.3f} | {n} |"
             )
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, default=5)
+    main(parser.parse_args().seeds)
+    print_occlusion()
