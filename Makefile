@@ -11,12 +11,16 @@ export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
 setup: system-deps $(STAMP)
 
-# open3d 0.20 needs libusb-1.0 to import; install it only when missing.
+# open3d 0.20 needs libusb-1.0 to import; the notebook browser test drives Debian's
+# chromium. Each is installed only when missing, so a second run changes nothing.
 system-deps:
-	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then \
-		echo "installing libusb-1.0-0 (needed by open3d)"; \
+	@missing=""; \
+	ldconfig -p | grep -q 'libusb-1.0.so.0' || missing="$$missing libusb-1.0-0"; \
+	command -v chromium >/dev/null || missing="$$missing chromium"; \
+	if [ -n "$$missing" ]; then \
+		echo "installing system packages:$$missing"; \
 		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-		$$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0; \
+		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
 	fi
 
 $(STAMP): pyproject.toml constraints.txt
@@ -27,11 +31,15 @@ $(STAMP): pyproject.toml constraints.txt
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	@touch $(STAMP)
 
+# Tests keep caches out of $$HOME and embed the rerun viewer offline.
+TEST_ENV := XDG_CACHE_HOME=$(CURDIR)/.pytest_cache/xdg/cache XDG_CONFIG_HOME=$(CURDIR)/.pytest_cache/xdg/config \
+	XDG_DATA_HOME=$(CURDIR)/.pytest_cache/xdg/data RERUN_NOTEBOOK_ASSET=inline
+
 test: setup
-	$(PY) -m pytest -q
+	$(TEST_ENV) $(PY) -m pytest -q
 
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow"
+	$(TEST_ENV) $(PY) -m pytest -q -m "not slow"
 
 lint: setup
 	$(VENV)/bin/ruff check workbench tests data_recipes benchmarks

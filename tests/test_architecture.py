@@ -42,7 +42,8 @@ def test_nothing_depends_on_viz_and_core_depends_on_no_stage():
             if not name.startswith("workbench."):
                 continue
             target = name.split(".")[1]
-            if rel.parts[0] != "viz":
+            # Orchestrators (the command line, like the notebooks) may use viz; stages may not.
+            if rel.parts[0] not in ("viz", "cli.py"):
                 assert target != "viz", f"{rel} depends on viz"
             if str(rel) in core:
                 assert target in {"structs", "camera", "boxes"}, f"core module {rel} imports {name}"

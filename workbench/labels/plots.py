@@ -1,0 +1,92 @@
+"""Pictures of labels for notebooks: sweep curves (plotly) and a frame with its projected
+boxes drawn in (numpy image)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+# Edges of the box corner order (ARCHITECTURE.md): bottom, top, verticals.
+BOX_EDGES = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+]
+
+
+def plot_sweeps(sweeps: pd.DataFrame, title: str = "yaw sweep"):
+    """Box volume against yaw offset from the PCA angle, one line per object (plotly)."""
+    import plotly.graph_objects as go
+
+    figure = go.Figure()
+    for (object_id, name), part in sweeps.groupby(["object_id", "class"]):
+        figure.add_trace(
+            go.Scatter(
+                x=part["offset_deg"],
+                y=part["volume"],
+                mode="lines+markers",
+                name=f"{name} {object_id}",
+            )
+        )
+    figure.update_layout(
+        title=title, xaxis_title="offset from PCA angle (deg)", yaxis_title="box volume (m^3)"
+    )
+    return figure
+
+
+def draw_labels(scene, frame, frame_labels: pd.DataFrame) -> np.ndarray:
+    """The frame's colour image with each candidate's projected box: green kept, red dropped
+    (its reason written), yellow control points."""
+    import cv2
+
+    from workbench.dataio.images import read_color
+    from workbench.dataio.scene_folder import frame_image_path
+
+    path = frame_image_path(scene, frame, "color")
+    K = frame.camera.intrinsics
+    image = (
+        read_color(path)
+        if path is not None and path.is_file()
+        else np.zeros((K.height, K.width, 3), np.uint8)
+    )
+    image = np.ascontiguousarray(image)
+    rows = frame_labels[frame_labels["frame_id"] == frame.frame_id]
+    for row in rows.to_dict("records"):
+        uv = np.array([[row[f"u{k}"], row[f"v{k}"]] for k in range(9)])
+        if not np.all(np.isfinite(uv[8])):
+            continue
+        color = (0, 220, 90) if row["kept"] else (230, 60, 60)
+        for a, b in BOX_EDGES:
+            if np.all(np.isfinite(uv[[a, b]])):
+                cv2.line(
+                    image,
+                    tuple(int(round(x)) for x in uv[a]),
+                    tuple(int(round(x)) for x in uv[b]),
+                    color,
+                    1,
+                    cv2.LINE_AA,
+                )
+        if row["kept"]:
+            for p in uv:
+                cv2.circle(image, (int(round(p[0])), int(round(p[1]))), 2, (255, 220, 0), -1)
+        text = f"{row['class']} {row['object_id']}" + ("" if row["kept"] else f": {row['reason']}")
+        cv2.putText(
+            image,
+            text,
+            (int(uv[8, 0]), int(uv[8, 1])),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            color,
+            1,
+            cv2.LINE_AA,
+        )
+    return image
