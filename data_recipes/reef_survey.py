@@ -32,7 +32,6 @@ from data_recipes.common import (
     rotation_y,
     rotation_z,
     sphere,
-    tight_upright_box,
     truth_table,
 )
 from data_recipes.indoor_rooms import vertex_colors
@@ -179,6 +178,29 @@ def _coral(kind: str, rng: np.random.Generator):
     return parts
 
 
+def connect_parts(parts) -> tuple[np.ndarray, np.ndarray]:
+    """One mesh from a colony's parts, each joined to the ones before it by bridge triangles
+    (its vertices nearest to them and their two nearest vertices), so the colony is one
+    connected surface, as a reconstruction of it would be."""
+    from scipy.spatial import cKDTree
+
+    vertices, faces = [parts[0][0]], [parts[0][1]]
+    n = len(parts[0][0])
+    for part_vertices, part_faces in parts[1:]:
+        previous = np.vstack(vertices)
+        tree = cKDTree(previous)
+        distance, _ = tree.query(part_vertices)
+        faces.append(part_faces + n)
+        # Four bridges from the part's four nearest vertices: a mislabelled face or two
+        # (the segmenter's errors) must not cut a branch off.
+        for k in np.argsort(distance)[:4]:
+            _, pair = tree.query(part_vertices[k], k=2)
+            faces.append(np.array([[n + int(k), int(pair[0]), int(pair[1])]]))
+        vertices.append(part_vertices)
+        n += len(part_vertices)
+    return np.vstack(vertices), np.vstack(faces)
+
+
 def build_scene(config: ReefSurveyConfig):
     rng = np.random.default_rng(config.seed)
     builder = MeshBuilder()
@@ -203,9 +225,15 @@ def build_scene(config: ReefSurveyConfig):
         t = np.array([xy[0], xy[1], float(height_at(xy[0], xy[1])) - 0.02])
         parts = _coral(kind, rng)
         albedo = np.clip(palette[CLASSES.index(kind)] * rng.uniform(0.85, 1.1), 0, 1)
-        for part in parts:
-            builder.add(placed(part, R, t), object_id, CLASSES.index(kind), albedo, "coral")
-        boxes.append(tight_upright_box(np.vstack([p[0] for p in parts]), R, t))
+        builder.add(
+            placed(connect_parts(parts), R, t), object_id, CLASSES.index(kind), albedo, "coral"
+        )
+        # Colonies have no natural front: the true box is the tightest upright box (minimum
+        # footprint area, by rotating calipers) around the colony's vertices.
+        from workbench.labels.fitting import FitConfig, fit_upright
+
+        world = np.vstack([p[0] for p in parts]) @ R.T + t
+        boxes.append(fit_upright(world, FitConfig(method="min_area")).box)
         classes.append(kind)
     mesh = builder.build()
     truth = truth_table(config.name, boxes, list(range(len(boxes))), classes)

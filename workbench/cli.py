@@ -4,6 +4,7 @@
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
     workbench recipe NAME --preset tiny|default --seed N --out DIR
     workbench labels SCENE_DIR... --out DIR [--config FILE] [--workers N] [--force]
+    workbench backproject SCENE (--detections FILE | --oracle PRESET) --method M --merge-iou X --out DIR
     workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
 
 Bad input ends with one line naming the file, the place and the problem (exit code 2), not a
@@ -233,6 +234,68 @@ def record_label_runs(
     return written
 
 
+def cmd_backproject(args: argparse.Namespace) -> int:
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+    from workbench.lift.mesh import LiftConfig
+    from workbench.lift.pipeline import BackprojectConfig, run_backprojection, write_outputs
+
+    scene = read_scene(args.scene)
+    truth_2d = (
+        truth_boxes_2d(scene)
+        if scene.truth is not None and any(f.instance_path for f in scene.frames)
+        else None
+    )
+    if args.detections:
+        from workbench.dataio.coco import read_coco_results
+
+        results = read_coco_results(args.detections)
+        names = {k + 1: name for k, name in enumerate(scene.classes)}
+        unknown = set(results["category_id"]) - set(names)
+        if unknown:
+            raise ValueError(
+                f"{args.detections}: category ids {sorted(unknown)} are not classes of {scene.name} (1..{len(names)})"
+            )
+        detections = results.rename(columns={"image_id": "frame_id"})
+        detections["class"] = detections["category_id"].map(names)
+        detections["x1"], detections["y1"] = detections["x"], detections["y"]
+        detections["x2"], detections["y2"] = (
+            detections["x"] + detections["w"],
+            detections["y"] + detections["h"],
+        )
+        detections.insert(0, "det_id", range(len(detections)))
+    else:
+        if truth_2d is None:
+            raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
+        detections = NoisyOracle(args.oracle)(scene, truth_2d)
+    config = BackprojectConfig(
+        LiftConfig(method=args.method, dense_step_px=args.dense_step), args.merge_iou
+    )
+    view_boxes, objects, summary, evaluation = run_backprojection(
+        scene, detections, config, truth_2d
+    )
+    write_outputs(args.out, view_boxes, objects, summary, evaluation)
+    keys = ("n_view_boxes", "n_objects", "map_2d", "map_reprojected", "ap3d_25", "ap3d_50")
+    for key in keys:
+        if key in summary:
+            print(
+                f"{key:<16} {summary[key]:.4f}"
+                if isinstance(summary[key], float)
+                else f"{key:<16} {summary[key]}"
+            )
+    print(f"rays             {summary['rays']}")
+    if "counts" in summary:
+        print(f"objects          {summary['counts']}")
+    print(f"wrote {args.out}")
+    if args.record:
+        from workbench.viz import record_backprojection
+
+        print(
+            f"recording: {record_backprojection(scene, detections, view_boxes, objects, args.record)}  (open with: rerun {args.record})"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench",
@@ -283,6 +346,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lab.add_argument("--record-frame-step", type=int, default=1, help="record every N-th frame")
     lab.set_defaults(func=cmd_labels)
+    bp = sub.add_parser(
+        "backproject", help="lift 2D detections onto the mesh, merge across views, evaluate"
+    )
+    bp.add_argument("scene", type=Path)
+    src = bp.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        "--detections", type=Path, help="COCO result file (category ids 1..K = the scene's classes)"
+    )
+    src.add_argument(
+        "--oracle",
+        choices=("perfect", "default", "hard"),
+        help="noisy-oracle detections from the truth",
+    )
+    bp.add_argument("--method", choices=("core", "dense", "faces", "faces_cc"), default="faces_cc")
+    bp.add_argument("--merge-iou", type=float, default=0.6)
+    bp.add_argument("--dense-step", type=float, default=8.0, help="pixels between dense rays")
+    bp.add_argument("--out", type=Path, required=True)
+    bp.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    bp.set_defaults(func=cmd_backproject)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
     ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")
     ev.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")

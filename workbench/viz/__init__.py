@@ -32,6 +32,7 @@ __all__ = [
     "record_scene",
     "record_labels",
     "log_labels",
+    "record_backprojection",
 ]
 
 
@@ -336,6 +337,111 @@ def record_labels(
     rec = new_recording("workbench_labels", path)
     try:
         log_labels(rec, scene, result, max_frames, with_images, frame_step)
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return Path(path)
+
+
+def record_backprojection(
+    scene,
+    detections,
+    view_boxes,
+    objects,
+    path: str | Path,
+    max_frames: int | None = 40,
+    max_rays: int = 200,
+) -> Path:
+    """Back-projection review: the mesh, per frame the camera, image, its detections, a
+    sample of their rays with hits, and the per-view boxes; the merged boxes (static) and
+    their reprojections."""
+    from workbench.camera import pixel_rays
+    from workbench.dataio.box_table import boxes_from_table
+    from workbench.structs import Box3D
+
+    rr = _rr()
+    rec = new_recording("workbench_backprojection", path)
+    try:
+        if scene.mesh is not None:
+            log_mesh(rec, scene.mesh, scene.classes)
+        if scene.truth is not None:
+            log_boxes(
+                rec,
+                "world/truth",
+                boxes_from_table(scene.truth),
+                labels=list(scene.truth["class"]),
+                colors=[(120, 120, 255)] * len(scene.truth),
+                static=True,
+            )
+        if len(objects):
+            log_boxes(
+                rec,
+                "world/merged",
+                boxes_from_table(objects),
+                labels=[
+                    f"{c} ({n} views)"
+                    for c, n in zip(objects["class"], objects["n_views"], strict=True)
+                ],
+                colors=[(0, 220, 90)] * len(objects),
+                static=True,
+            )
+        by_frame = dict(tuple(detections.groupby("frame_id")))
+        boxes_by_frame = dict(tuple(view_boxes.groupby("frame_id")))
+        for frame in scene.frames[:max_frames]:
+            if not frame.valid:
+                continue
+            rec.set_time("frame", sequence=frame.frame_id)
+            log_camera(rec, frame.camera)
+            log_images(
+                rec,
+                **{
+                    k: v
+                    for k, v in _frame_images(scene, frame).items()
+                    if k in ("rgb_path", "depth_scale")
+                },
+            )
+            dets = by_frame.get(frame.frame_id)
+            if dets is None:
+                continue
+            rec.log(
+                "world/camera/image/detections",
+                rr.Boxes2D(
+                    array=dets[["x1", "y1", "x2", "y2"]].to_numpy(),
+                    array_format=rr.Box2DFormat.XYXY,
+                    labels=[
+                        f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)
+                    ],
+                ),
+            )
+            # A sample of rays (box centres and corners) to their hits.
+            uv = np.vstack(
+                [
+                    dets[["x1", "y1"]].to_numpy(),
+                    dets[["x2", "y2"]].to_numpy(),
+                    (dets[["x1", "y1"]].to_numpy() + dets[["x2", "y2"]].to_numpy()) / 2,
+                ]
+            )[:max_rays]
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                origins, directions = pixel_rays(frame.camera, uv)
+            ok = np.all(np.isfinite(directions), axis=1)
+            strips = [
+                np.stack([o, o + 3.0 * d]) for o, d in zip(origins[ok], directions[ok], strict=True)
+            ]
+            rec.log("world/rays", rr.LineStrips3D(strips, radii=0.003, colors=(255, 200, 0)))
+            vb = boxes_by_frame.get(frame.frame_id)
+            if vb is not None:
+                vb = vb[vb["cx"].notna()]
+                boxes = [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz]) for r in vb.itertuples()]
+                log_boxes(
+                    rec,
+                    "world/view_boxes",
+                    boxes,
+                    labels=list(vb["class"]),
+                    colors=[(255, 140, 0)] * len(boxes),
+                )
     finally:
         rec.flush()
         rec.disconnect()

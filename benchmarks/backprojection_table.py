@@ -1,0 +1,85 @@
+"""The coral paper's Table 2 on the reef_survey default scene: 2D mAP of the detections,
+then the mAP (VOC 11-point, IoU 0.2..0.8) of the merged 3D boxes reprojected into the
+images, per back-projection method and merge threshold; plus 3D AP and object counts.
+
+    python benchmarks/backprojection_table.py [--oracle default] [--scene DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import data_recipes
+from workbench.dataio.scene_folder import read_scene
+from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+from workbench.lift.mesh import LiftConfig
+from workbench.lift.pipeline import BackprojectConfig, mesh_index, run_backprojection
+
+COLUMNS = (
+    ("core", "3D mAP"),
+    ("dense", "dense mAP"),
+    ("faces", "3D+Faces mAP"),
+    ("faces_cc", "3D+Faces+CC mAP"),
+)
+
+
+def main(oracle: str, scene_dir: Path | None) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        scene_dir = scene_dir or data_recipes.run(
+            "reef_survey", Path(tmp) / "reef", preset="default", progress=False
+        )
+        scene = read_scene(scene_dir)
+        truth = truth_boxes_2d(scene)
+        detections = NoisyOracle(oracle)(scene, truth)
+        mesh = mesh_index(scene)
+        rows = []
+        for merge in (0.6, 0.8):
+            row = {"merge": merge}
+            for method, label in COLUMNS:
+                _, _, summary, _ = run_backprojection(
+                    scene,
+                    detections,
+                    BackprojectConfig(LiftConfig(method=method), merge),
+                    truth,
+                    mesh,
+                )
+                row["2D mAP"] = summary["map_2d"]
+                row[label] = summary["map_reprojected"]
+                row[f"{method} 3D AP@0.5"] = summary["ap3d_50"]
+                c = summary["counts"]
+                row[f"{method} found/missed/dup/false"] = (
+                    f"{c['found']}/{c['missed']}/{c['duplicated']}/{c['false_objects']}"
+                )
+            rows.append(row)
+    print(
+        f"oracle: {oracle}, {len(detections)} detections in {len(scene.frames)} frames, {len(scene.truth)} objects\n"
+    )
+    head = ["merge thr.", "2D mAP"] + [label for _, label in COLUMNS]
+    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for row in rows:
+        print(
+            f"| {row['merge']} | {100 * row['2D mAP']:.2f} | "
+            + " | ".join(f"{100 * row[label]:.2f}" for _, label in COLUMNS)
+            + " |"
+        )
+    head = ["merge thr."] + [f"{m}: 3D AP@0.5, found/missed/dup/false" for m, _ in COLUMNS]
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for row in rows:
+        print(
+            f"| {row['merge']} | "
+            + " | ".join(
+                f"{100 * row[f'{m} 3D AP@0.5']:.1f}, {row[f'{m} found/missed/dup/false']}"
+                for m, _ in COLUMNS
+            )
+            + " |"
+        )
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--oracle", default="default")
+    parser.add_argument("--scene", type=Path, default=None)
+    args = parser.parse_args()
+    main(args.oracle, args.scene)

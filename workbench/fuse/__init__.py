@@ -1,0 +1,1 @@
+"""Fusing per-view 3D boxes into objects."""

@@ -1,0 +1,242 @@
+"""Back-projection of 2D detections onto a mesh by ray casting (the coral paper, 3.4-4).
+
+Each detection's pixels are undistorted, turned into world rays and cast with Open3D's
+RaycastingScene (all detections of a scene in one batch). A box (axis-aligned in the world,
+as the paper's min / max of x, y, z) is built from what they hit:
+
+- ``core``: the rays of the 2D box's 4 corners, the extents of their hits (the paper);
+- ``dense``: a grid of rays inside the 2D box (``dense_step_px``), the extents of the
+  vertices of the faces hit;
+- ``faces``: the mesh faces whose centres lie inside the dense box, min / max of those
+  centres (the paper's first refinement);
+- ``faces_cc``: only faces labelled with the detection's class (the scene's per-face labels,
+  e.g. a segmenter's), split into connected components over shared vertices; the component
+  the rays hit most gives the box (the second refinement); ``cc_within_box`` restricts it to
+  the faces inside the dense box.
+
+Rays that miss the mesh are counted per detection (``n_miss``), never dropped silently.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from workbench.boxes import Box3D
+from workbench.camera import pixel_rays
+from workbench.render import single_threaded_blas
+
+METHODS = ("core", "dense", "faces", "faces_cc")
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    method: str = "faces_cc"
+    dense_step_px: float = 8.0
+    max_rays_per_detection: int = 4096
+    min_hits: int = 1
+    # faces_cc: by default the whole connected component of the detection's class that the
+    # rays hit most, so a view that sees part of an object still yields the whole object;
+    # True keeps only its faces inside the back-projected box (the paper's wording).
+    cc_within_box: bool = False
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"LiftConfig.method must be one of {METHODS}, got {self.method!r}")
+        if self.dense_step_px <= 0:
+            raise ValueError("LiftConfig.dense_step_px must be positive")
+
+
+class MeshIndex:
+    """A mesh prepared for back-projection: ray-casting scene, face centres, per-face
+    labels, and face adjacency over shared vertices (for connected components)."""
+
+    def __init__(
+        self, vertices: np.ndarray, faces: np.ndarray, face_class: np.ndarray | None = None
+    ):
+        import open3d as o3d
+
+        self.vertices = np.asarray(vertices, np.float64)
+        self.faces = np.asarray(faces, np.int64)
+        self.face_class = None if face_class is None else np.asarray(face_class, np.int64)
+        self.centres = self.vertices[self.faces].mean(axis=1)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(
+            o3d.core.Tensor(self.vertices.astype(np.float32)),
+            o3d.core.Tensor(self.faces.astype(np.uint32)),
+        )
+        self._vertex_faces = None
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) rays -> (t (N,), face id (N,), -1 = miss)."""
+        import open3d as o3d
+
+        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
+        answer = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        return answer["t_hit"].numpy(), answer["primitive_ids"].numpy().view(np.int32)
+
+    def components(self, face_ids: np.ndarray) -> np.ndarray:
+        """Connected-component label of each given face, over shared vertices."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        local = np.arange(len(face_ids))
+        used, vertex_index = np.unique(self.faces[face_ids].ravel(), return_inverse=True)
+        # Bipartite face-vertex graph: faces sharing a vertex end up in one component.
+        rows = np.repeat(local, 3)
+        cols = vertex_index + len(face_ids)
+        size = len(face_ids) + len(used)
+        graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(size, size))
+        _, labels = connected_components(graph, directed=False)
+        return labels[: len(face_ids)]
+
+
+def detection_pixels(det: dict, method: str, step: float, max_rays: int) -> np.ndarray:
+    """Pixels to cast for one detection: its 4 corners (core) or a grid inside it."""
+    x1, y1, x2, y2 = det["x1"], det["y1"], det["x2"], det["y2"]
+    if method == "core":
+        return np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], dtype=np.float64)
+    area = max((x2 - x1) * (y2 - y1), 1.0)
+    step = max(step, math.sqrt(area / max_rays))
+    us = np.arange(x1 + step / 2, x2, step) if x2 - x1 > step else np.array([(x1 + x2) / 2])
+    vs = np.arange(y1 + step / 2, y2, step) if y2 - y1 > step else np.array([(y1 + y2) / 2])
+    U, V = np.meshgrid(us, vs)
+    return np.column_stack([U.ravel(), V.ravel()])
+
+
+def _aabb(points: np.ndarray) -> Box3D | None:
+    if len(points) == 0:
+        return None
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return Box3D((lo + hi) / 2, hi - lo)
+
+
+def backproject(
+    scene,
+    detections: pd.DataFrame,
+    mesh: MeshIndex,
+    config: LiftConfig,
+    class_ids: dict[str, int] | None = None,
+) -> tuple[pd.DataFrame, dict]:
+    """Per-view 3D boxes for every detection, and ray statistics.
+
+    Returns a table with det_id, frame_id, class, score, method, the box (centre, size; R is
+    the identity), n_rays, n_hits, n_miss, n_faces, and the faces used (``faces``, for the
+    merge step).
+    """
+    frames = {f.frame_id: f for f in scene.frames}
+    class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
+    origins, directions, owner = [], [], []
+    records = detections.to_dict("records")
+    for i, det in enumerate(records):
+        frame = frames.get(int(det["frame_id"]))
+        if frame is None or not frame.valid:
+            continue
+        pix = detection_pixels(
+            det, config.method, config.dense_step_px, config.max_rays_per_detection
+        )
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            with single_threaded_blas():
+                o, d = pixel_rays(frame.camera, pix)
+        ok = np.all(np.isfinite(d), axis=1)
+        origins.append(o[ok])
+        directions.append(d[ok])
+        owner.append(np.full(int(ok.sum()), i))
+    owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+    if len(owner):
+        t, face = mesh.cast(np.vstack(origins), np.vstack(directions))
+        hits = np.vstack(origins) + np.vstack(directions) * np.where(np.isfinite(t), t, 0)[:, None]
+    else:
+        t, face, hits = np.zeros(0), np.zeros(0, np.int32), np.zeros((0, 3))
+    order = np.argsort(owner, kind="stable")
+    bounds = np.searchsorted(owner[order], np.arange(len(records) + 1))
+    rows = []
+    for i, det in enumerate(records):
+        idx = order[bounds[i] : bounds[i + 1]]
+        hit = face[idx] >= 0
+        row = {"det_id": det["det_id"], "frame_id": det["frame_id"], "class": det["class"], "score": det["score"],
+               "method": config.method, "n_rays": int(len(idx)), "n_hits": int(hit.sum()), "n_miss": int((~hit).sum()),
+               "n_faces": 0, "faces": np.zeros(0, np.int64)}  # fmt: skip
+        box, used = None, np.zeros(0, np.int64)
+        if hit.sum() >= config.min_hits:
+            hit_faces = np.unique(face[idx][hit]).astype(np.int64)
+            if config.method == "core":
+                box = _aabb(hits[idx][hit])
+                used = hit_faces
+            else:
+                dense = _aabb(mesh.vertices[mesh.faces[hit_faces]].reshape(-1, 3))
+                used = hit_faces
+                box = dense
+                if config.method == "faces":
+                    used = np.flatnonzero(_inside_box(mesh.centres, dense))
+                elif config.method == "faces_cc":
+                    candidates = (
+                        np.flatnonzero(_inside_box(mesh.centres, dense))
+                        if config.cc_within_box
+                        else np.arange(len(mesh.faces))
+                    )
+                    used = _best_component(
+                        mesh, candidates, face[idx][hit], class_ids.get(det["class"], -2)
+                    )
+                    if len(used):
+                        box = (
+                            _aabb(mesh.centres[used])
+                            if config.method == "faces"
+                            else _aabb(mesh.vertices[mesh.faces[used]].reshape(-1, 3))
+                        )
+                    else:
+                        box = None
+        if box is not None:
+            row.update(
+                cx=box.center[0],
+                cy=box.center[1],
+                cz=box.center[2],
+                sx=box.size[0],
+                sy=box.size[1],
+                sz=box.size[2],
+                n_faces=int(len(used)),
+                faces=used,
+            )
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    for col in ("cx", "cy", "cz", "sx", "sy", "sz"):
+        if col not in table.columns:
+            table[col] = np.nan
+    stats = {
+        "n_detections": int(len(records)),
+        "n_rays": int(len(owner)),
+        "n_hits": int((face >= 0).sum()),
+        "n_miss": int((face < 0).sum()),
+        "n_detections_without_box": int(table["cx"].isna().sum()) if len(table) else 0,
+    }
+    return table, stats
+
+
+def _inside_box(points: np.ndarray, box: Box3D) -> np.ndarray:
+    half = box.size / 2
+    return np.all(np.abs(points - box.center) <= half + 1e-9, axis=1)
+
+
+def _best_component(
+    mesh: MeshIndex, candidate_faces: np.ndarray, hit_faces: np.ndarray, class_id: int
+) -> np.ndarray:
+    if mesh.face_class is not None:
+        candidate_faces = candidate_faces[mesh.face_class[candidate_faces] == class_id]
+    if len(candidate_faces) == 0:
+        return candidate_faces
+    labels = mesh.components(candidate_faces)
+    position = {int(f): k for k, f in enumerate(candidate_faces)}
+    votes = np.zeros(labels.max() + 1, np.int64)
+    for f in hit_faces:
+        k = position.get(int(f))
+        if k is not None:
+            votes[labels[k]] += 1
+    if votes.max() == 0:
+        return np.zeros(0, np.int64)
+    return candidate_faces[labels == int(np.argmax(votes))]

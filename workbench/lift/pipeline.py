@@ -1,0 +1,199 @@
+"""Back-projection end to end, evaluated as the coral paper did (section 5) and beyond.
+
+detections -> per-view 3D boxes (``lift.mesh``) -> merged objects (``fuse.merge``) ->
+evaluation: the merged boxes projected (with distortion) into the images their members
+came from, compared with the truth 2D boxes: VOC 11-point mAP at IoU 0.2..0.8 per class;
+3D AP of the merged boxes against the truth boxes at IoU_vol 0.25 and 0.5; and counts of
+objects found, missed and duplicated (a truth object is found when a merged box of its class
+overlaps it with IoU_vol >= 0.25; further such boxes are duplicates).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from workbench.boxes import box2d_from_points, iou_3d_matrix
+from workbench.camera import project
+from workbench.dataio.box_table import boxes_from_table
+from workbench.evaluate.metrics3d import evaluate_3d
+from workbench.evaluate.voc import mean_ap_over_thresholds
+from workbench.fuse.merge import merge_views
+from workbench.lift.mesh import LiftConfig, MeshIndex, backproject
+
+THRESHOLDS_2D = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+
+
+@dataclass(frozen=True)
+class BackprojectConfig:
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    merge_iou: float = 0.6
+    box_fit: str = (
+        "min_area"  # merged boxes from faces: "min_area" (oriented) or "aabb" (the paper)
+    )
+
+
+def mesh_index(scene, use_segmenter_labels: bool = True) -> MeshIndex:
+    """The scene's mesh with per-face class labels: the segmenter's (``face_class_id`` in
+    mesh_labels.npz) when present, else the majority of the face's vertex labels."""
+    mesh = scene.mesh
+    face_class = None
+    labels_path = Path(scene.root) / "mesh_labels.npz" if scene.root is not None else None
+    if use_segmenter_labels and labels_path is not None and labels_path.exists():
+        with np.load(labels_path) as labels:
+            if "face_class_id" in labels:
+                face_class = labels["face_class_id"]
+    if face_class is None and mesh.class_id is not None:
+        face_class = mesh.class_id[mesh.faces[:, 0]]
+    return MeshIndex(mesh.vertices, mesh.faces, face_class)
+
+
+def reproject(scene, objects: pd.DataFrame) -> pd.DataFrame:
+    """2D detections from the merged boxes: each projected into its members' frames."""
+    frames = {f.frame_id: f for f in scene.frames}
+    rows = []
+    boxes = boxes_from_table(objects) if len(objects) else []
+    for box, obj in zip(boxes, objects.to_dict("records"), strict=True):
+        for frame_id in sorted(set(obj["member_frame_ids"])):
+            camera = frames[frame_id].camera
+            uv, valid = project(camera, box.corners())
+            if not valid.all():
+                continue  # a box reaching behind the camera has no 2D box
+            K = camera.intrinsics
+            b = np.clip(
+                box2d_from_points(uv),
+                -0.5,
+                [K.width - 0.5, K.height - 0.5, K.width - 0.5, K.height - 0.5],
+            )
+            if b[2] <= b[0] or b[3] <= b[1]:
+                continue
+            rows.append(
+                {
+                    "image_id": frame_id,
+                    "class": obj["class"],
+                    "score": obj["score"],
+                    "x1": b[0],
+                    "y1": b[1],
+                    "x2": b[2],
+                    "y2": b[3],
+                    "object_id": obj["object_id"],
+                }
+            )
+    return pd.DataFrame(
+        rows, columns=["image_id", "class", "score", "x1", "y1", "x2", "y2", "object_id"]
+    )
+
+
+def found_missed_duplicated(
+    truth: pd.DataFrame, objects: pd.DataFrame, seen_ids, iou: float = 0.25
+) -> dict:
+    gt = truth[truth["object_id"].isin(seen_ids)].reset_index(drop=True)
+    gt_boxes = boxes_from_table(gt)
+    found = duplicated = false = 0
+    matched_gt = set()
+    for name in sorted(set(gt["class"]) | set(objects["class"])):
+        g = np.flatnonzero(gt["class"].to_numpy() == name)
+        o = np.flatnonzero(objects["class"].to_numpy() == name)
+        if not len(o):
+            continue
+        if not len(g):
+            false += len(o)
+            continue
+        ious = iou_3d_matrix(
+            [boxes_from_table(objects.iloc[[k]])[0] for k in o], [gt_boxes[k] for k in g]
+        )
+        for row in ious:
+            best = int(np.argmax(row))
+            if row[best] < iou:
+                false += 1
+            elif g[best] in matched_gt:
+                duplicated += 1
+            else:
+                matched_gt.add(g[best])
+                found += 1
+    return {
+        "truth_objects_seen": int(len(gt)),
+        "found": found,
+        "missed": int(len(gt) - found),
+        "duplicated": duplicated,
+        "false_objects": false,
+    }
+
+
+def run_backprojection(
+    scene,
+    detections: pd.DataFrame,
+    config: BackprojectConfig,
+    truth_2d: pd.DataFrame | None = None,
+    mesh: MeshIndex | None = None,
+):
+    """Per-view boxes, merged objects and (with truth) the evaluation tables."""
+    mesh = mesh or mesh_index(scene)
+    view_boxes, stats = backproject(scene, detections, mesh, config.lift)
+    objects = merge_views(
+        view_boxes,
+        config.merge_iou,
+        mesh.vertices,
+        mesh.faces,
+        from_faces=config.lift.method in ("faces", "faces_cc"),
+        box_fit=config.box_fit,
+    )
+    frame_of = dict(zip(view_boxes["det_id"], view_boxes["frame_id"], strict=True))
+    objects["member_frame_ids"] = [
+        [int(frame_of[d]) for d in ids] for ids in objects["member_det_ids"]
+    ]
+    objects.insert(0, "scene", scene.name)
+    summary = {
+        "config": {
+            "lift": asdict(config.lift),
+            "merge_iou": config.merge_iou,
+            "box_fit": config.box_fit,
+        },
+        "rays": stats,
+        "n_view_boxes": int(view_boxes["cx"].notna().sum()),
+        "n_objects": int(len(objects)),
+    }
+    evaluation = {}
+    if truth_2d is not None and scene.truth is not None:
+        gt2d = truth_2d.rename(columns={"frame_id": "image_id"})[
+            ["image_id", "class", "x1", "y1", "x2", "y2"]
+        ]
+        det2d = detections.rename(columns={"frame_id": "image_id"})[
+            ["image_id", "class", "score", "x1", "y1", "x2", "y2"]
+        ]
+        evaluation["map_2d"] = mean_ap_over_thresholds(gt2d, det2d, THRESHOLDS_2D, "voc07")
+        evaluation["map_reprojected"] = mean_ap_over_thresholds(
+            gt2d, reproject(scene, objects), THRESHOLDS_2D, "voc07"
+        )
+        evaluation["ap_3d"] = evaluate_3d(scene.truth, objects, (0.25, 0.5)).per_class
+        evaluation["counts"] = found_missed_duplicated(
+            scene.truth, objects, set(truth_2d["object_id"])
+        )
+        summary["map_2d"] = float(evaluation["map_2d"].iloc[-1]["mean"])
+        summary["map_reprojected"] = float(evaluation["map_reprojected"].iloc[-1]["mean"])
+        per = evaluation["ap_3d"]
+        summary["ap3d_25"] = float(per[(per.iou_threshold == 0.25) & (per.n_gt > 0)]["ap"].mean())
+        summary["ap3d_50"] = float(per[(per.iou_threshold == 0.5) & (per.n_gt > 0)]["ap"].mean())
+        summary["counts"] = evaluation["counts"]
+    return view_boxes, objects, summary, evaluation
+
+
+def write_outputs(
+    out_dir: Path, view_boxes: pd.DataFrame, objects: pd.DataFrame, summary: dict, evaluation: dict
+) -> Path:
+    from workbench.dataio.atomic import atomic_directory
+
+    with atomic_directory(Path(out_dir)) as tmp:
+        vb = view_boxes.copy()
+        vb["faces"] = [np.asarray(f, np.int64).tolist() for f in vb["faces"]]
+        vb.to_parquet(tmp / "view_boxes.parquet", index=False)
+        objects.to_parquet(tmp / "objects.parquet", index=False)
+        for name, table in evaluation.items():
+            if isinstance(table, pd.DataFrame):
+                table.to_parquet(tmp / f"{name}.parquet", index=False)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    return Path(out_dir)
