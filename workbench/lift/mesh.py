@@ -5,8 +5,8 @@ RaycastingScene (all detections of a scene in one batch). A box (axis-aligned in
 as the paper's min / max of x, y, z) is built from what they hit:
 
 - ``core``: the rays of the 2D box's 4 corners, the extents of their hits (the paper);
-- ``dense``: a grid of rays inside the 2D box (``dense_step_px``), the extents of the
-  vertices of the faces hit;
+- ``dense``: a grid of rays inside the 2D box (``dense_step_px``), the extents of the hit
+  points (``dense_extent="hits"``) or of the vertices of the faces hit (``"faces"``);
 - ``faces``: the mesh faces whose centres lie inside the dense box, min / max of those
   centres (the paper's first refinement);
 - ``faces_cc``: only faces labelled with the detection's class (the scene's per-face labels,
@@ -26,7 +26,6 @@ import numpy as np
 import pandas as pd
 
 from workbench.boxes import Box3D
-from workbench.camera import pixel_rays
 from workbench.render import single_threaded_blas
 
 METHODS = ("core", "dense", "faces", "faces_cc")
@@ -38,6 +37,9 @@ class LiftConfig:
     dense_step_px: float = 8.0
     max_rays_per_detection: int = 4096
     min_hits: int = 1
+    # dense: the box spans the hit points ("hits") or the vertices of the faces hit ("faces",
+    # larger on coarse meshes whose triangles reach beyond the visible part).
+    dense_extent: str = "hits"
     # faces_cc: by default the whole connected component of the detection's class that the
     # rays hit most, so a view that sees part of an object still yields the whole object;
     # True keeps only its faces inside the back-projected box (the paper's wording).
@@ -131,23 +133,48 @@ def backproject(
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
     origins, directions, owner = [], [], []
     records = detections.to_dict("records")
+    by_frame: dict[int, list[int]] = {}
     for i, det in enumerate(records):
-        frame = frames.get(int(det["frame_id"]))
+        by_frame.setdefault(int(det["frame_id"]), []).append(i)
+    import warnings
+
+    from workbench.camera import undistort_pixels
+
+    # Undistort the pixels of all frames that share a camera model in one batch, then turn
+    # them into each frame's world rays.
+    batches: dict[tuple, list] = {}
+    for frame_id, members in by_frame.items():
+        frame = frames.get(frame_id)
         if frame is None or not frame.valid:
             continue
-        pix = detection_pixels(
-            det, config.method, config.dense_step_px, config.max_rays_per_detection
-        )
-        import warnings
-
+        pixels = [
+            detection_pixels(
+                records[i], config.method, config.dense_step_px, config.max_rays_per_detection
+            )
+            for i in members
+        ]
+        key = (frame.camera.intrinsics, frame.camera.distortion)
+        batches.setdefault(key, []).append((frame, members, pixels))
+    for items in batches.values():
+        uv = np.vstack([np.vstack(pixels) for _, _, pixels in items])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
+            xy = undistort_pixels(items[0][0].camera, uv)
+        start = 0
+        for frame, members, pixels in items:
+            n = sum(len(p) for p in pixels)
+            part = xy[start : start + n]
+            start += n
+            d_cam = np.concatenate([part, np.ones((n, 1))], axis=1)
+            d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+            T = frame.camera.T_world_from_cam
             with single_threaded_blas():
-                o, d = pixel_rays(frame.camera, pix)
-        ok = np.all(np.isfinite(d), axis=1)
-        origins.append(o[ok])
-        directions.append(d[ok])
-        owner.append(np.full(int(ok.sum()), i))
+                d = d_cam @ T[:3, :3].T
+            ok = np.all(np.isfinite(d), axis=1)
+            who = np.repeat(members, [len(p) for p in pixels])
+            origins.append(np.broadcast_to(T[:3, 3], (int(ok.sum()), 3)))
+            directions.append(d[ok])
+            owner.append(who[ok])
     owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
     if len(owner):
         t, face = mesh.cast(np.vstack(origins), np.vstack(directions))
@@ -170,20 +197,21 @@ def backproject(
                 box = _aabb(hits[idx][hit])
                 used = hit_faces
             else:
-                dense = _aabb(mesh.vertices[mesh.faces[hit_faces]].reshape(-1, 3))
+                if config.dense_extent == "faces":
+                    dense = _aabb(mesh.vertices[mesh.faces[hit_faces]].reshape(-1, 3))
+                else:
+                    dense = _aabb(hits[idx][hit])
                 used = hit_faces
                 box = dense
                 if config.method == "faces":
                     used = np.flatnonzero(_inside_box(mesh.centres, dense))
                 elif config.method == "faces_cc":
-                    candidates = (
-                        np.flatnonzero(_inside_box(mesh.centres, dense))
-                        if config.cc_within_box
-                        else np.arange(len(mesh.faces))
-                    )
-                    used = _best_component(
-                        mesh, candidates, face[idx][hit], class_ids.get(det["class"], -2)
-                    )
+                    class_id = class_ids.get(det["class"], -2)
+                    if config.cc_within_box:
+                        inside = np.flatnonzero(_inside_box(mesh.centres, dense))
+                        used = _best_component(mesh, inside, face[idx][hit], class_id)
+                    else:
+                        used = _whole_component(mesh, face[idx][hit].astype(np.int64), class_id)
                     if len(used):
                         box = (
                             _aabb(mesh.centres[used])
@@ -240,3 +268,28 @@ def _best_component(
     if votes.max() == 0:
         return np.zeros(0, np.int64)
     return candidate_faces[labels == int(np.argmax(votes))]
+
+
+def _class_components(mesh: MeshIndex, class_id: int) -> np.ndarray:
+    """Per face: its component label among the faces of the class (-1 for other faces),
+    computed once per class."""
+    cache = mesh.__dict__.setdefault("_components", {})
+    if class_id not in cache:
+        if mesh.face_class is None:
+            faces = np.arange(len(mesh.faces))
+        else:
+            faces = np.flatnonzero(mesh.face_class == class_id)
+        lookup = np.full(len(mesh.faces), -1, np.int64)
+        if len(faces):
+            lookup[faces] = mesh.components(faces)
+        cache[class_id] = lookup
+    return cache[class_id]
+
+
+def _whole_component(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int) -> np.ndarray:
+    lookup = _class_components(mesh, class_id)
+    votes = lookup[hit_faces]
+    votes = votes[votes >= 0]
+    if len(votes) == 0:
+        return np.zeros(0, np.int64)
+    return np.flatnonzero(lookup == np.bincount(votes).argmax())

@@ -1,0 +1,77 @@
+"""Back-projection rays/s next to raw RaycastingScene.cast_rays on the same rays (same run),
+and the time to merge 10,000 per-view boxes.
+
+    python benchmarks/bench_backprojection.py [--scene DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import data_recipes
+from workbench.camera import pixel_rays
+from workbench.dataio.scene_folder import read_scene
+from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+from workbench.fuse.merge import merge_views
+from workbench.lift.mesh import LiftConfig, backproject, detection_pixels
+from workbench.lift.pipeline import mesh_index
+
+
+def main(scene_dir: Path | None) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        scene_dir = scene_dir or data_recipes.run(
+            "reef_survey", Path(tmp) / "reef", preset="tiny", progress=False
+        )
+        scene = read_scene(scene_dir)
+        detections = NoisyOracle("default")(scene, truth_boxes_2d(scene))
+    mesh = mesh_index(scene)
+    frames = {f.frame_id: f for f in scene.frames}
+    for method in ("dense", "faces_cc"):
+        config = LiftConfig(method=method)
+        origins, directions = [], []
+        for det in detections.to_dict("records"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                o, d = pixel_rays(
+                    frames[det["frame_id"]].camera,
+                    detection_pixels(
+                        det, method, config.dense_step_px, config.max_rays_per_detection
+                    ),
+                )
+            origins.append(o)
+            directions.append(d)
+        o, d = np.vstack(origins), np.vstack(directions)
+        mesh.cast(o, d)
+        start = time.perf_counter()
+        mesh.cast(o, d)
+        t_raw = time.perf_counter() - start
+        start = time.perf_counter()
+        _, stats = backproject(scene, detections, mesh, config)
+        t_all = time.perf_counter() - start
+        print(
+            f"{method:<9} {stats['n_rays']} rays: raw cast {stats['n_rays'] / t_raw / 1e6:6.2f} Mrays/s, whole back-projection {stats['n_rays'] / t_all / 1e6:6.2f} Mrays/s, ratio {t_all / t_raw:6.2f} (target <= 1.25)"
+        )
+    rng = np.random.default_rng(0)
+    n = 10_000
+    centres = rng.uniform(0, 50, (n, 3))
+    boxes = pd.DataFrame({"det_id": range(n), "frame_id": rng.integers(0, 500, n), "class": rng.choice(list("abcdefg"), n), "score": rng.random(n),
+                          "cx": centres[:, 0], "cy": centres[:, 1], "cz": centres[:, 2], "sx": rng.uniform(0.3, 2, n), "sy": rng.uniform(0.3, 2, n),
+                          "sz": rng.uniform(0.3, 2, n), "faces": [np.zeros(0, np.int64)] * n})  # fmt: skip
+    start = time.perf_counter()
+    merged = merge_views(boxes, 0.6, from_faces=False)
+    print(
+        f"merge of {n} per-view boxes: {time.perf_counter() - start:.2f} s -> {len(merged)} objects"
+    )
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--scene", type=Path, default=None)
+    main(parser.parse_args().scene)
