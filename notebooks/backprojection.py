@@ -1,0 +1,93 @@
+import marimo
+
+__generated_with = "0.26.0"
+app = marimo.App(width="full")
+
+
+@app.cell
+def _():
+    import tempfile
+    from pathlib import Path
+
+    import marimo as mo
+
+    import data_recipes
+    from workbench.dataio.scene_folder import read_scene
+
+    return Path, data_recipes, mo, read_scene, tempfile
+
+
+@app.cell
+def _(mo):
+    mo.md(r"""
+    # Back-projecting 2D detections onto a reef mesh (the coral paper)
+
+    Noisy-oracle detections in every image are lifted onto the reconstruction by ray
+    casting, merged across views, and evaluated as the paper's Table 2: the merged 3D boxes
+    projected back into the images (mAP over IoU 0.2..0.8), plus 3D AP against the truth.
+    """)
+
+
+@app.cell
+def _(mo):
+    oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="detector")
+    method = mo.ui.dropdown(["core", "dense", "faces", "faces_cc"], value="faces_cc", label="method")
+    merge = mo.ui.slider(0.3, 0.9, step=0.1, value=0.6, label="merge IoU")
+    mo.hstack([oracle, method, merge])
+    return merge, method, oracle
+
+
+@app.cell
+def _(Path, data_recipes, read_scene, tempfile):
+    scene = read_scene(data_recipes.run("reef_survey", Path(tempfile.mkdtemp()) / "reef", preset="tiny", progress=False))
+    return (scene,)
+
+
+@app.cell
+def _(merge, method, mo, oracle, scene):
+    import pandas as pd
+
+    from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+    from workbench.lift.mesh import LiftConfig
+    from workbench.lift.pipeline import BackprojectConfig, mesh_index, run_backprojection
+
+    truth = truth_boxes_2d(scene)
+    detections = NoisyOracle(oracle.value)(scene, truth)
+    mesh = mesh_index(scene)
+    rows = []
+    for name in ("core", "dense", "faces", "faces_cc"):
+        _, _, s, _ = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=name), merge.value), truth, mesh)
+        rows.append({"method": name, "2D mAP": s["map_2d"], "reprojected mAP": s["map_reprojected"], "3D AP@0.25": s["ap3d_25"], "3D AP@0.5": s["ap3d_50"], **s["counts"]})
+    view_boxes, objects, summary, evaluation = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=method.value), merge.value), truth, mesh)
+    mo.vstack([mo.md("## Methods side by side (the shape of the paper's Table 2)"), mo.ui.table(pd.DataFrame(rows).round(3), selection=None)])
+    return detections, evaluation, objects, view_boxes
+
+
+@app.cell
+def _(evaluation, mo, objects):
+    mo.vstack([
+        mo.md("## Merged objects of the chosen method"),
+        mo.ui.table(objects.drop(columns=["R", "member_det_ids", "member_frame_ids"]).round(3), selection=None),
+        mo.md("## Reprojected mAP per class and IoU"),
+        mo.ui.table(evaluation["map_reprojected"].round(3), selection=None),
+    ])
+
+
+@app.cell
+def _(mo):
+    record = mo.ui.run_button(label="write a recording")
+    record
+    return (record,)
+
+
+@app.cell
+def _(Path, detections, mo, objects, record, scene, tempfile, view_boxes):
+    from workbench.viz import record_backprojection
+
+    mo.stop(not record.value, mo.md("Press the button to write a rerun recording of rays, hits and boxes."))
+    path = record_backprojection(scene, detections, view_boxes, objects, Path(tempfile.mkdtemp()) / "backprojection.rrd")
+    mo.md(f"Wrote `{path}`: open it with `rerun {path}`.")
+
+
+if __name__ == "__main__":
+    app.run()
