@@ -52,6 +52,9 @@ def main(scene_dir: Path | None) -> None:
         start = time.perf_counter()
         mesh.cast(o, d)
         t_raw = time.perf_counter() - start
+        backproject(
+            scene, detections, mesh, config
+        )  # warm-up: per-model undistortion grid, per-class components
         start = time.perf_counter()
         _, stats = backproject(scene, detections, mesh, config)
         t_all = time.perf_counter() - start

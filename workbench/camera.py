@@ -259,19 +259,22 @@ def undistort_normalized(
     distortion: Distortion,
     tol: float = 1e-13,
     max_iter: int = 50,
+    initial: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Invert ``distort_normalized`` by damped Newton iteration.
 
     Args:
         xy_distorted: (N, 2) distorted normalised coordinates.
         tol: convergence threshold on |distort(x) - x_d| in normalised units.
+        initial: (N, 2) starting points (default x_d); a close start saves iterations, the
+            convergence test is the same.
     Returns:
         xy (N, 2) ideal normalised coordinates and converged (N,) bool. A point converges only
         on the invertible side of the lens (radial factor and its radial derivative positive,
         det J > 0), so a root beyond a barrel lens' fold is never returned.
     """
     target = np.asarray(xy_distorted, dtype=np.float64)
-    xy = target.copy()
+    xy = target.copy() if initial is None else np.array(initial, dtype=np.float64)
     if distortion.is_zero:
         return xy, np.ones(len(xy), dtype=bool)
     residual = distort_normalized(xy, distortion) - target
@@ -363,7 +366,11 @@ def project(camera: Camera, points_world: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def undistort_pixels(
-    camera: Camera, uv: Any, tol_px: float = 1e-9, max_iter: int = 50
+    camera: Camera,
+    uv: Any,
+    tol_px: float = 1e-9,
+    max_iter: int = 50,
+    initial: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N, 2) distorted pixels -> (N, 2) ideal normalised image coordinates (x, y) = (X/Z, Y/Z).
 
@@ -375,7 +382,9 @@ def undistort_pixels(
     K = camera.intrinsics
     xy_d = np.stack([(uv[:, 0] - K.cx) / K.fx, (uv[:, 1] - K.cy) / K.fy], axis=1)
     tol = tol_px / max(K.fx, K.fy)
-    xy, converged = undistort_normalized(xy_d, camera.distortion, tol=tol, max_iter=max_iter)
+    xy, converged = undistort_normalized(
+        xy_d, camera.distortion, tol=tol, max_iter=max_iter, initial=initial
+    )
     if not converged.all():
         n_bad = int((~converged).sum())
         first = uv[np.flatnonzero(~converged)[0]].tolist()

@@ -62,13 +62,18 @@ def merge_views(
             i = j = np.zeros(0, np.int64)
         graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
         _, labels = connected_components(graph, directed=False)
-        for label in np.unique(labels):
-            members = np.flatnonzero(labels == label)
-            member_faces = (
-                [f for f in part["faces"].iloc[members] if f is not None and len(f)]
-                if "faces" in part.columns
-                else []
-            )
+        # Members of each merged object, without a scan of all boxes per object.
+        order = np.argsort(labels, kind="stable")
+        cuts = np.flatnonzero(np.diff(labels[order])) + 1
+        groups = np.split(order, cuts)
+        scores = part["score"].to_numpy(float)
+        frame_ids = part["frame_id"].to_numpy()
+        det_ids = part["det_id"].to_numpy().astype(int)
+        face_lists = part["faces"].tolist() if "faces" in part.columns else [None] * n
+        for members in groups:
+            member_faces = [
+                face_lists[m] for m in members if face_lists[m] is not None and len(face_lists[m])
+            ]
             yaw = 0.0
             if from_faces and vertices is not None and faces is not None and member_faces:
                 used = np.unique(np.concatenate(member_faces))
@@ -85,9 +90,9 @@ def merge_views(
                 m_lo, m_hi = lo[members].min(axis=0), hi[members].max(axis=0)
                 c, s = (m_lo + m_hi) / 2, m_hi - m_lo
             rows.append({"class": name, "cx": c[0], "cy": c[1], "cz": c[2], "sx": s[0], "sy": s[1], "sz": s[2], "yaw": float(yaw),
-                         "score": float(part["score"].iloc[members].mean()), "max_score": float(part["score"].iloc[members].max()),
-                         "n_views": int(part["frame_id"].iloc[members].nunique()), "n_members": int(len(members)),
-                         "member_det_ids": part["det_id"].iloc[members].astype(int).tolist()})  # fmt: skip
+                         "score": float(scores[members].mean()), "max_score": float(scores[members].max()),
+                         "n_views": int(len(set(frame_ids[members].tolist()))), "n_members": int(len(members)),
+                         "member_det_ids": det_ids[members].tolist()})  # fmt: skip
     out = pd.DataFrame(
         rows,
         columns=[

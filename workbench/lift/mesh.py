@@ -20,6 +20,7 @@ Rays that miss the mesh are counted per detection (``n_miss``), never dropped si
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +72,39 @@ class MeshIndex:
             o3d.core.Tensor(self.faces.astype(np.uint32)),
         )
         self._vertex_faces = None
+
+    def undistortion_guess(self, camera, uv: np.ndarray) -> np.ndarray | None:
+        """Starting points for undistorting ``uv``: bilinear interpolation in the camera
+        model's undistorted pixel grid (computed once per model). Newton then converges in
+        one or two steps to the same tolerance."""
+        if camera.distortion.is_zero:
+            return None
+        from scipy.ndimage import map_coordinates
+
+        from workbench.camera import undistort_pixels
+
+        cache = self.__dict__.setdefault("_undistortion_grids", {})
+        key = (camera.intrinsics, camera.distortion)
+        if key not in cache:
+            K = camera.intrinsics
+            pad = 2
+            u, v = np.meshgrid(
+                np.arange(-pad, K.width + pad, dtype=float),
+                np.arange(-pad, K.height + pad, dtype=float),
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                grid = undistort_pixels(camera, np.column_stack([u.ravel(), v.ravel()])).reshape(
+                    u.shape + (2,)
+                )
+            cache[key] = (grid, pad)
+        grid, pad = cache[key]
+        coords = [uv[:, 1] + pad, uv[:, 0] + pad]
+        guess = np.stack(
+            [map_coordinates(grid[..., k], coords, order=1, mode="nearest") for k in range(2)],
+            axis=1,
+        )
+        return np.where(np.isfinite(guess), guess, np.nan_to_num(guess))
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) rays -> (t (N,), face id (N,), -1 = miss)."""
@@ -157,9 +191,10 @@ def backproject(
         batches.setdefault(key, []).append((frame, members, pixels))
     for items in batches.values():
         uv = np.vstack([np.vstack(pixels) for _, _, pixels in items])
+        camera = items[0][0].camera
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            xy = undistort_pixels(items[0][0].camera, uv)
+            xy = undistort_pixels(camera, uv, initial=mesh.undistortion_guess(camera, uv))
         start = 0
         for frame, members, pixels in items:
             n = sum(len(p) for p in pixels)
@@ -181,56 +216,79 @@ def backproject(
         hits = np.vstack(origins) + np.vstack(directions) * np.where(np.isfinite(t), t, 0)[:, None]
     else:
         t, face, hits = np.zeros(0), np.zeros(0, np.int32), np.zeros((0, 3))
-    order = np.argsort(owner, kind="stable")
-    bounds = np.searchsorted(owner[order], np.arange(len(records) + 1))
+    n_det = len(records)
+    n_rays = np.bincount(owner, minlength=n_det)
+    valid = face >= 0
+    n_hits = np.bincount(owner[valid], minlength=n_det)
+    # Extents of each detection's hit points, vectorised (sorted by detection, reduceat).
+    hit_owner = owner[valid]
+    order = np.argsort(hit_owner, kind="stable")
+    sorted_owner, sorted_hits, sorted_faces = (
+        hit_owner[order],
+        hits[valid][order],
+        face[valid][order].astype(np.int64),
+    )
+    starts = np.searchsorted(sorted_owner, np.arange(n_det))
+    ends = np.searchsorted(sorted_owner, np.arange(n_det), side="right")
+    has = (ends - starts) >= max(config.min_hits, 1)
+    lo = np.full((n_det, 3), np.nan)
+    hi = np.full((n_det, 3), np.nan)
+    if len(sorted_hits):
+        lo[has] = np.minimum.reduceat(sorted_hits, starts[has], axis=0) if has.any() else lo[has]
+        hi[has] = np.maximum.reduceat(sorted_hits, starts[has], axis=0) if has.any() else hi[has]
+    used_faces: list[np.ndarray] = [np.zeros(0, np.int64)] * n_det
+    if config.method != "core" and config.dense_extent == "faces":
+        for i in np.flatnonzero(has):
+            pts = mesh.vertices[mesh.faces[np.unique(sorted_faces[starts[i] : ends[i]])]].reshape(
+                -1, 3
+            )
+            lo[i], hi[i] = pts.min(axis=0), pts.max(axis=0)
+    if config.method == "faces" or (config.method == "faces_cc" and config.cc_within_box):
+        by_x = np.argsort(mesh.centres[:, 0], kind="stable")
+        xs = mesh.centres[by_x, 0]
+        for i in np.flatnonzero(has):
+            a, b = (
+                np.searchsorted(xs, lo[i, 0] - 1e-9),
+                np.searchsorted(xs, hi[i, 0] + 1e-9, side="right"),
+            )
+            cand = by_x[a:b]
+            c = mesh.centres[cand]
+            inside = cand[np.all((c >= lo[i] - 1e-9) & (c <= hi[i] + 1e-9), axis=1)]
+            if config.method == "faces":
+                used_faces[i] = np.sort(inside)
+            else:
+                used_faces[i] = _best_component(
+                    mesh,
+                    np.sort(inside),
+                    sorted_faces[starts[i] : ends[i]],
+                    class_ids.get(records[i]["class"], -2),
+                )
+    elif config.method == "faces_cc":
+        for i in np.flatnonzero(has):
+            used_faces[i] = _whole_component_fast(
+                mesh, sorted_faces[starts[i] : ends[i]], class_ids.get(records[i]["class"], -2)
+            )
     rows = []
     for i, det in enumerate(records):
-        idx = order[bounds[i] : bounds[i + 1]]
-        hit = face[idx] >= 0
         row = {"det_id": det["det_id"], "frame_id": det["frame_id"], "class": det["class"], "score": det["score"],
-               "method": config.method, "n_rays": int(len(idx)), "n_hits": int(hit.sum()), "n_miss": int((~hit).sum()),
+               "method": config.method, "n_rays": int(n_rays[i]), "n_hits": int(n_hits[i]), "n_miss": int(n_rays[i] - n_hits[i]),
                "n_faces": 0, "faces": np.zeros(0, np.int64)}  # fmt: skip
-        box, used = None, np.zeros(0, np.int64)
-        if hit.sum() >= config.min_hits:
-            hit_faces = np.unique(face[idx][hit]).astype(np.int64)
-            if config.method == "core":
-                box = _aabb(hits[idx][hit])
-                used = hit_faces
+        box_lo, box_hi = lo[i], hi[i]
+        if config.method in ("faces", "faces_cc"):
+            used = used_faces[i]
+            if len(used):
+                pts = (
+                    mesh.centres[used]
+                    if config.method == "faces"
+                    else mesh.vertices[mesh.faces[used]].reshape(-1, 3)
+                )
+                box_lo, box_hi = pts.min(axis=0), pts.max(axis=0)
+                row.update(n_faces=int(len(used)), faces=used)
             else:
-                if config.dense_extent == "faces":
-                    dense = _aabb(mesh.vertices[mesh.faces[hit_faces]].reshape(-1, 3))
-                else:
-                    dense = _aabb(hits[idx][hit])
-                used = hit_faces
-                box = dense
-                if config.method == "faces":
-                    used = np.flatnonzero(_inside_box(mesh.centres, dense))
-                elif config.method == "faces_cc":
-                    class_id = class_ids.get(det["class"], -2)
-                    if config.cc_within_box:
-                        inside = np.flatnonzero(_inside_box(mesh.centres, dense))
-                        used = _best_component(mesh, inside, face[idx][hit], class_id)
-                    else:
-                        used = _whole_component(mesh, face[idx][hit].astype(np.int64), class_id)
-                    if len(used):
-                        box = (
-                            _aabb(mesh.centres[used])
-                            if config.method == "faces"
-                            else _aabb(mesh.vertices[mesh.faces[used]].reshape(-1, 3))
-                        )
-                    else:
-                        box = None
-        if box is not None:
-            row.update(
-                cx=box.center[0],
-                cy=box.center[1],
-                cz=box.center[2],
-                sx=box.size[0],
-                sy=box.size[1],
-                sz=box.size[2],
-                n_faces=int(len(used)),
-                faces=used,
-            )
+                box_lo = box_hi = np.full(3, np.nan)
+        if np.all(np.isfinite(box_lo)):
+            c, size = (box_lo + box_hi) / 2, box_hi - box_lo
+            row.update(cx=c[0], cy=c[1], cz=c[2], sx=size[0], sy=size[1], sz=size[2])
         rows.append(row)
     table = pd.DataFrame(rows)
     for col in ("cx", "cy", "cz", "sx", "sy", "sz"):
@@ -293,3 +351,25 @@ def _whole_component(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int) -> n
     if len(votes) == 0:
         return np.zeros(0, np.int64)
     return np.flatnonzero(lookup == np.bincount(votes).argmax())
+
+
+def _whole_component_fast(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int) -> np.ndarray:
+    """The class component the hit faces vote for most, from per-class face lists."""
+    lookup = _class_components(mesh, class_id)
+    votes = lookup[hit_faces]
+    votes = votes[votes >= 0]
+    if len(votes) == 0:
+        return np.zeros(0, np.int64)
+    members = mesh.__dict__.setdefault("_component_members", {})
+    if class_id not in members:
+        faces = np.flatnonzero(lookup >= 0)
+        order = np.argsort(lookup[faces], kind="stable")
+        faces = faces[order]
+        labels = lookup[faces]
+        cuts = np.flatnonzero(np.diff(labels)) + 1
+        members[class_id] = (
+            dict(zip(labels[np.r_[0, cuts]].tolist(), np.split(faces, cuts), strict=True))
+            if len(faces)
+            else {}
+        )
+    return members[class_id][int(np.bincount(votes).argmax())]
