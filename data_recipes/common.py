@@ -228,3 +228,19 @@ def class_palette(n: int, seed: int = 7) -> np.ndarray:
 
 def relative(path: Path, root: Path) -> str:
     return str(path.relative_to(root))
+
+
+def write_frame_images(
+    folder: Path, frame_id: int, rgb, depth, instance, depth_scale: float = 1000.0
+) -> dict[str, str]:
+    """Write one frame's colour, depth and instance PNGs; returns their paths relative to
+    ``folder`` (frames/<kind>/<frame_id:06d>.png)."""
+    from workbench.dataio import images
+
+    rel = {k: f"frames/{k}/{frame_id:06d}.png" for k in ("color", "depth", "instance")}
+    for path in rel.values():
+        (folder / path).parent.mkdir(parents=True, exist_ok=True)
+    images.write_color(folder / rel["color"], rgb)
+    images.write_depth(folder / rel["depth"], depth, depth_scale)
+    images.write_instance(folder / rel["instance"], instance)
+    return rel

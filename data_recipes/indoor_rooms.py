@@ -42,9 +42,9 @@ from data_recipes.common import (
     rotation_z,
     tight_upright_box,
     truth_table,
+    write_frame_images,
 )
 from workbench.boxes import rotated_rectangle_intersection_area
-from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import Renderer, ShadingConfig
@@ -432,12 +432,7 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
         ):
             camera = Camera(intrinsics, Distortion(), poses[i])
             frame = renderer.render(camera, noise_rng, shading)
-            rel = {k: f"frames/{k}/{i:06d}.png" for k in ("color", "depth", "instance")}
-            for kind in rel:
-                (tmp / rel[kind]).parent.mkdir(parents=True, exist_ok=True)
-            images.write_color(tmp / rel["color"], frame.rgb)
-            images.write_depth(tmp / rel["depth"], frame.depth, 1000.0)
-            images.write_instance(tmp / rel["instance"], frame.instance_id)
+            rel = write_frame_images(tmp, i, frame.rgb, frame.depth, frame.instance_id)
             stored = poses[i]
             if deg.pose_noise.active:
                 stored = perturb_pose(

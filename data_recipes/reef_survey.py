@@ -33,10 +33,10 @@ from data_recipes.common import (
     rotation_z,
     sphere,
     truth_table,
+    write_frame_images,
 )
 from data_recipes.indoor_rooms import vertex_colors
 from workbench.camera import pose_from_Rt
-from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import Renderer, ShadingConfig, WaterModel
@@ -293,12 +293,7 @@ def main(config: ReefSurveyConfig, out_dir: str | Path) -> Path:
                 frame_id = 2 * i + (side == "right")
                 camera = Camera(intrinsics, config.distortion, T)
                 frame = renderer.render(camera, noise_rng, shading)
-                rel = {k: f"frames/{k}/{frame_id:06d}.png" for k in ("color", "depth", "instance")}
-                for kind in rel:
-                    (tmp / rel[kind]).parent.mkdir(parents=True, exist_ok=True)
-                images.write_color(tmp / rel["color"], frame.rgb)
-                images.write_depth(tmp / rel["depth"], frame.depth, 1000.0)
-                images.write_instance(tmp / rel["instance"], frame.instance_id)
+                rel = write_frame_images(tmp, frame_id, frame.rgb, frame.depth, frame.instance_id)
                 frames.append(
                     Frame(frame_id, camera, stamp, rel["color"], rel["depth"], rel["instance"])
                 )

@@ -32,10 +32,10 @@ from data_recipes.common import (
     sphere,
     tight_upright_box,
     truth_table,
+    write_frame_images,
 )
 from data_recipes.indoor_rooms import vertex_colors
 from workbench.camera import pose_from_Rt
-from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import MovableMesh, Renderer, ShadingConfig
@@ -276,12 +276,9 @@ def main(config: WorksiteConfig, out_dir: str | Path) -> Path:
                 movable.append((added, np.eye(4)))
             camera = Camera(intrinsics, Distortion(), true_poses[i])
             frame = renderer.render(camera, rng, ShadingConfig(), movable=movable)
-            rel = {k: f"frames/{k}/{i:06d}.png" for k in ("color", "depth", "instance")}
-            for kind in rel:
-                (tmp / rel[kind]).parent.mkdir(parents=True, exist_ok=True)
-            images.write_color(tmp / rel["color"], frame.rgb)
-            images.write_depth(tmp / rel["depth"], sensor_depth(frame.depth, config, rng), 1000.0)
-            images.write_instance(tmp / rel["instance"], frame.instance_id)
+            rel = write_frame_images(
+                tmp, i, frame.rgb, sensor_depth(frame.depth, config, rng), frame.instance_id
+            )
             frames.append(
                 Frame(
                     i,

@@ -8,7 +8,6 @@ gives them, else the identity (world = camera frame). BOP boxes are x, y, width,
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,20 +16,11 @@ import numpy as np
 import pandas as pd
 
 from workbench.camera import check_rotation, invert_pose, nearest_rotation, pose_from_Rt
-from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError
+from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh
 from workbench.structs import Camera, Intrinsics, Mesh
 
 MM = 0.001
-
-
-def _load_json(path: Path) -> Any:
-    if not path.is_file():
-        raise DataFormatError(path, "file not found")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err
 
 
 def _get(path: Path, mapping: Any, key: str, where: str, length: int | None = None):
@@ -54,7 +44,7 @@ def _get(path: Path, mapping: Any, key: str, where: str, length: int | None = No
 def read_models_info(path: str | Path) -> pd.DataFrame:
     """models_info.json -> one row per obj_id: diameter, min_x/y/z, size_x/y/z in metres."""
     path = Path(path)
-    info = _load_json(path)
+    info = read_json(path)
     rows = []
     for obj_id, entry in info.items():
         row = {"obj_id": int(obj_id)}
@@ -95,12 +85,12 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
     scene_dir = Path(scene_dir)
     for candidate in (scene_dir.parent.parent / "camera.json", scene_dir.parent / "camera.json"):
         if candidate.is_file():
-            cam_info = _load_json(candidate)
+            cam_info = read_json(candidate)
             width = int(_get(candidate, cam_info, "width", ""))
             height = int(_get(candidate, cam_info, "height", ""))
             break
     camera_path = scene_dir / "scene_camera.json"
-    cams = _load_json(camera_path)
+    cams = read_json(camera_path)
     cameras, depth_scales = {}, {}
     for im_key, entry in cams.items():
         K = _get(camera_path, entry, "cam_K", im_key, 9).reshape(3, 3)
@@ -119,9 +109,9 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
         cameras[int(im_key)] = Camera(Intrinsics.from_K(K, width, height), T_world_from_cam=T)
         depth_scales[int(im_key)] = float(entry.get("depth_scale", 1.0))
     gt_path = scene_dir / "scene_gt.json"
-    gt = _load_json(gt_path)
+    gt = read_json(gt_path)
     info_path = scene_dir / "scene_gt_info.json"
-    info = _load_json(info_path) if info_path.is_file() else None
+    info = read_json(info_path) if info_path.is_file() else None
     rows = []
     for im_key, instances in gt.items():
         if int(im_key) not in cameras:

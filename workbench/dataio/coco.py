@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.dataio.atomic import write_text_atomic
-from workbench.dataio.errors import DataFormatError
+from workbench.dataio.errors import DataFormatError, read_json
 
 
 @dataclass(frozen=True)
@@ -27,15 +27,6 @@ class CocoDataset:
     images: pd.DataFrame  # id, file_name, width, height
     annotations: pd.DataFrame  # id, image_id, category_id, x, y, w, h, area, iscrowd (+ extras)
     categories: pd.DataFrame  # id, name, supercategory
-
-
-def _load(path: Path) -> Any:
-    if not path.is_file():
-        raise DataFormatError(path, "file not found")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err
 
 
 def _bbox(path: Path, entry: dict, where: str) -> tuple[float, float, float, float]:
@@ -68,7 +59,7 @@ def _require(path: Path, entry: Any, keys: tuple[str, ...], where: str) -> None:
 def read_coco(path: str | Path) -> CocoDataset:
     """Read a COCO ground-truth file."""
     path = Path(path)
-    data = _load(path)
+    data = read_json(path)
     _require(path, data, ("images", "annotations", "categories"), "")
     images = []
     for i, img in enumerate(data["images"]):
@@ -139,7 +130,7 @@ def read_coco_results(path: str | Path, gt: CocoDataset | None = None) -> pd.Dat
     """Read a COCO result file (list of {image_id, category_id, bbox, score}) -> DataFrame with
     image_id, category_id, x, y, w, h, score. With ``gt``, unknown images / categories are errors."""
     path = Path(path)
-    data = _load(path)
+    data = read_json(path)
     if not isinstance(data, list):
         raise DataFormatError(path, "a COCO result file is a JSON list of detections")
     image_ids = set(gt.images["id"]) if gt is not None else None

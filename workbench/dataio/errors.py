@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 
 class DataFormatError(ValueError):
@@ -28,3 +30,14 @@ class DataFormatError(ValueError):
 # has a median error of 2e-4 and a maximum of 9.4e-3. A reflection, a scaled or a garbage
 # matrix is still caught.
 FILE_ROTATION_ATOL = 2e-2
+
+
+def read_json(path: str | Path) -> Any:
+    """Parse a JSON file; a missing file or bad JSON is a DataFormatError with the line."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, "file not found")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err

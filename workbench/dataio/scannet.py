@@ -14,27 +14,18 @@ other intrinsics and is not attached to them.
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from workbench.camera import check_rigid_transform, nearest_rotation
-from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError
+from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh
 from workbench.dataio.textfiles import read_matrix_file
 from workbench.structs import Camera, Frame, Intrinsics, Mesh, Scene
 
 SCANNET_COLOR_SIZE = (1296, 968)
-
-
-def _load_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err
 
 
 def _find(scan_dir: Path, patterns: list[str], what: str) -> Path:
@@ -49,7 +40,7 @@ def read_vertex_labels(
     segs_path: Path, aggregation_path: Path, n_vertices: int, classes: list[str] | None = None
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """(instance_id, class_id, classes) per vertex from ScanNet's segs + aggregation files."""
-    segs = _load_json(segs_path)
+    segs = read_json(segs_path)
     if not isinstance(segs, dict) or "segIndices" not in segs:
         raise DataFormatError(segs_path, "missing key", key="segIndices")
     seg_indices = np.asarray(segs["segIndices"], dtype=np.int64)
@@ -59,7 +50,7 @@ def read_vertex_labels(
             f"{seg_indices.size} segment indices for {n_vertices} mesh vertices",
             key="segIndices",
         )
-    aggregation = _load_json(aggregation_path)
+    aggregation = read_json(aggregation_path)
     if not isinstance(aggregation, dict) or "segGroups" not in aggregation:
         raise DataFormatError(aggregation_path, "missing key", key="segGroups")
     groups = aggregation["segGroups"]

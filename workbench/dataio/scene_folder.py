@@ -17,7 +17,6 @@ import json
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -25,7 +24,7 @@ import pandas as pd
 from workbench.camera import is_rigid_transform
 from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
-from workbench.dataio.errors import DataFormatError
+from workbench.dataio.errors import DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh, write_ply_mesh
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
@@ -199,22 +198,13 @@ def write_scene_files(
         pd.DataFrame(scene.truth).to_parquet(folder / "truth" / "objects.parquet", index=False)
 
 
-def _read_json(path: Path) -> Any:
-    if not path.is_file():
-        raise DataFormatError(path, "file not found")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err
-
-
 def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
     """Read a scene folder written by ``write_scene`` (or by a recipe)."""
     scene_dir = Path(scene_dir)
     if not scene_dir.is_dir():
         raise DataFormatError(scene_dir, "scene folder not found")
     meta_path = scene_dir / "scene.json"
-    meta = _read_json(meta_path)
+    meta = read_json(meta_path)
     if not isinstance(meta, dict):
         raise DataFormatError(meta_path, "expected a JSON object")
     for key in SCENE_KEYS:
