@@ -54,12 +54,21 @@ class RenderedFrame:
     depth: np.ndarray  # (H, W) float32 metres along z, 0 = no hit
     face_id: np.ndarray  # (H, W) int32, -1 = none (or a movable object)
     instance_id: np.ndarray  # (H, W) int32, -1 = none
-    class_id: np.ndarray  # (H, W) int32, -1 = none
     rgb: np.ndarray | None  # (H, W, 3) uint8
+    _face_class: np.ndarray = field(repr=False, default=None)  # (F + 1,) class per face
+    _movable_classes: tuple = field(repr=False, default=())  # (flat pixel index, class id)
     _face_normals: np.ndarray = field(repr=False, default=None)  # (F + 1, 3), last row zeros
     _ray_directions: np.ndarray = field(repr=False, default=None)  # (H*W, 3) world
     _movable_normals: tuple = field(repr=False, default=())  # (flat pixel index, normals)
     _source: tuple = field(repr=False, default=())  # (renderer, camera) to rebuild the rays
+
+    @property
+    def class_id(self) -> np.ndarray:
+        """(H, W) int32 class ids, -1 = none; gathered on first use."""
+        classes = np.take(self._face_class, self.face_id.ravel())
+        for index, value in self._movable_classes:
+            classes[index] = value
+        return classes.reshape(self.depth.shape)
 
     @property
     def normal(self) -> np.ndarray:
@@ -235,6 +244,23 @@ class Renderer:
             np.matmul(d_cam, T[:3, :3].T.astype(np.float32), out=rays[:, 3:])
         return rays
 
+    def _pinhole_rays(self, camera: Camera) -> np.ndarray:
+        """Open3D's C++ pinhole ray generator (it puts pixel centres at +0.5, hence the
+        shifted principal point); the same rays as ``rays`` to float32 rounding, faster."""
+        import open3d as o3d
+
+        T = camera.T_world_from_cam
+        if not np.all(np.isfinite(T)):
+            raise ValueError("Renderer: camera pose has non-finite entries (an invalid frame?)")
+        K = camera.intrinsics
+        shifted = K.K.copy()
+        shifted[0, 2] += 0.5
+        shifted[1, 2] += 0.5
+        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+            o3d.core.Tensor(shifted), o3d.core.Tensor(camera.T_cam_from_world), K.width, K.height
+        )
+        return rays.numpy().reshape(-1, 6)
+
     def _ray_columns(
         self, intrinsics: Intrinsics, distortion: Distortion
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -271,18 +297,20 @@ class Renderer:
         shading = shading or ShadingConfig()
         K = camera.intrinsics
         H, W = K.height, K.width
-        key = ("buffer", K, camera.distortion)
-        buffer = self._ray_cache.get(key)
-        if buffer is None:
-            buffer = self._ray_cache[key] = np.empty((K.width * K.height, 6), dtype=np.float32)
-        rays = self.rays(camera, out=buffer)
+        if camera.distortion.is_zero:
+            rays = self._pinhole_rays(camera)
+        else:
+            key = ("buffer", K, camera.distortion)
+            buffer = self._ray_cache.get(key)
+            if buffer is None:
+                buffer = self._ray_cache[key] = np.empty((K.width * K.height, 6), dtype=np.float32)
+            rays = self.rays(camera, out=buffer)
         t_hit, prim, normals = self.cast(rays)
         face = prim.view(np.int32)  # Embree's miss id 0xFFFFFFFF reads as -1
         # np.take: 3x faster than fancy indexing for these gathers.
         instance = np.take(self.face_instance, face)
-        klass = np.take(self.face_class, face)
         albedo = np.take(self.face_albedo, face, axis=0) if with_rgb else None
-        movable_normals = []
+        movable_normals, movable_classes = [], []
         hit = face >= 0
         for obj, T_world_from_obj in movable:
             t_obj, n_obj = self._cast_movable(obj, rays, np.asarray(T_world_from_obj, np.float64))
@@ -295,7 +323,7 @@ class Renderer:
             face[closer] = -1
             hit[closer] = True
             instance[closer] = obj.instance_id
-            klass[closer] = obj.class_id
+            movable_classes.append((closer, obj.class_id))
             n_obj = n_obj[closer]
             n_obj[np.einsum("ij,ij->i", n_obj, rays[closer, 3:]) > 0] *= -1
             movable_normals.append((closer, n_obj))
@@ -309,16 +337,18 @@ class Renderer:
             light = self._light_world(camera, shading)
             with single_threaded_blas():
                 intensity = np.abs(normals @ light)
-            intensity *= np.float32(shading.diffuse)
-            intensity += np.float32(shading.ambient)
+            scale = np.float32(1.0 if shading.water is not None else 255.0)  # water works in [0, 1]
+            intensity *= np.float32(shading.diffuse) * scale
+            intensity += np.float32(shading.ambient) * scale
             albedo *= intensity[:, None]
             rgb = self._finish_color(camera, albedo, depth, hit, shading, rng)
         return RenderedFrame(
             depth.reshape(H, W),
             face.reshape(H, W),
             instance.reshape(H, W),
-            klass.reshape(H, W),
             None if rgb is None else rgb.reshape(H, W, 3),
+            self.face_class,
+            tuple(movable_classes),
             self._unit_face_normals(),
             rays[:, 3:].copy() if movable else None,
             tuple(movable_normals),
@@ -356,7 +386,8 @@ class Renderer:
         return answer["t_hit"].numpy(), world
 
     def _finish_color(self, camera, color, depth, hit, shading: ShadingConfig, rng):
-        """Linear colour in [0, 1] (N, 3) -> noisy uint8."""
+        """Linear colour (N, 3), in [0, 1] with a water model, else already in [0, 255] ->
+        noisy uint8."""
         if shading.water is not None:
             d_cam = self.camera_rays(camera.intrinsics, camera.distortion)
             ranges = depth * np.linalg.norm(d_cam, axis=1)
@@ -365,9 +396,9 @@ class Renderer:
             transmission = np.exp(-ranges[:, None] * beta[None, :])
             color = color * transmission + backscatter * (1 - transmission)
             color[~hit] = backscatter
+            color *= np.float32(255.0)
         else:
-            color[~hit] = np.asarray(shading.background, np.float32)
-        color *= np.float32(255.0)
+            color[~hit] = np.asarray(shading.background, np.float32) * np.float32(255.0)
         if shading.noise_std and rng is not None:
             color += self._sensor_noise(color.size, rng, shading.noise_std).reshape(color.shape)
         np.clip(color, 0, 255, out=color)
