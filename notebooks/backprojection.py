@@ -82,10 +82,13 @@ def _(mo):
 
 @app.cell
 def _(Path, detections, mo, objects, record, scene, tempfile, view_boxes):
+    from workbench.lift.pipeline import mesh_index as _mesh_index
+    from workbench.lift.pipeline import review_data
     from workbench.viz import record_backprojection
 
     mo.stop(not record.value, mo.md("Press the button to write a rerun recording of rays, hits and boxes."))
-    path = record_backprojection(scene, detections, view_boxes, objects, Path(tempfile.mkdtemp()) / "backprojection.rrd")
+    review = review_data(scene, detections, objects, _mesh_index(scene))
+    path = record_backprojection(scene, detections, view_boxes, objects, Path(tempfile.mkdtemp()) / "backprojection.rrd", review)
     mo.md(f"Wrote `{path}`: open it with `rerun {path}`.")
 
 

@@ -288,11 +288,12 @@ def cmd_backproject(args: argparse.Namespace) -> int:
         print(f"objects          {summary['counts']}")
     print(f"wrote {args.out}")
     if args.record:
+        from workbench.lift.pipeline import mesh_index, review_data
         from workbench.viz import record_backprojection
 
-        print(
-            f"recording: {record_backprojection(scene, detections, view_boxes, objects, args.record)}  (open with: rerun {args.record})"
-        )
+        review = review_data(scene, detections, objects, mesh_index(scene))
+        path = record_backprojection(scene, detections, view_boxes, objects, args.record, review)
+        print(f"recording: {path}  (open with: rerun {args.record})")
     return 0
 
 

@@ -108,3 +108,30 @@ def test_scene_recording_from_recipe(tmp_path):
     assert {"/world/mesh", "/world/truth", "/world/camera/image/rgb"} <= set(schema.entity_paths())
     cameras = entity_rows(record, "/world/camera", "Transform3D:translation")
     assert len(cameras) == len(read_scene(out).frames)
+
+
+def test_backprojection_recording(tmp_path):
+    scene_dir = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    record = tmp_path / "bp.rrd"
+    assert (
+        cli(
+            [
+                "backproject",
+                str(scene_dir),
+                "--oracle",
+                "perfect",
+                "--out",
+                str(tmp_path / "bp"),
+                "--record",
+                str(record),
+            ]
+        )
+        == 0
+    )
+    paths = set(rr_chunk.RrdReader(str(record)).store().schema().entity_paths())
+    for entity in ("/world/mesh", "/world/merged", "/world/rays", "/world/hits", "/world/view_boxes",
+                   "/world/camera/image/detections", "/world/camera/image/reprojected"):  # fmt: skip
+        assert entity in paths, entity
+    objects = pd.read_parquet(tmp_path / "bp" / "objects.parquet")
+    merged = entity_rows(record, "/world/merged", "Boxes3D:half_sizes")
+    assert list(merged.values()) == [len(objects)]

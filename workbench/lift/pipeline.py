@@ -197,3 +197,41 @@ def write_outputs(
                 table.to_parquet(tmp / f"{name}.parquet", index=False)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     return Path(out_dir)
+
+
+def review_data(
+    scene,
+    detections: pd.DataFrame,
+    objects: pd.DataFrame,
+    mesh: MeshIndex,
+    rays_per_detection: int = 5,
+) -> dict:
+    """What a review recording shows beyond the tables: per frame a sample of each
+    detection's rays (corners and centre) with their hits, and the merged boxes reprojected
+    into the frame. Returns {"rays": {frame_id: (origins, ends, hit)}, "reprojected": table}."""
+    import warnings
+
+    from workbench.camera import pixel_rays
+
+    frames = {f.frame_id: f for f in scene.frames}
+    rays = {}
+    for frame_id, dets in detections.groupby("frame_id"):
+        frame = frames.get(int(frame_id))
+        if frame is None or not frame.valid:
+            continue
+        b = dets[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        pts = np.concatenate(
+            [b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]], (b[:, :2] + b[:, 2:]) / 2]
+        )[: rays_per_detection * len(b)]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            origins, directions = pixel_rays(frame.camera, pts)
+        ok = np.all(np.isfinite(directions), axis=1)
+        t, face = mesh.cast(origins[ok], directions[ok])
+        hit = face >= 0
+        length = np.where(hit, t, 3.0)
+        rays[int(frame_id)] = (origins[ok], origins[ok] + directions[ok] * length[:, None], hit)
+    return {
+        "rays": rays,
+        "reprojected": reproject(scene, objects) if len(objects) else pd.DataFrame(),
+    }

@@ -349,17 +349,24 @@ def record_backprojection(
     view_boxes,
     objects,
     path: str | Path,
+    review: dict | None = None,
     max_frames: int | None = 40,
-    max_rays: int = 200,
 ) -> Path:
-    """Back-projection review: the mesh, per frame the camera, image, its detections, a
-    sample of their rays with hits, and the per-view boxes; the merged boxes (static) and
-    their reprojections."""
-    from workbench.camera import pixel_rays
+    """Back-projection review: the mesh and truth; merged boxes (static); per frame the
+    camera, image, detections, sampled rays with their hits (``review["rays"]``), per-view
+    boxes, and the merged boxes reprojected into the frame (``review["reprojected"]``)."""
     from workbench.dataio.box_table import boxes_from_table
     from workbench.structs import Box3D
 
     rr = _rr()
+    review = review or {}
+    rays = review.get("rays", {})
+    reprojected = review.get("reprojected")
+    reprojected_by_frame = (
+        dict(tuple(reprojected.groupby("image_id")))
+        if reprojected is not None and len(reprojected)
+        else {}
+    )
     rec = new_recording("workbench_backprojection", path)
     try:
         if scene.mesh is not None:
@@ -401,36 +408,43 @@ def record_backprojection(
                 },
             )
             dets = by_frame.get(frame.frame_id)
-            if dets is None:
-                continue
-            rec.log(
-                "world/camera/image/detections",
-                rr.Boxes2D(
-                    array=dets[["x1", "y1", "x2", "y2"]].to_numpy(),
-                    array_format=rr.Box2DFormat.XYXY,
-                    labels=[
-                        f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)
-                    ],
-                ),
-            )
-            # A sample of rays (box centres and corners) to their hits.
-            uv = np.vstack(
-                [
-                    dets[["x1", "y1"]].to_numpy(),
-                    dets[["x2", "y2"]].to_numpy(),
-                    (dets[["x1", "y1"]].to_numpy() + dets[["x2", "y2"]].to_numpy()) / 2,
-                ]
-            )[:max_rays]
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                origins, directions = pixel_rays(frame.camera, uv)
-            ok = np.all(np.isfinite(directions), axis=1)
-            strips = [
-                np.stack([o, o + 3.0 * d]) for o, d in zip(origins[ok], directions[ok], strict=True)
-            ]
-            rec.log("world/rays", rr.LineStrips3D(strips, radii=0.003, colors=(255, 200, 0)))
+            if dets is not None:
+                rec.log(
+                    "world/camera/image/detections",
+                    rr.Boxes2D(
+                        array=dets[["x1", "y1", "x2", "y2"]].to_numpy(),
+                        array_format=rr.Box2DFormat.XYXY,
+                        labels=[
+                            f"{c} {s:.2f}"
+                            for c, s in zip(dets["class"], dets["score"], strict=True)
+                        ],
+                        colors=(255, 200, 0),
+                    ),
+                )
+            if frame.frame_id in rays:
+                origins, ends, hit = rays[frame.frame_id]
+                rec.log(
+                    "world/rays",
+                    rr.LineStrips3D(
+                        np.stack([origins, ends], axis=1),
+                        radii=0.002,
+                        colors=np.where(hit[:, None], [[255, 200, 0]], [[160, 160, 160]]).astype(
+                            np.uint8
+                        ),
+                    ),
+                )
+                rec.log("world/hits", rr.Points3D(ends[hit], radii=0.01, colors=(255, 80, 0)))
+            rp = reprojected_by_frame.get(frame.frame_id)
+            if rp is not None:
+                rec.log(
+                    "world/camera/image/reprojected",
+                    rr.Boxes2D(
+                        array=rp[["x1", "y1", "x2", "y2"]].to_numpy(),
+                        array_format=rr.Box2DFormat.XYXY,
+                        labels=list(rp["class"]),
+                        colors=(0, 220, 90),
+                    ),
+                )
             vb = boxes_by_frame.get(frame.frame_id)
             if vb is not None:
                 vb = vb[vb["cx"].notna()]
