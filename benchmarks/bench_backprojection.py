@@ -9,18 +9,16 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 import data_recipes
-from workbench.camera import pixel_rays
 from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
 from workbench.fuse.merge import merge_views
-from workbench.lift.mesh import LiftConfig, backproject, detection_pixels
+from workbench.lift.mesh import LiftConfig, _detection_rays, backproject
 from workbench.lift.pipeline import mesh_index
 
 
@@ -35,19 +33,9 @@ def main(scene_dir: Path | None) -> None:
     frames = {f.frame_id: f for f in scene.frames}
     for method in ("dense", "faces_cc"):
         config = LiftConfig(method=method)
-        origins, directions = [], []
-        for det in detections.to_dict("records"):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                o, d = pixel_rays(
-                    frames[det["frame_id"]].camera,
-                    detection_pixels(
-                        det, method, config.dense_step_px, config.max_rays_per_detection
-                    ),
-                )
-            origins.append(o)
-            directions.append(d)
-        o, d = np.vstack(origins), np.vstack(directions)
+        o, d, _ = _detection_rays(
+            detections, frames, config, mesh
+        )  # the same rays as the stage casts
         mesh.cast(o, d)
         start = time.perf_counter()
         mesh.cast(o, d)

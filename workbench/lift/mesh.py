@@ -27,7 +27,6 @@ import numpy as np
 import pandas as pd
 
 from workbench.boxes import Box3D
-from workbench.render import single_threaded_blas
 
 METHODS = ("core", "dense", "faces", "faces_cc")
 
@@ -130,6 +129,79 @@ class MeshIndex:
         return labels[: len(face_ids)]
 
 
+def _grid_pixels(
+    boxes: np.ndarray, method: str, step: float, max_rays: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of many detections at once: (M, 2) pixels and (M,) row index of their box.
+    ``core``: the 4 corners; otherwise a regular grid of cell centres inside each box, of
+    spacing >= ``step`` and at most ``max_rays`` cells."""
+    n = len(boxes)
+    if method == "core":
+        corners = np.stack(
+            [boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1
+        )
+        return corners.reshape(-1, 2), np.repeat(np.arange(n), 4)
+    w = np.maximum(boxes[:, 2] - boxes[:, 0], 1e-9)
+    h = np.maximum(boxes[:, 3] - boxes[:, 1], 1e-9)
+    spacing = np.maximum(step, np.sqrt(w * h / max_rays))
+    nx = np.maximum(1, np.floor(w / spacing)).astype(np.int64)
+    ny = np.maximum(1, np.floor(h / spacing)).astype(np.int64)
+    counts = nx * ny
+    which = np.repeat(np.arange(n), counts)
+    k = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    kx, ky = k % nx[which], k // nx[which]
+    u = boxes[which, 0] + (kx + 0.5) * (w[which] / nx[which])
+    v = boxes[which, 1] + (ky + 0.5) * (h[which] / ny[which])
+    return np.column_stack([u, v]), which
+
+
+def _detection_rays(detections: pd.DataFrame, frames: dict, config: LiftConfig, mesh: MeshIndex):
+    """World rays of every detection: (origins, directions, owner row), undistorted in one
+    batch per camera model and rotated per ray (no per-frame Python loop)."""
+    from workbench.camera import undistort_pixels
+
+    boxes = detections[["x1", "y1", "x2", "y2"]].to_numpy(np.float64)
+    frame_ids = detections["frame_id"].to_numpy()
+    usable = np.array(
+        [frame_id in frames and frames[frame_id].valid for frame_id in frame_ids], dtype=bool
+    )
+    pixels, which = _grid_pixels(
+        boxes, config.method, config.dense_step_px, config.max_rays_per_detection
+    )
+    keep = usable[which]
+    pixels, which = pixels[keep], which[keep]
+    xy = np.full((len(pixels), 2), np.nan)
+    model_of = {}
+    for row in np.flatnonzero(usable):
+        cam = frames[frame_ids[row]].camera
+        model_of.setdefault((cam.intrinsics, cam.distortion), []).append(row)
+    row_model = np.full(len(boxes), -1)
+    for m, rows in enumerate(model_of.values()):
+        row_model[rows] = m
+    for m, rows in enumerate(model_of.values()):
+        camera = frames[frame_ids[rows[0]]].camera
+        sel = row_model[which] == m
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            xy[sel] = undistort_pixels(
+                camera, pixels[sel], initial=mesh.undistortion_guess(camera, pixels[sel])
+            )
+    d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
+    poses = (
+        np.stack(
+            [frames[f].camera.T_world_from_cam if f in frames else np.eye(4) for f in frame_ids]
+        )
+        if len(frame_ids)
+        else np.zeros((0, 4, 4))
+    )
+    R = poses[which, :3, :3]
+    directions = np.einsum("nij,nj->ni", R, d_cam)
+    origins = poses[which, :3, 3]
+    ok = np.all(np.isfinite(directions), axis=1)
+    return origins[ok], directions[ok], which[ok]
+
+
 def detection_pixels(det: dict, method: str, step: float, max_rays: int) -> np.ndarray:
     """Pixels to cast for one detection: its 4 corners (core) or a grid inside it."""
     x1, y1, x2, y2 = det["x1"], det["y1"], det["x2"], det["y2"]
@@ -165,55 +237,11 @@ def backproject(
     """
     frames = {f.frame_id: f for f in scene.frames}
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
-    origins, directions, owner = [], [], []
     records = detections.to_dict("records")
-    by_frame: dict[int, list[int]] = {}
-    for i, det in enumerate(records):
-        by_frame.setdefault(int(det["frame_id"]), []).append(i)
-    import warnings
-
-    from workbench.camera import undistort_pixels
-
-    # Undistort the pixels of all frames that share a camera model in one batch, then turn
-    # them into each frame's world rays.
-    batches: dict[tuple, list] = {}
-    for frame_id, members in by_frame.items():
-        frame = frames.get(frame_id)
-        if frame is None or not frame.valid:
-            continue
-        pixels = [
-            detection_pixels(
-                records[i], config.method, config.dense_step_px, config.max_rays_per_detection
-            )
-            for i in members
-        ]
-        key = (frame.camera.intrinsics, frame.camera.distortion)
-        batches.setdefault(key, []).append((frame, members, pixels))
-    for items in batches.values():
-        uv = np.vstack([np.vstack(pixels) for _, _, pixels in items])
-        camera = items[0][0].camera
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            xy = undistort_pixels(camera, uv, initial=mesh.undistortion_guess(camera, uv))
-        start = 0
-        for frame, members, pixels in items:
-            n = sum(len(p) for p in pixels)
-            part = xy[start : start + n]
-            start += n
-            d_cam = np.concatenate([part, np.ones((n, 1))], axis=1)
-            d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
-            T = frame.camera.T_world_from_cam
-            with single_threaded_blas():
-                d = d_cam @ T[:3, :3].T
-            ok = np.all(np.isfinite(d), axis=1)
-            who = np.repeat(members, [len(p) for p in pixels])
-            origins.append(np.broadcast_to(T[:3, 3], (int(ok.sum()), 3)))
-            directions.append(d[ok])
-            owner.append(who[ok])
-    owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+    origins, directions, owner = _detection_rays(detections, frames, config, mesh)
     if len(owner):
-        t, face = mesh.cast(np.vstack(origins), np.vstack(directions))
-        hits = np.vstack(origins) + np.vstack(directions) * np.where(np.isfinite(t), t, 0)[:, None]
+        t, face = mesh.cast(origins, directions)
+        hits = origins + directions * np.where(np.isfinite(t), t, 0)[:, None]
     else:
         t, face, hits = np.zeros(0), np.zeros(0, np.int32), np.zeros((0, 3))
     n_det = len(records)
@@ -277,12 +305,7 @@ def backproject(
         if config.method in ("faces", "faces_cc"):
             used = used_faces[i]
             if len(used):
-                pts = (
-                    mesh.centres[used]
-                    if config.method == "faces"
-                    else mesh.vertices[mesh.faces[used]].reshape(-1, 3)
-                )
-                box_lo, box_hi = pts.min(axis=0), pts.max(axis=0)
+                box_lo, box_hi = _faces_extent(mesh, used, config.method == "faces")
                 row.update(n_faces=int(len(used)), faces=used)
             else:
                 box_lo = box_hi = np.full(3, np.nan)
@@ -373,3 +396,17 @@ def _whole_component_fast(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int)
             else {}
         )
     return members[class_id][int(np.bincount(votes).argmax())]
+
+
+def _faces_extent(
+    mesh: MeshIndex, faces: np.ndarray, centres: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Extent of a face set (their centres, or their vertices), memoised: many detections of
+    one object pick the same whole component."""
+    cache = mesh.__dict__.setdefault("_extent_cache", {})
+    key = (centres, len(faces), hash(faces.tobytes()))
+    hit = cache.get(key)
+    if hit is None:
+        pts = mesh.centres[faces] if centres else mesh.vertices[mesh.faces[faces]].reshape(-1, 3)
+        hit = cache[key] = (pts.min(axis=0), pts.max(axis=0))
+    return hit
