@@ -102,7 +102,7 @@ def test_dense_backprojection_on_lmo(shared_data):
     # Measured (README): where another object stands inside the visible box, its rays hit the
     # occluder (own-mesh fractions 0.43-1.0, median 0.93), so the 90 % holds for the median,
     # not for every object. Where the rays hit only the object (>= 0.9), the reprojected box
-    # overlaps bbox_visib with IoU 0.68-0.90: an axis-aligned box in the camera frame has a
+    # overlaps bbox_visib with IoU 0.69-0.93: an axis-aligned box in the camera frame has a
     # depth extent, whose near face projects larger than the silhouette.
     owns = np.array([own for *_, own, _ in checks])
     assert np.median(owns) >= 0.9, checks

@@ -296,27 +296,30 @@ def backproject(
             used_faces[i] = _whole_component_fast(
                 mesh, sorted_faces[starts[i] : ends[i]], class_ids.get(records[i]["class"], -2)
             )
-    rows = []
-    for i, det in enumerate(records):
-        row = {"det_id": det["det_id"], "frame_id": det["frame_id"], "class": det["class"], "score": det["score"],
-               "method": config.method, "n_rays": int(n_rays[i]), "n_hits": int(n_hits[i]), "n_miss": int(n_rays[i] - n_hits[i]),
-               "n_faces": 0, "faces": np.zeros(0, np.int64)}  # fmt: skip
-        box_lo, box_hi = lo[i], hi[i]
-        if config.method in ("faces", "faces_cc"):
-            used = used_faces[i]
-            if len(used):
-                box_lo, box_hi = _faces_extent(mesh, used, config.method == "faces")
-                row.update(n_faces=int(len(used)), faces=used)
-            else:
-                box_lo = box_hi = np.full(3, np.nan)
-        if np.all(np.isfinite(box_lo)):
-            c, size = (box_lo + box_hi) / 2, box_hi - box_lo
-            row.update(cx=c[0], cy=c[1], cz=c[2], sx=size[0], sy=size[1], sz=size[2])
-        rows.append(row)
-    table = pd.DataFrame(rows)
-    for col in ("cx", "cy", "cz", "sx", "sy", "sz"):
-        if col not in table.columns:
-            table[col] = np.nan
+    n_faces = np.zeros(n_det, np.int64)
+    if config.method in ("faces", "faces_cc"):
+        lo = np.full((n_det, 3), np.nan)
+        hi = np.full((n_det, 3), np.nan)
+        for i in np.flatnonzero([len(u) > 0 for u in used_faces]):
+            lo[i], hi[i] = _faces_extent(mesh, used_faces[i], config.method == "faces")
+            n_faces[i] = len(used_faces[i])
+    centre, size = (lo + hi) / 2, hi - lo
+    table = pd.DataFrame(
+        {
+            "det_id": detections["det_id"].to_numpy(),
+            "frame_id": detections["frame_id"].to_numpy(),
+            "class": detections["class"].to_numpy(),
+            "score": detections["score"].to_numpy(),
+            "method": config.method,
+            "n_rays": n_rays,
+            "n_hits": n_hits,
+            "n_miss": n_rays - n_hits,
+            "n_faces": n_faces,
+            "faces": used_faces,
+            "cx": centre[:, 0], "cy": centre[:, 1], "cz": centre[:, 2],
+            "sx": size[:, 0], "sy": size[:, 1], "sz": size[:, 2],
+        }
+    )  # fmt: skip
     stats = {
         "n_detections": int(len(records)),
         "n_rays": int(len(owner)),
