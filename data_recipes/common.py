@@ -226,10 +226,6 @@ def class_palette(n: int, seed: int = 7) -> np.ndarray:
     return np.array([colorsys.hsv_to_rgb(h, 0.55, 0.85) for h in hues], dtype=np.float32)
 
 
-def relative(path: Path, root: Path) -> str:
-    return str(path.relative_to(root))
-
-
 def write_frame_images(
     folder: Path, frame_id: int, rgb, depth, instance, depth_scale: float = 1000.0
 ) -> dict[str, str]:

@@ -261,19 +261,6 @@ class Renderer:
         )
         return rays.numpy().reshape(-1, 6)
 
-    def _ray_columns(
-        self, intrinsics: Intrinsics, distortion: Distortion
-    ) -> tuple[np.ndarray, np.ndarray]:
-        key = ("columns", intrinsics, distortion)
-        columns = self._ray_cache.get(key)
-        if columns is None:
-            d_cam = self.camera_rays(intrinsics, distortion)
-            columns = (np.ascontiguousarray(d_cam[:, 0]), np.ascontiguousarray(d_cam[:, 1]))
-            self._ray_cache[key] = columns
-        return columns
-
-    # ---------------------------------------------------------------- render
-
     def cast(self, rays: np.ndarray):
         """Raw Open3D cast: (t_hit, primitive_ids, primitive_normals) as numpy."""
         import open3d as o3d

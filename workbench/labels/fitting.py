@@ -179,9 +179,11 @@ def fit_upright(vertices: np.ndarray, config: FitConfig | None = None) -> Fit:
 
 def _fit_with_tilt(points: np.ndarray, config: FitConfig, n_vertices: int) -> Fit:
     """Tilt sweeps in the zx and yz planes around the upright fit, smallest volume wins."""
+    from dataclasses import replace
+
     from scipy.spatial.transform import Rotation
 
-    base = replace_method(config)
+    base = replace(config, tilt_sweep=False)
     center = points.mean(axis=0)
     n_steps = int(round(config.tilt_range_deg / config.tilt_step_deg))
     angles = np.radians(np.arange(-n_steps, n_steps + 1) * config.tilt_step_deg)
@@ -197,9 +199,3 @@ def _fit_with_tilt(points: np.ndarray, config: FitConfig, n_vertices: int) -> Fi
     box, area, tilt, yaw = best
     world = Box3D(tilt @ box.center + center, box.size, tilt @ box.R)
     return Fit(world, yaw, area, n_vertices, None)
-
-
-def replace_method(config: FitConfig) -> FitConfig:
-    from dataclasses import replace
-
-    return replace(config, tilt_sweep=False)

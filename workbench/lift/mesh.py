@@ -19,14 +19,11 @@ Rays that miss the mesh are counted per detection (``n_miss``), never dropped si
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-
-from workbench.boxes import Box3D
 
 METHODS = ("core", "dense", "faces", "faces_cc")
 
@@ -203,23 +200,9 @@ def _detection_rays(detections: pd.DataFrame, frames: dict, config: LiftConfig, 
 
 
 def detection_pixels(det: dict, method: str, step: float, max_rays: int) -> np.ndarray:
-    """Pixels to cast for one detection: its 4 corners (core) or a grid inside it."""
-    x1, y1, x2, y2 = det["x1"], det["y1"], det["x2"], det["y2"]
-    if method == "core":
-        return np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], dtype=np.float64)
-    area = max((x2 - x1) * (y2 - y1), 1.0)
-    step = max(step, math.sqrt(area / max_rays))
-    us = np.arange(x1 + step / 2, x2, step) if x2 - x1 > step else np.array([(x1 + x2) / 2])
-    vs = np.arange(y1 + step / 2, y2, step) if y2 - y1 > step else np.array([(y1 + y2) / 2])
-    U, V = np.meshgrid(us, vs)
-    return np.column_stack([U.ravel(), V.ravel()])
-
-
-def _aabb(points: np.ndarray) -> Box3D | None:
-    if len(points) == 0:
-        return None
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    return Box3D((lo + hi) / 2, hi - lo)
+    """Pixels the stage casts for one detection (the same grid as ``_grid_pixels``)."""
+    box = np.array([[det["x1"], det["y1"], det["x2"], det["y2"]]], dtype=np.float64)
+    return _grid_pixels(box, method, step, max_rays)[0]
 
 
 def backproject(
@@ -330,11 +313,6 @@ def backproject(
     return table, stats
 
 
-def _inside_box(points: np.ndarray, box: Box3D) -> np.ndarray:
-    half = box.size / 2
-    return np.all(np.abs(points - box.center) <= half + 1e-9, axis=1)
-
-
 def _best_component(
     mesh: MeshIndex, candidate_faces: np.ndarray, hit_faces: np.ndarray, class_id: int
 ) -> np.ndarray:
@@ -368,15 +346,6 @@ def _class_components(mesh: MeshIndex, class_id: int) -> np.ndarray:
             lookup[faces] = mesh.components(faces)
         cache[class_id] = lookup
     return cache[class_id]
-
-
-def _whole_component(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int) -> np.ndarray:
-    lookup = _class_components(mesh, class_id)
-    votes = lookup[hit_faces]
-    votes = votes[votes >= 0]
-    if len(votes) == 0:
-        return np.zeros(0, np.int64)
-    return np.flatnonzero(lookup == np.bincount(votes).argmax())
 
 
 def _whole_component_fast(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int) -> np.ndarray:

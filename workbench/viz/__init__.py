@@ -228,6 +228,27 @@ def log_sweeps(rec, sweeps, entity: str = "sweeps") -> None:
     rec.reset_time()
 
 
+def log_scene_static(rec, scene) -> None:
+    """The parts of a scene that do not change over time: its mesh and its true boxes."""
+    from workbench.dataio.box_table import boxes_from_table
+
+    if scene.mesh is not None and scene.mesh.n_faces:
+        log_mesh(rec, scene.mesh, scene.classes)
+    if scene.truth is not None:
+        labels = [
+            f"{c} {i}" for c, i in zip(scene.truth["class"], scene.truth["object_id"], strict=True)
+        ]
+        colors = [(120, 120, 255)] * len(scene.truth)
+        log_boxes(
+            rec,
+            "world/truth",
+            boxes_from_table(scene.truth),
+            labels=labels,
+            colors=colors,
+            static=True,
+        )
+
+
 def _frame_images(scene, frame) -> dict:
     """Arguments for log_images from a scene folder's files (paths for colour and depth)."""
     from workbench.dataio import images
@@ -250,23 +271,9 @@ def record_scene(
     scene, path: str | Path, max_frames: int | None = None, frame_step: int = 1
 ) -> Path:
     """A recording of a scene folder: mesh, truth boxes, and per frame camera and images."""
-    from workbench.dataio.box_table import boxes_from_table
-
     rec = new_recording("workbench_scene", path)
     try:
-        if scene.mesh is not None and scene.mesh.n_faces:
-            log_mesh(rec, scene.mesh, scene.classes)
-        if scene.truth is not None:
-            log_boxes(
-                rec,
-                "world/truth",
-                boxes_from_table(scene.truth),
-                labels=[
-                    f"{c} {i}"
-                    for c, i in zip(scene.truth["class"], scene.truth["object_id"], strict=True)
-                ],
-                static=True,
-            )
+        log_scene_static(rec, scene)
         for frame in scene.frames[:max_frames:frame_step]:
             rec.set_time("frame", sequence=frame.frame_id)
             if frame.valid:
@@ -369,17 +376,7 @@ def record_backprojection(
     )
     rec = new_recording("workbench_backprojection", path)
     try:
-        if scene.mesh is not None:
-            log_mesh(rec, scene.mesh, scene.classes)
-        if scene.truth is not None:
-            log_boxes(
-                rec,
-                "world/truth",
-                boxes_from_table(scene.truth),
-                labels=list(scene.truth["class"]),
-                colors=[(120, 120, 255)] * len(scene.truth),
-                static=True,
-            )
+        log_scene_static(rec, scene)
         if len(objects):
             log_boxes(
                 rec,
