@@ -18,7 +18,7 @@ import data_recipes
 from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
 from workbench.fuse.merge import merge_views
-from workbench.lift.mesh import LiftConfig, _detection_rays, backproject
+from workbench.lift.mesh import LiftConfig, backproject, detection_rays
 from workbench.lift.pipeline import mesh_index
 
 
@@ -30,24 +30,26 @@ def main(scene_dir: Path | None) -> None:
         scene = read_scene(scene_dir)
         detections = NoisyOracle("default")(scene, truth_boxes_2d(scene))
     mesh = mesh_index(scene)
-    frames = {f.frame_id: f for f in scene.frames}
-    for method in ("dense", "faces_cc"):
+    for method in ("core", "dense", "faces", "faces_cc"):
         config = LiftConfig(method=method)
-        o, d, _ = _detection_rays(
-            detections, frames, config, mesh
-        )  # the same rays as the stage casts
-        mesh.cast(o, d)
         start = time.perf_counter()
-        mesh.cast(o, d)
-        t_raw = time.perf_counter() - start
-        backproject(
-            scene, detections, mesh, config
-        )  # warm-up: per-model undistortion grid, per-class components
-        start = time.perf_counter()
-        _, stats = backproject(scene, detections, mesh, config)
-        t_all = time.perf_counter() - start
+        backproject(scene, detections, mesh, config)
+        t_cold = time.perf_counter() - start
+        rays = detection_rays(detections, scene.frames, config).rays  # the same rays as the stage casts
+        mesh.cast_packed(rays)
+        t_raw, t_all = [], []
+        for _ in range(5):  # interleaved, best of 5: machines are noisy
+            start = time.perf_counter()
+            mesh.cast_packed(rays)
+            t_raw.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            _, stats = backproject(scene, detections, mesh, config)
+            t_all.append(time.perf_counter() - start)
+        t_raw, t_all = min(t_raw), min(t_all)
         print(
-            f"{method:<9} {stats['n_rays']} rays: raw cast {stats['n_rays'] / t_raw / 1e6:6.2f} Mrays/s, whole back-projection {stats['n_rays'] / t_all / 1e6:6.2f} Mrays/s, ratio {t_all / t_raw:6.2f} (target <= 1.25)"
+            f"{method:<9} {stats['n_rays']:>7} rays: raw cast_rays {stats['n_rays'] / t_raw / 1e6:5.2f} Mrays/s, "
+            f"whole back-projection {stats['n_rays'] / t_all / 1e6:5.2f} Mrays/s, ratio {t_all / t_raw:5.2f} "
+            f"(target <= 1.25); first call {t_cold:.2f} s (per-camera ray table, components)"
         )
     rng = np.random.default_rng(0)
     n = 10_000

@@ -22,13 +22,14 @@ and no pose helpers in TUM order; cv2 is the test oracle.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from typing import Any
 
 import numpy as np
 
-from workbench.structs import Camera, Distortion
+from workbench.structs import Camera, Distortion, Intrinsics
 
 __all__ = [
     "as_points",
@@ -51,6 +52,8 @@ __all__ = [
     "project",
     "undistort_pixels",
     "pixel_rays",
+    "pixel_centre_rays",
+    "pixel_centre_rays_complete",
 ]
 
 
@@ -410,3 +413,38 @@ def pixel_rays(camera: Camera, uv: Any, tol_px: float = 1e-9) -> tuple[np.ndarra
     directions = d_cam @ T[:3, :3].T
     origins = np.broadcast_to(T[:3, 3], directions.shape).copy()
     return origins, directions
+
+
+@functools.lru_cache(maxsize=16)
+def pixel_centre_rays(intrinsics: Intrinsics, distortion: Distortion) -> np.ndarray:
+    """(H * W, 3) float32 camera-frame ray directions (x, y, 1) through every pixel centre,
+    row-major (index v * W + u), undistorted by ``undistort_pixels`` to 1e-9 px; rows of
+    pixels with no pre-image under the lens are NaN. Computed once per camera model and
+    read-only: stages that cast rays through pixel centres look them up."""
+    u, v = np.meshgrid(
+        np.arange(intrinsics.width, dtype=np.float64),
+        np.arange(intrinsics.height, dtype=np.float64),
+    )
+    uv = np.stack([u.ravel(), v.ravel()], axis=1)
+    if distortion.is_zero:
+        xy = np.stack(
+            [
+                (uv[:, 0] - intrinsics.cx) / intrinsics.fx,
+                (uv[:, 1] - intrinsics.cy) / intrinsics.fy,
+            ],
+            axis=1,
+        )
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            xy = undistort_pixels(Camera(intrinsics, distortion), uv)
+    rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).astype(np.float32)
+    rays[~np.all(np.isfinite(rays), axis=1)] = np.nan
+    rays.flags.writeable = False
+    return rays
+
+
+@functools.lru_cache(maxsize=16)
+def pixel_centre_rays_complete(intrinsics: Intrinsics, distortion: Distortion) -> bool:
+    """Whether every pixel centre has a ray (no pixel lies past the lens' fold)."""
+    return not bool(np.isnan(pixel_centre_rays(intrinsics, distortion)[:, 0]).any())

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from workbench.camera import undistort_pixels
+from workbench.camera import pixel_centre_rays
 from workbench.structs import Camera, Distortion, Intrinsics
 
 MISS = np.uint32(0xFFFFFFFF)
@@ -214,20 +214,9 @@ class Renderer:
         key = (intrinsics, distortion)
         rays = self._ray_cache.get(key)
         if rays is None:
-            u, v = np.meshgrid(
-                np.arange(intrinsics.width, dtype=np.float64),
-                np.arange(intrinsics.height, dtype=np.float64),
-            )
-            uv = np.stack([u.ravel(), v.ravel()], axis=1)
-            camera = Camera(intrinsics, distortion)
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                xy = undistort_pixels(camera, uv)
+            rays = np.array(pixel_centre_rays(intrinsics, distortion))
             # Pixels with no pre-image (beyond a strong lens' fold) see nothing.
-            xy[~np.all(np.isfinite(xy), axis=1)] = 1e6
-            rays = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).astype(np.float32)
+            rays[~np.all(np.isfinite(rays), axis=1)] = (1e6, 1e6, 1)
             self._ray_cache[key] = rays
         return rays
 

@@ -43,7 +43,7 @@ def test_dense_backprojection_on_lmo(shared_data):
         for d, vb in zip(det.to_dict("records"), view_boxes.to_dict("records"), strict=True):
             origins, directions = pixel_rays(
                 camera,
-                detection_pixels(d, "dense", config.dense_step_px, config.max_rays_per_detection),
+                detection_pixels(d, config, camera.intrinsics.width, camera.intrinsics.height),
             )
             t, face = index.cast(origins, directions)
             hit = face >= 0

@@ -68,6 +68,7 @@ def frames_from_table(
     if missing:
         raise DataFormatError(source, f"missing columns {missing}", key="columns")
     frames = []
+    models: dict = {}  # frames with one camera model share its objects (cheap comparisons)
     for i, row in enumerate(table.itertuples(index=False)):
         T = np.asarray(row.T_world_from_cam, dtype=np.float64)
         if T.size != 16:
@@ -82,11 +83,12 @@ def frames_from_table(
                 f"row {i} (frame {row.frame_id}): valid frame whose pose is not a rigid transform",
             )
         try:
-            camera = Camera(
-                Intrinsics(row.fx, row.fy, row.cx, row.cy, row.width, row.height),
-                Distortion(row.k1, row.k2, row.p1, row.p2, row.k3),
-                T,
+            intrinsics = Intrinsics(row.fx, row.fy, row.cx, row.cy, row.width, row.height)
+            distortion = Distortion(row.k1, row.k2, row.p1, row.p2, row.k3)
+            intrinsics, distortion = models.setdefault(
+                (intrinsics, distortion), (intrinsics, distortion)
             )
+            camera = Camera(intrinsics, distortion, T)
         except ValueError as err:
             raise DataFormatError(source, f"row {i} (frame {row.frame_id}): {err}") from err
         frames.append(

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from workbench.structs import Camera
+
 METHODS = ("core", "dense", "faces", "faces_cc")
 
 
@@ -69,39 +71,6 @@ class MeshIndex:
         )
         self._vertex_faces = None
 
-    def undistortion_guess(self, camera, uv: np.ndarray) -> np.ndarray | None:
-        """Starting points for undistorting ``uv``: bilinear interpolation in the camera
-        model's undistorted pixel grid (computed once per model). Newton then converges in
-        one or two steps to the same tolerance."""
-        if camera.distortion.is_zero:
-            return None
-        from scipy.ndimage import map_coordinates
-
-        from workbench.camera import undistort_pixels
-
-        cache = self.__dict__.setdefault("_undistortion_grids", {})
-        key = (camera.intrinsics, camera.distortion)
-        if key not in cache:
-            K = camera.intrinsics
-            pad = 2
-            u, v = np.meshgrid(
-                np.arange(-pad, K.width + pad, dtype=float),
-                np.arange(-pad, K.height + pad, dtype=float),
-            )
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                grid = undistort_pixels(camera, np.column_stack([u.ravel(), v.ravel()])).reshape(
-                    u.shape + (2,)
-                )
-            cache[key] = (grid, pad)
-        grid, pad = cache[key]
-        coords = [uv[:, 1] + pad, uv[:, 0] + pad]
-        guess = np.stack(
-            [map_coordinates(grid[..., k], coords, order=1, mode="nearest") for k in range(2)],
-            axis=1,
-        )
-        return np.where(np.isfinite(guess), guess, np.nan_to_num(guess))
-
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) rays -> (t (N,), face id (N,), -1 = miss)."""
         import open3d as o3d
@@ -109,6 +78,24 @@ class MeshIndex:
         rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
         answer = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
         return answer["t_hit"].numpy(), answer["primitive_ids"].numpy().view(np.int32)
+
+    def cast_packed(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 6) float32 contiguous rays [origin, direction] -> (t (M,), face id (M,),
+        -1 = miss); Open3D reads the buffer in place."""
+        import open3d as o3d
+
+        if len(rays) == 0:
+            return np.zeros(0, np.float32), np.zeros(0, np.int32)
+        answer = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)))
+        return answer["t_hit"].numpy(), answer["primitive_ids"].numpy().view(np.int32)
+
+    def centres_by_x(self) -> tuple[np.ndarray, np.ndarray]:
+        """Face ids sorted by their centre's x, and those x (for box queries), cached."""
+        cached = self.__dict__.get("_centres_by_x")
+        if cached is None:
+            order = np.argsort(self.centres[:, 0], kind="stable")
+            cached = self.__dict__["_centres_by_x"] = (order, self.centres[order, 0])
+        return cached
 
     def components(self, face_ids: np.ndarray) -> np.ndarray:
         """Connected-component label of each given face, over shared vertices."""
@@ -126,83 +113,223 @@ class MeshIndex:
         return labels[: len(face_ids)]
 
 
-def _grid_pixels(
-    boxes: np.ndarray, method: str, step: float, max_rays: int
+def _corner_pixels(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``core``: the 4 corners of each (N, 4) box -> (4N, 2) sub-pixel points, (N,) counts."""
+    corners = np.stack(
+        [boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1
+    )
+    return corners.reshape(-1, 2), np.full(len(boxes), 4, np.int64)
+
+
+def lattice_pixels(
+    boxes: np.ndarray, step: float, max_rays: int, width: int, height: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels of many detections at once: (M, 2) pixels and (M,) row index of their box.
-    ``core``: the 4 corners; otherwise a regular grid of cell centres inside each box, of
-    spacing >= ``step`` and at most ``max_rays`` cells."""
+    """Grid rays of many detections at once, on the image's pixel centres.
+
+    Args:
+        boxes: (N, 4) x1, y1, x2, y2 in pixels ((0, 0) the centre of the top-left pixel).
+        step: grid spacing in pixels, rounded to a whole number >= 1; raised per box so that
+            the grid has at most ``max_rays`` points.
+    Returns:
+        (M,) int32 (int64 for images over 2**31 pixels) indices v * width + u, detection after detection, and (N,) counts.
+        The grid covers the pixel centres inside the box and the image, centred in the box;
+        a box narrower than a pixel gets the pixel nearest its centre; a box outside the
+        image gets no rays (count 0).
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     n = len(boxes)
-    if method == "core":
-        corners = np.stack(
-            [boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1
-        )
-        return corners.reshape(-1, 2), np.repeat(np.arange(n), 4)
-    w = np.maximum(boxes[:, 2] - boxes[:, 0], 1e-9)
-    h = np.maximum(boxes[:, 3] - boxes[:, 1], 1e-9)
-    spacing = np.maximum(step, np.sqrt(w * h / max_rays))
-    nx = np.maximum(1, np.floor(w / spacing)).astype(np.int64)
-    ny = np.maximum(1, np.floor(h / spacing)).astype(np.int64)
-    counts = nx * ny
-    which = np.repeat(np.arange(n), counts)
-    k = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-    kx, ky = k % nx[which], k // nx[which]
-    u = boxes[which, 0] + (kx + 0.5) * (w[which] / nx[which])
-    v = boxes[which, 1] + (ky + 0.5) * (h[which] / ny[which])
-    return np.column_stack([u, v]), which
-
-
-def _detection_rays(detections: pd.DataFrame, frames: dict, config: LiftConfig, mesh: MeshIndex):
-    """World rays of every detection: (origins, directions, owner row), undistorted in one
-    batch per camera model and rotated per ray (no per-frame Python loop)."""
-    from workbench.camera import undistort_pixels
-
-    boxes = detections[["x1", "y1", "x2", "y2"]].to_numpy(np.float64)
-    frame_ids = detections["frame_id"].to_numpy()
-    usable = np.array(
-        [frame_id in frames and frames[frame_id].valid for frame_id in frame_ids], dtype=bool
+    limits = np.array([width - 1, height - 1], np.float64)
+    lo = np.maximum(np.ceil(boxes[:, :2]), 0)
+    hi = np.minimum(np.floor(boxes[:, 2:]), limits)
+    centre = np.clip(np.round((boxes[:, :2] + boxes[:, 2:]) / 2), 0, limits)
+    thin = lo > hi
+    lo = np.where(thin, centre, lo)
+    hi = np.where(thin, centre, hi)
+    inside = np.all((boxes[:, 2:] >= -0.5) & (boxes[:, :2] <= limits + 0.5), axis=1) & np.all(
+        np.isfinite(boxes), axis=1
     )
-    pixels, which = _grid_pixels(
-        boxes, config.method, config.dense_step_px, config.max_rays_per_detection
+    lo = np.where(inside[:, None], lo, 0).astype(np.int64)
+    hi = np.where(inside[:, None], hi, 0).astype(np.int64)
+    span = hi - lo
+    cells = (span[:, 0] + 1) * (span[:, 1] + 1)
+    spacing = np.maximum(
+        max(1, int(round(step))), np.ceil(np.sqrt(cells / max(max_rays, 1))).astype(np.int64)
     )
-    keep = usable[which]
-    pixels, which = pixels[keep], which[keep]
-    xy = np.full((len(pixels), 2), np.nan)
-    model_of = {}
-    for row in np.flatnonzero(usable):
-        cam = frames[frame_ids[row]].camera
-        model_of.setdefault((cam.intrinsics, cam.distortion), []).append(row)
-    row_model = np.full(len(boxes), -1)
-    for m, rows in enumerate(model_of.values()):
-        row_model[rows] = m
-    for m, rows in enumerate(model_of.values()):
-        camera = frames[frame_ids[rows[0]]].camera
-        sel = row_model[which] == m
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            xy[sel] = undistort_pixels(
-                camera, pixels[sel], initial=mesh.undistortion_guess(camera, pixels[sel])
-            )
-    d_cam = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-    d_cam /= np.linalg.norm(d_cam, axis=1, keepdims=True)
-    poses = (
-        np.stack(
-            [frames[f].camera.T_world_from_cam if f in frames else np.eye(4) for f in frame_ids]
-        )
-        if len(frame_ids)
-        else np.zeros((0, 4, 4))
+    while True:
+        n_xy = span // spacing[:, None] + 1
+        over = n_xy[:, 0] * n_xy[:, 1] > max_rays
+        if not over.any():
+            break
+        spacing[over] += 1
+    first = lo + (span - (n_xy - 1) * spacing[:, None]) // 2
+    counts = np.where(inside, n_xy[:, 0] * n_xy[:, 1], 0)
+    # Row by row: each detection has n_y rows of n_x pixels, spaced by `spacing`.
+    rows_per_det = np.where(inside, n_xy[:, 1], 0)
+    row_det = np.repeat(np.arange(n), rows_per_det)
+    row_k = np.arange(len(row_det)) - np.repeat(
+        np.cumsum(rows_per_det) - rows_per_det, rows_per_det
     )
-    R = poses[which, :3, :3]
-    directions = np.einsum("nij,nj->ni", R, d_cam)
-    origins = poses[which, :3, 3]
-    ok = np.all(np.isfinite(directions), axis=1)
-    return origins[ok], directions[ok], which[ok]
+    row_start = (first[row_det, 1] + row_k * spacing[row_det]) * width + first[row_det, 0]
+    row_len = n_xy[row_det, 0]
+    # Pixel j of the flat list, in row r: row_start[r] + (j - first index of r) * spacing.
+    # int32 halves the memory traffic of these per-ray passes.
+    row_spacing = spacing[row_det]
+    total = int(counts.sum())
+    small = width * height + total * int(row_spacing.max(initial=1)) < 2**31
+    index_type = np.int32 if small else np.int64
+    base = (row_start - (np.cumsum(row_len) - row_len) * row_spacing).astype(index_type)
+    flat = np.arange(total, dtype=index_type)
+    if len(row_spacing) and (row_spacing == row_spacing[0]).all():
+        flat *= index_type(row_spacing[0])
+    else:
+        flat *= np.repeat(row_spacing.astype(index_type), row_len)
+    pixels = np.repeat(base, row_len)
+    pixels += flat
+    return pixels, counts
 
 
-def detection_pixels(det: dict, method: str, step: float, max_rays: int) -> np.ndarray:
-    """Pixels the stage casts for one detection (the same grid as ``_grid_pixels``)."""
+def detection_pixels(det: dict, config: LiftConfig, width: int, height: int) -> np.ndarray:
+    """(K, 2) pixels (u, v) the stage casts for one detection."""
     box = np.array([[det["x1"], det["y1"], det["x2"], det["y2"]]], dtype=np.float64)
-    return _grid_pixels(box, method, step, max_rays)[0]
+    if config.method == "core":
+        return _corner_pixels(box)[0]
+    index, _ = lattice_pixels(
+        box, config.dense_step_px, config.max_rays_per_detection, width, height
+    )
+    return np.stack([index % width, index // width], axis=1).astype(np.float64)
+
+
+@dataclass
+class DetectionRays:
+    """The rays of a batch of detections, detection after detection (``order`` gives the
+    detection row of each block; ``counts`` its number of rays)."""
+
+    rays: np.ndarray  # (M, 6) float32 world origin, direction (camera z = 1)
+    order: np.ndarray  # (N,) detection rows in ray order (grouped by frame)
+    counts: np.ndarray  # (N,) rays per detection, in ``order``
+    n_unprojectable: np.ndarray  # (N,) pixels without a pre-image under the lens, in ``order``
+
+
+@dataclass(frozen=True)
+class _FrameTable:
+    """What ray generation needs of a scene's valid frames, gathered once per frame tuple."""
+
+    frames: tuple  # the valid frames
+    position: dict  # frame_id -> index into frames
+    models: dict  # (intrinsics, distortion) -> frame indices
+    model_of_frame: np.ndarray  # (F,) index into models
+    lift: np.ndarray  # (F, 3, 6) float32: [x, y, 1] @ lift[k] = [origin, world direction]
+
+
+_FRAME_TABLES: dict = {}
+
+
+def _frame_table(frames) -> _FrameTable:
+    frames = tuple(frames)
+    cached = _FRAME_TABLES.get(id(frames))
+    if cached is not None and cached[0] is frames:
+        return cached[1]
+    valid = tuple(f for f in frames if f.valid)
+    models: dict = {}
+    key, group = None, None
+    for k, f in enumerate(valid):
+        # Frames of a scene usually share one model: compare with the last before hashing.
+        same = key is not None and (
+            (f.camera.intrinsics is key[0] or f.camera.intrinsics == key[0])
+            and (f.camera.distortion is key[1] or f.camera.distortion == key[1])
+        )
+        if not same:
+            key = (f.camera.intrinsics, f.camera.distortion)
+            group = models.setdefault(key, [])
+        group.append(k)
+    model_of_frame = np.empty(len(valid), np.int64)
+    for m, ks in enumerate(models.values()):
+        model_of_frame[ks] = m
+    # The camera-frame directions have z = 1, so row 2 of each matrix carries the origin.
+    lift = np.zeros((len(valid), 3, 6), np.float32)
+    if valid:
+        poses = np.stack([f.camera.T_world_from_cam for f in valid])
+        lift[:, :, 3:] = poses[:, :3, :3].transpose(0, 2, 1)
+        lift[:, 2, :3] = poses[:, :3, 3]
+    table = _FrameTable(
+        valid, {f.frame_id: k for k, f in enumerate(valid)}, models, model_of_frame, lift
+    )
+    if len(_FRAME_TABLES) >= 4:
+        _FRAME_TABLES.pop(next(iter(_FRAME_TABLES)))
+    _FRAME_TABLES[id(frames)] = (frames, table)
+    return table
+
+
+def detection_rays(detections: pd.DataFrame, frames, config: LiftConfig) -> DetectionRays:
+    """World rays of every detection (``frames``: the scene's frames). Grid pixels are looked
+    up in the camera model's table of pixel-centre rays (undistorted once per model,
+    ``camera.pixel_centre_rays``); corners (``core``) are undistorted exactly. Detections of
+    one frame share one transform; detections of unknown or invalid frames get no rays."""
+    from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete, undistort_pixels
+
+    table = _frame_table(frames)
+    frame_list, models = table.frames, table.models
+    boxes = np.column_stack([detections[c].to_numpy(np.float64) for c in ("x1", "y1", "x2", "y2")])
+    position = table.position
+    frame_of = np.array(
+        [position.get(f, -1) for f in detections["frame_id"].to_numpy().tolist()], np.int64
+    )
+    order = np.argsort(frame_of, kind="stable")
+    order = order[frame_of[order] >= 0]
+    frame_of = frame_of[order]
+    boxes = boxes[order]
+    counts = np.zeros(len(order), np.int64)
+    blocks = []
+    model_of_det = table.model_of_frame[frame_of] if len(frame_of) else frame_of
+    gaps = False  # any pixel without a pre-image under its lens?
+    for m, (intrinsics, distortion) in enumerate(models):
+        rows = np.flatnonzero(model_of_det == m)
+        if config.method == "core":
+            uv, counts[rows] = _corner_pixels(boxes[rows])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                xy = undistort_pixels(Camera(intrinsics, distortion), uv)
+            d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).astype(np.float32)
+            gaps = True
+        else:
+            index, counts[rows] = lattice_pixels(
+                boxes[rows],
+                config.dense_step_px,
+                config.max_rays_per_detection,
+                intrinsics.width,
+                intrinsics.height,
+            )
+            d = np.take(pixel_centre_rays(intrinsics, distortion), index, axis=0)
+            gaps |= not pixel_centre_rays_complete(intrinsics, distortion)
+        blocks.append((rows, d))
+    starts = np.cumsum(counts) - counts
+    n_rays = int(counts.sum())
+    rays = np.empty((n_rays, 6), np.float32)
+    if len(blocks) == 1:
+        d_all = blocks[0][1]
+    else:
+        d_all = np.empty((len(rays), 3), np.float32)
+        for rows, d in blocks:
+            at = np.repeat(starts[rows], counts[rows]) + (
+                np.arange(counts[rows].sum())
+                - np.repeat(np.cumsum(counts[rows]) - counts[rows], counts[rows])
+            )
+            d_all[at] = d
+    # Rays of one frame are contiguous: one (3, 6) matmul each writes origin and direction.
+    frame_cuts = np.searchsorted(frame_of, np.arange(len(frame_list) + 1))
+    ray_cuts = np.append(starts, len(rays))[frame_cuts].tolist()
+    for k in range(len(frame_list)):
+        a, b = ray_cuts[k], ray_cuts[k + 1]
+        if b > a:
+            np.matmul(d_all[a:b], table.lift[k], out=rays[a:b])
+    n_unprojectable = np.zeros(len(order), np.int64)
+    unprojectable = ~np.isfinite(rays[:, 3]) if gaps else None
+    if gaps and unprojectable.any():
+        owner = np.repeat(np.arange(len(order)), counts)
+        n_unprojectable = np.bincount(owner[unprojectable], minlength=len(order))
+        rays = rays[~unprojectable]
+        counts = counts - n_unprojectable
+    return DetectionRays(rays, order, counts, n_unprojectable)
 
 
 def backproject(
@@ -215,78 +342,92 @@ def backproject(
     """Per-view 3D boxes for every detection, and ray statistics.
 
     Returns a table with det_id, frame_id, class, score, method, the box (centre, size; R is
-    the identity), n_rays, n_hits, n_miss, n_faces, and the faces used (``faces``, for the
-    merge step).
+    the identity), n_rays, n_hits, n_miss, n_unprojectable, n_faces, and the faces used
+    (``faces``, for the merge step). Rays are cast in one batch; the per-detection
+    reductions run on the detection-ordered ray blocks (``ufunc.reduceat``), with no Python
+    loop over detections for ``core``, ``dense`` and ``faces_cc``.
     """
-    frames = {f.frame_id: f for f in scene.frames}
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
-    records = detections.to_dict("records")
-    origins, directions, owner = _detection_rays(detections, frames, config, mesh)
-    if len(owner):
-        t, face = mesh.cast(origins, directions)
-        hits = origins + directions * np.where(np.isfinite(t), t, 0)[:, None]
+    n_det = len(detections)
+    batch = detection_rays(detections, scene.frames, config)
+    t, face = mesh.cast_packed(batch.rays)
+    counts = batch.counts
+    starts = np.cumsum(counts) - counts
+    hit = face >= 0
+    nonempty = counts > 0
+    cut = starts[nonempty]
+    n_hits = np.zeros(len(counts), np.int64)
+    if len(cut):
+        n_hits[nonempty] = np.add.reduceat(hit, cut, dtype=np.int64)
+    has = n_hits >= max(config.min_hits, 1)
+    lo = np.full((len(counts), 3), np.nan)
+    hi = np.full((len(counts), 3), np.nan)
+    used = [_NO_FACES] * len(counts)
+    n_faces = np.zeros(len(counts), np.int64)
+
+    def reduce_extent(points_lo: np.ndarray, points_hi: np.ndarray) -> None:
+        # fmin / fmax skip the NaN rows of rays that missed.
+        if len(cut):
+            lo[nonempty] = np.fmin.reduceat(points_lo, cut, axis=0)
+            hi[nonempty] = np.fmax.reduceat(points_hi, cut, axis=0)
+        lo[~has] = hi[~has] = np.nan
+
+    if config.method == "faces_cc" and not config.cc_within_box:
+        det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+        best = _vote_components(mesh, face, counts, det_class)
+        best[~has] = -1
+        parts = _component_parts(mesh)
+        chosen = best >= 0
+        lo[chosen] = parts.lo[best[chosen]]
+        hi[chosen] = parts.hi[best[chosen]]
+        n_faces[chosen] = parts.size[best[chosen]]
+        for i in np.flatnonzero(chosen).tolist():
+            used[i] = parts.members[best[i]]
     else:
-        t, face, hits = np.zeros(0), np.zeros(0, np.int32), np.zeros((0, 3))
-    n_det = len(records)
-    n_rays = np.bincount(owner, minlength=n_det)
-    valid = face >= 0
-    n_hits = np.bincount(owner[valid], minlength=n_det)
-    # Extents of each detection's hit points, vectorised (sorted by detection, reduceat).
-    hit_owner = owner[valid]
-    order = np.argsort(hit_owner, kind="stable")
-    sorted_owner, sorted_hits, sorted_faces = (
-        hit_owner[order],
-        hits[valid][order],
-        face[valid][order].astype(np.int64),
-    )
-    starts = np.searchsorted(sorted_owner, np.arange(n_det))
-    ends = np.searchsorted(sorted_owner, np.arange(n_det), side="right")
-    has = (ends - starts) >= max(config.min_hits, 1)
-    lo = np.full((n_det, 3), np.nan)
-    hi = np.full((n_det, 3), np.nan)
-    if len(sorted_hits):
-        lo[has] = np.minimum.reduceat(sorted_hits, starts[has], axis=0) if has.any() else lo[has]
-        hi[has] = np.maximum.reduceat(sorted_hits, starts[has], axis=0) if has.any() else hi[has]
-    used_faces: list[np.ndarray] = [np.zeros(0, np.int64)] * n_det
-    if config.method != "core" and config.dense_extent == "faces":
-        for i in np.flatnonzero(has):
-            pts = mesh.vertices[mesh.faces[np.unique(sorted_faces[starts[i] : ends[i]])]].reshape(
-                -1, 3
-            )
-            lo[i], hi[i] = pts.min(axis=0), pts.max(axis=0)
-    if config.method == "faces" or (config.method == "faces_cc" and config.cc_within_box):
-        by_x = np.argsort(mesh.centres[:, 0], kind="stable")
-        xs = mesh.centres[by_x, 0]
-        for i in np.flatnonzero(has):
-            a, b = (
-                np.searchsorted(xs, lo[i, 0] - 1e-9),
-                np.searchsorted(xs, hi[i, 0] + 1e-9, side="right"),
-            )
-            cand = by_x[a:b]
-            c = mesh.centres[cand]
-            inside = cand[np.all((c >= lo[i] - 1e-9) & (c <= hi[i] + 1e-9), axis=1)]
-            if config.method == "faces":
-                used_faces[i] = np.sort(inside)
-            else:
-                used_faces[i] = _best_component(
-                    mesh,
-                    np.sort(inside),
-                    sorted_faces[starts[i] : ends[i]],
-                    class_ids.get(records[i]["class"], -2),
-                )
-    elif config.method == "faces_cc":
-        for i in np.flatnonzero(has):
-            used_faces[i] = _whole_component_fast(
-                mesh, sorted_faces[starts[i] : ends[i]], class_ids.get(records[i]["class"], -2)
-            )
-    n_faces = np.zeros(n_det, np.int64)
-    if config.method in ("faces", "faces_cc"):
-        lo = np.full((n_det, 3), np.nan)
-        hi = np.full((n_det, 3), np.nan)
-        for i in np.flatnonzero([len(u) > 0 for u in used_faces]):
-            lo[i], hi[i] = _faces_extent(mesh, used_faces[i], config.method == "faces")
-            n_faces[i] = len(used_faces[i])
-    centre, size = (lo + hi) / 2, hi - lo
+        if config.method != "core" and config.dense_extent == "faces":
+            face_lo, face_hi = _face_vertex_extents(mesh)
+            reduce_extent(np.take(face_lo, face, axis=0), np.take(face_hi, face, axis=0))
+        else:
+            # origin + t * direction, with the origin (one per detection) added after the
+            # reduction; NaN t for misses.
+            offsets = _scaled_directions(batch.rays, np.where(hit, t, np.float32(np.nan)))
+            if len(cut):
+                origin = batch.rays[cut, :3].astype(np.float64)
+                lo[nonempty] = np.fmin.reduceat(offsets, cut, axis=1).T + origin
+                hi[nonempty] = np.fmax.reduceat(offsets, cut, axis=1).T + origin
+            lo[~has] = hi[~has] = np.nan
+        if config.method in ("faces", "faces_cc"):
+            det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+            by_x = mesh.centres_by_x()
+            for i in np.flatnonzero(has).tolist():
+                inside = _faces_in_box(mesh, by_x, lo[i], hi[i])
+                if config.method == "faces_cc":
+                    a = starts[i]
+                    inside = _best_component(mesh, inside, face[a : a + counts[i]], det_class[i])
+                used[i] = inside
+            lo[:] = hi[:] = np.nan
+            for i in np.flatnonzero([len(u) > 0 for u in used]).tolist():
+                lo[i], hi[i] = _faces_extent(mesh, used[i], config.method == "faces")
+                n_faces[i] = len(used[i])
+    # Back from ray order to the detections' order.
+    order = batch.order
+    n_rays_all = np.zeros(n_det, np.int64)
+    n_hits_all = np.zeros(n_det, np.int64)
+    n_unproj_all = np.zeros(n_det, np.int64)
+    lo_all = np.full((n_det, 3), np.nan)
+    hi_all = np.full((n_det, 3), np.nan)
+    n_faces_all = np.zeros(n_det, np.int64)
+    n_rays_all[order] = counts + batch.n_unprojectable
+    n_hits_all[order] = n_hits
+    n_unproj_all[order] = batch.n_unprojectable
+    lo_all[order], hi_all[order] = lo, hi
+    n_faces_all[order] = n_faces
+    used_all = np.empty(n_det, dtype=object)
+    used_all[:] = [_NO_FACES] * n_det
+    used_in_order = np.empty(len(used), dtype=object)
+    used_in_order[:] = used
+    used_all[order] = used_in_order
+    centre, size = (lo_all + hi_all) / 2, hi_all - lo_all
     table = pd.DataFrame(
         {
             "det_id": detections["det_id"].to_numpy(),
@@ -294,23 +435,164 @@ def backproject(
             "class": detections["class"].to_numpy(),
             "score": detections["score"].to_numpy(),
             "method": config.method,
-            "n_rays": n_rays,
-            "n_hits": n_hits,
-            "n_miss": n_rays - n_hits,
-            "n_faces": n_faces,
-            "faces": used_faces,
+            "n_rays": n_rays_all,
+            "n_hits": n_hits_all,
+            "n_miss": n_rays_all - n_hits_all,
+            "n_unprojectable": n_unproj_all,
+            "n_faces": n_faces_all,
+            "faces": used_all,
             "cx": centre[:, 0], "cy": centre[:, 1], "cz": centre[:, 2],
             "sx": size[:, 0], "sy": size[:, 1], "sz": size[:, 2],
         }
     )  # fmt: skip
     stats = {
-        "n_detections": int(len(records)),
-        "n_rays": int(len(owner)),
-        "n_hits": int((face >= 0).sum()),
-        "n_miss": int((face < 0).sum()),
-        "n_detections_without_box": int(table["cx"].isna().sum()) if len(table) else 0,
+        "n_detections": int(n_det),
+        "n_rays": int(n_rays_all.sum()),
+        "n_hits": int(n_hits_all.sum()),
+        "n_miss": int((n_rays_all - n_hits_all).sum()),
+        "n_unprojectable": int(n_unproj_all.sum()),
+        "n_detections_without_frame": int(n_det - len(order)),
+        "n_detections_without_box": int(np.isnan(centre[:, 0]).sum()),
     }
     return table, stats
+
+
+_NO_FACES = np.zeros(0, np.int64)
+_NO_FACES.flags.writeable = False
+
+
+def _detection_class_ids(
+    detections: pd.DataFrame, order: np.ndarray, class_ids: dict[str, int], mesh: MeshIndex
+) -> np.ndarray:
+    """Class id of each detection in ray order; -2 for classes the scene lacks. With no
+    per-face labels every face counts as the detection's class (id 0)."""
+    if mesh.face_class is None:
+        return np.zeros(len(order), np.int64)
+    ids = detections["class"].map(class_ids).fillna(-2).to_numpy(np.int64)
+    return ids[order]
+
+
+@dataclass(frozen=True)
+class _ComponentParts:
+    """The per-class connected components of a mesh, numbered across classes."""
+
+    of_face: np.ndarray  # (F + 1,) component of each face, -1 none; the last entry is for misses
+    cls: np.ndarray  # (C + 1,) class of each component; the last entry (-3) for "none"
+    lo: np.ndarray  # (C, 3) vertex extents
+    hi: np.ndarray
+    size: np.ndarray  # (C,) faces per component
+    members: list  # C arrays of face ids
+
+
+def _component_parts(mesh: MeshIndex) -> _ComponentParts:
+    """Connected components over shared vertices of each class's faces (of all faces when
+    the mesh has no per-face labels), computed once per mesh."""
+    cached = mesh.__dict__.get("_component_parts")
+    if cached is not None:
+        return cached
+    n_faces = len(mesh.faces)
+    of_face = np.full(n_faces + 1, -1, np.int64)
+    if mesh.face_class is None:
+        groups = [(0, np.arange(n_faces))]
+    else:
+        groups = [
+            (int(c), np.flatnonzero(mesh.face_class == c))
+            for c in np.unique(mesh.face_class)
+            if c >= 0
+        ]
+    classes, offset = [], 0
+    for class_id, faces in groups:
+        if len(faces) == 0:
+            continue
+        labels = mesh.components(faces)
+        of_face[faces] = labels + offset
+        n = int(labels.max()) + 1
+        classes.append(np.full(n, class_id, np.int64))
+        offset += n
+    cls = np.concatenate([*classes, np.array([-3], np.int64)])
+    labelled = np.flatnonzero(of_face[:n_faces] >= 0)
+    by_comp = labelled[np.argsort(of_face[labelled], kind="stable")]
+    cuts = np.searchsorted(of_face[by_comp], np.arange(offset))
+    size = np.diff(np.append(cuts, len(by_comp)))
+    face_lo, face_hi = _face_vertex_extents(mesh)
+    lo = np.minimum.reduceat(face_lo[by_comp], cuts, axis=0) if offset else np.zeros((0, 3))
+    hi = np.maximum.reduceat(face_hi[by_comp], cuts, axis=0) if offset else np.zeros((0, 3))
+    members = np.split(by_comp, cuts[1:]) if offset else []
+    for m in members:
+        m.flags.writeable = False
+    parts = _ComponentParts(of_face, cls, lo, hi, size, members)
+    mesh.__dict__["_component_parts"] = parts
+    return parts
+
+
+def _vote_components(
+    mesh: MeshIndex, face: np.ndarray, counts: np.ndarray, det_class: np.ndarray
+) -> np.ndarray:
+    """For each detection (a block of ``counts`` rays), the component of its class that its
+    rays hit most (ties: the lowest component id); -1 where none is hit."""
+    parts = _component_parts(mesh)
+    n_det, n_comp = len(counts), len(parts.size)
+    best = np.full(n_det, -1, np.int64)
+    if n_comp == 0 or len(face) == 0:
+        return best
+    comp = np.take(parts.of_face, face)  # a miss (face -1) takes the last entry: -1
+    owner = np.repeat(np.arange(n_det), counts)
+    votes = (comp >= 0) & (np.take(parts.cls, comp) == np.take(det_class, owner))
+    # Tally over the components hit at all (renumbered in order, so ties still go to the
+    # lowest id); non-votes go to a last, discarded column.
+    hit_any = np.bincount(comp[votes], minlength=n_comp) > 0
+    n_hit = int(hit_any.sum())
+    if n_hit == 0:
+        return best
+    renumber = np.append(np.cumsum(hit_any) - 1, n_hit)  # comp -1 -> the discard column
+    column = np.where(votes, np.take(renumber, comp), n_hit)
+    if n_det * (n_hit + 1) <= 50_000_000:
+        tally = np.bincount(owner * (n_hit + 1) + column, minlength=n_det * (n_hit + 1))
+        tally = tally.reshape(n_det, n_hit + 1)[:, :n_hit]
+        winner = tally.argmax(axis=1)
+        found = tally[np.arange(n_det), winner] > 0
+    else:
+        keys, n = np.unique(owner[votes] * n_hit + column[votes], return_counts=True)
+        det = keys // n_hit
+        first = np.lexsort((-n, det))
+        first = first[np.r_[True, det[first][1:] != det[first][:-1]]]
+        winner = np.zeros(n_det, np.int64)
+        found = np.zeros(n_det, bool)
+        winner[det[first]], found[det[first]] = keys[first] % n_hit, True
+    best[found] = np.flatnonzero(hit_any)[winner[found]]
+    return best
+
+
+def _scaled_directions(rays: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(3, M) t * direction of (M, 6) rays, one contiguous row per axis (fast reductions
+    along rows)."""
+    out = np.empty((3, len(rays)), np.float32)
+    for axis in range(3):
+        np.multiply(rays[:, 3 + axis], t, out=out[axis])
+    return out
+
+
+def _face_vertex_extents(mesh: MeshIndex) -> tuple[np.ndarray, np.ndarray]:
+    """(F + 1, 3) min and max of each face's vertices; the last row (NaN) is for misses."""
+    cached = mesh.__dict__.get("_face_vertex_extents")
+    if cached is None:
+        corners = mesh.vertices[mesh.faces]
+        nan = np.full((1, 3), np.nan)
+        cached = (
+            np.vstack([corners.min(axis=1), nan]),
+            np.vstack([corners.max(axis=1), nan]),
+        )
+        mesh.__dict__["_face_vertex_extents"] = cached
+    return cached
+
+
+def _faces_in_box(mesh: MeshIndex, by_x, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Sorted ids of the faces whose centres lie inside [lo, hi] (1e-9 m slack)."""
+    order, xs = by_x
+    a, b = np.searchsorted(xs, lo[0] - 1e-9), np.searchsorted(xs, hi[0] + 1e-9, side="right")
+    cand = order[a:b]
+    c = mesh.centres[cand]
+    return np.sort(cand[np.all((c >= lo - 1e-9) & (c <= hi + 1e-9), axis=1)])
 
 
 def _best_component(
@@ -330,44 +612,6 @@ def _best_component(
     if votes.max() == 0:
         return np.zeros(0, np.int64)
     return candidate_faces[labels == int(np.argmax(votes))]
-
-
-def _class_components(mesh: MeshIndex, class_id: int) -> np.ndarray:
-    """Per face: its component label among the faces of the class (-1 for other faces),
-    computed once per class."""
-    cache = mesh.__dict__.setdefault("_components", {})
-    if class_id not in cache:
-        if mesh.face_class is None:
-            faces = np.arange(len(mesh.faces))
-        else:
-            faces = np.flatnonzero(mesh.face_class == class_id)
-        lookup = np.full(len(mesh.faces), -1, np.int64)
-        if len(faces):
-            lookup[faces] = mesh.components(faces)
-        cache[class_id] = lookup
-    return cache[class_id]
-
-
-def _whole_component_fast(mesh: MeshIndex, hit_faces: np.ndarray, class_id: int) -> np.ndarray:
-    """The class component the hit faces vote for most, from per-class face lists."""
-    lookup = _class_components(mesh, class_id)
-    votes = lookup[hit_faces]
-    votes = votes[votes >= 0]
-    if len(votes) == 0:
-        return np.zeros(0, np.int64)
-    members = mesh.__dict__.setdefault("_component_members", {})
-    if class_id not in members:
-        faces = np.flatnonzero(lookup >= 0)
-        order = np.argsort(lookup[faces], kind="stable")
-        faces = faces[order]
-        labels = lookup[faces]
-        cuts = np.flatnonzero(np.diff(labels)) + 1
-        members[class_id] = (
-            dict(zip(labels[np.r_[0, cuts]].tolist(), np.split(faces, cuts), strict=True))
-            if len(faces)
-            else {}
-        )
-    return members[class_id][int(np.bincount(votes).argmax())]
 
 
 def _faces_extent(
