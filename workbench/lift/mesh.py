@@ -89,14 +89,6 @@ class MeshIndex:
         answer = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)))
         return answer["t_hit"].numpy(), answer["primitive_ids"].numpy().view(np.int32)
 
-    def centres_by_x(self) -> tuple[np.ndarray, np.ndarray]:
-        """Face ids sorted by their centre's x, and those x (for box queries), cached."""
-        cached = self.__dict__.get("_centres_by_x")
-        if cached is None:
-            order = np.argsort(self.centres[:, 0], kind="stable")
-            cached = self.__dict__["_centres_by_x"] = (order, self.centres[order, 0])
-        return cached
-
     def components(self, face_ids: np.ndarray) -> np.ndarray:
         """Connected-component label of each given face, over shared vertices."""
         from scipy.sparse import coo_matrix
@@ -398,17 +390,18 @@ def backproject(
             lo[~has] = hi[~has] = np.nan
         if config.method in ("faces", "faces_cc"):
             det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
-            by_x = mesh.centres_by_x()
+            grid = _centre_grid(mesh, np.nanmedian(hi - lo) if has.any() else 1.0)
+            box_lo, box_hi = lo.copy(), hi.copy()
+            lo[:] = hi[:] = np.nan
             for i in np.flatnonzero(has).tolist():
-                inside = _faces_in_box(mesh, by_x, lo[i], hi[i])
+                inside, pts = grid.query(box_lo[i], box_hi[i])
                 if config.method == "faces_cc":
                     a = starts[i]
                     inside = _best_component(mesh, inside, face[a : a + counts[i]], det_class[i])
-                used[i] = inside
-            lo[:] = hi[:] = np.nan
-            for i in np.flatnonzero([len(u) > 0 for u in used]).tolist():
-                lo[i], hi[i] = _faces_extent(mesh, used[i], config.method == "faces")
-                n_faces[i] = len(used[i])
+                    pts = mesh.vertices[mesh.faces[inside]].reshape(-1, 3)
+                if len(inside):
+                    used[i], n_faces[i] = inside, len(inside)
+                    lo[i], hi[i] = pts.min(axis=0), pts.max(axis=0)
     # Back from ray order to the detections' order.
     order = batch.order
     n_rays_all = np.zeros(n_det, np.int64)
@@ -432,7 +425,7 @@ def backproject(
         {
             "det_id": detections["det_id"].to_numpy(),
             "frame_id": detections["frame_id"].to_numpy(),
-            "class": detections["class"].to_numpy(),
+            "class": detections["class"].array,  # as given: no string conversions
             "score": detections["score"].to_numpy(),
             "method": config.method,
             "n_rays": n_rays_all,
@@ -468,8 +461,9 @@ def _detection_class_ids(
     per-face labels every face counts as the detection's class (id 0)."""
     if mesh.face_class is None:
         return np.zeros(len(order), np.int64)
-    ids = detections["class"].map(class_ids).fillna(-2).to_numpy(np.int64)
-    return ids[order]
+    codes, names = pd.factorize(detections["class"])
+    lookup = np.array([class_ids.get(name, -2) for name in names] + [-2], np.int64)
+    return lookup[codes[order]]  # code -1 (a missing class) takes the last entry
 
 
 @dataclass(frozen=True)
@@ -529,37 +523,38 @@ def _vote_components(
     mesh: MeshIndex, face: np.ndarray, counts: np.ndarray, det_class: np.ndarray
 ) -> np.ndarray:
     """For each detection (a block of ``counts`` rays), the component of its class that its
-    rays hit most (ties: the lowest component id); -1 where none is hit."""
+    rays hit most (ties: the lowest component id); -1 where none is hit.
+
+    Neighbouring rays mostly hit the same component, so the votes are tallied over runs of
+    equal hits (an order of magnitude fewer than rays)."""
     parts = _component_parts(mesh)
-    n_det, n_comp = len(counts), len(parts.size)
+    n_det = len(counts)
     best = np.full(n_det, -1, np.int64)
-    if n_comp == 0 or len(face) == 0:
+    if len(parts.size) == 0 or len(face) == 0:
         return best
     comp = np.take(parts.of_face, face)  # a miss (face -1) takes the last entry: -1
-    owner = np.repeat(np.arange(n_det), counts)
-    votes = (comp >= 0) & (np.take(parts.cls, comp) == np.take(det_class, owner))
-    # Tally over the components hit at all (renumbered in order, so ties still go to the
-    # lowest id); non-votes go to a last, discarded column.
-    hit_any = np.bincount(comp[votes], minlength=n_comp) > 0
-    n_hit = int(hit_any.sum())
-    if n_hit == 0:
+    starts = np.cumsum(counts) - counts
+    change = np.empty(len(comp), bool)
+    change[0] = True
+    np.not_equal(comp[1:], comp[:-1], out=change[1:])
+    change[starts[counts > 0]] = True
+    run_start = np.flatnonzero(change)
+    run_length = np.diff(np.append(run_start, len(comp)))
+    run_comp = comp[run_start]
+    run_owner = np.searchsorted(starts, run_start, side="right") - 1
+    # A run of an empty detection's start would land on the next detection: searchsorted
+    # with side="right" picks the last of equal starts, the one with rays.
+    vote = (run_comp >= 0) & (parts.cls[run_comp] == det_class[run_owner])
+    if not vote.any():
         return best
-    renumber = np.append(np.cumsum(hit_any) - 1, n_hit)  # comp -1 -> the discard column
-    column = np.where(votes, np.take(renumber, comp), n_hit)
-    if n_det * (n_hit + 1) <= 50_000_000:
-        tally = np.bincount(owner * (n_hit + 1) + column, minlength=n_det * (n_hit + 1))
-        tally = tally.reshape(n_det, n_hit + 1)[:, :n_hit]
-        winner = tally.argmax(axis=1)
-        found = tally[np.arange(n_det), winner] > 0
-    else:
-        keys, n = np.unique(owner[votes] * n_hit + column[votes], return_counts=True)
-        det = keys // n_hit
-        first = np.lexsort((-n, det))
-        first = first[np.r_[True, det[first][1:] != det[first][:-1]]]
-        winner = np.zeros(n_det, np.int64)
-        found = np.zeros(n_det, bool)
-        winner[det[first]], found[det[first]] = keys[first] % n_hit, True
-    best[found] = np.flatnonzero(hit_any)[winner[found]]
+    owner, comp_id, length = run_owner[vote], run_comp[vote], run_length[vote]
+    key = owner * len(parts.size) + comp_id
+    keys, inverse = np.unique(key, return_inverse=True)
+    total = np.bincount(inverse, weights=length)
+    key_owner, key_comp = keys // len(parts.size), keys % len(parts.size)
+    ranked = np.lexsort((key_comp, -total, key_owner))
+    first = ranked[np.r_[True, key_owner[ranked][1:] != key_owner[ranked][:-1]]]
+    best[key_owner[first]] = key_comp[first]
     return best
 
 
@@ -586,15 +581,6 @@ def _face_vertex_extents(mesh: MeshIndex) -> tuple[np.ndarray, np.ndarray]:
     return cached
 
 
-def _faces_in_box(mesh: MeshIndex, by_x, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Sorted ids of the faces whose centres lie inside [lo, hi] (1e-9 m slack)."""
-    order, xs = by_x
-    a, b = np.searchsorted(xs, lo[0] - 1e-9), np.searchsorted(xs, hi[0] + 1e-9, side="right")
-    cand = order[a:b]
-    c = mesh.centres[cand]
-    return np.sort(cand[np.all((c >= lo - 1e-9) & (c <= hi + 1e-9), axis=1)])
-
-
 def _best_component(
     mesh: MeshIndex, candidate_faces: np.ndarray, hit_faces: np.ndarray, class_id: int
 ) -> np.ndarray:
@@ -614,15 +600,56 @@ def _best_component(
     return candidate_faces[labels == int(np.argmax(votes))]
 
 
-def _faces_extent(
-    mesh: MeshIndex, faces: np.ndarray, centres: bool
-) -> tuple[np.ndarray, np.ndarray]:
-    """Extent of a face set (their centres, or their vertices), memoised: many detections of
-    one object pick the same whole component."""
-    cache = mesh.__dict__.setdefault("_extent_cache", {})
-    key = (centres, len(faces), hash(faces.tobytes()))
-    hit = cache.get(key)
-    if hit is None:
-        pts = mesh.centres[faces] if centres else mesh.vertices[mesh.faces[faces]].reshape(-1, 3)
-        hit = cache[key] = (pts.min(axis=0), pts.max(axis=0))
-    return hit
+class _CentreGrid:
+    """Face centres bucketed in a uniform grid of cubic cells: a box query visits the cells
+    it overlaps instead of all faces."""
+
+    def __init__(self, centres: np.ndarray, cell: float):
+        self.centres, self.cell = centres, cell
+        self.origin = centres.min(axis=0) if len(centres) else np.zeros(3)
+        cells = np.floor((centres - self.origin) / cell).astype(np.int64)
+        self.dims = cells.max(axis=0) + 1 if len(centres) else np.ones(3, np.int64)
+        flat = (cells[:, 0] * self.dims[1] + cells[:, 1]) * self.dims[2] + cells[:, 2]
+        self.order = np.argsort(flat, kind="stable")
+        self.keys, self.starts = np.unique(flat[self.order], return_index=True)
+        self.ends = np.append(self.starts[1:], len(flat))
+
+    def query(
+        self, lo: np.ndarray, hi: np.ndarray, slack: float = 1e-9
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted ids of the faces whose centres lie in [lo - slack, hi + slack], and those
+        centres."""
+        lo, hi = lo - slack, hi + slack
+        first = np.maximum(np.floor((lo - self.origin) / self.cell), 0).astype(np.int64)
+        last = np.minimum(np.floor((hi - self.origin) / self.cell), self.dims - 1)
+        last = last.astype(np.int64)
+        if (last < first).any():
+            return _NO_FACES, np.zeros((0, 3))
+        if ((last - first + 1).prod()) > 4096:  # a huge box: scan all faces
+            cand = np.arange(len(self.centres))
+        else:
+            ax, ay, az = (np.arange(f, g + 1) for f, g in zip(first, last, strict=True))
+            wanted = ((ax[:, None, None] * self.dims[1] + ay[None, :, None]) * self.dims[2]
+                      + az[None, None, :]).ravel()  # fmt: skip
+            at = np.searchsorted(self.keys, wanted)
+            np.minimum(at, len(self.keys) - 1, out=at)
+            at = at[self.keys[at] == wanted]
+            if len(at) == 0:
+                return _NO_FACES, np.zeros((0, 3))
+            order = self.order
+            cand = np.concatenate([order[a:b] for a, b in zip(self.starts[at], self.ends[at])])  # noqa: B905
+            cand.sort()
+        c = self.centres[cand]
+        inside = ((c >= lo) & (c <= hi)).all(axis=1)
+        return cand[inside], c[inside]
+
+
+def _centre_grid(mesh: MeshIndex, typical_size: float) -> _CentreGrid:
+    """The face-centre grid with cells near half the typical box size (a power of two in
+    metres, so calls with similar boxes share one grid), cached on the mesh."""
+    size = typical_size if np.isfinite(typical_size) and typical_size > 0 else 1.0
+    cell = float(2.0 ** np.round(np.log2(max(size / 2, 1e-3))))
+    grids = mesh.__dict__.setdefault("_centre_grids", {})
+    if cell not in grids:
+        grids[cell] = _CentreGrid(mesh.centres, cell)
+    return grids[cell]

@@ -1,0 +1,249 @@
+"""Per-function tests of the back-projection's ray generation and per-detection reductions,
+each against an independent computation (cv2 / the exact camera model, Open3D cast per
+detection, plain per-detection loops)."""
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from data_recipes.common import look_at
+from tests.lift.test_backprojection import oracle_detections, two_cube_scene
+from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete, pixel_rays
+from workbench.lift.mesh import (
+    LiftConfig,
+    MeshIndex,
+    _vote_components,
+    backproject,
+    detection_pixels,
+    detection_rays,
+    lattice_pixels,
+)
+from workbench.structs import Camera, Distortion, Frame, Intrinsics
+
+INTR = Intrinsics(300, 310, 159.5, 119.5, 320, 240)
+LENS = Distortion(-0.25, 0.08, 0.001, -0.0005, -0.01)
+
+
+# ------------------------------------------------------------------------ pixel-centre rays
+
+
+def test_pixel_centre_rays_match_opencv_undistortion():
+    table = pixel_centre_rays(INTR, LENS)
+    assert table.shape == (320 * 240, 3) and table.dtype == np.float32
+    assert not table.flags.writeable and pixel_centre_rays_complete(INTR, LENS)
+    rng = np.random.default_rng(0)
+    index = rng.integers(0, 320 * 240, 500)
+    uv = np.stack([index % 320, index // 320], axis=1).astype(np.float64)
+    K = INTR.K
+    # OpenCV's iterative undistortion, run to convergence, as the reference.
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100000, 1e-14)
+    xy = cv2.undistortPoints(uv[:, None], K, LENS.coeffs, criteria=criteria)[:, 0]
+    np.testing.assert_allclose(table[index, :2], xy, atol=2e-6)  # float32 rounding
+    assert np.all(table[:, 2] == 1)
+
+
+def test_pixel_centre_rays_pinhole_is_inverse_intrinsics():
+    table = pixel_centre_rays(INTR, Distortion())
+    u, v = 17, 200
+    expected = [(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, 1.0]
+    np.testing.assert_allclose(table[v * INTR.width + u], expected, rtol=1e-6)
+
+
+def test_pixel_centre_rays_mark_pixels_past_the_fold():
+    strong = Distortion(-0.9)
+    wide = Intrinsics(100, 100, 159.5, 119.5, 320, 240)
+    table = pixel_centre_rays(wide, strong)
+    gaps = np.isnan(table[:, 0])
+    assert gaps.any() and not gaps[120 * 320 + 160]  # the corners fold, the centre does not
+    assert not pixel_centre_rays_complete(wide, strong)
+
+
+# ------------------------------------------------------------------------ lattice grid
+
+
+def test_lattice_pixels_known_grid():
+    index, counts = lattice_pixels(np.array([[10.0, 20.0, 26.0, 28.0]]), 4, 4096, 100, 50)
+    u, v = index % 100, index // 100
+    # Pixel centres 10..26 x 20..28, every 4th, centred: u 10, 14, ..., 26; v 20, 24, 28.
+    assert counts.tolist() == [15]
+    assert sorted(set(u.tolist())) == [10, 14, 18, 22, 26]
+    assert sorted(set(v.tolist())) == [20, 24, 28]
+
+
+def test_lattice_pixels_stay_in_box_and_image(rng):
+    W, H = 320, 240
+    x1 = rng.uniform(-50, 330, 300)
+    y1 = rng.uniform(-50, 250, 300)
+    boxes = np.stack([x1, y1, x1 + rng.uniform(0, 120, 300), y1 + rng.uniform(0, 90, 300)], 1)
+    index, counts = lattice_pixels(boxes, 3, 200, W, H)
+    assert index.dtype == np.int32 and counts.sum() == len(index)
+    owner = np.repeat(np.arange(len(boxes)), counts)
+    u, v = index % W, index // W
+    assert counts.max() <= 200
+    inside_image = (boxes[:, 2] >= -0.5) & (boxes[:, 0] <= W - 0.5)
+    inside_image &= (boxes[:, 3] >= -0.5) & (boxes[:, 1] <= H - 0.5)
+    assert np.all((counts > 0) == inside_image)
+    # Every grid pixel lies in its box (or is the box's nearest pixel when it holds none).
+    b = boxes[owner]
+    slack = np.where((b[:, 2] - b[:, 0] < 1) | (b[:, 3] - b[:, 1] < 1), 1.0, 1e-9)
+    assert np.all((u >= np.maximum(b[:, 0], 0) - slack) & (u <= b[:, 2] + slack))
+    assert np.all((v >= np.maximum(b[:, 1], 0) - slack) & (v <= b[:, 3] + slack))
+    # One box at a time gives the same pixels as the batch.
+    for k in rng.choice(len(boxes), 20, replace=False):
+        alone, _ = lattice_pixels(boxes[k : k + 1], 3, 200, W, H)
+        np.testing.assert_array_equal(alone, index[owner == k])
+
+
+def test_lattice_pixels_tiny_and_degenerate_boxes():
+    boxes = np.array([[5.2, 5.3, 5.4, 5.45], [np.nan, 0, 3, 3], [400, 10, 500, 20]])
+    index, counts = lattice_pixels(boxes, 8, 4096, 320, 240)
+    assert counts.tolist() == [1, 0, 0] and index.tolist() == [5 * 320 + 5]
+
+
+def test_detection_pixels_core_are_box_corners():
+    det = {"x1": 1.5, "y1": 2.5, "x2": 30.25, "y2": 40.0}
+    corners = detection_pixels(det, LiftConfig(method="core"), 320, 240)
+    np.testing.assert_array_equal(corners, [[1.5, 2.5], [30.25, 2.5], [30.25, 40.0], [1.5, 40.0]])
+
+
+# ------------------------------------------------------------------------ world rays
+
+
+def _frames():
+    return (
+        Frame(0, Camera(INTR, LENS, look_at([1, -4, 2], [0, 0, 0.5]))),
+        Frame(1, Camera(INTR, Distortion(), look_at([-3, 2, 3], [0, 0, 0.5]))),
+        Frame(2, Camera(INTR, LENS, look_at([3, 3, 1], [0, 0, 0.5])), valid=False),
+    )
+
+
+@pytest.mark.parametrize("method", ["core", "dense"])
+def test_detection_rays_match_pixel_rays(method, rng):
+    frames = _frames()
+    n = 40
+    x1, y1 = rng.uniform(0, 280, n), rng.uniform(0, 200, n)
+    det = pd.DataFrame(
+        {
+            "det_id": range(n),
+            "frame_id": rng.choice([0, 1, 2, 7], n),  # 2 is invalid, 7 unknown
+            "x1": x1,
+            "y1": y1,
+            "x2": x1 + rng.uniform(1, 40, n),
+            "y2": y1 + rng.uniform(1, 40, n),
+        }
+    )
+    config = LiftConfig(method=method, dense_step_px=5)
+    batch = detection_rays(det, frames, config)
+    assert set(det["det_id"].to_numpy()[batch.order]) == set(
+        det.loc[det["frame_id"].isin([0, 1]), "det_id"]
+    )
+    starts = np.cumsum(batch.counts) - batch.counts
+    by_id = {f.frame_id: f for f in frames}
+    for k, row in enumerate(det.to_dict("records")[i] for i in batch.order):
+        camera = by_id[row["frame_id"]].camera
+        pixels = detection_pixels(row, config, INTR.width, INTR.height)
+        origins, directions = pixel_rays(camera, pixels)
+        block = batch.rays[starts[k] : starts[k] + batch.counts[k]]
+        assert len(block) == len(pixels)
+        np.testing.assert_allclose(block[:, :3], origins, atol=1e-6)
+        unit = block[:, 3:] / np.linalg.norm(block[:, 3:], axis=1, keepdims=True)
+        np.testing.assert_allclose(unit, directions, atol=2e-6)
+
+
+# ------------------------------------------------------------------------ reductions
+
+
+@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc"])
+def test_backproject_matches_per_detection_reference(method):
+    scene = two_cube_scene()
+    _, det = oracle_detections(scene)
+    mesh = scene.mesh
+    index = MeshIndex(mesh.vertices, mesh.faces, mesh.class_id[mesh.faces[:, 0]])
+    config = LiftConfig(method=method, dense_step_px=3)
+    boxes, stats = backproject(scene, det, index, config)
+    frames = {f.frame_id: f for f in scene.frames}
+    for row, box in zip(det.to_dict("records"), boxes.to_dict("records"), strict=True):
+        camera = frames[row["frame_id"]].camera
+        pixels = detection_pixels(row, config, camera.intrinsics.width, camera.intrinsics.height)
+        origins, directions = pixel_rays(camera, pixels)
+        t, face = index.cast(origins, directions)
+        hit = face >= 0
+        assert box["n_rays"] == len(pixels) and box["n_hits"] == hit.sum()
+        points = origins[hit] + directions[hit] * t[hit, None]
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        if method in ("faces", "faces_cc"):
+            centres = index.centres
+            inside = np.flatnonzero(np.all((centres >= lo - 1e-6) & (centres <= hi + 1e-6), 1))
+            if method == "faces_cc":
+                # The class's component (over shared vertices) that the rays hit most.
+                labelled = np.flatnonzero(index.face_class == 0)
+                graph = _face_graph(index.faces[labelled])
+                _, label = connected_components(graph, directed=False)
+                label = label[: len(labelled)]
+                of_face = dict(zip(labelled.tolist(), label.tolist(), strict=True))
+                votes = np.bincount([of_face[f] for f in face[hit] if f in of_face])
+                chosen = labelled[label == votes.argmax()]
+                inside = chosen
+                pts = index.vertices[index.faces[chosen]].reshape(-1, 3)
+            else:
+                pts = centres[inside]
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            assert box["n_faces"] == len(inside)
+        centre = [box["cx"], box["cy"], box["cz"]]
+        size = [box["sx"], box["sy"], box["sz"]]
+        np.testing.assert_allclose(centre, (lo + hi) / 2, atol=2e-5)
+        np.testing.assert_allclose(size, hi - lo, atol=4e-5)
+    assert stats["n_rays"] == boxes["n_rays"].sum()
+
+
+def _face_graph(faces):
+    n = len(faces)
+    used, vertex = np.unique(faces.ravel(), return_inverse=True)
+    rows, cols = np.repeat(np.arange(n), 3), vertex + n
+    size = n + len(used)
+    return coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(size, size))
+
+
+def test_vote_components_matches_a_loop(rng):
+    # A strip of 60 triangles: 3 classes in bands, each band split into 2 components by a gap.
+    vertices, faces, classes = [], [], []
+    for k in range(60):
+        x = k + (k // 10) * 0.5  # a gap every 10 faces: separate components
+        base = len(vertices)
+        vertices += [[x, 0, 0], [x + 1, 0, 0], [x, 1, 0]]
+        faces.append([base, base + 1, base + 2])
+        classes.append((k // 20) % 3)
+    # Join faces within each block of 10 through shared vertices.
+    faces = np.array(faces)
+    for k in range(60):
+        if k % 10:
+            faces[k, 0] = faces[k - 1, 1]
+    index = MeshIndex(np.array(vertices, float), faces, np.array(classes))
+    counts = rng.integers(0, 30, 50)
+    face = rng.integers(-1, 60, counts.sum()).astype(np.int32)
+    face[: counts[0]] = 5  # long runs, as neighbouring rays give
+    det_class = rng.integers(-2, 3, len(counts))
+    best = _vote_components(index, face, counts, det_class)
+    assert (best >= 0).sum() > 20 and (best == -1).sum() > 5  # both outcomes exercised
+    labels = {}
+    for c in range(3):
+        members = np.flatnonzero(index.face_class == c)
+        _, lab = connected_components(_face_graph(faces[members]), directed=False)
+        for f, lab_f in zip(members, lab[: len(members)], strict=True):
+            labels[int(f)] = (c, int(lab_f))
+    parts_of = index.__dict__["_component_parts"].of_face
+    starts = np.cumsum(counts) - counts
+    for i in range(len(counts)):
+        hits = [f for f in face[starts[i] : starts[i] + counts[i]] if f >= 0]
+        mine = [labels[f] for f in hits if labels[f][0] == det_class[i]]
+        if not mine:
+            assert best[i] == -1
+            continue
+        tally = pd.Series([lab for _, lab in mine]).value_counts()
+        winners = sorted(tally[tally == tally.max()].index)
+        # The component id the stage returns, for the winning local label (lowest on ties).
+        expected = {parts_of[f] for f in hits if labels[f] == (det_class[i], winners[0])}
+        assert {int(best[i])} == expected
