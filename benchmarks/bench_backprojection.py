@@ -35,7 +35,9 @@ def main(scene_dir: Path | None) -> None:
         start = time.perf_counter()
         backproject(scene, detections, mesh, config)
         t_cold = time.perf_counter() - start
-        rays = detection_rays(detections, scene.frames, config).rays  # the same rays as the stage casts
+        rays = detection_rays(
+            detections, scene.frames, config
+        ).rays  # the same rays as the stage casts
         mesh.cast_packed(rays)
         t_raw, t_all = [], []
         for _ in range(5):  # interleaved, best of 5: machines are noisy
