@@ -31,9 +31,7 @@ def _(mo):
 @app.cell
 def _(mo):
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="detector")
-    method = mo.ui.dropdown(
-        ["core", "dense", "faces", "faces_cc"], value="faces_cc", label="method"
-    )
+    method = mo.ui.dropdown(["core", "dense", "faces", "faces_cc"], value="faces_cc", label="method")
     merge = mo.ui.slider(0.3, 0.9, step=0.1, value=0.6, label="merge IoU")
     mo.hstack([oracle, method, merge])
     return merge, method, oracle
@@ -41,11 +39,7 @@ def _(mo):
 
 @app.cell
 def _(Path, data_recipes, read_scene, tempfile):
-    scene = read_scene(
-        data_recipes.run(
-            "reef_survey", Path(tempfile.mkdtemp()) / "reef", preset="tiny", progress=False
-        )
-    )
+    scene = read_scene(data_recipes.run("reef_survey", Path(tempfile.mkdtemp()) / "reef", preset="tiny", progress=False))
     return (scene,)
 
 
@@ -62,48 +56,21 @@ def _(merge, method, mo, oracle, scene):
     mesh = mesh_index(scene)
     rows = []
     for name in ("core", "dense", "faces", "faces_cc"):
-        _, _, s, _ = run_backprojection(
-            scene, detections, BackprojectConfig(LiftConfig(method=name), merge.value), truth, mesh
-        )
-        rows.append(
-            {
-                "method": name,
-                "2D mAP": s["map_2d"],
-                "reprojected mAP": s["map_reprojected"],
-                "3D AP@0.25": s["ap3d_25"],
-                "3D AP@0.5": s["ap3d_50"],
-                **s["counts"],
-            }
-        )
-    view_boxes, objects, summary, evaluation = run_backprojection(
-        scene,
-        detections,
-        BackprojectConfig(LiftConfig(method=method.value), merge.value),
-        truth,
-        mesh,
-    )
-    mo.vstack(
-        [
-            mo.md("## Methods side by side (the shape of the paper's Table 2)"),
-            mo.ui.table(pd.DataFrame(rows).round(3), selection=None),
-        ]
-    )
+        _, _, s, _ = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=name), merge.value), truth, mesh)
+        rows.append({"method": name, "2D mAP": s["map_2d"], "reprojected mAP": s["map_reprojected"], "3D AP@0.25": s["ap3d_25"], "3D AP@0.5": s["ap3d_50"], **s["counts"]})
+    view_boxes, objects, summary, evaluation = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=method.value), merge.value), truth, mesh)
+    mo.vstack([mo.md("## Methods side by side (the shape of the paper's Table 2)"), mo.ui.table(pd.DataFrame(rows).round(3), selection=None)])
     return detections, evaluation, objects, view_boxes
 
 
 @app.cell
 def _(evaluation, mo, objects):
-    mo.vstack(
-        [
-            mo.md("## Merged objects of the chosen method"),
-            mo.ui.table(
-                objects.drop(columns=["R", "member_det_ids", "member_frame_ids"]).round(3),
-                selection=None,
-            ),
-            mo.md("## Reprojected mAP per class and IoU"),
-            mo.ui.table(evaluation["map_reprojected"].round(3), selection=None),
-        ]
-    )
+    mo.vstack([
+        mo.md("## Merged objects of the chosen method"),
+        mo.ui.table(objects.drop(columns=["R", "member_det_ids", "member_frame_ids"]).round(3), selection=None),
+        mo.md("## Reprojected mAP per class and IoU"),
+        mo.ui.table(evaluation["map_reprojected"].round(3), selection=None),
+    ])
 
 
 @app.cell
@@ -119,19 +86,9 @@ def _(Path, detections, mo, objects, record, scene, tempfile, view_boxes):
     from workbench.lift.pipeline import review_data
     from workbench.viz import record_backprojection
 
-    mo.stop(
-        not record.value,
-        mo.md("Press the button to write a rerun recording of rays, hits and boxes."),
-    )
+    mo.stop(not record.value, mo.md("Press the button to write a rerun recording of rays, hits and boxes."))
     review = review_data(scene, detections, objects, _mesh_index(scene))
-    path = record_backprojection(
-        scene,
-        detections,
-        view_boxes,
-        objects,
-        Path(tempfile.mkdtemp()) / "backprojection.rrd",
-        review,
-    )
+    path = record_backprojection(scene, detections, view_boxes, objects, Path(tempfile.mkdtemp()) / "backprojection.rrd", review)
     mo.md(f"Wrote `{path}`: open it with `rerun {path}`.")
 
 

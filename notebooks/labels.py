@@ -31,9 +31,7 @@ def _(mo):
 
 @app.cell
 def _(mo):
-    scene_path = mo.ui.text(
-        value="", label="scene folder (empty: generate indoor_rooms tiny)", full_width=True
-    )
+    scene_path = mo.ui.text(value="", label="scene folder (empty: generate indoor_rooms tiny)", full_width=True)
     scene_path
     return (scene_path,)
 
@@ -43,12 +41,7 @@ def _(Path, data_recipes, read_scene, scene_path, tempfile):
     if scene_path.value.strip():
         scene_dir = Path(scene_path.value.strip())
     else:
-        scene_dir = data_recipes.run(
-            "indoor_rooms",
-            Path(tempfile.mkdtemp()) / "indoor_rooms_tiny",
-            preset="tiny",
-            progress=False,
-        )
+        scene_dir = data_recipes.run("indoor_rooms", Path(tempfile.mkdtemp()) / "indoor_rooms_tiny", preset="tiny", progress=False)
     scene = read_scene(scene_dir)
     return (scene,)
 
@@ -86,9 +79,7 @@ def _(
     from workbench.labels.pipeline import LabelConfig, label_scene
 
     config = LabelConfig(
-        fit=FitConfig(
-            method=method.value, sweep_range_deg=sweep_range.value, sweep_step_deg=sweep_step.value
-        ),
+        fit=FitConfig(method=method.value, sweep_range_deg=sweep_range.value, sweep_step_deg=sweep_step.value),
         occlusion_method=occlusion.value,
         max_occluded_fraction=max_occluded.value,
         min_corners_in_image=min_corners.value,
@@ -101,32 +92,13 @@ def _(
 def _(mo, result):
     import pandas as pd
 
-    counts = pd.DataFrame(
-        {"reason": list(result.counts()), "count": list(result.counts().values())}
-    )
-    mo.vstack(
-        [
-            mo.md("## Counts per reason"),
-            mo.ui.table(counts, selection=None, label="counts per reason"),
-        ]
-    )
+    counts = pd.DataFrame({"reason": list(result.counts()), "count": list(result.counts().values())})
+    mo.vstack([mo.md("## Counts per reason"), mo.ui.table(counts, selection=None, label="counts per reason")])
 
 
 @app.cell
 def _(mo, result):
-    columns = [
-        "object_id",
-        "class",
-        "fit_method",
-        "symmetry",
-        "sx",
-        "sy",
-        "sz",
-        "yaw",
-        "n_vertices",
-        "kept",
-        "reason",
-    ]
+    columns = ["object_id", "class", "fit_method", "symmetry", "sx", "sy", "sz", "yaw", "n_vertices", "kept", "reason"]
     mo.vstack([mo.md("## Objects"), mo.ui.table(result.objects[columns].round(3), selection=None)])
 
 
@@ -134,9 +106,7 @@ def _(mo, result):
 def _(mo, result):
     from workbench.labels.plots import plot_sweeps
 
-    mo.vstack(
-        [mo.md("## Alignment sweeps (volume against yaw offset)"), plot_sweeps(result.sweeps)]
-    ) if len(result.sweeps) else mo.md("(no sweep for this fit method)")
+    mo.vstack([mo.md("## Alignment sweeps (volume against yaw offset)"), plot_sweeps(result.sweeps)]) if len(result.sweeps) else mo.md("(no sweep for this fit method)")
 
 
 @app.cell
@@ -154,15 +124,8 @@ def _(frame_ids, frame_pick, mo, result, scene):
     frame = scene.frame(frame_ids[frame_pick.value])
     import cv2
 
-    picture = cv2.imencode(".png", draw_labels(scene, frame, result.frame_labels)[:, :, ::-1])[
-        1
-    ].tobytes()
-    mo.vstack(
-        [
-            mo.md(f"## Frame {frame.frame_id}: green kept, red dropped (reason shown)"),
-            mo.image(picture),
-        ]
-    )
+    picture = cv2.imencode(".png", draw_labels(scene, frame, result.frame_labels)[:, :, ::-1])[1].tobytes()
+    mo.vstack([mo.md(f"## Frame {frame.frame_id}: green kept, red dropped (reason shown)"), mo.image(picture)])
 
 
 @app.cell
@@ -176,10 +139,7 @@ def _(mo):
 def _(Path, mo, record, result, scene, tempfile):
     from workbench.viz import record_labels
 
-    mo.stop(
-        not record.value,
-        mo.md("Press the button to write a rerun recording (.rrd) of these labels."),
-    )
+    mo.stop(not record.value, mo.md("Press the button to write a rerun recording (.rrd) of these labels."))
     path = record_labels(scene, result, Path(tempfile.mkdtemp()) / f"{scene.name}_labels.rrd")
     mo.md(f"Wrote `{path}`: open it with `rerun {path}` (rerun-sdk's viewer).")
 

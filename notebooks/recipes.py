@@ -39,11 +39,7 @@ def _(data_recipes, mo):
 @app.cell
 def _(Path, data_recipes, preset, read_scene, recipe, seed, tempfile):
     out = Path(tempfile.mkdtemp()) / f"{recipe.value}_{preset.value}_s{seed.value}"
-    scene = read_scene(
-        data_recipes.run(
-            recipe.value, out, preset=preset.value, seed=int(seed.value), progress=False
-        )
-    )
+    scene = read_scene(data_recipes.run(recipe.value, out, preset=preset.value, seed=int(seed.value), progress=False))
     return (scene,)
 
 
@@ -51,14 +47,7 @@ def _(Path, data_recipes, preset, read_scene, recipe, seed, tempfile):
 def _(mo, scene):
     from workbench.cli import _summary
 
-    mo.vstack(
-        [
-            mo.md("## Scene"),
-            mo.md(f"```\n{_summary(scene)}\n```"),
-            mo.md("## True boxes"),
-            mo.ui.table(scene.truth.drop(columns=["R"]).round(3), selection=None),
-        ]
-    )
+    mo.vstack([mo.md("## Scene"), mo.md(f"```\n{_summary(scene)}\n```"), mo.md("## True boxes"), mo.ui.table(scene.truth.drop(columns=["R"]).round(3), selection=None)])
 
 
 @app.cell
@@ -76,18 +65,8 @@ def _(frame_pick, mo, scene):
     from data_recipes.preview import preview
 
     frame = scene.frames[frame_pick.value]
-    picture = preview(
-        [scene.root],
-        _Path(_tempfile.mkdtemp()) / "frame.png",
-        frame_index=frame_pick.value,
-        width=min(frame.camera.intrinsics.width, 480),
-    )
-    mo.vstack(
-        [
-            mo.md(f"## Frame {frame.frame_id}: colour, depth, instances"),
-            mo.image(picture.read_bytes()),
-        ]
-    )
+    picture = preview([scene.root], _Path(_tempfile.mkdtemp()) / "frame.png", frame_index=frame_pick.value, width=min(frame.camera.intrinsics.width, 480))
+    mo.vstack([mo.md(f"## Frame {frame.frame_id}: colour, depth, instances"), mo.image(picture.read_bytes())])
 
 
 if __name__ == "__main__":
