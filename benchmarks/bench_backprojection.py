@@ -1,7 +1,7 @@
 """Back-projection rays/s next to raw RaycastingScene.cast_rays on the same rays (same run),
 and the time to merge 10,000 per-view boxes.
 
-    python benchmarks/bench_backprojection.py [--scene DIR]
+    python benchmarks/bench_backprojection.py [--scene DIR]   (default: reef_survey default preset)
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from workbench.lift.pipeline import mesh_index
 def main(scene_dir: Path | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         scene_dir = scene_dir or data_recipes.run(
-            "reef_survey", Path(tmp) / "reef", preset="tiny", progress=False
+            "reef_survey", Path(tmp) / "reef", preset="default", progress=False
         )
         scene = read_scene(scene_dir)
         detections = NoisyOracle("default")(scene, truth_boxes_2d(scene))
