@@ -247,3 +247,34 @@ def test_vote_components_matches_a_loop(rng):
         # The component id the stage returns, for the winning local label (lowest on ties).
         expected = {parts_of[f] for f in hits if labels[f] == (det_class[i], winners[0])}
         assert {int(best[i])} == expected
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d.drop(columns="score"), "missing columns \\['score'\\]"),
+        (lambda d: d.assign(x2=[np.nan] + [5.0] * (len(d) - 1)), "column 'x2' has 1 non-finite"),
+        (lambda d: d.assign(y2=d["y1"] - 1), "boxes have y2 < y1"),
+        (lambda d: d.assign(det_id=0), "det_id 0 appears more than once"),
+    ],
+)
+def test_backproject_rejects_bad_detections(change, message):
+    scene = two_cube_scene()
+    _, det = oracle_detections(scene)
+    index = MeshIndex(scene.mesh.vertices, scene.mesh.faces)
+    with pytest.raises(ValueError, match=message):
+        backproject(scene, change(det), index, LiftConfig(method="dense"))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"method": "rays"},
+        {"dense_step_px": 0},
+        {"max_rays_per_detection": 0},
+        {"dense_extent": "x"},
+    ],
+)
+def test_lift_config_rejects_bad_values(kwargs):
+    with pytest.raises(ValueError, match="LiftConfig"):
+        LiftConfig(**kwargs)

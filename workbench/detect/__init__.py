@@ -18,3 +18,32 @@ class Detector(Protocol):
     def __call__(self, scene: Scene) -> pd.DataFrame:
         """Detections for every frame of the scene (DETECTION_COLUMNS)."""
         ...
+
+
+def check_detections(detections: pd.DataFrame, source: str = "detections") -> None:
+    """Raise ValueError naming the column and the first offending det_id when a detections
+    table lacks a column, has non-finite boxes or scores, inverted boxes or repeated ids."""
+    import numpy as np
+
+    missing = [c for c in DETECTION_COLUMNS if c not in detections.columns]
+    if missing:
+        raise ValueError(f"{source}: missing columns {missing} (need {list(DETECTION_COLUMNS)})")
+    ids = detections["det_id"].to_numpy()
+    for column in ("x1", "y1", "x2", "y2", "score"):
+        values = pd.to_numeric(detections[column], errors="coerce").to_numpy(np.float64)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            raise ValueError(
+                f"{source}: column {column!r} has {int(bad.sum())} non-finite values "
+                f"(first at det_id {ids[np.flatnonzero(bad)[0]]})"
+            )
+    for lo, hi in (("x1", "x2"), ("y1", "y2")):
+        bad = detections[hi].to_numpy(np.float64) < detections[lo].to_numpy(np.float64)
+        if bad.any():
+            raise ValueError(
+                f"{source}: {int(bad.sum())} boxes have {hi} < {lo} "
+                f"(first at det_id {ids[np.flatnonzero(bad)[0]]})"
+            )
+    repeated = pd.Series(ids).duplicated()
+    if repeated.any():
+        raise ValueError(f"{source}: det_id {ids[repeated.to_numpy()][0]} appears more than once")

@@ -47,8 +47,14 @@ class LiftConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"LiftConfig.method must be one of {METHODS}, got {self.method!r}")
-        if self.dense_step_px <= 0:
+        if not self.dense_step_px > 0:
             raise ValueError("LiftConfig.dense_step_px must be positive")
+        if int(self.max_rays_per_detection) < 1:
+            raise ValueError("LiftConfig.max_rays_per_detection must be at least 1")
+        if self.dense_extent not in ("hits", "faces"):
+            raise ValueError(
+                f"LiftConfig.dense_extent must be 'hits' or 'faces', got {self.dense_extent!r}"
+            )
 
 
 class MeshIndex:
@@ -339,6 +345,9 @@ def backproject(
     reductions run on the detection-ordered ray blocks (``ufunc.reduceat``), with no Python
     loop over detections for ``core``, ``dense`` and ``faces_cc``.
     """
+    from workbench.detect import check_detections
+
+    check_detections(detections)
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
     n_det = len(detections)
     batch = detection_rays(detections, scene.frames, config)
