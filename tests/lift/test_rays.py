@@ -278,3 +278,30 @@ def test_backproject_rejects_bad_detections(change, message):
 def test_lift_config_rejects_bad_values(kwargs):
     with pytest.raises(ValueError, match="LiftConfig"):
         LiftConfig(**kwargs)
+
+
+def test_every_detection_without_a_box_says_why():
+    scene = two_cube_scene()
+    _, det = oracle_detections(scene)
+    good = det.iloc[0]
+    rows = [
+        good.to_dict(),
+        {**good.to_dict(), "det_id": 100, "frame_id": 99},  # no such frame
+        {**good.to_dict(), "det_id": 101, "x1": 400.0, "x2": 420.0},  # right of the image
+        {**good.to_dict(), "det_id": 102, "y1": 0.0, "y2": 20.0, "x1": 0.0, "x2": 319.0},  # sky
+        {**good.to_dict(), "det_id": 103, "class": "sofa"},  # a class the scene lacks
+    ]
+    mesh = scene.mesh
+    index = MeshIndex(mesh.vertices, mesh.faces, mesh.class_id[mesh.faces[:, 0]])
+    boxes, stats = backproject(scene, pd.DataFrame(rows), index, LiftConfig(method="faces_cc"))
+    assert boxes["status"].tolist() == ["ok", "no_frame", "no_rays", "no_hits", "unknown_class"]
+    assert boxes["cx"].notna().tolist() == [True, False, False, False, False]
+    assert stats["status"] == {
+        "no_frame": 1,
+        "no_hits": 1,
+        "no_rays": 1,
+        "ok": 1,
+        "unknown_class": 1,
+    }
+    dense, _ = backproject(scene, pd.DataFrame(rows), index, LiftConfig(method="dense"))
+    assert dense["status"].tolist() == ["ok", "no_frame", "no_rays", "no_hits", "ok"]

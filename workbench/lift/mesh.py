@@ -340,8 +340,10 @@ def backproject(
     """Per-view 3D boxes for every detection, and ray statistics.
 
     Returns a table with det_id, frame_id, class, score, method, the box (centre, size; R is
-    the identity), n_rays, n_hits, n_miss, n_unprojectable, n_faces, and the faces used
-    (``faces``, for the merge step). Rays are cast in one batch; the per-detection
+    the identity), n_rays, n_hits, n_miss, n_unprojectable, n_faces, the faces used
+    (``faces``, for the merge step) and ``status``: ``ok``, or why there is no box
+    (``no_frame``, ``no_rays`` (box outside the image), ``no_hits``, ``too_few_hits``,
+    ``unknown_class``, ``no_class_component_hit``, ``no_faces_in_box``). Rays are cast in one batch; the per-detection
     reductions run on the detection-ordered ray blocks (``ufunc.reduceat``), with no Python
     loop over detections for ``core``, ``dense`` and ``faces_cc``.
     """
@@ -430,6 +432,7 @@ def backproject(
     used_in_order[:] = used
     used_all[order] = used_in_order
     centre, size = (lo_all + hi_all) / 2, hi_all - lo_all
+    status = _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det)
     table = pd.DataFrame(
         {
             "det_id": detections["det_id"].to_numpy(),
@@ -442,6 +445,7 @@ def backproject(
             "n_miss": n_rays_all - n_hits_all,
             "n_unprojectable": n_unproj_all,
             "n_faces": n_faces_all,
+            "status": status,
             "faces": used_all,
             "cx": centre[:, 0], "cy": centre[:, 1], "cz": centre[:, 2],
             "sx": size[:, 0], "sy": size[:, 1], "sz": size[:, 2],
@@ -455,8 +459,30 @@ def backproject(
         "n_unprojectable": int(n_unproj_all.sum()),
         "n_detections_without_frame": int(n_det - len(order)),
         "n_detections_without_box": int(np.isnan(centre[:, 0]).sum()),
+        "status": {k: int(v) for k, v in pd.Series(status).value_counts().sort_index().items()},
     }
     return table, stats
+
+
+def _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det) -> np.ndarray:
+    """Why each detection has (``ok``) or lacks a box, in the detections' order."""
+    status = np.full(n_det, "no_frame", dtype=object)  # unknown or invalid frame
+    total = batch.counts + batch.n_unprojectable
+    boxed = np.isfinite(lo[:, 0])
+    if config.method in ("faces", "faces_cc"):
+        no_faces = "no_class_component_hit" if config.method == "faces_cc" else "no_faces_in_box"
+    else:
+        no_faces = "no_box"
+    reason = np.select(
+        [total == 0, n_hits == 0, n_hits < config.min_hits, boxed],
+        ["no_rays", "no_hits", "too_few_hits", "ok"],
+        no_faces,
+    ).astype(object)
+    if config.method == "faces_cc" and mesh.face_class is not None:
+        unknown = _detection_class_ids(detections, batch.order, class_ids, mesh) == -2
+        reason[unknown & ~boxed] = "unknown_class"
+    status[batch.order] = reason
+    return status
 
 
 _NO_FACES = np.zeros(0, np.int64)
