@@ -64,10 +64,12 @@ def _(merge, method, mo, oracle, scene):
 
 
 @app.cell
-def _(evaluation, mo, objects):
+def _(evaluation, mo, objects, view_boxes):
     mo.vstack([
         mo.md("## Merged objects of the chosen method"),
         mo.ui.table(objects.drop(columns=["R", "member_det_ids", "member_frame_ids"]).round(3), selection=None),
+        mo.md("## Detections without a box, and why"),
+        mo.ui.table(view_boxes.loc[view_boxes["status"] != "ok", ["det_id", "frame_id", "class", "score", "n_rays", "n_hits", "status"]], selection=None),
         mo.md("## Reprojected mAP per class and IoU"),
         mo.ui.table(evaluation["map_reprojected"].round(3), selection=None),
     ])
