@@ -1,6 +1,7 @@
 """The coral paper's Table 2 on the reef_survey default scene: 2D mAP of the detections,
 then the mAP (VOC 11-point, IoU 0.2..0.8) of the merged 3D boxes reprojected into the
-images, per back-projection method and merge threshold; plus 3D AP and object counts.
+images their members came from (the paper) and into every image where they are visible,
+per back-projection method and merge threshold; plus 3D AP and object counts.
 
     python benchmarks/backprojection_table.py [--oracle default] [--scene DIR]
 """
@@ -47,6 +48,7 @@ def main(oracle: str, scene_dir: Path | None) -> None:
                 )
                 row["2D mAP"] = summary["map_2d"]
                 row[label] = summary["map_reprojected"]
+                row[f"{method} visible"] = summary["map_reprojected_visible"]
                 row[f"{method} 3D AP@0.5"] = summary["ap3d_50"]
                 c = summary["counts"]
                 row[f"{method} found/missed/dup/false"] = (
@@ -62,6 +64,14 @@ def main(oracle: str, scene_dir: Path | None) -> None:
         print(
             f"| {row['merge']} | {100 * row['2D mAP']:.2f} | "
             + " | ".join(f"{100 * row[label]:.2f}" for _, label in COLUMNS)
+            + " |"
+        )
+    head = ["merge thr."] + [f"{label} (every image where visible)" for _, label in COLUMNS]
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for row in rows:
+        print(
+            f"| {row['merge']} | "
+            + " | ".join(f"{100 * row[f'{m} visible']:.2f}" for m, _ in COLUMNS)
             + " |"
         )
     head = ["merge thr."] + [f"{m}: 3D AP@0.5, found/missed/dup/false" for m, _ in COLUMNS]

@@ -57,7 +57,7 @@ def _(merge, method, mo, oracle, scene):
     rows = []
     for name in ("core", "dense", "faces", "faces_cc"):
         _, _, s, _ = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=name), merge.value), truth, mesh)
-        rows.append({"method": name, "2D mAP": s["map_2d"], "reprojected mAP": s["map_reprojected"], "3D AP@0.25": s["ap3d_25"], "3D AP@0.5": s["ap3d_50"], **s["counts"]})
+        rows.append({"method": name, "2D mAP": s["map_2d"], "reprojected mAP": s["map_reprojected"], "reprojected mAP, every visible image": s["map_reprojected_visible"], "3D AP@0.25": s["ap3d_25"], "3D AP@0.5": s["ap3d_50"], **s["counts"]})
     view_boxes, objects, summary, evaluation = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=method.value), merge.value), truth, mesh)
     mo.vstack([mo.md("## Methods side by side (the shape of the paper's Table 2)"), mo.ui.table(pd.DataFrame(rows).round(3), selection=None)])
     return detections, evaluation, objects, view_boxes

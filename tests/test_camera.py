@@ -226,3 +226,19 @@ def test_rotation_checks(rng):
     T[3, 0] = 1
     with pytest.raises(ValueError, match="last row"):
         check_rigid_transform(T)
+
+
+def test_project_to_frames_equals_project_per_camera(rng):
+    from data_recipes.common import look_at
+    from workbench.camera import project_to_frames
+
+    intr = Intrinsics(400, 410, 319.5, 239.5, 640, 480)
+    dist = Distortion(-0.2, 0.05, 0.001, -0.001, 0.0)
+    poses = np.stack([look_at(rng.uniform(-5, 5, 3) + [0, 0, 6], [0, 0, 0]) for _ in range(7)])
+    points = rng.uniform(-2, 2, (50, 3))
+    uv, valid = project_to_frames(poses, intr, dist, points)
+    assert uv.shape == (7, 50, 2) and valid.shape == (7, 50)
+    for k, T in enumerate(poses):
+        one_uv, one_valid = project(Camera(intr, dist, T), points)
+        np.testing.assert_array_equal(valid[k], one_valid)
+        np.testing.assert_allclose(uv[k][one_valid], one_uv[one_valid], rtol=0, atol=1e-9)

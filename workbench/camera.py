@@ -50,6 +50,7 @@ __all__ = [
     "undistort_normalized",
     "project_camera_points",
     "project",
+    "project_to_frames",
     "undistort_pixels",
     "pixel_rays",
     "pixel_centre_rays",
@@ -366,6 +367,26 @@ def project(camera: Camera, points_world: Any) -> tuple[np.ndarray, np.ndarray]:
     R, t = T[:3, :3], T[:3, 3]
     points_cam = (points - t) @ R  # R^T (X - t), row-wise
     return project_camera_points(camera, points_cam)
+
+
+def project_to_frames(
+    T_world_from_cam: np.ndarray, intrinsics, distortion: Distortion, points_world: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """Project (P, 3) world points into F cameras of one model at once.
+
+    Args:
+        T_world_from_cam: (F, 4, 4) camera poses.
+    Returns:
+        uv (F, P, 2) pixels (NaN where not valid) and valid (F, P), as ``project`` per camera.
+    """
+    points = as_points(points_world, 3, "points_world")
+    T = np.asarray(T_world_from_cam, dtype=np.float64).reshape(-1, 4, 4)
+    if not np.all(np.isfinite(T)):
+        raise ValueError("project_to_frames: camera poses have non-finite entries")
+    # R^T (X - t) for every camera: (F, P, 3).
+    points_cam = np.einsum("fij,fpi->fpj", T[:, :3, :3], points[None] - T[:, None, :3, 3])
+    uv, valid = project_camera_points(Camera(intrinsics, distortion), points_cam.reshape(-1, 3))
+    return uv.reshape(len(T), len(points), 2), valid.reshape(len(T), len(points))
 
 
 def undistort_pixels(

@@ -275,7 +275,15 @@ def cmd_backproject(args: argparse.Namespace) -> int:
         scene, detections, config, truth_2d
     )
     write_outputs(args.out, view_boxes, objects, summary, evaluation)
-    keys = ("n_view_boxes", "n_objects", "map_2d", "map_reprojected", "ap3d_25", "ap3d_50")
+    keys = (
+        "n_view_boxes",
+        "n_objects",
+        "map_2d",
+        "map_reprojected",
+        "map_reprojected_visible",
+        "ap3d_25",
+        "ap3d_50",
+    )
     for key in keys:
         if key in summary:
             print(

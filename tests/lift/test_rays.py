@@ -305,3 +305,46 @@ def test_every_detection_without_a_box_says_why():
     }
     dense, _ = backproject(scene, pd.DataFrame(rows), index, LiftConfig(method="dense"))
     assert dense["status"].tolist() == ["ok", "no_frame", "no_rays", "no_hits", "ok"]
+
+
+def test_visible_frames_and_reprojection_into_visible_frames():
+    from data_recipes.common import box as box_mesh
+    from data_recipes.common import placed
+    from workbench.lift.pipeline import reproject, visible_frames
+    from workbench.structs import Mesh, Scene
+
+    # A 1 m cube; frame 0 sees it, frame 1 looks at it through a wall, frame 2 looks away.
+    parts = [
+        (placed(box_mesh((1, 1, 1), 2), t=(0, 0, 0.5)), 0),
+        (placed(box_mesh((4, 0.1, 4), 2), t=(0, 2, 0.5)), -1),
+    ]
+    vertices, faces, n = [], [], 0
+    for (v, f), _ in parts:
+        vertices.append(v)
+        faces.append(f + n)
+        n += len(v)
+    mesh = Mesh(np.vstack(vertices), np.vstack(faces))
+    frames = (
+        Frame(0, Camera(INTR, LENS, look_at([0, -5, 2], [0, 0, 0.5]))),
+        Frame(1, Camera(INTR, Distortion(), look_at([0, 5, 2], [0, 0, 0.5]))),
+        Frame(2, Camera(INTR, Distortion(), look_at([0, -5, 2], [0, -10, 2]))),
+    )
+    scene = Scene("occluded", mesh, frames, ("cube",), "+z")
+    objects = pd.DataFrame(
+        {"object_id": [7], "class": ["cube"], "score": [0.9], "cx": [0.0], "cy": [0.0],
+         "cz": [0.5], "sx": [1.0], "sy": [1.0], "sz": [1.0], "R": [np.eye(3).ravel().tolist()],
+         "member_frame_ids": [[0]]}
+    )  # fmt: skip
+    index = MeshIndex(mesh.vertices, mesh.faces)
+    assert visible_frames(scene, objects, index) == {7: [0]}
+    # Without the wall frame 1 sees the cube too.
+    alone = MeshIndex(*placed(box_mesh((1, 1, 1), 2), t=(0, 0, 0.5)))
+    assert visible_frames(scene, objects, alone) == {7: [0, 1]}
+    both = reproject(scene, objects, "visible", alone)
+    assert both["image_id"].tolist() == [0, 1]
+    members = reproject(scene, objects)
+    assert members["image_id"].tolist() == [0]
+    np.testing.assert_allclose(members.iloc[0][["x1", "y1", "x2", "y2"]].to_numpy(float),
+                               both.iloc[0][["x1", "y1", "x2", "y2"]].to_numpy(float))  # fmt: skip
+    with pytest.raises(ValueError, match="into"):
+        reproject(scene, objects, "all")

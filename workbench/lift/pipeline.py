@@ -52,13 +52,36 @@ def mesh_index(scene, use_segmenter_labels: bool = True) -> MeshIndex:
     return MeshIndex(mesh.vertices, mesh.faces, face_class)
 
 
-def reproject(scene, objects: pd.DataFrame) -> pd.DataFrame:
-    """2D detections from the merged boxes: each projected into its members' frames."""
+def reproject(
+    scene,
+    objects: pd.DataFrame,
+    into: str = "members",
+    mesh: MeshIndex | None = None,
+    min_visible_fraction: float = 0.1,
+) -> pd.DataFrame:
+    """2D detections from the merged boxes, their 8 corners projected with distortion and
+    clipped to the image.
+
+    ``into="members"``: into the frames their member detections came from (the coral
+    paper's evaluation). ``into="visible"``: into every frame where the object is visible
+    (``visible_frames``: at least ``min_visible_fraction`` of a sample of its surface in the
+    image and unoccluded), so objects the detector missed in a frame count as recovered.
+    """
+    if into not in ("members", "visible"):
+        raise ValueError(f"reproject: into must be 'members' or 'visible', got {into!r}")
+    columns = ["image_id", "class", "score", "x1", "y1", "x2", "y2", "object_id"]
+    if not len(objects):
+        return pd.DataFrame(columns=columns)
     frames = {f.frame_id: f for f in scene.frames}
+    if into == "visible":
+        seen = visible_frames(scene, objects, mesh or mesh_index(scene), min_visible_fraction)
+        targets = [seen[obj_id] for obj_id in objects["object_id"]]
+    else:
+        targets = [sorted(set(ids)) for ids in objects["member_frame_ids"]]
     rows = []
-    boxes = boxes_from_table(objects) if len(objects) else []
-    for box, obj in zip(boxes, objects.to_dict("records"), strict=True):
-        for frame_id in sorted(set(obj["member_frame_ids"])):
+    boxes = boxes_from_table(objects)
+    for box, obj, frame_ids in zip(boxes, objects.to_dict("records"), targets, strict=True):
+        for frame_id in frame_ids:
             camera = frames[frame_id].camera
             uv, valid = project(camera, box.corners())
             if not valid.all():
@@ -83,9 +106,60 @@ def reproject(scene, objects: pd.DataFrame) -> pd.DataFrame:
                     "object_id": obj["object_id"],
                 }
             )
-    return pd.DataFrame(
-        rows, columns=["image_id", "class", "score", "x1", "y1", "x2", "y2", "object_id"]
-    )
+    return pd.DataFrame(rows, columns=columns)
+
+
+def visible_frames(
+    scene,
+    objects: pd.DataFrame,
+    mesh: MeshIndex,
+    min_visible_fraction: float = 0.1,
+    n_samples: int = 64,
+) -> dict:
+    """object_id -> sorted frame ids in which the object is visible.
+
+    The object's surface is sampled by up to ``n_samples`` mesh faces whose centres lie in
+    its box (the box centre when none do). A sample is visible in a frame when it projects
+    into the image and the ray from the camera reaches it (no hit more than 2 mm or 0.1 %
+    nearer); the object is visible when at least ``min_visible_fraction`` of its samples are.
+    """
+    from workbench.camera import project_to_frames
+    from workbench.lift.mesh import _centre_grid
+
+    valid = [f for f in scene.frames if f.valid]
+    groups: dict = {}
+    for f in valid:
+        groups.setdefault((f.camera.intrinsics, f.camera.distortion), []).append(f)
+    boxes = boxes_from_table(objects)
+    grid = _centre_grid(mesh, float(np.median([max(b.size) for b in boxes])) if boxes else 1.0)
+    result = {}
+    for box, obj_id in zip(boxes, objects["object_id"], strict=True):
+        corners = box.corners()
+        ids, centres = grid.query(corners.min(axis=0), corners.max(axis=0))
+        local = np.abs((centres - box.center) @ box.R) <= box.size / 2 + 1e-9
+        ids = ids[local.all(axis=1)]
+        if len(ids) > n_samples:
+            ids = ids[np.linspace(0, len(ids) - 1, n_samples).round().astype(int)]
+        samples = mesh.centres[ids] if len(ids) else box.center[None]
+        seen = []
+        for (intrinsics, distortion), members in groups.items():
+            poses = np.stack([f.camera.T_world_from_cam for f in members])
+            uv, in_front = project_to_frames(poses, intrinsics, distortion, samples)
+            inside = in_front & (uv[..., 0] >= -0.5) & (uv[..., 0] <= intrinsics.width - 0.5)
+            inside &= (uv[..., 1] >= -0.5) & (uv[..., 1] <= intrinsics.height - 0.5)
+            f_idx, s_idx = np.nonzero(inside)
+            if len(f_idx) == 0:
+                continue
+            origins = poses[f_idx, :3, 3]
+            to_point = samples[s_idx] - origins
+            t, _ = mesh.cast(origins, to_point)
+            distance = np.linalg.norm(to_point, axis=1)
+            reached = t >= 1 - np.maximum(1e-3, 2e-3 / np.maximum(distance, 1e-9))
+            count = np.bincount(f_idx[reached], minlength=len(members))
+            need = max(1, int(np.ceil(min_visible_fraction * len(samples))))
+            seen += [members[k].frame_id for k in np.flatnonzero(count >= need)]
+        result[obj_id] = sorted(seen)
+    return result
 
 
 def found_missed_duplicated(
@@ -169,12 +243,18 @@ def run_backprojection(
         evaluation["map_reprojected"] = mean_ap_over_thresholds(
             gt2d, reproject(scene, objects), THRESHOLDS_2D, "voc07"
         )
+        evaluation["map_reprojected_visible"] = mean_ap_over_thresholds(
+            gt2d, reproject(scene, objects, "visible", mesh), THRESHOLDS_2D, "voc07"
+        )
         evaluation["ap_3d"] = evaluate_3d(scene.truth, objects, (0.25, 0.5)).per_class
         evaluation["counts"] = found_missed_duplicated(
             scene.truth, objects, set(truth_2d["object_id"])
         )
         summary["map_2d"] = float(evaluation["map_2d"].iloc[-1]["mean"])
         summary["map_reprojected"] = float(evaluation["map_reprojected"].iloc[-1]["mean"])
+        summary["map_reprojected_visible"] = float(
+            evaluation["map_reprojected_visible"].iloc[-1]["mean"]
+        )
         per = evaluation["ap_3d"]
         summary["ap3d_25"] = float(per[(per.iou_threshold == 0.25) & (per.n_gt > 0)]["ap"].mean())
         summary["ap3d_50"] = float(per[(per.iou_threshold == 0.5) & (per.n_gt > 0)]["ap"].mean())
