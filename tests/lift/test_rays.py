@@ -156,13 +156,15 @@ def test_detection_rays_match_pixel_rays(method, rng):
 # ------------------------------------------------------------------------ reductions
 
 
-@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc"])
+@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc", "faces_cc_in_box"])
 def test_backproject_matches_per_detection_reference(method):
     scene = two_cube_scene()
     _, det = oracle_detections(scene)
     mesh = scene.mesh
     index = MeshIndex(mesh.vertices, mesh.faces, mesh.class_id[mesh.faces[:, 0]])
-    config = LiftConfig(method=method, dense_step_px=3)
+    in_box = method == "faces_cc_in_box"
+    method = "faces_cc" if in_box else method
+    config = LiftConfig(method=method, dense_step_px=3, cc_within_box=in_box)
     boxes, stats = backproject(scene, det, index, config)
     frames = {f.frame_id: f for f in scene.frames}
     for row, box in zip(det.to_dict("records"), boxes.to_dict("records"), strict=True):
@@ -178,8 +180,11 @@ def test_backproject_matches_per_detection_reference(method):
             centres = index.centres
             inside = np.flatnonzero(np.all((centres >= lo - 1e-6) & (centres <= hi + 1e-6), 1))
             if method == "faces_cc":
-                # The class's component (over shared vertices) that the rays hit most.
+                # The class's component (over shared vertices) that the rays hit most; with
+                # cc_within_box, among the class's faces inside the box only.
                 labelled = np.flatnonzero(index.face_class == 0)
+                if in_box:
+                    labelled = np.intersect1d(labelled, inside)
                 graph = _face_graph(index.faces[labelled])
                 _, label = connected_components(graph, directed=False)
                 label = label[: len(labelled)]
