@@ -353,3 +353,28 @@ def test_visible_frames_and_reprojection_into_visible_frames():
                                both.iloc[0][["x1", "y1", "x2", "y2"]].to_numpy(float))  # fmt: skip
     with pytest.raises(ValueError, match="into"):
         reproject(scene, objects, "all")
+
+
+def test_centre_grid_box_queries_match_brute_force(rng):
+    from workbench.lift.mesh import _CentreGrid
+
+    centres = rng.uniform(-5, 5, (4000, 3)) * [1, 1, 0.3]
+    grid = _CentreGrid(centres, 0.5)
+    lo = rng.uniform(-6, 5, (60, 3))
+    hi = lo + rng.uniform(0, 3, (60, 3))
+    lo[3] = np.nan  # no box
+    lo[4], hi[4] = [-50, -50, -50], [50, 50, 50]  # over more cells than max_cells: scanned
+    lo[5], hi[5] = [20, 20, 20], [21, 21, 21]  # outside the grid
+    ids, counts, got_lo, got_hi = grid.query_many(lo, hi, max_cells=2000)
+    parts = np.split(ids, np.cumsum(counts)[:-1])
+    for i in range(len(lo)):
+        inside = np.flatnonzero(np.all((centres >= lo[i]) & (centres <= hi[i]), axis=1))
+        np.testing.assert_array_equal(np.sort(parts[i]), inside)
+        if len(inside):
+            np.testing.assert_array_equal(got_lo[i], centres[inside].min(axis=0))
+            np.testing.assert_array_equal(got_hi[i], centres[inside].max(axis=0))
+        else:
+            assert np.isnan(got_lo[i]).all()
+        single, _ = grid.query(lo[i], hi[i]) if np.isfinite(lo[i]).all() else (inside, None)
+        np.testing.assert_array_equal(single, inside)
+    assert counts[4] == len(centres) and counts[3] == counts[5] == 0

@@ -30,7 +30,10 @@ def check_detections(detections: pd.DataFrame, source: str = "detections") -> No
         raise ValueError(f"{source}: missing columns {missing} (need {list(DETECTION_COLUMNS)})")
     ids = detections["det_id"].to_numpy()
     for column in ("x1", "y1", "x2", "y2", "score"):
-        values = pd.to_numeric(detections[column], errors="coerce").to_numpy(np.float64)
+        try:
+            values = detections[column].to_numpy(np.float64)
+        except (TypeError, ValueError):
+            values = pd.to_numeric(detections[column], errors="coerce").to_numpy(np.float64)
         bad = ~np.isfinite(values)
         if bad.any():
             raise ValueError(
@@ -44,6 +47,7 @@ def check_detections(detections: pd.DataFrame, source: str = "detections") -> No
                 f"{source}: {int(bad.sum())} boxes have {hi} < {lo} "
                 f"(first at det_id {ids[np.flatnonzero(bad)[0]]})"
             )
-    repeated = pd.Series(ids).duplicated()
-    if repeated.any():
-        raise ValueError(f"{source}: det_id {ids[repeated.to_numpy()][0]} appears more than once")
+    unique, first = np.unique(ids, return_index=True)
+    if len(unique) < len(ids):
+        again = np.setdiff1d(np.arange(len(ids)), first)[0]
+        raise ValueError(f"{source}: det_id {ids[again]} appears more than once")

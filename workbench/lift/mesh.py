@@ -400,19 +400,24 @@ def backproject(
                 hi[nonempty] = np.fmax.reduceat(offsets, cut, axis=1).T + origin
             lo[~has] = hi[~has] = np.nan
         if config.method in ("faces", "faces_cc"):
-            det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
-            grid = _centre_grid(mesh, np.nanmedian(hi - lo) if has.any() else 1.0)
-            box_lo, box_hi = lo.copy(), hi.copy()
-            lo[:] = hi[:] = np.nan
-            for i in np.flatnonzero(has).tolist():
-                inside, pts = grid.query(box_lo[i], box_hi[i])
-                if config.method == "faces_cc":
+            grid = _centre_grid(mesh, np.nanmedian(hi - lo) / 2 if has.any() else 1.0)
+            ids, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
+            inside = np.split(ids, np.cumsum(n_inside)[:-1]) if len(n_inside) else []
+            if config.method == "faces":
+                lo[:], hi[:], n_faces[:] = lo_in, hi_in, n_inside
+                used = inside
+            else:
+                det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+                lo[:] = hi[:] = np.nan
+                for i in np.flatnonzero(n_inside).tolist():
                     a = starts[i]
-                    inside = _best_component(mesh, inside, face[a : a + counts[i]], det_class[i])
-                    pts = mesh.vertices[mesh.faces[inside]].reshape(-1, 3)
-                if len(inside):
-                    used[i], n_faces[i] = inside, len(inside)
-                    lo[i], hi[i] = pts.min(axis=0), pts.max(axis=0)
+                    chosen = _best_component(
+                        mesh, np.sort(inside[i]), face[a : a + counts[i]], det_class[i]
+                    )
+                    if len(chosen):
+                        pts = mesh.vertices[mesh.faces[chosen]].reshape(-1, 3)
+                        used[i], n_faces[i] = chosen, len(chosen)
+                        lo[i], hi[i] = pts.min(axis=0), pts.max(axis=0)
     # Back from ray order to the detections' order.
     order = batch.order
     n_rays_all = np.zeros(n_det, np.int64)
@@ -445,7 +450,7 @@ def backproject(
             "n_miss": n_rays_all - n_hits_all,
             "n_unprojectable": n_unproj_all,
             "n_faces": n_faces_all,
-            "status": status,
+            "status": _STATUS_NAMES[status],
             "faces": used_all,
             "cx": centre[:, 0], "cy": centre[:, 1], "cz": centre[:, 2],
             "sx": size[:, 0], "sy": size[:, 1], "sz": size[:, 2],
@@ -459,14 +464,32 @@ def backproject(
         "n_unprojectable": int(n_unproj_all.sum()),
         "n_detections_without_frame": int(n_det - len(order)),
         "n_detections_without_box": int(np.isnan(centre[:, 0]).sum()),
-        "status": {k: int(v) for k, v in pd.Series(status).value_counts().sort_index().items()},
+        "status": {
+            STATUS[k]: int(v) for k, v in enumerate(np.bincount(status, minlength=len(STATUS))) if v
+        },
     }
     return table, stats
 
 
+STATUS = (
+    "ok",
+    "no_frame",
+    "no_rays",
+    "no_hits",
+    "too_few_hits",
+    "unknown_class",
+    "no_class_component_hit",
+    "no_faces_in_box",
+    "no_box",
+)
+_STATUS_NAMES = np.array(STATUS, dtype=object)
+
+
 def _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det) -> np.ndarray:
-    """Why each detection has (``ok``) or lacks a box, in the detections' order."""
-    status = np.full(n_det, "no_frame", dtype=object)  # unknown or invalid frame
+    """Why each detection has (``ok``) or lacks a box, in the detections' order: (N,)
+    indices into ``STATUS``."""
+    code = {name: k for k, name in enumerate(STATUS)}
+    status = np.full(n_det, code["no_frame"], np.int64)  # unknown or invalid frame
     total = batch.counts + batch.n_unprojectable
     boxed = np.isfinite(lo[:, 0])
     if config.method in ("faces", "faces_cc"):
@@ -475,12 +498,12 @@ def _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det) -
         no_faces = "no_box"
     reason = np.select(
         [total == 0, n_hits == 0, n_hits < config.min_hits, boxed],
-        ["no_rays", "no_hits", "too_few_hits", "ok"],
-        no_faces,
-    ).astype(object)
+        [code["no_rays"], code["no_hits"], code["too_few_hits"], code["ok"]],
+        code[no_faces],
+    )
     if config.method == "faces_cc" and mesh.face_class is not None:
         unknown = _detection_class_ids(detections, batch.order, class_ids, mesh) == -2
-        reason[unknown & ~boxed] = "unknown_class"
+        reason[unknown & ~boxed] = code["unknown_class"]
     status[batch.order] = reason
     return status
 
@@ -648,6 +671,87 @@ class _CentreGrid:
         self.order = np.argsort(flat, kind="stable")
         self.keys, self.starts = np.unique(flat[self.order], return_index=True)
         self.ends = np.append(self.starts[1:], len(flat))
+        self.sorted_centres = centres[self.order]  # cell after cell: candidates are runs
+        if len(self.keys):
+            self.cell_min = np.minimum.reduceat(self.sorted_centres, self.starts, axis=0)
+            self.cell_max = np.maximum.reduceat(self.sorted_centres, self.starts, axis=0)
+        else:
+            self.cell_min = self.cell_max = np.zeros((0, 3))
+
+    def query_many(
+        self, lo: np.ndarray, hi: np.ndarray, slack: float = 1e-9, max_cells: int = 4096
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All box queries at once, without a loop over boxes.
+
+        Args:
+            lo, hi: (N, 3) box corners; rows with NaN get no faces.
+        Returns:
+            face ids of box 0, then box 1, ... (cell order; each box's faces whose centres
+            lie in [lo - slack, hi + slack]), (N,) counts, and (N, 3) min / max of those
+            centres (NaN for empty boxes).
+        """
+        n = len(lo)
+        lo, hi = lo - slack, hi + slack
+        usable = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        with np.errstate(invalid="ignore"):
+            a = np.floor((np.where(usable[:, None], lo, 0) - self.origin) / self.cell)
+            b = np.floor((np.where(usable[:, None], hi, 0) - self.origin) / self.cell)
+        usable &= np.all((b >= 0) & (a <= self.dims - 1), axis=1) & (len(self.keys) > 0)
+        first = np.clip(a, 0, self.dims - 1).astype(np.int64)
+        last = np.clip(b, 0, self.dims - 1).astype(np.int64)
+        span = np.where(usable[:, None], last - first + 1, 0)
+        n_cells = span.prod(axis=1)
+        # Boxes over too many cells (a detection on the whole scene) are scanned one by one.
+        huge = n_cells > max_cells
+        n_cells[huge] = 0
+        pair_box = np.repeat(np.arange(n), n_cells)
+        k = np.arange(len(pair_box)) - np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
+        plane = (span[:, 1] * span[:, 2])[pair_box]
+        depth = span[pair_box, 2]
+        cell = np.stack([k // plane, (k % plane) // depth, k % depth], axis=1) + first[pair_box]
+        key = (cell[:, 0] * self.dims[1] + cell[:, 1]) * self.dims[2] + cell[:, 2]
+        at = np.minimum(np.searchsorted(self.keys, key), max(len(self.keys) - 1, 0))
+        present = self.keys[at] == key if len(self.keys) else np.zeros(len(key), bool)
+        pair_box, at = pair_box[present], at[present]
+        # Cells whose centres all lie inside the box need no per-face test.
+        interior = np.all(
+            (self.cell_min[at] >= lo[pair_box]) & (self.cell_max[at] <= hi[pair_box]), axis=1
+        )
+        length = self.ends[at] - self.starts[at]
+        offsets = np.cumsum(length) - length
+        position = np.repeat(self.starts[at] - offsets, length) + np.arange(int(length.sum()))
+        cand_box = boundary_box = np.repeat(pair_box, length)
+        keep = np.repeat(interior, length)
+        test = np.flatnonzero(~keep)
+        c = self.sorted_centres[position[test]]
+        passed = np.all((c >= lo[cand_box[test]]) & (c <= hi[cand_box[test]]), axis=1)
+        keep[test] = passed
+        position, cand_box = position[keep], cand_box[keep]
+        counts = np.bincount(cand_box, minlength=n)
+        # Extents: whole interior cells from their stored bounds, boundary cells face by face.
+        out_lo = np.full((n, 3), np.inf)
+        out_hi = np.full((n, 3), -np.inf)
+        parts = (
+            (pair_box[interior], self.cell_min[at[interior]], self.cell_max[at[interior]]),
+            (boundary_box[test][passed], c[passed], c[passed]),
+        )
+        for boxes_of, low, high in parts:  # both sorted by box
+            if len(boxes_of):
+                present_boxes, first_row = np.unique(boxes_of, return_index=True)
+                np.minimum.at(out_lo, present_boxes, np.minimum.reduceat(low, first_row, axis=0))
+                np.maximum.at(out_hi, present_boxes, np.maximum.reduceat(high, first_row, axis=0))
+        empty = counts == 0
+        out_lo[empty] = out_hi[empty] = np.nan
+        ids = self.order[position]
+        if huge.any():  # rare: splice in the one-by-one answers
+            parts = np.split(ids, np.cumsum(counts)[:-1])
+            for i in np.flatnonzero(huge):
+                parts[i], pts = self.query(lo[i] + slack, hi[i] - slack, slack)
+                counts[i] = len(parts[i])
+                if counts[i]:
+                    out_lo[i], out_hi[i] = pts.min(axis=0), pts.max(axis=0)
+            ids = np.concatenate(parts) if parts else ids
+        return ids, counts, out_lo, out_hi
 
     def query(
         self, lo: np.ndarray, hi: np.ndarray, slack: float = 1e-9
