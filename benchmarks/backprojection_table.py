@@ -58,33 +58,39 @@ def main(oracle: str, scene_dir: Path | None) -> None:
     print(
         f"oracle: {oracle}, {len(detections)} detections in {len(scene.frames)} frames, {len(scene.truth)} objects\n"
     )
-    head = ["merge thr.", "2D mAP"] + [label for _, label in COLUMNS]
-    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
-    for row in rows:
-        print(
-            f"| {row['merge']} | {100 * row['2D mAP']:.2f} | "
-            + " | ".join(f"{100 * row[label]:.2f}" for _, label in COLUMNS)
-            + " |"
-        )
-    head = ["merge thr."] + [f"{label} (every image where visible)" for _, label in COLUMNS]
+    methods = [m for m, _ in COLUMNS]
+    labels = [label for _, label in COLUMNS]
+    print_table(
+        ["merge thr.", "2D mAP", *labels],
+        [
+            [r["merge"], f"{100 * r['2D mAP']:.2f}", *(f"{100 * r[x]:.2f}" for x in labels)]
+            for r in rows
+        ],
+    )
+    print_table(
+        ["merge thr.", *(f"{x} (every image where visible)" for x in labels)],
+        [[r["merge"], *(f"{100 * r[f'{m} visible']:.2f}" for m in methods)] for r in rows],
+    )
+    print_table(
+        ["merge thr.", *(f"{m}: 3D AP@0.5, found/missed/dup/false" for m in methods)],
+        [
+            [
+                r["merge"],
+                *(
+                    f"{100 * r[f'{m} 3D AP@0.5']:.1f}, {r[f'{m} found/missed/dup/false']}"
+                    for m in methods
+                ),
+            ]
+            for r in rows
+        ],
+    )
+
+
+def print_table(head: list, rows: list) -> None:
+    """A markdown table, as the README shows it."""
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for row in rows:
-        print(
-            f"| {row['merge']} | "
-            + " | ".join(f"{100 * row[f'{m} visible']:.2f}" for m, _ in COLUMNS)
-            + " |"
-        )
-    head = ["merge thr."] + [f"{m}: 3D AP@0.5, found/missed/dup/false" for m, _ in COLUMNS]
-    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
-    for row in rows:
-        print(
-            f"| {row['merge']} | "
-            + " | ".join(
-                f"{100 * row[f'{m} 3D AP@0.5']:.1f}, {row[f'{m} found/missed/dup/false']}"
-                for m, _ in COLUMNS
-            )
-            + " |"
-        )
+        print("| " + " | ".join(str(cell) for cell in row) + " |")
 
 
 if __name__ == "__main__":
