@@ -1,11 +1,13 @@
 """Back-projection of 2D detections onto a mesh by ray casting (the coral paper, 3.4-4).
 
-Each detection's pixels are undistorted, turned into world rays and cast with Open3D's
-RaycastingScene (all detections of a scene in one batch). A box (axis-aligned in the world,
-as the paper's min / max of x, y, z) is built from what they hit:
+Each detection's pixels are turned into world rays and cast with Open3D's RaycastingScene,
+all detections of a scene in one batch. Grid rays go through pixel centres, so their
+undistorted directions come from a per-camera-model table (``camera.pixel_centre_rays``,
+exact to float32); the sub-pixel corners of ``core`` are undistorted one by one. A box
+(axis-aligned in the world, as the paper's min / max of x, y, z) is built from the hits:
 
 - ``core``: the rays of the 2D box's 4 corners, the extents of their hits (the paper);
-- ``dense``: a grid of rays inside the 2D box (``dense_step_px``), the extents of the hit
+- ``dense``: a grid of rays inside the 2D box (``lattice_pixels``), the extents of the hit
   points (``dense_extent="hits"``) or of the vertices of the faces hit (``"faces"``);
 - ``faces``: the mesh faces whose centres lie inside the dense box, min / max of those
   centres (the paper's first refinement);
