@@ -345,9 +345,11 @@ def backproject(
     the identity), n_rays, n_hits, n_miss, n_unprojectable, n_faces, the faces used
     (``faces``, for the merge step) and ``status``: ``ok``, or why there is no box
     (``no_frame``, ``no_rays`` (box outside the image), ``no_hits``, ``too_few_hits``,
-    ``unknown_class``, ``no_class_component_hit``, ``no_faces_in_box``). Rays are cast in one batch; the per-detection
-    reductions run on the detection-ordered ray blocks (``ufunc.reduceat``), with no Python
-    loop over detections for ``core``, ``dense`` and ``faces_cc``.
+    ``unknown_class``, ``no_class_component_hit``, ``no_faces_in_box``; see ``STATUS``).
+
+    Rays are cast in one batch; the per-detection reductions run on the detection-ordered
+    ray blocks (``ufunc.reduceat``), with no Python loop over detections except for
+    ``faces_cc`` with ``cc_within_box`` (components of each box's own faces).
     """
     from workbench.detect import check_detections
 
