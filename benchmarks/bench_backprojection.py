@@ -40,18 +40,19 @@ def main(scene_dir: Path | None) -> None:
         ).rays  # the same rays as the stage casts
         mesh.cast_packed(rays)
         t_raw, t_all = [], []
-        for _ in range(5):  # interleaved, best of 5: machines are noisy
+        for _ in range(11):  # interleaved, best of 11: machines are noisy
             start = time.perf_counter()
             mesh.cast_packed(rays)
             t_raw.append(time.perf_counter() - start)
             start = time.perf_counter()
             _, stats = backproject(scene, detections, mesh, config)
             t_all.append(time.perf_counter() - start)
+        paired = float(np.median(np.array(t_all) / np.array(t_raw)))
         t_raw, t_all = min(t_raw), min(t_all)
         print(
             f"{method:<9} {stats['n_rays']:>7} rays: raw cast_rays {stats['n_rays'] / t_raw / 1e6:5.2f} Mrays/s, "
             f"whole back-projection {stats['n_rays'] / t_all / 1e6:5.2f} Mrays/s, ratio {t_all / t_raw:5.2f} "
-            f"(target <= 1.25); first call {t_cold:.2f} s (per-camera ray table, components)"
+            f"(median of paired runs {paired:5.2f}; target <= 1.25); first call {t_cold:.2f} s"
         )
     rng = np.random.default_rng(0)
     n = 10_000

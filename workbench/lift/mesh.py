@@ -21,6 +21,7 @@ Rays that miss the mesh are counted per detection (``n_miss``), never dropped si
 
 from __future__ import annotations
 
+import threading
 import warnings
 from dataclasses import dataclass
 
@@ -121,23 +122,12 @@ def _corner_pixels(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return corners.reshape(-1, 2), np.full(len(boxes), 4, np.int64)
 
 
-def lattice_pixels(
+def lattice_layout(
     boxes: np.ndarray, step: float, max_rays: int, width: int, height: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Grid rays of many detections at once, on the image's pixel centres.
-
-    Args:
-        boxes: (N, 4) x1, y1, x2, y2 in pixels ((0, 0) the centre of the top-left pixel).
-        step: grid spacing in pixels, rounded to a whole number >= 1; raised per box so that
-            the grid has at most ``max_rays`` points.
-    Returns:
-        (M,) int32 (int64 for images over 2**31 pixels) indices v * width + u, detection after detection, and (N,) counts.
-        The grid covers the pixel centres inside the box and the image, centred in the box;
-        a box narrower than a pixel gets the pixel nearest its centre; a box outside the
-        image gets no rays (count 0).
-    """
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The grid of each box (see ``lattice_pixels``): (N, 2) first pixel (u, v), (N, 2)
+    columns and rows, (N,) spacing in pixels, (N,) ray counts (0 outside the image)."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    n = len(boxes)
     limits = np.array([width - 1, height - 1], np.float64)
     lo = np.maximum(np.ceil(boxes[:, :2]), 0)
     hi = np.minimum(np.floor(boxes[:, 2:]), limits)
@@ -163,6 +153,28 @@ def lattice_pixels(
         spacing[over] += 1
     first = lo + (span - (n_xy - 1) * spacing[:, None]) // 2
     counts = np.where(inside, n_xy[:, 0] * n_xy[:, 1], 0)
+    return first, n_xy, spacing, counts
+
+
+def lattice_pixels(
+    boxes: np.ndarray, step: float, max_rays: int, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grid rays of many detections at once, on the image's pixel centres.
+
+    Args:
+        boxes: (N, 4) x1, y1, x2, y2 in pixels ((0, 0) the centre of the top-left pixel).
+        step: grid spacing in pixels, rounded to a whole number >= 1; raised per box so that
+            the grid has at most ``max_rays`` points.
+    Returns:
+        (M,) int32 (int64 for images over 2**31 pixels) indices v * width + u, detection after detection, and (N,) counts.
+        The grid covers the pixel centres inside the box and the image, centred in the box;
+        a box narrower than a pixel gets the pixel nearest its centre; a box outside the
+        image gets no rays (count 0).
+    """
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    n = len(boxes)
+    first, n_xy, spacing, counts = lattice_layout(boxes, step, max_rays, width, height)
+    inside = counts > 0
     # Row by row: each detection has n_y rows of n_x pixels, spaced by `spacing`.
     rows_per_det = np.where(inside, n_xy[:, 1], 0)
     row_det = np.repeat(np.arange(n), rows_per_det)
@@ -220,6 +232,16 @@ class _FrameTable:
     model_of_frame: np.ndarray  # (F,) index into models
     lift: np.ndarray  # (F, 3, 6) float32: [x, y, 1] @ lift[k] = [origin, world direction]
 
+    def positions_of(self, frame_ids: np.ndarray) -> np.ndarray:
+        """Index into ``frames`` of each frame id; -1 for unknown or invalid frames."""
+        ids = np.array([f.frame_id for f in self.frames], np.int64)
+        order = np.argsort(ids, kind="stable")
+        sorted_ids = ids[order]
+        frame_ids = np.asarray(frame_ids).astype(np.int64, copy=False)
+        at = np.minimum(np.searchsorted(sorted_ids, frame_ids), max(len(ids) - 1, 0))
+        found = sorted_ids[at] == frame_ids if len(ids) else np.zeros(len(frame_ids), bool)
+        return np.where(found, order[at] if len(ids) else -1, -1)
+
 
 _FRAME_TABLES: dict = {}
 
@@ -260,68 +282,74 @@ def _frame_table(frames) -> _FrameTable:
     return table
 
 
-def detection_rays(detections: pd.DataFrame, frames, config: LiftConfig) -> DetectionRays:
+def detection_rays(
+    detections: pd.DataFrame, frames, config: LiftConfig, scratch: np.ndarray | None = None
+) -> DetectionRays:
     """World rays of every detection (``frames``: the scene's frames). Grid pixels are looked
     up in the camera model's table of pixel-centre rays (undistorted once per model,
     ``camera.pixel_centre_rays``); corners (``core``) are undistorted exactly. Detections of
-    one frame share one transform; detections of unknown or invalid frames get no rays."""
+    one frame share one transform; detections of unknown or invalid frames get no rays.
+    ``scratch``: a flat float32 buffer to write the rays into when it is large enough
+    (fresh pages cost about 1 ms per 6 MB here); the rays then live in it."""
     from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete, undistort_pixels
 
     table = _frame_table(frames)
-    frame_list, models = table.frames, table.models
+    models = table.models
     boxes = np.column_stack([detections[c].to_numpy(np.float64) for c in ("x1", "y1", "x2", "y2")])
-    position = table.position
-    frame_of = np.array(
-        [position.get(f, -1) for f in detections["frame_id"].to_numpy().tolist()], np.int64
-    )
+    frame_of = table.positions_of(detections["frame_id"].to_numpy())
     order = np.argsort(frame_of, kind="stable")
     order = order[frame_of[order] >= 0]
     frame_of = frame_of[order]
     boxes = boxes[order]
-    counts = np.zeros(len(order), np.int64)
-    blocks = []
-    model_of_det = table.model_of_frame[frame_of] if len(frame_of) else frame_of
+    from workbench.lift import kernels
+
+    n = len(order)
+    model_of_det = table.model_of_frame[frame_of] if n else frame_of
     gaps = False  # any pixel without a pre-image under its lens?
-    for m, (intrinsics, distortion) in enumerate(models):
-        rows = np.flatnonzero(model_of_det == m)
-        if config.method == "core":
-            uv, counts[rows] = _corner_pixels(boxes[rows])
+    if config.method == "core":
+        counts = np.full(n, 4, np.int64)
+        starts = np.cumsum(counts) - counts
+        directions = np.empty((4 * n, 3), np.float32)
+        for m, (intrinsics, distortion) in enumerate(models):
+            rows = np.flatnonzero(model_of_det == m)
+            uv, _ = _corner_pixels(boxes[rows])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 xy = undistort_pixels(Camera(intrinsics, distortion), uv)
-            d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).astype(np.float32)
-            gaps = True
-        else:
-            index, counts[rows] = lattice_pixels(
+            at = (starts[rows][:, None] + np.arange(4)).ravel()
+            directions[at, :2], directions[at, 2] = xy, 1.0
+        rays = np.empty((len(directions), 6), np.float32)
+        kernels.run(kernels.direction_rays, directions, starts, counts, frame_of, table.lift, rays)
+        gaps = True
+    else:
+        first = np.zeros((n, 2), np.int64)
+        n_xy = np.zeros((n, 2), np.int64)
+        spacing = np.ones(n, np.int64)
+        counts = np.zeros(n, np.int64)
+        groups = []
+        for m, (intrinsics, distortion) in enumerate(models):
+            rows = np.flatnonzero(model_of_det == m)
+            first[rows], n_xy[rows], spacing[rows], counts[rows] = lattice_layout(
                 boxes[rows],
                 config.dense_step_px,
                 config.max_rays_per_detection,
                 intrinsics.width,
                 intrinsics.height,
             )
-            d = np.take(pixel_centre_rays(intrinsics, distortion), index, axis=0)
+            groups.append((rows, intrinsics, distortion))
             gaps |= not pixel_centre_rays_complete(intrinsics, distortion)
-        blocks.append((rows, d))
-    starts = np.cumsum(counts) - counts
-    n_rays = int(counts.sum())
-    rays = np.empty((n_rays, 6), np.float32)
-    if len(blocks) == 1:
-        d_all = blocks[0][1]
-    else:
-        d_all = np.empty((len(rays), 3), np.float32)
-        for rows, d in blocks:
-            at = np.repeat(starts[rows], counts[rows]) + (
-                np.arange(counts[rows].sum())
-                - np.repeat(np.cumsum(counts[rows]) - counts[rows], counts[rows])
-            )
-            d_all[at] = d
-    # Rays of one frame are contiguous: one (3, 6) matmul each writes origin and direction.
-    frame_cuts = np.searchsorted(frame_of, np.arange(len(frame_list) + 1))
-    ray_cuts = np.append(starts, len(rays))[frame_cuts].tolist()
-    for k in range(len(frame_list)):
-        a, b = ray_cuts[k], ray_cuts[k + 1]
-        if b > a:
-            np.matmul(d_all[a:b], table.lift[k], out=rays[a:b])
+        starts = np.cumsum(counts) - counts
+        n_rays = int(counts.sum())
+        if scratch is not None and scratch.size >= 6 * n_rays:
+            rays = scratch[: 6 * n_rays].reshape(n_rays, 6)
+        else:
+            rays = np.empty((n_rays, 6), np.float32)
+        for rows, intrinsics, distortion in groups:
+            kernels.run(
+                kernels.grid_rays, first[rows], n_xy[rows], spacing[rows], counts[rows], starts[rows],
+                frame_of[rows], table.lift, pixel_centre_rays(intrinsics, distortion),
+                intrinsics.width, rays,
+            )  # fmt: skip
     n_unprojectable = np.zeros(len(order), np.int64)
     unprojectable = ~np.isfinite(rays[:, 3]) if gaps else None
     if gaps and unprojectable.any():
@@ -356,19 +384,39 @@ def backproject(
     check_detections(detections)
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
     n_det = len(detections)
-    batch = detection_rays(detections, scene.frames, config)
+    # One ray buffer per mesh, reused by calls that find it free.
+    lock = mesh.__dict__.setdefault("_scratch_lock", threading.Lock())
+    own_scratch = lock.acquire(blocking=False)
+    try:
+        scratch = mesh.__dict__.get("_scratch") if own_scratch else None
+        batch = detection_rays(detections, scene.frames, config, scratch)
+        if own_scratch and (scratch is None or batch.rays.base is not scratch):
+            mesh.__dict__["_scratch"] = batch.rays.reshape(-1)  # keep the larger buffer
+        return _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det)
+    finally:
+        if own_scratch:
+            lock.release()
+
+
+def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
+    """backproject, from the detections' rays on."""
+    from workbench.lift import kernels
+
     t, face = mesh.cast_packed(batch.rays)
     counts = batch.counts
     starts = np.cumsum(counts) - counts
-    hit = face >= 0
     nonempty = counts > 0
     cut = starts[nonempty]
     n_hits = np.zeros(len(counts), np.int64)
-    if len(cut):
-        n_hits[nonempty] = np.add.reduceat(hit, cut, dtype=np.int64)
-    has = n_hits >= max(config.min_hits, 1)
     lo = np.full((len(counts), 3), np.nan)
     hi = np.full((len(counts), 3), np.nan)
+    extent_of_faces = config.method != "core" and config.dense_extent == "faces"
+    if (config.method == "faces_cc" and not config.cc_within_box) or extent_of_faces:
+        kernels.run(kernels.hit_counts, face, starts, counts, n_hits)
+    else:
+        kernels.run(kernels.hit_extents, batch.rays, t, face, starts, counts, lo, hi, n_hits)
+    has = n_hits >= max(config.min_hits, 1)
+    lo[~has] = hi[~has] = np.nan
     used = [_NO_FACES] * len(counts)
     n_faces = np.zeros(len(counts), np.int64)
 
@@ -381,28 +429,18 @@ def backproject(
 
     if config.method == "faces_cc" and not config.cc_within_box:
         det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+        parts = _component_parts(mesh)
         best = _vote_components(mesh, face, counts, det_class)
         best[~has] = -1
-        parts = _component_parts(mesh)
         chosen = best >= 0
         lo[chosen] = parts.lo[best[chosen]]
         hi[chosen] = parts.hi[best[chosen]]
         n_faces[chosen] = parts.size[best[chosen]]
-        for i in np.flatnonzero(chosen).tolist():
-            used[i] = parts.members[best[i]]
+        used = parts.member_array[best]  # best -1 takes the last entry: no faces
     else:
-        if config.method != "core" and config.dense_extent == "faces":
+        if extent_of_faces:
             face_lo, face_hi = _face_vertex_extents(mesh)
             reduce_extent(np.take(face_lo, face, axis=0), np.take(face_hi, face, axis=0))
-        else:
-            # origin + t * direction, with the origin (one per detection) added after the
-            # reduction; NaN t for misses.
-            offsets = _scaled_directions(batch.rays, np.where(hit, t, np.float32(np.nan)))
-            if len(cut):
-                origin = batch.rays[cut, :3].astype(np.float64)
-                lo[nonempty] = np.fmin.reduceat(offsets, cut, axis=1).T + origin
-                hi[nonempty] = np.fmax.reduceat(offsets, cut, axis=1).T + origin
-            lo[~has] = hi[~has] = np.nan
         if config.method in ("faces", "faces_cc"):
             grid = _centre_grid(mesh, np.nanmedian(hi - lo) / 2 if has.any() else 1.0)
             ids, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
@@ -448,13 +486,15 @@ def backproject(
             "frame_id": detections["frame_id"].to_numpy(),
             "class": detections["class"].array,  # as given: no string conversions
             "score": detections["score"].to_numpy(),
-            "method": config.method,
+            "method": pd.Categorical.from_codes(
+                np.zeros(n_det, np.int8), dtype=pd.CategoricalDtype([config.method]), validate=False
+            ),
             "n_rays": n_rays_all,
             "n_hits": n_hits_all,
             "n_miss": n_rays_all - n_hits_all,
             "n_unprojectable": n_unproj_all,
             "n_faces": n_faces_all,
-            "status": _STATUS_NAMES[status],
+            "status": pd.Categorical.from_codes(status, dtype=_STATUS_TYPE, validate=False),
             "faces": used_all,
             "cx": centre[:, 0], "cy": centre[:, 1], "cz": centre[:, 2],
             "sx": size[:, 0], "sy": size[:, 1], "sz": size[:, 2],
@@ -486,7 +526,7 @@ STATUS = (
     "no_faces_in_box",
     "no_box",
 )
-_STATUS_NAMES = np.array(STATUS, dtype=object)
+_STATUS_TYPE = pd.CategoricalDtype(STATUS)
 
 
 def _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det) -> np.ndarray:
@@ -538,6 +578,9 @@ class _ComponentParts:
     hi: np.ndarray
     size: np.ndarray  # (C,) faces per component
     members: list  # C arrays of face ids
+    member_array: np.ndarray  # (C + 1,) object: the members, then an empty array
+    of_face32: np.ndarray  # (F,) int32 component of each face, -1 none (for the kernels)
+    face_class32: np.ndarray  # (F,) int32 class of each face's component, -3 none
 
 
 def _component_parts(mesh: MeshIndex) -> _ComponentParts:
@@ -576,7 +619,13 @@ def _component_parts(mesh: MeshIndex) -> _ComponentParts:
     members = np.split(by_comp, cuts[1:]) if offset else []
     for m in members:
         m.flags.writeable = False
-    parts = _ComponentParts(of_face, cls, lo, hi, size, members)
+    member_array = np.empty(len(members) + 1, dtype=object)
+    member_array[:] = [*members, _NO_FACES]
+    face_class32 = np.where(of_face >= 0, cls[of_face], -3)[:n_faces].astype(np.int32)
+    parts = _ComponentParts(
+        of_face, cls, lo, hi, size, members, member_array,
+        of_face[:n_faces].astype(np.int32), face_class32,
+    )  # fmt: skip
     mesh.__dict__["_component_parts"] = parts
     return parts
 
@@ -585,48 +634,18 @@ def _vote_components(
     mesh: MeshIndex, face: np.ndarray, counts: np.ndarray, det_class: np.ndarray
 ) -> np.ndarray:
     """For each detection (a block of ``counts`` rays), the component of its class that its
-    rays hit most (ties: the lowest component id); -1 where none is hit.
+    rays hit most (ties: the lowest component id); -1 where none is hit."""
+    from workbench.lift import kernels
 
-    Neighbouring rays mostly hit the same component, so the votes are tallied over runs of
-    equal hits (an order of magnitude fewer than rays)."""
     parts = _component_parts(mesh)
-    n_det = len(counts)
-    best = np.full(n_det, -1, np.int64)
-    if len(parts.size) == 0 or len(face) == 0:
-        return best
-    comp = np.take(parts.of_face, face)  # a miss (face -1) takes the last entry: -1
     starts = np.cumsum(counts) - counts
-    change = np.empty(len(comp), bool)
-    change[0] = True
-    np.not_equal(comp[1:], comp[:-1], out=change[1:])
-    change[starts[counts > 0]] = True
-    run_start = np.flatnonzero(change)
-    run_length = np.diff(np.append(run_start, len(comp)))
-    run_comp = comp[run_start]
-    run_owner = np.searchsorted(starts, run_start, side="right") - 1
-    # A run of an empty detection's start would land on the next detection: searchsorted
-    # with side="right" picks the last of equal starts, the one with rays.
-    vote = (run_comp >= 0) & (parts.cls[run_comp] == det_class[run_owner])
-    if not vote.any():
-        return best
-    owner, comp_id, length = run_owner[vote], run_comp[vote], run_length[vote]
-    key = owner * len(parts.size) + comp_id
-    keys, inverse = np.unique(key, return_inverse=True)
-    total = np.bincount(inverse, weights=length)
-    key_owner, key_comp = keys // len(parts.size), keys % len(parts.size)
-    ranked = np.lexsort((key_comp, -total, key_owner))
-    first = ranked[np.r_[True, key_owner[ranked][1:] != key_owner[ranked][:-1]]]
-    best[key_owner[first]] = key_comp[first]
+    best = np.full(len(counts), -1, np.int64)
+    kernels.run(
+        kernels.vote_components,
+        np.asarray(face, np.int32), starts, np.asarray(counts, np.int64), parts.of_face32,
+        parts.face_class32, np.asarray(det_class, np.int32), best,
+    )  # fmt: skip
     return best
-
-
-def _scaled_directions(rays: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(3, M) t * direction of (M, 6) rays, one contiguous row per axis (fast reductions
-    along rows)."""
-    out = np.empty((3, len(rays)), np.float32)
-    for axis in range(3):
-        np.multiply(rays[:, 3 + axis], t, out=out[axis])
-    return out
 
 
 def _face_vertex_extents(mesh: MeshIndex) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,158 @@
+"""Compiled per-detection loops of the back-projection (numba), parallel over detections.
+
+Each detection's rays form one contiguous block, so every loop below writes only its own
+detection's outputs: results do not depend on the number of threads. numpy versions of the
+same rules (``lift.mesh.lattice_pixels``, ``lift.mesh.detection_pixels``) define them and
+the tests check these loops against independent per-detection computations.
+
+Written with numba because numpy needs several full passes over all rays (and a Python
+loop over frames) for what is here one pass: that was 35-45 % on top of the ray cast.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import numba as nb
+import numpy as np
+
+# OpenMP's worker threads spin after a parallel loop and took the cores from Embree's ray
+# casting (casts measured 5-10 % slower right after); TBB here is too old for numba. The
+# workqueue layer sleeps, but must not be entered by two threads at once: ``run`` locks.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    nb.config.THREADING_LAYER = "workqueue"
+_LOCK = threading.Lock()
+
+
+def run(kernel, *args):
+    """Call a parallel kernel, one caller thread at a time."""
+    with _LOCK:
+        return kernel(*args)
+
+
+@nb.njit(parallel=True, cache=True)
+def grid_rays(first, n_xy, spacing, counts, starts, frame_of, lift, table, width, rays):
+    """Fill ``rays`` (M, 6) float32 for the grid of every detection.
+
+    Args:
+        first, n_xy, spacing, counts: the grids (``lift.mesh.lattice_layout``).
+        starts: (N,) first ray of each detection; frame_of: (N,) frame index.
+        lift: (F, 3, 6) float32, [x, y, 1] @ lift[f] = [origin, direction] in the world.
+        table: (H * W, 3) float32 camera-frame directions of the pixel centres.
+    """
+    for i in nb.prange(len(starts)):
+        if counts[i] == 0:
+            continue
+        k = starts[i]
+        f = frame_of[i]
+        s = spacing[i]
+        for row in range(n_xy[i, 1]):
+            v = first[i, 1] + row * s
+            for col in range(n_xy[i, 0]):
+                p = v * width + first[i, 0] + col * s
+                x, y, z = table[p, 0], table[p, 1], table[p, 2]
+                for j in range(6):
+                    rays[k, j] = x * lift[f, 0, j] + y * lift[f, 1, j] + z * lift[f, 2, j]
+                k += 1
+
+
+@nb.njit(parallel=True, cache=True)
+def direction_rays(directions, starts, counts, frame_of, lift, rays):
+    """Fill ``rays`` from given (M, 3) camera-frame directions (x, y, 1), block by block."""
+    for i in nb.prange(len(starts)):
+        f = frame_of[i]
+        for k in range(starts[i], starts[i] + counts[i]):
+            x, y, z = directions[k, 0], directions[k, 1], directions[k, 2]
+            for j in range(6):
+                rays[k, j] = x * lift[f, 0, j] + y * lift[f, 1, j] + z * lift[f, 2, j]
+
+
+@nb.njit(parallel=True, cache=True)
+def hit_extents(rays, t, face, starts, counts, lo, hi, n_hits):
+    """Per detection: the number of rays that hit and the min / max of their hit points
+    origin + t * direction (in float64); lo / hi stay NaN without hits."""
+    for i in nb.prange(len(starts)):
+        c = 0
+        l0 = l1 = l2 = np.inf
+        h0 = h1 = h2 = -np.inf
+        for k in range(starts[i], starts[i] + counts[i]):
+            if face[k] < 0:
+                continue
+            c += 1
+            tk = np.float64(t[k])
+            x = np.float64(rays[k, 0]) + tk * np.float64(rays[k, 3])
+            y = np.float64(rays[k, 1]) + tk * np.float64(rays[k, 4])
+            z = np.float64(rays[k, 2]) + tk * np.float64(rays[k, 5])
+            l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
+            h0, h1, h2 = max(h0, x), max(h1, y), max(h2, z)
+        n_hits[i] = c
+        if c > 0:
+            lo[i, 0], lo[i, 1], lo[i, 2] = l0, l1, l2
+            hi[i, 0], hi[i, 1], hi[i, 2] = h0, h1, h2
+
+
+@nb.njit(parallel=True, cache=True)
+def hit_counts(face, starts, counts, n_hits):
+    for i in nb.prange(len(starts)):
+        c = 0
+        for k in range(starts[i], starts[i] + counts[i]):
+            if face[k] >= 0:
+                c += 1
+        n_hits[i] = c
+
+
+@nb.njit(cache=True)
+def _block_vote(face, start, n, of_face, face_class, cls, capacity):
+    """The most-hit component of class ``cls`` among rays start..start+n (ties: lowest id),
+    -1 for none, and whether more than ``capacity`` distinct components were hit."""
+    ids = np.empty(capacity, np.int32)
+    tally = np.empty(capacity, np.int64)
+    m = 0
+    last = -1
+    last_slot = -1
+    for k in range(start, start + n):
+        fk = face[k]
+        if fk < 0 or face_class[fk] != cls:
+            continue
+        c = of_face[fk]
+        if c == last:  # neighbouring rays mostly hit the same component
+            tally[last_slot] += 1
+            continue
+        slot = -1
+        for j in range(m):
+            if ids[j] == c:
+                slot = j
+                break
+        if slot < 0:
+            if m == capacity:
+                return -1, True
+            slot = m
+            ids[m] = c
+            tally[m] = 0
+            m += 1
+        tally[slot] += 1
+        last, last_slot = c, slot
+    winner = -1
+    most = 0
+    for j in range(m):
+        if tally[j] > most or (tally[j] == most and ids[j] < winner):
+            winner, most = ids[j], tally[j]
+    return winner, False
+
+
+@nb.njit(parallel=True, cache=True)
+def vote_components(face, starts, counts, of_face, face_class, det_class, best):
+    """Per detection, the component of its class that its rays hit most (ties: the lowest
+    id), or -1. ``of_face``: (F,) int32 component of each face (-1 none); ``face_class``:
+    (F,) int32 class of that component (-3 none)."""
+    for i in nb.prange(len(starts)):
+        winner, overflow = _block_vote(
+            face, starts[i], counts[i], of_face, face_class, det_class[i], 32
+        )
+        if overflow:  # many distinct components: room for one per ray
+            winner, overflow = _block_vote(
+                face, starts[i], counts[i], of_face, face_class, det_class[i],
+                max(counts[i], 1),
+            )  # fmt: skip
+        best[i] = winner
