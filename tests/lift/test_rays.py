@@ -378,3 +378,33 @@ def test_centre_grid_box_queries_match_brute_force(rng):
         single, _ = grid.query(lo[i], hi[i]) if np.isfinite(lo[i]).all() else (inside, None)
         np.testing.assert_array_equal(single, inside)
     assert counts[4] == len(centres) and counts[3] == counts[5] == 0
+
+
+def test_vote_components_with_many_distinct_components(rng):
+    # 200 separate triangles of one class: 200 components; rays hit up to 150 of them, more
+    # than the kernel's first tally holds.
+    k = np.arange(200)
+    vertices = np.stack([np.stack([k * 2.0, k * 0, k * 0], 1), np.stack([k * 2.0 + 1, k * 0, k * 0], 1), np.stack([k * 2.0, k * 0 + 1, k * 0], 1)], 1).reshape(-1, 3)  # fmt: skip
+    faces = np.arange(600).reshape(200, 3)
+    index = MeshIndex(vertices, faces, np.zeros(200, np.int64))
+    counts = np.array([150, 40, 0, 300])
+    face = np.concatenate(
+        [
+            rng.permutation(200)[:150],  # 150 components, one ray each: the lowest id wins
+            np.r_[np.full(20, 7), np.full(20, 3)],  # a tie between 7 and 3
+            np.zeros(0, int),
+            np.r_[rng.integers(0, 200, 299), 199],
+        ]
+    ).astype(np.int32)
+    best = _vote_components(index, face, counts, np.zeros(4, np.int64))
+    of_face = index.__dict__["_component_parts"].of_face
+    expected = []
+    starts = np.cumsum(counts) - counts
+    for i in range(4):
+        comps = of_face[face[starts[i] : starts[i] + counts[i]]]
+        if len(comps) == 0:
+            expected.append(-1)
+            continue
+        tally = np.bincount(comps)
+        expected.append(int(np.flatnonzero(tally == tally.max())[0]))
+    assert best.tolist() == expected
