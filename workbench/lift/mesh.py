@@ -16,7 +16,9 @@ exact to float32); the sub-pixel corners of ``core`` are undistorted one by one.
   the rays hit most gives the box (the second refinement); ``cc_within_box`` restricts it to
   the faces inside the dense box.
 
-Rays that miss the mesh are counted per detection (``n_miss``), never dropped silently.
+Rays that miss the mesh are counted per detection (``n_miss``), never dropped silently;
+every detection without a box says why (``status``). The per-detection loops (grid and
+corner rays, hit extents, component votes) are numba kernels in ``lift.kernels``.
 """
 
 from __future__ import annotations
