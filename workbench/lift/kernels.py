@@ -156,3 +156,96 @@ def vote_components(face, starts, counts, of_face, face_class, det_class, best):
                 max(counts[i], 1),
             )  # fmt: skip
         best[i] = winner
+
+
+@nb.njit(cache=True)
+def _find_cell(keys, key):
+    """Index of ``key`` in the sorted ``keys``, or -1."""
+    a, b = 0, len(keys)
+    while a < b:
+        mid = (a + b) // 2
+        if keys[mid] < key:
+            a = mid + 1
+        else:
+            b = mid
+    return a if a < len(keys) and keys[a] == key else -1
+
+
+@nb.njit(cache=True)
+def _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min, cell_max,
+               order, out, at):  # fmt: skip
+    """Faces of box i whose centres lie in [lo[i], hi[i]]: their count and extents; their ids
+    are written to out[at:] when ``out`` is long enough (a second pass)."""
+    first = np.empty(3, np.int64)
+    last = np.empty(3, np.int64)
+    for a in range(3):
+        f = np.floor((lo[i, a] - origin[a]) / cell)
+        g = np.floor((hi[i, a] - origin[a]) / cell)
+        if g < 0 or f > dims[a] - 1:
+            return 0, np.full(3, np.nan), np.full(3, np.nan)
+        first[a] = max(np.int64(f), 0)
+        last[a] = min(np.int64(g), dims[a] - 1)
+    n = 0
+    box_lo = np.full(3, np.inf)
+    box_hi = np.full(3, -np.inf)
+    write = len(out) > 0
+    for ix in range(first[0], last[0] + 1):
+        for iy in range(first[1], last[1] + 1):
+            for iz in range(first[2], last[2] + 1):
+                c = _find_cell(keys, (ix * dims[1] + iy) * dims[2] + iz)
+                if c < 0:
+                    continue
+                interior = True
+                for a in range(3):
+                    if cell_min[c, a] < lo[i, a] or cell_max[c, a] > hi[i, a]:
+                        interior = False
+                for k in range(starts[c], ends[c]):
+                    if not interior:
+                        inside = True
+                        for a in range(3):
+                            if centres[k, a] < lo[i, a] or centres[k, a] > hi[i, a]:
+                                inside = False
+                        if not inside:
+                            continue
+                    if write:
+                        out[at + n] = order[k]
+                    n += 1
+                    if not interior:
+                        for a in range(3):
+                            box_lo[a] = min(box_lo[a], centres[k, a])
+                            box_hi[a] = max(box_hi[a], centres[k, a])
+                if interior:
+                    for a in range(3):
+                        box_lo[a] = min(box_lo[a], cell_min[c, a])
+                        box_hi[a] = max(box_hi[a], cell_max[c, a])
+    if n == 0:
+        return 0, np.full(3, np.nan), np.full(3, np.nan)
+    return n, box_lo, box_hi
+
+
+@nb.njit(parallel=True, cache=True)
+def faces_in_boxes(lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min, cell_max,
+                   order, counts, out_lo, out_hi):  # fmt: skip
+    """First pass of the face-in-box queries: counts and extents of every box (rows of lo
+    that are NaN, or flagged by a count of -1 on entry, are skipped)."""
+    empty = np.zeros(0, np.int64)
+    for i in nb.prange(len(lo)):
+        if counts[i] < 0 or np.isnan(lo[i, 0]):
+            continue
+        n, a, b = _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres,
+                             cell_min, cell_max, order, empty, 0)  # fmt: skip
+        counts[i] = n
+        for j in range(3):
+            out_lo[i, j] = a[j]
+            out_hi[i, j] = b[j]
+
+
+@nb.njit(parallel=True, cache=True)
+def fill_faces_in_boxes(lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min,
+                        cell_max, order, counts, offsets, out):  # fmt: skip
+    """Second pass: the face ids of every box, at ``offsets``."""
+    for i in nb.prange(len(lo)):
+        if counts[i] <= 0:
+            continue
+        _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min,
+                   cell_max, order, out[offsets[i] : offsets[i] + counts[i]], 0)  # fmt: skip

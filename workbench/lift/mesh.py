@@ -444,7 +444,7 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
             face_lo, face_hi = _face_vertex_extents(mesh)
             reduce_extent(np.take(face_lo, face, axis=0), np.take(face_hi, face, axis=0))
         if config.method in ("faces", "faces_cc"):
-            grid = _centre_grid(mesh, np.nanmedian(hi - lo) / 2 if has.any() else 1.0)
+            grid = _centre_grid(mesh, np.nanmedian(hi - lo) if has.any() else 1.0)
             ids, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
             inside = np.split(ids, np.cumsum(n_inside)[:-1]) if len(n_inside) else []
             if config.method == "faces":
@@ -706,76 +706,49 @@ class _CentreGrid:
     def query_many(
         self, lo: np.ndarray, hi: np.ndarray, slack: float = 1e-9, max_cells: int = 4096
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """All box queries at once, without a loop over boxes.
+        """All box queries at once (a numba kernel, parallel over boxes).
 
         Args:
             lo, hi: (N, 3) box corners; rows with NaN get no faces.
         Returns:
             face ids of box 0, then box 1, ... (cell order; each box's faces whose centres
             lie in [lo - slack, hi + slack]), (N,) counts, and (N, 3) min / max of those
-            centres (NaN for empty boxes).
+            centres (NaN for empty boxes). Cells whose centres all lie inside a box take
+            their stored bounds; boxes over more than ``max_cells`` cells are scanned face by
+            face instead.
         """
+        from workbench.lift import kernels
+
         n = len(lo)
-        lo, hi = lo - slack, hi + slack
+        lo = np.ascontiguousarray(lo, np.float64) - slack
+        hi = np.ascontiguousarray(hi, np.float64) + slack
+        counts = np.zeros(n, np.int64)
+        out_lo = np.full((n, 3), np.nan)
+        out_hi = np.full((n, 3), np.nan)
+        if n == 0 or len(self.keys) == 0:
+            return np.zeros(0, np.int64), counts, out_lo, out_hi
         usable = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
         with np.errstate(invalid="ignore"):
             a = np.floor((np.where(usable[:, None], lo, 0) - self.origin) / self.cell)
             b = np.floor((np.where(usable[:, None], hi, 0) - self.origin) / self.cell)
-        usable &= np.all((b >= 0) & (a <= self.dims - 1), axis=1) & (len(self.keys) > 0)
-        first = np.clip(a, 0, self.dims - 1).astype(np.int64)
-        last = np.clip(b, 0, self.dims - 1).astype(np.int64)
-        span = np.where(usable[:, None], last - first + 1, 0)
-        n_cells = span.prod(axis=1)
-        # Boxes over too many cells (a detection on the whole scene) are scanned one by one.
-        huge = n_cells > max_cells
-        n_cells[huge] = 0
-        pair_box = np.repeat(np.arange(n), n_cells)
-        k = np.arange(len(pair_box)) - np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
-        plane = (span[:, 1] * span[:, 2])[pair_box]
-        depth = span[pair_box, 2]
-        cell = np.stack([k // plane, (k % plane) // depth, k % depth], axis=1) + first[pair_box]
-        key = (cell[:, 0] * self.dims[1] + cell[:, 1]) * self.dims[2] + cell[:, 2]
-        at = np.minimum(np.searchsorted(self.keys, key), max(len(self.keys) - 1, 0))
-        present = self.keys[at] == key if len(self.keys) else np.zeros(len(key), bool)
-        pair_box, at = pair_box[present], at[present]
-        # Cells whose centres all lie inside the box need no per-face test.
-        interior = np.all(
-            (self.cell_min[at] >= lo[pair_box]) & (self.cell_max[at] <= hi[pair_box]), axis=1
-        )
-        length = self.ends[at] - self.starts[at]
-        offsets = np.cumsum(length) - length
-        position = np.repeat(self.starts[at] - offsets, length) + np.arange(int(length.sum()))
-        cand_box = boundary_box = np.repeat(pair_box, length)
-        keep = np.repeat(interior, length)
-        test = np.flatnonzero(~keep)
-        c = self.sorted_centres[position[test]]
-        passed = np.all((c >= lo[cand_box[test]]) & (c <= hi[cand_box[test]]), axis=1)
-        keep[test] = passed
-        position, cand_box = position[keep], cand_box[keep]
-        counts = np.bincount(cand_box, minlength=n)
-        # Extents: whole interior cells from their stored bounds, boundary cells face by face.
-        out_lo = np.full((n, 3), np.inf)
-        out_hi = np.full((n, 3), -np.inf)
-        parts = (
-            (pair_box[interior], self.cell_min[at[interior]], self.cell_max[at[interior]]),
-            (boundary_box[test][passed], c[passed], c[passed]),
-        )
-        for boxes_of, low, high in parts:  # both sorted by box
-            if len(boxes_of):
-                present_boxes, first_row = np.unique(boxes_of, return_index=True)
-                np.minimum.at(out_lo, present_boxes, np.minimum.reduceat(low, first_row, axis=0))
-                np.maximum.at(out_hi, present_boxes, np.maximum.reduceat(high, first_row, axis=0))
-        empty = counts == 0
-        out_lo[empty] = out_hi[empty] = np.nan
-        ids = self.order[position]
-        if huge.any():  # rare: splice in the one-by-one answers
-            parts = np.split(ids, np.cumsum(counts)[:-1])
-            for i in np.flatnonzero(huge):
-                parts[i], pts = self.query(lo[i] + slack, hi[i] - slack, slack)
-                counts[i] = len(parts[i])
-                if counts[i]:
-                    out_lo[i], out_hi[i] = pts.min(axis=0), pts.max(axis=0)
-            ids = np.concatenate(parts) if parts else ids
+        span = np.clip(b, 0, self.dims - 1) - np.clip(a, 0, self.dims - 1) + 1
+        huge = usable & (np.prod(np.maximum(span, 0), axis=1) > max_cells)
+        counts[huge] = -1  # the kernels skip these
+        grid = (self.origin, float(self.cell), self.dims, self.keys, self.starts, self.ends,
+                self.sorted_centres, self.cell_min, self.cell_max, self.order)  # fmt: skip
+        kernels.run(kernels.faces_in_boxes, lo, hi, *grid, counts, out_lo, out_hi)
+        scanned = {}
+        for i in np.flatnonzero(huge).tolist():
+            scanned[i], pts = self.query(lo[i] + slack, hi[i] - slack, slack)
+            counts[i] = len(scanned[i])
+            if counts[i]:
+                out_lo[i], out_hi[i] = pts.min(axis=0), pts.max(axis=0)
+        offsets = np.cumsum(counts) - counts
+        ids = np.empty(int(counts.sum()), np.int64)
+        fill = np.where(huge, 0, counts)
+        kernels.run(kernels.fill_faces_in_boxes, lo, hi, *grid, fill, offsets, ids)
+        for i, found in scanned.items():
+            ids[offsets[i] : offsets[i] + counts[i]] = found
         return ids, counts, out_lo, out_hi
 
     def query(
