@@ -231,7 +231,11 @@ def test_vote_components_matches_a_loop(rng):
     face = rng.integers(-1, 60, counts.sum()).astype(np.int32)
     face[: counts[0]] = 5  # long runs, as neighbouring rays give
     det_class = rng.integers(-2, 3, len(counts))
-    best = _vote_components(index, face, counts, det_class)
+    best, n_hits = _vote_components(index, face, counts, det_class)
+    starts = np.cumsum(counts) - counts
+    assert n_hits.tolist() == [
+        int((face[a : a + c] >= 0).sum()) for a, c in zip(starts, counts, strict=True)
+    ]
     assert (best >= 0).sum() > 20 and (best == -1).sum() > 5  # both outcomes exercised
     labels = {}
     for c in range(3):
@@ -396,7 +400,7 @@ def test_vote_components_with_many_distinct_components(rng):
             np.r_[rng.integers(0, 200, 299), 199],
         ]
     ).astype(np.int32)
-    best = _vote_components(index, face, counts, np.zeros(4, np.int64))
+    best, _ = _vote_components(index, face, counts, np.zeros(4, np.int64))
     of_face = index.__dict__["_component_parts"].of_face
     expected = []
     starts = np.cumsum(counts) - counts

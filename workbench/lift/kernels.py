@@ -105,15 +105,20 @@ def hit_counts(face, starts, counts, n_hits):
 @nb.njit(cache=True)
 def _block_vote(face, start, n, of_face, face_class, cls, capacity):
     """The most-hit component of class ``cls`` among rays start..start+n (ties: lowest id),
-    -1 for none, and whether more than ``capacity`` distinct components were hit."""
+    -1 for none, whether more than ``capacity`` distinct components were hit, and the
+    number of rays that hit anything."""
     ids = np.empty(capacity, np.int32)
     tally = np.empty(capacity, np.int64)
     m = 0
+    hits = 0
     last = -1
     last_slot = -1
     for k in range(start, start + n):
         fk = face[k]
-        if fk < 0 or face_class[fk] != cls:
+        if fk < 0:
+            continue
+        hits += 1
+        if face_class[fk] != cls:
             continue
         c = of_face[fk]
         if c == last:  # neighbouring rays mostly hit the same component
@@ -126,7 +131,7 @@ def _block_vote(face, start, n, of_face, face_class, cls, capacity):
                 break
         if slot < 0:
             if m == capacity:
-                return -1, True
+                return -1, True, hits
             slot = m
             ids[m] = c
             tally[m] = 0
@@ -138,24 +143,26 @@ def _block_vote(face, start, n, of_face, face_class, cls, capacity):
     for j in range(m):
         if tally[j] > most or (tally[j] == most and ids[j] < winner):
             winner, most = ids[j], tally[j]
-    return winner, False
+    return winner, False, hits
 
 
 @nb.njit(parallel=True, cache=True)
-def vote_components(face, starts, counts, of_face, face_class, det_class, best):
+def vote_components(face, starts, counts, of_face, face_class, det_class, best, n_hits):
     """Per detection, the component of its class that its rays hit most (ties: the lowest
-    id), or -1. ``of_face``: (F,) int32 component of each face (-1 none); ``face_class``:
-    (F,) int32 class of that component (-3 none)."""
+    id), or -1, and the number of its rays that hit anything. ``of_face``: (F,) int32
+    component of each face (-1 none); ``face_class``: (F,) int32 class of that component
+    (-3 none)."""
     for i in nb.prange(len(starts)):
-        winner, overflow = _block_vote(
+        winner, overflow, hits = _block_vote(
             face, starts[i], counts[i], of_face, face_class, det_class[i], 32
         )
         if overflow:  # many distinct components: room for one per ray
-            winner, overflow = _block_vote(
+            winner, overflow, hits = _block_vote(
                 face, starts[i], counts[i], of_face, face_class, det_class[i],
                 max(counts[i], 1),
             )  # fmt: skip
         best[i] = winner
+        n_hits[i] = hits
 
 
 @nb.njit(cache=True)

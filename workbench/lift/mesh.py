@@ -413,7 +413,11 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
     lo = np.full((len(counts), 3), np.nan)
     hi = np.full((len(counts), 3), np.nan)
     extent_of_faces = config.method != "core" and config.dense_extent == "faces"
-    if (config.method == "faces_cc" and not config.cc_within_box) or extent_of_faces:
+    whole_components = config.method == "faces_cc" and not config.cc_within_box
+    if whole_components:
+        det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+        best, n_hits = _vote_components(mesh, face, counts, det_class)
+    elif extent_of_faces:
         kernels.run(kernels.hit_counts, face, starts, counts, n_hits)
     else:
         kernels.run(kernels.hit_extents, batch.rays, t, face, starts, counts, lo, hi, n_hits)
@@ -429,10 +433,8 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
             hi[nonempty] = np.fmax.reduceat(points_hi, cut, axis=0)
         lo[~has] = hi[~has] = np.nan
 
-    if config.method == "faces_cc" and not config.cc_within_box:
-        det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+    if whole_components:
         parts = _component_parts(mesh)
-        best = _vote_components(mesh, face, counts, det_class)
         best[~has] = -1
         chosen = best >= 0
         lo[chosen] = parts.lo[best[chosen]]
@@ -634,20 +636,22 @@ def _component_parts(mesh: MeshIndex) -> _ComponentParts:
 
 def _vote_components(
     mesh: MeshIndex, face: np.ndarray, counts: np.ndarray, det_class: np.ndarray
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """For each detection (a block of ``counts`` rays), the component of its class that its
-    rays hit most (ties: the lowest component id); -1 where none is hit."""
+    rays hit most (ties: the lowest component id; -1 where none is hit), and the number of
+    its rays that hit anything."""
     from workbench.lift import kernels
 
     parts = _component_parts(mesh)
     starts = np.cumsum(counts) - counts
     best = np.full(len(counts), -1, np.int64)
+    n_hits = np.zeros(len(counts), np.int64)
     kernels.run(
         kernels.vote_components,
         np.asarray(face, np.int32), starts, np.asarray(counts, np.int64), parts.of_face32,
-        parts.face_class32, np.asarray(det_class, np.int32), best,
+        parts.face_class32, np.asarray(det_class, np.int32), best, n_hits,
     )  # fmt: skip
-    return best
+    return best, n_hits
 
 
 def _face_vertex_extents(mesh: MeshIndex) -> tuple[np.ndarray, np.ndarray]:
