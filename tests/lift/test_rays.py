@@ -412,3 +412,26 @@ def test_vote_components_with_many_distinct_components(rng):
         tally = np.bincount(comps)
         expected.append(int(np.flatnonzero(tally == tally.max())[0]))
     assert best.tolist() == expected
+
+
+@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc"])
+def test_backproject_is_the_same_for_any_thread_count_and_repeat(method):
+    import numba
+
+    scene = two_cube_scene()
+    _, det = oracle_detections(scene)
+    mesh = scene.mesh
+    index = MeshIndex(mesh.vertices, mesh.faces, mesh.class_id[mesh.faces[:, 0]])
+    config = LiftConfig(method=method, dense_step_px=2)
+    first, _ = backproject(scene, det, index, config)
+    again, _ = backproject(scene, det, index, config)  # the reused ray buffer
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        single, _ = backproject(scene, det, index, config)
+    finally:
+        numba.set_num_threads(threads)
+    for other in (again, single):
+        pd.testing.assert_frame_equal(first.drop(columns="faces"), other.drop(columns="faces"))
+        for a, b in zip(first["faces"], other["faces"], strict=True):
+            np.testing.assert_array_equal(a, b)
