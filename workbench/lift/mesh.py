@@ -294,6 +294,7 @@ def detection_rays(
     ``scratch``: a flat float32 buffer to write the rays into when it is large enough
     (fresh pages cost about 1 ms per 6 MB here); the rays then live in it."""
     from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete, undistort_pixels
+    from workbench.lift import kernels
 
     table = _frame_table(frames)
     models = table.models
@@ -303,8 +304,6 @@ def detection_rays(
     order = order[frame_of[order] >= 0]
     frame_of = frame_of[order]
     boxes = boxes[order]
-    from workbench.lift import kernels
-
     n = len(order)
     model_of_det = table.model_of_frame[frame_of] if n else frame_of
     gaps = False  # any pixel without a pre-image under its lens?
@@ -377,9 +376,9 @@ def backproject(
     (``no_frame``, ``no_rays`` (box outside the image), ``no_hits``, ``too_few_hits``,
     ``unknown_class``, ``no_class_component_hit``, ``no_faces_in_box``; see ``STATUS``).
 
-    Rays are cast in one batch; the per-detection reductions run on the detection-ordered
-    ray blocks (``ufunc.reduceat``), with no Python loop over detections except for
-    ``faces_cc`` with ``cc_within_box`` (components of each box's own faces).
+    Rays are cast in one batch; the per-detection loops (extents, votes, face-in-box
+    queries) are numba kernels over the detection-ordered ray blocks (``lift.kernels``);
+    only ``faces_cc`` with ``cc_within_box`` labels components box by box in Python.
     """
     from workbench.detect import check_detections
 
