@@ -240,3 +240,25 @@ def write_frame_images(
     images.write_depth(folder / rel["depth"], depth, depth_scale)
     images.write_instance(folder / rel["instance"], instance)
     return rel
+
+
+def vertex_colors(mesh: dict) -> np.ndarray:
+    """(V, 3) uint8: each vertex takes the albedo of a face that uses it."""
+    colors = np.zeros((len(mesh["vertices"]), 3), np.float32)
+    for k in range(3):
+        colors[mesh["faces"][:, k]] = mesh["face_albedo"]
+    return np.clip(np.round(colors * 255), 0, 255).astype(np.uint8)
+
+
+def scene_mesh(mesh: dict):
+    """A recipe's mesh dict (vertices, faces, face_albedo, vertex_instance, vertex_class) as
+    the scene's Mesh, with per-vertex colours."""
+    from workbench.structs import Mesh
+
+    return Mesh(
+        mesh["vertices"],
+        mesh["faces"],
+        vertex_colors(mesh),
+        mesh["vertex_instance"],
+        mesh["vertex_class"],
+    )

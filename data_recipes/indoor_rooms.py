@@ -40,6 +40,7 @@ from data_recipes.common import (
     progress,
     rotation_x,
     rotation_z,
+    scene_mesh,
     tight_upright_box,
     truth_table,
     write_frame_images,
@@ -451,10 +452,7 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
                     rel["instance"],
                 )
             )
-        mesh = Mesh(
-            degraded["vertices"], degraded["faces"], vertex_colors(degraded),
-            degraded["vertex_instance"], degraded["vertex_class"],
-        )  # fmt: skip
+        mesh = scene_mesh(degraded)
         scene = Scene(
             config.name,
             mesh,
@@ -476,14 +474,6 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
         ).to_parquet(tmp / "truth" / "poses.parquet", index=False)
         _write_clean_mesh(tmp, clean)
     return out_dir
-
-
-def vertex_colors(mesh: dict) -> np.ndarray:
-    """(V, 3) uint8: each vertex takes the albedo of a face that uses it."""
-    colors = np.zeros((len(mesh["vertices"]), 3), np.float32)
-    for k in range(3):
-        colors[mesh["faces"][:, k]] = mesh["face_albedo"]
-    return np.clip(np.round(colors * 255), 0, 255).astype(np.uint8)
 
 
 def _write_clean_mesh(folder: Path, clean: dict) -> None:

@@ -31,16 +31,16 @@ from data_recipes.common import (
     rotation_x,
     rotation_y,
     rotation_z,
+    scene_mesh,
     sphere,
     truth_table,
     write_frame_images,
 )
-from data_recipes.indoor_rooms import vertex_colors
 from workbench.camera import pose_from_Rt
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import Renderer, ShadingConfig, WaterModel
-from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
+from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
 
 CLASSES = (
     "acropora_palmata", "orbicella", "siderastrea", "porites_astreoides",
@@ -297,16 +297,9 @@ def main(config: ReefSurveyConfig, out_dir: str | Path) -> Path:
                 frames.append(
                     Frame(frame_id, camera, stamp, rel["color"], rel["depth"], rel["instance"])
                 )
-        scene_mesh = Mesh(
-            mesh["vertices"],
-            mesh["faces"],
-            vertex_colors(mesh),
-            mesh["vertex_instance"],
-            mesh["vertex_class"],
-        )
         scene = Scene(
             config.name,
-            scene_mesh,
+            scene_mesh(mesh),
             tuple(frames),
             CLASSES,
             "+z",

@@ -29,17 +29,17 @@ from data_recipes.common import (
     placed,
     progress,
     rotation_z,
+    scene_mesh,
     sphere,
     tight_upright_box,
     truth_table,
     write_frame_images,
 )
-from data_recipes.indoor_rooms import vertex_colors
 from workbench.camera import pose_from_Rt
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import MovableMesh, Renderer, ShadingConfig
-from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
+from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
 
 CLASSES = (
     "safety_cone",
@@ -289,16 +289,9 @@ def main(config: WorksiteConfig, out_dir: str | Path) -> Path:
                     rel["instance"],
                 )
             )
-        scene_mesh = Mesh(
-            mesh["vertices"],
-            mesh["faces"],
-            vertex_colors(mesh),
-            mesh["vertex_instance"],
-            mesh["vertex_class"],
-        )
         scene = Scene(
             config.name,
-            scene_mesh,
+            scene_mesh(mesh),
             tuple(frames),
             CLASSES,
             "+z",

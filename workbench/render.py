@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from workbench.camera import pixel_centre_rays
+from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete
 from workbench.structs import Camera, Distortion, Intrinsics
 
 MISS = np.uint32(0xFFFFFFFF)
@@ -214,9 +214,11 @@ class Renderer:
         key = (intrinsics, distortion)
         rays = self._ray_cache.get(key)
         if rays is None:
-            rays = np.array(pixel_centre_rays(intrinsics, distortion))
-            # Pixels with no pre-image (beyond a strong lens' fold) see nothing.
-            rays[~np.all(np.isfinite(rays), axis=1)] = (1e6, 1e6, 1)
+            rays = pixel_centre_rays(intrinsics, distortion)
+            if not pixel_centre_rays_complete(intrinsics, distortion):
+                # Pixels with no pre-image (beyond a strong lens' fold) see nothing.
+                rays = rays.copy()
+                rays[~np.all(np.isfinite(rays), axis=1)] = (1e6, 1e6, 1)
             self._ray_cache[key] = rays
         return rays
 

@@ -379,8 +379,9 @@ def test_centre_grid_box_queries_match_brute_force(rng):
             np.testing.assert_array_equal(got_hi[i], centres[inside].max(axis=0))
         else:
             assert np.isnan(got_lo[i]).all()
-        single, _ = grid.query(lo[i], hi[i]) if np.isfinite(lo[i]).all() else (inside, None)
-        np.testing.assert_array_equal(single, inside)
+        if np.isfinite(lo[i]).all():  # one box alone gives the same answer
+            single, n_single, _, _ = grid.query_many(lo[i : i + 1], hi[i : i + 1], max_cells=2000)
+            np.testing.assert_array_equal(single, parts[i])
     assert counts[4] == len(centres) and counts[3] == counts[5] == 0
 
 

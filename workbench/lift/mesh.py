@@ -84,11 +84,7 @@ class MeshIndex:
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) rays -> (t (N,), face id (N,), -1 = miss)."""
-        import open3d as o3d
-
-        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
-        answer = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
-        return answer["t_hit"].numpy(), answer["primitive_ids"].numpy().view(np.int32)
+        return self.cast_packed(np.concatenate([origins, directions], axis=1).astype(np.float32))
 
     def cast_packed(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M, 6) float32 contiguous rays [origin, direction] -> (t (M,), face id (M,),
@@ -229,20 +225,19 @@ class _FrameTable:
     """What ray generation needs of a scene's valid frames, gathered once per frame tuple."""
 
     frames: tuple  # the valid frames
-    position: dict  # frame_id -> index into frames
+    sorted_ids: np.ndarray  # their frame ids, sorted
+    sorted_index: np.ndarray  # index into frames of each sorted id
     models: dict  # (intrinsics, distortion) -> frame indices
     model_of_frame: np.ndarray  # (F,) index into models
     lift: np.ndarray  # (F, 3, 6) float32: [x, y, 1] @ lift[k] = [origin, world direction]
 
     def positions_of(self, frame_ids: np.ndarray) -> np.ndarray:
         """Index into ``frames`` of each frame id; -1 for unknown or invalid frames."""
-        ids = np.array([f.frame_id for f in self.frames], np.int64)
-        order = np.argsort(ids, kind="stable")
-        sorted_ids = ids[order]
         frame_ids = np.asarray(frame_ids).astype(np.int64, copy=False)
-        at = np.minimum(np.searchsorted(sorted_ids, frame_ids), max(len(ids) - 1, 0))
-        found = sorted_ids[at] == frame_ids if len(ids) else np.zeros(len(frame_ids), bool)
-        return np.where(found, order[at] if len(ids) else -1, -1)
+        if len(self.sorted_ids) == 0:
+            return np.full(len(frame_ids), -1, np.int64)
+        at = np.minimum(np.searchsorted(self.sorted_ids, frame_ids), len(self.sorted_ids) - 1)
+        return np.where(self.sorted_ids[at] == frame_ids, self.sorted_index[at], -1)
 
 
 _FRAME_TABLES: dict = {}
@@ -275,9 +270,9 @@ def _frame_table(frames) -> _FrameTable:
         poses = np.stack([f.camera.T_world_from_cam for f in valid])
         lift[:, :, 3:] = poses[:, :3, :3].transpose(0, 2, 1)
         lift[:, 2, :3] = poses[:, :3, 3]
-    table = _FrameTable(
-        valid, {f.frame_id: k for k, f in enumerate(valid)}, models, model_of_frame, lift
-    )
+    ids = np.array([f.frame_id for f in valid], np.int64)
+    order = np.argsort(ids, kind="stable")
+    table = _FrameTable(valid, ids[order], order, models, model_of_frame, lift)
     if len(_FRAME_TABLES) >= 4:
         _FRAME_TABLES.pop(next(iter(_FRAME_TABLES)))
     _FRAME_TABLES[id(frames)] = (frames, table)
@@ -413,8 +408,8 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
     hi = np.full((len(counts), 3), np.nan)
     extent_of_faces = config.method != "core" and config.dense_extent == "faces"
     whole_components = config.method == "faces_cc" and not config.cc_within_box
+    det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
     if whole_components:
-        det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
         best, n_hits = _vote_components(mesh, face, counts, det_class)
     elif extent_of_faces:
         kernels.run(kernels.hit_counts, face, starts, counts, n_hits)
@@ -452,7 +447,6 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
                 lo[:], hi[:], n_faces[:] = lo_in, hi_in, n_inside
                 used = inside
             else:
-                det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
                 lo[:] = hi[:] = np.nan
                 for i in np.flatnonzero(n_inside).tolist():
                     a = starts[i]
@@ -482,7 +476,7 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
     used_in_order[:] = used
     used_all[order] = used_in_order
     centre, size = (lo_all + hi_all) / 2, hi_all - lo_all
-    status = _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det)
+    status = _box_status(batch, n_hits, lo, config, det_class, n_det)
     table = pd.DataFrame(
         {
             "det_id": detections["det_id"].to_numpy(),
@@ -532,7 +526,7 @@ STATUS = (
 _STATUS_TYPE = pd.CategoricalDtype(STATUS)
 
 
-def _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det) -> np.ndarray:
+def _box_status(batch, n_hits, lo, config, det_class, n_det) -> np.ndarray:
     """Why each detection has (``ok``) or lacks a box, in the detections' order: (N,)
     indices into ``STATUS``."""
     code = {name: k for k, name in enumerate(STATUS)}
@@ -548,9 +542,8 @@ def _box_status(batch, n_hits, lo, config, detections, class_ids, mesh, n_det) -
         [code["no_rays"], code["no_hits"], code["too_few_hits"], code["ok"]],
         code[no_faces],
     )
-    if config.method == "faces_cc" and mesh.face_class is not None:
-        unknown = _detection_class_ids(detections, batch.order, class_ids, mesh) == -2
-        reason[unknown & ~boxed] = code["unknown_class"]
+    if config.method == "faces_cc":
+        reason[(det_class == -2) & ~boxed] = code["unknown_class"]
     status[batch.order] = reason
     return status
 
@@ -742,9 +735,11 @@ class _CentreGrid:
         kernels.run(kernels.faces_in_boxes, lo, hi, *grid, counts, out_lo, out_hi)
         scanned = {}
         for i in np.flatnonzero(huge).tolist():
-            scanned[i], pts = self.query(lo[i] + slack, hi[i] - slack, slack)
+            inside = np.all((self.centres >= lo[i]) & (self.centres <= hi[i]), axis=1)
+            scanned[i] = np.flatnonzero(inside)
             counts[i] = len(scanned[i])
             if counts[i]:
+                pts = self.centres[scanned[i]]
                 out_lo[i], out_hi[i] = pts.min(axis=0), pts.max(axis=0)
         offsets = np.cumsum(counts) - counts
         ids = np.empty(int(counts.sum()), np.int64)
@@ -753,35 +748,6 @@ class _CentreGrid:
         for i, found in scanned.items():
             ids[offsets[i] : offsets[i] + counts[i]] = found
         return ids, counts, out_lo, out_hi
-
-    def query(
-        self, lo: np.ndarray, hi: np.ndarray, slack: float = 1e-9
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Sorted ids of the faces whose centres lie in [lo - slack, hi + slack], and those
-        centres."""
-        lo, hi = lo - slack, hi + slack
-        first = np.maximum(np.floor((lo - self.origin) / self.cell), 0).astype(np.int64)
-        last = np.minimum(np.floor((hi - self.origin) / self.cell), self.dims - 1)
-        last = last.astype(np.int64)
-        if (last < first).any():
-            return _NO_FACES, np.zeros((0, 3))
-        if ((last - first + 1).prod()) > 4096:  # a huge box: scan all faces
-            cand = np.arange(len(self.centres))
-        else:
-            ax, ay, az = (np.arange(f, g + 1) for f, g in zip(first, last, strict=True))
-            wanted = ((ax[:, None, None] * self.dims[1] + ay[None, :, None]) * self.dims[2]
-                      + az[None, None, :]).ravel()  # fmt: skip
-            at = np.searchsorted(self.keys, wanted)
-            np.minimum(at, len(self.keys) - 1, out=at)
-            at = at[self.keys[at] == wanted]
-            if len(at) == 0:
-                return _NO_FACES, np.zeros((0, 3))
-            order = self.order
-            cand = np.concatenate([order[a:b] for a, b in zip(self.starts[at], self.ends[at])])  # noqa: B905
-            cand.sort()
-        c = self.centres[cand]
-        inside = ((c >= lo) & (c <= hi)).all(axis=1)
-        return cand[inside], c[inside]
 
 
 def _centre_grid(mesh: MeshIndex, typical_size: float) -> _CentreGrid:
