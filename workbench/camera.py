@@ -55,6 +55,7 @@ __all__ = [
     "pixel_rays",
     "pixel_centre_rays",
     "pixel_centre_rays_complete",
+    "pixel_centre_xy",
 ]
 
 
@@ -463,6 +464,15 @@ def pixel_centre_rays(intrinsics: Intrinsics, distortion: Distortion) -> np.ndar
     rays[~np.all(np.isfinite(rays), axis=1)] = np.nan
     rays.flags.writeable = False
     return rays
+
+
+@functools.lru_cache(maxsize=16)
+def pixel_centre_xy(intrinsics: Intrinsics, distortion: Distortion) -> np.ndarray:
+    """(H * W, 2) float32: the x, y of ``pixel_centre_rays`` (z is 1), contiguous. Ray
+    generation gathers from it: two thirds of the memory traffic of the full table."""
+    xy = np.ascontiguousarray(pixel_centre_rays(intrinsics, distortion)[:, :2])
+    xy.flags.writeable = False
+    return xy
 
 
 @functools.lru_cache(maxsize=16)

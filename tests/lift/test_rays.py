@@ -129,6 +129,8 @@ def test_detection_rays_match_pixel_rays(method, rng):
         {
             "det_id": range(n),
             "frame_id": rng.choice([0, 1, 2, 7], n),  # 2 is invalid, 7 unknown
+            "class": "coral",
+            "score": 1.0,
             "x1": x1,
             "y1": y1,
             "x2": x1 + rng.uniform(1, 40, n),

@@ -39,7 +39,7 @@ def grid_rays(first, n_xy, spacing, counts, starts, frame_of, lift, table, width
         first, n_xy, spacing, counts: the grids (``lift.mesh.lattice_layout``).
         starts: (N,) first ray of each detection; frame_of: (N,) frame index.
         lift: (F, 3, 6) float32, [x, y, 1] @ lift[f] = [origin, direction] in the world.
-        table: (H * W, 3) float32 camera-frame directions of the pixel centres.
+        table: (H * W, 2) float32 camera-frame x, y of the pixel centres' rays (z = 1).
     """
     for i in nb.prange(len(starts)):
         if counts[i] == 0:
@@ -47,13 +47,16 @@ def grid_rays(first, n_xy, spacing, counts, starts, frame_of, lift, table, width
         k = starts[i]
         f = frame_of[i]
         s = spacing[i]
+        # z = 1: the origin is row 2 of the lift, and row 2 adds to the direction as is.
+        o0, o1, o2 = lift[f, 2, 0], lift[f, 2, 1], lift[f, 2, 2]
         for row in range(n_xy[i, 1]):
             v = first[i, 1] + row * s
             for col in range(n_xy[i, 0]):
                 p = v * width + first[i, 0] + col * s
-                x, y, z = table[p, 0], table[p, 1], table[p, 2]
-                for j in range(6):
-                    rays[k, j] = x * lift[f, 0, j] + y * lift[f, 1, j] + z * lift[f, 2, j]
+                x, y = table[p, 0], table[p, 1]
+                rays[k, 0], rays[k, 1], rays[k, 2] = o0, o1, o2
+                for j in range(3, 6):
+                    rays[k, j] = x * lift[f, 0, j] + y * lift[f, 1, j] + lift[f, 2, j]
                 k += 1
 
 
@@ -71,25 +74,30 @@ def direction_rays(directions, starts, counts, frame_of, lift, rays):
 @nb.njit(parallel=True, cache=True)
 def hit_extents(rays, t, face, starts, counts, lo, hi, n_hits):
     """Per detection: the number of rays that hit and the min / max of their hit points
-    origin + t * direction (in float64); lo / hi stay NaN without hits."""
+    origin + t * direction (in float64); lo / hi stay NaN without hits.
+
+    A detection's rays share one origin, and rounding is monotonic, so origin + min(t * d)
+    equals min(origin + t * d) exactly; float32 t * d is exact in float64."""
     for i in nb.prange(len(starts)):
         c = 0
         l0 = l1 = l2 = np.inf
         h0 = h1 = h2 = -np.inf
         for k in range(starts[i], starts[i] + counts[i]):
-            if face[k] < 0:
-                continue
-            c += 1
-            tk = np.float64(t[k])
-            x = np.float64(rays[k, 0]) + tk * np.float64(rays[k, 3])
-            y = np.float64(rays[k, 1]) + tk * np.float64(rays[k, 4])
-            z = np.float64(rays[k, 2]) + tk * np.float64(rays[k, 5])
-            l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
-            h0, h1, h2 = max(h0, x), max(h1, y), max(h2, z)
+            hit = face[k] >= 0
+            c += hit
+            tk = np.float64(t[k]) if hit else 0.0
+            x = tk * np.float64(rays[k, 3])
+            y = tk * np.float64(rays[k, 4])
+            z = tk * np.float64(rays[k, 5])
+            if hit:
+                l0, l1, l2 = min(l0, x), min(l1, y), min(l2, z)
+                h0, h1, h2 = max(h0, x), max(h1, y), max(h2, z)
         n_hits[i] = c
         if c > 0:
-            lo[i, 0], lo[i, 1], lo[i, 2] = l0, l1, l2
-            hi[i, 0], hi[i, 1], hi[i, 2] = h0, h1, h2
+            a = starts[i]
+            o0, o1, o2 = np.float64(rays[a, 0]), np.float64(rays[a, 1]), np.float64(rays[a, 2])
+            lo[i, 0], lo[i, 1], lo[i, 2] = o0 + l0, o1 + l1, o2 + l2
+            hi[i, 0], hi[i, 1], hi[i, 2] = o0 + h0, o1 + h1, o2 + h2
 
 
 @nb.njit(parallel=True, cache=True)
@@ -166,23 +174,11 @@ def vote_components(face, starts, counts, of_face, face_class, det_class, best, 
 
 
 @nb.njit(cache=True)
-def _find_cell(keys, key):
-    """Index of ``key`` in the sorted ``keys``, or -1."""
-    a, b = 0, len(keys)
-    while a < b:
-        mid = (a + b) // 2
-        if keys[mid] < key:
-            a = mid + 1
-        else:
-            b = mid
-    return a if a < len(keys) and keys[a] == key else -1
-
-
-@nb.njit(cache=True)
-def _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min, cell_max,
+def _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min, cell_max,
                order, out, at):  # fmt: skip
     """Faces of box i whose centres lie in [lo[i], hi[i]]: their count and extents; their ids
-    are written to out[at:] when ``out`` is long enough (a second pass)."""
+    are written to out[at:] when ``out`` is long enough (a second pass). ``slot``: (cells,)
+    index of each grid cell in starts / ends / cell_min / cell_max, -1 for empty cells."""
     first = np.empty(3, np.int64)
     last = np.empty(3, np.int64)
     for a in range(3):
@@ -199,39 +195,42 @@ def _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_
     for ix in range(first[0], last[0] + 1):
         for iy in range(first[1], last[1] + 1):
             for iz in range(first[2], last[2] + 1):
-                c = _find_cell(keys, (ix * dims[1] + iy) * dims[2] + iz)
+                c = slot[(ix * dims[1] + iy) * dims[2] + iz]
                 if c < 0:
                     continue
                 interior = True
                 for a in range(3):
                     if cell_min[c, a] < lo[i, a] or cell_max[c, a] > hi[i, a]:
                         interior = False
-                for k in range(starts[c], ends[c]):
-                    if not interior:
-                        inside = True
-                        for a in range(3):
-                            if centres[k, a] < lo[i, a] or centres[k, a] > hi[i, a]:
-                                inside = False
-                        if not inside:
-                            continue
-                    if write:
-                        out[at + n] = order[k]
-                    n += 1
-                    if not interior:
-                        for a in range(3):
-                            box_lo[a] = min(box_lo[a], centres[k, a])
-                            box_hi[a] = max(box_hi[a], centres[k, a])
                 if interior:
+                    if write:
+                        for k in range(starts[c], ends[c]):
+                            out[at + n + k - starts[c]] = order[k]
+                    n += ends[c] - starts[c]
                     for a in range(3):
                         box_lo[a] = min(box_lo[a], cell_min[c, a])
                         box_hi[a] = max(box_hi[a], cell_max[c, a])
+                    continue
+                for k in range(starts[c], ends[c]):
+                    inside = True
+                    for a in range(3):
+                        if centres[k, a] < lo[i, a] or centres[k, a] > hi[i, a]:
+                            inside = False
+                    if not inside:
+                        continue
+                    if write:
+                        out[at + n] = order[k]
+                    n += 1
+                    for a in range(3):
+                        box_lo[a] = min(box_lo[a], centres[k, a])
+                        box_hi[a] = max(box_hi[a], centres[k, a])
     if n == 0:
         return 0, np.full(3, np.nan), np.full(3, np.nan)
     return n, box_lo, box_hi
 
 
 @nb.njit(parallel=True, cache=True)
-def faces_in_boxes(lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min, cell_max,
+def faces_in_boxes(lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min, cell_max,
                    order, counts, out_lo, out_hi):  # fmt: skip
     """First pass of the face-in-box queries: counts and extents of every box (rows of lo
     that are NaN, or flagged by a count of -1 on entry, are skipped)."""
@@ -239,7 +238,7 @@ def faces_in_boxes(lo, hi, origin, cell, dims, keys, starts, ends, centres, cell
     for i in nb.prange(len(lo)):
         if counts[i] < 0 or np.isnan(lo[i, 0]):
             continue
-        n, a, b = _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres,
+        n, a, b = _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres,
                              cell_min, cell_max, order, empty, 0)  # fmt: skip
         counts[i] = n
         for j in range(3):
@@ -248,11 +247,11 @@ def faces_in_boxes(lo, hi, origin, cell, dims, keys, starts, ends, centres, cell
 
 
 @nb.njit(parallel=True, cache=True)
-def fill_faces_in_boxes(lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min,
+def fill_faces_in_boxes(lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min,
                         cell_max, order, counts, offsets, out):  # fmt: skip
     """Second pass: the face ids of every box, at ``offsets``."""
     for i in nb.prange(len(lo)):
         if counts[i] <= 0:
             continue
-        _box_faces(i, lo, hi, origin, cell, dims, keys, starts, ends, centres, cell_min,
+        _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min,
                    cell_max, order, out[offsets[i] : offsets[i] + counts[i]], 0)  # fmt: skip

@@ -280,21 +280,24 @@ def _frame_table(frames) -> _FrameTable:
 
 
 def detection_rays(
-    detections: pd.DataFrame, frames, config: LiftConfig, scratch: np.ndarray | None = None
+    detections, frames, config: LiftConfig, scratch: np.ndarray | None = None
 ) -> DetectionRays:
     """World rays of every detection (``frames``: the scene's frames). Grid pixels are looked
     up in the camera model's table of pixel-centre rays (undistorted once per model,
     ``camera.pixel_centre_rays``); corners (``core``) are undistorted exactly. Detections of
     one frame share one transform; detections of unknown or invalid frames get no rays.
     ``scratch``: a flat float32 buffer to write the rays into when it is large enough
-    (fresh pages cost about 1 ms per 6 MB here); the rays then live in it."""
-    from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete, undistort_pixels
+    (fresh pages cost about 1 ms per 6 MB here); the rays then live in it.
+    ``detections``: a detections table, or the arrays ``check_detections`` returned for it."""
+    from workbench.camera import pixel_centre_rays_complete, pixel_centre_xy, undistort_pixels
+    from workbench.detect import DetectionArrays, check_detections
     from workbench.lift import kernels
 
+    arrays = detections if isinstance(detections, DetectionArrays) else check_detections(detections)
     table = _frame_table(frames)
     models = table.models
-    boxes = np.column_stack([detections[c].to_numpy(np.float64) for c in ("x1", "y1", "x2", "y2")])
-    frame_of = table.positions_of(detections["frame_id"].to_numpy())
+    boxes = arrays.boxes
+    frame_of = table.positions_of(arrays.frame_id)
     order = np.argsort(frame_of, kind="stable")
     order = order[frame_of[order] >= 0]
     frame_of = frame_of[order]
@@ -343,7 +346,7 @@ def detection_rays(
         for rows, intrinsics, distortion in groups:
             kernels.run(
                 kernels.grid_rays, first[rows], n_xy[rows], spacing[rows], counts[rows], starts[rows],
-                frame_of[rows], table.lift, pixel_centre_rays(intrinsics, distortion),
+                frame_of[rows], table.lift, pixel_centre_xy(intrinsics, distortion),
                 intrinsics.width, rays,
             )  # fmt: skip
     n_unprojectable = np.zeros(len(order), np.int64)
@@ -377,7 +380,7 @@ def backproject(
     """
     from workbench.detect import check_detections
 
-    check_detections(detections)
+    arrays = check_detections(detections)
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
     n_det = len(detections)
     # One ray buffer per mesh, reused by calls that find it free.
@@ -385,19 +388,20 @@ def backproject(
     own_scratch = lock.acquire(blocking=False)
     try:
         scratch = mesh.__dict__.get("_scratch") if own_scratch else None
-        batch = detection_rays(detections, scene.frames, config, scratch)
+        batch = detection_rays(arrays, scene.frames, config, scratch)
         if own_scratch and (scratch is None or batch.rays.base is not scratch):
             mesh.__dict__["_scratch"] = batch.rays.reshape(-1)  # keep the larger buffer
-        return _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det)
+        return _backproject_rays(detections, arrays, mesh, config, class_ids, batch)
     finally:
         if own_scratch:
             lock.release()
 
 
-def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
+def _backproject_rays(detections, arrays, mesh, config, class_ids, batch):
     """backproject, from the detections' rays on."""
     from workbench.lift import kernels
 
+    n_det = len(arrays.det_id)
     t, face = mesh.cast_packed(batch.rays)
     counts = batch.counts
     starts = np.cumsum(counts) - counts
@@ -408,7 +412,11 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
     hi = np.full((len(counts), 3), np.nan)
     extent_of_faces = config.method != "core" and config.dense_extent == "faces"
     whole_components = config.method == "faces_cc" and not config.cc_within_box
-    det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+    # Classes matter only to faces_cc; other methods take every face.
+    if config.method == "faces_cc":
+        det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
+    else:
+        det_class = np.zeros(len(counts), np.int64)
     if whole_components:
         best, n_hits = _vote_components(mesh, face, counts, det_class)
     elif extent_of_faces:
@@ -442,7 +450,8 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
         if config.method in ("faces", "faces_cc"):
             grid = _centre_grid(mesh, np.nanmedian(hi - lo) if has.any() else 1.0)
             ids, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
-            inside = np.split(ids, np.cumsum(n_inside)[:-1]) if len(n_inside) else []
+            ends = np.cumsum(n_inside).tolist()
+            inside = [ids[a - k : a] for a, k in zip(ends, n_inside.tolist())]
             if config.method == "faces":
                 lo[:], hi[:], n_faces[:] = lo_in, hi_in, n_inside
                 used = inside
@@ -472,19 +481,20 @@ def _backproject_rays(scene, detections, mesh, config, class_ids, batch, n_det):
     n_faces_all[order] = n_faces
     used_all = np.empty(n_det, dtype=object)
     used_all[:] = [_NO_FACES] * n_det
-    used_in_order = np.empty(len(used), dtype=object)
-    used_in_order[:] = used
-    used_all[order] = used_in_order
+    if config.method != "core" and config.method != "dense":
+        used_in_order = np.empty(len(used), dtype=object)
+        used_in_order[:] = used
+        used_all[order] = used_in_order
     centre, size = (lo_all + hi_all) / 2, hi_all - lo_all
     status = _box_status(batch, n_hits, lo, config, det_class, n_det)
     table = pd.DataFrame(
         {
-            "det_id": detections["det_id"].to_numpy(),
-            "frame_id": detections["frame_id"].to_numpy(),
+            "det_id": arrays.det_id,
+            "frame_id": arrays.frame_id,
             "class": detections["class"].array,  # as given: no string conversions
-            "score": detections["score"].to_numpy(),
+            "score": arrays.score,
             "method": pd.Categorical.from_codes(
-                np.zeros(n_det, np.int8), dtype=pd.CategoricalDtype([config.method]), validate=False
+                np.zeros(n_det, np.int8), dtype=_METHOD_TYPES[config.method], validate=False
             ),
             "n_rays": n_rays_all,
             "n_hits": n_hits_all,
@@ -524,6 +534,7 @@ STATUS = (
     "no_box",
 )
 _STATUS_TYPE = pd.CategoricalDtype(STATUS)
+_METHOD_TYPES = {m: pd.CategoricalDtype([m]) for m in METHODS}
 
 
 def _box_status(batch, n_hits, lo, config, det_class, n_det) -> np.ndarray:
@@ -679,6 +690,10 @@ def _best_component(
     return candidate_faces[labels == int(np.argmax(votes))]
 
 
+_CELLS_PER_BOX = 2  # grid cells per typical box side
+_MAX_GRID_CELLS = 2**24  # 64 MB of cell map
+
+
 class _CentreGrid:
     """Face centres bucketed in a uniform grid of cubic cells: a box query visits the cells
     it overlaps instead of all faces."""
@@ -688,10 +703,15 @@ class _CentreGrid:
         self.origin = centres.min(axis=0) if len(centres) else np.zeros(3)
         cells = np.floor((centres - self.origin) / cell).astype(np.int64)
         self.dims = cells.max(axis=0) + 1 if len(centres) else np.ones(3, np.int64)
+        if np.prod(self.dims.astype(np.float64)) > _MAX_GRID_CELLS:
+            raise ValueError(f"_CentreGrid: cell {cell} gives {self.dims} cells, too many")
         flat = (cells[:, 0] * self.dims[1] + cells[:, 1]) * self.dims[2] + cells[:, 2]
         self.order = np.argsort(flat, kind="stable")
         self.keys, self.starts = np.unique(flat[self.order], return_index=True)
         self.ends = np.append(self.starts[1:], len(flat))
+        # A dense cell -> slot map: the queries look cells up in O(1).
+        self.slot = np.full(int(np.prod(self.dims)), -1, np.int32)
+        self.slot[self.keys] = np.arange(len(self.keys), dtype=np.int32)
         self.sorted_centres = centres[self.order]  # cell after cell: candidates are runs
         if len(self.keys):
             self.cell_min = np.minimum.reduceat(self.sorted_centres, self.starts, axis=0)
@@ -730,7 +750,7 @@ class _CentreGrid:
         span = np.clip(b, 0, self.dims - 1) - np.clip(a, 0, self.dims - 1) + 1
         huge = usable & (np.prod(np.maximum(span, 0), axis=1) > max_cells)
         counts[huge] = -1  # the kernels skip these
-        grid = (self.origin, float(self.cell), self.dims, self.keys, self.starts, self.ends,
+        grid = (self.origin, float(self.cell), self.dims, self.slot, self.starts, self.ends,
                 self.sorted_centres, self.cell_min, self.cell_max, self.order)  # fmt: skip
         kernels.run(kernels.faces_in_boxes, lo, hi, *grid, counts, out_lo, out_hi)
         scanned = {}
@@ -754,8 +774,13 @@ def _centre_grid(mesh: MeshIndex, typical_size: float) -> _CentreGrid:
     """The face-centre grid with cells near half the typical box size (a power of two in
     metres, so calls with similar boxes share one grid), cached on the mesh."""
     size = typical_size if np.isfinite(typical_size) and typical_size > 0 else 1.0
-    cell = float(2.0 ** np.round(np.log2(max(size / 2, 1e-3))))
+    cell = float(2.0 ** np.round(np.log2(max(size / _CELLS_PER_BOX, 1e-3))))
     grids = mesh.__dict__.setdefault("_centre_grids", {})
+    if "extent" not in grids:
+        centres = mesh.centres
+        grids["extent"] = centres.max(axis=0) - centres.min(axis=0) if len(centres) else 0.0
+    while np.prod(np.floor(grids["extent"] / cell) + 1) > _MAX_GRID_CELLS:
+        cell *= 2  # the dense cell map must fit in memory
     if cell not in grids:
         grids[cell] = _CentreGrid(mesh.centres, cell)
     return grids[cell]
