@@ -382,7 +382,6 @@ def backproject(
 
     arrays = check_detections(detections)
     class_ids = class_ids or {name: k for k, name in enumerate(scene.classes)}
-    n_det = len(detections)
     # One ray buffer per mesh, reused by calls that find it free.
     lock = mesh.__dict__.setdefault("_scratch_lock", threading.Lock())
     own_scratch = lock.acquire(blocking=False)
@@ -451,7 +450,7 @@ def _backproject_rays(detections, arrays, mesh, config, class_ids, batch):
             grid = _centre_grid(mesh, np.nanmedian(hi - lo) if has.any() else 1.0)
             ids, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
             ends = np.cumsum(n_inside).tolist()
-            inside = [ids[a - k : a] for a, k in zip(ends, n_inside.tolist())]
+            inside = [ids[a - k : a] for a, k in zip(ends, n_inside.tolist(), strict=True)]
             if config.method == "faces":
                 lo[:], hi[:], n_faces[:] = lo_in, hi_in, n_inside
                 used = inside
