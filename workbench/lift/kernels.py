@@ -191,7 +191,13 @@ def _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_
     n = 0
     box_lo = np.full(3, np.inf)
     box_hi = np.full(3, -np.inf)
-    write = len(out) > 0
+    write = len(out) > at
+    full = len(out) - at - 1  # the last slot of this box
+    last_id = np.int64(-1)
+    l0, l1, l2 = lo[i, 0], lo[i, 1], lo[i, 2]
+    h0, h1, h2 = hi[i, 0], hi[i, 1], hi[i, 2]
+    b0 = b1 = b2 = np.inf
+    e0 = e1 = e2 = -np.inf
     for ix in range(first[0], last[0] + 1):
         for iy in range(first[1], last[1] + 1):
             for iz in range(first[2], last[2] + 1):
@@ -206,24 +212,39 @@ def _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_
                     if write:
                         for k in range(starts[c], ends[c]):
                             out[at + n + k - starts[c]] = order[k]
+                        last_id = order[ends[c] - 1]
                     n += ends[c] - starts[c]
                     for a in range(3):
                         box_lo[a] = min(box_lo[a], cell_min[c, a])
                         box_hi[a] = max(box_hi[a], cell_max[c, a])
                     continue
+                # Boundary cell: test every centre, without branches. The second pass writes
+                # each candidate at the next free slot (the last slot once all are full) and
+                # moves on only when it is inside; the last slot is restored at the end.
+                if write:
+                    for k in range(starts[c], ends[c]):
+                        x, y, z = centres[k, 0], centres[k, 1], centres[k, 2]
+                        inside = (
+                            (x >= l0) & (x <= h0) & (y >= l1) & (y <= h1) & (z >= l2) & (z <= h2)
+                        )
+                        out[at + min(n, full)] = order[k]
+                        last_id = order[k] if inside else last_id
+                        n += inside
+                    continue
                 for k in range(starts[c], ends[c]):
-                    inside = True
-                    for a in range(3):
-                        if centres[k, a] < lo[i, a] or centres[k, a] > hi[i, a]:
-                            inside = False
-                    if not inside:
-                        continue
-                    if write:
-                        out[at + n] = order[k]
-                    n += 1
-                    for a in range(3):
-                        box_lo[a] = min(box_lo[a], centres[k, a])
-                        box_hi[a] = max(box_hi[a], centres[k, a])
+                    x, y, z = centres[k, 0], centres[k, 1], centres[k, 2]
+                    inside = (x >= l0) & (x <= h0) & (y >= l1) & (y <= h1) & (z >= l2) & (z <= h2)
+                    n += inside
+                    b0 = min(b0, x if inside else np.inf)
+                    b1 = min(b1, y if inside else np.inf)
+                    b2 = min(b2, z if inside else np.inf)
+                    e0 = max(e0, x if inside else -np.inf)
+                    e1 = max(e1, y if inside else -np.inf)
+                    e2 = max(e2, z if inside else -np.inf)
+    if write and n > 0:
+        out[at + n - 1] = last_id
+    box_lo[0], box_lo[1], box_lo[2] = min(box_lo[0], b0), min(box_lo[1], b1), min(box_lo[2], b2)
+    box_hi[0], box_hi[1], box_hi[2] = max(box_hi[0], e0), max(box_hi[1], e1), max(box_hi[2], e2)
     if n == 0:
         return 0, np.full(3, np.nan), np.full(3, np.nan)
     return n, box_lo, box_hi
