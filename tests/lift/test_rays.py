@@ -11,7 +11,12 @@ from scipy.sparse.csgraph import connected_components
 
 from data_recipes.common import look_at
 from tests.lift.test_backprojection import oracle_detections, two_cube_scene
-from workbench.camera import pixel_centre_rays, pixel_centre_rays_complete, pixel_rays
+from workbench.camera import (
+    pixel_centre_rays,
+    pixel_centre_rays_complete,
+    pixel_centre_xy,
+    pixel_rays,
+)
 from workbench.lift.mesh import (
     LiftConfig,
     MeshIndex,
@@ -43,6 +48,9 @@ def test_pixel_centre_rays_match_opencv_undistortion():
     xy = cv2.undistortPoints(uv[:, None], K, LENS.coeffs, criteria=criteria)[:, 0]
     np.testing.assert_allclose(table[index, :2], xy, atol=2e-6)  # float32 rounding
     assert np.all(table[:, 2] == 1)
+    compact = pixel_centre_xy(INTR, LENS)  # what ray generation gathers from
+    assert compact.flags.c_contiguous and not compact.flags.writeable
+    np.testing.assert_array_equal(compact, table[:, :2])
 
 
 def test_pixel_centre_rays_pinhole_is_inverse_intrinsics():
