@@ -174,54 +174,93 @@ def vote_components(face, starts, counts, of_face, face_class, det_class, best, 
 
 
 @nb.njit(cache=True)
-def _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min, cell_max,
-               order, out, at):  # fmt: skip
-    """Faces of box i whose centres lie in [lo[i], hi[i]]: their count and extents; their ids
-    are written to out[at:] when ``out`` is long enough (a second pass). ``slot``: (cells,)
-    index of each grid cell in starts / ends / cell_min / cell_max, -1 for empty cells."""
-    first = np.empty(3, np.int64)
-    last = np.empty(3, np.int64)
+def _cell_range(i, lo, hi, origin, cell, dims, first, last):
+    """The grid cells box i overlaps, into first / last (3,); False when it misses the grid."""
     for a in range(3):
         f = np.floor((lo[i, a] - origin[a]) / cell)
         g = np.floor((hi[i, a] - origin[a]) / cell)
         if g < 0 or f > dims[a] - 1:
-            return 0, np.full(3, np.nan), np.full(3, np.nan)
+            return False
         first[a] = max(np.int64(f), 0)
         last[a] = min(np.int64(g), dims[a] - 1)
-    n = 0
-    box_lo = np.full(3, np.inf)
-    box_hi = np.full(3, -np.inf)
-    write = len(out) > at
-    full = len(out) - at - 1  # the last slot of this box
-    last_id = np.int64(-1)
-    l0, l1, l2 = lo[i, 0], lo[i, 1], lo[i, 2]
-    h0, h1, h2 = hi[i, 0], hi[i, 1], hi[i, 2]
-    b0 = b1 = b2 = np.inf
-    e0 = e1 = e2 = -np.inf
-    for ix in range(first[0], last[0] + 1):
-        for iy in range(first[1], last[1] + 1):
-            for iz in range(first[2], last[2] + 1):
-                c = slot[(ix * dims[1] + iy) * dims[2] + iz]
-                if c < 0:
-                    continue
-                interior = True
-                for a in range(3):
-                    if cell_min[c, a] < lo[i, a] or cell_max[c, a] > hi[i, a]:
-                        interior = False
-                if interior:
-                    if write:
+    return True
+
+
+@nb.njit(parallel=True, cache=True)
+def face_capacity(lo, hi, origin, cell, dims, slot, starts, ends, capacity):
+    """Per box, the number of faces in the cells it overlaps: an upper bound of its count
+    (rows of lo that are NaN, or flagged by a capacity of -1 on entry, get 0)."""
+    for i in nb.prange(len(lo)):
+        if capacity[i] < 0 or np.isnan(lo[i, 0]):
+            capacity[i] = 0
+            continue
+        first = np.empty(3, np.int64)
+        last = np.empty(3, np.int64)
+        total = 0
+        if _cell_range(i, lo, hi, origin, cell, dims, first, last):
+            for ix in range(first[0], last[0] + 1):
+                for iy in range(first[1], last[1] + 1):
+                    for iz in range(first[2], last[2] + 1):
+                        c = slot[(ix * dims[1] + iy) * dims[2] + iz]
+                        if c >= 0:
+                            total += ends[c] - starts[c]
+        capacity[i] = total
+
+
+@nb.njit(parallel=True, cache=True)
+def faces_in_boxes(lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min, cell_max,
+                   order, offsets, capacity, out, counts, out_lo, out_hi):  # fmt: skip
+    """The face-in-box queries in one pass: box i's faces whose centres lie in
+    [lo[i], hi[i]] go to out[offsets[i]:] (at most ``capacity[i]``, from ``face_capacity``),
+    with their count and the min / max of their centres (NaN when none).
+
+    ``slot``: (cells,) index of each grid cell in starts / ends / cell_min / cell_max, -1
+    for empty cells. Cells whose centres all lie inside the box are copied whole, with their
+    stored bounds; the centres of the other cells are tested without branches: each
+    candidate is written at the next free slot (the box's last slot once all are taken) and
+    the count advances only when it is inside; the last slot is restored at the end."""
+    for i in nb.prange(len(lo)):
+        if capacity[i] == 0:
+            continue
+        first = np.empty(3, np.int64)
+        last = np.empty(3, np.int64)
+        if not _cell_range(i, lo, hi, origin, cell, dims, first, last):
+            continue
+        at = offsets[i]
+        full = capacity[i] - 1
+        l0, l1, l2 = lo[i, 0], lo[i, 1], lo[i, 2]
+        h0, h1, h2 = hi[i, 0], hi[i, 1], hi[i, 2]
+        b0 = b1 = b2 = np.inf
+        e0 = e1 = e2 = -np.inf
+        n = 0
+        last_id = np.int64(-1)
+        for ix in range(first[0], last[0] + 1):
+            for iy in range(first[1], last[1] + 1):
+                for iz in range(first[2], last[2] + 1):
+                    c = slot[(ix * dims[1] + iy) * dims[2] + iz]
+                    if c < 0:
+                        continue
+                    interior = (
+                        (cell_min[c, 0] >= l0) & (cell_max[c, 0] <= h0)
+                        & (cell_min[c, 1] >= l1) & (cell_max[c, 1] <= h1)
+                        & (cell_min[c, 2] >= l2) & (cell_max[c, 2] <= h2)
+                    )  # fmt: skip
+                    if interior:
                         for k in range(starts[c], ends[c]):
                             out[at + n + k - starts[c]] = order[k]
+                        n += ends[c] - starts[c]
                         last_id = order[ends[c] - 1]
-                    n += ends[c] - starts[c]
-                    for a in range(3):
-                        box_lo[a] = min(box_lo[a], cell_min[c, a])
-                        box_hi[a] = max(box_hi[a], cell_max[c, a])
-                    continue
-                # Boundary cell: test every centre, without branches. The second pass writes
-                # each candidate at the next free slot (the last slot once all are full) and
-                # moves on only when it is inside; the last slot is restored at the end.
-                if write:
+                        b0, b1, b2 = (
+                            min(b0, cell_min[c, 0]),
+                            min(b1, cell_min[c, 1]),
+                            min(b2, cell_min[c, 2]),
+                        )
+                        e0, e1, e2 = (
+                            max(e0, cell_max[c, 0]),
+                            max(e1, cell_max[c, 1]),
+                            max(e2, cell_max[c, 2]),
+                        )
+                        continue
                     for k in range(starts[c], ends[c]):
                         x, y, z = centres[k, 0], centres[k, 1], centres[k, 2]
                         inside = (
@@ -230,49 +269,14 @@ def _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_
                         out[at + min(n, full)] = order[k]
                         last_id = order[k] if inside else last_id
                         n += inside
-                    continue
-                for k in range(starts[c], ends[c]):
-                    x, y, z = centres[k, 0], centres[k, 1], centres[k, 2]
-                    inside = (x >= l0) & (x <= h0) & (y >= l1) & (y <= h1) & (z >= l2) & (z <= h2)
-                    n += inside
-                    b0 = min(b0, x if inside else np.inf)
-                    b1 = min(b1, y if inside else np.inf)
-                    b2 = min(b2, z if inside else np.inf)
-                    e0 = max(e0, x if inside else -np.inf)
-                    e1 = max(e1, y if inside else -np.inf)
-                    e2 = max(e2, z if inside else -np.inf)
-    if write and n > 0:
-        out[at + n - 1] = last_id
-    box_lo[0], box_lo[1], box_lo[2] = min(box_lo[0], b0), min(box_lo[1], b1), min(box_lo[2], b2)
-    box_hi[0], box_hi[1], box_hi[2] = max(box_hi[0], e0), max(box_hi[1], e1), max(box_hi[2], e2)
-    if n == 0:
-        return 0, np.full(3, np.nan), np.full(3, np.nan)
-    return n, box_lo, box_hi
-
-
-@nb.njit(parallel=True, cache=True)
-def faces_in_boxes(lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min, cell_max,
-                   order, counts, out_lo, out_hi):  # fmt: skip
-    """First pass of the face-in-box queries: counts and extents of every box (rows of lo
-    that are NaN, or flagged by a count of -1 on entry, are skipped)."""
-    empty = np.zeros(0, np.int64)
-    for i in nb.prange(len(lo)):
-        if counts[i] < 0 or np.isnan(lo[i, 0]):
-            continue
-        n, a, b = _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres,
-                             cell_min, cell_max, order, empty, 0)  # fmt: skip
+                        b0 = min(b0, x if inside else np.inf)
+                        b1 = min(b1, y if inside else np.inf)
+                        b2 = min(b2, z if inside else np.inf)
+                        e0 = max(e0, x if inside else -np.inf)
+                        e1 = max(e1, y if inside else -np.inf)
+                        e2 = max(e2, z if inside else -np.inf)
         counts[i] = n
-        for j in range(3):
-            out_lo[i, j] = a[j]
-            out_hi[i, j] = b[j]
-
-
-@nb.njit(parallel=True, cache=True)
-def fill_faces_in_boxes(lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min,
-                        cell_max, order, counts, offsets, out):  # fmt: skip
-    """Second pass: the face ids of every box, at ``offsets``."""
-    for i in nb.prange(len(lo)):
-        if counts[i] <= 0:
-            continue
-        _box_faces(i, lo, hi, origin, cell, dims, slot, starts, ends, centres, cell_min,
-                   cell_max, order, out[offsets[i] : offsets[i] + counts[i]], 0)  # fmt: skip
+        if n > 0:
+            out[at + n - 1] = last_id
+            out_lo[i, 0], out_lo[i, 1], out_lo[i, 2] = b0, b1, b2
+            out_hi[i, 0], out_hi[i, 1], out_hi[i, 2] = e0, e1, e2

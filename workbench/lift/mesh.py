@@ -448,9 +448,7 @@ def _backproject_rays(detections, arrays, mesh, config, class_ids, batch):
             reduce_extent(np.take(face_lo, face, axis=0), np.take(face_hi, face, axis=0))
         if config.method in ("faces", "faces_cc"):
             grid = _centre_grid(mesh, np.nanmedian(hi - lo) if has.any() else 1.0)
-            ids, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
-            ends = np.cumsum(n_inside).tolist()
-            inside = [ids[a - k : a] for a, k in zip(ends, n_inside.tolist(), strict=True)]
+            inside, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
             if config.method == "faces":
                 lo[:], hi[:], n_faces[:] = lo_in, hi_in, n_inside
                 used = inside
@@ -726,11 +724,11 @@ class _CentreGrid:
         Args:
             lo, hi: (N, 3) box corners; rows with NaN get no faces.
         Returns:
-            face ids of box 0, then box 1, ... (cell order; each box's faces whose centres
-            lie in [lo - slack, hi + slack]), (N,) counts, and (N, 3) min / max of those
-            centres (NaN for empty boxes). Cells whose centres all lie inside a box take
-            their stored bounds; boxes over more than ``max_cells`` cells are scanned face by
-            face instead.
+            a list of N arrays: each box's face ids (cell order; its faces whose centres lie
+            in [lo - slack, hi + slack]; views into one buffer), (N,) counts, and (N, 3)
+            min / max of those centres (NaN for empty boxes). Cells whose centres all lie
+            inside a box are taken whole, with their stored bounds; boxes over more than
+            ``max_cells`` cells are scanned face by face instead.
         """
         from workbench.lift import kernels
 
@@ -741,31 +739,32 @@ class _CentreGrid:
         out_lo = np.full((n, 3), np.nan)
         out_hi = np.full((n, 3), np.nan)
         if n == 0 or len(self.keys) == 0:
-            return np.zeros(0, np.int64), counts, out_lo, out_hi
+            return [_NO_FACES] * n, counts, out_lo, out_hi
         usable = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
         with np.errstate(invalid="ignore"):
             a = np.floor((np.where(usable[:, None], lo, 0) - self.origin) / self.cell)
             b = np.floor((np.where(usable[:, None], hi, 0) - self.origin) / self.cell)
         span = np.clip(b, 0, self.dims - 1) - np.clip(a, 0, self.dims - 1) + 1
         huge = usable & (np.prod(np.maximum(span, 0), axis=1) > max_cells)
-        counts[huge] = -1  # the kernels skip these
-        grid = (self.origin, float(self.cell), self.dims, self.slot, self.starts, self.ends,
-                self.sorted_centres, self.cell_min, self.cell_max, self.order)  # fmt: skip
-        kernels.run(kernels.faces_in_boxes, lo, hi, *grid, counts, out_lo, out_hi)
-        scanned = {}
+        capacity = np.where(huge, -1, 0)  # the kernels skip these
+        grid = (self.origin, float(self.cell), self.dims, self.slot, self.starts, self.ends)
+        kernels.run(kernels.face_capacity, lo, hi, *grid, capacity)
+        offsets = np.cumsum(capacity) - capacity
+        # Each box writes into its own upper-bound slots, so one pass suffices; the pages
+        # of slots left unused are never touched.
+        out = np.empty(int(capacity.sum()), np.int64)
+        kernels.run(
+            kernels.faces_in_boxes, lo, hi, *grid, self.sorted_centres, self.cell_min,
+            self.cell_max, self.order, offsets, capacity, out, counts, out_lo, out_hi,
+        )  # fmt: skip
+        ids = [out[a : a + k] for a, k in zip(offsets.tolist(), counts.tolist(), strict=True)]
         for i in np.flatnonzero(huge).tolist():
             inside = np.all((self.centres >= lo[i]) & (self.centres <= hi[i]), axis=1)
-            scanned[i] = np.flatnonzero(inside)
-            counts[i] = len(scanned[i])
+            ids[i] = np.flatnonzero(inside)
+            counts[i] = len(ids[i])
             if counts[i]:
-                pts = self.centres[scanned[i]]
+                pts = self.centres[ids[i]]
                 out_lo[i], out_hi[i] = pts.min(axis=0), pts.max(axis=0)
-        offsets = np.cumsum(counts) - counts
-        ids = np.empty(int(counts.sum()), np.int64)
-        fill = np.where(huge, 0, counts)
-        kernels.run(kernels.fill_faces_in_boxes, lo, hi, *grid, fill, offsets, ids)
-        for i, found in scanned.items():
-            ids[offsets[i] : offsets[i] + counts[i]] = found
         return ids, counts, out_lo, out_hi
 
 

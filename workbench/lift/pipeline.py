@@ -135,7 +135,7 @@ def visible_frames(
     result = {}
     for box, obj_id in zip(boxes, objects["object_id"], strict=True):
         corners = box.corners()
-        ids, _, _, _ = grid.query_many(corners.min(axis=0)[None], corners.max(axis=0)[None])
+        (ids,), _, _, _ = grid.query_many(corners.min(axis=0)[None], corners.max(axis=0)[None])
         ids = np.sort(ids)
         centres = mesh.centres[ids]
         local = np.abs((centres - box.center) @ box.R) <= box.size / 2 + 1e-9
