@@ -20,11 +20,13 @@ def _():
 @app.cell
 def _(mo):
     mo.md(r"""
-    # Back-projecting 2D detections onto a reef mesh (the coral paper)
+    # Back-projecting 2D detections onto a mesh (the coral paper)
 
     Noisy-oracle detections in every image are lifted onto the reconstruction by ray
     casting, merged across views, and evaluated as the paper's Table 2: the merged 3D boxes
     projected back into the images (mAP over IoU 0.2..0.8), plus 3D AP against the truth.
+    The indoor scene's furniture is built of unwelded parts: `faces_cc` finds whole objects
+    there only with a component gap of a few noise sigmas (its vertex noise is 4 mm).
     """)
 
 
@@ -33,18 +35,20 @@ def _(mo):
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="detector")
     method = mo.ui.dropdown(["core", "dense", "faces", "faces_cc"], value="faces_cc", label="method")
     merge = mo.ui.slider(0.3, 0.9, step=0.1, value=0.6, label="merge IoU")
-    mo.hstack([oracle, method, merge])
-    return merge, method, oracle
+    scene_name = mo.ui.dropdown(["reef_survey", "indoor_rooms"], value="reef_survey", label="scene (tiny preset)")
+    gap = mo.ui.number(start=0.0, stop=0.1, step=0.005, value=0.0, label="faces_cc component gap (m)")
+    mo.hstack([scene_name, oracle, method, merge, gap])
+    return gap, merge, method, oracle, scene_name
 
 
 @app.cell
-def _(Path, data_recipes, read_scene, tempfile):
-    scene = read_scene(data_recipes.run("reef_survey", Path(tempfile.mkdtemp()) / "reef", preset="tiny", progress=False))
+def _(Path, data_recipes, read_scene, scene_name, tempfile):
+    scene = read_scene(data_recipes.run(scene_name.value, Path(tempfile.mkdtemp()) / scene_name.value, preset="tiny", progress=False))
     return (scene,)
 
 
 @app.cell
-def _(merge, method, mo, oracle, scene):
+def _(gap, merge, method, mo, oracle, scene):
     import pandas as pd
 
     from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
@@ -56,9 +60,9 @@ def _(merge, method, mo, oracle, scene):
     mesh = mesh_index(scene)
     rows = []
     for name in ("core", "dense", "faces", "faces_cc"):
-        _, _, s, _ = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=name), merge.value), truth, mesh)
+        _, _, s, _ = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=name, component_gap=gap.value), merge.value), truth, mesh)
         rows.append({"method": name, "2D mAP": s["map_2d"], "reprojected mAP": s["map_reprojected"], "reprojected mAP, every visible image": s["map_reprojected_visible"], "3D AP@0.25": s["ap3d_25"], "3D AP@0.5": s["ap3d_50"], **s["counts"]})
-    view_boxes, objects, summary, evaluation = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=method.value), merge.value), truth, mesh)
+    view_boxes, objects, summary, evaluation = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=method.value, component_gap=gap.value), merge.value), truth, mesh)
     mo.vstack([mo.md("## Methods side by side (the shape of the paper's Table 2)"), mo.ui.table(pd.DataFrame(rows).round(3), selection=None)])
     return detections, evaluation, objects, view_boxes
 

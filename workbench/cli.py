@@ -269,7 +269,10 @@ def cmd_backproject(args: argparse.Namespace) -> int:
             raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
         detections = NoisyOracle(args.oracle)(scene, truth_2d)
     config = BackprojectConfig(
-        LiftConfig(method=args.method, dense_step_px=args.dense_step), args.merge_iou
+        LiftConfig(
+            method=args.method, dense_step_px=args.dense_step, component_gap=args.component_gap
+        ),
+        args.merge_iou,
     )
     view_boxes, objects, summary, evaluation = run_backprojection(
         scene, detections, config, truth_2d
@@ -371,6 +374,12 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--method", choices=("core", "dense", "faces", "faces_cc"), default="faces_cc")
     bp.add_argument("--merge-iou", type=float, default=0.6)
     bp.add_argument("--dense-step", type=float, default=8.0, help="pixels between dense rays")
+    bp.add_argument(
+        "--component-gap",
+        type=float,
+        default=0.0,
+        help="faces_cc: join same-class parts closer than this (scene units; 0: shared vertices)",
+    )
     bp.add_argument("--out", type=Path, required=True)
     bp.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     bp.set_defaults(func=cmd_backproject)

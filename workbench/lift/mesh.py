@@ -48,6 +48,10 @@ class LiftConfig:
     # rays hit most, so a view that sees part of an object still yields the whole object;
     # True keeps only its faces inside the back-projected box (the paper's wording).
     cc_within_box: bool = False
+    # faces_cc: components also join same-class surfaces that come within this distance
+    # (metres; a vertex of one within it of the other's surface). 0 keeps the paper's rule,
+    # shared vertices only; a few millimetres joins objects built of unwelded parts.
+    component_gap: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -56,6 +60,10 @@ class LiftConfig:
             raise ValueError("LiftConfig.dense_step_px must be positive")
         if int(self.max_rays_per_detection) < 1:
             raise ValueError("LiftConfig.max_rays_per_detection must be at least 1")
+        if not (np.isfinite(self.component_gap) and self.component_gap >= 0):
+            raise ValueError(
+                f"LiftConfig.component_gap must be a distance >= 0, got {self.component_gap!r}"
+            )
         if self.dense_extent not in ("hits", "faces"):
             raise ValueError(
                 f"LiftConfig.dense_extent must be 'hits' or 'faces', got {self.dense_extent!r}"
@@ -96,11 +104,14 @@ class MeshIndex:
         answer = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)))
         return answer["t_hit"].numpy(), answer["primitive_ids"].numpy().view(np.int32)
 
-    def components(self, face_ids: np.ndarray) -> np.ndarray:
-        """Connected-component label of each given face, over shared vertices."""
+    def components(self, face_ids: np.ndarray, gap: float = 0.0) -> np.ndarray:
+        """Connected-component label of each given face, over shared vertices; with
+        ``gap`` > 0 components also join where a vertex of one lies within ``gap`` of the
+        other's surface (``join_within_gap``)."""
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
+        face_ids = np.asarray(face_ids, np.int64)
         local = np.arange(len(face_ids))
         used, vertex_index = np.unique(self.faces[face_ids].ravel(), return_inverse=True)
         # Bipartite face-vertex graph: faces sharing a vertex end up in one component.
@@ -109,7 +120,73 @@ class MeshIndex:
         size = len(face_ids) + len(used)
         graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(size, size))
         _, labels = connected_components(graph, directed=False)
-        return labels[: len(face_ids)]
+        labels = labels[: len(face_ids)]
+        if gap > 0 and len(face_ids):
+            labels = join_within_gap(self.vertices, self.faces[face_ids], labels, gap)
+        return labels
+
+
+def join_within_gap(
+    vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray, gap: float
+) -> np.ndarray:
+    """Join components that come within ``gap`` of each other.
+
+    Args:
+        vertices: (V, 3) mesh vertices; faces: (F, 3) the faces to label;
+        labels: (F,) their component labels (e.g. over shared vertices);
+        gap: distance in the vertices' units.
+    Returns:
+        (F,) labels 0..K-1 of the joined components: two components join when a vertex of
+        one lies within ``gap`` of the other's surface (Open3D's point-to-triangle distance),
+        transitively. Only pairs whose bounds come within ``gap`` are measured.
+    """
+    import open3d as o3d
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    labels = np.unique(labels, return_inverse=True)[1].reshape(-1)
+    n = int(labels.max()) + 1 if len(labels) else 0
+    if n < 2:
+        return labels
+    by_label = np.argsort(labels, kind="stable")
+    members = np.split(by_label, np.flatnonzero(np.diff(labels[by_label])) + 1)
+    points = [np.unique(faces[m].ravel()) for m in members]
+    lo = np.array([vertices[p].min(axis=0) for p in points])
+    hi = np.array([vertices[p].max(axis=0) for p in points])
+    centre, reach = (lo + hi) / 2, np.linalg.norm(hi - lo, axis=1) / 2
+    pairs = cKDTree(centre).query_pairs(r=2 * float(reach.max()) + gap, output_type="ndarray")
+    if len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        near = np.all((lo[a] <= hi[b] + gap) & (lo[b] <= hi[a] + gap), axis=1)
+        pairs = pairs[near]
+    scenes: dict[int, o3d.t.geometry.RaycastingScene] = {}
+
+    def distance_to(target: int, source: int) -> float:
+        """Least distance from the source's vertices (near the target) to the target."""
+        pts = vertices[points[source]]
+        pts = pts[np.all((pts >= lo[target] - gap) & (pts <= hi[target] + gap), axis=1)]
+        if len(pts) == 0:
+            return np.inf
+        if target not in scenes:  # the target's own vertices only: scenes copy them
+            used = points[target]
+            local = np.searchsorted(used, faces[members[target]])
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(
+                o3d.core.Tensor(vertices[used].astype(np.float32)),
+                o3d.core.Tensor(local.astype(np.uint32)),
+            )
+            scenes[target] = scene
+        query = o3d.core.Tensor(pts.astype(np.float32))
+        return float(scenes[target].compute_distance(query).numpy().min())
+
+    joined = [
+        (i, j) for i, j in pairs.tolist() if distance_to(j, i) <= gap or distance_to(i, j) <= gap
+    ]
+    edges = np.array(joined, np.int64).reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, merged = connected_components(graph, directed=False)
+    return merged[labels]
 
 
 def _corner_pixels(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -417,7 +494,7 @@ def _backproject_rays(detections, arrays, mesh, config, class_ids, batch):
     else:
         det_class = np.zeros(len(counts), np.int64)
     if whole_components:
-        best, n_hits = _vote_components(mesh, face, counts, det_class)
+        best, n_hits = _vote_components(mesh, face, counts, det_class, config.component_gap)
     elif extent_of_faces:
         kernels.run(kernels.hit_counts, face, starts, counts, n_hits)
     else:
@@ -435,7 +512,7 @@ def _backproject_rays(detections, arrays, mesh, config, class_ids, batch):
         lo[~has] = hi[~has] = np.nan
 
     if whole_components:
-        parts = _component_parts(mesh)
+        parts = _component_parts(mesh, config.component_gap)
         best[~has] = -1
         chosen = best >= 0
         lo[chosen] = parts.lo[best[chosen]]
@@ -457,8 +534,9 @@ def _backproject_rays(detections, arrays, mesh, config, class_ids, batch):
                 for i in np.flatnonzero(n_inside).tolist():
                     a = starts[i]
                     chosen = _best_component(
-                        mesh, np.sort(inside[i]), face[a : a + counts[i]], det_class[i]
-                    )
+                        mesh, np.sort(inside[i]), face[a : a + counts[i]], det_class[i],
+                        config.component_gap,
+                    )  # fmt: skip
                     if len(chosen):
                         pts = mesh.vertices[mesh.faces[chosen]].reshape(-1, 3)
                         used[i], n_faces[i] = chosen, len(chosen)
@@ -587,10 +665,12 @@ class _ComponentParts:
     face_class32: np.ndarray  # (F,) int32 class of each face's component, -3 none
 
 
-def _component_parts(mesh: MeshIndex) -> _ComponentParts:
+def _component_parts(mesh: MeshIndex, gap: float = 0.0) -> _ComponentParts:
     """Connected components over shared vertices of each class's faces (of all faces when
-    the mesh has no per-face labels), computed once per mesh."""
-    cached = mesh.__dict__.get("_component_parts")
+    the mesh has no per-face labels), joined across gaps up to ``gap``; computed once per
+    mesh and gap."""
+    key = "_component_parts" if gap == 0 else f"_component_parts_gap_{gap!r}"
+    cached = mesh.__dict__.get(key)
     if cached is not None:
         return cached
     n_faces = len(mesh.faces)
@@ -607,7 +687,7 @@ def _component_parts(mesh: MeshIndex) -> _ComponentParts:
     for class_id, faces in groups:
         if len(faces) == 0:
             continue
-        labels = mesh.components(faces)
+        labels = mesh.components(faces, gap)
         of_face[faces] = labels + offset
         n = int(labels.max()) + 1
         classes.append(np.full(n, class_id, np.int64))
@@ -630,19 +710,23 @@ def _component_parts(mesh: MeshIndex) -> _ComponentParts:
         of_face, cls, lo, hi, size, members, member_array,
         of_face[:n_faces].astype(np.int32), face_class32,
     )  # fmt: skip
-    mesh.__dict__["_component_parts"] = parts
+    mesh.__dict__[key] = parts
     return parts
 
 
 def _vote_components(
-    mesh: MeshIndex, face: np.ndarray, counts: np.ndarray, det_class: np.ndarray
+    mesh: MeshIndex,
+    face: np.ndarray,
+    counts: np.ndarray,
+    det_class: np.ndarray,
+    gap: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each detection (a block of ``counts`` rays), the component of its class that its
     rays hit most (ties: the lowest component id; -1 where none is hit), and the number of
     its rays that hit anything."""
     from workbench.lift import kernels
 
-    parts = _component_parts(mesh)
+    parts = _component_parts(mesh, gap)
     starts = np.cumsum(counts) - counts
     best = np.full(len(counts), -1, np.int64)
     n_hits = np.zeros(len(counts), np.int64)
@@ -669,13 +753,17 @@ def _face_vertex_extents(mesh: MeshIndex) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _best_component(
-    mesh: MeshIndex, candidate_faces: np.ndarray, hit_faces: np.ndarray, class_id: int
+    mesh: MeshIndex,
+    candidate_faces: np.ndarray,
+    hit_faces: np.ndarray,
+    class_id: int,
+    gap: float = 0.0,
 ) -> np.ndarray:
     if mesh.face_class is not None:
         candidate_faces = candidate_faces[mesh.face_class[candidate_faces] == class_id]
     if len(candidate_faces) == 0:
         return candidate_faces
-    labels = mesh.components(candidate_faces)
+    labels = mesh.components(candidate_faces, gap)
     position = {int(f): k for k, f in enumerate(candidate_faces)}
     votes = np.zeros(labels.max() + 1, np.int64)
     for f in hit_faces:
