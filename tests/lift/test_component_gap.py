@@ -15,6 +15,7 @@ from workbench.lift.mesh import (
     LiftConfig,
     MeshIndex,
     _component_parts,
+    _near_pairs,
     backproject,
     join_within_gap,
 )
@@ -70,6 +71,17 @@ def test_join_within_gap_matches_brute_force(rng):
         assert _same_partition(got, expected), gap
         assert got.max() + 1 == len(np.unique(got))  # labels 0..K-1
     assert len(np.unique(join_within_gap(vertices, faces, np.arange(n), 0.06))) < n
+
+
+def test_near_pairs_match_all_pairs(rng):
+    lo = rng.uniform(0, 10, (300, 3))
+    hi = lo + rng.uniform(0, 1, (300, 3))
+    lo[7], hi[7] = [-1, -1, -1], [11, 11, 0.5]  # a floor under everything
+    got = {tuple(p) for p in _near_pairs(lo, hi, 0.2).tolist()}
+    near = np.all((lo[:, None] <= hi[None] + 0.2) & (lo[None] <= hi[:, None] + 0.2), axis=2)
+    i, j = np.nonzero(np.triu(near, 1))
+    assert got == set(zip(i.tolist(), j.tolist(), strict=True))
+    assert len(_near_pairs(lo, hi, 0.2)) == len(got)  # each pair once
 
 
 def _table(gap_to_cabinet: float):

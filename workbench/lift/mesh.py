@@ -126,6 +126,25 @@ class MeshIndex:
         return labels
 
 
+def _near_pairs(lo: np.ndarray, hi: np.ndarray, gap: float) -> np.ndarray:
+    """(P, 2) pairs i < j of (N, 3) boxes that come within ``gap`` of each other: sweep and
+    prune along x (a box's partners start at or after it in x order), then y and z. Linear
+    in the pairs found, also when one box (a floor) spans all the others."""
+    order = np.argsort(lo[:, 0], kind="stable")
+    lo_x = lo[order, 0]
+    reach = np.searchsorted(lo_x, hi[order, 0] + gap, side="right")
+    pairs = []
+    for k in range(len(order)):
+        j = order[k + 1 : reach[k]]
+        if len(j) == 0:
+            continue
+        i = order[k]
+        near = np.all((lo[j, 1:] <= hi[i, 1:] + gap) & (lo[i, 1:] <= hi[j, 1:] + gap), axis=1)
+        j = j[near]
+        pairs.append(np.column_stack([np.minimum(i, j), np.maximum(i, j)]))
+    return np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+
+
 def join_within_gap(
     vertices: np.ndarray, faces: np.ndarray, labels: np.ndarray, gap: float
 ) -> np.ndarray:
@@ -143,7 +162,6 @@ def join_within_gap(
     import open3d as o3d
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
 
     labels = np.unique(labels, return_inverse=True)[1].reshape(-1)
     n = int(labels.max()) + 1 if len(labels) else 0
@@ -154,12 +172,7 @@ def join_within_gap(
     points = [np.unique(faces[m].ravel()) for m in members]
     lo = np.array([vertices[p].min(axis=0) for p in points])
     hi = np.array([vertices[p].max(axis=0) for p in points])
-    centre, reach = (lo + hi) / 2, np.linalg.norm(hi - lo, axis=1) / 2
-    pairs = cKDTree(centre).query_pairs(r=2 * float(reach.max()) + gap, output_type="ndarray")
-    if len(pairs):
-        a, b = pairs[:, 0], pairs[:, 1]
-        near = np.all((lo[a] <= hi[b] + gap) & (lo[b] <= hi[a] + gap), axis=1)
-        pairs = pairs[near]
+    pairs = _near_pairs(lo, hi, gap)
     scenes: dict[int, o3d.t.geometry.RaycastingScene] = {}
 
     def distance_to(target: int, source: int) -> float:
