@@ -181,16 +181,18 @@ def join_within_gap(
         pts = pts[np.all((pts >= lo[target] - gap) & (pts <= hi[target] + gap), axis=1)]
         if len(pts) == 0:
             return np.inf
+        # Open3D works in float32: coordinates relative to the target's corner keep
+        # millimetres exact also on georeferenced meshes far from the origin.
         if target not in scenes:  # the target's own vertices only: scenes copy them
             used = points[target]
             local = np.searchsorted(used, faces[members[target]])
             scene = o3d.t.geometry.RaycastingScene()
             scene.add_triangles(
-                o3d.core.Tensor(vertices[used].astype(np.float32)),
+                o3d.core.Tensor((vertices[used] - lo[target]).astype(np.float32)),
                 o3d.core.Tensor(local.astype(np.uint32)),
             )
             scenes[target] = scene
-        query = o3d.core.Tensor(pts.astype(np.float32))
+        query = o3d.core.Tensor((pts - lo[target]).astype(np.float32))
         return float(scenes[target].compute_distance(query).numpy().min())
 
     joined = [
