@@ -14,11 +14,12 @@ from dataclasses import replace
 import numpy as np
 
 from data_recipes import indoor_rooms
+from data_recipes.common import scene_mesh
 from workbench.boxes import iou_3d
 from workbench.dataio.box_table import boxes_from_table
 from workbench.labels.fitting import FitConfig
 from workbench.labels.pipeline import LabelConfig, extract_objects, fit_objects
-from workbench.structs import Mesh, Scene
+from workbench.structs import Scene
 
 METHODS = {
     "PCA": FitConfig(method="pca"),
@@ -47,13 +48,7 @@ def degradation_settings(base):
 
 def ious_for(config, fit: FitConfig) -> tuple[list[float], list[float]]:
     clean, degraded, truth = indoor_rooms.build_scene(config)
-    mesh = Mesh(
-        degraded["vertices"],
-        degraded["faces"],
-        None,
-        degraded["vertex_instance"],
-        degraded["vertex_class"],
-    )
+    mesh = scene_mesh(degraded)
     scene = Scene("t", mesh, (), indoor_rooms.CLASSES, "+z")
     objects = extract_objects(scene)
     fit_objects(objects, scene, LabelConfig(fit=fit, size_ratio_range=(0.01, 100)))

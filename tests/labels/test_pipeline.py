@@ -8,7 +8,7 @@ import pytest
 import data_recipes
 from data_recipes import indoor_rooms
 from data_recipes.common import box as box_mesh
-from data_recipes.common import look_at, placed
+from data_recipes.common import look_at, placed, scene_mesh
 from workbench.boxes import iou_3d
 from workbench.dataio.box_table import boxes_from_table
 from workbench.dataio.coco import read_coco
@@ -132,13 +132,7 @@ def test_against_generator_truth_clean_and_degraded():
     ):
         config = replace(base, degradations=degradations, n_frames=1, progress=False)
         clean, degraded, truth = indoor_rooms.build_scene(config)
-        mesh = Mesh(
-            degraded["vertices"],
-            degraded["faces"],
-            None,
-            degraded["vertex_instance"],
-            degraded["vertex_class"],
-        )
+        mesh = scene_mesh(degraded)
         scene = Scene("truth-check", mesh, (), indoor_rooms.CLASSES, "+z")
         result = label_scene(scene, LabelConfig(fit=replace(LabelConfig().fit, method="min_area")))
         ours = dict(zip(result.objects["object_id"], boxes_from_table(result.objects), strict=True))
@@ -246,13 +240,7 @@ def test_calipers_survive_missing_bottoms_and_uneven_density_pca_does_not():
             for seed in (0, 1):
                 config = replace(base, seed=seed, degradations=base.degradations.only(name))
                 _, degraded, truth = indoor_rooms.build_scene(config)
-                mesh = Mesh(
-                    degraded["vertices"],
-                    degraded["faces"],
-                    None,
-                    degraded["vertex_instance"],
-                    degraded["vertex_class"],
-                )
+                mesh = scene_mesh(degraded)
                 scene = Scene("t", mesh, (), indoor_rooms.CLASSES, "+z")
                 objects = extract_objects(scene)
                 fit_objects(objects, scene, LabelConfig(fit=FitConfig(method=method)))

@@ -111,7 +111,8 @@ def test_unwelded_parts_join_only_within_the_gap():
     assert len(np.unique(joined[part < 5])) == 1  # the table is one
     assert joined[part == 5][0] != joined[0]  # the cabinet, 5 cm away, stays apart
     assert len(np.unique(index.components(every, gap=0.06))) == 1
-    # The same far from the origin (UTM-like coordinates, where float32 steps are 0.25 m).
+    # The same far from the origin (UTM-like coordinates, where float32 steps are 0.25 m):
+    # a regression check; the float64 bounds prefilter already keeps the cabinet apart.
     far = MeshIndex(vertices + [4_000_000.0, 4_000_000.0, 0.0], faces)
     np.testing.assert_array_equal(far.components(every, gap=1e-3), joined)
 
