@@ -426,7 +426,7 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     deg = config.degradations
     shading = ShadingConfig(background=(0.0, 0.0, 0.0))
     del rng
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, "scene") as tmp:
         frames = []
         for i in progress(
             range(len(poses)), len(poses), f"{config.name}: rendering", config.progress

@@ -283,7 +283,7 @@ def main(config: ReefSurveyConfig, out_dir: str | Path) -> Path:
     shading = ShadingConfig(light_dir_cam=(0.2, 0.3, 1.0), water=WaterModel(), noise_std=3.0)
     poses = survey_poses(config)
     intrinsics = config.intrinsics
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, "scene") as tmp:
         frames = []
         for i in progress(
             range(len(poses)), len(poses), f"{config.name}: rendering", config.progress

@@ -255,7 +255,7 @@ def main(config: WorksiteConfig, out_dir: str | Path) -> Path:
     intrinsics = config.intrinsics
     first_added = int(truth["first_frame"].max())
     track_rows = []
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(out_dir, "scene") as tmp:
         frames = []
         for i in progress(
             range(config.n_frames), config.n_frames, f"{config.name}: rendering", config.progress

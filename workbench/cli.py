@@ -14,6 +14,8 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from pathlib import Path
 
@@ -69,17 +71,37 @@ def cmd_import(args: argparse.Namespace) -> int:
         from workbench.dataio.colmap import read_colmap_model
 
         scene = read_colmap_model(src).to_scene(args.name or src.name, image_root=args.images)
-    out = write_scene(scene, args.out)
+    inputs = [src] + ([args.images] if getattr(args, "images", None) else [])
+    _check_record(args, inputs + [args.out])
+    out = write_scene(scene, args.out, inputs=inputs)
     print(_summary(scene))
     print(f"wrote {out}")
     if args.record:
         from workbench.dataio.scene_folder import read_scene
         from workbench.viz import record_scene
 
-        print(
-            f"recording: {record_scene(read_scene(out), args.record)}  (open with: rerun {args.record})"
-        )
+        scene = read_scene(out)
+        _write_recording(args.record, inputs + [out], lambda path: record_scene(scene, path))
     return 0
+
+
+def _check_record(args: argparse.Namespace, inputs) -> None:
+    """Refuse a --record path that the run may not write, before the run starts."""
+    if getattr(args, "record", None):
+        from workbench.dataio.atomic import check_output_file, is_recording
+
+        check_output_file(args.record, inputs, is_recording, "--record", "rerun recording")
+
+
+def _write_recording(path: Path, inputs, write) -> Path:
+    """``write(tmp)`` a recording, then put it at ``path`` atomically (refused unless ``path``
+    is absent or a recording)."""
+    from workbench.dataio.atomic import is_recording, owned_file
+
+    with owned_file(path, inputs, is_recording, "--record", "rerun recording") as tmp:
+        write(tmp)
+    print(f"recording: {path}  (open with: rerun {path})")
+    return Path(path)
 
 
 def _coco_to_voc_tables(gt, results):
@@ -116,9 +138,12 @@ def _coco_to_voc_tables(gt, results):
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from workbench.dataio.atomic import write_text_atomic
+    from workbench.dataio.atomic import check_output_file, is_workbench_json, owned_file
     from workbench.dataio.coco import read_coco, read_coco_results
 
+    inputs = [args.gt, args.detections]
+    if args.out:
+        check_output_file(args.out, inputs, is_workbench_json, "--out", "summary JSON")
     gt = read_coco(args.gt)
     results = read_coco_results(args.detections, gt)
     if args.metric == "coco":
@@ -131,6 +156,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         per_class = result.per_class()
         print(per_class.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
         summary = {
+            "written_by": "workbench evaluate",
             "metric": "coco",
             **result.stats,
             "per_class": dict(zip(per_class["class"], per_class["AP"], strict=True)),
@@ -145,6 +171,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         overall = table[table["class"] == "mAP"].iloc[0]
         per_class = table[table["class"] != "mAP"].set_index("class")
         summary = {
+            "written_by": "workbench evaluate",
             "metric": args.metric,
             "iou_thresholds": list(thresholds),
             "mAP": float(overall["mean"]),
@@ -153,7 +180,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             },
         }
     if args.out:
-        write_text_atomic(args.out, json.dumps(summary, indent=2, allow_nan=True) + "\n")
+        with owned_file(args.out, inputs, is_workbench_json, "--out", "summary JSON") as tmp:
+            tmp.write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
         print(f"wrote {args.out}")
     return 0
 
@@ -162,8 +190,11 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     import time
 
     import data_recipes
+    from workbench.dataio.atomic import check_output_dir
     from workbench.dataio.scene_folder import read_scene
 
+    check_output_dir(args.out, "scene")
+    _check_record(args, [args.out])
     start = time.perf_counter()
     out = data_recipes.run(
         args.name, args.out, preset=args.preset, seed=args.seed, progress=not args.quiet
@@ -174,23 +205,26 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     if args.record:
         from workbench.viz import record_scene
 
-        print(f"recording: {record_scene(scene, args.record)}  (open with: rerun {args.record})")
+        _write_recording(args.record, [out], lambda path: record_scene(scene, path))
     return 0
 
 
 def cmd_labels(args: argparse.Namespace) -> int:
-    import json
-
+    from workbench.dataio.errors import DataFormatError, read_json
     from workbench.labels.pipeline import LabelConfig
-    from workbench.labels.run import ProcessExecutor, label_scenes
+    from workbench.labels.run import ProcessExecutor, label_scenes, plan_outputs
 
     config = LabelConfig()
     if args.config:
-        path = Path(args.config)
+        data = read_json(args.config)
         try:
-            config = LabelConfig.from_dict(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError, TypeError, ValueError) as err:
-            raise ValueError(f"{path}: {err}") from err
+            config = LabelConfig.from_dict(data)
+        except (TypeError, ValueError, KeyError, AttributeError) as err:
+            raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
+    plan_outputs(list(args.scenes), args.out)  # refuse bad outputs before any work
+    if args.record:
+        for path in _label_recording_paths(args.scenes, Path(args.record)).values():
+            _check_record(argparse.Namespace(record=path), list(args.scenes))
     summary = label_scenes(
         list(args.scenes),
         args.out,
@@ -207,39 +241,60 @@ def cmd_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def _label_recording_paths(scene_dirs, record: Path) -> dict:
+    """RECORD itself for one scene, RECORD-<scene folder name>.rrd for more."""
+    from workbench.dataio.names import safe_component
+    from workbench.dataio.scene_folder import read_scene_name
+
+    if len(scene_dirs) == 1:
+        return {Path(scene_dirs[0]): record}
+    return {
+        Path(d): record.with_name(
+            f"{record.stem}-{safe_component(read_scene_name(d), Path(d) / 'scene.json')}.rrd"
+        )
+        for d in scene_dirs
+    }
+
+
 def record_label_runs(
     scene_dirs, labels_dir: Path, record: Path, frame_step: int = 1
 ) -> list[Path]:
     """One recording per labelled scene: RECORD itself for one scene, RECORD-<scene>.rrd for more."""
-    import pandas as pd
-
-    from workbench.dataio.scene_folder import read_scene
+    from workbench.dataio.names import safe_component
+    from workbench.dataio.scene_folder import read_parquet, read_scene
     from workbench.labels.pipeline import LabelResult
     from workbench.viz import record_labels
 
     written = []
-    for scene_dir in scene_dirs:
+    for scene_dir, path in _label_recording_paths(scene_dirs, Path(record)).items():
         scene = read_scene(scene_dir)
-        folder = Path(labels_dir) / scene.name
+        folder = Path(labels_dir) / safe_component(scene.name, scene_dir / "scene.json")
         tables = [
-            pd.read_parquet(folder / f"{name}.parquet")
+            read_parquet(folder / f"{name}.parquet")
             for name in ("objects", "frame_labels", "sweeps")
         ]
-        path = (
-            record if len(scene_dirs) == 1 else record.with_name(f"{record.stem}-{scene.name}.rrd")
+        result = LabelResult(*tables)
+        _write_recording(
+            path,
+            list(scene_dirs),
+            lambda tmp, scene=scene, result=result: record_labels(
+                scene, result, tmp, frame_step=frame_step
+            ),
         )
-        record_labels(scene, LabelResult(*tables), path, frame_step=frame_step)
-        print(f"recording: {path}  (open with: rerun {path})")
         written.append(path)
     return written
 
 
 def cmd_backproject(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_dir
     from workbench.dataio.scene_folder import read_scene
     from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
     from workbench.lift.mesh import LiftConfig
     from workbench.lift.pipeline import BackprojectConfig, run_backprojection, write_outputs
 
+    inputs = [args.scene] + ([args.detections] if args.detections else [])
+    check_output_dir(args.out, "backprojection", inputs)
+    _check_record(args, inputs + [args.out])
     scene = read_scene(args.scene)
     truth_2d = (
         truth_boxes_2d(scene)
@@ -254,7 +309,8 @@ def cmd_backproject(args: argparse.Namespace) -> int:
         unknown = set(results["category_id"]) - set(names)
         if unknown:
             raise ValueError(
-                f"{args.detections}: category ids {sorted(unknown)} are not classes of {scene.name} (1..{len(names)})"
+                f"{args.detections}: category ids {sorted(unknown)} are not classes of "
+                f"{scene.name} (1..{len(names)})"
             )
         detections = results.rename(columns={"image_id": "frame_id"})
         detections["class"] = detections["category_id"].map(names)
@@ -277,7 +333,7 @@ def cmd_backproject(args: argparse.Namespace) -> int:
     view_boxes, objects, summary, evaluation = run_backprojection(
         scene, detections, config, truth_2d
     )
-    write_outputs(args.out, view_boxes, objects, summary, evaluation)
+    write_outputs(args.out, view_boxes, objects, summary, evaluation, inputs)
     keys = (
         "n_view_boxes",
         "n_objects",
@@ -303,9 +359,42 @@ def cmd_backproject(args: argparse.Namespace) -> int:
         from workbench.viz import record_backprojection
 
         review = review_data(scene, detections, objects, mesh_index(scene))
-        path = record_backprojection(scene, detections, view_boxes, objects, args.record, review)
-        print(f"recording: {path}  (open with: rerun {args.record})")
+        _write_recording(
+            args.record,
+            inputs + [args.out],
+            lambda path: record_backprojection(
+                scene, detections, view_boxes, objects, path, review
+            ),
+        )
     return 0
+
+
+def _number(kind=float, minimum=None, maximum=None, above=None):
+    """An argparse type: a finite number of ``kind`` within the given bounds."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{'an integer' if kind is int else 'a number'} expected, got {text!r}"
+            ) from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"a finite number expected, got {text!r}")
+        if minimum is not None and value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {text}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"must be <= {maximum}, got {text}")
+        if above is not None and value <= above:
+            raise argparse.ArgumentTypeError(f"must be > {above}, got {text}")
+        return value
+
+    return parse
+
+
+UNIT = _number(float, 0.0, 1.0)
+POSITIVE = _number(float, above=0.0)
+COUNT = _number(int, minimum=1)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -321,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("format", choices=IMPORT_FORMATS)
     imp.add_argument("src", type=Path, help="scan / sequence / sparse-model folder")
     imp.add_argument("--out", type=Path, required=True, help="scene folder to write")
-    imp.add_argument("--frame-step", type=int, default=1, help="ScanNet: keep every N-th frame")
+    imp.add_argument("--frame-step", type=COUNT, default=1, help="ScanNet: keep every N-th frame")
     imp.add_argument("--name", default=None, help="COLMAP: scene name (default: folder name)")
     imp.add_argument(
         "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"
@@ -333,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec = sub.add_parser("recipe", help="generate a procedural scene (the embedded default data)")
     rec.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd"))
     rec.add_argument("--preset", choices=("tiny", "default"), default="default")
-    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--seed", type=_number(int, minimum=0), default=0)
     rec.add_argument(
         "--out", type=Path, required=True, help="scene folder to write (replaced atomically)"
     )
@@ -348,7 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, required=True, help="dataset folder (one sub-folder per scene)"
     )
     lab.add_argument("--config", type=Path, default=None, help="JSON with LabelConfig fields")
-    lab.add_argument("--workers", type=int, default=2, help="scenes labelled in parallel processes")
+    lab.add_argument(
+        "--workers", type=COUNT, default=2, help="scenes labelled in parallel processes"
+    )
     lab.add_argument(
         "--force", action="store_true", help="relabel even when inputs and config are unchanged"
     )
@@ -356,7 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
     lab.add_argument(
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the labels"
     )
-    lab.add_argument("--record-frame-step", type=int, default=1, help="record every N-th frame")
+    lab.add_argument("--record-frame-step", type=COUNT, default=1, help="record every N-th frame")
     lab.set_defaults(func=cmd_labels)
     bp = sub.add_parser(
         "backproject", help="lift 2D detections onto the mesh, merge across views, evaluate"
@@ -372,11 +463,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="noisy-oracle detections from the truth",
     )
     bp.add_argument("--method", choices=("core", "dense", "faces", "faces_cc"), default="faces_cc")
-    bp.add_argument("--merge-iou", type=float, default=0.6)
-    bp.add_argument("--dense-step", type=float, default=8.0, help="pixels between dense rays")
+    bp.add_argument("--merge-iou", type=UNIT, default=0.6, help="3D IoU to merge views, in [0, 1]")
+    bp.add_argument("--dense-step", type=POSITIVE, default=8.0, help="pixels between dense rays")
     bp.add_argument(
         "--component-gap",
-        type=float,
+        type=_number(float, minimum=0.0),
         default=0.0,
         help="faces_cc: join same-class parts closer than this (scene units; 0: shared vertices)",
     )
@@ -389,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--metric", choices=("coco", "voc07", "voc"), default="coco")
     ev.add_argument(
         "--iou",
-        type=float,
+        type=UNIT,
         nargs="+",
         default=None,
         help="IoU thresholds (coco: replaces .50:.05:.95)",
@@ -400,18 +491,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from workbench.dataio.errors import DataFormatError
+    """Run the command; bad input, refused outputs and file-system errors end in one line on
+    stderr and exit code 2, never a traceback (set WORKBENCH_TRACEBACK=1 to see one)."""
+    from workbench.dataio.errors import DataFormatError, OutputError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 0
+    prefix = f"workbench {args.command}: error:"
     try:
         return int(args.func(args))
-    except (DataFormatError, FileExistsError, ValueError) as err:
-        print(f"workbench {args.command}: error: {err}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(
+            f"workbench {args.command}: interrupted (outputs are old or new, never partial)",
+            file=sys.stderr,
+        )
+        return 130
+    except (DataFormatError, OutputError, FileExistsError, ValueError) as err:
+        if os.environ.get("WORKBENCH_TRACEBACK"):
+            raise
+        print(f"{prefix} {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        if os.environ.get("WORKBENCH_TRACEBACK"):
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"{prefix} {where}{err.strerror or err}", file=sys.stderr)
+        return 2
+    except Exception as err:  # a bug of ours: still one line, with the way to the traceback
+        if os.environ.get("WORKBENCH_TRACEBACK"):
+            raise
+        print(
+            f"workbench {args.command}: internal error: {type(err).__name__}: {err} "
+            "(run again with WORKBENCH_TRACEBACK=1 for the traceback, and report it)",
+            file=sys.stderr,
+        )
+        return 3
 
 
 if __name__ == "__main__":

@@ -25,6 +25,16 @@ class DataFormatError(ValueError):
         super().__init__(f"{where}: {problem}")
 
 
+class OutputError(ValueError):
+    """An output the workbench refuses to write (not its own, an input of the run, locked).
+    ``str(err)`` reads ``PATH: PROBLEM``."""
+
+    def __init__(self, path: str | Path, problem: str):
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
 # Rotations read from files are checked to this tolerance on |R^T R - I|, then projected onto
 # the nearest rotation. Real files are far from exact: BOP's LM-O ground truth (scene 000002)
 # has a median error of 2e-4 and a maximum of 9.4e-3. A reflection, a scaled or a garbage
@@ -32,12 +42,34 @@ class DataFormatError(ValueError):
 FILE_ROTATION_ATOL = 2e-2
 
 
-def read_json(path: str | Path) -> Any:
-    """Parse a JSON file; a missing file or bad JSON is a DataFormatError with the line."""
+def read_text(path: str | Path, what: str = "file") -> str:
+    """A UTF-8 text file; missing, unreadable or not UTF-8 is a DataFormatError."""
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(path, "file not found")
+        raise DataFormatError(path, f"{what} not found")
     try:
-        return json.loads(path.read_text())
+        data = path.read_bytes()
+    except OSError as err:
+        raise DataFormatError(path, f"cannot read: {err.strerror}") from err
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = data[: err.start].count(b"\n") + 1
+        raise DataFormatError(path, f"not UTF-8 text (byte {err.start})", line=line) from err
+
+
+def read_json(path: str | Path) -> Any:
+    """Parse a JSON file; a missing file, text that is not UTF-8, bad JSON or nesting too
+    deep to parse are a DataFormatError with the line. (NaN, Infinity and numbers beyond
+    float range parse as floats: the field checks of each reader reject them by name.)"""
+    path = Path(path)
+    text = read_text(path)
+    try:
+        data = json.loads(text)
     except json.JSONDecodeError as err:
         raise DataFormatError(path, f"invalid JSON: {err.msg}", line=err.lineno) from err
+    except ValueError as err:
+        raise DataFormatError(path, f"invalid JSON: {err}") from err
+    except RecursionError as err:
+        raise DataFormatError(path, "invalid JSON: nested too deeply") from err
+    return data

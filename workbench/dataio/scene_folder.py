@@ -24,6 +24,7 @@ import pandas as pd
 from workbench.camera import is_rigid_transform
 from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.checks import as_float, as_int, as_list, as_str, confined_path
 from workbench.dataio.errors import DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh, write_ply_mesh
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
@@ -35,6 +36,8 @@ INDEX_COLUMNS = (
     "T_world_from_cam", "valid",
 )  # fmt: skip
 SCENE_KEYS = ("name", "up_axis", "classes")
+FACE_LABEL_KEYS = ("face_class_id", "face_class_id_true")
+SIXTEEN_BIT_MODES = ("I;16", "I;16B", "I;16L", "I")
 
 
 def frames_to_table(frames: tuple[Frame, ...] | list[Frame]) -> pd.DataFrame:
@@ -60,28 +63,88 @@ def frames_to_table(frames: tuple[Frame, ...] | list[Frame]) -> pd.DataFrame:
     return table.astype({"frame_id": "int64", "width": "int64", "height": "int64", "valid": "bool"})
 
 
+def _column_check(table: pd.DataFrame, source, name: str, kind: str) -> None:
+    """Whole-column dtype checks: a column of strings where numbers belong is an error."""
+    dtype = table[name].dtype
+    ok = {
+        "int": pd.api.types.is_integer_dtype(dtype),
+        "float": pd.api.types.is_numeric_dtype(dtype) and not pd.api.types.is_bool_dtype(dtype),
+        "bool": pd.api.types.is_bool_dtype(dtype),
+    }[kind]
+    if kind == "int" and not ok and pd.api.types.is_float_dtype(dtype):
+        values = table[name].to_numpy()
+        ok = bool(np.all(np.isfinite(values)) and np.all(values == np.round(values)))
+    if not ok:
+        wanted = {"int": "integers", "float": "numbers", "bool": "booleans (true / false)"}[kind]
+        raise DataFormatError(source, f"column must hold {wanted}, got dtype {dtype}", key=name)
+
+
 def frames_from_table(
     table: pd.DataFrame, source: str | Path = "frames/index.parquet"
 ) -> list[Frame]:
-    """Index table -> frames; a row marked valid must carry a rigid pose."""
+    """Index table -> frames, checked: column types, unique integral frame ids, finite
+    intrinsics and distortion, integral image sizes, 16 finite pose values forming a rigid
+    transform for every frame marked valid, image paths as strings."""
     missing = [c for c in INDEX_COLUMNS if c not in table.columns]
     if missing:
         raise DataFormatError(source, f"missing columns {missing}", key="columns")
+    _column_check(table, source, "frame_id", "int")
+    _column_check(table, source, "width", "int")
+    _column_check(table, source, "height", "int")
+    _column_check(table, source, "valid", "bool")
+    for name in ("timestamp", "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"):
+        _column_check(table, source, name, "float")
+    ids = table["frame_id"].to_numpy()
+    if len(ids) and (np.abs(ids.astype(np.float64)) > 2**53).any():
+        raise DataFormatError(source, "frame ids beyond 2^53", key="frame_id")
+    duplicated = table["frame_id"].duplicated()
+    if duplicated.any():
+        first = int(np.flatnonzero(duplicated.to_numpy())[0])
+        raise DataFormatError(
+            source, f"row {first}: frame id {int(ids[first])} appears twice", key="frame_id"
+        )
     frames = []
     models: dict = {}  # frames with one camera model share its objects (cheap comparisons)
     for i, row in enumerate(table.itertuples(index=False)):
-        T = np.asarray(row.T_world_from_cam, dtype=np.float64)
+        where = f"row {i} (frame {int(row.frame_id)})"
+        try:
+            T = np.asarray(row.T_world_from_cam, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise DataFormatError(
+                source, f"{where}: T_world_from_cam is not 16 numbers", key="T_world_from_cam"
+            ) from err
         if T.size != 16:
             raise DataFormatError(
-                source, f"row {i}: T_world_from_cam has {T.size} values, expected 16"
+                source,
+                f"{where}: T_world_from_cam has {T.size} values, expected 16",
+                key="T_world_from_cam",
             )
         T = T.reshape(4, 4)
         valid = bool(row.valid)
+        if valid and not np.all(np.isfinite(T)):
+            raise DataFormatError(
+                source,
+                f"{where}: valid frame whose pose has NaN or infinite values (mark it valid=false)",
+                key="T_world_from_cam",
+            )
         if valid and not is_rigid_transform(T):
             raise DataFormatError(
                 source,
-                f"row {i} (frame {row.frame_id}): valid frame whose pose is not a rigid transform",
+                f"{where}: valid frame whose pose is not a rigid transform",
+                key="T_world_from_cam",
             )
+        if not np.isfinite(row.timestamp):
+            raise DataFormatError(source, f"{where}: timestamp is not finite", key="timestamp")
+        paths = {}
+        for name in ("color_path", "depth_path", "instance_path"):
+            value = getattr(row, name)
+            if value is None or (isinstance(value, float) and np.isnan(value)):
+                value = ""
+            if not isinstance(value, str):
+                raise DataFormatError(
+                    source, f"{where}: expected a path string, got {value!r}", key=name
+                )
+            paths[name] = value
         try:
             intrinsics = Intrinsics(row.fx, row.fy, row.cx, row.cy, row.width, row.height)
             distortion = Distortion(row.k1, row.k2, row.p1, row.p2, row.k3)
@@ -90,15 +153,15 @@ def frames_from_table(
             )
             camera = Camera(intrinsics, distortion, T)
         except ValueError as err:
-            raise DataFormatError(source, f"row {i} (frame {row.frame_id}): {err}") from err
+            raise DataFormatError(source, f"{where}: {err}") from err
         frames.append(
             Frame(
                 frame_id=int(row.frame_id),
                 camera=camera,
                 timestamp=float(row.timestamp),
-                color_path=str(row.color_path or ""),
-                depth_path=str(row.depth_path or ""),
-                instance_path=str(row.instance_path or ""),
+                color_path=paths["color_path"],
+                depth_path=paths["depth_path"],
+                instance_path=paths["instance_path"],
                 valid=valid,
             )
         )
@@ -109,7 +172,7 @@ def write_scene(
     scene: Scene,
     out_dir: str | Path,
     images_by_frame: Mapping[int, Mapping[str, np.ndarray]] | None = None,
-    overwrite: bool = True,
+    inputs=(),
 ) -> Path:
     """Write ``scene`` as a scene folder, atomically.
 
@@ -117,10 +180,14 @@ def write_scene(
     ``frames/<kind>/<frame_id:06d>.<ext>``. Arrays in
     ``images_by_frame[frame_id]`` under "color" (H, W, 3 uint8), "depth" (H, W metres) or
     "instance" (H, W ids, -1 = none) are written as PNGs and the frames' paths set to them.
+    ``out_dir`` is replaced only when it is a scene folder the workbench wrote (or empty), and
+    must not hold or lie inside ``scene.root`` or any of ``inputs``; image paths must stay
+    inside ``scene.root``.
     """
     out_dir = Path(out_dir)
     images_by_frame = images_by_frame or {}
-    with atomic_directory(out_dir, overwrite=overwrite) as tmp:
+    inputs = list(inputs) + ([scene.root] if scene.root is not None else [])
+    with atomic_directory(out_dir, "scene", inputs) as tmp:
         frames = []
         for frame in scene.frames:
             paths = {
@@ -147,7 +214,9 @@ def write_scene(
                             f"write_scene: frame {frame.frame_id} refers to {paths[kind]!r} but the "
                             "scene has no root folder to copy it from"
                         )
-                    source = Path(scene.root) / paths[kind]
+                    source = confined_path(
+                        scene.root, paths[kind], scene.root, key=f"frame {frame.frame_id} {kind}"
+                    )
                     if not source.is_file():
                         raise DataFormatError(source, f"image of frame {frame.frame_id} not found")
                     rel = f"frames/{kind}/{frame.frame_id:06d}{source.suffix.lower()}"
@@ -200,8 +269,18 @@ def write_scene_files(
         pd.DataFrame(scene.truth).to_parquet(folder / "truth" / "objects.parquet", index=False)
 
 
-def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
-    """Read a scene folder written by ``write_scene`` (or by a recipe)."""
+def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool = True) -> Scene:
+    """Read a scene folder written by ``write_scene`` (or by a recipe), validated at the edge.
+
+    Checked before anything is returned: scene.json's keys and types (known format_version,
+    name, up_axis, classes a list of strings, depth_scale > 0, n_frames against the index),
+    the mesh (finite vertices, faces in range), mesh_labels.npz (integer arrays of one label
+    per vertex, class ids below the number of classes, face_class_id of one per face), the
+    frame index (``frames_from_table``) and, with ``check_images``, every image it names:
+    inside the folder (symbolic links followed), present, and of the size the frame's
+    intrinsics give (depth and instance images 16-bit single channel). Every failure is a
+    DataFormatError naming the file, the key or row and the problem.
+    """
     scene_dir = Path(scene_dir)
     if not scene_dir.is_dir():
         raise DataFormatError(scene_dir, "scene folder not found")
@@ -212,53 +291,60 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
     for key in SCENE_KEYS:
         if key not in meta:
             raise DataFormatError(meta_path, "missing key", key=key)
-    version = meta.get("format_version", FORMAT_VERSION)
-    if version > FORMAT_VERSION:
+    version = as_int(meta_path, meta.get("format_version", FORMAT_VERSION), "format_version")
+    if version != FORMAT_VERSION:
         raise DataFormatError(
-            meta_path, f"format_version {version} is newer than this reader ({FORMAT_VERSION})"
+            meta_path,
+            f"format_version {version} is not one this reader knows ({FORMAT_VERSION})",
+            key="format_version",
         )
+    name = as_str(meta_path, meta["name"], "name")
+    if not name.strip():
+        raise DataFormatError(meta_path, "scene name is empty", key="name")
+    classes = tuple(as_list(meta_path, meta["classes"], "classes", of=str))
+    if len(set(classes)) != len(classes):
+        raise DataFormatError(meta_path, "class names repeat", key="classes")
+    up_axis = as_str(meta_path, meta["up_axis"], "up_axis")
+    source = as_str(meta_path, meta.get("source", ""), "source")
+    depth_scale = as_float(meta_path, meta.get("depth_scale", 1000.0), "depth_scale", positive=True)
     mesh = None
     mesh_path = scene_dir / "mesh.ply"
     if load_mesh and mesh_path.exists():
         mesh, _ = read_ply_mesh(mesh_path)
-        labels_path = scene_dir / "mesh_labels.npz"
-        if labels_path.exists():
-            with np.load(labels_path) as labels:
-                for key in ("instance_id", "class_id"):
-                    if key not in labels:
-                        raise DataFormatError(labels_path, "missing array", key=key)
-                    if labels[key].shape != (mesh.n_vertices,):
-                        raise DataFormatError(
-                            labels_path,
-                            f"{labels[key].shape[0]} labels for {mesh.n_vertices} vertices",
-                            key=key,
-                        )
-                mesh = Mesh(
-                    mesh.vertices,
-                    mesh.faces,
-                    mesh.vertex_colors,
-                    labels["instance_id"],
-                    labels["class_id"],
-                )
+        labels = read_mesh_labels(scene_dir / "mesh_labels.npz", mesh, len(classes))
+        if labels:
+            mesh = Mesh(
+                mesh.vertices,
+                mesh.faces,
+                mesh.vertex_colors,
+                labels["instance_id"],
+                labels["class_id"],
+            )
     index_path = scene_dir / "frames" / "index.parquet"
     frames: list[Frame] = []
     if index_path.exists():
-        try:
-            table = pd.read_parquet(index_path)
-        except Exception as err:  # pyarrow raises several types for damaged files
-            raise DataFormatError(index_path, f"cannot read parquet: {err}") from err
-        frames = frames_from_table(table, index_path)
+        frames = frames_from_table(read_parquet(index_path), index_path)
+    if "n_frames" in meta:
+        n_frames = as_int(meta_path, meta["n_frames"], "n_frames", minimum=0)
+        if n_frames != len(frames):
+            raise DataFormatError(
+                meta_path,
+                f"says {n_frames} frames but frames/index.parquet has {len(frames)}",
+                key="n_frames",
+            )
+    if check_images:
+        check_frame_images(scene_dir, frames, index_path)
     truth_path = scene_dir / "truth" / "objects.parquet"
-    truth = pd.read_parquet(truth_path) if truth_path.exists() else None
+    truth = read_parquet(truth_path) if truth_path.exists() else None
     try:
         return Scene(
-            name=str(meta["name"]),
+            name=name,
             mesh=mesh,
             frames=tuple(frames),
-            classes=tuple(meta["classes"]),
-            up_axis=str(meta["up_axis"]),
-            source=str(meta.get("source", "")),
-            depth_scale=float(meta.get("depth_scale", 1000.0)),
+            classes=classes,
+            up_axis=up_axis,
+            source=source,
+            depth_scale=depth_scale,
             truth=truth,
             root=scene_dir,
         )
@@ -266,8 +352,125 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True) -> Scene:
         raise DataFormatError(meta_path, str(err)) from err
 
 
+def read_scene_name(scene_dir: str | Path) -> str:
+    """The name in a scene folder's scene.json (checked), without reading anything else."""
+    scene_dir = Path(scene_dir)
+    if not scene_dir.is_dir():
+        raise DataFormatError(scene_dir, "scene folder not found")
+    meta_path = scene_dir / "scene.json"
+    meta = read_json(meta_path)
+    if not isinstance(meta, dict):
+        raise DataFormatError(meta_path, "expected a JSON object")
+    if "name" not in meta:
+        raise DataFormatError(meta_path, "missing key", key="name")
+    return as_str(meta_path, meta["name"], "name")
+
+
+def read_parquet(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_parquet(path)
+    except Exception as err:  # pyarrow raises several types for damaged files
+        raise DataFormatError(path, f"cannot read parquet: {err}") from err
+
+
+def _label_array(path: Path, labels, key: str, length: int, what: str, n_classes=None):
+    values = labels[key]
+    if values.shape != (length,):
+        raise DataFormatError(
+            path, f"{values.shape} labels for {length} {what} (expected ({length},))", key=key
+        )
+    if not np.issubdtype(values.dtype, np.integer):
+        raise DataFormatError(path, f"labels must be integers, got {values.dtype}", key=key)
+    if length and values.min() < -1:
+        raise DataFormatError(path, f"label {int(values.min())} < -1 (-1 means none)", key=key)
+    if length and values.max() > np.iinfo(np.int32).max:
+        raise DataFormatError(path, f"label {int(values.max())} does not fit int32", key=key)
+    if n_classes is not None and length and values.max() >= n_classes:
+        raise DataFormatError(
+            path,
+            f"class id {int(values.max())} but scene.json lists {n_classes} classes",
+            key=key,
+        )
+    return values.astype(np.int32)
+
+
+def read_mesh_labels(path: Path, mesh: Mesh, n_classes: int) -> dict[str, np.ndarray]:
+    """mesh_labels.npz checked against the mesh: instance_id and class_id per vertex and the
+    optional per-face arrays (face_class_id, face_class_id_true). {} when the file is absent."""
+    if not path.exists():
+        return {}
+    out = {}
+    try:
+        with np.load(path, allow_pickle=False) as labels:
+            for key in ("instance_id", "class_id"):
+                if key not in labels:
+                    raise DataFormatError(path, "missing array", key=key)
+            out["instance_id"] = _label_array(
+                path, labels, "instance_id", mesh.n_vertices, "vertices"
+            )
+            out["class_id"] = _label_array(
+                path, labels, "class_id", mesh.n_vertices, "vertices", n_classes
+            )
+            for key in FACE_LABEL_KEYS:
+                if key in labels:
+                    out[key] = _label_array(path, labels, key, mesh.n_faces, "faces", n_classes)
+    except DataFormatError:
+        raise
+    except Exception as err:  # zipfile, zlib and numpy raise many types for damaged files
+        raise DataFormatError(path, f"cannot read npz: {err}") from err
+    return out
+
+
+def read_face_labels(scene: Scene, key: str = "face_class_id") -> np.ndarray | None:
+    """A per-face label array of the scene's mesh_labels.npz (checked), or None."""
+    if scene.root is None or scene.mesh is None:
+        return None
+    labels = read_mesh_labels(Path(scene.root) / "mesh_labels.npz", scene.mesh, len(scene.classes))
+    return labels.get(key)
+
+
+def image_size(path: Path) -> tuple[int, int, str]:
+    """(width, height, mode) from the image header (no decoding); DataFormatError if unreadable."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            return image.width, image.height, image.mode
+    except (UnidentifiedImageError, OSError, ValueError) as err:
+        raise DataFormatError(path, f"not a readable image: {err}") from err
+
+
+def check_frame_images(scene_dir: Path, frames: list[Frame], index_path: Path) -> None:
+    """Every image a frame names: inside ``scene_dir``, present, of its camera's size."""
+    for row, frame in enumerate(frames):
+        K = frame.camera.intrinsics
+        for kind, rel in (
+            ("color", frame.color_path),
+            ("depth", frame.depth_path),
+            ("instance", frame.instance_path),
+        ):
+            if not rel:
+                continue
+            key = f"{kind}_path"
+            where = f"row {row} (frame {frame.frame_id})"
+            path = confined_path(scene_dir, rel, index_path, key=key)
+            if not path.is_file():
+                raise DataFormatError(index_path, f"{where}: image {rel!r} not found", key=key)
+            width, height, mode = image_size(path)
+            if (width, height) != (K.width, K.height):
+                raise DataFormatError(
+                    path,
+                    f"{kind} image is {width}x{height}, but frame {frame.frame_id}'s intrinsics "
+                    f"say {K.width}x{K.height}",
+                )
+            if kind != "color" and mode not in SIXTEEN_BIT_MODES:
+                raise DataFormatError(
+                    path, f"{kind} image must be a 16-bit single-channel PNG, got mode {mode}"
+                )
+
+
 def frame_image_path(scene: Scene, frame: Frame, kind: str) -> Path | None:
-    """Absolute path of a frame's "color", "depth" or "instance" image, or None."""
+    """Path of a frame's "color", "depth" or "instance" image (inside the scene folder), or None."""
     rel = {"color": frame.color_path, "depth": frame.depth_path, "instance": frame.instance_path}[
         kind
     ]
@@ -275,4 +478,6 @@ def frame_image_path(scene: Scene, frame: Frame, kind: str) -> Path | None:
         return None
     if scene.root is None:
         raise ValueError(f"scene {scene.name!r} has no root folder")
-    return Path(scene.root) / rel
+    return confined_path(
+        scene.root, rel, Path(scene.root) / "frames" / "index.parquet", f"{kind}_path"
+    )

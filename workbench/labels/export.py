@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 from importlib import metadata
 from pathlib import Path
@@ -18,26 +19,66 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.atomic import MARKER, atomic_directory
 
 # singleshotpose corner k is our corner SSP_CORNER_ORDER[k] (signs -,-,-; -,-,+; -,+,-; ...).
 SSP_CORNER_ORDER = (0, 4, 3, 7, 1, 5, 2, 6)
 KEYPOINT_NAMES = [f"corner{k}" for k in range(8)] + ["centre"]
 
 
-def hash_inputs(scene_dir: Path) -> str:
-    """SHA-256 over the scene folder's input files (everything but truth/)."""
+def hash_file(path: Path) -> str:
     digest = hashlib.sha256()
-    for path in sorted(
-        p
-        for p in scene_dir.rglob("*")
-        if p.is_file() and "truth" not in p.relative_to(scene_dir).parts
-    ):
-        digest.update(str(path.relative_to(scene_dir)).encode())
-        with path.open("rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
     return digest.hexdigest()
+
+
+def hash_inputs(scene_dir: Path) -> str:
+    """SHA-256 over the scene folder's input files (everything but truth/), names and bytes.
+
+    The walk does not leave the folder: symbolic links are followed only where they resolve
+    inside it (read_scene refuses frames whose images lie elsewhere), so every file a label
+    result depends on is hashed and nothing outside the scene is read."""
+    scene_dir = Path(scene_dir)
+    base = scene_dir.resolve()
+    digest = hashlib.sha256()
+    files = []
+    for folder, dirs, names in os.walk(scene_dir):
+        rel_folder = Path(folder).relative_to(scene_dir)
+        if rel_folder.parts[:1] == ("truth",):
+            dirs[:] = []
+            continue
+        dirs.sort()
+        files += [rel_folder / name for name in names]
+    for rel in sorted(files, key=str):
+        path = scene_dir / rel
+        real = path.resolve()
+        if base not in real.parents or not real.is_file():
+            continue
+        digest.update(str(rel).encode())
+        digest.update(hash_file(real).encode())
+    return digest.hexdigest()
+
+
+def output_hashes(folder: Path) -> dict[str, str]:
+    """{relative path: SHA-256} of every file in an output folder (the marker excluded)."""
+    hashes = {}
+    for path in sorted(Path(folder).rglob("*")):
+        if path.is_file() and path.name != MARKER:
+            hashes[path.relative_to(folder).as_posix()] = hash_file(path)
+    return hashes
+
+
+def outputs_intact(folder: Path, hashes: dict) -> bool:
+    """True when every file listed in ``hashes`` exists in ``folder`` with that hash."""
+    if not isinstance(hashes, dict) or not hashes:
+        return False
+    for rel, expected in hashes.items():
+        path = Path(folder) / str(rel)
+        if ".." in Path(str(rel)).parts or not path.is_file() or hash_file(path) != expected:
+            return False
+    return True
 
 
 def config_hash(config_dict: dict) -> str:
@@ -124,10 +165,17 @@ def singleshotpose_lines(
     return out
 
 
-def write_label_dataset(out_dir: Path, scene, result, config_dict: dict, input_hash: str) -> Path:
-    """Write one scene's labels to ``out_dir`` (replaced atomically)."""
+MANIFEST_FORMAT = "workbench-labels/1"
+
+
+def write_label_dataset(
+    out_dir: Path, scene, result, config_dict: dict, input_hash: str, inputs=()
+) -> Path:
+    """Write one scene's labels to ``out_dir`` (replaced atomically, and only when it is a
+    label output the workbench wrote). The manifest lists every file with its SHA-256."""
     classes = list(scene.classes) or sorted(result.objects["class"].unique())
-    with atomic_directory(out_dir) as tmp:
+    inputs = list(inputs) or ([scene.root] if scene.root is not None else [])
+    with atomic_directory(out_dir, "labels", inputs) as tmp:
         result.objects.to_parquet(tmp / "objects.parquet", index=False)
         result.frame_labels.to_parquet(tmp / "frame_labels.parquet", index=False)
         result.sweeps.to_parquet(tmp / "sweeps.parquet", index=False)
@@ -137,6 +185,7 @@ def write_label_dataset(out_dir: Path, scene, result, config_dict: dict, input_h
         for frame_id, lines in singleshotpose_lines(result.frame_labels, scene, classes).items():
             (ssp / f"{frame_id:06d}.txt").write_text("\n".join(lines) + "\n")
         manifest = {
+            "format": MANIFEST_FORMAT,
             "scene": scene.name,
             "scene_dir": str(scene.root),
             "config": config_dict,
@@ -148,6 +197,7 @@ def write_label_dataset(out_dir: Path, scene, result, config_dict: dict, input_h
             "n_labels_kept": int(result.frame_labels["kept"].sum()),
             "classes": classes,
             "versions": package_versions(),
+            "files": output_hashes(tmp),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
     return out_dir

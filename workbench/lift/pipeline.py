@@ -20,6 +20,7 @@ import pandas as pd
 from workbench.boxes import box2d_from_points, iou_3d_matrix
 from workbench.camera import project
 from workbench.dataio.box_table import boxes_from_table
+from workbench.dataio.scene_folder import read_face_labels
 from workbench.evaluate.metrics3d import evaluate_3d
 from workbench.evaluate.voc import mean_ap_over_thresholds
 from workbench.fuse.merge import merge_views
@@ -41,12 +42,13 @@ def mesh_index(scene, use_segmenter_labels: bool = True) -> MeshIndex:
     """The scene's mesh with per-face class labels: the segmenter's (``face_class_id`` in
     mesh_labels.npz) when present, else the majority of the face's vertex labels."""
     mesh = scene.mesh
-    face_class = None
-    labels_path = Path(scene.root) / "mesh_labels.npz" if scene.root is not None else None
-    if use_segmenter_labels and labels_path is not None and labels_path.exists():
-        with np.load(labels_path) as labels:
-            if "face_class_id" in labels:
-                face_class = labels["face_class_id"]
+    if mesh is None or mesh.n_faces == 0:
+        where = f"{scene.root}/mesh.ply" if scene.root is not None else f"scene {scene.name!r}"
+        raise ValueError(
+            f"{where}: back-projection needs a triangle mesh, "
+            + ("the scene has none" if mesh is None else "this one has no faces (a point cloud)")
+        )
+    face_class = read_face_labels(scene) if use_segmenter_labels else None
     if face_class is None and mesh.class_id is not None:
         face_class = mesh.class_id[mesh.faces[:, 0]]
     return MeshIndex(mesh.vertices, mesh.faces, face_class)
@@ -265,11 +267,19 @@ def run_backprojection(
 
 
 def write_outputs(
-    out_dir: Path, view_boxes: pd.DataFrame, objects: pd.DataFrame, summary: dict, evaluation: dict
+    out_dir: Path,
+    view_boxes: pd.DataFrame,
+    objects: pd.DataFrame,
+    summary: dict,
+    evaluation: dict,
+    inputs=(),
 ) -> Path:
+    """Write the back-projection tables and summary.json into ``out_dir``, atomically; an
+    existing ``out_dir`` is replaced only when it is a back-projection output of the
+    workbench, and it may neither hold nor lie inside any of ``inputs``."""
     from workbench.dataio.atomic import atomic_directory
 
-    with atomic_directory(Path(out_dir)) as tmp:
+    with atomic_directory(Path(out_dir), "backprojection", inputs) as tmp:
         vb = view_boxes.copy()
         vb["faces"] = [np.asarray(f, np.int64).tolist() for f in vb["faces"]]
         vb.to_parquet(tmp / "view_boxes.parquet", index=False)
