@@ -105,7 +105,8 @@ def test_index_with_non_rotation_pose_is_an_error(tmp_path, rng):
     table.at[0, "T_world_from_cam"] = T.reshape(16).tolist()
     table.to_parquet(out / "frames" / "index.parquet")
     with pytest.raises(
-        DataFormatError, match=r"index.parquet \[T_world_from_cam\]: row 0 \(frame 0\): valid frame whose pose"
+        DataFormatError,
+        match=r"index.parquet \[T_world_from_cam\]: row 0 \(frame 0\): valid frame whose pose",
     ):
         read_scene(out)
 

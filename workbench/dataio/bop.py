@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.camera import check_rotation, invert_pose, nearest_rotation, pose_from_Rt
+from workbench.dataio.checks import as_dict, as_float, as_int, as_list
 from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh
 from workbench.structs import Camera, Intrinsics, Mesh
@@ -41,15 +42,22 @@ def _get(path: Path, mapping: Any, key: str, where: str, length: int | None = No
     return value
 
 
+def _id_key(path: Path, key: str) -> int:
+    """BOP keys its JSON objects by image / object id: decimal integers."""
+    if not str(key).strip().isdigit():
+        raise DataFormatError(path, f"image ids must be integers, got {key!r}", key=str(key))
+    return int(key)
+
+
 def read_models_info(path: str | Path) -> pd.DataFrame:
     """models_info.json -> one row per obj_id: diameter, min_x/y/z, size_x/y/z in metres."""
     path = Path(path)
-    info = read_json(path)
+    info = as_dict(path, read_json(path))
     rows = []
     for obj_id, entry in info.items():
-        row = {"obj_id": int(obj_id)}
+        row = {"obj_id": _id_key(path, obj_id)}
         for key in ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z"):
-            row[key] = float(_get(path, entry, key, obj_id)) * MM
+            row[key] = as_float(path, _get(path, entry, key, obj_id), f"{obj_id}.{key}") * MM
         rows.append(row)
     return pd.DataFrame(rows).sort_values("obj_id", ignore_index=True)
 
@@ -86,13 +94,14 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
     for candidate in (scene_dir.parent.parent / "camera.json", scene_dir.parent / "camera.json"):
         if candidate.is_file():
             cam_info = read_json(candidate)
-            width = int(_get(candidate, cam_info, "width", ""))
-            height = int(_get(candidate, cam_info, "height", ""))
+            width = as_int(candidate, _get(candidate, cam_info, "width", ""), "width", minimum=1)
+            height = as_int(candidate, _get(candidate, cam_info, "height", ""), "height", minimum=1)
             break
     camera_path = scene_dir / "scene_camera.json"
-    cams = read_json(camera_path)
+    cams = as_dict(camera_path, read_json(camera_path))
     cameras, depth_scales = {}, {}
     for im_key, entry in cams.items():
+        im_id = _id_key(camera_path, im_key)
         K = _get(camera_path, entry, "cam_K", im_key, 9).reshape(3, 3)
         T = np.eye(4)
         if isinstance(entry, dict) and "cam_R_w2c" in entry:
@@ -106,17 +115,23 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
             R = nearest_rotation(R)
             t = _get(camera_path, entry, "cam_t_w2c", im_key, 3) * MM
             T = invert_pose(pose_from_Rt(R, t))
-        cameras[int(im_key)] = Camera(Intrinsics.from_K(K, width, height), T_world_from_cam=T)
-        depth_scales[int(im_key)] = float(entry.get("depth_scale", 1.0))
+        try:
+            intrinsics = Intrinsics.from_K(K, width, height)
+        except ValueError as err:
+            raise DataFormatError(camera_path, str(err), key=f"{im_key}.cam_K") from err
+        cameras[im_id] = Camera(intrinsics, T_world_from_cam=T)
+        depth_scales[im_id] = as_float(
+            camera_path, entry.get("depth_scale", 1.0), f"{im_key}.depth_scale", positive=True
+        )
     gt_path = scene_dir / "scene_gt.json"
-    gt = read_json(gt_path)
+    gt = as_dict(gt_path, read_json(gt_path))
     info_path = scene_dir / "scene_gt_info.json"
-    info = read_json(info_path) if info_path.is_file() else None
+    info = as_dict(info_path, read_json(info_path)) if info_path.is_file() else None
     rows = []
     for im_key, instances in gt.items():
-        if int(im_key) not in cameras:
+        if _id_key(gt_path, im_key) not in cameras:
             raise DataFormatError(gt_path, "image has no entry in scene_camera.json", key=im_key)
-        for k, inst in enumerate(instances):
+        for k, inst in enumerate(as_list(gt_path, instances, im_key)):
             where = f"{im_key}[{k}]"
             R = _get(gt_path, inst, "cam_R_m2c", where, 9)
             try:
@@ -129,21 +144,23 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
             row = {
                 "im_id": int(im_key),
                 "gt_index": k,
-                "obj_id": int(_get(gt_path, inst, "obj_id", where)),
+                "obj_id": as_int(gt_path, _get(gt_path, inst, "obj_id", where), f"{where}.obj_id"),
                 "R": R.tolist(),
                 "t": (_get(gt_path, inst, "cam_t_m2c", where, 3) * MM).tolist(),
             }
             if info is not None:
                 try:
                     entry = info[im_key][k]
-                except (KeyError, IndexError) as err:
+                except (KeyError, IndexError, TypeError) as err:
                     raise DataFormatError(
                         info_path, "no entry for this gt instance", key=where
                     ) from err
                 row["bbox_obj"] = _get(info_path, entry, "bbox_obj", where, 4).tolist()
                 row["bbox_visib"] = _get(info_path, entry, "bbox_visib", where, 4).tolist()
                 for key in ("px_count_all", "px_count_valid", "px_count_visib", "visib_fract"):
-                    row[key] = float(_get(info_path, entry, key, where))
+                    row[key] = as_float(
+                        info_path, _get(info_path, entry, key, where), f"{where}.{key}"
+                    )
             rows.append(row)
     return BopScene(scene_dir, cameras, depth_scales, pd.DataFrame(rows))
 

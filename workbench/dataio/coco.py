@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.dataio.atomic import write_text_atomic
+from workbench.dataio.checks import as_float, as_int, as_list, as_str
 from workbench.dataio.errors import DataFormatError, read_json
 
 
@@ -35,10 +36,9 @@ def _bbox(path: Path, entry: dict, where: str) -> tuple[float, float, float, flo
         raise DataFormatError(
             path, "bbox must be a list of 4 numbers [x, y, w, h]", key=f"{where}.bbox"
         )
-    try:
-        x, y, w, h = (float(v) for v in box)
-    except (TypeError, ValueError) as err:
-        raise DataFormatError(path, f"bbox is not numeric: {box}", key=f"{where}.bbox") from err
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in box):
+        raise DataFormatError(path, f"bbox is not numeric: {box}", key=f"{where}.bbox")
+    x, y, w, h = (float(v) for v in box)
     if not all(math.isfinite(v) for v in (x, y, w, h)):
         raise DataFormatError(path, f"bbox is not finite: {box}", key=f"{where}.bbox")
     if w < 0 or h < 0:
@@ -56,30 +56,37 @@ def _require(path: Path, entry: Any, keys: tuple[str, ...], where: str) -> None:
             raise DataFormatError(path, "missing key", key=f"{where}.{key}" if where else key)
 
 
+def _entries(path: Path, data: dict, key: str) -> list:
+    return as_list(path, data[key], key)
+
+
 def read_coco(path: str | Path) -> CocoDataset:
-    """Read a COCO ground-truth file."""
+    """Read a COCO ground-truth file, every field checked (ids integral, sizes integral,
+    areas finite, names strings)."""
     path = Path(path)
     data = read_json(path)
     _require(path, data, ("images", "annotations", "categories"), "")
     images = []
-    for i, img in enumerate(data["images"]):
-        _require(path, img, ("id",), f"images[{i}]")
+    for i, img in enumerate(_entries(path, data, "images")):
+        where = f"images[{i}]"
+        _require(path, img, ("id",), where)
         images.append(
             {
-                "id": int(img["id"]),
-                "file_name": str(img.get("file_name", "")),
-                "width": int(img.get("width", 0)),
-                "height": int(img.get("height", 0)),
+                "id": as_int(path, img["id"], f"{where}.id"),
+                "file_name": as_str(path, img.get("file_name", ""), f"{where}.file_name"),
+                "width": as_int(path, img.get("width", 0), f"{where}.width", minimum=0),
+                "height": as_int(path, img.get("height", 0), f"{where}.height", minimum=0),
             }
         )
     categories = []
-    for i, cat in enumerate(data["categories"]):
-        _require(path, cat, ("id", "name"), f"categories[{i}]")
+    for i, cat in enumerate(_entries(path, data, "categories")):
+        where = f"categories[{i}]"
+        _require(path, cat, ("id", "name"), where)
         categories.append(
             {
-                "id": int(cat["id"]),
-                "name": str(cat["name"]),
-                "supercategory": str(cat.get("supercategory", "")),
+                "id": as_int(path, cat["id"], f"{where}.id"),
+                "name": as_str(path, cat["name"], f"{where}.name"),
+                "supercategory": str(cat.get("supercategory", "") or ""),
             }
         )
     image_ids = {img["id"] for img in images}
@@ -89,24 +96,26 @@ def read_coco(path: str | Path) -> CocoDataset:
     if len(category_ids) != len(categories):
         raise DataFormatError(path, "duplicate category ids", key="categories")
     annotations = []
-    for i, ann in enumerate(data["annotations"]):
+    for i, ann in enumerate(_entries(path, data, "annotations")):
         where = f"annotations[{i}]"
         _require(path, ann, ("id", "image_id", "category_id", "bbox"), where)
         x, y, w, h = _bbox(path, ann, where)
-        if int(ann["image_id"]) not in image_ids:
-            raise DataFormatError(path, f"image_id {ann['image_id']} is not in images", key=where)
-        if int(ann["category_id"]) not in category_ids:
+        image_id = as_int(path, ann["image_id"], f"{where}.image_id")
+        category_id = as_int(path, ann["category_id"], f"{where}.category_id")
+        if image_id not in image_ids:
+            raise DataFormatError(path, f"image_id {image_id} is not in images", key=where)
+        if category_id not in category_ids:
             raise DataFormatError(
-                path, f"category_id {ann['category_id']} is not in categories", key=where
+                path, f"category_id {category_id} is not in categories", key=where
             )
         row = {
-            "id": int(ann["id"]),
-            "image_id": int(ann["image_id"]),
-            "category_id": int(ann["category_id"]),
+            "id": as_int(path, ann["id"], f"{where}.id"),
+            "image_id": image_id,
+            "category_id": category_id,
             "x": x, "y": y, "w": w, "h": h,
-            "area": float(ann.get("area", w * h)),
-            "iscrowd": int(ann.get("iscrowd", 0)),
-            "ignore": int(ann.get("ignore", 0)),
+            "area": as_float(path, ann.get("area", w * h), f"{where}.area", minimum=0.0),
+            "iscrowd": as_int(path, ann.get("iscrowd", 0), f"{where}.iscrowd", minimum=0, maximum=1),
+            "ignore": as_int(path, ann.get("ignore", 0), f"{where}.ignore", minimum=0, maximum=1),
         }  # fmt: skip
         annotations.append(row)
     ann_df = pd.DataFrame(
@@ -140,15 +149,14 @@ def read_coco_results(path: str | Path, gt: CocoDataset | None = None) -> pd.Dat
         where = f"[{i}]"
         _require(path, det, ("image_id", "category_id", "bbox", "score"), where)
         x, y, w, h = _bbox(path, det, where)
-        try:
-            score = float(det["score"])
-        except (TypeError, ValueError) as err:
-            raise DataFormatError(
-                path, f"score is not a number: {det['score']!r}", key=f"{where}.score"
-            ) from err
+        score = det["score"]
+        if isinstance(score, bool) or not isinstance(score, int | float):
+            raise DataFormatError(path, f"score is not a number: {score!r}", key=f"{where}.score")
+        score = float(score)
         if not math.isfinite(score):
             raise DataFormatError(path, f"score is not finite: {score}", key=f"{where}.score")
-        image_id, category_id = int(det["image_id"]), int(det["category_id"])
+        image_id = as_int(path, det["image_id"], f"{where}.image_id")
+        category_id = as_int(path, det["category_id"], f"{where}.category_id")
         if image_ids is not None and image_id not in image_ids:
             raise DataFormatError(
                 path, f"image_id {image_id} is not in the ground truth", key=where

@@ -15,8 +15,9 @@ import numpy as np
 import pandas as pd
 
 from workbench.camera import invert_pose, pose_from_Rt, quat_to_matrix
-from workbench.dataio.errors import DataFormatError
-from workbench.dataio.textfiles import parse_floats, read_lines
+from workbench.dataio.checks import confined_path
+from workbench.dataio.errors import DataFormatError, read_text
+from workbench.dataio.textfiles import parse_floats, parse_int, read_lines
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
 # model name -> number of parameters
@@ -50,8 +51,11 @@ def _camera_from_params(
 @dataclass(frozen=True)
 class ColmapModel:
     cameras: dict[int, tuple[Intrinsics, Distortion]]
-    images: pd.DataFrame  # image_id, name, camera_id, T_world_from_cam (16 floats), n_points2d
+    images: (
+        pd.DataFrame
+    )  # image_id, name, camera_id, T_world_from_cam (16 floats), n_points2d, line
     points3d: pd.DataFrame  # point_id, x, y, z, r, g, b, error, track_length
+    model_dir: Path | None = None  # where images.txt was read (for errors naming it)
 
     def frames(self) -> list[Frame]:
         frames = []
@@ -65,7 +69,13 @@ class ColmapModel:
 
     def to_scene(self, name: str, image_root: str | Path | None = None) -> Scene:
         """A Scene with the registered images as frames and the sparse points as a
-        vertex-only mesh (coloured)."""
+        vertex-only mesh (coloured). With ``image_root``, every image name must stay inside
+        it (no absolute paths, no '..', no symbolic links out)."""
+        if image_root is not None:
+            source = (self.model_dir or Path(".")) / "images.txt"
+            lines = self.images["line"] if "line" in self.images else [None] * len(self.images)
+            for name, line in zip(self.images["name"], lines, strict=True):
+                confined_path(image_root, name, source, line=None if line is None else int(line))
         pts = self.points3d
         mesh = Mesh(
             pts[["x", "y", "z"]].to_numpy(),
@@ -101,8 +111,12 @@ def read_cameras_txt(path: str | Path) -> dict[int, tuple[Intrinsics, Distortion
                 f"{model} takes {CAMERA_MODELS[model]} parameters, got {len(params)}",
                 line=line,
             )
+        camera_id = parse_int(path, line, fields[0], "camera id")
+        width = parse_int(path, line, fields[2], "width")
+        height = parse_int(path, line, fields[3], "height")
+        if camera_id in cameras:
+            raise DataFormatError(path, f"camera id {camera_id} appears twice", line=line)
         try:
-            camera_id, width, height = int(fields[0]), int(fields[2]), int(fields[3])
             cameras[camera_id] = _camera_from_params(model, width, height, params)
         except ValueError as err:
             raise DataFormatError(path, str(err), line=line) from err
@@ -115,7 +129,8 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
     if not path.is_file():
         raise DataFormatError(path, "file not found")
     rows = []
-    lines = path.read_text().splitlines()
+    seen: set[int] = set()
+    lines = read_text(path).splitlines()
     number = 0
     while number < len(lines):
         text = lines[number].strip()
@@ -123,6 +138,7 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
         if not text or text.startswith("#"):
             continue
         fields = text.split()
+        image_line = number
         if len(fields) < 10:
             raise DataFormatError(
                 path,
@@ -136,8 +152,14 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
             raise DataFormatError(
                 path, f"quaternion norm {norm:.6g} is not 1 (not a rotation)", line=number
             )
+        if not np.all(np.isfinite(values[4:7])):
+            raise DataFormatError(path, "translation is not finite", line=number)
+        image_id = parse_int(path, number, fields[0], "image id")
+        if image_id in seen:
+            raise DataFormatError(path, f"image id {image_id} appears twice", line=number)
+        seen.add(image_id)
         T_cam_from_world = pose_from_Rt(quat_to_matrix([qx, qy, qz, qw]), values[4:7])
-        camera_id = int(fields[8])
+        camera_id = parse_int(path, number, fields[8], "camera id")
         if cameras is not None and camera_id not in cameras:
             raise DataFormatError(path, f"camera id {camera_id} is not in cameras.txt", line=number)
         points_line = lines[number].strip() if number < len(lines) else ""
@@ -145,15 +167,16 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
         n_points = len(points_line.split()) // 3
         rows.append(
             {
-                "image_id": int(fields[0]),
+                "image_id": image_id,
                 "name": " ".join(fields[9:]),
                 "camera_id": camera_id,
                 "T_world_from_cam": invert_pose(T_cam_from_world).reshape(16).tolist(),
                 "n_points2d": n_points,
+                "line": image_line,
             }
         )
     return pd.DataFrame(
-        rows, columns=["image_id", "name", "camera_id", "T_world_from_cam", "n_points2d"]
+        rows, columns=["image_id", "name", "camera_id", "T_world_from_cam", "n_points2d", "line"]
     )
 
 
@@ -167,10 +190,10 @@ def read_points3d_txt(path: str | Path) -> pd.DataFrame:
                 f"point line has {len(fields)} fields, expected POINT3D_ID X Y Z R G B ERROR TRACK[]",
                 line=line,
             )
-        values = parse_floats(path, line, fields[1:8], "point")
+        values = parse_floats(path, line, fields[1:8], "point", finite=True)
         rows.append(
             (
-                int(fields[0]),
+                parse_int(path, line, fields[0], "point id"),
                 *values[:3],
                 *values[3:6].astype(int),
                 values[6],
@@ -193,4 +216,4 @@ def read_colmap_model(model_dir: str | Path) -> ColmapModel:
         points = pd.DataFrame(
             columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"]
         )
-    return ColmapModel(cameras, images, points)
+    return ColmapModel(cameras, images, points, model_dir)

@@ -34,8 +34,15 @@ _CALIB_ALIASES = {
 
 def _object_row(path: Path, line: int, fields: list[str]) -> dict:
     values = parse_floats(path, line, fields[1:], "label values")
+    if not np.all(np.isfinite(values[:14])):
+        column = OBJECT_COLUMNS[1 + int(np.flatnonzero(~np.isfinite(values[:14]))[0])]
+        raise DataFormatError(path, f"{column} is not finite", line=line)
     row = dict(zip(OBJECT_COLUMNS[1:15], values[:14], strict=True))
     row["type"] = fields[0]
+    if row["occluded"] != int(row["occluded"]):
+        raise DataFormatError(
+            path, f"occluded must be an integer state (0-3, -1), got {row['occluded']}", line=line
+        )
     row["occluded"] = int(row["occluded"])
     row["score"] = float(values[14]) if len(values) == 15 else math.nan
     if row["type"] != "DontCare" and (row["x2"] < row["x1"] or row["y2"] < row["y1"]):
@@ -82,7 +89,7 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
     for line, fields in read_lines(path, comment=""):
         name = fields[0].rstrip(":")
         name = _CALIB_ALIASES.get(name, name)
-        values = parse_floats(path, line, fields[1:], name)
+        values = parse_floats(path, line, fields[1:], name, finite=True)
         shape = CALIB_SHAPES.get(name)
         if shape is None:
             calib[name] = values

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.camera import check_rigid_transform, nearest_rotation
+from workbench.dataio.checks import as_int, as_list, as_str
 from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh
 from workbench.dataio.textfiles import read_matrix_file
@@ -36,6 +37,12 @@ def _find(scan_dir: Path, patterns: list[str], what: str) -> Path:
     raise DataFormatError(scan_dir, f"no {what} found (looked for {', '.join(patterns)})")
 
 
+def _int_array(path: Path, value, key: str) -> np.ndarray:
+    """A JSON list of integers as an int64 array."""
+    items = as_list(path, value, key)
+    return np.array([as_int(path, v, key) for v in items], dtype=np.int64)
+
+
 def read_vertex_labels(
     segs_path: Path, aggregation_path: Path, n_vertices: int, classes: list[str] | None = None
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -43,7 +50,7 @@ def read_vertex_labels(
     segs = read_json(segs_path)
     if not isinstance(segs, dict) or "segIndices" not in segs:
         raise DataFormatError(segs_path, "missing key", key="segIndices")
-    seg_indices = np.asarray(segs["segIndices"], dtype=np.int64)
+    seg_indices = _int_array(segs_path, segs["segIndices"], "segIndices")
     if seg_indices.shape != (n_vertices,):
         raise DataFormatError(
             segs_path,
@@ -53,11 +60,14 @@ def read_vertex_labels(
     aggregation = read_json(aggregation_path)
     if not isinstance(aggregation, dict) or "segGroups" not in aggregation:
         raise DataFormatError(aggregation_path, "missing key", key="segGroups")
-    groups = aggregation["segGroups"]
+    groups = as_list(aggregation_path, aggregation["segGroups"], "segGroups")
     for i, group in enumerate(groups):
         for key in ("objectId", "label", "segments"):
             if not isinstance(group, dict) or key not in group:
                 raise DataFormatError(aggregation_path, "missing key", key=f"segGroups[{i}].{key}")
+        as_int(aggregation_path, group["objectId"], f"segGroups[{i}].objectId", minimum=0)
+        as_str(aggregation_path, group["label"], f"segGroups[{i}].label")
+        _int_array(aggregation_path, group["segments"], f"segGroups[{i}].segments")
     if classes is None:
         classes = sorted({str(g["label"]) for g in groups})
     class_index = {name: k for k, name in enumerate(classes)}

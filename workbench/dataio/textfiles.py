@@ -8,27 +8,40 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.dataio.errors import DataFormatError
+from workbench.dataio.errors import DataFormatError, read_text
 
 
 def read_lines(path: str | Path, comment: str = "#") -> Iterator[tuple[int, list[str]]]:
     """Yield (line_number, fields) for each non-empty, non-comment line (1-based numbers)."""
     path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(path, "file not found")
-    with path.open("r") as handle:
-        for number, line in enumerate(handle, start=1):
-            stripped = line.strip()
-            if not stripped or (comment and stripped.startswith(comment)):
-                continue
-            yield number, stripped.split()
+    text = read_text(path)
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if not stripped or (comment and stripped.startswith(comment)):
+            continue
+        yield number, stripped.split()
 
 
-def parse_floats(path: Path, line: int, fields: list[str], what: str = "value") -> np.ndarray:
+def parse_floats(
+    path: Path, line: int, fields: list[str], what: str = "value", finite: bool = False
+) -> np.ndarray:
+    """Numbers of one line; ``finite`` also rejects nan / inf."""
     try:
-        return np.array([float(f) for f in fields], dtype=np.float64)
+        values = np.array([float(f) for f in fields], dtype=np.float64)
     except ValueError as err:
         raise DataFormatError(path, f"{what}: {err}", line=line) from err
+    if finite and not np.all(np.isfinite(values)):
+        raise DataFormatError(path, f"{what}: values are not finite", line=line)
+    return values
+
+
+def parse_int(path: Path, line: int, text: str, what: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise DataFormatError(
+            path, f"{what}: expected an integer, got {text!r}", line=line
+        ) from None
 
 
 def expect_fields(
@@ -44,9 +57,7 @@ def expect_fields(
 def read_matrix_file(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     """Whitespace-separated numbers (ScanNet pose / intrinsics files) -> array of ``shape``."""
     path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(path, "file not found")
-    tokens = path.read_text().split()
+    tokens = read_text(path).split()
     want = shape[0] * shape[1]
     if len(tokens) != want:
         raise DataFormatError(

@@ -16,6 +16,7 @@ import pandas as pd
 from scipy.spatial.transform import Rotation, Slerp
 
 from workbench.camera import pose_from_Rt
+from workbench.dataio.checks import confined_path
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.textfiles import expect_fields, parse_floats, read_lines
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
@@ -31,14 +32,16 @@ TUM_DEPTH_SCALE = 5000.0
 
 
 def read_file_list(path: str | Path) -> pd.DataFrame:
-    """rgb.txt / depth.txt -> DataFrame(timestamp, path)."""
+    """rgb.txt / depth.txt -> DataFrame(timestamp, path, line); each path must stay inside
+    the sequence folder (the file's own folder)."""
     path = Path(path)
     rows = []
     for line, fields in read_lines(path):
         expect_fields(path, line, fields, (2,), "TUM file list entry")
-        stamp = parse_floats(path, line, fields[:1], "timestamp")[0]
-        rows.append((stamp, fields[1]))
-    return pd.DataFrame(rows, columns=["timestamp", "path"])
+        stamp = parse_floats(path, line, fields[:1], "timestamp", finite=True)[0]
+        confined_path(path.parent, fields[1], path, line=line)
+        rows.append((stamp, fields[1], line))
+    return pd.DataFrame(rows, columns=["timestamp", "path", "line"])
 
 
 def read_trajectory(path: str | Path) -> pd.DataFrame:

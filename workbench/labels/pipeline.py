@@ -223,6 +223,7 @@ def objects_table(scene: Scene, objects: list[SceneObject], config: LabelConfig)
              "reason": [o.reason for o in unfitted], "reason_value": [o.reason_value for o in unfitted]}
         )  # fmt: skip
         table = pd.concat([table, extra], ignore_index=True)
+    table["kept"] = table["kept"].astype(bool)  # object dtype when no object was fitted
     return table.sort_values("object_id", ignore_index=True)
 
 
@@ -349,6 +350,10 @@ def label_scene(
                "visible_fraction_depth", "corners_in_image", *[f"{a}{k}" for k in range(9) for a in "uv"],
                "x1", "y1", "x2", "y2", "mesh_x1", "mesh_y1", "mesh_x2", "mesh_y2", "silhouette_samples"]  # fmt: skip
     frame_labels = pd.DataFrame(rows).reindex(columns=columns)
+    if frame_labels.empty:  # keep the column types a non-empty table has
+        frame_labels = frame_labels.astype(
+            {"frame_id": "int64", "object_id": "int64", "kept": bool, "corners_in_image": "int64"}
+        )
     return LabelResult(objects_table(scene, objects, config), frame_labels, sweeps, objects)
 
 

@@ -140,6 +140,12 @@ def plan_outputs(scene_dirs: list[Path], out_dir: Path) -> list[Path]:
         out_real = out_dir.resolve()
         if out_real == real or real in out_real.parents:
             raise OutputError(out_dir, f"--out lies inside the input scene {scene_dir}")
+        if out_real in real.parents:
+            raise OutputError(
+                out_dir,
+                f"--out contains an input of this run ({scene_dir}); keep scenes and labels "
+                "in separate folders",
+            )
     targets, owners = [], {}
     for scene_dir in scene_dirs:
         meta_path = scene_dir / "scene.json"
