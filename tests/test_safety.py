@@ -197,7 +197,11 @@ def test_record_and_summary_paths_never_replace_user_files(tmp_path, capsys, tin
     assert code == 2 and "is not a rerun recording the workbench wrote" in err
     assert notes.read_text() == "not a recording" and not (tmp_path / "bp").exists()
     gt = tmp_path / "gt.json"
-    gt.write_text(json.dumps({"images": [{"id": 1}], "annotations": [], "categories": [{"id": 1, "name": "a"}]}))
+    gt.write_text(
+        json.dumps(
+            {"images": [{"id": 1}], "annotations": [], "categories": [{"id": 1, "name": "a"}]}
+        )
+    )
     (tmp_path / "dt.json").write_text("[]")
     code, err = run(["evaluate", gt, tmp_path / "dt.json", "--out", gt], capsys)
     assert code == 2 and "is or lies inside an input of this run" in err
@@ -214,7 +218,9 @@ def test_record_and_summary_paths_never_replace_user_files(tmp_path, capsys, tin
 
 def test_recipe_into_a_users_folder_is_refused(tmp_path, capsys):
     user = user_folder(tmp_path / "mine")
-    code, err = run(["recipe", "indoor_rooms", "--preset", "tiny", "--out", user, "--quiet"], capsys)
+    code, err = run(
+        ["recipe", "indoor_rooms", "--preset", "tiny", "--out", user, "--quiet"], capsys
+    )
     assert code == 2 and "was not written by the workbench" in err
     assert sorted(p.name for p in user.iterdir()) == ["thesis.tex"]
 
@@ -362,3 +368,45 @@ def test_numeric_options_are_range_checked(args, message, capsys):
         main(args)
     assert info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_error_in_a_worker_process_reaches_the_user_by_name(tmp_path, capsys):
+    import cv2
+
+    good = small_scene(tmp_path / "good", name="good")
+    bad = small_scene(tmp_path / "bad", name="bad")
+    cv2.imwrite(str(bad / "frames" / "depth" / "000010.png"), np.ones((5, 5), np.uint16))
+    code = main(
+        ["labels", str(good), str(bad), "--out", str(tmp_path / "out"), "--workers", "2", "--quiet"]
+    )
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "bad/frames/depth/000010.png: depth image is 5x5" in err
+    assert not (tmp_path / "out" / "bad").exists()
+
+
+def test_labels_on_a_point_cloud_say_so(tmp_path, capsys, tiny_scene):
+    from workbench.dataio.ply import read_ply_mesh, write_ply_mesh
+    from workbench.structs import Mesh
+
+    scene = copy_scene(tiny_scene, tmp_path / "scene")
+    mesh, _ = read_ply_mesh(scene / "mesh.ply")
+    write_ply_mesh(scene / "mesh.ply", Mesh(mesh.vertices, np.zeros((0, 3), int)))
+    code, err = run(["labels", scene, "--out", tmp_path / "out", "--quiet"], capsys)
+    assert code == 2 and "mesh.ply: labels need a triangle mesh" in err and "no faces" in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_scene_without_frames_labels_its_objects(tmp_path, capsys, tiny_scene):
+    scene = copy_scene(tiny_scene, tmp_path / "scene")
+    index = scene / "frames" / "index.parquet"
+    pd.read_parquet(index).iloc[:0].to_parquet(index, index=False)
+    meta = json.loads((scene / "scene.json").read_text())
+    meta["n_frames"] = 0
+    (scene / "scene.json").write_text(json.dumps(meta))
+    code, err = run(["labels", scene, "--out", tmp_path / "out", "--quiet"], capsys)
+    assert code == 0, err
+    manifest = json.loads((tmp_path / "out" / meta["name"] / "manifest.json").read_text())
+    assert (
+        manifest["n_labels_kept"] == 0 and manifest["n_objects_kept"] == manifest["n_objects"] > 0
+    )

@@ -68,7 +68,9 @@ def test_users_folder_is_refused_and_kept(tmp_path):
     user = tmp_path / "thesis"
     user.mkdir()
     (user / "chapter1.tex").write_text("years of work")
-    with pytest.raises(OutputError, match="thesis: --out exists and was not written by the workbench"):
+    with pytest.raises(
+        OutputError, match="thesis: --out exists and was not written by the workbench"
+    ):
         write_output(user, "labels", "x")
     assert (user / "chapter1.tex").read_text() == "years of work"
     assert listing(tmp_path) == ["thesis"]
@@ -139,7 +141,9 @@ def test_output_files_replace_only_what_they_recognise(tmp_path):
 def test_second_writer_fails_with_a_clear_message(tmp_path):
     write_output(tmp_path / "out", "labels", "old")
     with output_lock(tmp_path / "out"):
-        with pytest.raises(OutputError, match=r"another workbench run is writing this output \(pid"):
+        with pytest.raises(
+            OutputError, match=r"another workbench run is writing this output \(pid"
+        ):
             write_output(tmp_path / "out", "labels", "new")
     assert (tmp_path / "out" / "data.txt").read_text() == "old"
     assert listing(tmp_path) == ["out"]  # the lock file goes with its holder

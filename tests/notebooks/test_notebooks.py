@@ -66,7 +66,7 @@ def test_labels_notebook_in_a_real_browser():
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env(),
     )  # fmt: skip
     try:
-        deadline = time.time() + 60
+        deadline = time.time() + 600
         while time.time() < deadline:
             try:
                 socket.create_connection(("127.0.0.1", port), timeout=1).close()
@@ -78,9 +78,12 @@ def test_labels_notebook_in_a_real_browser():
         with playwright.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=args, headless=True)
             page = browser.new_page(viewport={"width": 1600, "height": 2400})
+            # Generous limits, not short ones: a loaded 2-core machine renders slowly
+            # (a screenshot of the WebGL viewer has taken over 30 s here).
+            page.set_default_timeout(600_000)
             page.goto(f"http://127.0.0.1:{port}", wait_until="domcontentloaded")
-            page.get_by_text("Counts per reason").first.wait_for(timeout=120_000)
-            page.get_by_text("centre_outside").first.wait_for(timeout=60_000)
+            page.get_by_text("Counts per reason").first.wait_for()
+            page.get_by_text("centre_outside").first.wait_for()
             # The rerun viewer (600 px high, as the notebook asks) draws into a canvas inside
             # its widget's shadow root; plotly draws SVG, so this canvas is the viewer's.
             find_viewer = """() => { let hit = null;
@@ -88,7 +91,7 @@ def test_labels_notebook_in_a_real_browser():
                     if (e.tagName === 'CANVAS' && e.getBoundingClientRect().height >= 500) hit = e;
                     if (e.shadowRoot) walk(e.shadowRoot); });
                 walk(document); if (hit) hit.scrollIntoView(); return hit !== null; }"""
-            page.wait_for_function(find_viewer, timeout=120_000)
+            page.wait_for_function(find_viewer)
             time.sleep(15)  # the recording streams in after the cell has run
             page.evaluate(find_viewer)
             ARTIFACTS.mkdir(exist_ok=True)

@@ -24,6 +24,13 @@ class DataFormatError(ValueError):
             where += f" [{key}]"
         super().__init__(f"{where}: {problem}")
 
+    def __reduce__(self):  # keyword fields survive pickling (errors raised in worker processes)
+        return _rebuild_data_format_error, (str(self.path), self.problem, self.line, self.key)
+
+
+def _rebuild_data_format_error(path, problem, line, key):
+    return DataFormatError(path, problem, line=line, key=key)
+
 
 class OutputError(ValueError):
     """An output the workbench refuses to write (not its own, an input of the run, locked).
@@ -33,6 +40,9 @@ class OutputError(ValueError):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+    def __reduce__(self):
+        return OutputError, (str(self.path), self.problem)
 
 
 # Rotations read from files are checked to this tolerance on |R^T R - I|, then projected onto

@@ -332,6 +332,16 @@ def label_scene(
     the reconstruction when the frame has none.
     """
     config = config or LabelConfig()
+    if scene.mesh is None or scene.mesh.n_faces == 0:
+        where = f"{scene.root}/mesh.ply" if scene.root is not None else f"scene {scene.name!r}"
+        raise ValueError(
+            f"{where}: labels need a triangle mesh (occlusion tests and rendered masks use its "
+            + (
+                "surface); the scene has none"
+                if scene.mesh is None
+                else "surface); it has no faces"
+            )
+        )
     objects = extract_objects(scene)
     sweeps = fit_objects(objects, scene, config)
     if frame_images is None:
