@@ -282,12 +282,7 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool
     DataFormatError naming the file, the key or row and the problem.
     """
     scene_dir = Path(scene_dir)
-    if not scene_dir.is_dir():
-        raise DataFormatError(scene_dir, "scene folder not found")
-    meta_path = scene_dir / "scene.json"
-    meta = read_json(meta_path)
-    if not isinstance(meta, dict):
-        raise DataFormatError(meta_path, "expected a JSON object")
+    meta_path, meta = _read_meta(scene_dir)
     for key in SCENE_KEYS:
         if key not in meta:
             raise DataFormatError(meta_path, "missing key", key=key)
@@ -352,15 +347,19 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool
         raise DataFormatError(meta_path, str(err)) from err
 
 
-def read_scene_name(scene_dir: str | Path) -> str:
-    """The name in a scene folder's scene.json (checked), without reading anything else."""
-    scene_dir = Path(scene_dir)
+def _read_meta(scene_dir: Path) -> tuple[Path, dict]:
     if not scene_dir.is_dir():
         raise DataFormatError(scene_dir, "scene folder not found")
     meta_path = scene_dir / "scene.json"
     meta = read_json(meta_path)
     if not isinstance(meta, dict):
         raise DataFormatError(meta_path, "expected a JSON object")
+    return meta_path, meta
+
+
+def read_scene_name(scene_dir: str | Path) -> str:
+    """The name in a scene folder's scene.json (checked), without reading anything else."""
+    meta_path, meta = _read_meta(Path(scene_dir))
     if "name" not in meta:
         raise DataFormatError(meta_path, "missing key", key="name")
     return as_str(meta_path, meta["name"], "name")
