@@ -1,0 +1,94 @@
+"""Are `workbench labels` and `workbench backproject` outputs on the tiny presets
+byte-identical between two revisions? Runs the command line of each revision (a git worktree
+of ``--base``, and this checkout) on the same recipe scenes, in separate processes, and
+compares every output file by SHA-256. manifest.json is compared without the fields that
+name the machine (``scene_dir``, ``versions``) and the per-file hashes (the files themselves
+are compared).
+
+    python benchmarks/same_outputs.py --base REV [--methods core dense faces faces_cc]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RECIPES = ("indoor_rooms", "reef_survey", "worksite_rgbd")
+MACHINE_FIELDS = ("scene_dir", "versions", "files", "format")
+
+
+def workbench(checkout: Path, *args) -> None:
+    code = "import sys; from workbench.cli import main; sys.exit(main(sys.argv[1:]))"
+    subprocess.run(
+        [sys.executable, "-c", code, *map(str, args)],
+        cwd=checkout, check=True, stdout=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONPATH": str(checkout)},
+    )  # fmt: skip
+
+
+def fingerprint(folder: Path) -> dict[str, str]:
+    """{relative path: sha256}; manifests without machine fields; markers left out (new)."""
+    prints = {}
+    for path in sorted(folder.rglob("*")):
+        if not path.is_file() or path.name == ".workbench-output.json":
+            continue
+        data = path.read_bytes()
+        if path.name == "manifest.json":
+            manifest = json.loads(data)
+            for key in MACHINE_FIELDS:
+                manifest.pop(key, None)
+            data = json.dumps(manifest, sort_keys=True).encode()
+        prints[str(path.relative_to(folder))] = hashlib.sha256(data).hexdigest()
+    return prints
+
+
+def outputs(checkout: Path, scenes: dict[str, Path], work: Path, methods) -> dict[str, str]:
+    prints = {}
+    workbench(checkout, "labels", *scenes.values(), "--out", work / "labels", "--quiet")
+    prints.update({f"labels/{k}": v for k, v in fingerprint(work / "labels").items()})
+    for name in ("reef_survey", "indoor_rooms"):
+        for method in methods:
+            out = work / f"bp_{name}_{method}"
+            workbench(checkout, "backproject", scenes[name], "--oracle", "default", "--method", method, "--out", out)
+            prints.update({f"{out.name}/{k}": v for k, v in fingerprint(out).items()})
+    return prints
+
+
+def main(base: str, methods) -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        subprocess.run(["git", "worktree", "add", "--detach", str(tmp / "base"), base], cwd=REPO, check=True, capture_output=True)
+        try:
+            scenes = {}
+            for name in RECIPES:  # scenes from this checkout's recipes, read by both
+                scenes[name] = tmp / "scenes" / name
+                workbench(REPO, "recipe", name, "--preset", "tiny", "--out", scenes[name], "--quiet")
+            before = outputs(tmp / "base", scenes, tmp / "before", methods)
+            after = outputs(REPO, scenes, tmp / "after", methods)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "base")], cwd=REPO, check=True)
+    differ = sorted(k for k in before.keys() & after.keys() if before[k] != after[k])
+    only = sorted(before.keys() ^ after.keys())
+    print(f"{len(before.keys() & after.keys())} output files compared between {base} and the working tree")
+    for key in differ:
+        print(f"  differs: {key}")
+    for key in only:
+        print(f"  only in {'base' if key in before else 'working tree'}: {key}")
+    if not differ and not only:
+        print("  all identical")
+    return 1 if differ or only else 0
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--base", required=True, help="git revision to compare with")
+    parser.add_argument("--methods", nargs="+", default=["core", "dense", "faces", "faces_cc"])
+    args = parser.parse_args()
+    sys.exit(main(args.base, args.methods))
