@@ -56,7 +56,17 @@ def outputs(checkout: Path, scenes: dict[str, Path], work: Path, methods) -> dic
     for name in ("reef_survey", "indoor_rooms"):
         for method in methods:
             out = work / f"bp_{name}_{method}"
-            workbench(checkout, "backproject", scenes[name], "--oracle", "default", "--method", method, "--out", out)
+            workbench(
+                checkout,
+                "backproject",
+                scenes[name],
+                "--oracle",
+                "default",
+                "--method",
+                method,
+                "--out",
+                out,
+            )
             prints.update({f"{out.name}/{k}": v for k, v in fingerprint(out).items()})
     return prints
 
@@ -64,19 +74,30 @@ def outputs(checkout: Path, scenes: dict[str, Path], work: Path, methods) -> dic
 def main(base: str, methods) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        subprocess.run(["git", "worktree", "add", "--detach", str(tmp / "base"), base], cwd=REPO, check=True, capture_output=True)
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(tmp / "base"), base],
+            cwd=REPO,
+            check=True,
+            capture_output=True,
+        )
         try:
             scenes = {}
             for name in RECIPES:  # scenes from this checkout's recipes, read by both
                 scenes[name] = tmp / "scenes" / name
-                workbench(REPO, "recipe", name, "--preset", "tiny", "--out", scenes[name], "--quiet")
+                workbench(
+                    REPO, "recipe", name, "--preset", "tiny", "--out", scenes[name], "--quiet"
+                )
             before = outputs(tmp / "base", scenes, tmp / "before", methods)
             after = outputs(REPO, scenes, tmp / "after", methods)
         finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "base")], cwd=REPO, check=True)
+            subprocess.run(
+                ["git", "worktree", "remove", "--force", str(tmp / "base")], cwd=REPO, check=True
+            )
     differ = sorted(k for k in before.keys() & after.keys() if before[k] != after[k])
     only = sorted(before.keys() ^ after.keys())
-    print(f"{len(before.keys() & after.keys())} output files compared between {base} and the working tree")
+    print(
+        f"{len(before.keys() & after.keys())} output files compared between {base} and the working tree"
+    )
     for key in differ:
         print(f"  differs: {key}")
     for key in only:

@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from workbench.boxes import Box3D
-from workbench.camera import pose_from_Rt
 from workbench.dataio.box_table import boxes_to_table
+from workbench.transforms import pose_from_Rt
 
 
 @dataclass(frozen=True)

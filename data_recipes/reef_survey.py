@@ -36,11 +36,11 @@ from data_recipes.common import (
     truth_table,
     write_frame_images,
 )
-from workbench.camera import pose_from_Rt
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import Renderer, ShadingConfig, WaterModel
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
+from workbench.transforms import pose_from_Rt
 
 CLASSES = (
     "acropora_palmata", "orbicella", "siderastrea", "porites_astreoides",

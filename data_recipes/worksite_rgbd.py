@@ -35,11 +35,11 @@ from data_recipes.common import (
     truth_table,
     write_frame_images,
 )
-from workbench.camera import pose_from_Rt
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import MovableMesh, Renderer, ShadingConfig
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
+from workbench.transforms import pose_from_Rt
 
 CLASSES = (
     "safety_cone",

@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from workbench.camera import pose_from_Rt
 from workbench.structs import Camera, Distortion, Intrinsics
+from workbench.transforms import pose_from_Rt
 
 
 def random_rotation(rng) -> np.ndarray:

@@ -1,24 +1,9 @@
 import cv2
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
-from tests.helpers import image_grid_with_corners, random_camera, random_pose, random_rotation
-from workbench.camera import (
-    check_rigid_transform,
-    check_rotation,
-    compose_poses,
-    invert_pose,
-    is_rotation,
-    matrix_to_quat,
-    pixel_rays,
-    pose_from_tum,
-    pose_to_tum,
-    project,
-    quat_to_matrix,
-    transform_points,
-    undistort_pixels,
-)
+from tests.helpers import image_grid_with_corners, random_camera, random_pose
+from workbench.camera import pixel_rays, project, transform_points, undistort_pixels
 from workbench.structs import Camera, Distortion, Intrinsics
 
 STRONG_BARREL = Distortion(k1=-0.4)
@@ -165,67 +150,6 @@ def test_pixel_ray_pixel_round_trip(trial):
 
 
 # ----------------------------------------------------------------------------- poses
-
-
-def test_invert_and_compose(rng):
-    A, B = random_pose(rng), random_pose(rng)
-    np.testing.assert_allclose(compose_poses(A, invert_pose(A)), np.eye(4), atol=1e-12)
-    np.testing.assert_allclose(invert_pose(A), np.linalg.inv(A), atol=1e-12)
-    np.testing.assert_allclose(compose_poses(A, B), A @ B, atol=0)
-    points = rng.normal(size=(10, 3))
-    np.testing.assert_allclose(
-        transform_points(compose_poses(A, B), points),
-        transform_points(A, transform_points(B, points)),
-        atol=1e-12,
-    )
-    np.testing.assert_array_equal(compose_poses(), np.eye(4))
-
-
-def test_quaternions_match_scipy(rng):
-    for _ in range(200):
-        q = rng.normal(size=4)
-        R = quat_to_matrix(q)
-        np.testing.assert_allclose(R, Rotation.from_quat(q).as_matrix(), atol=1e-12)
-        back = matrix_to_quat(R)
-        assert back[3] >= 0
-        q_unit = q / np.linalg.norm(q)
-        assert min(np.abs(back - q_unit).max(), np.abs(back + q_unit).max()) < 1e-12
-
-
-def test_quaternion_edge_cases():
-    for R in (np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])):
-        np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-15)
-    with pytest.raises(ValueError, match="zero norm"):
-        quat_to_matrix([0, 0, 0, 0])
-    with pytest.raises(ValueError, match="4 finite values"):
-        quat_to_matrix([0, 0, 1])
-
-
-def test_tum_round_trip(rng):
-    T = random_pose(rng)
-    np.testing.assert_allclose(pose_from_tum(pose_to_tum(T)), T, atol=1e-12)
-    values = [1, 2, 3, 0, 0, np.sin(0.25), np.cos(0.25)]  # 0.5 rad about z
-    T = pose_from_tum(values)
-    np.testing.assert_allclose(T[:3, 3], [1, 2, 3])
-    np.testing.assert_allclose(T[:2, :2], [[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
-    with pytest.raises(ValueError, match="expected 7 values"):
-        pose_from_tum([1, 2, 3])
-
-
-def test_rotation_checks(rng):
-    R = random_rotation(rng)
-    assert is_rotation(R)
-    assert not is_rotation(-R)  # a reflection
-    assert not is_rotation(2 * R)
-    assert not is_rotation(np.full((3, 3), np.nan))
-    with pytest.raises(ValueError, match="det"):
-        check_rotation(-R, "pose.txt")
-    with pytest.raises(ValueError, match="pose.txt: not a rotation"):
-        check_rotation(R * 1.01, "pose.txt")
-    T = random_pose(rng)
-    T[3, 0] = 1
-    with pytest.raises(ValueError, match="last row"):
-        check_rigid_transform(T)
 
 
 def test_project_to_frames_equals_project_per_camera(rng):

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from workbench.transforms import check_rigid_transform, invert_pose, is_rigid_transform, is_rotation
+
 __all__ = [
     "Intrinsics",
     "Distortion",
@@ -157,8 +159,6 @@ class Camera:
 
     @property
     def T_cam_from_world(self) -> np.ndarray:
-        from workbench.camera import invert_pose
-
         return invert_pose(self.T_world_from_cam)
 
     @property
@@ -168,8 +168,6 @@ class Camera:
 
     @property
     def has_valid_pose(self) -> bool:
-        from workbench.camera import is_rigid_transform
-
         return is_rigid_transform(self.T_world_from_cam)
 
     def __eq__(self, other: object) -> bool:
@@ -348,8 +346,6 @@ class Box3D:
             raise ValueError(f"Box3D: centre and size must be finite, got {center}, {size}")
         if np.any(size < 0):
             raise ValueError(f"Box3D.size must be non-negative, got {size}")
-        from workbench.camera import is_rotation
-
         if not is_rotation(R):
             raise ValueError("Box3D.R is not a rotation (R^T R != I or det != +1)")
         object.__setattr__(self, "center", center)
@@ -393,8 +389,6 @@ class Box3D:
 
     def transformed(self, T_new_from_old: np.ndarray) -> Box3D:
         """The same box expressed in another frame, given the (4, 4) rigid transform new_from_old."""
-        from workbench.camera import check_rigid_transform
-
         T = check_rigid_transform(T_new_from_old, "T_new_from_old")
         return Box3D(T[:3, :3] @ self.center + T[:3, 3], self.size, T[:3, :3] @ self.R)
 

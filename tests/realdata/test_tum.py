@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from workbench.camera import is_rigid_transform, pose_from_tum
 from workbench.dataio.images import read_depth
 from workbench.dataio.textfiles import read_lines
 from workbench.dataio.tum import read_trajectory, read_tum_rgbd
+from workbench.transforms import is_rigid_transform, pose_from_tum
 
 
 def test_tum_poses_parse_and_associate_with_listed_frames(shared_data):

@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from workbench.camera import check_rotation, invert_pose, nearest_rotation, pose_from_Rt
 from workbench.dataio.checks import as_dict, as_float, as_int, as_list
 from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh
 from workbench.structs import Camera, Intrinsics, Mesh
+from workbench.transforms import check_rotation, invert_pose, nearest_rotation, pose_from_Rt
 
 MM = 0.001
 

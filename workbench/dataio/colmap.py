@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.camera import invert_pose, pose_from_Rt, quat_to_matrix
 from workbench.dataio.checks import confined_path
 from workbench.dataio.errors import DataFormatError, read_text
 from workbench.dataio.textfiles import parse_floats, parse_int, read_lines
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
+from workbench.transforms import invert_pose, pose_from_Rt, quat_to_matrix
 
 # model name -> number of parameters
 CAMERA_MODELS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, "OPENCV": 8}

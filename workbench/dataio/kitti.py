@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.camera import invert_pose, pose_from_Rt
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.textfiles import expect_fields, parse_floats, read_lines
 from workbench.structs import Box3D, Camera, Intrinsics
+from workbench.transforms import invert_pose, pose_from_Rt
 
 OBJECT_COLUMNS = (
     "type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2",

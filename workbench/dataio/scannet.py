@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.camera import check_rigid_transform, nearest_rotation
 from workbench.dataio.checks import as_int, as_list, as_str
 from workbench.dataio.errors import FILE_ROTATION_ATOL, DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh
 from workbench.dataio.textfiles import read_matrix_file
 from workbench.structs import Camera, Frame, Intrinsics, Mesh, Scene
+from workbench.transforms import check_rigid_transform, nearest_rotation
 
 SCANNET_COLOR_SIZE = (1296, 968)
 

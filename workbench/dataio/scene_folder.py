@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.camera import is_rigid_transform
 from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.checks import as_float, as_int, as_list, as_str, confined_path
 from workbench.dataio.errors import DataFormatError, read_json
 from workbench.dataio.ply import read_ply_mesh, write_ply_mesh
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
+from workbench.transforms import is_rigid_transform
 
 FORMAT_VERSION = 1
 INDEX_COLUMNS = (

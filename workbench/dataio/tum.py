@@ -15,11 +15,11 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation, Slerp
 
-from workbench.camera import pose_from_Rt
 from workbench.dataio.checks import confined_path
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.textfiles import expect_fields, parse_floats, read_lines
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
+from workbench.transforms import pose_from_Rt
 
 # TUM's published calibrations (https://cvg.cit.tum.de/data/datasets/rgbd-dataset/file_formats).
 TUM_CAMERAS = {

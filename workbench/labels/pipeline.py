@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pandas as pd
 
-from workbench.camera import is_rigid_transform, project
+from workbench.camera import project
 from workbench.dataio.box_table import boxes_to_table
 from workbench.labels.canonical import DEFAULT_CLASS_SPECS, ClassSpec, canonicalize, spec_for
 from workbench.labels.fitting import Fit, FitConfig, fit_upright
@@ -32,6 +32,7 @@ from workbench.labels.visibility import (
     visible_fraction_mask,
 )
 from workbench.structs import Box3D, Frame, Scene
+from workbench.transforms import is_rigid_transform
 
 REASONS = (
     "kept", "too_few_vertices", "size_ratio", "invalid_pose", "behind_camera",
