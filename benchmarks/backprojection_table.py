@@ -14,9 +14,8 @@ from pathlib import Path
 
 import data_recipes
 from workbench.dataio.scene_folder import read_scene
-from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
-from workbench.lift.mesh import LiftConfig
-from workbench.lift.pipeline import BackprojectConfig, mesh_index, run_backprojection
+from workbench.detect.oracle import NoisyOracle
+from workbench.pipelines.backprojection import compare_methods, truth_boxes
 
 COLUMNS = (
     ("core", "3D mAP"),
@@ -32,27 +31,22 @@ def main(oracle: str, scene_dir: Path | None) -> None:
             "reef_survey", Path(tmp) / "reef", preset="default", progress=False
         )
         scene = read_scene(scene_dir)
-        truth = truth_boxes_2d(scene)
+        truth = truth_boxes(scene)
         detections = NoisyOracle(oracle)(scene, truth)
-        mesh = mesh_index(scene)
+        table = compare_methods(
+            scene, detections, truth, [m for m, _ in COLUMNS], merge_ious=(0.6, 0.8)
+        )
         rows = []
-        for merge in (0.6, 0.8):
+        for merge, part in table.groupby("merge_iou", sort=True):
             row = {"merge": merge}
             for method, label in COLUMNS:
-                _, _, summary, _ = run_backprojection(
-                    scene,
-                    detections,
-                    BackprojectConfig(LiftConfig(method=method), merge),
-                    truth,
-                    mesh,
-                )
-                row["2D mAP"] = summary["map_2d"]
-                row[label] = summary["map_reprojected"]
-                row[f"{method} visible"] = summary["map_reprojected_visible"]
-                row[f"{method} 3D AP@0.5"] = summary["ap3d_50"]
-                c = summary["counts"]
+                r = part[part["method"] == method].iloc[0]
+                row["2D mAP"] = r["map_2d"]
+                row[label] = r["map_reprojected"]
+                row[f"{method} visible"] = r["map_reprojected_visible"]
+                row[f"{method} 3D AP@0.5"] = r["ap3d_50"]
                 row[f"{method} found/missed/dup/false"] = (
-                    f"{c['found']}/{c['missed']}/{c['duplicated']}/{c['false_objects']}"
+                    f"{r['found']}/{r['missed']}/{r['duplicated']}/{r['false_objects']}"
                 )
             rows.append(row)
     print(

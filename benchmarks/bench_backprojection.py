@@ -16,10 +16,12 @@ import pandas as pd
 
 import data_recipes
 from workbench.dataio.scene_folder import read_scene
-from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+from workbench.detect.oracle import NoisyOracle
 from workbench.fuse.merge import merge_views
-from workbench.lift.mesh import LiftConfig, backproject, detection_rays
-from workbench.lift.pipeline import mesh_index
+from workbench.lift.backproject import backproject
+from workbench.lift.config import LiftConfig
+from workbench.lift.rays import detection_rays
+from workbench.pipelines.backprojection import mesh_index, truth_boxes
 
 
 def main(scene_dir: Path | None) -> None:
@@ -28,7 +30,7 @@ def main(scene_dir: Path | None) -> None:
             "reef_survey", Path(tmp) / "reef", preset="default", progress=False
         )
         scene = read_scene(scene_dir)
-        detections = NoisyOracle("default")(scene, truth_boxes_2d(scene))
+        detections = NoisyOracle("default")(scene, truth_boxes(scene))
     mesh = mesh_index(scene)
     for method in ("core", "dense", "faces", "faces_cc"):
         config = LiftConfig(method=method)

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from data_recipes import indoor_rooms
 from workbench.dataio.scene_folder import read_scene
-from workbench.labels.pipeline import LabelConfig, label_scene
+from workbench.labels.pipeline import LabelConfig
+from workbench.pipelines.labels import label_scene_folder
 from workbench.render import Renderer
 
 
@@ -30,9 +31,9 @@ def main(n_frames: int) -> None:
         for r in rays:
             renderer.cast(r)
         t_raw = time.perf_counter() - start
-        label_scene(scene, LabelConfig())  # warm-up (imports, caches)
+        label_scene_folder(scene, LabelConfig())  # warm-up (imports, caches)
         start = time.perf_counter()
-        result = label_scene(scene, LabelConfig())
+        result = label_scene_folder(scene, LabelConfig())
         t_labels = time.perf_counter() - start
     n = len(scene.frames)
     print(

@@ -24,13 +24,7 @@ def main(n_frames: int) -> None:
         indoor_rooms.PRESETS["default"], subdivisions=4, n_frames=n_frames, progress=False
     )
     clean, _, _ = indoor_rooms.build_scene(config)
-    renderer = Renderer(
-        clean["vertices"],
-        clean["faces"],
-        clean["face_instance"],
-        clean["face_class"],
-        clean["face_albedo"],
-    )
+    renderer = Renderer.from_arrays(clean)
     poses = indoor_rooms.camera_path(config, np.random.default_rng(0))
     cameras = [Camera(config.intrinsics, Distortion(), T) for T in poses]
     rays = [renderer.rays(c) for c in cameras]

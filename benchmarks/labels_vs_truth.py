@@ -15,10 +15,11 @@ import numpy as np
 
 from data_recipes import indoor_rooms
 from data_recipes.common import scene_mesh
+from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d
-from workbench.dataio.box_table import boxes_from_table
 from workbench.labels.fitting import FitConfig
 from workbench.labels.pipeline import LabelConfig, extract_objects, fit_objects
+from workbench.pipelines.labels import label_scene_folder
 from workbench.structs import Scene
 
 METHODS = {
@@ -94,7 +95,6 @@ def occlusion_errors(
     from pathlib import Path
 
     from workbench.dataio.scene_folder import read_scene
-    from workbench.labels.pipeline import label_scene
     from workbench.render import Renderer
     from workbench.structs import Camera, Distortion, Intrinsics
 
@@ -109,7 +109,7 @@ def occlusion_errors(
 
     with tempfile.TemporaryDirectory() as tmp:
         scene = read_scene(indoor_rooms.main(config, Path(tmp) / "s"))
-        result = label_scene(
+        result = label_scene_folder(
             scene,
             LabelConfig(
                 max_occluded_fraction=1.0, size_ratio_range=(0.01, 100), depth_tolerance=tolerance

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from workbench.box_table import boxes_to_table
 from workbench.boxes import Box3D
-from workbench.dataio.box_table import boxes_to_table
 from workbench.transforms import pose_from_Rt
 
 

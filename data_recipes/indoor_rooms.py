@@ -411,14 +411,7 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     rng = np.random.default_rng(config.seed)
     clean, degraded, truth = build_scene(config)
-    renderer = Renderer(
-        clean["vertices"],
-        clean["faces"],
-        clean["face_instance"],
-        clean["face_class"],
-        clean["face_albedo"],
-        noise_seed=config.seed,
-    )
+    renderer = Renderer.from_arrays(clean, noise_seed=config.seed)
     intrinsics = config.intrinsics
     path_rng = np.random.default_rng([config.seed, 1])
     noise_rng = np.random.default_rng([config.seed, 2])

@@ -14,8 +14,9 @@ import numpy as np
 def preview(scene_dirs: list[Path], out: Path, frame_index: int = 0, width: int = 320) -> Path:
     import cv2
 
+    from workbench.dataio.frame_images import frame_image_path
     from workbench.dataio.images import read_color, read_depth, read_instance
-    from workbench.dataio.scene_folder import frame_image_path, read_scene
+    from workbench.dataio.scene_folder import read_scene
 
     rows = []
     for scene_dir in scene_dirs:

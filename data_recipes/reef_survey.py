@@ -270,15 +270,7 @@ def survey_poses(config: ReefSurveyConfig) -> list[tuple[float, np.ndarray, np.n
 def main(config: ReefSurveyConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     mesh, truth, face_class = build_scene(config)
-    renderer = Renderer(
-        mesh["vertices"],
-        mesh["faces"],
-        mesh["face_instance"],
-        mesh["face_class"],
-        mesh["face_albedo"],
-        texture_scale=0.05,
-        noise_seed=config.seed,
-    )
+    renderer = Renderer.from_arrays(mesh, texture_scale=0.05, noise_seed=config.seed)
     noise_rng = np.random.default_rng([config.seed, 2])
     shading = ShadingConfig(light_dir_cam=(0.2, 0.3, 1.0), water=WaterModel(), noise_std=3.0)
     poses = survey_poses(config)

@@ -242,14 +242,7 @@ def sensor_depth(depth: np.ndarray, config: WorksiteConfig, rng: np.random.Gener
 def main(config: WorksiteConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     mesh, truth, added, people = build_scene(config)
-    renderer = Renderer(
-        mesh["vertices"],
-        mesh["faces"],
-        mesh["face_instance"],
-        mesh["face_class"],
-        mesh["face_albedo"],
-        noise_seed=config.seed,
-    )
+    renderer = Renderer.from_arrays(mesh, noise_seed=config.seed)
     rng = np.random.default_rng([config.seed, 5])
     true_poses, odom_poses = robot_trajectory(config, rng)
     intrinsics = config.intrinsics

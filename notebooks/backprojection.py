@@ -49,22 +49,18 @@ def _(Path, data_recipes, read_scene, scene_name, tempfile):
 
 @app.cell
 def _(gap, merge, method, mo, oracle, scene):
-    import pandas as pd
+    from workbench.detect.oracle import NoisyOracle
+    from workbench.lift.config import LiftConfig
+    from workbench.pipelines import backprojection as bp
 
-    from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
-    from workbench.lift.mesh import LiftConfig
-    from workbench.lift.pipeline import BackprojectConfig, mesh_index, run_backprojection
-
-    truth = truth_boxes_2d(scene)
+    truth = bp.truth_boxes(scene)
     detections = NoisyOracle(oracle.value)(scene, truth)
-    mesh = mesh_index(scene)
-    rows = []
-    for name in ("core", "dense", "faces", "faces_cc"):
-        _, _, s, _ = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=name, component_gap=gap.value), merge.value), truth, mesh)
-        rows.append({"method": name, "2D mAP": s["map_2d"], "reprojected mAP": s["map_reprojected"], "reprojected mAP, every visible image": s["map_reprojected_visible"], "3D AP@0.25": s["ap3d_25"], "3D AP@0.5": s["ap3d_50"], **s["counts"]})
-    view_boxes, objects, summary, evaluation = run_backprojection(scene, detections, BackprojectConfig(LiftConfig(method=method.value, component_gap=gap.value), merge.value), truth, mesh)
-    mo.vstack([mo.md("## Methods side by side (the shape of the paper's Table 2)"), mo.ui.table(pd.DataFrame(rows).round(3), selection=None)])
-    return detections, evaluation, objects, view_boxes
+    mesh = bp.mesh_index(scene)
+    rows = bp.compare_methods(scene, detections, truth, merge_ious=(merge.value,), lift=LiftConfig(component_gap=gap.value), mesh=mesh)
+    result = bp.run(bp.BackprojectConfig(LiftConfig(method=method.value, component_gap=gap.value), merge.value), scene, detections, truth, mesh)
+    view_boxes, objects, evaluation = result.view_boxes, result.objects, result.evaluation
+    mo.vstack([mo.md("## Methods side by side (the shape of the paper's Table 2)"), mo.ui.table(rows.round(3), selection=None)])
+    return detections, evaluation, mesh, objects, view_boxes
 
 
 @app.cell
@@ -75,7 +71,7 @@ def _(evaluation, mo, objects, view_boxes):
         mo.md("## Detections without a box, and why"),
         mo.ui.table(view_boxes.loc[view_boxes["status"] != "ok", ["det_id", "frame_id", "class", "score", "n_rays", "n_hits", "status"]], selection=None),
         mo.md("## Reprojected mAP per class and IoU"),
-        mo.ui.table(evaluation["map_reprojected"].round(3), selection=None),
+        mo.ui.table(evaluation.map_reprojected.round(3), selection=None),
     ])
 
 
@@ -87,14 +83,14 @@ def _(mo):
 
 
 @app.cell
-def _(Path, detections, mo, objects, record, scene, tempfile, view_boxes):
-    from workbench.lift.pipeline import mesh_index as _mesh_index
-    from workbench.lift.pipeline import review_data
+def _(Path, detections, mesh, mo, objects, record, scene, tempfile, view_boxes):
+    from workbench.dataio.frame_images import read_frame_media
+    from workbench.pipelines.backprojection import review_data
     from workbench.viz import record_backprojection
 
     mo.stop(not record.value, mo.md("Press the button to write a rerun recording of rays, hits and boxes."))
-    review = review_data(scene, detections, objects, _mesh_index(scene))
-    path = record_backprojection(scene, detections, view_boxes, objects, Path(tempfile.mkdtemp()) / "backprojection.rrd", review)
+    review = review_data(scene, detections, objects, mesh)
+    path = record_backprojection(scene, detections, view_boxes, objects, Path(tempfile.mkdtemp()) / "backprojection.rrd", review, lambda f: read_frame_media(scene, f))
     mo.md(f"Wrote `{path}`: open it with `rerun {path}`.")
 
 

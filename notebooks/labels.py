@@ -76,7 +76,8 @@ def _(
     sweep_step,
 ):
     from workbench.labels.fitting import FitConfig
-    from workbench.labels.pipeline import LabelConfig, label_scene
+    from workbench.labels.pipeline import LabelConfig
+    from workbench.pipelines.labels import label_scene_folder
 
     config = LabelConfig(
         fit=FitConfig(method=method.value, sweep_range_deg=sweep_range.value, sweep_step_deg=sweep_step.value),
@@ -84,7 +85,7 @@ def _(
         max_occluded_fraction=max_occluded.value,
         min_corners_in_image=min_corners.value,
     )
-    result = label_scene(scene, config)
+    result = label_scene_folder(scene, config)
     return (result,)
 
 
@@ -119,12 +120,13 @@ def _(mo, result):
 
 @app.cell
 def _(frame_ids, frame_pick, mo, result, scene):
+    from workbench.dataio.frame_images import read_frame_arrays
     from workbench.labels.plots import draw_labels
 
     frame = scene.frame(frame_ids[frame_pick.value])
     import cv2
 
-    picture = cv2.imencode(".png", draw_labels(scene, frame, result.frame_labels)[:, :, ::-1])[1].tobytes()
+    picture = cv2.imencode(".png", draw_labels(frame, result.frame_labels, read_frame_arrays(scene, frame).get("color"))[:, :, ::-1])[1].tobytes()
     mo.vstack([mo.md(f"## Frame {frame.frame_id}: green kept, red dropped (reason shown)"), mo.image(picture)])
 
 
@@ -137,10 +139,11 @@ def _(mo):
 
 @app.cell
 def _(Path, mo, record, result, scene, tempfile):
+    from workbench.dataio.frame_images import read_frame_media
     from workbench.viz import record_labels
 
     mo.stop(not record.value, mo.md("Press the button to write a rerun recording (.rrd) of these labels."))
-    path = record_labels(scene, result, Path(tempfile.mkdtemp()) / f"{scene.name}_labels.rrd")
+    path = record_labels(scene, result, Path(tempfile.mkdtemp()) / f"{scene.name}_labels.rrd", lambda f: read_frame_media(scene, f))
     mo.md(f"Wrote `{path}`: open it with `rerun {path}` (rerun-sdk's viewer).")
 
 
@@ -151,11 +154,12 @@ def _(os, result, scene):
     import rerun as rr
     import rerun.notebook  # noqa: F401
 
+    from workbench.dataio.frame_images import read_frame_media as _media
     from workbench.viz import log_labels, new_recording
 
     live = new_recording("workbench_labels_notebook")
     viewer = rr.notebook.Viewer(recording=live, width="auto", height=600)
-    log_labels(live, scene, result, frame_step=1)
+    log_labels(live, scene, result, lambda f: _media(scene, f), frame_step=1)
     viewer
 
 

@@ -45,9 +45,9 @@ def _(Path, data_recipes, preset, read_scene, recipe, seed, tempfile):
 
 @app.cell
 def _(mo, scene):
-    from workbench.cli import _summary
+    from workbench.dataio.scene_folder import describe
 
-    mo.vstack([mo.md("## Scene"), mo.md(f"```\n{_summary(scene)}\n```"), mo.md("## True boxes"), mo.ui.table(scene.truth.drop(columns=["R"]).round(3), selection=None)])
+    mo.vstack([mo.md("## Scene"), mo.md(f"```\n{describe(scene)}\n```"), mo.md("## True boxes"), mo.ui.table(scene.truth.drop(columns=["R"]).round(3), selection=None)])
 
 
 @app.cell

@@ -9,9 +9,10 @@ import pytest
 import data_recipes
 from data_recipes import indoor_rooms, reef_survey, worksite_rgbd
 from data_recipes.common import Degradation
-from workbench.dataio.box_table import boxes_from_table
+from workbench.box_table import boxes_from_table
+from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_depth, read_instance
-from workbench.dataio.scene_folder import frame_image_path, read_scene
+from workbench.dataio.scene_folder import read_scene
 
 
 def folder_bytes(root: Path) -> dict[str, bytes]:

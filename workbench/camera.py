@@ -72,7 +72,23 @@ __all__ = [
     "pixel_centre_rays",
     "pixel_centre_rays_complete",
     "pixel_centre_xy",
+    "in_image",
 ]
+
+
+# --------------------------------------------------------------------------- the image
+
+
+def in_image(uv: Any, width: int, height: int) -> np.ndarray:
+    """(..., 2) pixels -> (...) bool: inside the image.
+
+    Pixel (0, 0) is the centre of the top-left pixel (OpenCV), so the image covers
+    [-0.5, width - 0.5) x [-0.5, height - 0.5): a point is inside when it falls on one of the
+    width x height pixels (each pixel owns its top and left edges). NaN is outside. The one
+    definition of the test every stage uses."""
+    uv = np.asarray(uv, np.float64)
+    u, v = uv[..., 0], uv[..., 1]
+    return (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
 
 
 # --------------------------------------------------------------------------- distortion

@@ -22,41 +22,22 @@ from pathlib import Path
 IMPORT_FORMATS = ("scannet", "tum", "colmap")
 
 
-def _summary(scene) -> str:
-    frames = scene.frames
-    n_valid = sum(f.valid for f in frames)
-    lines = [
-        f"scene      {scene.name}",
-        f"source     {scene.source or '-'}",
-        f"up axis    {scene.up_axis}",
-        f"classes    {', '.join(scene.classes) if scene.classes else '-'}",
-        f"frames     {len(frames)} ({n_valid} valid, {len(frames) - n_valid} invalid)",
-    ]
-    if frames:
-        K = frames[0].camera.intrinsics
-        lines.append(
-            f"camera     {K.width}x{K.height} fx={K.fx:.2f} fy={K.fy:.2f} cx={K.cx:.2f} cy={K.cy:.2f}"
-        )
-    if scene.mesh is not None:
-        mesh = scene.mesh
-        n_inst = 0 if mesh.instance_id is None else len(set(mesh.instance_id.tolist()) - {-1})
-        lines.append(
-            f"mesh       {mesh.n_vertices} vertices, {mesh.n_faces} faces, {n_inst} instances"
-        )
-    if scene.truth is not None:
-        lines.append(f"truth      {len(scene.truth)} boxes")
-    return "\n".join(lines)
+def _media(scene):
+    """The frame images a recording of ``scene`` logs, read from its folder."""
+    from workbench.dataio.frame_images import read_frame_media
+
+    return lambda frame: read_frame_media(scene, frame)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from workbench.dataio.scene_folder import read_scene
+    from workbench.dataio.scene_folder import describe, read_scene
 
-    print(_summary(read_scene(args.scene)))
+    print(describe(read_scene(args.scene)))
     return 0
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from workbench.dataio.scene_folder import write_scene
+    from workbench.dataio.scene_folder import describe, read_scene, write_scene
 
     src = Path(args.src)
     if args.format == "scannet":
@@ -74,14 +55,15 @@ def cmd_import(args: argparse.Namespace) -> int:
     inputs = [src] + ([args.images] if getattr(args, "images", None) else [])
     _check_record(args, inputs + [args.out])
     out = write_scene(scene, args.out, inputs=inputs)
-    print(_summary(scene))
+    print(describe(scene))
     print(f"wrote {out}")
     if args.record:
-        from workbench.dataio.scene_folder import read_scene
         from workbench.viz import record_scene
 
         scene = read_scene(out)
-        _write_recording(args.record, inputs + [out], lambda path: record_scene(scene, path))
+        _write_recording(
+            args.record, inputs + [out], lambda path: record_scene(scene, path, _media(scene))
+        )
     return 0
 
 
@@ -104,42 +86,11 @@ def _write_recording(path: Path, inputs, write) -> Path:
     return Path(path)
 
 
-def _coco_to_voc_tables(gt, results):
-    """COCO files -> VOC tables; crowd regions become "difficult" (neither TP nor FP)."""
-    import pandas as pd
-
-    names = dict(zip(gt.categories["id"], gt.categories["name"], strict=True))
-    ann = gt.annotations
-    gt_table = pd.DataFrame(
-        {
-            "image_id": ann["image_id"],
-            "class": ann["category_id"].map(names),
-            "x1": ann["x"],
-            "y1": ann["y"],
-            "x2": ann["x"] + ann["w"],
-            "y2": ann["y"] + ann["h"],
-            "difficult": ann["iscrowd"].astype(bool),
-        }
-    )
-    det_table = pd.DataFrame(
-        {
-            "image_id": results["image_id"],
-            "class": results["category_id"].map(names),
-            "score": results["score"],
-            "x1": results["x"],
-            "y1": results["y"],
-            "x2": results["x"] + results["w"],
-            "y2": results["y"] + results["h"],
-        }
-    )
-    return gt_table, det_table
-
-
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
     from workbench.dataio.atomic import check_output_file, is_workbench_json, owned_file
-    from workbench.dataio.coco import read_coco, read_coco_results
+    from workbench.dataio.coco import coco_to_voc_tables, read_coco, read_coco_results
 
     inputs = [args.gt, args.detections]
     if args.out:
@@ -165,7 +116,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         from workbench.evaluate.voc import mean_ap_over_thresholds
 
         thresholds = tuple(args.iou) if args.iou else (0.5,)
-        gt_table, det_table = _coco_to_voc_tables(gt, results)
+        gt_table, det_table = coco_to_voc_tables(gt, results)
         table = mean_ap_over_thresholds(gt_table, det_table, thresholds, args.metric)
         print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
         overall = table[table["class"] == "mAP"].iloc[0]
@@ -191,7 +142,7 @@ def cmd_recipe(args: argparse.Namespace) -> int:
 
     import data_recipes
     from workbench.dataio.atomic import check_output_dir
-    from workbench.dataio.scene_folder import read_scene
+    from workbench.dataio.scene_folder import describe, read_scene
 
     check_output_dir(args.out, "scene")
     _check_record(args, [args.out])
@@ -200,19 +151,20 @@ def cmd_recipe(args: argparse.Namespace) -> int:
         args.name, args.out, preset=args.preset, seed=args.seed, progress=not args.quiet
     )
     scene = read_scene(out)
-    print(_summary(scene))
+    print(describe(scene))
     print(f"wrote {out} in {time.perf_counter() - start:.1f} s")
     if args.record:
         from workbench.viz import record_scene
 
-        _write_recording(args.record, [out], lambda path: record_scene(scene, path))
+        _write_recording(args.record, [out], lambda path: record_scene(scene, path, _media(scene)))
     return 0
 
 
 def cmd_labels(args: argparse.Namespace) -> int:
     from workbench.dataio.errors import DataFormatError, read_json
+    from workbench.executors import ProcessExecutor
     from workbench.labels.pipeline import LabelConfig
-    from workbench.labels.run import ProcessExecutor, label_scenes, plan_outputs
+    from workbench.pipelines import labels
 
     config = LabelConfig()
     if args.config:
@@ -221,23 +173,21 @@ def cmd_labels(args: argparse.Namespace) -> int:
             config = LabelConfig.from_dict(data)
         except (TypeError, ValueError, KeyError, AttributeError) as err:
             raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
-    plan_outputs(list(args.scenes), args.out)  # refuse bad outputs before any work
+    labels.plan_outputs(list(args.scenes), args.out)  # refuse bad outputs before any work
     if args.record:
         for path in _label_recording_paths(args.scenes, Path(args.record)).values():
             _check_record(argparse.Namespace(record=path), list(args.scenes))
-    summary = label_scenes(
+    result = labels.run(
+        config,
         list(args.scenes),
         args.out,
-        config,
         ProcessExecutor(args.workers),
         progress=not args.quiet,
         force=args.force,
     )
-    print(summary.to_string(index=False))
+    print(result.summary.to_string(index=False))
     if args.record:
-        record_label_runs(
-            args.scenes, args.out, Path(args.record), frame_step=args.record_frame_step
-        )
+        record_label_runs(args.scenes, result.folders, Path(args.record), args.record_frame_step)
     return 0
 
 
@@ -256,29 +206,22 @@ def _label_recording_paths(scene_dirs, record: Path) -> dict:
     }
 
 
-def record_label_runs(
-    scene_dirs, labels_dir: Path, record: Path, frame_step: int = 1
-) -> list[Path]:
-    """One recording per labelled scene: RECORD itself for one scene, RECORD-<scene>.rrd for more."""
-    from workbench.dataio.names import safe_component
-    from workbench.dataio.scene_folder import read_parquet, read_scene
-    from workbench.labels.pipeline import LabelResult
+def record_label_runs(scene_dirs, folders, record: Path, frame_step: int = 1) -> list[Path]:
+    """One recording per labelled scene (``folders``: their label folders, in order)."""
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.pipelines.labels import read_labels
     from workbench.viz import record_labels
 
     written = []
-    for scene_dir, path in _label_recording_paths(scene_dirs, Path(record)).items():
+    paths = _label_recording_paths(scene_dirs, Path(record))
+    for (scene_dir, path), folder in zip(paths.items(), folders, strict=True):
         scene = read_scene(scene_dir)
-        folder = Path(labels_dir) / safe_component(scene.name, scene_dir / "scene.json")
-        tables = [
-            read_parquet(folder / f"{name}.parquet")
-            for name in ("objects", "frame_labels", "sweeps")
-        ]
-        result = LabelResult(*tables)
+        result = read_labels(folder)
         _write_recording(
             path,
             list(scene_dirs),
             lambda tmp, scene=scene, result=result: record_labels(
-                scene, result, tmp, frame_step=frame_step
+                scene, result, tmp, _media(scene), frame_step=frame_step
             ),
         )
         written.append(path)
@@ -288,82 +231,55 @@ def record_label_runs(
 def cmd_backproject(args: argparse.Namespace) -> int:
     from workbench.dataio.atomic import check_output_dir
     from workbench.dataio.scene_folder import read_scene
-    from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
-    from workbench.lift.mesh import LiftConfig
-    from workbench.lift.pipeline import BackprojectConfig, run_backprojection, write_outputs
+    from workbench.detect.oracle import NoisyOracle
+    from workbench.lift.config import LiftConfig
+    from workbench.pipelines import backprojection as bp
 
     inputs = [args.scene] + ([args.detections] if args.detections else [])
     check_output_dir(args.out, "backprojection", inputs)
     _check_record(args, inputs + [args.out])
     scene = read_scene(args.scene)
-    truth_2d = (
-        truth_boxes_2d(scene)
-        if scene.truth is not None and any(f.instance_path for f in scene.frames)
-        else None
-    )
+    has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
+    truth_2d = bp.truth_boxes(scene) if has_truth else None
     if args.detections:
-        from workbench.dataio.coco import read_coco_results
+        from workbench.dataio.coco import detections_from_results, read_coco_results
 
         results = read_coco_results(args.detections)
-        names = {k + 1: name for k, name in enumerate(scene.classes)}
-        unknown = set(results["category_id"]) - set(names)
-        if unknown:
-            raise ValueError(
-                f"{args.detections}: category ids {sorted(unknown)} are not classes of "
-                f"{scene.name} (1..{len(names)})"
-            )
-        detections = results.rename(columns={"image_id": "frame_id"})
-        detections["class"] = detections["category_id"].map(names)
-        detections["x1"], detections["y1"] = detections["x"], detections["y"]
-        detections["x2"], detections["y2"] = (
-            detections["x"] + detections["w"],
-            detections["y"] + detections["h"],
-        )
-        detections.insert(0, "det_id", range(len(detections)))
+        detections = detections_from_results(results, scene.classes, args.detections)
     else:
         if truth_2d is None:
             raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
         detections = NoisyOracle(args.oracle)(scene, truth_2d)
-    config = BackprojectConfig(
+    config = bp.BackprojectConfig(
         LiftConfig(
             method=args.method, dense_step_px=args.dense_step, component_gap=args.component_gap
         ),
         args.merge_iou,
     )
-    view_boxes, objects, summary, evaluation = run_backprojection(
-        scene, detections, config, truth_2d
-    )
-    write_outputs(args.out, view_boxes, objects, summary, evaluation, inputs)
-    keys = (
-        "n_view_boxes",
-        "n_objects",
-        "map_2d",
-        "map_reprojected",
-        "map_reprojected_visible",
-        "ap3d_25",
-        "ap3d_50",
-    )
-    for key in keys:
+    mesh = bp.mesh_index(scene)
+    result = bp.run(config, scene, detections, truth_2d, mesh)
+    bp.write(result, args.out, inputs)
+    summary = result.summary()
+    for key in (
+        "n_view_boxes", "n_objects", "map_2d", "map_reprojected", "map_reprojected_visible",
+        "ap3d_25", "ap3d_50",
+    ):  # fmt: skip
         if key in summary:
-            print(
-                f"{key:<16} {summary[key]:.4f}"
-                if isinstance(summary[key], float)
-                else f"{key:<16} {summary[key]}"
-            )
+            value = summary[key]
+            print(f"{key:<16} {value:.4f}" if isinstance(value, float) else f"{key:<16} {value}")
     print(f"rays             {summary['rays']}")
     if "counts" in summary:
         print(f"objects          {summary['counts']}")
     print(f"wrote {args.out}")
     if args.record:
-        from workbench.lift.pipeline import mesh_index, review_data
         from workbench.viz import record_backprojection
 
-        review = review_data(scene, detections, objects, mesh_index(scene))
+        review = bp.review_data(scene, detections, result.objects, mesh)
         _write_recording(
             args.record,
             inputs + [args.out],
             lambda path: record_backprojection(
-                scene, detections, view_boxes, objects, path, review
+                scene, detections, result.view_boxes, result.objects, path, review, _media(scene)
             ),
         )
     return 0

@@ -128,7 +128,10 @@ def _per_face(values, n, default, dtype, name):
     return array
 
 
-def _raycasting_scene(vertices: np.ndarray, faces: np.ndarray):
+def raycasting_scene(vertices: np.ndarray, faces: np.ndarray):
+    """Open3D RaycastingScene (Embree) of one triangle mesh: (V, 3) vertices (cast to
+    float32, so subtract a nearby origin first on georeferenced meshes), (F, 3) faces.
+    The one place the workbench builds one."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
@@ -153,7 +156,7 @@ class MovableMesh:
     def scene(self):
         if self._scene is None:
             vertices, faces = _check_mesh(self.vertices, self.faces, "MovableMesh")
-            self._scene = _raycasting_scene(vertices, faces)
+            self._scene = raycasting_scene(vertices, faces)
         return self._scene
 
 
@@ -204,8 +207,35 @@ class Renderer:
         self.face_albedo = np.vstack([albedo, np.zeros((1, 3), np.float32)]).astype(np.float32)
         self._noise_seed = noise_seed
         self._noise_bank: np.ndarray | None = None
-        self._scene = _raycasting_scene(vertices, faces)
+        self._scene = raycasting_scene(vertices, faces)
         self._ray_cache: dict[tuple, np.ndarray] = {}
+
+    @classmethod
+    def from_arrays(cls, arrays, **options) -> Renderer:
+        """A renderer of mesh arrays as the recipes build them: a mapping with vertices,
+        faces and (optional) face_instance, face_class, face_albedo; ``options`` as
+        ``Renderer`` (texture_scale, texture_strength, noise_seed)."""
+        return cls(
+            arrays["vertices"],
+            arrays["faces"],
+            arrays.get("face_instance"),
+            arrays.get("face_class"),
+            arrays.get("face_albedo"),
+            **options,
+        )
+
+    @classmethod
+    def from_mesh(cls, mesh, **options) -> Renderer:
+        """A renderer of a labelled ``structs.Mesh``: each face takes the instance and class
+        of its first vertex."""
+        first = mesh.faces[:, 0]
+        return cls(
+            mesh.vertices,
+            mesh.faces,
+            mesh.instance_id[first] if mesh.instance_id is not None else None,
+            mesh.class_id[first] if mesh.class_id is not None else None,
+            **options,
+        )
 
     # ---------------------------------------------------------------- rays
 

@@ -29,6 +29,7 @@ __all__ = [
     "Box3D",
     "CORNER_SIGNS",
     "DETECTION_COLUMNS",
+    "CocoDataset",
 ]
 
 # Box-local signs of the 8 corners (ARCHITECTURE.md; the order of PyTorch3D and Omni3D).
@@ -47,8 +48,10 @@ CORNER_SIGNS = np.array(
 )
 CORNER_SIGNS.setflags(write=False)
 
-# Columns of a 2D detections table (pandas), as the detect stage writes it.
-DETECTION_COLUMNS = ("frame_id", "class", "score", "x1", "y1", "x2", "y2")
+# Columns of a 2D detections table (pandas), as the detect stage writes it and every later
+# stage reads it: one row per detection, boxes in pixels (x1, y1, x2, y2; pixel (0, 0) the
+# centre of the top-left pixel). The one definition (``workbench.detect`` re-exports it).
+DETECTION_COLUMNS = ("det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2")
 
 
 def _frozen_array(value: Any, shape: tuple[int, ...], name: str, dtype=np.float64) -> np.ndarray:
@@ -408,3 +411,12 @@ class Box3D:
             f"Box3D(center={np.round(self.center, 4).tolist()}, "
             f"size={np.round(self.size, 4).tolist()}, R={np.round(self.R, 4).tolist()})"
         )
+
+
+@dataclass(frozen=True)
+class CocoDataset:
+    """A COCO detection dataset as pandas tables (``dataio.coco.read_coco`` reads one)."""
+
+    images: Any  # DataFrame: id, file_name, width, height
+    annotations: Any  # DataFrame: id, image_id, category_id, x, y, w, h, area, iscrowd, ignore
+    categories: Any  # DataFrame: id, name, supercategory

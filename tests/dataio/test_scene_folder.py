@@ -5,11 +5,12 @@ import pandas as pd
 import pytest
 
 from tests.helpers import random_camera
+from workbench.box_table import boxes_from_table, boxes_to_table
 from workbench.dataio import DataFormatError
-from workbench.dataio.box_table import boxes_from_table, boxes_to_table
+from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color, read_depth, read_instance
 from workbench.dataio.ply import read_ply_mesh, write_ply_mesh
-from workbench.dataio.scene_folder import frame_image_path, read_scene, write_scene
+from workbench.dataio.scene_folder import read_scene, write_scene
 from workbench.structs import Box3D, Camera, Frame, Mesh, Scene
 
 

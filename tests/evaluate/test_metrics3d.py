@@ -6,8 +6,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tests.helpers import random_pose
+from workbench.box_table import boxes_to_table
 from workbench.boxes import Box3D
-from workbench.dataio.box_table import boxes_to_table
 from workbench.evaluate.metrics3d import (
     evaluate_3d,
     keypoint_accuracy,

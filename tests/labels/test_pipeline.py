@@ -9,17 +9,23 @@ import data_recipes
 from data_recipes import indoor_rooms
 from data_recipes.common import box as box_mesh
 from data_recipes.common import look_at, placed, scene_mesh
+from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d
-from workbench.dataio.box_table import boxes_from_table
 from workbench.dataio.coco import read_coco
 from workbench.dataio.scene_folder import read_scene
+from workbench.executors import SerialExecutor
 from workbench.labels.export import SSP_CORNER_ORDER
 from workbench.labels.pipeline import LabelConfig, label_scene
-from workbench.labels.run import SerialExecutor, label_scenes
+from workbench.pipelines.labels import run as run_labels
 from workbench.render import Renderer
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
 INTR = Intrinsics(300, 300, 159.5, 119.5, 320, 240)
+
+
+def label_scenes(scene_dirs, out, config=None, **options):
+    """The labels pipeline's summary table."""
+    return run_labels(config, scene_dirs, out, **options).summary
 
 
 def cube_scene(frames_poses, with_occluder=False):
@@ -214,12 +220,12 @@ def test_outputs_skip_and_atomicity(tmp_path):
 
 def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
     scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
-    import workbench.labels.export as export
+    import workbench.pipelines.labels as pipeline
 
     def boom(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(export, "singleshotpose_lines", boom)
+    monkeypatch.setattr(pipeline, "singleshotpose_lines", boom)
     with pytest.raises(KeyboardInterrupt):
         label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False)
     assert not any(p.name.endswith(("_s0", "tiny_s0")) for p in (tmp_path / "labels").glob("*"))

@@ -5,13 +5,16 @@ import pytest
 import data_recipes
 from data_recipes.common import box as box_mesh
 from data_recipes.common import look_at, placed
+from workbench.box_table import boxes_from_table
 from workbench.boxes import Box3D, iou_3d, iou_3d_matrix
-from workbench.dataio.box_table import boxes_from_table
 from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import NoisyOracle, OracleConfig, truth_boxes_2d
 from workbench.fuse.merge import merge_views
-from workbench.lift.mesh import LiftConfig, MeshIndex, backproject
-from workbench.lift.pipeline import BackprojectConfig, run_backprojection
+from workbench.lift.backproject import backproject
+from workbench.lift.config import LiftConfig
+from workbench.lift.mesh_index import MeshIndex
+from workbench.pipelines.backprojection import BackprojectConfig, truth_boxes
+from workbench.pipelines.backprojection import run as run_backprojection
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
 
@@ -142,17 +145,18 @@ def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
     scene = read_scene(
         data_recipes.run("reef_survey", tmp_path / "reef", preset="default", progress=False)
     )
-    truth = truth_boxes_2d(scene)
+    truth = truth_boxes(scene)
     det = NoisyOracle("perfect")(scene, truth)
-    _, objects, summary, _ = run_backprojection(
-        scene, det, BackprojectConfig(LiftConfig(method="faces_cc"), 0.6), truth
+    result = run_backprojection(
+        BackprojectConfig(LiftConfig(method="faces_cc"), 0.6), scene, det, truth
     )
+    objects, counts = result.objects, result.evaluation.counts
     views = truth.groupby("object_id")["frame_id"].nunique()
     seen = scene.truth[scene.truth["object_id"].isin(views[views >= 3].index)]
     ious = iou_3d_matrix(boxes_from_table(seen), boxes_from_table(objects))
     assert np.all(ious.max(axis=1) >= 0.7)
     assert np.all((ious >= 0.25).sum(axis=1) == 1)  # found once: no duplicates
-    assert summary["counts"]["duplicated"] == 0 and summary["counts"]["missed"] == 0
+    assert counts["duplicated"] == 0 and counts["missed"] == 0
 
 
 def test_cli_backproject_writes_outputs(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""faces_cc components across gaps (``LiftConfig.component_gap``, ``lift.mesh.join_within_gap``):
+"""faces_cc components across gaps (``LiftConfig.component_gap``, ``lift.components.join_within_gap``):
 checked against a brute-force point-to-triangle distance and on objects built of unwelded
 parts, like the indoor recipe's furniture."""
 
@@ -11,14 +11,10 @@ from scipy.sparse.csgraph import connected_components
 from data_recipes.common import box as box_mesh
 from data_recipes.common import look_at, placed
 from workbench.camera import project
-from workbench.lift.mesh import (
-    LiftConfig,
-    MeshIndex,
-    _component_parts,
-    _near_pairs,
-    backproject,
-    join_within_gap,
-)
+from workbench.lift.backproject import backproject
+from workbench.lift.components import _near_pairs, join_within_gap
+from workbench.lift.config import LiftConfig
+from workbench.lift.mesh_index import MeshIndex
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
 
@@ -120,7 +116,7 @@ def test_unwelded_parts_join_only_within_the_gap():
 def test_gap_never_joins_across_classes():
     vertices, faces, part = _table(gap_to_cabinet=0.0)  # the cabinet touches the top's edge
     face_class = np.where(part == 5, 1, 0)
-    parts = _component_parts(MeshIndex(vertices, faces, face_class), gap=0.01)
+    parts = MeshIndex(vertices, faces, face_class).component_parts(0.01)
     of_face = parts.of_face[: len(faces)]
     assert len(np.unique(of_face[part < 5])) == 1
     assert not np.isin(of_face[part == 5], of_face[part < 5]).any()

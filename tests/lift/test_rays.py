@@ -17,15 +17,12 @@ from workbench.camera import (
     pixel_centre_xy,
     pixel_rays,
 )
-from workbench.lift.mesh import (
-    LiftConfig,
-    MeshIndex,
-    _vote_components,
-    backproject,
-    detection_pixels,
-    detection_rays,
-    lattice_pixels,
-)
+from workbench.evaluate.objects import reproject, visible_frames
+from workbench.lift.backproject import backproject, vote_components
+from workbench.lift.config import LiftConfig
+from workbench.lift.grid import CentreGrid
+from workbench.lift.mesh_index import MeshIndex
+from workbench.lift.rays import detection_pixels, detection_rays, lattice_pixels
 from workbench.structs import Camera, Distortion, Frame, Intrinsics
 
 INTR = Intrinsics(300, 310, 159.5, 119.5, 320, 240)
@@ -241,7 +238,7 @@ def test_vote_components_matches_a_loop(rng):
     face = rng.integers(-1, 60, counts.sum()).astype(np.int32)
     face[: counts[0]] = 5  # long runs, as neighbouring rays give
     det_class = rng.integers(-2, 3, len(counts))
-    best, n_hits = _vote_components(index, face, counts, det_class)
+    best, n_hits = vote_components(index, face, counts, det_class)
     starts = np.cumsum(counts) - counts
     assert n_hits.tolist() == [
         int((face[a : a + c] >= 0).sum()) for a, c in zip(starts, counts, strict=True)
@@ -253,7 +250,7 @@ def test_vote_components_matches_a_loop(rng):
         _, lab = connected_components(_face_graph(faces[members]), directed=False)
         for f, lab_f in zip(members, lab[: len(members)], strict=True):
             labels[int(f)] = (c, int(lab_f))
-    parts_of = index.__dict__["_component_parts"].of_face
+    parts_of = index.component_parts().of_face
     starts = np.cumsum(counts) - counts
     for i in range(len(counts)):
         hits = [f for f in face[starts[i] : starts[i] + counts[i]] if f >= 0]
@@ -329,7 +326,6 @@ def test_every_detection_without_a_box_says_why():
 def test_visible_frames_and_reprojection_into_visible_frames():
     from data_recipes.common import box as box_mesh
     from data_recipes.common import placed
-    from workbench.lift.pipeline import reproject, visible_frames
     from workbench.structs import Mesh, Scene
 
     # A 1 m cube; frame 0 sees it, frame 1 looks at it through a wall, frame 2 looks away.
@@ -370,10 +366,9 @@ def test_visible_frames_and_reprojection_into_visible_frames():
 
 
 def test_centre_grid_box_queries_match_brute_force(rng):
-    from workbench.lift.mesh import _CentreGrid
 
     centres = rng.uniform(-5, 5, (4000, 3)) * [1, 1, 0.3]
-    grid = _CentreGrid(centres, 0.5)
+    grid = CentreGrid(centres, 0.5)
     lo = rng.uniform(-6, 5, (60, 3))
     hi = lo + rng.uniform(0, 3, (60, 3))
     lo[3] = np.nan  # no box
@@ -414,8 +409,8 @@ def test_vote_components_with_many_distinct_components(rng):
             np.r_[rng.integers(0, 200, 299), 199],
         ]
     ).astype(np.int32)
-    best, _ = _vote_components(index, face, counts, np.zeros(4, np.int64))
-    of_face = index.__dict__["_component_parts"].of_face
+    best, _ = vote_components(index, face, counts, np.zeros(4, np.int64))
+    of_face = index.component_parts().of_face
     expected = []
     starts = np.cumsum(counts) - counts
     for i in range(4):

@@ -10,7 +10,10 @@ import pytest
 from workbench.boxes import Box3D, box2d_from_points, iou_2d, iou_3d
 from workbench.camera import project, transform_points
 from workbench.dataio.bop import read_bop_scene, read_model, read_models_info, xywh_to_xyxy
-from workbench.lift.mesh import LiftConfig, MeshIndex, backproject, detection_rays
+from workbench.lift.backproject import backproject
+from workbench.lift.config import LiftConfig
+from workbench.lift.mesh_index import MeshIndex
+from workbench.lift.rays import detection_rays
 from workbench.structs import Camera, Frame, Scene
 
 IMAGES = (3, 8, 17, 27)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,13 +20,7 @@ import pandas as pd
 from workbench.dataio.atomic import write_text_atomic
 from workbench.dataio.checks import as_float, as_int, as_list, as_str
 from workbench.dataio.errors import DataFormatError, read_json
-
-
-@dataclass(frozen=True)
-class CocoDataset:
-    images: pd.DataFrame  # id, file_name, width, height
-    annotations: pd.DataFrame  # id, image_id, category_id, x, y, w, h, area, iscrowd (+ extras)
-    categories: pd.DataFrame  # id, name, supercategory
+from workbench.structs import CocoDataset  # re-exported: the reader returns it
 
 
 def _bbox(path: Path, entry: dict, where: str) -> tuple[float, float, float, float]:
@@ -238,3 +231,60 @@ def results_to_detections(results: pd.DataFrame, categories: pd.DataFrame) -> pd
             "y2": results["y"] + results["h"],
         }
     )
+
+
+def detections_from_results(
+    results: pd.DataFrame, classes, source: str | Path = "results"
+) -> pd.DataFrame:
+    """COCO results of a scene's detector -> the detections table (``DETECTION_COLUMNS``):
+    category k is the scene's class k - 1 (the label datasets' numbering), det_id the row."""
+    names = {k + 1: name for k, name in enumerate(classes)}
+    unknown = set(results["category_id"]) - set(names)
+    if unknown:
+        raise DataFormatError(
+            source,
+            f"category ids {sorted(unknown)} are not classes of the scene (1..{len(names)})",
+            key="category_id",
+        )
+    return pd.DataFrame(
+        {
+            "det_id": np.arange(len(results), dtype=np.int64),
+            "frame_id": results["image_id"].astype(np.int64),
+            "class": results["category_id"].map(names),
+            "score": results["score"].astype(np.float64),
+            "x1": results["x"],
+            "y1": results["y"],
+            "x2": results["x"] + results["w"],
+            "y2": results["y"] + results["h"],
+        }
+    )
+
+
+def coco_to_voc_tables(gt: CocoDataset, results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """COCO ground truth and results -> the VOC tables of ``evaluate.voc`` (image_id, class,
+    boxes x1..y2; the truth with ``difficult`` = crowd, the results with ``score``)."""
+    names = dict(zip(gt.categories["id"], gt.categories["name"], strict=True))
+    ann = gt.annotations
+    gt_table = pd.DataFrame(
+        {
+            "image_id": ann["image_id"],
+            "class": ann["category_id"].map(names),
+            "x1": ann["x"],
+            "y1": ann["y"],
+            "x2": ann["x"] + ann["w"],
+            "y2": ann["y"] + ann["h"],
+            "difficult": ann["iscrowd"].astype(bool),
+        }
+    )
+    det_table = pd.DataFrame(
+        {
+            "image_id": results["image_id"],
+            "class": results["category_id"].map(names),
+            "score": results["score"],
+            "x1": results["x"],
+            "y1": results["y"],
+            "x2": results["x"] + results["w"],
+            "y2": results["y"] + results["h"],
+        }
+    )
+    return gt_table, det_table

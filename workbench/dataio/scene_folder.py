@@ -25,6 +25,7 @@ from workbench.dataio import images
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.checks import as_float, as_int, as_list, as_str, confined_path
 from workbench.dataio.errors import DataFormatError, read_json
+from workbench.dataio.frame_images import check_frame_images
 from workbench.dataio.ply import read_ply_mesh, write_ply_mesh
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 from workbench.transforms import is_rigid_transform
@@ -37,7 +38,6 @@ INDEX_COLUMNS = (
 )  # fmt: skip
 SCENE_KEYS = ("name", "up_axis", "classes")
 FACE_LABEL_KEYS = ("face_class_id", "face_class_id_true")
-SIXTEEN_BIT_MODES = ("I;16", "I;16B", "I;16L", "I")
 
 
 def frames_to_table(frames: tuple[Frame, ...] | list[Frame]) -> pd.DataFrame:
@@ -428,55 +428,28 @@ def read_face_labels(scene: Scene, key: str = "face_class_id") -> np.ndarray | N
     return labels.get(key)
 
 
-def image_size(path: Path) -> tuple[int, int, str]:
-    """(width, height, mode) from the image header (no decoding); DataFormatError if unreadable."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as image:
-            return image.width, image.height, image.mode
-    except (UnidentifiedImageError, OSError, ValueError) as err:
-        raise DataFormatError(path, f"not a readable image: {err}") from err
-
-
-def check_frame_images(scene_dir: Path, frames: list[Frame], index_path: Path) -> None:
-    """Every image a frame names: inside ``scene_dir``, present, of its camera's size."""
-    for row, frame in enumerate(frames):
-        K = frame.camera.intrinsics
-        for kind, rel in (
-            ("color", frame.color_path),
-            ("depth", frame.depth_path),
-            ("instance", frame.instance_path),
-        ):
-            if not rel:
-                continue
-            key = f"{kind}_path"
-            where = f"row {row} (frame {frame.frame_id})"
-            path = confined_path(scene_dir, rel, index_path, key=key)
-            if not path.is_file():
-                raise DataFormatError(index_path, f"{where}: image {rel!r} not found", key=key)
-            width, height, mode = image_size(path)
-            if (width, height) != (K.width, K.height):
-                raise DataFormatError(
-                    path,
-                    f"{kind} image is {width}x{height}, but frame {frame.frame_id}'s intrinsics "
-                    f"say {K.width}x{K.height}",
-                )
-            if kind != "color" and mode not in SIXTEEN_BIT_MODES:
-                raise DataFormatError(
-                    path, f"{kind} image must be a 16-bit single-channel PNG, got mode {mode}"
-                )
-
-
-def frame_image_path(scene: Scene, frame: Frame, kind: str) -> Path | None:
-    """Path of a frame's "color", "depth" or "instance" image (inside the scene folder), or None."""
-    rel = {"color": frame.color_path, "depth": frame.depth_path, "instance": frame.instance_path}[
-        kind
+def describe(scene: Scene) -> str:
+    """A few lines summarising a scene (what ``workbench info`` prints)."""
+    frames = scene.frames
+    n_valid = sum(f.valid for f in frames)
+    lines = [
+        f"scene      {scene.name}",
+        f"source     {scene.source or '-'}",
+        f"up axis    {scene.up_axis}",
+        f"classes    {', '.join(scene.classes) if scene.classes else '-'}",
+        f"frames     {len(frames)} ({n_valid} valid, {len(frames) - n_valid} invalid)",
     ]
-    if not rel:
-        return None
-    if scene.root is None:
-        raise ValueError(f"scene {scene.name!r} has no root folder")
-    return confined_path(
-        scene.root, rel, Path(scene.root) / "frames" / "index.parquet", f"{kind}_path"
-    )
+    if frames:
+        K = frames[0].camera.intrinsics
+        lines.append(
+            f"camera     {K.width}x{K.height} fx={K.fx:.2f} fy={K.fy:.2f} cx={K.cx:.2f} cy={K.cy:.2f}"
+        )
+    if scene.mesh is not None:
+        mesh = scene.mesh
+        n_inst = 0 if mesh.instance_id is None else len(set(mesh.instance_id.tolist()) - {-1})
+        lines.append(
+            f"mesh       {mesh.n_vertices} vertices, {mesh.n_faces} faces, {n_inst} instances"
+        )
+    if scene.truth is not None:
+        lines.append(f"truth      {len(scene.truth)} boxes")
+    return "\n".join(lines)

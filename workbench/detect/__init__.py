@@ -10,9 +10,9 @@ from typing import NamedTuple, Protocol
 import numpy as np
 import pandas as pd
 
-from workbench.structs import Scene
+from workbench.structs import DETECTION_COLUMNS, Scene
 
-DETECTION_COLUMNS = ("det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2")
+__all__ = ["DETECTION_COLUMNS", "DetectionArrays", "Detector", "check_detections"]
 
 
 class Detector(Protocol):

@@ -49,23 +49,25 @@ PRESETS = {
 }
 
 
-def truth_boxes_2d(scene: Scene, min_pixels: int = 50, instance_images=None) -> pd.DataFrame:
-    """Per frame and object: the tight box of its pixels in the instance mask."""
-    from workbench.dataio.images import read_instance
-    from workbench.dataio.scene_folder import frame_image_path
+def truth_boxes_2d(scene: Scene, instance_images, min_pixels: int = 50) -> pd.DataFrame:
+    """Per frame and object: the tight box of its pixels in the instance mask.
 
+    Args:
+        instance_images: frame -> (H, W) instance ids (-1 none) or None (frame skipped);
+            ``pipelines.backprojection.truth_boxes`` reads them from the scene folder.
+        min_pixels: objects with fewer pixels in a frame get no box there.
+    Returns:
+        frame_id, object_id, class, x1, y1, x2, y2 (pixels, the outer edges of the object's
+        pixels), n_pixels.
+    """
     id_to_class = {}
     if scene.truth is not None:
         id_to_class = dict(zip(scene.truth["object_id"], scene.truth["class"], strict=True))
     rows = []
     for frame in scene.frames:
-        if instance_images is not None:
-            mask = instance_images(frame)
-        else:
-            path = frame_image_path(scene, frame, "instance")
-            if path is None:
-                continue
-            mask = read_instance(path)
+        mask = instance_images(frame)
+        if mask is None:
+            continue
         ids, counts = np.unique(mask[mask >= 0], return_counts=True)
         for object_id, count in zip(ids, counts, strict=True):
             if count < min_pixels or int(object_id) not in id_to_class:
@@ -95,10 +97,11 @@ class NoisyOracle:
         self.config = PRESETS[config] if isinstance(config, str) else config
         self.classes = classes
 
-    def __call__(self, scene: Scene, truth: pd.DataFrame | None = None) -> pd.DataFrame:
+    def __call__(self, scene: Scene, truth: pd.DataFrame) -> pd.DataFrame:
         c = self.config
         rng = np.random.default_rng(c.seed)
-        truth = truth if truth is not None else truth_boxes_2d(scene, c.min_pixels)
+        if truth is None:
+            raise ValueError("NoisyOracle: pass the truth 2D boxes (detect.oracle.truth_boxes_2d)")
         classes = list(self.classes or scene.classes)
         rows = []
         sizes = {

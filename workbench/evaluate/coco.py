@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from workbench.dataio.coco import CocoDataset
+from workbench.structs import CocoDataset
 
 STAT_NAMES = (
     "AP",

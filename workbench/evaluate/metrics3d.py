@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d_matrix
-from workbench.dataio.box_table import boxes_from_table
 from workbench.evaluate.voc import voc_ap
 
 # Corner permutations of the ARCHITECTURE.md order under turns about the box's z axis.
@@ -168,7 +168,7 @@ def evaluate_3d(
     iou_thresholds: tuple[float, ...] = (0.25, 0.5),
     metric: str = "voc",
 ) -> Eval3DResult:
-    """3D AP on box tables (workbench.dataio.box_table columns; det also has ``score``).
+    """3D AP on box tables (workbench.box_table columns; det also has ``score``).
 
     Detections match within the same scene and class, greedily by score, to the truth box of
     highest 3D IoU; IoU >= threshold and not yet taken is a true positive.

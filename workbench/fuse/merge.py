@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from workbench.labels.fitting import FitConfig, fit_upright
+
 
 def _aabb_iou_pairs(lo: np.ndarray, hi: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     inter = np.prod(np.clip(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]), 0, None), axis=1)
@@ -79,8 +81,6 @@ def merge_views(
                 used = np.unique(np.concatenate(member_faces))
                 pts = vertices[faces[used]].reshape(-1, 3)
                 if box_fit == "min_area" and len(pts) >= 3:
-                    from workbench.labels.fitting import FitConfig, fit_upright
-
                     fit = fit_upright(pts, FitConfig(method="min_area"))
                     c, s, yaw = fit.box.center, fit.box.size, fit.yaw
                 else:

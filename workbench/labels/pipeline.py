@@ -22,8 +22,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pandas as pd
 
-from workbench.camera import project
-from workbench.dataio.box_table import boxes_to_table
+from workbench.box_table import boxes_to_table
+from workbench.camera import in_image, project
 from workbench.labels.canonical import DEFAULT_CLASS_SPECS, ClassSpec, canonicalize, spec_for
 from workbench.labels.fitting import Fit, FitConfig, fit_upright
 from workbench.labels.visibility import (
@@ -31,6 +31,7 @@ from workbench.labels.visibility import (
     visible_fraction_depth,
     visible_fraction_mask,
 )
+from workbench.render import Renderer
 from workbench.structs import Box3D, Frame, Scene
 from workbench.transforms import is_rigid_transform
 
@@ -229,13 +230,7 @@ def objects_table(scene: Scene, objects: list[SceneObject], config: LabelConfig)
 
 
 def _inside(uv: np.ndarray, valid: np.ndarray, width: int, height: int) -> np.ndarray:
-    return (
-        valid
-        & (uv[:, 0] >= -0.5)
-        & (uv[:, 0] < width - 0.5)
-        & (uv[:, 1] >= -0.5)
-        & (uv[:, 1] < height - 0.5)
-    )
+    return valid & in_image(uv, width, height)
 
 
 def label_frame(
@@ -328,9 +323,10 @@ def label_scene(
 ) -> LabelResult:
     """Label every object in every frame.
 
-    ``frame_images(frame) -> (depth (H, W) metres or None, instance (H, W) or None)`` supplies
-    each frame's images; by default they are read from the scene folder, and rendered from
-    the reconstruction when the frame has none.
+    ``frame_images(frame) -> (depth (H, W) metres or None, instance (H, W) ids or None)``
+    supplies each frame's images (``pipelines.labels.label_scene_folder`` reads them from the
+    scene folder); whatever it does not supply, or all when it is None, is rendered from the
+    reconstruction. The stage reads no files.
     """
     config = config or LabelConfig()
     if scene.mesh is None or scene.mesh.n_faces == 0:
@@ -345,8 +341,7 @@ def label_scene(
         )
     objects = extract_objects(scene)
     sweeps = fit_objects(objects, scene, config)
-    if frame_images is None:
-        frame_images = FrameImages(scene)
+    frame_images = FrameImages(scene, frame_images)
     rows = []
     frames = scene.frames
     iterator = frames
@@ -369,24 +364,18 @@ def label_scene(
 
 
 class FrameImages:
-    """Depth and instance images of a scene's frames: from its files, else rendered from the
-    reconstruction (the label stage then uses the reconstruction's own view of the scene)."""
+    """Depth and instance images of a scene's frames: from ``read(frame) -> (depth or None,
+    instance or None)`` (e.g. ``dataio.scene_folder.read_frame_images``), and whatever that
+    lacks rendered from the reconstruction (the label stage then uses the reconstruction's
+    own view of the scene)."""
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, read=None):
         self.scene = scene
+        self.read = read
         self._renderer = None
 
     def __call__(self, frame: Frame):
-        from workbench.dataio import images
-        from workbench.dataio.scene_folder import frame_image_path
-
-        depth = instance = None
-        if frame.depth_path and self.scene.root is not None:
-            depth = images.read_depth(
-                frame_image_path(self.scene, frame, "depth"), self.scene.depth_scale
-            )
-        if frame.instance_path and self.scene.root is not None:
-            instance = images.read_instance(frame_image_path(self.scene, frame, "instance"))
+        depth, instance = self.read(frame) if self.read is not None else (None, None)
         if depth is None or instance is None:
             rendered = self.renderer().render(frame.camera, with_rgb=False)
             depth = rendered.depth if depth is None else depth
@@ -395,11 +384,5 @@ class FrameImages:
 
     def renderer(self):
         if self._renderer is None:
-            from workbench.render import Renderer
-
-            mesh = self.scene.mesh
-            face_instance = (
-                mesh.instance_id[mesh.faces[:, 0]] if mesh.instance_id is not None else None
-            )
-            self._renderer = Renderer(mesh.vertices, mesh.faces, face_instance)
+            self._renderer = Renderer.from_mesh(self.scene.mesh)
         return self._renderer

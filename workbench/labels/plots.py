@@ -43,22 +43,14 @@ def plot_sweeps(sweeps: pd.DataFrame, title: str = "yaw sweep"):
     return figure
 
 
-def draw_labels(scene, frame, frame_labels: pd.DataFrame) -> np.ndarray:
-    """The frame's colour image with each candidate's projected box: green kept, red dropped
-    (its reason written), yellow control points."""
-    import cv2
+def draw_labels(frame, frame_labels: pd.DataFrame, image: np.ndarray | None = None) -> np.ndarray:
+    """The frame's colour image ((H, W, 3) uint8 RGB; black when None) with each candidate's
+    projected box: green kept, red dropped (its reason written), yellow control points."""
+    import cv2  # drawing only
 
-    from workbench.dataio.images import read_color
-    from workbench.dataio.scene_folder import frame_image_path
-
-    path = frame_image_path(scene, frame, "color")
     K = frame.camera.intrinsics
-    image = (
-        read_color(path)
-        if path is not None and path.is_file()
-        else np.zeros((K.height, K.width, 3), np.uint8)
-    )
-    image = np.ascontiguousarray(image)
+    image = np.zeros((K.height, K.width, 3), np.uint8) if image is None else image
+    image = np.ascontiguousarray(image).copy()  # drawn on: never the caller's array
     rows = frame_labels[frame_labels["frame_id"] == frame.frame_id]
     for row in rows.to_dict("records"):
         uv = np.array([[row[f"u{k}"], row[f"v{k}"]] for k in range(9)])

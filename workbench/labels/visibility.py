@@ -18,7 +18,7 @@ import warnings
 import numpy as np
 
 from workbench.camera import project, undistort_pixels
-from workbench.render import single_threaded_blas
+from workbench.render import raycasting_scene, single_threaded_blas
 from workbench.structs import Camera
 
 
@@ -40,13 +40,7 @@ class SilhouetteCaster:
     """Ray casts against one object's triangles alone (an Open3D RaycastingScene)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import open3d as o3d
-
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(
-            o3d.core.Tensor(np.asarray(vertices, np.float32)),
-            o3d.core.Tensor(np.asarray(faces, np.uint32)),
-        )
+        self.scene = raycasting_scene(np.asarray(vertices), np.asarray(faces))
 
     def depth_at(self, camera: Camera, uv: np.ndarray) -> np.ndarray:
         """(N, 2) pixels -> (N,) z depth of the object's first hit (inf = miss)."""

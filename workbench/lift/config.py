@@ -1,0 +1,104 @@
+"""Back-projection settings: the methods as a table, the config dataclass, the statuses.
+
+Each method of the coral paper (3.4-4) is one row of ``METHODS``: which rays it casts and
+how it turns their hits into a box. The stage (``lift.backproject``) reads these fields
+instead of comparing method names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Method:
+    """How one back-projection method works.
+
+    rays: "corners" (the 2D box's 4 sub-pixel corners, undistorted exactly) or "grid" (a
+        lattice of pixel centres inside the box, ``lift.rays.lattice_pixels``).
+    boxes: "hits" (min / max of the hit points, or of the faces hit), "faces_in_box" (the
+        faces whose centres lie inside that box) or "class_component" (the connected
+        component of the detection's class the rays hit most).
+    keeps_faces: per-view boxes list the faces they use (the merge refits from them).
+    no_box: the status of a detection whose rays hit but give no box.
+    """
+
+    name: str
+    rays: str
+    boxes: str
+    keeps_faces: bool
+    no_box: str
+
+
+METHODS = {
+    "core": Method("core", rays="corners", boxes="hits", keeps_faces=False, no_box="no_box"),
+    "dense": Method("dense", rays="grid", boxes="hits", keeps_faces=False, no_box="no_box"),
+    "faces": Method(
+        "faces", rays="grid", boxes="faces_in_box", keeps_faces=True, no_box="no_faces_in_box"
+    ),
+    "faces_cc": Method(
+        "faces_cc",
+        rays="grid",
+        boxes="class_component",
+        keeps_faces=True,
+        no_box="no_class_component_hit",
+    ),  # fmt: skip
+}
+METHOD_NAMES = tuple(METHODS)
+
+# Why a detection has (``ok``) or lacks a box; the ``status`` column of the view boxes.
+STATUS = (
+    "ok",
+    "no_frame",
+    "no_rays",
+    "no_hits",
+    "too_few_hits",
+    "unknown_class",
+    "no_class_component_hit",
+    "no_faces_in_box",
+    "no_box",
+)
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    method: str = "faces_cc"
+    dense_step_px: float = 8.0
+    max_rays_per_detection: int = 4096
+    min_hits: int = 1
+    # dense: the box spans the hit points ("hits") or the vertices of the faces hit ("faces",
+    # larger on coarse meshes whose triangles reach beyond the visible part).
+    dense_extent: str = "hits"
+    # faces_cc: by default the whole connected component of the detection's class that the
+    # rays hit most, so a view that sees part of an object still yields the whole object;
+    # True keeps only its faces inside the back-projected box (the paper's wording).
+    cc_within_box: bool = False
+    # faces_cc: components also join same-class surfaces that come within this distance
+    # (metres; a vertex of one within it of the other's surface). 0 keeps the paper's rule,
+    # shared vertices only; a few millimetres joins objects built of unwelded parts.
+    component_gap: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(
+                f"LiftConfig.method must be one of {METHOD_NAMES}, got {self.method!r}"
+            )
+        if not self.dense_step_px > 0:
+            raise ValueError("LiftConfig.dense_step_px must be positive")
+        if int(self.max_rays_per_detection) < 1:
+            raise ValueError("LiftConfig.max_rays_per_detection must be at least 1")
+        if not (np.isfinite(self.component_gap) and self.component_gap >= 0):
+            raise ValueError(
+                f"LiftConfig.component_gap must be a distance >= 0, got {self.component_gap!r}"
+            )
+        if self.dense_extent not in ("hits", "faces"):
+            raise ValueError(
+                f"LiftConfig.dense_extent must be 'hits' or 'faces', got {self.dense_extent!r}"
+            )
+
+    @property
+    def spec(self) -> Method:
+        """The method's row of ``METHODS``."""
+        return METHODS[self.method]

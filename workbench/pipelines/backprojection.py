@@ -1,0 +1,305 @@
+"""The coral paper's pipeline end to end: 2D detections -> per-view 3D boxes
+(``lift.backproject``) -> merged objects (``fuse.merge``) -> evaluation as the paper did
+(section 5: the merged boxes projected, with distortion, into the images their members came
+from, VOC 11-point mAP at IoU 0.2..0.8 per class) and beyond it (into every image where the
+object is visible; 3D AP at IoU_vol 0.25 and 0.5; objects found, missed and duplicated).
+
+    result = run(BackprojectConfig(LiftConfig("faces_cc"), merge_iou=0.6), scene, detections, truth_2d)
+    result.objects, result.view_boxes, result.ap3d_50, result.evaluation.map_reprojected
+    compare_methods(scene, detections, truth_2d)   # the paper's Table 2, one row per method
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from workbench.camera import pixel_rays
+from workbench.dataio.backprojection import write_backprojection
+from workbench.dataio.frame_images import read_frame_images
+from workbench.dataio.scene_folder import read_face_labels
+from workbench.detect.oracle import truth_boxes_2d
+from workbench.evaluate.metrics3d import evaluate_3d
+from workbench.evaluate.objects import found_missed_duplicated, reproject
+from workbench.evaluate.voc import mean_ap_over_thresholds
+from workbench.fuse.merge import merge_views
+from workbench.lift.backproject import backproject
+from workbench.lift.config import METHOD_NAMES, LiftConfig
+from workbench.lift.mesh_index import MeshIndex
+from workbench.structs import Scene
+
+THRESHOLDS_2D = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+
+
+@dataclass(frozen=True)
+class BackprojectConfig:
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    merge_iou: float = 0.6
+    # merged boxes from faces: "min_area" (oriented) or "aabb" (the paper)
+    box_fit: str = "min_area"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.merge_iou <= 1.0:
+            raise ValueError(
+                f"BackprojectConfig.merge_iou must lie in [0, 1], got {self.merge_iou}"
+            )
+
+
+@dataclass(frozen=True)
+class BackprojectEvaluation:
+    """The evaluation tables of one run (needs the scene's truth)."""
+
+    map_2d: pd.DataFrame  # VOC 11-point AP of the detections per class and IoU 0.2..0.8
+    map_reprojected: pd.DataFrame  # the merged boxes in their members' images (the paper)
+    map_reprojected_visible: pd.DataFrame  # ... in every image where they are visible
+    ap_3d: pd.DataFrame  # 3D AP per class at IoU_vol 0.25 and 0.5
+    counts: dict  # truth_objects_seen, found, missed, duplicated, false_objects
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        return {
+            "map_2d": self.map_2d,
+            "map_reprojected": self.map_reprojected,
+            "map_reprojected_visible": self.map_reprojected_visible,
+            "ap_3d": self.ap_3d,
+        }
+
+
+@dataclass(frozen=True)
+class BackprojectResult:
+    """What ``run`` returns: the per-view boxes (one row per detection, with its status),
+    the merged objects, the ray statistics and, with truth, the evaluation."""
+
+    config: BackprojectConfig
+    view_boxes: pd.DataFrame
+    objects: pd.DataFrame
+    rays: dict
+    evaluation: BackprojectEvaluation | None = None
+
+    @property
+    def n_view_boxes(self) -> int:
+        return int(self.view_boxes["cx"].notna().sum())
+
+    @property
+    def n_objects(self) -> int:
+        return int(len(self.objects))
+
+    def _mean(self, table: str) -> float | None:
+        if self.evaluation is None:
+            return None
+        return float(getattr(self.evaluation, table).iloc[-1]["mean"])
+
+    def _ap3d(self, iou: float) -> float | None:
+        if self.evaluation is None:
+            return None
+        per = self.evaluation.ap_3d
+        return float(per[(per.iou_threshold == iou) & (per.n_gt > 0)]["ap"].mean())
+
+    @property
+    def map_2d(self) -> float | None:
+        return self._mean("map_2d")
+
+    @property
+    def map_reprojected(self) -> float | None:
+        return self._mean("map_reprojected")
+
+    @property
+    def map_reprojected_visible(self) -> float | None:
+        return self._mean("map_reprojected_visible")
+
+    @property
+    def ap3d_25(self) -> float | None:
+        return self._ap3d(0.25)
+
+    @property
+    def ap3d_50(self) -> float | None:
+        return self._ap3d(0.5)
+
+    def summary(self) -> dict:
+        """The numbers of summary.json (config, rays, counts; metrics with truth)."""
+        config = self.config
+        summary = {
+            "config": {
+                "lift": asdict(config.lift),
+                "merge_iou": config.merge_iou,
+                "box_fit": config.box_fit,
+            },
+            "rays": self.rays,
+            "n_view_boxes": self.n_view_boxes,
+            "n_objects": self.n_objects,
+        }
+        if self.evaluation is not None:
+            summary.update(
+                map_2d=self.map_2d,
+                map_reprojected=self.map_reprojected,
+                map_reprojected_visible=self.map_reprojected_visible,
+                ap3d_25=self.ap3d_25,
+                ap3d_50=self.ap3d_50,
+                counts=self.evaluation.counts,
+            )
+        return summary
+
+
+def truth_boxes(scene: Scene, min_pixels: int = 50) -> pd.DataFrame:
+    """``detect.oracle.truth_boxes_2d`` with the instance masks read from the scene folder."""
+    return truth_boxes_2d(scene, lambda frame: read_frame_images(scene, frame)[1], min_pixels)
+
+
+def mesh_index(scene: Scene, use_segmenter_labels: bool = True) -> MeshIndex:
+    """The scene's mesh with per-face class labels: the segmenter's (``face_class_id`` in
+    mesh_labels.npz) when present, else the class of each face's first vertex."""
+    mesh = scene.mesh
+    if mesh is None or mesh.n_faces == 0:
+        where = f"{scene.root}/mesh.ply" if scene.root is not None else f"scene {scene.name!r}"
+        raise ValueError(
+            f"{where}: back-projection needs a triangle mesh, "
+            + ("the scene has none" if mesh is None else "this one has no faces (a point cloud)")
+        )
+    face_class = read_face_labels(scene) if use_segmenter_labels else None
+    if face_class is None and mesh.class_id is not None:
+        face_class = mesh.class_id[mesh.faces[:, 0]]
+    return MeshIndex(mesh.vertices, mesh.faces, face_class)
+
+
+def run(
+    config: BackprojectConfig,
+    scene: Scene,
+    detections: pd.DataFrame,
+    truth_2d: pd.DataFrame | None = None,
+    mesh: MeshIndex | None = None,
+) -> BackprojectResult:
+    """Lift, merge and (with ``truth_2d`` and the scene's truth boxes) evaluate.
+
+    Args:
+        detections: the detections table (``structs.DETECTION_COLUMNS``).
+        truth_2d: truth 2D boxes (frame_id, object_id, class, x1, y1, x2, y2), e.g.
+            ``detect.oracle.truth_boxes_2d``; None skips the evaluation.
+        mesh: ``mesh_index(scene)`` when the caller runs several configs on one scene.
+    """
+    mesh = mesh or mesh_index(scene)
+    view_boxes, rays = backproject(scene, detections, mesh, config.lift)
+    objects = merge_views(
+        view_boxes,
+        config.merge_iou,
+        mesh.vertices,
+        mesh.faces,
+        from_faces=config.lift.spec.keeps_faces,
+        box_fit=config.box_fit,
+    )
+    frame_of = dict(zip(view_boxes["det_id"], view_boxes["frame_id"], strict=True))
+    objects["member_frame_ids"] = [
+        [int(frame_of[d]) for d in ids] for ids in objects["member_det_ids"]
+    ]
+    objects.insert(0, "scene", scene.name)
+    evaluation = None
+    if truth_2d is not None and scene.truth is not None:
+        evaluation = evaluate(scene, detections, objects, truth_2d, mesh)
+    return BackprojectResult(config, view_boxes, objects, rays, evaluation)
+
+
+def evaluate(
+    scene: Scene,
+    detections: pd.DataFrame,
+    objects: pd.DataFrame,
+    truth_2d: pd.DataFrame,
+    mesh: MeshIndex,
+) -> BackprojectEvaluation:
+    """The coral paper's evaluation and ours, of merged ``objects`` against the truth."""
+    gt2d = truth_2d.rename(columns={"frame_id": "image_id"})[
+        ["image_id", "class", "x1", "y1", "x2", "y2"]
+    ]
+    det2d = detections.rename(columns={"frame_id": "image_id"})[
+        ["image_id", "class", "score", "x1", "y1", "x2", "y2"]
+    ]
+    return BackprojectEvaluation(
+        map_2d=mean_ap_over_thresholds(gt2d, det2d, THRESHOLDS_2D, "voc07"),
+        map_reprojected=mean_ap_over_thresholds(
+            gt2d, reproject(scene, objects), THRESHOLDS_2D, "voc07"
+        ),
+        map_reprojected_visible=mean_ap_over_thresholds(
+            gt2d, reproject(scene, objects, "visible", mesh), THRESHOLDS_2D, "voc07"
+        ),
+        ap_3d=evaluate_3d(scene.truth, objects, (0.25, 0.5)).per_class,
+        counts=found_missed_duplicated(scene.truth, objects, set(truth_2d["object_id"])),
+    )
+
+
+def compare_methods(
+    scene: Scene,
+    detections: pd.DataFrame,
+    truth_2d: pd.DataFrame,
+    methods=METHOD_NAMES,
+    merge_ious=(0.6,),
+    lift: LiftConfig | None = None,
+    mesh: MeshIndex | None = None,
+) -> pd.DataFrame:
+    """The paper's Table 2 and its 3D view: one row per (merge_iou, method) with 2D mAP,
+    reprojected mAP (members' images, and every image where visible), 3D AP@0.25 / 0.5 and
+    the object counts. ``lift`` gives the other LiftConfig fields (its method is replaced)."""
+    from dataclasses import replace
+
+    mesh = mesh or mesh_index(scene)
+    lift = lift or LiftConfig()
+    rows = []
+    for merge in merge_ious:
+        for method in methods:
+            config = BackprojectConfig(replace(lift, method=method), merge)
+            result = run(config, scene, detections, truth_2d, mesh)
+            rows.append(
+                {
+                    "merge_iou": merge,
+                    "method": method,
+                    "map_2d": result.map_2d,
+                    "map_reprojected": result.map_reprojected,
+                    "map_reprojected_visible": result.map_reprojected_visible,
+                    "ap3d_25": result.ap3d_25,
+                    "ap3d_50": result.ap3d_50,
+                    **(result.evaluation.counts if result.evaluation else {}),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def write(result: BackprojectResult, out_dir: str | Path, inputs=()) -> Path:
+    """``result`` as a back-projection folder (``dataio.backprojection``), atomically."""
+    tables = result.evaluation.tables() if result.evaluation is not None else {}
+    return write_backprojection(
+        out_dir, result.view_boxes, result.objects, result.summary(), tables, inputs
+    )
+
+
+def review_data(
+    scene: Scene,
+    detections: pd.DataFrame,
+    objects: pd.DataFrame,
+    mesh: MeshIndex,
+    rays_per_detection: int = 5,
+) -> dict:
+    """What a review recording shows beyond the tables: per frame a sample of each
+    detection's rays (corners and centre) with their hits, and the merged boxes reprojected
+    into the frame. Returns {"rays": {frame_id: (origins, ends, hit)}, "reprojected": table}."""
+    frames = {f.frame_id: f for f in scene.frames}
+    rays = {}
+    for frame_id, dets in detections.groupby("frame_id"):
+        frame = frames.get(int(frame_id))
+        if frame is None or not frame.valid:
+            continue
+        b = dets[["x1", "y1", "x2", "y2"]].to_numpy(float)
+        pts = np.concatenate(
+            [b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]], (b[:, :2] + b[:, 2:]) / 2]
+        )[: rays_per_detection * len(b)]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            origins, directions = pixel_rays(frame.camera, pts)
+        ok = np.all(np.isfinite(directions), axis=1)
+        t, face = mesh.cast(origins[ok], directions[ok])
+        hit = face >= 0
+        length = np.where(hit, t, 3.0)
+        rays[int(frame_id)] = (origins[ok], origins[ok] + directions[ok] * length[:, None], hit)
+    return {
+        "rays": rays,
+        "reprojected": reproject(scene, objects) if len(objects) else pd.DataFrame(),
+    }

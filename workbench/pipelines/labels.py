@@ -1,0 +1,208 @@
+"""Labelling many scenes: scene folders in, one label folder per scene out
+(``dataio.label_dataset``), each scene a task of an executor (``workbench.executors``).
+
+Before any scene runs, every output folder is checked (``plan_outputs``): names made safe,
+no two scenes on one folder, no output touching an input, no folder of the user's replaced.
+A scene whose inputs, config and workbench version are unchanged, and whose outputs are
+intact, is skipped.
+
+    result = run(LabelConfig(), [Path("scenes/room0")], Path("labels"))
+    result.summary      # one row per scene: objects, labels kept, counts per reason, status
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from workbench.dataio.atomic import check_output_dir, output_kind
+from workbench.dataio.errors import OutputError
+from workbench.dataio.frame_images import read_frame_images
+from workbench.dataio.label_dataset import (
+    config_hash,
+    hash_inputs,
+    package_versions,
+    read_label_dataset,
+    unchanged,
+    write_label_dataset,
+)
+from workbench.dataio.names import safe_component
+from workbench.dataio.scene_folder import read_scene, read_scene_name
+from workbench.executors import Executor, ProcessExecutor
+from workbench.labels.export import coco_dict, singleshotpose_lines
+from workbench.labels.pipeline import LabelConfig, LabelResult, label_scene
+from workbench.structs import Scene
+
+
+@dataclass(frozen=True)
+class SceneJob:
+    scene_dir: str
+    out_dir: str  # the scene's own output folder (dataset / safe name)
+    config: dict
+    progress: bool = False
+    force: bool = False
+    inputs: tuple[str, ...] = ()  # every scene folder of the run (no output may touch one)
+
+
+@dataclass(frozen=True)
+class LabelRunResult:
+    """What ``run`` returns: the summary table (one row per scene) and each scene's folder."""
+
+    summary: pd.DataFrame
+    folders: tuple[Path, ...]
+
+
+def label_scene_folder(scene: Scene, config: LabelConfig, progress: bool = False) -> LabelResult:
+    """``label_scene`` with the frames' depth and instance images read from the folder."""
+    return label_scene(
+        scene, config, frame_images=lambda frame: read_frame_images(scene, frame), progress=progress
+    )
+
+
+def write_labels(
+    target: Path, scene: Scene, result: LabelResult, config_dict: dict, input_hash: str, inputs=()
+) -> Path:
+    """One scene's labels as a label folder (``dataio.label_dataset``)."""
+    classes = list(scene.classes) or sorted(result.objects["class"].unique())
+    manifest = {
+        "scene": scene.name,
+        "scene_dir": str(scene.root),
+        "config": config_dict,
+        "config_hash": config_hash(config_dict),
+        "input_hash": input_hash,
+        "counts": result.counts(),
+        "n_objects": int(len(result.objects)),
+        "n_objects_kept": int(result.objects["kept"].sum()),
+        "n_labels_kept": int(result.frame_labels["kept"].sum()),
+        "classes": classes,
+        "versions": package_versions(),
+    }
+    tables = {
+        "objects": result.objects,
+        "frame_labels": result.frame_labels,
+        "sweeps": result.sweeps,
+    }
+    return write_label_dataset(
+        target,
+        tables,
+        coco_dict(scene, result.frame_labels, classes),
+        singleshotpose_lines(result.frame_labels, scene, classes),
+        manifest,
+        list(inputs) or ([scene.root] if scene.root is not None else []),
+    )
+
+
+def label_one(job: SceneJob) -> dict:
+    """Label one scene folder into its output folder; returns its summary row."""
+    scene_dir = Path(job.scene_dir)
+    target = Path(job.out_dir)
+    scene = read_scene(scene_dir)
+    input_hash = hash_inputs(scene_dir)
+    if not job.force:
+        manifest = unchanged(target, input_hash, config_hash(job.config))
+        if manifest is not None:
+            return {**_summary(manifest), "status": "skipped (unchanged)"}
+    result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress)
+    write_labels(target, scene, result, job.config, input_hash, job.inputs or (scene_dir,))
+    return {**_summary(read_label_dataset(target).manifest), "status": "labelled"}
+
+
+def _summary(manifest: dict) -> dict:
+    row = {
+        "scene": manifest["scene"],
+        "objects": manifest["n_objects"],
+        "objects_kept": manifest["n_objects_kept"],
+        "labels_kept": manifest["n_labels_kept"],
+    }
+    row.update({f"n_{k}": v for k, v in manifest["counts"].items() if k != "kept"})
+    return row
+
+
+def plan_outputs(scene_dirs: list[Path], out_dir: Path) -> list[Path]:
+    """The output folder of each scene (``out_dir / safe name``), all checked before anything
+    is written: scene names made single safe path components, no two scenes (nor one scene
+    given twice) mapping to one folder, ``out_dir`` neither inside nor holding a scene, and
+    every existing target a label output of the workbench."""
+    out_dir = Path(out_dir)
+    scene_dirs = [Path(d) for d in scene_dirs]
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(out_dir, "--out exists and is not a folder")
+    if output_kind(out_dir) is not None:
+        raise OutputError(
+            out_dir,
+            "--out is itself a workbench output (a scene or a label folder); give the dataset "
+            "folder that holds one sub-folder per scene",
+        )
+    seen_inputs: dict[Path, Path] = {}
+    out_real = out_dir.resolve()
+    for scene_dir in scene_dirs:
+        real = scene_dir.resolve()
+        if real in seen_inputs:
+            raise OutputError(scene_dir, f"scene folder given twice ({seen_inputs[real]})")
+        seen_inputs[real] = scene_dir
+        if out_real == real or real in out_real.parents:
+            raise OutputError(out_dir, f"--out lies inside the input scene {scene_dir}")
+        if out_real in real.parents:
+            raise OutputError(
+                out_dir,
+                f"--out contains an input of this run ({scene_dir}); keep scenes and labels "
+                "in separate folders",
+            )
+    targets, owners = [], {}
+    for scene_dir in scene_dirs:
+        folder = safe_component(read_scene_name(scene_dir), scene_dir / "scene.json", "name")
+        key = folder.casefold()
+        if key in owners:
+            raise OutputError(
+                out_dir / folder,
+                f"scenes {owners[key]} and {scene_dir} both map to this output folder "
+                "(same scene name); rename one in its scene.json",
+            )
+        owners[key] = scene_dir
+        target = out_dir / folder
+        check_output_dir(target, "labels", scene_dirs)
+        targets.append(target)
+    return targets
+
+
+def run(
+    config: LabelConfig | None,
+    scene_dirs: list[Path],
+    out_dir: Path,
+    executor: Executor | None = None,
+    progress: bool = True,
+    force: bool = False,
+) -> LabelRunResult:
+    """Label every scene into ``out_dir/<scene name>``. Every output folder is checked
+    (``plan_outputs``) before any scene runs."""
+    config = config or LabelConfig()
+    config_dict = json.loads(json.dumps(config.to_dict(), default=list))
+    targets = plan_outputs(list(scene_dirs), Path(out_dir))
+    executor = executor or ProcessExecutor(workers=min(2, len(scene_dirs)))
+    inputs = tuple(str(d) for d in scene_dirs)
+    jobs = [
+        SceneJob(str(d), str(t), config_dict, progress and len(scene_dirs) == 1, force, inputs)
+        for d, t in zip(scene_dirs, targets, strict=True)
+    ]
+    rows = []
+    iterator = executor.map(label_one, jobs)
+    if progress and len(jobs) > 1:
+        from tqdm import tqdm  # the progress bar only where one is shown
+
+        iterator = tqdm(iterator, total=len(jobs), desc="scenes", unit="scene")
+    for row in iterator:
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    counts = [c for c in table.columns if c.startswith("n_")]
+    table[counts] = table[counts].fillna(0).astype(int)
+    table = table[[c for c in table.columns if c != "status"] + ["status"]]
+    return LabelRunResult(table, tuple(targets))
+
+
+def read_labels(folder: Path) -> LabelResult:
+    """A label folder read back as the stage's result (its per-object fits are not stored)."""
+    data = read_label_dataset(folder)
+    return LabelResult(objects=data.objects, frame_labels=data.frame_labels, sweeps=data.sweeps)

@@ -1,0 +1,67 @@
+"""Recording a scene: its mesh and true boxes (static), and per frame its camera (a frustum
+in the 3D view) and images."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from workbench.box_table import boxes_from_table
+from workbench.viz.common import (
+    default_blueprint,
+    log_boxes,
+    log_camera,
+    log_images,
+    log_mesh,
+    new_recording,
+    scene_eye,
+)
+
+
+def _truth_centres(scene) -> np.ndarray | None:
+    if scene.truth is None or not len(scene.truth):
+        return None
+    return scene.truth[["cx", "cy", "cz"]].to_numpy(np.float64)
+
+
+def log_scene_static(rec, scene) -> None:
+    """The parts of a scene that do not change over time: its mesh and its true boxes."""
+    if scene.mesh is not None and scene.mesh.n_faces:
+        log_mesh(rec, scene.mesh, scene.classes)
+    if scene.truth is not None:
+        labels = [
+            f"{c} {i}" for c, i in zip(scene.truth["class"], scene.truth["object_id"], strict=True)
+        ]
+        colors = [(120, 120, 255)] * len(scene.truth)
+        log_boxes(
+            rec,
+            "world/truth",
+            boxes_from_table(scene.truth),
+            labels=labels,
+            colors=colors,
+            static=True,
+        )
+
+
+def record_scene(
+    scene, path, images=None, max_frames: int | None = None, frame_step: int = 1
+) -> Path:
+    """A recording of a scene: mesh, truth boxes, and per frame camera and images
+    (``images(frame)``: log_images arguments, e.g. ``dataio.scene_folder.read_frame_media``).
+    The 3D view opens at the first camera, looking at the objects."""
+    rec = new_recording(
+        "workbench_scene", path, default_blueprint(scene_eye(scene, _truth_centres(scene)))
+    )
+    try:
+        log_scene_static(rec, scene)
+        for frame in scene.frames[:max_frames:frame_step]:
+            rec.set_time("frame", sequence=frame.frame_id)
+            if frame.valid:
+                log_camera(rec, frame.camera)
+                if images is not None:
+                    log_images(rec, **images(frame))
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return Path(path)
