@@ -33,6 +33,9 @@ def workbench(checkout: Path, *args) -> None:
     )  # fmt: skip
 
 
+MANIFESTS: dict[str, dict] = {}
+
+
 def fingerprint(folder: Path) -> dict[str, str]:
     """{relative path: sha256}; manifests without machine fields; markers left out (new)."""
     prints = {}
@@ -45,6 +48,7 @@ def fingerprint(folder: Path) -> dict[str, str]:
             for key in MACHINE_FIELDS:
                 manifest.pop(key, None)
             data = json.dumps(manifest, sort_keys=True).encode()
+            MANIFESTS.setdefault(str(path), manifest)
         prints[str(path.relative_to(folder))] = hashlib.sha256(data).hexdigest()
     return prints
 
@@ -100,6 +104,9 @@ def main(base: str, methods) -> int:
     )
     for key in differ:
         print(f"  differs: {key}")
+        if key.endswith("manifest.json"):
+            a, b = (MANIFESTS[str(tmp / side / key)] for side in ("before", "after"))
+            print(f"    manifest fields: {sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))}")
     for key in only:
         print(f"  only in {'base' if key in before else 'working tree'}: {key}")
     if not differ and not only:

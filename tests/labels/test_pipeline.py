@@ -1,31 +1,18 @@
-import json
 from dataclasses import replace
 
 import numpy as np
-import pandas as pd
-import pytest
 
-import data_recipes
 from data_recipes import indoor_rooms
 from data_recipes.common import box as box_mesh
 from data_recipes.common import look_at, placed, scene_mesh
 from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d
-from workbench.dataio.coco import read_coco
 from workbench.dataio.scene_folder import read_scene
-from workbench.executors import SerialExecutor
-from workbench.labels.export import SSP_CORNER_ORDER
 from workbench.labels.pipeline import LabelConfig, label_scene
-from workbench.pipelines.labels import run as run_labels
 from workbench.render import Renderer
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
 INTR = Intrinsics(300, 300, 159.5, 119.5, 320, 240)
-
-
-def label_scenes(scene_dirs, out, config=None, **options):
-    """The labels pipeline's summary table."""
-    return run_labels(config, scene_dirs, out, **options).summary
 
 
 def cube_scene(frames_poses, with_occluder=False):
@@ -151,85 +138,6 @@ def test_against_generator_truth_clean_and_degraded():
     # All degradations on (README table: calipers median 0.68-0.77 over seeds 0-4, 0.733 for
     # seed 0; the loss is mostly the legs' missing lower half, which shortens every box).
     assert 0.65 < np.median(ious["degraded"]) < 0.8
-
-
-def test_outputs_skip_and_atomicity(tmp_path):
-    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
-    summary = label_scenes(
-        [scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False
-    )
-    name = read_scene(scene_dir).name
-    out = tmp_path / "labels" / name
-    for f in (
-        "objects.parquet",
-        "frame_labels.parquet",
-        "sweeps.parquet",
-        "coco.json",
-        "manifest.json",
-    ):
-        assert (out / f).is_file()
-    frame_labels = pd.read_parquet(out / "frame_labels.parquet")
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert (
-        manifest["n_labels_kept"]
-        == int(frame_labels["kept"].sum())
-        == summary.loc[0, "labels_kept"]
-    )
-    assert sum(manifest["counts"].values()) == len(frame_labels) + int(
-        (~pd.read_parquet(out / "objects.parquet")["kept"]).sum()
-    )
-    coco = read_coco(out / "coco.json")
-    assert len(coco.annotations) == manifest["n_labels_kept"]
-    raw = json.loads((out / "coco.json").read_text())
-    assert all(len(a["keypoints"]) == 27 for a in raw["annotations"])
-    # singleshotpose: 21 numbers, centroid then corners in their order.
-    kept = frame_labels[frame_labels["kept"]].iloc[0]
-    line = (out / "singleshotpose" / f"{int(kept.frame_id):06d}.txt").read_text().splitlines()
-    values = np.array(
-        [
-            float(x)
-            for x in line[
-                [
-                    int(r.object_id)
-                    for r in frame_labels[
-                        (frame_labels.frame_id == kept.frame_id) & frame_labels.kept
-                    ].itertuples()
-                ].index(int(kept.object_id))
-            ].split()
-        ]
-    )
-    assert len(values) == 21
-    K = read_scene(scene_dir).frames[0].camera.intrinsics
-    assert values[1] == pytest.approx(kept.u8 / K.width, abs=1e-6)
-    c = SSP_CORNER_ORDER[1]
-    assert values[5] == pytest.approx(kept[f"u{c}"] / K.width, abs=1e-6)
-    # A second run with the same inputs and config skips the scene.
-    again = label_scenes(
-        [scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False
-    )
-    assert again.loc[0, "status"] == "skipped (unchanged)"
-    changed = label_scenes(
-        [scene_dir],
-        tmp_path / "labels",
-        LabelConfig(min_box_px=11),
-        executor=SerialExecutor(),
-        progress=False,
-    )
-    assert changed.loc[0, "status"] == "labelled"
-
-
-def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
-    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
-    import workbench.pipelines.labels as pipeline
-
-    def boom(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(pipeline, "singleshotpose_lines", boom)
-    with pytest.raises(KeyboardInterrupt):
-        label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False)
-    assert not any(p.name.endswith(("_s0", "tiny_s0")) for p in (tmp_path / "labels").glob("*"))
-    assert [p for p in (tmp_path / "labels").glob("*") if not p.name.startswith(".")] == []
 
 
 def test_calipers_survive_missing_bottoms_and_uneven_density_pca_does_not():

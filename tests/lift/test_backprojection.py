@@ -2,19 +2,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import data_recipes
 from data_recipes.common import box as box_mesh
 from data_recipes.common import look_at, placed
 from workbench.box_table import boxes_from_table
-from workbench.boxes import Box3D, iou_3d, iou_3d_matrix
-from workbench.dataio.scene_folder import read_scene
-from workbench.detect.oracle import NoisyOracle, OracleConfig, truth_boxes_2d
-from workbench.fuse.merge import merge_views
+from workbench.boxes import Box3D, iou_3d
+from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
 from workbench.lift.backproject import backproject
 from workbench.lift.config import LiftConfig
 from workbench.lift.mesh_index import MeshIndex
-from workbench.pipelines.backprojection import BackprojectConfig, truth_boxes
-from workbench.pipelines.backprojection import run as run_backprojection
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
 
@@ -92,111 +87,3 @@ def test_rays_that_miss_are_counted():
     index = MeshIndex(scene.mesh.vertices, scene.mesh.faces)
     boxes, stats = backproject(scene, det, index, LiftConfig(method="dense"))
     assert stats["n_miss"] > 0 and boxes.loc[0, "n_miss"] == stats["n_miss"]
-
-
-def test_merge_union_find_and_threshold():
-    rows = []
-    for k, (c, cls) in enumerate(
-        [
-            ((0, 0, 0), "a"),
-            ((0.05, 0, 0), "a"),
-            ((0.1, 0, 0), "a"),
-            ((5, 0, 0), "a"),
-            ((0, 0, 0), "b"),
-        ]
-    ):
-        rows.append(
-            {
-                "det_id": k,
-                "frame_id": k,
-                "class": cls,
-                "score": 0.5 + 0.1 * k,
-                "cx": c[0],
-                "cy": c[1],
-                "cz": c[2],
-                "sx": 1.0,
-                "sy": 1.0,
-                "sz": 1.0,
-                "faces": np.zeros(0, np.int64),
-            }
-        )
-    merged = merge_views(pd.DataFrame(rows), 0.6, from_faces=False)
-    a = merged[merged["class"] == "a"].sort_values("cx")
-    assert len(a) == 2 and a.iloc[0]["n_members"] == 3  # chained through the middle box
-    assert a.iloc[0]["sx"] == pytest.approx(1.1) and a.iloc[0]["score"] == pytest.approx(0.6)
-    assert len(merged[merged["class"] == "b"]) == 1  # other classes never merge
-    strict = merge_views(pd.DataFrame(rows), 0.95, from_faces=False)
-    assert len(strict) == 5
-
-
-def test_oracle_rates_are_seeded_and_configurable():
-    scene = two_cube_scene()
-    truth, _ = oracle_detections(scene)
-    a = NoisyOracle(OracleConfig(seed=3, false_positives_per_frame=2.0))(scene, truth)
-    b = NoisyOracle(OracleConfig(seed=3, false_positives_per_frame=2.0))(scene, truth)
-    pd.testing.assert_frame_equal(a, b)
-    assert (a["truth_object_id"] == -1).sum() > 0
-    none = NoisyOracle(OracleConfig(miss_rate=1.0, false_positives_per_frame=0))(scene, truth)
-    assert len(none) == 0
-
-
-@pytest.mark.slow
-def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
-    scene = read_scene(
-        data_recipes.run("reef_survey", tmp_path / "reef", preset="default", progress=False)
-    )
-    truth = truth_boxes(scene)
-    det = NoisyOracle("perfect")(scene, truth)
-    result = run_backprojection(
-        BackprojectConfig(LiftConfig(method="faces_cc"), 0.6), scene, det, truth
-    )
-    objects, counts = result.objects, result.evaluation.counts
-    views = truth.groupby("object_id")["frame_id"].nunique()
-    seen = scene.truth[scene.truth["object_id"].isin(views[views >= 3].index)]
-    ious = iou_3d_matrix(boxes_from_table(seen), boxes_from_table(objects))
-    assert np.all(ious.max(axis=1) >= 0.7)
-    assert np.all((ious >= 0.25).sum(axis=1) == 1)  # found once: no duplicates
-    assert counts["duplicated"] == 0 and counts["missed"] == 0
-
-
-def test_cli_backproject_writes_outputs(tmp_path, capsys):
-    from workbench.cli import main
-
-    scene_dir = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
-    assert (
-        main(
-            [
-                "backproject",
-                str(scene_dir),
-                "--oracle",
-                "perfect",
-                "--method",
-                "faces_cc",
-                "--out",
-                str(tmp_path / "bp"),
-            ]
-        )
-        == 0
-    )
-    objects = pd.read_parquet(tmp_path / "bp" / "objects.parquet")
-    for column in (
-        "scene",
-        "object_id",
-        "class",
-        "cx",
-        "cy",
-        "cz",
-        "sx",
-        "sy",
-        "sz",
-        "yaw",
-        "R",
-        "score",
-        "n_views",
-        "member_det_ids",
-    ):
-        assert column in objects.columns
-    assert (tmp_path / "bp" / "view_boxes.parquet").is_file() and (
-        tmp_path / "bp" / "summary.json"
-    ).is_file()
-    assert "map_reprojected" in capsys.readouterr().out

@@ -17,10 +17,8 @@ from workbench.camera import (
     pixel_centre_xy,
     pixel_rays,
 )
-from workbench.evaluate.objects import reproject, visible_frames
 from workbench.lift.backproject import backproject, vote_components
 from workbench.lift.config import LiftConfig
-from workbench.lift.grid import CentreGrid
 from workbench.lift.mesh_index import MeshIndex
 from workbench.lift.rays import detection_pixels, detection_rays, lattice_pixels
 from workbench.structs import Camera, Distortion, Frame, Intrinsics
@@ -321,76 +319,6 @@ def test_every_detection_without_a_box_says_why():
     }
     dense, _ = backproject(scene, pd.DataFrame(rows), index, LiftConfig(method="dense"))
     assert dense["status"].tolist() == ["ok", "no_frame", "no_rays", "no_hits", "ok"]
-
-
-def test_visible_frames_and_reprojection_into_visible_frames():
-    from data_recipes.common import box as box_mesh
-    from data_recipes.common import placed
-    from workbench.structs import Mesh, Scene
-
-    # A 1 m cube; frame 0 sees it, frame 1 looks at it through a wall, frame 2 looks away.
-    parts = [
-        (placed(box_mesh((1, 1, 1), 2), t=(0, 0, 0.5)), 0),
-        (placed(box_mesh((4, 0.1, 4), 2), t=(0, 2, 0.5)), -1),
-    ]
-    vertices, faces, n = [], [], 0
-    for (v, f), _ in parts:
-        vertices.append(v)
-        faces.append(f + n)
-        n += len(v)
-    mesh = Mesh(np.vstack(vertices), np.vstack(faces))
-    frames = (
-        Frame(0, Camera(INTR, LENS, look_at([0, -5, 2], [0, 0, 0.5]))),
-        Frame(1, Camera(INTR, Distortion(), look_at([0, 5, 2], [0, 0, 0.5]))),
-        Frame(2, Camera(INTR, Distortion(), look_at([0, -5, 2], [0, -10, 2]))),
-    )
-    scene = Scene("occluded", mesh, frames, ("cube",), "+z")
-    objects = pd.DataFrame(
-        {"object_id": [7], "class": ["cube"], "score": [0.9], "cx": [0.0], "cy": [0.0],
-         "cz": [0.5], "sx": [1.0], "sy": [1.0], "sz": [1.0], "R": [np.eye(3).ravel().tolist()],
-         "member_frame_ids": [[0]]}
-    )  # fmt: skip
-    index = MeshIndex(mesh.vertices, mesh.faces)
-    assert visible_frames(scene, objects, index) == {7: [0]}
-    # Without the wall frame 1 sees the cube too.
-    alone = MeshIndex(*placed(box_mesh((1, 1, 1), 2), t=(0, 0, 0.5)))
-    assert visible_frames(scene, objects, alone) == {7: [0, 1]}
-    both = reproject(scene, objects, "visible", alone)
-    assert both["image_id"].tolist() == [0, 1]
-    members = reproject(scene, objects)
-    assert members["image_id"].tolist() == [0]
-    np.testing.assert_allclose(members.iloc[0][["x1", "y1", "x2", "y2"]].to_numpy(float),
-                               both.iloc[0][["x1", "y1", "x2", "y2"]].to_numpy(float))  # fmt: skip
-    with pytest.raises(ValueError, match="into"):
-        reproject(scene, objects, "all")
-
-
-def test_centre_grid_box_queries_match_brute_force(rng):
-
-    centres = rng.uniform(-5, 5, (4000, 3)) * [1, 1, 0.3]
-    grid = CentreGrid(centres, 0.5)
-    lo = rng.uniform(-6, 5, (60, 3))
-    hi = lo + rng.uniform(0, 3, (60, 3))
-    lo[3] = np.nan  # no box
-    lo[4], hi[4] = [-50, -50, -50], [50, 50, 50]  # over more cells than max_cells: scanned
-    lo[5], hi[5] = [20, 20, 20], [21, 21, 21]  # outside the grid
-    parts, counts, got_lo, got_hi = grid.query_many(lo, hi, max_cells=2000)
-    assert [len(p) for p in parts] == counts.tolist()
-    for i in range(len(lo)):
-        inside = np.flatnonzero(np.all((centres >= lo[i]) & (centres <= hi[i]), axis=1))
-        np.testing.assert_array_equal(np.sort(parts[i]), inside)
-        if len(inside):
-            np.testing.assert_array_equal(got_lo[i], centres[inside].min(axis=0))
-            np.testing.assert_array_equal(got_hi[i], centres[inside].max(axis=0))
-        else:
-            assert np.isnan(got_lo[i]).all()
-        if np.isfinite(lo[i]).all():  # one box alone gives the same answer
-            (single,), _, _, _ = grid.query_many(lo[i : i + 1], hi[i : i + 1], max_cells=2000)
-            np.testing.assert_array_equal(single, parts[i])
-    assert counts[4] == len(centres) and counts[3] == counts[5] == 0
-    # The same huge box through the grid (every candidate inside: no slot to spare).
-    (every,), (n_every,), _, _ = grid.query_many(lo[4:5], hi[4:5], max_cells=10**6)
-    np.testing.assert_array_equal(np.sort(every), np.arange(len(centres)))
 
 
 def test_vote_components_with_many_distinct_components(rng):

@@ -61,6 +61,7 @@ def marker_text(kind: str) -> str:
 
 
 def write_marker(folder: str | Path, kind: str) -> None:
+    """Write the ownership marker of ``kind`` into ``folder``."""
     (Path(folder) / MARKER).write_text(marker_text(kind))
 
 
@@ -183,6 +184,7 @@ def is_workbench_json(path: str | Path, key: str = "written_by") -> bool:
 
 
 def lock_path(target: Path) -> Path:
+    """The lock file of an output: ``.NAME.lock`` beside it."""
     return target.with_name(f".{target.name}.lock")
 
 
@@ -382,6 +384,7 @@ def owned_file(
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (a temporary beside it, then a rename)."""
     with atomic_file(path) as tmp:
         tmp.write_text(text)
     return Path(path)

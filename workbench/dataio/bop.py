@@ -166,5 +166,6 @@ def read_bop_scene(scene_dir: str | Path, width: int = 640, height: int = 480) -
 
 
 def xywh_to_xyxy(box: Any) -> np.ndarray:
+    """(..., 4) BOP boxes x, y, width, height -> x1, y1, x2, y2 (pixels)."""
     box = np.asarray(box, dtype=np.float64)
     return np.concatenate([box[..., :2], box[..., :2] + box[..., 2:]], axis=-1)

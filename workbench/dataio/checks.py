@@ -72,12 +72,14 @@ def as_float(
 
 
 def as_str(path: Path, value: Any, key: str | None = None, line: int | None = None) -> str:
+    """A string (not a number, not null)."""
     if not isinstance(value, str):
         raise DataFormatError(path, f"expected a string, got {value!r}", **_where(key, line))
     return value
 
 
 def as_bool(path: Path, value: Any, key: str | None = None, line: int | None = None) -> bool:
+    """true or false (not 0 / 1, not a string)."""
     if not isinstance(value, bool | np.bool_):
         raise DataFormatError(path, f"expected true or false, got {value!r}", **_where(key, line))
     return bool(value)
@@ -99,6 +101,7 @@ def as_list(path: Path, value: Any, key: str | None = None, of: type | None = No
 
 
 def as_dict(path: Path, value: Any, key: str | None = None) -> dict:
+    """A JSON object."""
     if not isinstance(value, dict):
         raise DataFormatError(path, f"expected a JSON object, got {type(value).__name__}", key=key)
     return value

@@ -50,6 +50,9 @@ def _camera_from_params(
 
 @dataclass(frozen=True)
 class ColmapModel:
+    """A COLMAP text model: cameras by id, the registered images (poses as T_world_from_cam) and
+    the sparse points."""
+
     cameras: dict[int, tuple[Intrinsics, Distortion]]
     images: (
         pd.DataFrame
@@ -58,6 +61,7 @@ class ColmapModel:
     model_dir: Path | None = None  # where images.txt was read (for errors naming it)
 
     def frames(self) -> list[Frame]:
+        """The registered images as Frames (frame id = image id, colour path = image name)."""
         frames = []
         for row in self.images.itertuples(index=False):
             intrinsics, distortion = self.cameras[row.camera_id]
@@ -88,6 +92,8 @@ class ColmapModel:
 
 
 def read_cameras_txt(path: str | Path) -> dict[int, tuple[Intrinsics, Distortion]]:
+    """cameras.txt -> camera id -> (Intrinsics, Distortion), principal points moved to the pixel-
+    centre convention."""
     path = Path(path)
     cameras = {}
     for line, fields in read_lines(path):
@@ -181,6 +187,7 @@ def read_images_txt(path: str | Path, cameras: dict | None = None) -> pd.DataFra
 
 
 def read_points3d_txt(path: str | Path) -> pd.DataFrame:
+    """points3D.txt -> point_id, x, y, z, r, g, b, error, track_length."""
     path = Path(path)
     rows = []
     for line, fields in read_lines(path):
@@ -206,6 +213,7 @@ def read_points3d_txt(path: str | Path) -> pd.DataFrame:
 
 
 def read_colmap_model(model_dir: str | Path) -> ColmapModel:
+    """cameras.txt, images.txt and (when present) points3D.txt of a sparse model folder."""
     model_dir = Path(model_dir)
     cameras = read_cameras_txt(model_dir / "cameras.txt")
     images = read_images_txt(model_dir / "images.txt", cameras)

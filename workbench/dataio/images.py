@@ -42,6 +42,7 @@ def read_color(path: str | Path) -> np.ndarray:
 
 
 def write_color(path: str | Path, rgb: np.ndarray) -> None:
+    """Write (H, W, 3) uint8 RGB as PNG / JPEG (by the suffix), atomically."""
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(
@@ -87,6 +88,7 @@ def read_instance(path: str | Path) -> np.ndarray:
 
 
 def write_instance(path: str | Path, instance_id: np.ndarray) -> None:
+    """Write (H, W) instance ids (-1 none, up to 65534) as a 16-bit PNG of id + 1, atomically."""
     ids = np.asarray(instance_id)
     if ids.ndim != 2:
         raise ValueError(f"{path}: instance mask must be (H, W), got {ids.shape}")

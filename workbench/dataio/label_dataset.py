@@ -29,6 +29,7 @@ TABLES = ("objects", "frame_labels", "sweeps")
 
 
 def hash_file(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
     digest = hashlib.sha256()
     with path.open("rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
@@ -84,10 +85,13 @@ def outputs_intact(folder: Path, hashes: dict) -> bool:
 
 
 def config_hash(config_dict: dict) -> str:
+    """SHA-256 of a config dict (keys sorted)."""
     return hashlib.sha256(json.dumps(config_dict, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def package_versions() -> dict[str, str]:
+    """The versions of python and the packages a label result depends on (recorded in the
+    manifest)."""
     versions = {"python": platform.python_version()}
     for name in (
         "workbench",

@@ -366,6 +366,7 @@ def read_scene_name(scene_dir: str | Path) -> str:
 
 
 def read_parquet(path: Path) -> pd.DataFrame:
+    """A parquet table; an unreadable file is a DataFormatError naming it."""
     try:
         return pd.read_parquet(path)
     except Exception as err:  # pyarrow raises several types for damaged files

@@ -36,6 +36,7 @@ def parse_floats(
 
 
 def parse_int(path: Path, line: int, text: str, what: str) -> int:
+    """An integer field of a line; anything else is a DataFormatError naming the line."""
     try:
         return int(text)
     except ValueError:
@@ -47,6 +48,7 @@ def parse_int(path: Path, line: int, text: str, what: str) -> int:
 def expect_fields(
     path: Path, line: int, fields: list[str], counts: tuple[int, ...], what: str
 ) -> None:
+    """Raise a DataFormatError naming the line unless it has one of ``counts`` fields."""
     if len(fields) not in counts:
         expected = " or ".join(str(c) for c in counts)
         raise DataFormatError(

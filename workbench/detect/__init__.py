@@ -16,6 +16,8 @@ __all__ = ["DETECTION_COLUMNS", "DetectionArrays", "Detector", "check_detections
 
 
 class Detector(Protocol):
+    """Anything that turns a scene into a detections table (``DETECTION_COLUMNS``)."""
+
     def __call__(self, scene: Scene) -> pd.DataFrame:
         """Detections for every frame of the scene (DETECTION_COLUMNS)."""
         ...

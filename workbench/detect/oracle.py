@@ -21,12 +21,14 @@ from workbench.structs import Scene
 
 @dataclass(frozen=True)
 class OracleConfig:
+    """The noisy oracle's error model: box jitter (fraction of the box size), miss rate, false
+    positives per frame, class confusion, score noise, seed."""
+
     jitter: float = 0.05
     miss_rate: float = 0.1
     false_positives_per_frame: float = 0.3
     class_confusion: float = 0.05
     score_noise: float = 0.1
-    min_pixels: int = 50
     seed: int = 0
 
 

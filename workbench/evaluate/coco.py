@@ -93,6 +93,9 @@ class CocoEvalConfig:
 
 @dataclass(frozen=True)
 class CocoEvalResult:
+    """COCO evaluation: the 12 summary numbers (``stats``) and the full precision / recall / score
+    arrays, as pycocotools computes them."""
+
     stats: dict[str, float]  # the 12 summary numbers under pycocotools' names
     precision: np.ndarray  # (T, R, K, A, M), -1 where undefined
     recall: np.ndarray  # (T, K, A, M)
@@ -146,6 +149,7 @@ class CocoEvalResult:
         )
 
     def summary_table(self) -> pd.DataFrame:
+        """The 12 numbers as a table (name, value), in pycocotools' order."""
         return pd.DataFrame({"metric": list(self.stats), "value": list(self.stats.values())})
 
 

@@ -152,10 +152,13 @@ def pose_errors(T_pred, T_gt) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Eval3DResult:
+    """3D AP per class and IoU_vol threshold (``per_class``) with the matched pairs."""
+
     per_class: pd.DataFrame  # class, iou_threshold, ap, n_gt, n_det, tp, fp
     matches: pd.DataFrame  # one row per detection and threshold: det_index, matched_gt, iou, tp
 
     def mean_ap(self, iou_threshold: float) -> float:
+        """Mean AP over the classes with truth at one IoU_vol threshold."""
         rows = self.per_class[
             (self.per_class["iou_threshold"] == iou_threshold) & self.per_class["n_gt"].gt(0)
         ]

@@ -132,6 +132,8 @@ def match_class(
 
 @dataclass(frozen=True)
 class VocResult:
+    """VOC AP per class (``per_class``) with the precision-recall points."""
+
     per_class: pd.DataFrame  # class, ap, n_gt, n_det, tp, fp, note
     curves: dict[str, ClassCurve]
     metric: str
@@ -143,6 +145,7 @@ class VocResult:
         return float(values.mean()) if len(values) else float("nan")
 
     def pr_curves(self) -> pd.DataFrame:
+        """The precision-recall curve of each class as one long table (class, recall, precision)."""
         frames = [
             pd.DataFrame(
                 {

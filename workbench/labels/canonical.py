@@ -31,6 +31,9 @@ from workbench.boxes import Box3D
 
 @dataclass(frozen=True)
 class ClassSpec:
+    """How a class is boxed and filtered: its template size (metres, for the size-ratio filter),
+    how its front is found and its symmetry."""
+
     name: str
     front_cue: str | None = None  # "tall_side" or None
     symmetry: str = "1"  # "1", "2", "4", "continuous" or "auto"
@@ -47,6 +50,7 @@ DEFAULT_CLASS_SPECS = (
 
 
 def spec_for(name: str, specs=DEFAULT_CLASS_SPECS) -> ClassSpec:
+    """The ClassSpec of a class name (case-insensitive); unknown classes get the default spec."""
     for spec in specs:
         if spec.name == name:
             return spec
@@ -71,6 +75,8 @@ def _wrap(angle: float, period: float) -> float:
 def detect_table_symmetry(
     box: Box3D, vertices: np.ndarray, square_tolerance=0.05, round_tolerance=0.08
 ) -> str:
+    """A table's symmetry from its (N, 2) footprint points: continuous (round), 4-fold (square) or
+    2-fold (rectangular)."""
     from scipy.spatial import ConvexHull, QhullError
 
     sx, sy = box.size[0], box.size[1]

@@ -64,6 +64,8 @@ def coco_dict(scene, frame_labels: pd.DataFrame, classes: list[str]) -> dict:
 def singleshotpose_lines(
     frame_labels: pd.DataFrame, scene, classes: list[str]
 ) -> dict[int, list[str]]:
+    """frame id -> singleshotpose label lines of its kept labels: class index, centroid, the 8
+    corners in their order, x and y ranges, normalised by the image size."""
     frames = {f.frame_id: f for f in scene.frames}
     out: dict[int, list[str]] = {}
     kept = frame_labels[frame_labels["kept"]]

@@ -34,6 +34,9 @@ METHODS = ("pca", "sweep", "min_area")
 
 @dataclass(frozen=True)
 class FitConfig:
+    """How an object's upright box is fitted (``method``: pca, sweep, min_area; sweep range and
+    step in degrees; robust_fraction of vertices ignored; optional tilt sweeps)."""
+
     method: str = "sweep"
     sweep_range_deg: float = 30.0
     sweep_step_deg: float = 5.0
@@ -64,6 +67,9 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class Fit:
+    """A fitted box: the box (centre and size in metres, yaw), its footprint area (m^2) and the
+    sweep that chose it (None for pca / min_area)."""
+
     box: Box3D
     yaw: float
     footprint_area: float

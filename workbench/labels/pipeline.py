@@ -43,6 +43,9 @@ REASONS = (
 
 @dataclass(frozen=True)
 class LabelConfig:
+    """The label stage's settings: box fit, the thesis' filters (size ratio, corners in image,
+    occluded fraction, minimum box size in pixels) and the occlusion test."""
+
     fit: FitConfig = FitConfig()
     class_specs: tuple[ClassSpec, ...] = DEFAULT_CLASS_SPECS
     min_vertices: int = 20
@@ -68,10 +71,12 @@ class LabelConfig:
             raise ValueError("LabelConfig.min_corners_in_image must lie in [0, 8]")
 
     def to_dict(self) -> dict:
+        """A JSON-ready dict of every field (the manifest's ``config``)."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> LabelConfig:
+        """The config a ``to_dict`` (or a user's JSON) describes; unknown keys are an error."""
         data = dict(data)
         fit = FitConfig(**data.pop("fit", {}))
         specs = tuple(
@@ -94,6 +99,9 @@ class LabelConfig:
 
 @dataclass
 class SceneObject:
+    """One instance of the reconstruction while it is labelled: its vertices and faces, the fitted
+    box and why it was dropped."""
+
     object_id: int
     class_name: str
     vertices: np.ndarray  # (N, 3) world
@@ -112,12 +120,17 @@ class SceneObject:
 
 @dataclass
 class LabelResult:
+    """The label stage's output: objects (one row per object, box columns, kept, reason),
+    frame_labels (one row per frame and object: the 9 projected control points in pixels, 2D
+    box, visible fractions, kept, reason) and the yaw sweeps."""
+
     objects: pd.DataFrame
     frame_labels: pd.DataFrame
     sweeps: pd.DataFrame
     scene_objects: list[SceneObject] = field(default_factory=list, repr=False)
 
     def counts(self) -> dict[str, int]:
+        """reason -> how many objects and labels it dropped (``kept``: labels kept)."""
         labels = self.frame_labels["reason"].value_counts().to_dict()
         objects = self.objects.loc[~self.objects["kept"], "reason"].value_counts().to_dict()
         return {
@@ -206,6 +219,7 @@ def fit_objects(objects: list[SceneObject], scene: Scene, config: LabelConfig) -
 
 
 def objects_table(scene: Scene, objects: list[SceneObject], config: LabelConfig) -> pd.DataFrame:
+    """The objects table of the fitted (and unfitted) objects, sorted by object id."""
     rows = [o for o in objects if o.box is not None]
     table = boxes_to_table(
         [o.box for o in rows], scene.name, [o.object_id for o in rows], [o.class_name for o in rows],
@@ -383,6 +397,7 @@ class FrameImages:
         return depth, instance
 
     def renderer(self):
+        """The renderer of the reconstruction, built on first use."""
         if self._renderer is None:
             self._renderer = Renderer.from_mesh(self.scene.mesh)
         return self._renderer

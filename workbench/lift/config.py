@@ -64,6 +64,10 @@ STATUS = (
 
 @dataclass(frozen=True)
 class LiftConfig:
+    """The back-projection settings: the method (``METHODS``), the dense ray spacing in pixels and
+    its cap per detection, the fewest hits for a box, how dense boxes span their hits, and the
+    component rules of faces_cc."""
+
     method: str = "faces_cc"
     dense_step_px: float = 8.0
     max_rays_per_detection: int = 4096

@@ -102,6 +102,8 @@ def hit_extents(rays, t, face, starts, counts, lo, hi, n_hits):
 
 @nb.njit(parallel=True, cache=True)
 def hit_counts(face, starts, counts, n_hits):
+    """Per detection (a block of ``counts`` rays from ``starts``), how many of its rays hit a face
+    (face id >= 0), into ``n_hits``."""
     for i in nb.prange(len(starts)):
         c = 0
         for k in range(starts[i], starts[i] + counts[i]):

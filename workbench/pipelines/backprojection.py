@@ -37,6 +37,9 @@ THRESHOLDS_2D = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 @dataclass(frozen=True)
 class BackprojectConfig:
+    """A back-projection run: how detections are lifted (``lift``), the 3D IoU above which per-view
+    boxes merge, and how merged boxes are fitted."""
+
     lift: LiftConfig = field(default_factory=LiftConfig)
     merge_iou: float = 0.6
     # merged boxes from faces: "min_area" (oriented) or "aabb" (the paper)
@@ -60,6 +63,7 @@ class BackprojectEvaluation:
     counts: dict  # truth_objects_seen, found, missed, duplicated, false_objects
 
     def tables(self) -> dict[str, pd.DataFrame]:
+        """The evaluation tables by the names the output folder gives their files."""
         return {
             "map_2d": self.map_2d,
             "map_reprojected": self.map_reprojected,

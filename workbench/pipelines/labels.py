@@ -39,6 +39,8 @@ from workbench.structs import Scene
 
 @dataclass(frozen=True)
 class SceneJob:
+    """One scene's task: its folder, its output folder, the config as a dict, and the run's flags."""
+
     scene_dir: str
     out_dir: str  # the scene's own output folder (dataset / safe name)
     config: dict

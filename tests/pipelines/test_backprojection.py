@@ -1,0 +1,141 @@
+"""The back-projection pipeline: typed results, the method comparison, the output folder."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import data_recipes
+from workbench.box_table import boxes_from_table
+from workbench.boxes import iou_3d_matrix
+from workbench.dataio.scene_folder import read_scene
+from workbench.detect.oracle import NoisyOracle
+from workbench.lift.config import LiftConfig
+from workbench.pipelines.backprojection import BackprojectConfig, truth_boxes
+from workbench.pipelines.backprojection import run as run_backprojection
+
+
+@pytest.mark.slow
+def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
+    scene = read_scene(
+        data_recipes.run("reef_survey", tmp_path / "reef", preset="default", progress=False)
+    )
+    truth = truth_boxes(scene)
+    det = NoisyOracle("perfect")(scene, truth)
+    result = run_backprojection(
+        BackprojectConfig(LiftConfig(method="faces_cc"), 0.6), scene, det, truth
+    )
+    objects, counts = result.objects, result.evaluation.counts
+    views = truth.groupby("object_id")["frame_id"].nunique()
+    seen = scene.truth[scene.truth["object_id"].isin(views[views >= 3].index)]
+    ious = iou_3d_matrix(boxes_from_table(seen), boxes_from_table(objects))
+    assert np.all(ious.max(axis=1) >= 0.7)
+    assert np.all((ious >= 0.25).sum(axis=1) == 1)  # found once: no duplicates
+    assert counts["duplicated"] == 0 and counts["missed"] == 0
+
+
+def test_cli_backproject_writes_outputs(tmp_path, capsys):
+    from workbench.cli import main
+
+    scene_dir = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    assert (
+        main(
+            [
+                "backproject",
+                str(scene_dir),
+                "--oracle",
+                "perfect",
+                "--method",
+                "faces_cc",
+                "--out",
+                str(tmp_path / "bp"),
+            ]
+        )
+        == 0
+    )
+    objects = pd.read_parquet(tmp_path / "bp" / "objects.parquet")
+    for column in (
+        "scene",
+        "object_id",
+        "class",
+        "cx",
+        "cy",
+        "cz",
+        "sx",
+        "sy",
+        "sz",
+        "yaw",
+        "R",
+        "score",
+        "n_views",
+        "member_det_ids",
+    ):
+        assert column in objects.columns
+    assert (tmp_path / "bp" / "view_boxes.parquet").is_file() and (
+        tmp_path / "bp" / "summary.json"
+    ).is_file()
+    assert "map_reprojected" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def tiny_reef(tmp_path_factory):
+    scene = read_scene(
+        data_recipes.run(
+            "reef_survey", tmp_path_factory.mktemp("reef") / "reef", preset="tiny", progress=False
+        )
+    )
+    truth = truth_boxes(scene)
+    return scene, truth, NoisyOracle("default")(scene, truth)
+
+
+def test_result_is_typed_and_its_summary_matches_its_tables(tiny_reef):
+    scene, truth, det = tiny_reef
+    result = run_backprojection(BackprojectConfig(LiftConfig("faces_cc"), 0.6), scene, det, truth)
+    assert len(result.view_boxes) == len(det) and result.n_objects == len(result.objects)
+    summary = result.summary()
+    assert list(summary) == [
+        "config", "rays", "n_view_boxes", "n_objects", "map_2d", "map_reprojected",
+        "map_reprojected_visible", "ap3d_25", "ap3d_50", "counts",
+    ]  # fmt: skip
+    assert summary["map_reprojected"] == result.evaluation.map_reprojected.iloc[-1]["mean"]
+    per = result.evaluation.ap_3d
+    assert result.ap3d_50 == per[(per.iou_threshold == 0.5) & (per.n_gt > 0)]["ap"].mean()
+    no_truth = run_backprojection(BackprojectConfig(LiftConfig("core")), scene, det)
+    assert no_truth.evaluation is None and no_truth.map_2d is None
+    assert "map_2d" not in no_truth.summary()
+
+
+def test_compare_methods_equals_the_runs_one_by_one(tiny_reef):
+    from workbench.pipelines.backprojection import compare_methods, mesh_index
+
+    scene, truth, det = tiny_reef
+    mesh = mesh_index(scene)
+    table = compare_methods(scene, det, truth, merge_ious=(0.6, 0.8), mesh=mesh)
+    assert list(table["method"]) == ["core", "dense", "faces", "faces_cc"] * 2
+    for row in table.itertuples():
+        config = BackprojectConfig(LiftConfig(row.method), row.merge_iou)
+        one = run_backprojection(config, scene, det, truth, mesh)
+        assert (row.map_reprojected, row.ap3d_50, row.found) == (
+            one.map_reprojected,
+            one.ap3d_50,
+            one.evaluation.counts["found"],
+        )
+
+
+def test_write_and_read_back(tiny_reef, tmp_path):
+    from workbench.dataio.backprojection import read_backprojection
+    from workbench.pipelines.backprojection import write
+
+    scene, truth, det = tiny_reef
+    result = run_backprojection(BackprojectConfig(), scene, det, truth)
+    write(result, tmp_path / "bp", [scene.root])
+    back = read_backprojection(tmp_path / "bp")
+    pd.testing.assert_frame_equal(
+        back.tables["objects"].drop(columns=["member_det_ids", "member_frame_ids", "R"]),
+        result.objects.drop(columns=["member_det_ids", "member_frame_ids", "R"]),
+    )
+    assert [list(f) for f in back.tables["view_boxes"]["faces"]] == [
+        list(f) for f in result.view_boxes["faces"]
+    ]
+    assert back.summary["counts"] == result.evaluation.counts
+    assert set(back.tables) == {"view_boxes", "objects", "map_2d", "map_reprojected",
+                                "map_reprojected_visible", "ap_3d"}  # fmt: skip
