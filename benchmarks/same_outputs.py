@@ -106,7 +106,9 @@ def main(base: str, methods) -> int:
         print(f"  differs: {key}")
         if key.endswith("manifest.json"):
             a, b = (MANIFESTS[str(tmp / side / key)] for side in ("before", "after"))
-            print(f"    manifest fields: {sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))}")
+            print(
+                f"    manifest fields: {sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))}"
+            )
     for key in only:
         print(f"  only in {'base' if key in before else 'working tree'}: {key}")
     if not differ and not only:
