@@ -342,32 +342,29 @@ def evaluate_coco(
     det_rank = np.full(len(det_score), -1, np.int64)
     det_rank[det_order] = det_rank_sorted
 
-    gt_groups: dict[int, np.ndarray] = {}
-    if len(gt_order):
-        keys, first = np.unique(gt_key[gt_order], return_index=True)
-        for key, idx in zip(keys, np.split(gt_order, first[1:]), strict=True):
-            gt_groups[int(key)] = idx
-    det_groups: dict[int, np.ndarray] = {}
-    if len(det_order):
-        keys, first = np.unique(det_sorted_key, return_index=True)
-        for key, idx in zip(keys, np.split(det_order, first[1:]), strict=True):
-            det_groups[int(key)] = idx
+    # Groups as runs of the sorted orders: (key, first, count) per (category, image).
+    g_keys, g_first, g_count = np.unique(gt_key[gt_order], return_index=True, return_counts=True)
+    d_keys, d_first, d_count = np.unique(det_sorted_key, return_index=True, return_counts=True)
+    _, g_at, d_at = np.intersect1d(g_keys, d_keys, assume_unique=True, return_indices=True)
 
     # Per detection, per area range and threshold: matched and matched-to-ignored.
     det_matched = np.zeros((A, T, len(det_score)), dtype=bool)
     det_matched_ignored = np.zeros((A, T, len(det_score)), dtype=bool)
-    both = sorted(set(gt_groups) & set(det_groups))
-    # Buckets of similar ground-truth counts keep the padding small.
-    buckets: dict[tuple[int, int], list[int]] = {}
-    for key in both:
-        g_bucket = int(np.ceil(np.log2(len(gt_groups[key])))) if len(gt_groups[key]) > 1 else 0
-        d_bucket = int(np.ceil(np.log2(len(det_groups[key])))) if len(det_groups[key]) > 1 else 0
-        buckets.setdefault((g_bucket, d_bucket), []).append(key)
-    for keys in buckets.values():
-        for start in range(0, len(keys), 4096):
-            chunk = keys[start : start + 4096]
-            gi = [gt_groups[k] for k in chunk]
-            di = [det_groups[k] for k in chunk]
+    # Buckets of similar ground-truth and detection counts keep the padding small; the
+    # groups of both kinds are matched bucket by bucket (each detection's flags are its own,
+    # so the order of the buckets does not matter).
+    g_bucket = np.where(g_count[g_at] > 1, np.ceil(np.log2(np.maximum(g_count[g_at], 1))), 0)
+    d_bucket = np.where(d_count[d_at] > 1, np.ceil(np.log2(np.maximum(d_count[d_at], 1))), 0)
+    bucket = g_bucket.astype(np.int64) * 64 + d_bucket.astype(np.int64)
+    by_bucket = np.argsort(bucket, kind="stable")
+    cuts = np.flatnonzero(np.diff(bucket[by_bucket])) + 1
+    for members in np.split(by_bucket, cuts) if len(by_bucket) else []:
+        for start in range(0, len(members), 4096):
+            chunk = members[start : start + 4096]
+            gs, gc = g_first[g_at[chunk]].tolist(), g_count[g_at[chunk]].tolist()
+            ds, dc = d_first[d_at[chunk]].tolist(), d_count[d_at[chunk]].tolist()
+            gi = [gt_order[a : a + n] for a, n in zip(gs, gc, strict=True)]
+            di = [det_order[a : a + n] for a, n in zip(ds, dc, strict=True)]
             groups = _pad_groups(gi, di, gt_arr, det_arr)
             matched, matched_ignored = _match_bucket(groups, iou_thr, area_ranges)
             flat, b, pos = _flat_positions(di)
@@ -387,22 +384,22 @@ def evaluate_coco(
     recall = -np.ones((T, K, A, M))
     scores = -np.ones((T, R, K, A, M))
     kept = det_rank >= 0
-    categories_present = {key // n_img for key in gt_groups} | {key // n_img for key in det_groups}
+    categories_present = set((np.concatenate([g_keys, d_keys]) // n_img).tolist())
     for k in range(K):
         if k not in categories_present:
             continue
         gt_k = gt_cat == k
         det_k = np.flatnonzero(kept & (det_cat == k))
+        # pycocotools concatenates images in id order, each by rank, then sorts stably by
+        # score. Sorted once: the detections within a smaller max_det keep that order.
+        ranked = det_k[np.lexsort((det_rank[det_k], det_img[det_k]))]
+        ranked = ranked[np.argsort(-det_score[ranked], kind="mergesort")]
+        selections = [ranked[det_rank[ranked] < max_det] for max_det in max_dets]
         for a in range(A):
             npig = int(np.count_nonzero(gt_counted[a, gt_k]))
             if npig == 0:
                 continue
-            for m, max_det in enumerate(max_dets):
-                sel = det_k[det_rank[det_k] < max_det]
-                # pycocotools concatenates images in id order, each by rank, then sorts stably.
-                order = np.lexsort((det_rank[sel], det_img[sel]))
-                sel = sel[order]
-                sel = sel[np.argsort(-det_score[sel], kind="mergesort")]
+            for m, sel in enumerate(selections):
                 score_sorted = det_score[sel]
                 dtm = det_matched[a][:, sel]
                 dtig = det_ignored[a][:, sel]
