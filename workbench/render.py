@@ -95,7 +95,9 @@ def single_threaded_blas():
     1.5x slower right after one (benchmarks/bench_render.py)."""
     global _BLAS_CONTROLLER
     if _BLAS_CONTROLLER is None:
-        from threadpoolctl import ThreadpoolController
+        from threadpoolctl import (
+            ThreadpoolController,  # heavy: loaded on first use, so importing this module stays cheap
+        )
 
         _BLAS_CONTROLLER = ThreadpoolController()
     return _BLAS_CONTROLLER.limit(limits=1, user_api="blas")
@@ -132,7 +134,7 @@ def raycasting_scene(vertices: np.ndarray, faces: np.ndarray):
     """Open3D RaycastingScene (Embree) of one triangle mesh: (V, 3) vertices (cast to
     float32, so subtract a nearby origin first on georeferenced meshes), (F, 3) faces.
     The one place the workbench builds one."""
-    import open3d as o3d
+    import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
 
     scene = o3d.t.geometry.RaycastingScene()
     if len(faces):
@@ -268,7 +270,7 @@ class Renderer:
     def _pinhole_rays(self, camera: Camera) -> np.ndarray:
         """Open3D's C++ pinhole ray generator (it puts pixel centres at +0.5, hence the
         shifted principal point); the same rays as ``rays`` to float32 rounding, faster."""
-        import open3d as o3d
+        import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
 
         T = camera.T_world_from_cam
         if not np.all(np.isfinite(T)):
@@ -284,7 +286,7 @@ class Renderer:
 
     def cast(self, rays: np.ndarray):
         """Raw Open3D cast: (t_hit, primitive_ids, primitive_normals) as numpy."""
-        import open3d as o3d
+        import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
 
         answer = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
         return (
@@ -381,7 +383,7 @@ class Renderer:
         )
 
     def _cast_movable(self, obj: MovableMesh, rays: np.ndarray, T_world_from_obj: np.ndarray):
-        import open3d as o3d
+        import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
 
         R, t = T_world_from_obj[:3, :3], T_world_from_obj[:3, 3].astype(np.float32)
         local = np.empty_like(rays)

@@ -17,7 +17,7 @@ from workbench.structs import Mesh
 
 def read_ply(path: str | Path):
     """Parse a PLY file with plyfile; returns the PlyData or raises DataFormatError."""
-    import plyfile
+    import plyfile  # heavy: loaded on first use, so importing this module stays cheap
 
     path = Path(path)
     if not path.is_file():
@@ -99,7 +99,7 @@ def write_ply_mesh(
     path: str | Path, mesh: Mesh, extra_vertex_properties: dict | None = None
 ) -> Path:
     """Write a binary little-endian PLY (float64 coordinates, so a round trip is exact)."""
-    import plyfile
+    import plyfile  # heavy: loaded on first use, so importing this module stays cheap
 
     fields = [("x", "f8"), ("y", "f8"), ("z", "f8")]
     if mesh.vertex_colors is not None:

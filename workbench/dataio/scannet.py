@@ -102,7 +102,7 @@ def read_scannet_frames(
     frames_dir: str | Path, frame_step: int = 1, image_size: tuple[int, int] | None = None
 ) -> list[Frame]:
     """Frames exported by SensReader: pose/*.txt, intrinsic/intrinsic_color.txt, color/*.jpg."""
-    import cv2
+    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     frames_dir = Path(frames_dir)
     K = read_matrix_file(frames_dir / "intrinsic" / "intrinsic_color.txt", (4, 4))[:3, :3]

@@ -258,7 +258,9 @@ def scene_precision_recall(
     summed IoU over pairs with IoU > threshold (Hungarian assignment). Undefined ratios
     (no predictions, no truth) are NaN with counts that show why.
     """
-    from scipy.optimize import linear_sum_assignment
+    from scipy.optimize import (
+        linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
+    )
 
     gt = gt.reset_index(drop=True)
     pred = pred.reset_index(drop=True)

@@ -11,7 +11,7 @@ def plot_pr_curves(curves: pd.DataFrame, title: str = "Precision-recall"):
     ``curves``: a long table with class, recall, precision (and optionally iou_threshold),
     as returned by ``CocoEvalResult.pr_curves`` or ``VocResult.pr_curves``.
     """
-    import plotly.graph_objects as go
+    import plotly.graph_objects as go  # heavy: loaded on first use, so importing this module stays cheap
 
     missing = [c for c in ("class", "recall", "precision") if c not in curves.columns]
     if missing:

@@ -360,7 +360,7 @@ def label_scene(
     frames = scene.frames
     iterator = frames
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
 
         iterator = tqdm(frames, desc=f"{scene.name}: labels", unit="frame", leave=False)
     for frame in iterator:

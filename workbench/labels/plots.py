@@ -25,7 +25,7 @@ BOX_EDGES = [
 
 def plot_sweeps(sweeps: pd.DataFrame, title: str = "yaw sweep"):
     """Box volume against yaw offset from the PCA angle, one line per object (plotly)."""
-    import plotly.graph_objects as go
+    import plotly.graph_objects as go  # heavy: loaded on first use, so importing this module stays cheap
 
     figure = go.Figure()
     for (object_id, name), part in sweeps.groupby(["object_id", "class"]):

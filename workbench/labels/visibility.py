@@ -44,7 +44,7 @@ class SilhouetteCaster:
 
     def depth_at(self, camera: Camera, uv: np.ndarray) -> np.ndarray:
         """(N, 2) pixels -> (N,) z depth of the object's first hit (inf = miss)."""
-        import open3d as o3d
+        import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # pixels past a lens' fold: no ray

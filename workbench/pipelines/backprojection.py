@@ -12,7 +12,7 @@ object is visible; 3D AP at IoU_vol 0.25 and 0.5; objects found, missed and dupl
 from __future__ import annotations
 
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -243,8 +243,6 @@ def compare_methods(
     """The paper's Table 2 and its 3D view: one row per (merge_iou, method) with 2D mAP,
     reprojected mAP (members' images, and every image where visible), 3D AP@0.25 / 0.5 and
     the object counts. ``lift`` gives the other LiftConfig fields (its method is replaced)."""
-    from dataclasses import replace
-
     mesh = mesh or mesh_index(scene)
     lift = lift or LiftConfig()
     rows = []

@@ -24,7 +24,7 @@ from workbench.viz.scene import log_scene_static
 def backprojection_blueprint(scene, centres):
     """3D view opening at the first camera, looking at the merged boxes, beside the camera's
     2D view (detections and reprojected boxes)."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     return rrb.Blueprint(
         rrb.Horizontal(

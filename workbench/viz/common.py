@@ -10,7 +10,7 @@ from workbench.transforms import matrix_to_quat
 
 
 def _rr():
-    import rerun as rr
+    import rerun as rr  # heavy: loaded on first use, so importing this module stays cheap
 
     return rr
 
@@ -54,7 +54,7 @@ def scene_eye(scene, targets=None) -> dict | None:
 
 def eye_controls(eye: dict | None):
     """The 3D view's eye (``scene_eye``) as rerun's EyeControls3D, or None (rerun's default)."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     if eye is None:
         return None
@@ -71,7 +71,7 @@ def default_blueprint(
 ):
     """3D view (opening at ``eye``, see ``scene_eye``), the current camera's 2D view and the
     scalar plots under ``plot_origin``."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     return rrb.Blueprint(
         rrb.Horizontal(
