@@ -198,3 +198,29 @@ def test_import_workbench_core_stays_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_every_public_function_of_the_stages_says_what_it_does():
+    """Stages, pipelines and readers: every public function, class and method has a
+    docstring (shapes and units where arrays are involved)."""
+    missing = []
+    for part in sorted(STAGES | {"pipelines", "dataio"}):
+        for path in sorted((PACKAGE / part).rglob("*.py")) if (PACKAGE / part).is_dir() else []:
+            tree = ast.parse(path.read_text())
+            for node in tree.body:
+                if not isinstance(node, ast.FunctionDef | ast.ClassDef) or node.name.startswith(
+                    "_"
+                ):
+                    continue
+                if ast.get_docstring(node) is None:
+                    missing.append(f"{path.relative_to(PACKAGE)}: {node.name}")
+                if isinstance(node, ast.ClassDef):
+                    for item in node.body:
+                        public = isinstance(item, ast.FunctionDef) and not item.name.startswith("_")
+                        is_property = public and any(
+                            isinstance(d, ast.Name) and d.id == "property"
+                            for d in item.decorator_list
+                        )
+                        if public and not is_property and ast.get_docstring(item) is None:
+                            missing.append(f"{path.relative_to(PACKAGE)}: {node.name}.{item.name}")
+    assert missing == []
