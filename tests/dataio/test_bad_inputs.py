@@ -446,6 +446,23 @@ def truth_not_parquet(tmp_path):
     return lambda: read_scene(folder)
 
 
+@case("mesh.ply", "resolves to")
+def mesh_symlinked_out_of_the_scene(tmp_path):
+    folder = scene_folder(tmp_path)
+    outside = tmp_path / "elsewhere.ply"
+    (folder / "mesh.ply").rename(outside)
+    os.symlink(outside, folder / "mesh.ply")
+    return lambda: read_scene(folder)
+
+
+@case("index.parquet", "resolves to")
+def frames_folder_symlinked_out_of_the_scene(tmp_path):
+    folder = scene_folder(tmp_path)
+    (folder / "frames").rename(tmp_path / "frames_elsewhere")
+    os.symlink(tmp_path / "frames_elsewhere", folder / "frames")
+    return lambda: read_scene(folder)
+
+
 # --------------------------------------------------------------------- COCO
 
 

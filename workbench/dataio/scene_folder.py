@@ -303,10 +303,10 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool
     source = as_str(meta_path, meta.get("source", ""), "source")
     depth_scale = as_float(meta_path, meta.get("depth_scale", 1000.0), "depth_scale", positive=True)
     mesh = None
-    mesh_path = scene_dir / "mesh.ply"
+    mesh_path = _own_file(scene_dir, "mesh.ply")
     if load_mesh and mesh_path.exists():
         mesh, _ = read_ply_mesh(mesh_path)
-        labels = read_mesh_labels(scene_dir / "mesh_labels.npz", mesh, len(classes))
+        labels = read_mesh_labels(_own_file(scene_dir, "mesh_labels.npz"), mesh, len(classes))
         if labels:
             mesh = Mesh(
                 mesh.vertices,
@@ -315,7 +315,7 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool
                 labels["instance_id"],
                 labels["class_id"],
             )
-    index_path = scene_dir / "frames" / "index.parquet"
+    index_path = _own_file(scene_dir, "frames/index.parquet")
     frames: list[Frame] = []
     if index_path.exists():
         frames = frames_from_table(read_parquet(index_path), index_path)
@@ -329,7 +329,7 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool
             )
     if check_images:
         check_frame_images(scene_dir, frames, index_path)
-    truth_path = scene_dir / "truth" / "objects.parquet"
+    truth_path = _own_file(scene_dir, "truth/objects.parquet")
     truth = read_parquet(truth_path) if truth_path.exists() else None
     try:
         return Scene(
@@ -347,10 +347,16 @@ def read_scene(scene_dir: str | Path, load_mesh: bool = True, check_images: bool
         raise DataFormatError(meta_path, str(err)) from err
 
 
+def _own_file(scene_dir: Path, rel: str) -> Path:
+    """A file of the scene folder's layout, refused when a symbolic link takes it outside the
+    folder (the reader never reads what the scene does not hold)."""
+    return confined_path(scene_dir, rel, scene_dir / rel)
+
+
 def _read_meta(scene_dir: Path) -> tuple[Path, dict]:
     if not scene_dir.is_dir():
         raise DataFormatError(scene_dir, "scene folder not found")
-    meta_path = scene_dir / "scene.json"
+    meta_path = _own_file(scene_dir, "scene.json")
     meta = read_json(meta_path)
     if not isinstance(meta, dict):
         raise DataFormatError(meta_path, "expected a JSON object")
