@@ -109,8 +109,9 @@ def test_compare_methods_equals_the_runs_one_by_one(tiny_reef):
 
     scene, truth, det = tiny_reef
     mesh = mesh_index(scene)
-    table = compare_methods(scene, det, truth, merge_ious=(0.6, 0.8), mesh=mesh)
-    assert list(table["method"]) == ["core", "dense", "faces", "faces_cc"] * 2
+    table = compare_methods(scene, det, truth, ("core", "faces_cc"), (0.6, 0.8), mesh=mesh)
+    assert list(table["method"]) == ["core", "faces_cc"] * 2
+    assert list(table["merge_iou"]) == [0.6, 0.6, 0.8, 0.8]
     for row in table.itertuples():
         config = BackprojectConfig(LiftConfig(row.method), row.merge_iou)
         one = run_backprojection(config, scene, det, truth, mesh)
