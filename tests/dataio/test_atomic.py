@@ -257,3 +257,12 @@ def test_recover_leaves_foreign_lookalikes_alone(tmp_path):
     (foreign / "user.txt").write_text("not ours: no marker")
     recover(tmp_path / "out")
     assert (foreign / "user.txt").exists()
+
+
+def test_fallback_without_exchange_replaces_and_leaves_nothing(tmp_path, monkeypatch):
+    """File systems without RENAME_EXCHANGE: two renames, same result."""
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)
+    write_output(tmp_path / "out", "labels", "old")
+    write_output(tmp_path / "out", "labels", "new")
+    assert (tmp_path / "out" / "data.txt").read_text() == "new"
+    assert listing(tmp_path) == ["out"]
