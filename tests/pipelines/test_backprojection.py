@@ -140,3 +140,32 @@ def test_write_and_read_back(tiny_reef, tmp_path):
     assert back.summary["counts"] == result.evaluation.counts
     assert set(back.tables) == {"view_boxes", "objects", "map_2d", "map_reprojected",
                                 "map_reprojected_visible", "ap_3d"}  # fmt: skip
+
+
+def test_cli_with_a_results_file_equals_the_same_detections_in_python(tiny_reef, tmp_path):
+    import json
+
+    from workbench.cli import main
+    from workbench.pipelines.backprojection import write
+
+    scene, truth, det = tiny_reef
+    index = {name: k + 1 for k, name in enumerate(scene.classes)}
+    results = [
+        {"image_id": int(r.frame_id), "category_id": index[r["class"]], "score": float(r.score),
+         "bbox": [float(r.x1), float(r.y1), float(r.x2 - r.x1), float(r.y2 - r.y1)]}
+        for _, r in det.iterrows()
+    ]  # fmt: skip
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    args = ["backproject", str(scene.root), "--detections", str(tmp_path / "results.json")]
+    assert main([*args, "--out", str(tmp_path / "cli")]) == 0
+    python = run_backprojection(
+        BackprojectConfig(), scene, det.assign(det_id=range(len(det))), truth
+    )
+    write(python, tmp_path / "py")
+    for name in ("objects", "view_boxes"):
+        a = pd.read_parquet(tmp_path / "cli" / f"{name}.parquet")
+        b = pd.read_parquet(tmp_path / "py" / f"{name}.parquet")
+        pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-9)
+    results[0]["category_id"] = 99
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    assert main([*args, "--out", str(tmp_path / "bad")]) == 2

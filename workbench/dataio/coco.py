@@ -214,36 +214,17 @@ def write_coco_results(path: str | Path, results: pd.DataFrame) -> Path:
     return write_text_atomic(path, json.dumps(entries))
 
 
-def results_to_detections(results: pd.DataFrame, categories: pd.DataFrame) -> pd.DataFrame:
-    """COCO results -> the detections table (frame_id, class, score, x1, y1, x2, y2)."""
+def results_to_detections(
+    results: pd.DataFrame, categories: pd.DataFrame, source: str | Path = "results"
+) -> pd.DataFrame:
+    """COCO results -> the detections table (``structs.DETECTION_COLUMNS``; det_id = the row),
+    classes named by ``categories`` (id, name); a category without a name is an error."""
     names = dict(zip(categories["id"], categories["name"], strict=True))
     missing = set(results["category_id"]) - set(names)
     if missing:
-        raise ValueError(f"results_to_detections: category ids {sorted(missing)} have no name")
-    return pd.DataFrame(
-        {
-            "frame_id": results["image_id"].astype(np.int64),
-            "class": results["category_id"].map(names),
-            "score": results["score"].astype(np.float64),
-            "x1": results["x"],
-            "y1": results["y"],
-            "x2": results["x"] + results["w"],
-            "y2": results["y"] + results["h"],
-        }
-    )
-
-
-def detections_from_results(
-    results: pd.DataFrame, classes, source: str | Path = "results"
-) -> pd.DataFrame:
-    """COCO results of a scene's detector -> the detections table (``DETECTION_COLUMNS``):
-    category k is the scene's class k - 1 (the label datasets' numbering), det_id the row."""
-    names = {k + 1: name for k, name in enumerate(classes)}
-    unknown = set(results["category_id"]) - set(names)
-    if unknown:
         raise DataFormatError(
             source,
-            f"category ids {sorted(unknown)} are not classes of the scene (1..{len(names)})",
+            f"category ids {sorted(missing)} are not among the classes {sorted(names)}",
             key="category_id",
         )
     return pd.DataFrame(
@@ -258,6 +239,15 @@ def detections_from_results(
             "y2": results["y"] + results["h"],
         }
     )
+
+
+def detections_from_results(
+    results: pd.DataFrame, classes, source: str | Path = "results"
+) -> pd.DataFrame:
+    """COCO results of a scene's detector -> the detections table: category k is the scene's
+    class k - 1 (the label datasets' numbering)."""
+    categories = pd.DataFrame({"id": range(1, len(classes) + 1), "name": list(classes)})
+    return results_to_detections(results, categories, source)
 
 
 def coco_to_voc_tables(gt: CocoDataset, results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
