@@ -37,12 +37,15 @@ def _(mo):
 
 
 @app.cell
-def _(Path, data_recipes, read_scene, scene_path, tempfile):
+def _(Path, data_recipes, mo, read_scene, scene_path, tempfile):
     if scene_path.value.strip():
         scene_dir = Path(scene_path.value.strip())
     else:
         scene_dir = data_recipes.run("indoor_rooms", Path(tempfile.mkdtemp()) / "indoor_rooms_tiny", preset="tiny", progress=False)
-    scene = read_scene(scene_dir)
+    try:  # a bad folder says why here, instead of blanking the cells below
+        scene = read_scene(scene_dir)
+    except (ValueError, OSError) as error:
+        mo.stop(True, mo.callout(mo.md(f"**Cannot read this scene folder.** {error}"), kind="danger"))
     return (scene,)
 
 
@@ -70,6 +73,7 @@ def _(
     max_occluded,
     method,
     min_corners,
+    mo,
     occlusion,
     scene,
     sweep_range,
@@ -85,7 +89,10 @@ def _(
         max_occluded_fraction=max_occluded.value,
         min_corners_in_image=min_corners.value,
     )
-    result = label_scene_folder(scene, config)
+    try:
+        result = label_scene_folder(scene, config)
+    except (ValueError, OSError) as error:
+        mo.stop(True, mo.callout(mo.md(f"**Cannot label this scene.** {error}"), kind="danger"))
     return (result,)
 
 

@@ -109,3 +109,24 @@ def test_labels_notebook_in_a_real_browser():
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+@pytest.mark.slow
+def test_labels_notebook_says_why_a_scene_folder_is_bad(tmp_path):
+    """A folder that is not a scene shows the reader's error in the notebook, not a blank page."""
+    folder = tmp_path / "not_a_scene"
+    folder.mkdir()
+    source = (REPO / "notebooks" / "labels.py").read_text()
+    assert 'mo.ui.text(value=""' in source
+    notebook = tmp_path / "labels_bad_folder.py"
+    notebook.write_text(
+        source.replace('mo.ui.text(value=""', f"mo.ui.text(value={str(folder)!r}", 1)
+    )
+    out = tmp_path / "out.html"
+    subprocess.run(
+        [str(MARIMO), "export", "html", str(notebook), "-o", str(out)],
+        capture_output=True, text=True, env=env(), timeout=300,
+    )  # fmt: skip
+    page = out.read_text()
+    assert "Cannot read this scene folder" in page
+    assert "not_a_scene/scene.json: file not found" in page
