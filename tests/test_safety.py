@@ -92,7 +92,6 @@ def test_scene_named_like_an_existing_folder_does_not_replace_it(tmp_path, capsy
 def test_scene_named_dot_is_an_error_and_other_labels_stay(tmp_path, capsys):
     first = small_scene(tmp_path / "a", name="kitchen")
     assert run(["labels", first, "--out", tmp_path / "out", "--quiet"], capsys)[0] == 0
-    before = snapshot(tmp_path)
     dot = small_scene(tmp_path / "b", name=".")
     before = snapshot(tmp_path)
     code, err = run(["labels", dot, "--out", tmp_path / "out", "--quiet"], capsys)

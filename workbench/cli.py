@@ -22,11 +22,11 @@ from pathlib import Path
 IMPORT_FORMATS = ("scannet", "tum", "colmap")
 
 
-def _media(scene):
-    """The frame images a recording of ``scene`` logs, read from its folder."""
+def _media(scene, kinds=("color", "depth", "instance")):
+    """The frame images (of ``kinds``) a recording of ``scene`` logs, read from its folder."""
     from workbench.dataio.frame_images import read_frame_media
 
-    return lambda frame: read_frame_media(scene, frame)
+    return lambda frame: read_frame_media(scene, frame, kinds)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -53,7 +53,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
         scene = read_colmap_model(src).to_scene(args.name or src.name, image_root=args.images)
     inputs = [src] + ([args.images] if getattr(args, "images", None) else [])
-    _check_record(args, inputs + [args.out])
+    _check_record(args.record, inputs + [args.out])
     out = write_scene(scene, args.out, inputs=inputs)
     print(describe(scene))
     print(f"wrote {out}")
@@ -67,12 +67,12 @@ def cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_record(args: argparse.Namespace, inputs) -> None:
+def _check_record(record: Path | None, inputs) -> None:
     """Refuse a --record path that the run may not write, before the run starts."""
-    if getattr(args, "record", None):
+    if record:
         from workbench.dataio.atomic import check_output_file, is_recording
 
-        check_output_file(args.record, inputs, is_recording, "--record", "rerun recording")
+        check_output_file(record, inputs, is_recording, "--record", "rerun recording")
 
 
 def _write_recording(path: Path, inputs, write) -> Path:
@@ -145,7 +145,7 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     from workbench.dataio.scene_folder import describe, read_scene
 
     check_output_dir(args.out, "scene")
-    _check_record(args, [args.out])
+    _check_record(args.record, [args.out])
     start = time.perf_counter()
     out = data_recipes.run(
         args.name, args.out, preset=args.preset, seed=args.seed, progress=not args.quiet
@@ -173,10 +173,9 @@ def cmd_labels(args: argparse.Namespace) -> int:
             config = LabelConfig.from_dict(data)
         except (TypeError, ValueError, KeyError, AttributeError) as err:
             raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
-    labels.plan_outputs(list(args.scenes), args.out)  # refuse bad outputs before any work
-    if args.record:
+    if args.record:  # refused before any work, as labels.run refuses bad outputs
         for path in _label_recording_paths(args.scenes, Path(args.record)).values():
-            _check_record(argparse.Namespace(record=path), list(args.scenes))
+            _check_record(path, list(args.scenes))
     result = labels.run(
         config,
         list(args.scenes),
@@ -237,7 +236,7 @@ def cmd_backproject(args: argparse.Namespace) -> int:
 
     inputs = [args.scene] + ([args.detections] if args.detections else [])
     check_output_dir(args.out, "backprojection", inputs)
-    _check_record(args, inputs + [args.out])
+    _check_record(args.record, inputs + [args.out])
     scene = read_scene(args.scene)
     has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
     truth_2d = bp.truth_boxes(scene) if has_truth else None
@@ -279,7 +278,13 @@ def cmd_backproject(args: argparse.Namespace) -> int:
             args.record,
             inputs + [args.out],
             lambda path: record_backprojection(
-                scene, detections, result.view_boxes, result.objects, path, review, _media(scene)
+                scene,
+                detections,
+                result.view_boxes,
+                result.objects,
+                path,
+                review,
+                _media(scene, ("color",)),
             ),
         )
     return 0

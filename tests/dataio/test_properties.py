@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from tests.dataio.test_readers import coco_dict
@@ -25,7 +25,11 @@ from workbench.dataio.scene_folder import INDEX_COLUMNS, write_scene
 SETTINGS = settings(
     max_examples=int(__import__("os").environ.get("WB_EXAMPLES", 40)),
     deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    suppress_health_check=[
+        HealthCheck.function_scoped_fixture,
+        HealthCheck.too_slow,
+        HealthCheck.filter_too_much,
+    ],
     derandomize=not __import__("os").environ.get(
         "WB_RANDOM"
     ),  # the same examples on every run: a failure reproduces
@@ -122,8 +126,8 @@ def test_mutated_scene_folders_label_or_fail_by_name(template, capsys, data):
                 table[column] = values
             try:
                 table.to_parquet(path, index=False)
-            except Exception:  # pyarrow cannot store this mix of types: nothing to test
-                return
+            except Exception:  # pyarrow cannot store this mix of types: not a file users make
+                assume(False)
         elif target == "labels":
             with np.load(scene / "mesh_labels.npz") as arrays:
                 labels = dict(arrays)

@@ -325,6 +325,8 @@ def commit_directory(tmp: Path, target: Path) -> None:
 
 
 def _default_mode(directory: bool) -> int:
+    # Temporaries are created private (0700); give outputs the usual permissions under the
+    # process umask.
     umask = os.umask(0)
     os.umask(umask)
     return (0o777 if directory else 0o666) & ~umask

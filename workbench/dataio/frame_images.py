@@ -100,18 +100,21 @@ def read_frame_arrays(scene: Scene, frame: Frame) -> dict[str, np.ndarray]:
 MEDIA_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
 
 
-def read_frame_media(scene: Scene, frame: Frame) -> dict:
-    """A frame's images for a recording (``viz.log_images`` arguments): the colour file's
-    bytes with its media type (``rgb_encoded``), the depth PNG's bytes (``depth_encoded``)
-    with ``depth_scale``, and the instance mask decoded (``instance``, (H, W) ids)."""
+def read_frame_media(
+    scene: Scene, frame: Frame, kinds: tuple[str, ...] = ("color", "depth", "instance")
+) -> dict:
+    """A frame's images for a recording (``viz.log_images`` arguments), those of ``kinds``
+    only: the colour file's bytes with its media type (``rgb_encoded``), the depth PNG's
+    bytes (``depth_encoded``) with ``depth_scale``, and the instance mask decoded
+    (``instance``, (H, W) ids)."""
     out: dict = {"depth_scale": scene.depth_scale}
     if scene.root is None:
         return out
-    if frame.color_path:
+    if frame.color_path and "color" in kinds:
         path = frame_image_path(scene, frame, "color")
         out["rgb_encoded"] = (path.read_bytes(), MEDIA_TYPES.get(path.suffix.lower(), "image/png"))
-    if frame.depth_path:
+    if frame.depth_path and "depth" in kinds:
         out["depth_encoded"] = frame_image_path(scene, frame, "depth").read_bytes()
-    if frame.instance_path:
+    if frame.instance_path and "instance" in kinds:
         out["instance"] = images.read_instance(frame_image_path(scene, frame, "instance"))
     return out

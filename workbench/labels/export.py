@@ -47,11 +47,9 @@ def coco_dict(scene, frame_labels: pd.DataFrame, classes: list[str]) -> dict:
         )
     for n, row in enumerate(kept.to_dict("records"), start=1):
         K = frames[int(row["frame_id"])].camera.intrinsics
-        keypoints = []
-        for k in range(9):
-            u, v = row[f"u{k}"], row[f"v{k}"]
-            inside = bool(in_image((u, v), K.width, K.height))
-            keypoints += [float(u), float(v), 2 if inside else 1]
+        uv = [(float(row[f"u{k}"]), float(row[f"v{k}"])) for k in range(9)]
+        inside = in_image(uv, K.width, K.height).tolist()
+        keypoints = [x for (u, v), i in zip(uv, inside, strict=True) for x in (u, v, 2 if i else 1)]
         w, h = row["x2"] - row["x1"], row["y2"] - row["y1"]
         annotations.append(
             {"id": n, "image_id": int(row["frame_id"]), "category_id": classes.index(row["class"]) + 1,

@@ -2,7 +2,7 @@
 
 Each detection's rays form one contiguous block, so every loop below writes only its own
 detection's outputs: results do not depend on the number of threads. numpy versions of the
-same rules (``lift.mesh.lattice_pixels``, ``lift.mesh.detection_pixels``) define them and
+same rules (``lift.rays.lattice_pixels``, ``lift.rays.detection_pixels``) define them and
 the tests check these loops against independent per-detection computations.
 
 Written with numba because numpy needs several full passes over all rays (and a Python
@@ -36,7 +36,7 @@ def grid_rays(first, n_xy, spacing, counts, starts, frame_of, lift, table, width
     """Fill ``rays`` (M, 6) float32 for the grid of every detection.
 
     Args:
-        first, n_xy, spacing, counts: the grids (``lift.mesh.lattice_layout``).
+        first, n_xy, spacing, counts: the grids (``lift.rays.lattice_layout``).
         starts: (N,) first ray of each detection; frame_of: (N,) frame index.
         lift: (F, 3, 6) float32, [x, y, 1] @ lift[f] = [origin, direction] in the world.
         table: (H * W, 2) float32 camera-frame x, y of the pixel centres' rays (z = 1).

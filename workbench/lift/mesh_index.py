@@ -93,7 +93,7 @@ class MeshIndex:
 
     def frame_table(self, frames) -> FrameTable:
         """``rays.frame_table(frames)``, kept for the last few frame tuples (by identity)."""
-        frames = tuple(frames) if not isinstance(frames, tuple) else frames
+        frames = tuple(frames)  # a scene's frames are a tuple already: the same object
         for kept, table in self._frame_tables:
             if kept is frames:
                 return table

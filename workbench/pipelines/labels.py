@@ -26,6 +26,7 @@ from workbench.dataio.label_dataset import (
     hash_inputs,
     package_versions,
     read_label_dataset,
+    read_manifest,
     unchanged,
     write_label_dataset,
 )
@@ -109,7 +110,7 @@ def label_one(job: SceneJob) -> dict:
             return {**_summary(manifest), "status": "skipped (unchanged)"}
     result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress)
     write_labels(target, scene, result, job.config, input_hash, job.inputs or (scene_dir,))
-    return {**_summary(read_label_dataset(target).manifest), "status": "labelled"}
+    return {**_summary(read_manifest(target)), "status": "labelled"}
 
 
 def _summary(manifest: dict) -> dict:

@@ -21,6 +21,20 @@ from workbench.viz.common import (
 from workbench.viz.scene import log_scene_static
 
 
+def _log_boxes_2d(rec, entity: str, table, labels, color) -> None:
+    """A table's x1, y1, x2, y2 boxes (pixels) as Boxes2D on ``entity``."""
+    rr = _rr()
+    rec.log(
+        entity,
+        rr.Boxes2D(
+            array=table[["x1", "y1", "x2", "y2"]].to_numpy(),
+            array_format=rr.Box2DFormat.XYXY,
+            labels=labels,
+            colors=color,
+        ),
+    )
+
+
 def backprojection_blueprint(scene, centres):
     """3D view opening at the first camera, looking at the merged boxes, beside the camera's
     2D view (detections and reprojected boxes)."""
@@ -90,18 +104,8 @@ def record_backprojection(
                 log_images(rec, rgb_encoded=media.get("rgb_encoded"), rgb=media.get("rgb"))
             dets = by_frame.get(frame.frame_id)
             if dets is not None:
-                rec.log(
-                    "world/camera/image/detections",
-                    rr.Boxes2D(
-                        array=dets[["x1", "y1", "x2", "y2"]].to_numpy(),
-                        array_format=rr.Box2DFormat.XYXY,
-                        labels=[
-                            f"{c} {s:.2f}"
-                            for c, s in zip(dets["class"], dets["score"], strict=True)
-                        ],
-                        colors=(255, 200, 0),
-                    ),
-                )
+                labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
+                _log_boxes_2d(rec, "world/camera/image/detections", dets, labels, (255, 200, 0))
             if frame.frame_id in rays:
                 origins, ends, hit = rays[frame.frame_id]
                 rec.log(
@@ -117,14 +121,8 @@ def record_backprojection(
                 rec.log("world/hits", rr.Points3D(ends[hit], radii=0.01, colors=(255, 80, 0)))
             rp = reprojected_by_frame.get(frame.frame_id)
             if rp is not None:
-                rec.log(
-                    "world/camera/image/reprojected",
-                    rr.Boxes2D(
-                        array=rp[["x1", "y1", "x2", "y2"]].to_numpy(),
-                        array_format=rr.Box2DFormat.XYXY,
-                        labels=list(rp["class"]),
-                        colors=(0, 220, 90),
-                    ),
+                _log_boxes_2d(
+                    rec, "world/camera/image/reprojected", rp, list(rp["class"]), (0, 220, 90)
                 )
             vb = boxes_by_frame.get(frame.frame_id)
             if vb is not None:

@@ -66,11 +66,9 @@ def eye_controls(eye: dict | None):
     )
 
 
-def default_blueprint(
-    eye: dict | None = None, plot_origin: str = "/counts", plot_name: str = "labels per frame"
-):
+def default_blueprint(eye: dict | None = None):
     """3D view (opening at ``eye``, see ``scene_eye``), the current camera's 2D view and the
-    scalar plots under ``plot_origin``."""
+    per-frame counts."""
     import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     return rrb.Blueprint(
@@ -78,7 +76,7 @@ def default_blueprint(
             rrb.Spatial3DView(origin="/world", name="3D", eye_controls=eye_controls(eye)),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="/world/camera/image", name="camera"),
-                rrb.TimeSeriesView(origin=plot_origin, name=plot_name),
+                rrb.TimeSeriesView(origin="/counts", name="labels per frame"),
             ),
             column_shares=[3, 2],
         ),
