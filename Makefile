@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks
+.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models
 
 setup: system-deps $(STAMP)
 
@@ -52,12 +52,37 @@ SCENES := $(DATA)/scenes/indoor_rooms_s0 $(DATA)/scenes/indoor_rooms_s1 $(DATA)/
 
 $(DATA)/scenes/%/scene.json: | setup
 	@name=$*; recipe=$${name%_s*}; seed=$${name##*_s}; \
-	$(VENV)/bin/workbench recipe $$recipe --preset default --seed $$seed --out $(DATA)/scenes/$$name --quiet | tail -1
+	echo "generating $$name (recipe $$recipe, seed $$seed)"; \
+	$(VENV)/bin/workbench recipe $$recipe --preset default --seed $$seed --out $(DATA)/scenes/$$name
 
 scenes: $(addsuffix /scene.json,$(SCENES))
 
 labels: scenes
 	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --workers 2
+
+# The default detectors, one per recipe: trained on two seeds (one for the worksite), the
+# validation split is another seed (reported per epoch, never used to pick weights).
+# About 15, 13 and 12 minutes on 2 cores; each writes models/<recipe>/ and its training
+# recording. A second run retrains only a model whose folder is missing.
+MODELS_DIR ?= models
+EPOCHS_reef_survey := 15
+EPOCHS_indoor_rooms := 40
+EPOCHS_worksite_rgbd := 30
+TRAIN_reef_survey := $(DATA)/scenes/reef_survey_s0 $(DATA)/scenes/reef_survey_s1
+VAL_reef_survey := $(DATA)/scenes/reef_survey_s2
+TRAIN_indoor_rooms := $(DATA)/scenes/indoor_rooms_s0 $(DATA)/scenes/indoor_rooms_s1
+VAL_indoor_rooms := $(DATA)/scenes/indoor_rooms_s2
+TRAIN_worksite_rgbd := $(DATA)/scenes/worksite_rgbd_s0
+VAL_worksite_rgbd := $(DATA)/scenes/worksite_rgbd_s1
+
+.SECONDEXPANSION:
+$(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_%) $$(VAL_%)) | setup
+	@mkdir -p recordings
+	$(VENV)/bin/workbench train detector $(TRAIN_$*) --val $(VAL_$*) --out $(MODELS_DIR)/$* \
+		--epochs $(EPOCHS_$*) --record recordings/train_$*.rrd
+
+models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
+	$(MODELS_DIR)/worksite_rgbd/manifest.json
 
 # Review recordings of the default dataset (every 3rd frame keeps them to tens of MB).
 recordings: labels

@@ -158,7 +158,7 @@ def test_function_level_imports_only_in_the_command_line():
     per command, to start fast)."""
     late = []
     for name, path in modules().items():
-        if name == "workbench.cli":
+        if name == "workbench.cli" or name.startswith("workbench.cli."):
             continue
         late += [
             f"{path.relative_to(PACKAGE)}:{line} {imported}"

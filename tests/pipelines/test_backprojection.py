@@ -120,6 +120,8 @@ def test_compare_methods_equals_the_runs_one_by_one(tiny_reef):
             one.ap3d_50,
             one.evaluation.counts["found"],
         )
+        at_50 = one.evaluation.map_2d.set_index("class").loc["mAP", "AP@0.5"]
+        assert row.map_2d_50 == at_50
 
 
 def test_write_and_read_back(tiny_reef, tmp_path):

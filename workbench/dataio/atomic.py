@@ -39,11 +39,12 @@ from workbench.dataio.errors import OutputError
 
 MARKER = ".workbench-output.json"
 MARKER_FORMAT = "workbench-output"
-OUTPUT_KINDS = ("scene", "labels", "backprojection")
+OUTPUT_KINDS = ("scene", "labels", "backprojection", "model")
 KIND_NAMES = {
     "scene": "a scene folder",
     "labels": "a label dataset of one scene",
     "backprojection": "a back-projection output",
+    "model": "a trained model",
 }
 # Recordings written by rerun start with these bytes (RRF2 since rerun 0.x).
 RRD_MAGIC = (b"RRF2", b"RRF0", b"RRIS")
@@ -324,7 +325,8 @@ def commit_directory(tmp: Path, target: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def _default_mode(directory: bool) -> int:
+def default_mode(directory: bool) -> int:
+    """The mode the process umask gives a new folder or file."""
     # Temporaries are created private (0700); give outputs the usual permissions under the
     # process umask.
     umask = os.umask(0)
@@ -350,7 +352,7 @@ def atomic_directory(
         try:
             write_marker(tmp, kind)
             yield tmp
-            os.chmod(tmp, _default_mode(True))
+            os.chmod(tmp, default_mode(True))
             commit_directory(tmp, path)
         finally:
             if tmp.exists():
@@ -366,7 +368,7 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
     try:
         yield tmp_path
         if tmp_path.exists():
-            os.chmod(tmp_path, _default_mode(False))
+            os.chmod(tmp_path, default_mode(False))
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():

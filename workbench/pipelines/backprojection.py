@@ -96,6 +96,13 @@ class BackprojectResult:
             return None
         return float(getattr(self.evaluation, table).iloc[-1]["mean"])
 
+    def at_iou_50(self, table: str) -> float | None:
+        """The mean over classes of AP at IoU 0.5 alone, of ``table`` (map_2d,
+        map_reprojected or map_reprojected_visible)."""
+        if self.evaluation is None:
+            return None
+        return float(getattr(self.evaluation, table).iloc[-1]["AP@0.5"])
+
     def _ap3d(self, iou: float) -> float | None:
         if self.evaluation is None:
             return None
@@ -241,8 +248,8 @@ def compare_methods(
     mesh: MeshIndex | None = None,
 ) -> pd.DataFrame:
     """The paper's Table 2 and its 3D view: one row per (merge_iou, method) with 2D mAP,
-    reprojected mAP (members' images, and every image where visible), 3D AP@0.25 / 0.5 and
-    the object counts. ``lift`` gives the other LiftConfig fields (its method is replaced)."""
+    reprojected mAP (members' images, and every image where visible), the same three at IoU
+    0.5 alone (``*_50``), 3D AP@0.25 / 0.5 and the object counts. ``lift`` gives the other LiftConfig fields (its method is replaced)."""
     mesh = mesh or mesh_index(scene)
     lift = lift or LiftConfig()
     rows = []
@@ -259,6 +266,9 @@ def compare_methods(
                     "map_reprojected_visible": result.map_reprojected_visible,
                     "ap3d_25": result.ap3d_25,
                     "ap3d_50": result.ap3d_50,
+                    "map_2d_50": result.at_iou_50("map_2d"),
+                    "map_reprojected_50": result.at_iou_50("map_reprojected"),
+                    "map_reprojected_visible_50": result.at_iou_50("map_reprojected_visible"),
                     **(result.evaluation.counts if result.evaluation else {}),
                 }
             )

@@ -4,7 +4,9 @@
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
     workbench recipe NAME --preset tiny|default --seed N --out DIR
     workbench labels SCENE_DIR... --out DIR [--config FILE] [--workers N] [--force]
-    workbench backproject SCENE (--detections FILE | --oracle PRESET) --method M --merge-iou X --out DIR
+    workbench backproject SCENE (--detections FILE | --model DIR | --oracle PRESET) --method M --merge-iou X --out DIR
+    workbench train detector DATA... --out DIR [--val DATA...] [--config FILE] [--epochs N] [--device cpu|cuda]
+    workbench detect SCENE --model DIR --out results.json
     workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
 
 Bad input ends with one line naming the file, the place and the problem (exit code 2), not a
@@ -14,19 +16,22 @@ traceback.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
 
+from workbench.cli import models
+from workbench.cli.common import (
+    COUNT,
+    POSITIVE,
+    UNIT,
+    _check_record,
+    _media,
+    _number,
+    _write_recording,
+)
+
 IMPORT_FORMATS = ("scannet", "tum", "colmap")
-
-
-def _media(scene, kinds=("color", "depth", "instance")):
-    """The frame images (of ``kinds``) a recording of ``scene`` logs, read from its folder."""
-    from workbench.dataio.frame_images import read_frame_media
-
-    return lambda frame: read_frame_media(scene, frame, kinds)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -65,25 +70,6 @@ def cmd_import(args: argparse.Namespace) -> int:
             args.record, inputs + [out], lambda path: record_scene(scene, path, _media(scene))
         )
     return 0
-
-
-def _check_record(record: Path | None, inputs) -> None:
-    """Refuse a --record path that the run may not write, before the run starts."""
-    if record:
-        from workbench.dataio.atomic import check_output_file, is_recording
-
-        check_output_file(record, inputs, is_recording, "--record", "rerun recording")
-
-
-def _write_recording(path: Path, inputs, write) -> Path:
-    """``write(tmp)`` a recording, then put it at ``path`` atomically (refused unless ``path``
-    is absent or a recording)."""
-    from workbench.dataio.atomic import is_recording, owned_file
-
-    with owned_file(path, inputs, is_recording, "--record", "rerun recording") as tmp:
-        write(tmp)
-    print(f"recording: {path}  (open with: rerun {path})")
-    return Path(path)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -234,13 +220,15 @@ def cmd_backproject(args: argparse.Namespace) -> int:
     from workbench.lift.config import LiftConfig
     from workbench.pipelines import backprojection as bp
 
-    inputs = [args.scene] + ([args.detections] if args.detections else [])
+    inputs = [args.scene] + [p for p in (args.detections, args.model) if p]
     check_output_dir(args.out, "backprojection", inputs)
     _check_record(args.record, inputs + [args.out])
     scene = read_scene(args.scene)
     has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
     truth_2d = bp.truth_boxes(scene) if has_truth else None
-    if args.detections:
+    if args.model:
+        detections = models.model_detections(args, scene)
+    elif args.detections:
         from workbench.dataio.coco import detections_from_results, read_coco_results
 
         results = read_coco_results(args.detections)
@@ -288,34 +276,6 @@ def cmd_backproject(args: argparse.Namespace) -> int:
             ),
         )
     return 0
-
-
-def _number(kind=float, minimum=None, maximum=None, above=None):
-    """An argparse type: a finite number of ``kind`` within the given bounds."""
-
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{'an integer' if kind is int else 'a number'} expected, got {text!r}"
-            ) from None
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"a finite number expected, got {text!r}")
-        if minimum is not None and value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {text}")
-        if maximum is not None and value > maximum:
-            raise argparse.ArgumentTypeError(f"must be <= {maximum}, got {text}")
-        if above is not None and value <= above:
-            raise argparse.ArgumentTypeError(f"must be > {above}, got {text}")
-        return value
-
-    return parse
-
-
-UNIT = _number(float, 0.0, 1.0)
-POSITIVE = _number(float, above=0.0)
-COUNT = _number(int, minimum=1)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -378,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument(
         "--detections", type=Path, help="COCO result file (category ids 1..K = the scene's classes)"
     )
+    src.add_argument("--model", type=Path, help="a trained detector's folder (workbench train)")
     src.add_argument(
         "--oracle",
         choices=("perfect", "default", "hard"),
@@ -393,6 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="faces_cc: join same-class parts closer than this (scene units; 0: shared vertices)",
     )
     bp.add_argument("--out", type=Path, required=True)
+    bp.add_argument(
+        "--score-threshold", type=UNIT, default=None, help="--model: default the model's"
+    )
+    models.add_device_options(bp)
     bp.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     bp.set_defaults(func=cmd_backproject)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
@@ -408,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--out", type=Path, default=None, help="write the summary numbers as JSON")
     ev.set_defaults(func=cmd_evaluate)
+    models.add_commands(sub)
     return parser
 
 

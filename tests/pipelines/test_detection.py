@@ -1,0 +1,174 @@
+"""The detector end to end on tiny recipe scenes: `workbench train detector`, `detect`,
+`backproject --model`, resuming, label datasets as training data, and the errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import data_recipes
+from workbench.cli import main
+from workbench.dataio.atomic import is_recording
+from workbench.dataio.coco import read_coco, read_coco_results
+from workbench.dataio.models import read_model
+from workbench.dataio.scene_folder import read_scene
+from workbench.pipelines.detection import (
+    detect_scene,
+    evaluate_scene,
+    load_detector,
+    load_samples,
+)
+
+pytestmark = pytest.mark.slow
+
+# A short run on 6 frames (seconds on 2 cores); the default network.
+QUICK = {"batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "input_scale": 0.5}
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    return [
+        data_recipes.run(
+            "indoor_rooms", root / f"s{seed}", preset="tiny", seed=seed, progress=False
+        )
+        for seed in (0, 1)
+    ]
+
+
+@pytest.fixture(scope="module")
+def trained(scenes, tmp_path_factory):
+    root = tmp_path_factory.mktemp("model")
+    config = root / "config.json"
+    config.write_text(json.dumps(QUICK))
+    args = ["train", "detector", str(scenes[0]), str(scenes[1]), "--out", str(root / "m"),
+            "--epochs", "100", "--config", str(config), "--quiet", "--record", str(root / "train.rrd")]  # fmt: skip
+    assert main(args) == 0
+    return root
+
+
+def test_training_writes_a_model_folder_and_a_recording(trained, scenes):
+    weights, manifest, _ = read_model(trained / "m")
+    assert manifest["task"] == "detector" and manifest["epochs_done"] == 100
+    assert manifest["train"] == [str(scenes[0])] and manifest["validation"] == [str(scenes[1])]
+    assert manifest["config"]["epochs"] == 100 and manifest["config"]["input_scale"] == 0.5
+    assert set(manifest["data_hashes"]) == {str(scenes[0]), str(scenes[1])}
+    assert {"torch", "workbench"} <= set(manifest["versions"])
+    history = manifest["history"]
+    assert [h["epoch"] for h in history] == list(range(1, 101))
+    assert set(history[-1]["validation"]) == {"AP", "AP50", "AP75"}
+    assert history[-1]["losses"]["total"] < history[0]["losses"]["total"]
+    assert manifest["classes"] == list(read_scene(scenes[0]).classes)
+    assert is_recording(trained / "train.rrd")
+    assert weights  # named tensors, read without pickle
+
+
+def test_detector_finds_the_objects_of_its_training_scene(trained, scenes):
+    scene = read_scene(scenes[0])
+    evaluation = evaluate_scene(scene, detect_scene(scene, load_detector(trained / "m")))
+    # 100 steps on 6 frames: not a converged model, but one that has learnt the objects.
+    assert evaluation.result.stats["AP50"] >= 0.5
+    assert evaluation.truth["found"].mean() >= 0.5
+
+
+def test_detect_writes_coco_results_equal_to_python(trained, scenes, tmp_path, capsys):
+    out = tmp_path / "results.json"
+    assert main(["detect", str(scenes[1]), "--model", str(trained / "m"), "--out", str(out)]) == 0
+    assert "AP50" in capsys.readouterr().out
+    scene = read_scene(scenes[1])
+    python = detect_scene(scene, load_detector(trained / "m"))
+    results = read_coco_results(out)
+    assert len(results) == len(python)
+    np.testing.assert_allclose(results["x"], python["x1"])
+    np.testing.assert_allclose(results["x"] + results["w"], python["x2"])
+    np.testing.assert_allclose(results["score"], python["score"])
+    classes = list(scene.classes)
+    assert [classes[c - 1] for c in results["category_id"]] == list(python["class"])
+    # The detections lie inside the frames.
+    K = scene.frames[0].camera.intrinsics
+    assert python["x1"].min() >= -0.5 and python["x2"].max() <= K.width - 0.5
+    # A second run replaces the result file it wrote.
+    assert main(["detect", str(scenes[1]), "--model", str(trained / "m"), "--out", str(out)]) == 0
+
+
+def test_backproject_with_the_model(trained, scenes, tmp_path):
+    out = tmp_path / "bp"
+    args = ["backproject", str(scenes[0]), "--model", str(trained / "m"), "--out", str(out)]
+    assert main(args) == 0
+    assert (out / "objects.parquet").is_file()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_view_boxes"] > 0
+
+
+def test_resume_equals_an_uninterrupted_run(scenes, tmp_path):
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps(QUICK))
+    base = ["train", "detector", str(scenes[0]), "--config", str(config), "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "full"), "--epochs", "3"]) == 0
+    assert main(base + ["--out", str(tmp_path / "part"), "--epochs", "2"]) == 0
+    assert main(base + ["--out", str(tmp_path / "part"), "--epochs", "3", "--resume"]) == 0
+    full, m_full, _ = read_model(tmp_path / "full")
+    part, m_part, _ = read_model(tmp_path / "part")
+    assert all(np.array_equal(full[k].numpy(), part[k].numpy()) for k in full)
+    assert [h["epoch"] for h in m_part["history"]] == [1, 2, 3]
+    # Another config cannot resume it.
+    config.write_text(json.dumps({**QUICK, "learning_rate": 0.001}))
+    assert main(base + ["--out", str(tmp_path / "part"), "--epochs", "4", "--resume"]) == 2
+
+
+def test_label_dataset_as_training_data(scenes, tmp_path):
+    assert main(["labels", str(scenes[0]), "--out", str(tmp_path / "labels"), "--quiet"]) == 0
+    folder = next(p for p in (tmp_path / "labels").iterdir() if p.is_dir())
+    samples = load_samples([folder], input_scale=0.5)
+    coco = read_coco(folder / "coco.json")
+    names = dict(zip(coco.categories["id"], coco.categories["name"], strict=True))
+    truth = samples.truth_table()
+    expected = pd.DataFrame(
+        {
+            "class": coco.annotations["category_id"].map(names),
+            "x1": coco.annotations["x"],
+            "y1": coco.annotations["y"],
+            "x2": coco.annotations["x"] + coco.annotations["w"],
+            "y2": coco.annotations["y"] + coco.annotations["h"],
+        }
+    )
+    assert len(truth) == len(expected) > 0
+    # Through the network scale and back: the same boxes.
+    ordered = truth.sort_values(["class", "x1", "y1"]).reset_index(drop=True)
+    wanted = expected.sort_values(["class", "x1", "y1"]).reset_index(drop=True)
+    np.testing.assert_allclose(
+        ordered[["x1", "y1", "x2", "y2"]], wanted[["x1", "y1", "x2", "y2"]], atol=1e-9
+    )
+
+
+def run_cli(*args):
+    code = "import sys; from workbench.cli import main; sys.exit(main(sys.argv[1:]))"
+    return subprocess.run(
+        [sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True
+    )
+
+
+def test_errors_are_one_line(scenes, tmp_path):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    result = run_cli("train", "detector", scenes[0], "--out", mine, "--epochs", "1")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert (mine / "notes.txt").read_text() == "keep"
+    result = run_cli("detect", scenes[0], "--model", mine, "--out", tmp_path / "r.json")
+    assert result.returncode == 2 and "not a model folder" in result.stderr
+    result = run_cli("train", "detector", mine, "--out", tmp_path / "m", "--epochs", "1")
+    assert result.returncode == 2 and "neither a label dataset nor a scene folder" in result.stderr
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"detector": {"depth": 3}}))
+    result = run_cli("train", "detector", scenes[0], "--out", tmp_path / "m", "--config", bad)
+    assert result.returncode == 2 and "detector: unknown keys ['depth']" in result.stderr
+    user_file = tmp_path / "results.json"
+    user_file.write_text('{"mine": 1}')
+    result = run_cli("detect", scenes[0], "--model", tmp_path / "m", "--out", user_file)
+    assert result.returncode == 2 and user_file.read_text() == '{"mine": 1}'
+    assert not Path(tmp_path / "m").exists()

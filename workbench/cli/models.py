@@ -1,0 +1,203 @@
+"""The model commands: ``workbench train detector``, ``workbench detect``, and the
+``--model`` source of ``workbench backproject``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from workbench.cli.common import COUNT, UNIT, _check_record, _media, _write_recording
+
+N_RECORDED_SAMPLES = 4
+
+
+def _train_config(args):
+    import json
+
+    from workbench.dataio.errors import DataFormatError, read_json
+    from workbench.models.config import to_dict
+    from workbench.pipelines.detection import train_config_from_dict
+
+    data = {}
+    if args.config:
+        data = read_json(args.config)
+        if not isinstance(data, dict):
+            raise DataFormatError(args.config, "a training config is a JSON object")
+    for key, value in (("epochs", args.epochs), ("device", args.device), ("threads", args.threads)):
+        if value is not None:
+            data[key] = value
+    try:
+        config = train_config_from_dict(data)
+    except ValueError as err:
+        raise DataFormatError(args.config or "--config", str(err)) from err
+    if config.epochs < 1:
+        raise DataFormatError(
+            args.config or "--epochs", f"epochs must be >= 1, got {config.epochs}"
+        )
+    json.dumps(to_dict(config))  # every field JSON-ready before any work
+    return config
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_dir
+    from workbench.pipelines.detection import train
+
+    config = _train_config(args)
+    data = list(args.data)
+    validation = list(args.val or [])
+    if not validation and len(data) >= 2:
+        validation = [data.pop()]
+        print(f"validation split by scene: {validation[0]} (the last DATA; --val to choose)")
+    elif not validation:
+        print("one DATA folder and no --val: training without a validation split")
+    inputs = data + validation
+    check_output_dir(args.out, "model", inputs)
+    _check_record(args.record, inputs + [args.out])
+    recorder = _training_recorder(args.record, validation, config) if args.record else None
+    try:
+        result = train(
+            config, data, validation, args.out, resume=args.resume,
+            on_epoch=recorder.on_epoch if recorder else None, progress=not args.quiet,
+        )  # fmt: skip
+    finally:
+        if recorder:
+            recorder.close()
+    last = result.manifest.get("history", [{}])[-1]
+    print(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
+    if last.get("validation"):
+        v = last["validation"]
+        print(f"validation AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}  AP75 {v['AP75']:.4f}")
+    return 0
+
+
+class _Recorder:
+    """Training recording written to a temporary file, committed when the run ends."""
+
+    def __init__(self, record: Path, samples, inputs):
+        from workbench.dataio.atomic import is_recording, owned_file
+        from workbench.viz.detection import TrainingRecorder
+
+        self._context = owned_file(record, inputs, is_recording, "--record", "rerun recording")
+        tmp = self._context.__enter__()
+        self.samples = samples
+        self.recorder = TrainingRecorder(tmp, [(s[0], s[1], s[2]) for s in samples])
+        self.record = record
+
+    def on_epoch(self, report, model) -> None:
+        from workbench.models.train import predict_samples
+
+        predictions = predict_samples(
+            model, [s[3] for s in self.samples], [s[4] for s in self.samples]
+        )
+        names = self.samples[0][5] if self.samples else ()
+        self.recorder.log_epoch(
+            report.epoch,
+            report.losses,
+            report.validation,
+            [(p["boxes"], [f"{names[int(c)]} {s:.2f}" for c, s in zip(p["classes"], p["scores"], strict=True)])
+             for p in predictions],
+        )  # fmt: skip
+
+    def close(self) -> None:
+        import sys
+
+        self.recorder.close()
+        self._context.__exit__(*sys.exc_info())
+        print(f"recording: {self.record}  (open with: rerun {self.record})")
+
+
+def _training_recorder(record: Path, validation, config) -> _Recorder:
+    """A few frames of the first validation input for the recording's sample views."""
+    from workbench.models.data import scale_of, to_frame_boxes
+    from workbench.pipelines.detection import load_samples
+
+    samples = []
+    if validation:
+        val = load_samples(validation[:1], config.input_scale, config.min_box_pixels)
+        step = max(1, len(val) // N_RECORDED_SAMPLES)
+        for k in list(range(0, len(val), step))[:N_RECORDED_SAMPLES]:
+            size, small = val.frame_sizes[k], val.images[k]
+            truth = to_frame_boxes(val.boxes[k], scale_of(small.shape, size))
+            labels = [val.class_names[int(c)] for c in val.classes[k]]
+            samples.append((_upscaled(small, size), truth, labels, small, size, val.class_names))
+    return _Recorder(record, samples, list(validation))
+
+
+def _upscaled(small, size):
+    import cv2
+
+    return cv2.resize(small, size, interpolation=cv2.INTER_LINEAR)
+
+
+def cmd_detect(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_file
+    from workbench.dataio.coco import detections_to_results, is_coco_results, write_coco_results
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.pipelines.detection import detect_scene, evaluate_scene, load_detector
+
+    inputs = [args.scene, args.model]
+    check_output_file(args.out, inputs, is_coco_results, "--out", "COCO result file")
+    _check_record(args.record, inputs + [args.out])
+    scene = read_scene(args.scene)
+    detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
+    detections = detect_scene(scene, detector)
+    write_coco_results(args.out, detections_to_results(detections, scene.classes))
+    print(f"{len(detections)} detections on {len({*detections['frame_id']})} frames -> {args.out}")
+    evaluation = evaluate_scene(scene, detections)
+    if evaluation is not None:
+        stats = evaluation.result.stats
+        print(
+            f"AP {stats['AP']:.4f}  AP50 {stats['AP50']:.4f}  AP75 {stats['AP75']:.4f} (truth: instance masks)"
+        )
+        print(evaluation.result.per_class().round(4).to_string(index=False))
+    if args.record:
+        from workbench.viz.detection import record_detections
+
+        dets = evaluation.detections if evaluation else detections
+        truth = evaluation.truth if evaluation else None
+        per_class = evaluation.result.per_class() if evaluation else None
+        _write_recording(
+            args.record, inputs + [args.out],
+            lambda path: record_detections(scene, dets, truth, path, _media(scene, ("color",)), per_class),
+        )  # fmt: skip
+    return 0
+
+
+def model_detections(args: argparse.Namespace, scene):
+    """``backproject --model DIR``: the trained detector's detections on the scene."""
+    from workbench.pipelines.detection import detect_scene, load_detector
+
+    detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
+    return detect_scene(scene, detector)
+
+
+def add_device_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--threads", type=COUNT, default=2, help="torch CPU threads")
+
+
+def add_commands(sub) -> None:
+    tr = sub.add_parser("train", help="train a model on label datasets or scene folders")
+    kinds = tr.add_subparsers(dest="model_kind", required=True)
+    det = kinds.add_parser("detector", help="the 2D box detector (CenterNet-style, models/)")
+    det.add_argument("data", nargs="+", type=Path, help="label datasets or scene folders")
+    det.add_argument("--out", type=Path, required=True, help="model folder to write")
+    det.add_argument("--val", nargs="+", type=Path, default=None,
+                     help="validation data (default: the last DATA when there are several)")  # fmt: skip
+    det.add_argument("--config", type=Path, default=None, help="JSON with TrainConfig fields")
+    det.add_argument("--epochs", type=COUNT, default=None)
+    det.add_argument("--device", choices=("cpu", "cuda"), default=None)
+    det.add_argument("--threads", type=COUNT, default=None, help="torch CPU threads")
+    det.add_argument("--resume", action="store_true", help="go on from --out's last checkpoint")
+    det.add_argument("--quiet", action="store_true", help="no progress bar")
+    det.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    det.set_defaults(func=cmd_train)
+
+    dt = sub.add_parser("detect", help="run a trained detector on a scene -> COCO results")
+    dt.add_argument("scene", type=Path)
+    dt.add_argument("--model", type=Path, required=True, help="model folder (workbench train)")
+    dt.add_argument("--out", type=Path, required=True, help="COCO result file to write")
+    dt.add_argument("--score-threshold", type=UNIT, default=None, help="default: the model's")
+    add_device_options(dt)
+    dt.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    dt.set_defaults(func=cmd_detect)

@@ -1,0 +1,85 @@
+"""Trained-model folders: ``model.safetensors`` (the weights), ``optimizer.safetensors`` (to
+resume), ``manifest.json`` (config, data hashes, metrics per epoch, versions).
+
+Weights are safetensors, never pickle: loading reads tensors and nothing else runs. The
+folder is an owned output (kind "model"), replaced atomically at every checkpoint, so a run
+killed mid-epoch leaves the previous epoch's checkpoint whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from workbench.dataio.atomic import atomic_directory, default_mode, output_kind
+from workbench.dataio.errors import DataFormatError, read_json
+
+MODEL_FORMAT = "workbench-model/1"
+WEIGHTS = "model.safetensors"
+OPTIMIZER = "optimizer.safetensors"
+
+
+def write_model(
+    out_dir: str | Path,
+    weights: dict,
+    manifest: dict,
+    optimizer: dict | None = None,
+    inputs=(),
+) -> Path:
+    """Write (or atomically replace) a model folder: named tensors and the manifest."""
+    # heavy: loaded on first use, so importing this module stays cheap
+    from safetensors.torch import save_file
+
+    with atomic_directory(out_dir, "model", inputs) as tmp:
+        tensors = {WEIGHTS: weights, OPTIMIZER: optimizer or {}}
+        for name, named in tensors.items():
+            if named:
+                save_file({k: v.detach().cpu().contiguous() for k, v in named.items()}, tmp / name)
+                # safetensors creates files private (0600); models are shared like any output.
+                os.chmod(tmp / name, default_mode(False))
+        text = json.dumps({"format": MODEL_FORMAT, **manifest}, indent=2, default=str)
+        (tmp / "manifest.json").write_text(text + "\n")
+    return Path(out_dir)
+
+
+def read_model_manifest(folder: str | Path) -> dict:
+    """The manifest of a model folder the workbench wrote; DataFormatError otherwise."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataFormatError(folder, "model folder not found")
+    if output_kind(folder) != "model":
+        raise DataFormatError(folder, "not a model folder of the workbench (no model marker)")
+    manifest = read_json(folder / "manifest.json")
+    if not isinstance(manifest, dict) or manifest.get("format") != MODEL_FORMAT:
+        raise DataFormatError(
+            folder / "manifest.json", f"not a {MODEL_FORMAT} manifest", key="format"
+        )
+    for key in ("task", "config", "classes"):
+        if key not in manifest:
+            raise DataFormatError(folder / "manifest.json", "missing", key=key)
+    return manifest
+
+
+def _load(path: Path) -> dict:
+    # heavy: loaded on first use, so importing this module stays cheap
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    if not path.is_file():
+        raise DataFormatError(path, "not found")
+    try:
+        return load_file(path)
+    except (SafetensorError, OSError, ValueError) as err:
+        raise DataFormatError(path, f"not a readable safetensors file: {err}") from err
+
+
+def read_model(folder: str | Path, with_optimizer: bool = False) -> tuple[dict, dict, dict | None]:
+    """(weights, manifest, optimizer tensors or None) of a model folder."""
+    folder = Path(folder)
+    manifest = read_model_manifest(folder)
+    weights = _load(folder / WEIGHTS)
+    optimizer = None
+    if with_optimizer and (folder / OPTIMIZER).is_file():
+        optimizer = _load(folder / OPTIMIZER)
+    return weights, manifest, optimizer

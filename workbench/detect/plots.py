@@ -1,0 +1,49 @@
+"""Pictures of detections for notebooks: drawn with OpenCV on the frame's image."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+TRUE_POSITIVE, FALSE_POSITIVE, UNMATCHED, MISSED = (
+    (0, 220, 90),
+    (230, 40, 40),
+    (255, 160, 0),
+    (230, 0, 230),
+)
+
+
+def _corners(row) -> tuple[tuple[int, int], tuple[int, int]]:
+    # Box edges sit half a pixel outside the outermost pixel centres.
+    return (
+        (int(round(row["x1"] + 0.5)), int(round(row["y1"] + 0.5))),
+        (int(round(row["x2"] - 0.5)), int(round(row["y2"] - 0.5))),
+    )
+
+
+def draw_detections(
+    image: np.ndarray, detections: pd.DataFrame, truth: pd.DataFrame | None = None
+) -> np.ndarray:
+    """The (H, W, 3) uint8 image with its detections: green true positives, red false
+    positives (``outcome`` from ``evaluate.boxes2d.match_detections``; orange without one),
+    class and score written; thick magenta outlines for missed truth boxes
+    (``found == False``). Returns a new image."""
+    import cv2  # drawing only
+
+    out = np.ascontiguousarray(image).copy()
+    if truth is not None and "found" in truth:
+        for row in truth[~truth["found"]].to_dict("records"):
+            a, b = _corners(row)
+            cv2.rectangle(out, a, b, MISSED, 2)
+            cv2.putText(out, f"missed {row['class']}", (a[0], b[1] - 3),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.4, MISSED, 1, cv2.LINE_AA)  # fmt: skip
+    for row in detections.to_dict("records"):
+        outcome = row.get("outcome")
+        color = {"true_positive": TRUE_POSITIVE, "false_positive": FALSE_POSITIVE}.get(
+            outcome, UNMATCHED
+        )
+        a, b = _corners(row)
+        cv2.rectangle(out, a, b, color, 1)
+        cv2.putText(out, f"{row['class']} {row['score']:.2f}", (a[0], max(a[1] - 3, 10)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)  # fmt: skip
+    return out

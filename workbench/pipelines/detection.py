@@ -1,0 +1,287 @@
+"""Training a detector on label datasets or scene folders, and running it on scenes.
+
+    samples = load_samples([Path("data/scenes/reef_survey_s0")], input_scale=0.5)
+    result = train(TrainConfig(epochs=20), [Path("scenes/a"), Path("scenes/b")],
+                   [Path("scenes/c")], Path("models/reef"))
+    detector = load_detector(Path("models/reef"))
+    detections = detect_scene(scene, detector)      # DETECTION_COLUMNS, frame pixels
+
+Training data: a scene folder gives every frame's colour image and the tight box of each
+object's pixels in its instance mask (``detect.oracle.truth_boxes_2d``, the truth the
+back-projection evaluation uses); a label dataset gives its coco.json boxes, with the
+images of the scene folder its manifest names. The validation split is by scene.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from workbench.dataio.atomic import check_output_dir, output_kind
+from workbench.dataio.checks import confined_path
+from workbench.dataio.coco import read_coco
+from workbench.dataio.errors import DataFormatError
+from workbench.dataio.frame_images import frame_image_path, read_frame_images
+from workbench.dataio.images import read_color
+from workbench.dataio.label_dataset import hash_file, hash_inputs, package_versions, read_manifest
+from workbench.dataio.models import read_model, write_model
+from workbench.dataio.scene_folder import read_scene
+from workbench.detect.oracle import truth_boxes_2d
+from workbench.detect.torch_detector import TorchDetector
+from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
+from workbench.models.config import from_dict, to_dict
+from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
+from workbench.models.train import EpochReport, TrainConfig, optimizer_tensors, train_detector
+from workbench.structs import Scene
+
+
+@dataclass
+class TrainResult:
+    """What ``train`` returns: the model folder, the manifest written and the epoch reports."""
+
+    out_dir: Path
+    manifest: dict
+    reports: list[EpochReport]
+
+
+def _scene_samples(scene: Scene, min_pixels: int):
+    truth = truth_boxes_2d(scene, lambda f: read_frame_images(scene, f)[1], min_pixels)
+    by_frame = {k: g for k, g in truth.groupby("frame_id")}
+    frames = [f for f in scene.frames if f.color_path and f.instance_path and f.valid]
+    if not frames:
+        raise DataFormatError(scene.root, "no frame has both a colour image and an instance mask")
+    return frames, lambda f: by_frame.get(f.frame_id)
+
+
+def _label_samples(folder: Path):
+    manifest = read_manifest(folder)
+    if manifest is None or "scene_dir" not in manifest:
+        raise DataFormatError(folder / "manifest.json", "no scene_dir: cannot find the images")
+    scene = read_scene(manifest["scene_dir"])
+    coco = read_coco(folder / "coco.json")
+    names = dict(zip(coco.categories["id"], coco.categories["name"], strict=True))
+    files = dict(zip(coco.images["id"], coco.images["file_name"], strict=True))
+    ann = coco.annotations.assign(**{"class": coco.annotations["category_id"].map(names)})
+    table = pd.DataFrame(
+        {
+            "frame_id": ann["image_id"], "class": ann["class"], "x1": ann["x"], "y1": ann["y"],
+            "x2": ann["x"] + ann["w"], "y2": ann["y"] + ann["h"],
+        }
+    )  # fmt: skip
+    by_frame = {k: g for k, g in table.groupby("frame_id")}
+    frames = []
+    for frame in scene.frames:
+        if frame.frame_id in files:
+            rel = files[frame.frame_id]
+            confined_path(scene.root, rel, folder / "coco.json", key="file_name")
+            frames.append(frame)
+    return scene, frames, lambda f: by_frame.get(f.frame_id)
+
+
+def load_samples(
+    paths: list[Path],
+    input_scale: float = 0.5,
+    min_pixels: int = 50,
+    class_names: tuple[str, ...] | None = None,
+    index0: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> DetectionSamples:
+    """Frames and truth boxes of label datasets and / or scene folders, at network scale.
+
+    Frame ids of the result count up from ``index0`` over all inputs (``origin`` keeps
+    (scene, frame_id)). All inputs must share their class list (or ``class_names``).
+    """
+    images, boxes, classes, sizes, origin = [], [], [], [], []
+    names = class_names
+    for path in paths:
+        path = Path(path)
+        if output_kind(path) == "labels":
+            scene, frames, boxes_of = _label_samples(path)
+        elif (path / "scene.json").is_file():
+            scene = read_scene(path)
+            frames, boxes_of = _scene_samples(scene, min_pixels)
+        else:
+            raise DataFormatError(
+                path, "neither a label dataset nor a scene folder (no scene.json)"
+            )
+        if names is None:
+            names = scene.classes
+        elif tuple(scene.classes) != tuple(names):
+            raise DataFormatError(
+                path, f"classes {list(scene.classes)} differ from the other inputs' {list(names)}"
+            )
+        index = {name: k for k, name in enumerate(names)}
+        if progress:
+            progress(f"reading {len(frames)} frames of {scene.name}")
+        for frame in frames:
+            image = read_color(frame_image_path(scene, frame, "color"))
+            small = resize_for_network(image, input_scale)
+            size = (image.shape[1], image.shape[0])
+            table = boxes_of(frame)
+            if table is None or not len(table):
+                b, c = np.zeros((0, 4)), np.zeros(0, np.int64)
+            else:
+                b = table[["x1", "y1", "x2", "y2"]].to_numpy(np.float64)
+                c = table["class"].map(index).to_numpy(np.int64)
+            scale = (small.shape[1] / size[0], small.shape[0] / size[1])
+            images.append(small)
+            boxes.append(to_network_boxes(b, scale))
+            classes.append(c)
+            sizes.append(size)
+            origin.append((scene.name, frame.frame_id))
+    return DetectionSamples(
+        images, boxes, classes, np.arange(index0, index0 + len(images), dtype=np.int64),
+        sizes, origin, tuple(names or ()),
+    )  # fmt: skip
+
+
+def data_hashes(paths: list[Path]) -> dict[str, str]:
+    """SHA-256 per input: a scene folder's input hash, a label dataset's coco.json hash."""
+    out = {}
+    for path in paths:
+        path = Path(path)
+        if output_kind(path) == "labels":
+            out[str(path)] = hash_file(path / "coco.json")
+        else:
+            out[str(path)] = hash_inputs(path)
+    return out
+
+
+def train(
+    config: TrainConfig,
+    train_paths: list[Path],
+    validation_paths: list[Path],
+    out_dir: Path,
+    resume: bool = False,
+    on_epoch: Callable[[EpochReport, object], None] | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train the box detector and write a checkpoint to ``out_dir`` after every epoch.
+
+    Args:
+        resume: go on from ``out_dir``'s last checkpoint (its config must equal ``config``
+            but for ``epochs``).
+        on_epoch: also called after each epoch with the report and the model (recordings).
+    """
+    inputs = list(train_paths) + list(validation_paths)
+    check_output_dir(out_dir, "model", inputs)
+    state = None
+    history: list[dict] = []
+    if resume:
+        weights, manifest, optimizer = read_model(out_dir, with_optimizer=True)
+        before = {**manifest["config"], "epochs": config.epochs}
+        if before != to_dict(config):
+            raise DataFormatError(out_dir / "manifest.json", "its config differs from this run's; "
+                                  "resume only with the same config (epochs may differ)", key="config")  # fmt: skip
+        state = {"model": weights, "optimizer": optimizer, "epoch": manifest["epochs_done"]}
+        history = list(manifest.get("history", []))
+    say = print if progress else None
+    samples = load_samples(train_paths, config.input_scale, config.min_box_pixels, progress=say)
+    validation = (
+        load_samples(validation_paths, config.input_scale, config.min_box_pixels,
+                     samples.class_names, index0=len(samples), progress=say)
+        if validation_paths else None
+    )  # fmt: skip
+    hashes = data_hashes(inputs)
+    started = time.time()
+    reports: list[EpochReport] = []
+    manifest: dict = {}
+
+    def checkpoint(report: EpochReport, model, optimizer) -> None:
+        history.append(
+            {
+                "epoch": report.epoch, "losses": report.losses, "validation": report.validation,
+                "images_per_second": report.images_per_second, "seconds": report.seconds,
+            }
+        )  # fmt: skip
+        manifest.clear()
+        manifest.update(
+            {
+                "task": "detector",
+                "config": to_dict(config),
+                "classes": list(samples.class_names),
+                "train": [str(p) for p in train_paths],
+                "validation": [str(p) for p in validation_paths],
+                "n_train_images": len(samples),
+                "n_validation_images": len(validation) if validation is not None else 0,
+                "data_hashes": hashes,
+                "epochs_done": report.epoch,
+                "history": history,
+                "per_class": (
+                    report.per_class.to_dict(orient="records")
+                    if report.per_class is not None else []
+                ),
+                "versions": package_versions(),
+                "training_seconds": time.time() - started,
+            }
+        )  # fmt: skip
+        write_model(out_dir, model.state_dict(), manifest, optimizer_tensors(optimizer), inputs)
+        reports.append(report)
+        if on_epoch is not None:
+            on_epoch(report, model)
+
+    train_detector(config, samples, validation, state, checkpoint, progress)
+    return TrainResult(Path(out_dir), dict(manifest), reports)
+
+
+def train_config_from_dict(data: dict) -> TrainConfig:
+    """A TrainConfig from a JSON object (unknown keys are errors)."""
+    return from_dict(TrainConfig, data)
+
+
+def load_detector(
+    model_dir: Path,
+    device: str = "cpu",
+    threads: int = 2,
+    score_threshold: float | None = None,
+    batch_size: int = 8,
+) -> TorchDetector:
+    """The trained detector in ``model_dir`` (weights from safetensors, no pickle)."""
+    weights, manifest, _ = read_model(model_dir)
+    if manifest["task"] != "detector":
+        raise DataFormatError(
+            model_dir / "manifest.json", f"a {manifest['task']} model, not a detector", key="task"
+        )
+    try:
+        config = train_config_from_dict(manifest["config"])
+    except ValueError as err:
+        raise DataFormatError(model_dir / "manifest.json", str(err), key="config") from err
+    return TorchDetector.from_weights(
+        weights, config, tuple(manifest["classes"]), device, threads, score_threshold, batch_size
+    )
+
+
+def detect_scene(scene: Scene, detector: TorchDetector) -> pd.DataFrame:
+    """The detector on every valid frame with a colour image (read from the scene folder)."""
+    return detector(scene, lambda frame: read_color(frame_image_path(scene, frame, "color")))
+
+
+@dataclass
+class SceneEvaluation:
+    """A detector's run on a scene against its truth boxes: COCO AP and the matches at 0.5."""
+
+    result: object  # evaluate.coco.CocoEvalResult
+    detections: pd.DataFrame  # with outcome, iou
+    truth: pd.DataFrame  # with found
+
+
+def evaluate_scene(
+    scene: Scene, detections: pd.DataFrame, min_pixels: int = 50
+) -> SceneEvaluation | None:
+    """COCO AP of ``detections`` against the scene's truth boxes (tight boxes of the instance
+    masks) over every valid frame with a colour image; None when the scene has no truth."""
+    if scene.truth is None or not any(f.instance_path for f in scene.frames):
+        return None
+    truth = truth_boxes_2d(scene, lambda f: read_frame_images(scene, f)[1], min_pixels)
+    frames = [f for f in scene.frames if f.valid and f.color_path]
+    sizes = {f.frame_id: (f.camera.intrinsics.width, f.camera.intrinsics.height) for f in frames}
+    ids = [f.frame_id for f in frames]
+    truth = truth[truth["frame_id"].isin(ids)]
+    result = evaluate_boxes(truth, detections, scene.classes, ids, sizes)
+    matched, found = match_detections(truth, detections)
+    return SceneEvaluation(result, matched, found)
