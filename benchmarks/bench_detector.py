@@ -62,22 +62,27 @@ def main(model_dir: Path | None, threads: int) -> None:
             detector = TorchDetector(
                 build_model(config, len(scene.classes)), config, scene.classes, threads
             )
-        frames = [f for f in scene.frames if f.valid][:8]
+        frames = [f for f in scene.frames if f.valid][:16]  # two batches of 8
         images = [read_color(frame_image_path(scene, f, "color")) for f in frames]
         scale = detector.config.input_scale
-        batch = to_batch([resize_for_network(i, scale) for i in images])
+        batches = [
+            to_batch([resize_for_network(i, scale) for i in images[k : k + 8]]) for k in (0, 8)
+        ]
+        batch = batches[0]
         subset = type(scene)(**{**scene.__dict__, "frames": tuple(frames)})
 
         def forward():
             with torch.no_grad():
-                detector.model(batch)
+                for b in batches:
+                    detector.model(b)
 
         t_forward = best(forward)
         t_images = best(lambda: detector.detect_images(images, [f.frame_id for f in frames]))
         t_stage = best(lambda: detect_scene(subset, detector))
         n = len(frames)
         print(f"input {images[0].shape[1]}x{images[0].shape[0]} at scale {scale} "
-              f"({batch.shape[-1]}x{batch.shape[-2]} into the network), batch {n}, {threads} threads")  # fmt: skip
+              f"({batch.shape[-1]}x{batch.shape[-2]} into the network), {n} frames in batches of 8, "
+              f"{threads} threads")  # fmt: skip
         print(f"bare forward pass        {n / t_forward:7.1f} frames/s")
         print(
             f"detect_images (arrays)   {n / t_images:7.1f} frames/s  {t_images / t_forward:.2f}x the forward pass"

@@ -1,8 +1,8 @@
 """The coral paper's Tables 1 and 2 with a trained detector, on a held-out scene.
 
-Table 1's shape: AP50 per class (COCO, truth = tight boxes of the instance masks) of the
-trained detector next to the noisy-oracle presets. Table 2 with the trained detector: 2D
-mAP and the reprojected mAP of the merged 3D boxes (VOC 11-point, mean over IoU 0.2..0.8,
+Table 1's shape (all detections above the model's decoding threshold): AP50 per class (COCO, truth = tight boxes of the instance masks) of the
+trained detector next to the noisy-oracle presets. Table 2 with the trained detector's detections
+above ``--lift-threshold`` (each lifted detection becomes a 3D box): 2D mAP and the reprojected mAP of the merged 3D boxes (VOC 11-point, mean over IoU 0.2..0.8,
 the paper's metric) per back-projection method and merge threshold; then the same at IoU
 0.5 alone, and 3D AP@0.5 against the true boxes (which the paper lacks).
 
@@ -35,7 +35,9 @@ def pct(value) -> str:
     return "n/a" if value is None or pd.isna(value) or value < 0 else f"{100 * value:.1f}"
 
 
-def main(model_dir: Path, scene_dir: Path, score_threshold: float | None) -> None:
+def main(
+    model_dir: Path, scene_dir: Path, score_threshold: float | None, lift_threshold: float
+) -> None:
     scene = read_scene(scene_dir)
     truth = truth_boxes(scene)
     detector = load_detector(model_dir, score_threshold=score_threshold)
@@ -60,9 +62,10 @@ def main(model_dir: Path, scene_dir: Path, score_threshold: float | None) -> Non
     )  # fmt: skip
 
     mesh = mesh_index(scene)
-    table = compare_methods(
-        scene, sources["trained"], truth, [m for m, _ in METHODS], (0.6, 0.8), mesh=mesh
-    )
+    lifted = sources["trained"][sources["trained"]["score"] >= lift_threshold]
+    print(f"\nBack-projection of the {len(lifted)} trained detections with score >= {lift_threshold} "
+          f"(of {len(sources['trained'])}; every lifted detection becomes a 3D box)")  # fmt: skip
+    table = compare_methods(scene, lifted, truth, [m for m, _ in METHODS], (0.6, 0.8), mesh=mesh)
     for title, suffix in (("mean over IoU 0.2..0.8 (the paper's)", ""), ("IoU 0.5 only", "_50")):
         print(f"\nTrained detector, {title}:")
         rows = []
@@ -94,6 +97,7 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, required=True)
     parser.add_argument("--scene", type=Path, required=True)
-    parser.add_argument("--score-threshold", type=float, default=None)
+    parser.add_argument("--score-threshold", type=float, default=None, help="decoding (AP tables)")
+    parser.add_argument("--lift-threshold", type=float, default=0.3, help="detections lifted to 3D")
     args = parser.parse_args()
-    main(args.model, args.scene, args.score_threshold)
+    main(args.model, args.scene, args.score_threshold, args.lift_threshold)

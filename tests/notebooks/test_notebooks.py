@@ -2,6 +2,7 @@
 labels notebook renders in a real browser with its counts table and the rerun viewer."""
 
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -46,6 +47,10 @@ def test_runs_headless_without_errors(notebook, tmp_path):
     page = out.read_text()
     if notebook.stem == "labels":
         assert "counts per reason" in page and "Counts per reason" in page
+    if notebook.stem == "detection":
+        # Rendered outputs (the page also holds the source, so match the formatted values).
+        assert re.search(r"COCO AP above score 0\.30: AP \d\.\d{3}", page)
+        assert re.search(r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed", page)
 
 
 def free_port() -> int:

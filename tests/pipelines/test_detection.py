@@ -26,7 +26,9 @@ from workbench.pipelines.detection import (
 pytestmark = pytest.mark.slow
 
 # A short run on 6 frames (seconds on 2 cores); the default network.
-QUICK = {"batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "input_scale": 0.5}
+# One thread: on a loaded machine OpenMP's waiting threads, not the work, set the pace.
+QUICK = {"batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "input_scale": 0.5,
+         "validate_every": 25, "checkpoint_every": 25, "threads": 1}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +62,7 @@ def test_training_writes_a_model_folder_and_a_recording(trained, scenes):
     assert {"torch", "workbench"} <= set(manifest["versions"])
     history = manifest["history"]
     assert [h["epoch"] for h in history] == list(range(1, 101))
+    assert [h["epoch"] for h in history if h["validation"]] == [25, 50, 75, 100]
     assert set(history[-1]["validation"]) == {"AP", "AP50", "AP75"}
     assert history[-1]["losses"]["total"] < history[0]["losses"]["total"]
     assert manifest["classes"] == list(read_scene(scenes[0]).classes)
@@ -69,7 +72,7 @@ def test_training_writes_a_model_folder_and_a_recording(trained, scenes):
 
 def test_detector_finds_the_objects_of_its_training_scene(trained, scenes):
     scene = read_scene(scenes[0])
-    evaluation = evaluate_scene(scene, detect_scene(scene, load_detector(trained / "m")))
+    evaluation = evaluate_scene(scene, detect_scene(scene, load_detector(trained / "m", threads=1)))
     # 100 steps on 6 frames: not a converged model, but one that has learnt the objects.
     assert evaluation.result.stats["AP50"] >= 0.5
     assert evaluation.truth["found"].mean() >= 0.5
@@ -77,10 +80,20 @@ def test_detector_finds_the_objects_of_its_training_scene(trained, scenes):
 
 def test_detect_writes_coco_results_equal_to_python(trained, scenes, tmp_path, capsys):
     out = tmp_path / "results.json"
-    assert main(["detect", str(scenes[1]), "--model", str(trained / "m"), "--out", str(out)]) == 0
+    args = [
+        "detect",
+        str(scenes[1]),
+        "--model",
+        str(trained / "m"),
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+    ]
+    assert main(args) == 0
     assert "AP50" in capsys.readouterr().out
     scene = read_scene(scenes[1])
-    python = detect_scene(scene, load_detector(trained / "m"))
+    python = detect_scene(scene, load_detector(trained / "m", threads=1))
     results = read_coco_results(out)
     assert len(results) == len(python)
     np.testing.assert_allclose(results["x"], python["x1"])
@@ -92,12 +105,21 @@ def test_detect_writes_coco_results_equal_to_python(trained, scenes, tmp_path, c
     K = scene.frames[0].camera.intrinsics
     assert python["x1"].min() >= -0.5 and python["x2"].max() <= K.width - 0.5
     # A second run replaces the result file it wrote.
-    assert main(["detect", str(scenes[1]), "--model", str(trained / "m"), "--out", str(out)]) == 0
+    assert main(args) == 0
 
 
 def test_backproject_with_the_model(trained, scenes, tmp_path):
     out = tmp_path / "bp"
-    args = ["backproject", str(scenes[0]), "--model", str(trained / "m"), "--out", str(out)]
+    args = [
+        "backproject",
+        str(scenes[0]),
+        "--model",
+        str(trained / "m"),
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+    ]
     assert main(args) == 0
     assert (out / "objects.parquet").is_file()
     summary = json.loads((out / "summary.json").read_text())
@@ -115,6 +137,8 @@ def test_resume_equals_an_uninterrupted_run(scenes, tmp_path):
     part, m_part, _ = read_model(tmp_path / "part")
     assert all(np.array_equal(full[k].numpy(), part[k].numpy()) for k in full)
     assert [h["epoch"] for h in m_part["history"]] == [1, 2, 3]
+    # Done is done: resuming needs more epochs.
+    assert main(base + ["--out", str(tmp_path / "part"), "--epochs", "3", "--resume"]) == 2
     # Another config cannot resume it.
     config.write_text(json.dumps({**QUICK, "learning_rate": 0.001}))
     assert main(base + ["--out", str(tmp_path / "part"), "--epochs", "4", "--resume"]) == 2
@@ -152,23 +176,36 @@ def run_cli(*args):
     )
 
 
-def test_errors_are_one_line(scenes, tmp_path):
+def test_errors_are_one_line(scenes, tmp_path, capsys):
+    def fails(*args) -> str:
+        assert main([str(a) for a in args]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1, err
+        return err
+
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep")
+    # One run as a process: a line on stderr, exit code 2, no traceback.
     result = run_cli("train", "detector", scenes[0], "--out", mine, "--epochs", "1")
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert (mine / "notes.txt").read_text() == "keep"
-    result = run_cli("detect", scenes[0], "--model", mine, "--out", tmp_path / "r.json")
-    assert result.returncode == 2 and "not a model folder" in result.stderr
-    result = run_cli("train", "detector", mine, "--out", tmp_path / "m", "--epochs", "1")
-    assert result.returncode == 2 and "neither a label dataset nor a scene folder" in result.stderr
+    assert "not a model folder" in fails(
+        "detect", scenes[0], "--model", mine, "--out", tmp_path / "r.json"
+    )
+    assert "neither a label dataset nor a scene folder" in fails(
+        "train", "detector", mine, "--out", tmp_path / "m", "--epochs", "1"
+    )
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"detector": {"depth": 3}}))
-    result = run_cli("train", "detector", scenes[0], "--out", tmp_path / "m", "--config", bad)
-    assert result.returncode == 2 and "detector: unknown keys ['depth']" in result.stderr
+    assert "detector: unknown keys ['depth']" in fails(
+        "train", "detector", scenes[0], "--out", tmp_path / "m", "--config", bad
+    )
+    assert "both training and validation" in fails(
+        "train", "detector", scenes[0], "--val", scenes[0], "--out", tmp_path / "m"
+    )
     user_file = tmp_path / "results.json"
     user_file.write_text('{"mine": 1}')
-    result = run_cli("detect", scenes[0], "--model", tmp_path / "m", "--out", user_file)
-    assert result.returncode == 2 and user_file.read_text() == '{"mine": 1}'
+    fails("detect", scenes[0], "--model", tmp_path / "m", "--out", user_file)
+    assert user_file.read_text() == '{"mine": 1}'
     assert not Path(tmp_path / "m").exists()

@@ -101,6 +101,9 @@ def package_versions() -> dict[str, str]:
         "open3d",
         "opencv-python-headless",
         "scipy",
+        "torch",
+        "kornia",
+        "safetensors",
     ):
         try:
             versions[name] = metadata.version(name)

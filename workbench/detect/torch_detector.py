@@ -9,6 +9,7 @@ table (DETECTION_COLUMNS). Boxes are clipped to the frame.
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pandas as pd
@@ -86,7 +87,8 @@ class TorchDetector:
 
     def __call__(self, scene: Scene, color_image: Callable) -> pd.DataFrame:
         """Detections for every valid frame with a colour image; ``color_image(frame)``
-        returns its (H, W, 3) uint8 RGB image. Frames are read one batch at a time."""
+        returns its (H, W, 3) uint8 RGB image. Frames are read one batch at a time, the next
+        batch in a thread while the network runs on this one."""
         frames = [f for f in scene.frames if f.valid and f.color_path]
         unknown = set(self.class_names) - set(scene.classes) if scene.classes else set()
         if unknown:
@@ -94,11 +96,21 @@ class TorchDetector:
                 f"the model's classes {sorted(unknown)} are not among scene {scene.name!r}'s "
                 f"classes {list(scene.classes)}"
             )
+        chunks = [
+            frames[start : start + self.batch_size]
+            for start in range(0, len(frames), self.batch_size)
+        ]
         tables = []
-        for start in range(0, len(frames), self.batch_size):
-            chunk = frames[start : start + self.batch_size]
-            table = self.detect_images([color_image(f) for f in chunk], [f.frame_id for f in chunk])
-            tables.append(table)
+        # The next batch is read (PNG decoding releases the GIL) while this one runs.
+        with ThreadPoolExecutor(max_workers=1) as reader:
+            pending = (
+                reader.submit(lambda c: [color_image(f) for f in c], chunks[0]) if chunks else None
+            )
+            for k, chunk in enumerate(chunks):
+                images = pending.result()
+                if k + 1 < len(chunks):
+                    pending = reader.submit(lambda c: [color_image(f) for f in c], chunks[k + 1])
+                tables.append(self.detect_images(images, [f.frame_id for f in chunk]))
         if not tables:
             return pd.DataFrame(columns=list(DETECTION_COLUMNS))
         out = pd.concat(tables, ignore_index=True)

@@ -57,7 +57,9 @@ def batched_nms(
             raise ValueError(f"classes must be ({n},), got {tuple(classes.shape)}")
         ordered = classes[order]
         suppress &= ordered[:, None] == ordered[None, :]
-    suppress = suppress.cpu()
+    suppress = suppress.triu(diagonal=1).cpu()
+    if not suppress.any():  # nothing overlaps enough: the common case after peak decoding
+        return order
     keep = torch.ones(n, dtype=torch.bool)
     for i in range(n):
         if keep[i]:

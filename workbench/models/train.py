@@ -47,11 +47,23 @@ class TrainConfig:
     threads: int = 2
     device: str = "cpu"
     min_box_pixels: int = 50  # truth boxes of objects with fewer mask pixels are left out
+    validate_every: int = 1  # epochs between validations (the last epoch always validates)
+    checkpoint_every: int = 1  # epochs between checkpoints (the last epoch always writes one)
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "threads", "validate_every", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.input_scale <= 4:
+            raise ValueError(f"input_scale must be in (0, 4], got {self.input_scale}")
+        if self.learning_rate <= 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
 
 
 @dataclass
 class EpochReport:
-    """What one epoch produced: its mean losses, speed and validation AP."""
+    """What one epoch produced: its mean losses, speed and validation AP (empty on epochs
+    without validation); ``checkpoint`` says whether this epoch's state should be saved."""
 
     epoch: int  # 1-based, the number of epochs done
     losses: dict[str, float]
@@ -59,6 +71,7 @@ class EpochReport:
     seconds: float
     validation: dict[str, float]  # AP, AP50, AP75 (empty without validation samples)
     per_class: pd.DataFrame | None = None
+    checkpoint: bool = True
 
 
 def configure_torch(threads: int, device: str) -> torch.device:
@@ -195,14 +208,21 @@ def train_detector(
         seconds = time.perf_counter() - started
         if bar is not None:
             bar.close()
+        last = epoch + 1 == config.epochs
         report = EpochReport(
             epoch + 1,
             {k: v / len(train) for k, v in sums.items()},
             len(train) / seconds,
             seconds,
             {},
+            checkpoint=last or (epoch + 1) % config.checkpoint_every == 0,
         )
-        if validation is not None and len(validation):
+        last = epoch + 1 == config.epochs
+        if (
+            validation is not None
+            and len(validation)
+            and (last or (epoch + 1) % config.validate_every == 0)
+        ):
             result = evaluate_samples(model, validation, config)
             report.validation = {
                 "AP": result.stats["AP"], "AP50": result.stats["AP50"], "AP75": result.stats["AP75"]

@@ -161,7 +161,8 @@ def train(
     on_epoch: Callable[[EpochReport, object], None] | None = None,
     progress: bool = True,
 ) -> TrainResult:
-    """Train the box detector and write a checkpoint to ``out_dir`` after every epoch.
+    """Train the box detector and write a checkpoint to ``out_dir`` after every
+    ``config.checkpoint_every`` epochs and after the last.
 
     Args:
         resume: go on from ``out_dir``'s last checkpoint (its config must equal ``config``
@@ -169,17 +170,27 @@ def train(
         on_epoch: also called after each epoch with the report and the model (recordings).
     """
     inputs = list(train_paths) + list(validation_paths)
+    shared = {Path(p).resolve() for p in train_paths} & {
+        Path(p).resolve() for p in validation_paths
+    }
+    if shared:
+        raise DataFormatError(sorted(shared)[0], "is both training and validation data; "
+                              "the validation split is by scene")  # fmt: skip
     check_output_dir(out_dir, "model", inputs)
     state = None
     history: list[dict] = []
     if resume:
-        weights, manifest, optimizer = read_model(out_dir, with_optimizer=True)
-        before = {**manifest["config"], "epochs": config.epochs}
+        weights, manifest_before, optimizer = read_model(out_dir, with_optimizer=True)
+        before = {**manifest_before["config"], "epochs": config.epochs}
         if before != to_dict(config):
             raise DataFormatError(out_dir / "manifest.json", "its config differs from this run's; "
                                   "resume only with the same config (epochs may differ)", key="config")  # fmt: skip
-        state = {"model": weights, "optimizer": optimizer, "epoch": manifest["epochs_done"]}
-        history = list(manifest.get("history", []))
+        done = int(manifest_before.get("epochs_done", 0))
+        if done >= config.epochs:
+            raise DataFormatError(out_dir / "manifest.json", f"already trained for {done} epochs; "
+                                  "resume with more epochs (--epochs)", key="epochs_done")  # fmt: skip
+        state = {"model": weights, "optimizer": optimizer, "epoch": done}
+        history = list(manifest_before.get("history", []))
     say = print if progress else None
     samples = load_samples(train_paths, config.input_scale, config.min_box_pixels, progress=say)
     validation = (
@@ -192,7 +203,11 @@ def train(
     reports: list[EpochReport] = []
     manifest: dict = {}
 
+    per_class: list[dict] = list(manifest_before.get("per_class", [])) if resume else []
+
     def checkpoint(report: EpochReport, model, optimizer) -> None:
+        if report.per_class is not None:
+            per_class[:] = report.per_class.to_dict(orient="records")
         history.append(
             {
                 "epoch": report.epoch, "losses": report.losses, "validation": report.validation,
@@ -212,15 +227,13 @@ def train(
                 "data_hashes": hashes,
                 "epochs_done": report.epoch,
                 "history": history,
-                "per_class": (
-                    report.per_class.to_dict(orient="records")
-                    if report.per_class is not None else []
-                ),
+                "per_class": per_class,
                 "versions": package_versions(),
                 "training_seconds": time.time() - started,
             }
         )  # fmt: skip
-        write_model(out_dir, model.state_dict(), manifest, optimizer_tensors(optimizer), inputs)
+        if report.checkpoint:
+            write_model(out_dir, model.state_dict(), manifest, optimizer_tensors(optimizer), inputs)
         reports.append(report)
         if on_epoch is not None:
             on_epoch(report, model)

@@ -12,6 +12,10 @@ take parsed data and stage outputs and log them; images come from a caller's
     /world/camera/image/control_points, /boxes   projected 9 points and 2D boxes
     /counts/<reason>            per-frame label counts (scalars on `frame`)
     /sweeps/<object>            alignment sweeps: box volume against yaw offset (timeline `sweep_offset_deg`)
+    /train/loss/<term>, /validation/AP/<metric>, /validation/samples/<k>
+                                detector training (timeline `epoch`, ``viz.detection``)
+    /camera/detections, /camera/missed, /ap
+                                a detector run on a scene (timeline `frame`)
 
 Blueprints open the 3D view at the first camera, looking at the objects (``scene_eye``).
 """
@@ -27,6 +31,7 @@ from workbench.viz.common import (
     new_recording,
     scene_eye,
 )
+from workbench.viz.detection import TrainingRecorder, record_detections
 from workbench.viz.labels import (
     label_blueprint,
     log_control_points,
@@ -53,4 +58,6 @@ __all__ = [
     "record_labels",
     "log_labels",
     "record_backprojection",
+    "record_detections",
+    "TrainingRecorder",
 ]
