@@ -23,8 +23,8 @@ def _(mo):
     # A trained 2D detector against the truth
 
     Choose a scene and a model: a folder `make models` wrote under `models/`, or a small
-    model trained here (100 steps on the 6 frames of another seed of the same tiny recipe,
-    about half a minute on 2 cores: it finds the large objects, not all of them). Every frame's
+    model trained here (60 steps on the 6 frames of another seed of the same tiny recipe,
+    about 15 seconds on 2 cores: it finds the large objects, not all of them). Every frame's
     detections are matched to the truth boxes (tight boxes of the instance masks) at IoU 0.5:
     **green** true positives, **red** false positives, **magenta** missed objects. The score
     threshold drops low-scoring detections before everything below is computed.
@@ -64,7 +64,7 @@ def _(Path, mo, model_choice, recipe, scene, tempfile, tiny_scene):
     from workbench.pipelines.detection import detect_scene, load_detector, train
 
     if model_choice.value == "train a small one here":
-        quick = from_dict(TrainConfig, {"epochs": 100, "batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "checkpoint_every": 100, "validate_every": 100})
+        quick = from_dict(TrainConfig, {"epochs": 60, "batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "checkpoint_every": 60, "validate_every": 60})
         model_dir = Path(tempfile.mkdtemp()) / "model"
         train(quick, [tiny_scene(recipe, 0)], [], model_dir, progress=False)
     else:

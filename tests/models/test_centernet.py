@@ -140,4 +140,4 @@ def test_shapes():
     assert out["heatmap"].shape == (1, 3, 16, 16)
     assert out["offset"].shape == out["size"].shape == (1, 2, 16, 16)
     # The heatmap starts at probability 0.01.
-    assert float(torch.sigmoid(out["heatmap"]).mean()) == pytest.approx(0.01, rel=0.5)
+    assert float(torch.sigmoid(out["heatmap"].detach()).mean()) == pytest.approx(0.01, rel=0.5)

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.slow
 # A short run on 6 frames (seconds on 2 cores); the default network.
 # One thread: on a loaded machine OpenMP's waiting threads, not the work, set the pace.
 QUICK = {"batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "input_scale": 0.5,
-         "validate_every": 25, "checkpoint_every": 25, "threads": 1}  # fmt: skip
+         "validate_every": 20, "checkpoint_every": 20, "threads": 1}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -48,32 +48,37 @@ def trained(scenes, tmp_path_factory):
     config = root / "config.json"
     config.write_text(json.dumps(QUICK))
     args = ["train", "detector", str(scenes[0]), str(scenes[1]), "--out", str(root / "m"),
-            "--epochs", "100", "--config", str(config), "--quiet", "--record", str(root / "train.rrd")]  # fmt: skip
+            "--epochs", "60", "--config", str(config), "--quiet", "--record", str(root / "train.rrd")]  # fmt: skip
     assert main(args) == 0
     return root
 
 
 def test_training_writes_a_model_folder_and_a_recording(trained, scenes):
     weights, manifest, _ = read_model(trained / "m")
-    assert manifest["task"] == "detector" and manifest["epochs_done"] == 100
+    assert manifest["task"] == "detector" and manifest["epochs_done"] == 60
     assert manifest["train"] == [str(scenes[0])] and manifest["validation"] == [str(scenes[1])]
-    assert manifest["config"]["epochs"] == 100 and manifest["config"]["input_scale"] == 0.5
+    assert manifest["config"]["epochs"] == 60 and manifest["config"]["input_scale"] == 0.5
     assert set(manifest["data_hashes"]) == {str(scenes[0]), str(scenes[1])}
     assert {"torch", "workbench"} <= set(manifest["versions"])
     history = manifest["history"]
-    assert [h["epoch"] for h in history] == list(range(1, 101))
-    assert [h["epoch"] for h in history if h["validation"]] == [25, 50, 75, 100]
+    assert [h["epoch"] for h in history] == list(range(1, 61))
+    assert [h["epoch"] for h in history if h["validation"]] == [20, 40, 60]
     assert set(history[-1]["validation"]) == {"AP", "AP50", "AP75"}
     assert history[-1]["losses"]["total"] < history[0]["losses"]["total"]
     assert manifest["classes"] == list(read_scene(scenes[0]).classes)
     assert is_recording(trained / "train.rrd")
     assert weights  # named tensors, read without pickle
+    rr_chunk = pytest.importorskip("rerun.chunk")
+    paths = set(rr_chunk.RrdReader(str(trained / "train.rrd")).store().schema().entity_paths())
+    assert {"/train/loss/total", "/train/loss/heatmap", "/validation/AP/AP50",
+            "/validation/samples/0/image", "/validation/samples/0/truth",
+            "/validation/samples/0/predicted"} <= paths  # fmt: skip
 
 
 def test_detector_finds_the_objects_of_its_training_scene(trained, scenes):
     scene = read_scene(scenes[0])
     evaluation = evaluate_scene(scene, detect_scene(scene, load_detector(trained / "m", threads=1)))
-    # 100 steps on 6 frames: not a converged model, but one that has learnt the objects.
+    # 60 steps on 6 frames: not a converged model, but one that has learnt the objects.
     assert evaluation.result.stats["AP50"] >= 0.5
     assert evaluation.truth["found"].mean() >= 0.5
 
@@ -104,8 +109,11 @@ def test_detect_writes_coco_results_equal_to_python(trained, scenes, tmp_path, c
     # The detections lie inside the frames.
     K = scene.frames[0].camera.intrinsics
     assert python["x1"].min() >= -0.5 and python["x2"].max() <= K.width - 0.5
-    # A second run replaces the result file it wrote.
-    assert main(args) == 0
+    # A second run replaces the result file it wrote; --record colours by outcome.
+    assert main(args + ["--record", str(tmp_path / "detect.rrd")]) == 0
+    rr_chunk = pytest.importorskip("rerun.chunk")
+    paths = set(rr_chunk.RrdReader(str(tmp_path / "detect.rrd")).store().schema().entity_paths())
+    assert {"/camera/rgb", "/camera/detections", "/camera/missed", "/ap"} <= paths
 
 
 def test_backproject_with_the_model(trained, scenes, tmp_path):

@@ -84,19 +84,20 @@ class _Recorder:
         self.record = record
 
     def on_epoch(self, report, model) -> None:
+        """Curves every epoch; the sample frames' predictions on the validated epochs."""
         from workbench.models.train import predict_samples
 
-        predictions = predict_samples(
-            model, [s[3] for s in self.samples], [s[4] for s in self.samples]
-        )
-        names = self.samples[0][5] if self.samples else ()
-        self.recorder.log_epoch(
-            report.epoch,
-            report.losses,
-            report.validation,
-            [(p["boxes"], [f"{names[int(c)]} {s:.2f}" for c, s in zip(p["classes"], p["scores"], strict=True)])
-             for p in predictions],
-        )  # fmt: skip
+        predictions = []
+        if report.validation and self.samples:
+            names = self.samples[0][5]
+            found = predict_samples(
+                model, [s[3] for s in self.samples], [s[4] for s in self.samples]
+            )
+            predictions = [
+                (p["boxes"], [f"{names[int(c)]} {v:.2f}" for c, v in zip(p["classes"], p["scores"], strict=True)])
+                for p in found
+            ]  # fmt: skip
+        self.recorder.log_epoch(report.epoch, report.losses, report.validation, predictions)
 
     def close(self) -> None:
         import sys
