@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -69,7 +70,7 @@ def main(model_dir: Path | None, threads: int) -> None:
             to_batch([resize_for_network(i, scale) for i in images[k : k + 8]]) for k in (0, 8)
         ]
         batch = batches[0]
-        subset = type(scene)(**{**scene.__dict__, "frames": tuple(frames)})
+        subset = replace(scene, frames=tuple(frames))
 
         def forward():
             with torch.no_grad():

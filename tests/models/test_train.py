@@ -105,7 +105,10 @@ def test_config_round_trip_and_errors():
 def test_errors():
     with pytest.raises(ValueError, match="no training images"):
         train_detector(TINY, rectangles(0), progress=False)
-    with pytest.raises(ValueError, match="cuda"):
-        if torch.cuda.is_available():
-            pytest.skip("a CUDA device is present")
-        train_detector(replace(TINY, device="cuda"), rectangles(2), progress=False)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="torch sees no CUDA device"):
+            train_detector(replace(TINY, device="cuda"), rectangles(2), progress=False)
+    with pytest.raises(ValueError, match="device must be 'cpu' or 'cuda'"):
+        train_detector(replace(TINY, device="tpu"), rectangles(2), progress=False)
+    with pytest.raises(ValueError, match="epochs must be >= 1"):
+        replace(TINY, epochs=0)

@@ -14,6 +14,7 @@ import data_recipes
 from workbench.cli import main
 from workbench.dataio.atomic import is_recording
 from workbench.dataio.coco import read_coco, read_coco_results
+from workbench.dataio.errors import DataFormatError
 from workbench.dataio.models import read_model
 from workbench.dataio.scene_folder import read_scene
 from workbench.pipelines.detection import (
@@ -169,6 +170,13 @@ def test_label_dataset_as_training_data(scenes, tmp_path):
         }
     )
     assert len(truth) == len(expected) > 0
+    # A label folder whose scene_dir now holds another scene is refused.
+    manifest_path = folder / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest_path.write_text(json.dumps({**manifest, "scene_dir": str(scenes[1])}))
+    with pytest.raises(DataFormatError, match="not the labelled"):
+        load_samples([folder], input_scale=0.5)
+    manifest_path.write_text(json.dumps(manifest))
     # Through the network scale and back: the same boxes.
     ordered = truth.sort_values(["class", "x1", "y1"]).reset_index(drop=True)
     wanted = expected.sort_values(["class", "x1", "y1"]).reset_index(drop=True)

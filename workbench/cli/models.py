@@ -132,8 +132,9 @@ def _upscaled(small, size):
 
 def cmd_detect(args: argparse.Namespace) -> int:
     from workbench.dataio.atomic import check_output_file
-    from workbench.dataio.coco import detections_to_results, is_coco_results, write_coco_results
+    from workbench.dataio.coco import is_coco_results, write_coco_results
     from workbench.dataio.scene_folder import read_scene
+    from workbench.evaluate.boxes2d import coco_results
     from workbench.pipelines.detection import detect_scene, evaluate_scene, load_detector
 
     inputs = [args.scene, args.model]
@@ -142,7 +143,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
     scene = read_scene(args.scene)
     detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
     detections = detect_scene(scene, detector)
-    write_coco_results(args.out, detections_to_results(detections, scene.classes))
+    write_coco_results(args.out, coco_results(detections, scene.classes))
     print(f"{len(detections)} detections on {len({*detections['frame_id']})} frames -> {args.out}")
     evaluation = evaluate_scene(scene, detections)
     if evaluation is not None:

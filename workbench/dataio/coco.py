@@ -280,26 +280,6 @@ def coco_to_voc_tables(gt: CocoDataset, results: pd.DataFrame) -> tuple[pd.DataF
     return gt_table, det_table
 
 
-def detections_to_results(detections: pd.DataFrame, classes) -> pd.DataFrame:
-    """The detections table -> COCO results (category k + 1 for the scene's class k; the
-    inverse of ``detections_from_results``)."""
-    category = {name: k + 1 for k, name in enumerate(classes)}
-    unknown = set(detections["class"]) - set(category)
-    if unknown:
-        raise ValueError(f"detections of classes {sorted(unknown)} not among {list(classes)}")
-    return pd.DataFrame(
-        {
-            "image_id": detections["frame_id"].astype(np.int64),
-            "category_id": detections["class"].map(category).astype(np.int64),
-            "x": detections["x1"].astype(np.float64),
-            "y": detections["y1"].astype(np.float64),
-            "w": (detections["x2"] - detections["x1"]).astype(np.float64),
-            "h": (detections["y2"] - detections["y1"]).astype(np.float64),
-            "score": detections["score"].astype(np.float64),
-        }
-    )
-
-
 def is_coco_results(path: str | Path) -> bool:
     """Whether ``path`` holds a COCO result list (what ``write_coco_results`` writes)."""
     try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -59,9 +60,8 @@ class TorchDetector:
         if score_threshold is not None:
             if not 0.0 <= score_threshold <= 1.0:
                 raise ValueError(f"score_threshold must be in [0, 1], got {score_threshold}")
-            detector = {**config.detector.__dict__, "score_threshold": score_threshold}
-            config = TrainConfig(
-                **{**config.__dict__, "detector": type(config.detector)(**detector)}
+            config = replace(
+                config, detector=replace(config.detector, score_threshold=score_threshold)
             )
         target = configure_torch(threads, device)
         model = build_model(config, len(class_names))

@@ -74,7 +74,19 @@ def coco_from_tables(
     categories = pd.DataFrame(
         {"id": range(1, len(names) + 1), "name": names, "supercategory": [""] * len(names)}
     )
-    results = pd.DataFrame(
+    results = coco_results(detections, names)
+    return CocoDataset(images, annotations, categories), results
+
+
+def coco_results(detections: pd.DataFrame, classes) -> pd.DataFrame:
+    """The detections table -> COCO results (image_id = frame_id, category k + 1 for class
+    k, x, y, w, h in the workbench's coordinates, score): what ``dataio.coco``'s
+    ``write_coco_results`` writes and ``detections_from_results`` reads back."""
+    category = {name: k + 1 for k, name in enumerate(classes)}
+    unknown = set(detections["class"]) - set(category)
+    if unknown:
+        raise ValueError(f"detections: classes {sorted(unknown)} are not among {list(classes)}")
+    return pd.DataFrame(
         {
             "image_id": detections["frame_id"].to_numpy(np.int64),
             "category_id": detections["class"].map(category).to_numpy(np.int64),
@@ -85,7 +97,6 @@ def coco_from_tables(
             "score": detections["score"].to_numpy(np.float64),
         }
     )
-    return CocoDataset(images, annotations, categories), results
 
 
 def evaluate_boxes(

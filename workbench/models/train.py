@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -93,8 +93,7 @@ def configure_torch(threads: int, device: str) -> torch.device:
 def build_model(config: TrainConfig, n_classes: int, state: dict | None = None) -> CenterNet:
     """The network for ``n_classes`` with weights seeded from ``config.seed`` (or ``state``)."""
     torch.manual_seed(config.seed)
-    detector = DetectorConfig(**{**config.detector.__dict__, "n_classes": n_classes})
-    model = CenterNet(detector)
+    model = CenterNet(replace(config.detector, n_classes=n_classes))
     if state is not None:
         model.load_state_dict(state)
     return model

@@ -62,7 +62,16 @@ def _label_samples(folder: Path):
     manifest = read_manifest(folder)
     if manifest is None or "scene_dir" not in manifest:
         raise DataFormatError(folder / "manifest.json", "no scene_dir: cannot find the images")
+    # The manifest names the scene folder the labels were made from (the workbench wrote
+    # it); it must still be that scene, so a moved or replaced folder is not read instead.
     scene = read_scene(manifest["scene_dir"])
+    if scene.name != manifest.get("scene"):
+        raise DataFormatError(
+            folder / "manifest.json",
+            f"scene_dir {manifest['scene_dir']!r} now holds scene {scene.name!r}, not the "
+            f"labelled {manifest.get('scene')!r}",
+            key="scene_dir",
+        )
     coco = read_coco(folder / "coco.json")
     names = dict(zip(coco.categories["id"], coco.categories["name"], strict=True))
     files = dict(zip(coco.images["id"], coco.images["file_name"], strict=True))

@@ -126,10 +126,14 @@ def record_detections(scene, detections, truth, path, images=None, per_class=Non
                 log_images(rec, "camera", rgb_encoded=media.get("rgb_encoded"))
             dets = dets_by_frame.get(frame.frame_id)
             if dets is not None and len(dets):
-                colors = [
-                    TRUE_POSITIVE if o == "true_positive" else FALSE_POSITIVE
-                    for o in dets.get("outcome", ["?"] * len(dets))
-                ] if "outcome" in dets else PREDICTED  # fmt: skip
+                colors = (
+                    [
+                        TRUE_POSITIVE if o == "true_positive" else FALSE_POSITIVE
+                        for o in dets["outcome"]
+                    ]
+                    if "outcome" in dets
+                    else PREDICTED
+                )
                 labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
                 _boxes(rec, "camera/detections", dets[["x1", "y1", "x2", "y2"]], labels, colors)
             else:
