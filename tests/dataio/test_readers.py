@@ -302,7 +302,8 @@ def test_coco_round_trip(tmp_path):
     back = read_coco_results(tmp_path / "res.json", data)
     pd.testing.assert_frame_equal(back, results)
     det = results_to_detections(back, data.categories)
-    assert det.iloc[0][["class", "x2", "y2"]].tolist() == ["chair", 4.0, 6.0]
+    # COCO's x = 1 is the corner of pixel column 1, which is 0.5 in pixel-centre coordinates.
+    assert det.iloc[0][["class", "x1", "y1", "x2", "y2"]].tolist() == ["chair", 0.5, 1.5, 3.5, 5.5]
 
 
 @pytest.mark.parametrize(

@@ -1,6 +1,10 @@
 """COCO detection JSON: ground-truth files (images, annotations, categories) and result
 files (a list of detections), read into pandas tables and written back.
 
+Tables read keep COCO's numbers (x, y, w, h from the top-left pixel's corner);
+``results_to_detections`` converts to the workbench's x1..y2 pixel-centre boxes, the one
+shift both ways being ``boxes.boxes_to_coco`` / ``boxes_from_coco``.
+
 Rules for bad input (each raises DataFormatError naming the file and the entry):
 missing keys, a bbox that is not 4 finite numbers or has negative width / height, an
 annotation whose image or category is not declared, duplicate ids; in results, a non-finite
@@ -17,6 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from workbench.boxes import boxes_from_coco
 from workbench.dataio.atomic import write_text_atomic
 from workbench.dataio.checks import as_float, as_int, as_list, as_str
 from workbench.dataio.errors import DataFormatError, read_json
@@ -218,7 +223,9 @@ def results_to_detections(
     results: pd.DataFrame, categories: pd.DataFrame, source: str | Path = "results"
 ) -> pd.DataFrame:
     """COCO results -> the detections table (``structs.DETECTION_COLUMNS``; det_id = the row),
-    classes named by ``categories`` (id, name); a category without a name is an error."""
+    boxes from COCO's corner convention to the workbench's pixel centres
+    (``boxes.boxes_from_coco``), classes named by ``categories`` (id, name); a category
+    without a name is an error."""
     names = dict(zip(categories["id"], categories["name"], strict=True))
     missing = set(results["category_id"]) - set(names)
     if missing:
@@ -227,16 +234,17 @@ def results_to_detections(
             f"category ids {sorted(missing)} are not among the classes {sorted(names)}",
             key="category_id",
         )
+    xyxy = boxes_from_coco(results[["x", "y", "w", "h"]].to_numpy(np.float64))
     return pd.DataFrame(
         {
             "det_id": np.arange(len(results), dtype=np.int64),
             "frame_id": results["image_id"].astype(np.int64),
             "class": results["category_id"].map(names),
             "score": results["score"].astype(np.float64),
-            "x1": results["x"],
-            "y1": results["y"],
-            "x2": results["x"] + results["w"],
-            "y2": results["y"] + results["h"],
+            "x1": xyxy[:, 0],
+            "y1": xyxy[:, 1],
+            "x2": xyxy[:, 2],
+            "y2": xyxy[:, 3],
         }
     )
 
@@ -255,14 +263,16 @@ def coco_to_voc_tables(gt: CocoDataset, results: pd.DataFrame) -> tuple[pd.DataF
     boxes x1..y2; the truth with ``difficult`` = crowd, the results with ``score``)."""
     names = dict(zip(gt.categories["id"], gt.categories["name"], strict=True))
     ann = gt.annotations
+    truth = boxes_from_coco(ann[["x", "y", "w", "h"]].to_numpy(np.float64))
+    found = boxes_from_coco(results[["x", "y", "w", "h"]].to_numpy(np.float64))
     gt_table = pd.DataFrame(
         {
             "image_id": ann["image_id"],
             "class": ann["category_id"].map(names),
-            "x1": ann["x"],
-            "y1": ann["y"],
-            "x2": ann["x"] + ann["w"],
-            "y2": ann["y"] + ann["h"],
+            "x1": truth[:, 0],
+            "y1": truth[:, 1],
+            "x2": truth[:, 2],
+            "y2": truth[:, 3],
             "difficult": ann["iscrowd"].astype(bool),
         }
     )
@@ -271,10 +281,10 @@ def coco_to_voc_tables(gt: CocoDataset, results: pd.DataFrame) -> tuple[pd.DataF
             "image_id": results["image_id"],
             "class": results["category_id"].map(names),
             "score": results["score"],
-            "x1": results["x"],
-            "y1": results["y"],
-            "x2": results["x"] + results["w"],
-            "y2": results["y"] + results["h"],
+            "x1": found[:, 0],
+            "y1": found[:, 1],
+            "x2": found[:, 2],
+            "y2": found[:, 3],
         }
     )
     return gt_table, det_table

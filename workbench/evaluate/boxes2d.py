@@ -2,8 +2,9 @@
 
 Both tables use the workbench's columns (frame_id, class, x1, y1, x2, y2; detections add
 score): they become a COCO ground truth (one image per listed frame id, so frames without
-objects count, category k + 1 for class k) and COCO results. Boxes keep the workbench's
-coordinates on both sides; IoU does not change under the common shift, and areas are w * h.
+objects count, category k + 1 for class k) and COCO results, boxes converted to COCO's
+corner convention by ``boxes.boxes_to_coco`` (so what is written is what pycocotools and
+FiftyOne expect); areas are w * h.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import iou_2d
+from workbench.boxes import boxes_to_coco, iou_2d
 from workbench.evaluate.coco import CocoEvalConfig, CocoEvalResult, evaluate_coco
 from workbench.structs import CocoDataset
 
@@ -55,18 +56,17 @@ def coco_from_tables(
             "height": [int(size_of[int(i)][1]) for i in frame_ids],
         }
     )
-    w = (truth["x2"] - truth["x1"]).to_numpy(np.float64)
-    h = (truth["y2"] - truth["y1"]).to_numpy(np.float64)
+    xywh = boxes_to_coco(truth[["x1", "y1", "x2", "y2"]].to_numpy(np.float64).reshape(-1, 4))
     annotations = pd.DataFrame(
         {
             "id": np.arange(1, len(truth) + 1, dtype=np.int64),
             "image_id": truth["frame_id"].to_numpy(np.int64),
             "category_id": truth["class"].map(category).to_numpy(np.int64),
-            "x": truth["x1"].to_numpy(np.float64),
-            "y": truth["y1"].to_numpy(np.float64),
-            "w": w,
-            "h": h,
-            "area": w * h,
+            "x": xywh[:, 0],
+            "y": xywh[:, 1],
+            "w": xywh[:, 2],
+            "h": xywh[:, 3],
+            "area": xywh[:, 2] * xywh[:, 3],
             "iscrowd": np.zeros(len(truth), dtype=np.int64),
             "ignore": np.zeros(len(truth), dtype=np.int64),
         }
@@ -80,20 +80,21 @@ def coco_from_tables(
 
 def coco_results(detections: pd.DataFrame, classes) -> pd.DataFrame:
     """The detections table -> COCO results (image_id = frame_id, category k + 1 for class
-    k, x, y, w, h in the workbench's coordinates, score): what ``dataio.coco``'s
+    k, x, y, w, h in COCO's corner convention, score): what ``dataio.coco``'s
     ``write_coco_results`` writes and ``detections_from_results`` reads back."""
     category = {name: k + 1 for k, name in enumerate(classes)}
     unknown = set(detections["class"]) - set(category)
     if unknown:
         raise ValueError(f"detections: classes {sorted(unknown)} are not among {list(classes)}")
+    xywh = boxes_to_coco(detections[["x1", "y1", "x2", "y2"]].to_numpy(np.float64).reshape(-1, 4))
     return pd.DataFrame(
         {
             "image_id": detections["frame_id"].to_numpy(np.int64),
             "category_id": detections["class"].map(category).to_numpy(np.int64),
-            "x": detections["x1"].to_numpy(np.float64),
-            "y": detections["y1"].to_numpy(np.float64),
-            "w": (detections["x2"] - detections["x1"]).to_numpy(np.float64),
-            "h": (detections["y2"] - detections["y1"]).to_numpy(np.float64),
+            "x": xywh[:, 0],
+            "y": xywh[:, 1],
+            "w": xywh[:, 2],
+            "h": xywh[:, 3],
             "score": detections["score"].to_numpy(np.float64),
         }
     )

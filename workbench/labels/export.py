@@ -1,6 +1,9 @@
 """The label stage's exports as data: COCO detection + keypoint JSON of the kept labels and
 singleshotpose text lines (``dataio.label_dataset`` writes them to disk).
 
+COCO measures pixels from the top-left pixel's corner, the workbench from its centre: the
+shift is applied here, once, by ``boxes.boxes_to_coco`` (and undone by the readers).
+
 singleshotpose (Tekin et al.) labels are 21 numbers per object and image: class index,
 centroid (x, y), the 8 corners in their order, then the x and y ranges of those points, all
 normalised by the image size. Their corner order (from ``get_3D_corners``: min/max over x,
@@ -12,49 +15,51 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from workbench.camera import in_image
+from workbench.boxes import PIXEL_CENTRE_TO_CORNER, boxes_to_coco
+from workbench.transforms import is_rigid_transform
 
 # singleshotpose corner k is our corner SSP_CORNER_ORDER[k] (signs -,-,-; -,-,+; -,+,-; ...).
 SSP_CORNER_ORDER = (0, 4, 3, 7, 1, 5, 2, 6)
 KEYPOINT_NAMES = [f"corner{k}" for k in range(8)] + ["centre"]
 
 
-def coco_dict(scene, frame_labels: pd.DataFrame, classes: list[str]) -> dict:
-    """COCO detection + keypoint JSON of the kept labels (bbox from the projected box,
-    keypoints the 9 control points; v = 2 inside the image, 1 outside)."""
+def coco_dict(scene, frame_labels: pd.DataFrame, classes: list[str], file_name=None) -> dict:
+    """COCO detection + keypoint JSON of the kept labels, as pycocotools and FiftyOne read it.
+
+    Every frame with a valid pose is an image (frames without a kept label included, so a
+    detector run over all frames evaluates); ``file_name(frame)`` names its image (default:
+    the scene folder's relative path). Per annotation: ``bbox`` the object's visible box
+    (the tight box of its pixels, BOP's bbox_visib), ``bbox_obj`` the projected 3D box's
+    extent (BOP's bbox_obj), both in COCO's corner convention (``boxes.boxes_to_coco``);
+    ``area`` the visible pixel count; ``keypoints`` the 9 control points, corner convention,
+    with flags 2 (seen) or 1 (off the image or occluded)."""
+    file_name = file_name or (lambda frame: frame.color_path)
     categories = [
-        {
-            "id": k + 1,
-            "name": name,
-            "supercategory": "",
-            "keypoints": KEYPOINT_NAMES,
-            "skeleton": [],
-        }
+        {"id": k + 1, "name": name, "supercategory": "", "keypoints": KEYPOINT_NAMES, "skeleton": []}
         for k, name in enumerate(classes)
-    ]
-    frames = {f.frame_id: f for f in scene.frames}
-    kept = frame_labels[frame_labels["kept"]]
-    images, annotations = [], []
-    for frame_id in sorted(kept["frame_id"].unique()):
-        f = frames[int(frame_id)]
-        images.append(
-            {
-                "id": int(frame_id),
-                "file_name": f.color_path,
-                "width": f.camera.intrinsics.width,
-                "height": f.camera.intrinsics.height,
-            }
-        )
+    ]  # fmt: skip
+    images = [
+        {"id": int(f.frame_id), "file_name": file_name(f), "width": f.camera.intrinsics.width,
+         "height": f.camera.intrinsics.height}
+        for f in scene.frames
+        if f.valid and is_rigid_transform(f.camera.T_world_from_cam)
+    ]  # fmt: skip
+    listed = {image["id"] for image in images}
+    kept = frame_labels[frame_labels["kept"] & frame_labels["frame_id"].isin(listed)]
+    annotations = []
+    if len(kept):
+        visible = boxes_to_coco(kept[["vis_x1", "vis_y1", "vis_x2", "vis_y2"]].to_numpy(np.float64))
+        projected = boxes_to_coco(kept[["x1", "y1", "x2", "y2"]].to_numpy(np.float64))
     for n, row in enumerate(kept.to_dict("records"), start=1):
-        K = frames[int(row["frame_id"])].camera.intrinsics
-        uv = [(float(row[f"u{k}"]), float(row[f"v{k}"])) for k in range(9)]
-        inside = in_image(uv, K.width, K.height).tolist()
-        keypoints = [x for (u, v), i in zip(uv, inside, strict=True) for x in (u, v, 2 if i else 1)]
-        w, h = row["x2"] - row["x1"], row["y2"] - row["y1"]
+        keypoints = []
+        for k in range(9):
+            u, v = (float(row[f"{a}{k}"]) + PIXEL_CENTRE_TO_CORNER for a in "uv")
+            keypoints += [u, v, int(row[f"kv{k}"])]
         annotations.append(
             {"id": n, "image_id": int(row["frame_id"]), "category_id": classes.index(row["class"]) + 1,
-             "bbox": [float(row["x1"]), float(row["y1"]), float(w), float(h)], "area": float(w * h), "iscrowd": 0,
-             "keypoints": keypoints, "num_keypoints": 9, "object_id": int(row["object_id"])}
+             "bbox": visible[n - 1].tolist(), "bbox_obj": projected[n - 1].tolist(),
+             "area": float(row["visible_pixels"]), "iscrowd": 0, "keypoints": keypoints,
+             "num_keypoints": sum(1 for k in range(9) if row[f"kv{k}"] > 0), "object_id": int(row["object_id"])}
         )  # fmt: skip
     return {"images": images, "annotations": annotations, "categories": categories}
 

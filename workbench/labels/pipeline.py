@@ -8,7 +8,13 @@ objects:   ``too_few_vertices`` (count), ``size_ratio`` (the worst side ratio to
            template, outside ``size_ratio_range``);
 frames:    ``invalid_pose``, ``behind_camera`` (centre z, m), ``centre_outside`` (the centre's
            distance outside the image, px), ``corners_outside`` (corners inside), ``occluded``
-           (occluded fraction by ``occlusion_method``), ``too_small`` (2D box's shorter side, px).
+           (occluded fraction by ``occlusion_method``; 1 when the object has no pixel in the
+           frame's instance image), ``too_small`` (2D box's shorter side, px).
+
+Each label row carries three 2D boxes: x1..y2 the projected 3D box (BOP's bbox_obj), mesh_*
+the projected object vertices, vis_* the tight box of the object's own pixels in the
+instance image (BOP's bbox_visib, with ``visible_pixels``), and per control point a COCO
+visibility flag ``kv0..kv8`` (2 seen, 1 off the image or occluded).
 
 Checks run in that order; the first failing one is the reason. Visible fractions are
 measured for candidates that pass the geometric checks (NaN otherwise).
@@ -23,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.box_table import boxes_to_table
+from workbench.boxes import mask_boxes
 from workbench.camera import in_image, project
 from workbench.labels.canonical import DEFAULT_CLASS_SPECS, ClassSpec, canonicalize, spec_for
 from workbench.labels.fitting import Fit, FitConfig, fit_upright
@@ -261,12 +268,24 @@ def label_frame(
     K = camera.intrinsics
     W, H = K.width, K.height
     pose_ok = frame.valid and is_rigid_transform(camera.T_world_from_cam)
+    ids = [obj.object_id for obj in objects if obj.kept]
+    visible_boxes, visible_pixels = (
+        mask_boxes(instance, ids)
+        if instance is not None
+        else (np.full((len(ids), 4), np.nan), None)
+    )
+    visible = {i: k for k, i in enumerate(ids)}
     for obj in objects:
         if not obj.kept:
             continue
         row = {"scene": scene_name, "frame_id": frame.frame_id, "object_id": obj.object_id, "class": obj.class_name,
                "kept": False, "reason": "kept", "reason_value": math.nan, "visible_fraction_mask": math.nan,
                "visible_fraction_depth": math.nan, "corners_in_image": 0}  # fmt: skip
+        k = visible[obj.object_id]
+        row.update(
+            zip(("vis_x1", "vis_y1", "vis_x2", "vis_y2"), visible_boxes[k].tolist(), strict=True)
+        )
+        row["visible_pixels"] = int(visible_pixels[k]) if visible_pixels is not None else -1
         uv = np.full((9, 2), np.nan)
         if not pose_ok:
             row["reason"] = "invalid_pose"
@@ -290,16 +309,45 @@ def label_frame(
                 row.update(_measure(obj, camera, uv, valid, depth, instance, config))
                 occluded = 1.0 - row[f"visible_fraction_{config.occlusion_method}"]
                 x1, y1, x2, y2 = row["x1"], row["y1"], row["x2"], row["y2"]
-                if not math.isfinite(occluded) or occluded > config.max_occluded_fraction:
+                if row["visible_pixels"] == 0:  # no pixel of its own in the instance image
+                    row["reason"], row["reason_value"] = "occluded", 1.0
+                elif not math.isfinite(occluded) or occluded > config.max_occluded_fraction:
                     row["reason"], row["reason_value"] = "occluded", occluded
                 elif min(x2 - x1, y2 - y1) < config.min_box_px:
                     row["reason"], row["reason_value"] = "too_small", float(min(x2 - x1, y2 - y1))
                 else:
                     row["kept"] = True
+        flags = (
+            keypoint_visibility(camera, obj.box, uv, depth, config.depth_tolerance)
+            if pose_ok
+            else np.zeros(9, np.int64)
+        )
         for k in range(9):
             row[f"u{k}"], row[f"v{k}"] = float(uv[k, 0]), float(uv[k, 1])
+            row[f"kv{k}"] = int(flags[k])
         rows.append(row)
     return rows
+
+
+def keypoint_visibility(camera, box: Box3D, uv, depth, tolerance: float) -> np.ndarray:
+    """COCO visibility flags of the 9 control points: 2 in the image and not behind the
+    surface the depth image sees there (within ``tolerance`` metres; no depth: in the image
+    is enough), 1 otherwise (labelled, not visible: off the image, occluded or behind the
+    camera). (9,) int."""
+    uv = np.asarray(uv, dtype=np.float64)
+    K = camera.intrinsics
+    points = box.control_points()
+    z = (points @ camera.T_cam_from_world[:3, :3].T + camera.T_cam_from_world[:3, 3])[:, 2]
+    finite = np.isfinite(uv).all(axis=1)
+    inside = finite & (z > 0) & in_image(np.where(finite[:, None], uv, -1e9), K.width, K.height)
+    flags = np.where(inside, 2, 1)
+    if depth is not None and inside.any():
+        col = np.clip(np.rint(uv[inside, 0]).astype(np.int64), 0, K.width - 1)
+        row = np.clip(np.rint(uv[inside, 1]).astype(np.int64), 0, K.height - 1)
+        surface = np.asarray(depth)[row, col]
+        hidden = (surface > 0) & np.isfinite(surface) & (z[inside] > surface + tolerance)
+        flags[np.flatnonzero(inside)[hidden]] = 1
+    return flags.astype(np.int64)
 
 
 def _measure(obj: SceneObject, camera, uv, valid, depth, instance, config: LabelConfig) -> dict:
@@ -368,11 +416,19 @@ def label_scene(
         rows += label_frame(frame, objects, depth, instance, config, scene.name)
     columns = ["scene", "frame_id", "object_id", "class", "kept", "reason", "reason_value", "visible_fraction_mask",
                "visible_fraction_depth", "corners_in_image", *[f"{a}{k}" for k in range(9) for a in "uv"],
-               "x1", "y1", "x2", "y2", "mesh_x1", "mesh_y1", "mesh_x2", "mesh_y2", "silhouette_samples"]  # fmt: skip
+               *[f"kv{k}" for k in range(9)], "x1", "y1", "x2", "y2", "mesh_x1", "mesh_y1", "mesh_x2", "mesh_y2",
+               "vis_x1", "vis_y1", "vis_x2", "vis_y2", "visible_pixels", "silhouette_samples"]  # fmt: skip
     frame_labels = pd.DataFrame(rows).reindex(columns=columns)
     if frame_labels.empty:  # keep the column types a non-empty table has
         frame_labels = frame_labels.astype(
-            {"frame_id": "int64", "object_id": "int64", "kept": bool, "corners_in_image": "int64"}
+            {
+                "frame_id": "int64",
+                "object_id": "int64",
+                "kept": bool,
+                "corners_in_image": "int64",
+                "visible_pixels": "int64",
+                **{f"kv{k}": "int64" for k in range(9)},
+            }
         )
     return LabelResult(objects_table(scene, objects, config), frame_labels, sweeps, objects)
 

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from workbench.boxes import boxes_from_coco
 from workbench.dataio.atomic import check_output_dir, output_kind
-from workbench.dataio.checks import confined_path
 from workbench.dataio.coco import read_coco
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
@@ -75,19 +75,26 @@ def _label_samples(folder: Path):
     coco = read_coco(folder / "coco.json")
     names = dict(zip(coco.categories["id"], coco.categories["name"], strict=True))
     files = dict(zip(coco.images["id"], coco.images["file_name"], strict=True))
-    ann = coco.annotations.assign(**{"class": coco.annotations["category_id"].map(names)})
+    ann = coco.annotations
+    xyxy = boxes_from_coco(ann[["x", "y", "w", "h"]].to_numpy(np.float64))
     table = pd.DataFrame(
-        {
-            "frame_id": ann["image_id"], "class": ann["class"], "x1": ann["x"], "y1": ann["y"],
-            "x2": ann["x"] + ann["w"], "y2": ann["y"] + ann["h"],
-        }
+        {"frame_id": ann["image_id"], "class": ann["category_id"].map(names),
+         "x1": xyxy[:, 0], "y1": xyxy[:, 1], "x2": xyxy[:, 2], "y2": xyxy[:, 3]}
     )  # fmt: skip
     by_frame = {k: g for k, g in table.groupby("frame_id")}
     frames = []
     for frame in scene.frames:
         if frame.frame_id in files:
-            rel = files[frame.frame_id]
-            confined_path(scene.root, rel, folder / "coco.json", key="file_name")
+            # file_name is relative to the label folder; it must name this frame's image in
+            # the scene (nothing else is read).
+            named = (folder / files[frame.frame_id]).resolve()
+            if named != frame_image_path(scene, frame, "color").resolve():
+                raise DataFormatError(
+                    folder / "coco.json",
+                    f"file_name {files[frame.frame_id]!r} of image {frame.frame_id} is not the "
+                    f"scene's image {frame.color_path!r}",
+                    key="images.file_name",
+                )
             frames.append(frame)
     return scene, frames, lambda f: by_frame.get(f.frame_id)
 

@@ -13,6 +13,7 @@ intact, is skipped.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,11 +92,26 @@ def write_labels(
     return write_label_dataset(
         target,
         tables,
-        coco_dict(scene, result.frame_labels, classes),
+        coco_dict(scene, result.frame_labels, classes, image_names_from(target, scene)),
         singleshotpose_lines(result.frame_labels, scene, classes),
         manifest,
         list(inputs) or ([scene.root] if scene.root is not None else []),
     )
+
+
+def image_names_from(folder: Path, scene: Scene):
+    """frame -> its colour image's path relative to ``folder`` (the label folder), so that
+    COCO's ``file_name`` opens from where coco.json lies (pycocotools, FiftyOne with the
+    labels folder as data path); scene and labels moved together stay valid."""
+    base = Path(folder).resolve()
+    root = Path(scene.root).resolve() if scene.root is not None else None
+
+    def name(frame) -> str:
+        if root is None:
+            return frame.color_path
+        return Path(os.path.relpath(root / frame.color_path, base)).as_posix()
+
+    return name
 
 
 def label_one(job: SceneJob) -> dict:
