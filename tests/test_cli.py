@@ -113,3 +113,77 @@ def test_evaluate_rejects_unknown_image(tmp_path, capsys):
     (tmp_path / "dt.json").write_text(json.dumps(results))
     assert main(["evaluate", str(tmp_path / "gt.json"), str(tmp_path / "dt.json")]) == 2
     assert "image_id 123456 is not in the ground truth" in capsys.readouterr().err
+
+
+def _leaf_parsers(parser, path=()):
+    import argparse
+
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield path, parser
+    for action in subs:
+        for name, child in action.choices.items():
+            yield from _leaf_parsers(child, (*path, name))
+
+
+def test_every_command_has_quiet_and_help_with_defaults():
+    from workbench.cli import build_parser
+
+    leaves = list(_leaf_parsers(build_parser()))
+    assert {path for path, _ in leaves} >= {
+        ("info",), ("import",), ("recipe",), ("labels",), ("backproject",), ("evaluate",),
+        ("train", "detector"), ("detect",),
+    }  # fmt: skip
+    for path, parser in leaves:
+        assert "--quiet" in parser._option_string_actions, path
+        text = parser.format_help()
+        for action in parser._actions:
+            default = action.default
+            if action.option_strings and action.nargs != 0 and default is not None:
+                if default is not False and default != "==SUPPRESS==":
+                    assert f"(default: {default})" in " ".join(text.split()), (path, action.dest)
+
+
+def test_version(capsys):
+    from importlib import metadata
+
+    import pytest
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"workbench {metadata.version('workbench')}"
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """``workbench evaluate ... | head``: the reader leaves, the command ends without a
+    traceback or Python's 'Exception ignored' message."""
+    from tests.evaluate.coco_cases import random_case
+
+    data, results = random_case(np.random.default_rng(3), n_images=20, n_cats=3)
+    (tmp_path / "gt.json").write_text(json.dumps(data))
+    (tmp_path / "dt.json").write_text(json.dumps(results))
+    process = subprocess.Popen(
+        [sys.executable, "-m", "workbench.cli", "evaluate", str(tmp_path / "gt.json"), str(tmp_path / "dt.json")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    process.stdout.close()  # the reader is gone before the first line is written
+    stderr = process.stderr.read().decode()
+    process.wait()
+    assert process.returncode == 141, stderr
+    assert "Traceback" not in stderr and "BrokenPipe" not in stderr and "Exception" not in stderr
+
+
+def test_quiet_silences_messages_but_not_results(tmp_path, capsys):
+    from tests.evaluate.coco_cases import random_case
+
+    data, results = random_case(np.random.default_rng(5), n_images=5, n_cats=2)
+    (tmp_path / "gt.json").write_text(json.dumps(data))
+    (tmp_path / "dt.json").write_text(json.dumps(results))
+    args = ["evaluate", str(tmp_path / "gt.json"), str(tmp_path / "dt.json")]
+    assert main([*args, "--out", str(tmp_path / "s.json")]) == 0
+    loud = capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "s.json"), "--quiet"]) == 0
+    quiet = capsys.readouterr()
+    assert "wrote" in loud.err and quiet.err == ""
+    assert quiet.out == loud.out and "AP50" in quiet.out

@@ -37,6 +37,20 @@ def entity_rows(path, entity, column):
     return out
 
 
+def column_values(path, entity, column) -> list:
+    """Every value of ``column`` logged at ``entity`` (flattened over rows)."""
+    store = rr_chunk.RrdReader(str(path)).store()
+    values = []
+    for chunk in store.stream().to_chunks():
+        if chunk.entity_path != entity:
+            continue
+        table = pa.Table.from_batches([chunk.to_record_batch()])
+        if column in table.column_names:
+            for value in table.column(column).to_pylist():
+                values += value if isinstance(value, list) else [value]
+    return values
+
+
 @pytest.fixture(scope="module")
 def labelled(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rec")
@@ -64,10 +78,17 @@ def test_label_recording_layout(labelled):
     scene, _, record = labelled
     schema = rr_chunk.RrdReader(str(record)).store().schema()
     paths = set(schema.entity_paths())
-    for entity in ("/world/mesh", "/world/camera", "/world/camera/image", "/world/camera/image/rgb", "/world/camera/image/depth",
-                   "/world/camera/image/instance", "/world/camera/image/control_points", "/world/camera/image/boxes/kept",
-                   "/world/labels/kept", "/counts/kept"):  # fmt: skip
+    for entity in ("/world/mesh/structure", "/world/mesh/objects", "/world/truth", "/world/camera",
+                   "/world/camera/image", "/world/camera/image/rgb", "/world/camera/image/control_points",
+                   "/world/camera/image/boxes/kept", "/world/labels/kept", "/counts/kept", "/about"):  # fmt: skip
         assert entity in paths, entity
+    # Review recordings stay small: colour as JPEG, no depth or instance images.
+    assert "/world/camera/image/depth" not in paths and "/world/camera/image/instance" not in paths
+    media = column_values(record, "/world/camera/image/rgb", "EncodedImage:media_type")
+    assert media and set(media) == {"image/jpeg"}
+    about = " ".join(column_values(record, "/about", "TextDocument:text"))
+    assert f"frames recorded: all {len(scene.frames)} frames" in about
+    assert "vermillion" in about and "structure" in about
     timelines = {str(c) for c in schema.index_columns()}
     assert any("frame" in t for t in timelines) and any("sweep_offset_deg" in t for t in timelines)
 
@@ -82,6 +103,7 @@ def test_boxes_per_frame_equal_kept_labels(labelled):
     points = entity_rows(record, "/world/camera/image/control_points", "Points2D:positions")
     assert all(points[f] == 9 * kept[f] for f in kept)
     counts = entity_rows(record, "/counts/kept", "Scalars:scalars")
+    counts.pop(None)  # the series' static style (colour, name)
     assert len(counts) == len(kept)
 
 
@@ -105,7 +127,9 @@ def test_scene_recording_from_recipe(tmp_path):
         == 0
     )
     schema = rr_chunk.RrdReader(str(record)).store().schema()
-    assert {"/world/mesh", "/world/truth", "/world/camera/image/rgb"} <= set(schema.entity_paths())
+    assert {"/world/mesh/objects", "/world/truth", "/world/camera/image/rgb", "/about"} <= set(
+        schema.entity_paths()
+    )
     cameras = entity_rows(record, "/world/camera", "Transform3D:translation")
     assert len(cameras) == len(read_scene(out).frames)
 
@@ -129,9 +153,29 @@ def test_backprojection_recording(tmp_path):
         == 0
     )
     paths = set(rr_chunk.RrdReader(str(record)).store().schema().entity_paths())
-    for entity in ("/world/mesh", "/world/merged", "/world/rays", "/world/hits", "/world/view_boxes",
+    for entity in ("/world/mesh/objects", "/world/truth", "/about", "/world/merged", "/world/rays", "/world/hits", "/world/view_boxes",
                    "/world/camera/image/detections", "/world/camera/image/reprojected"):  # fmt: skip
         assert entity in paths, entity
     objects = pd.read_parquet(tmp_path / "bp" / "objects.parquet")
     merged = entity_rows(record, "/world/merged", "Boxes3D:half_sizes")
     assert list(merged.values()) == [len(objects)]
+    # Every frame is recorded unless a step is asked for, and the recording says which.
+    cameras = entity_rows(record, "/world/camera", "Transform3D:translation")
+    scene = read_scene(scene_dir)
+    assert len(cameras) == sum(f.valid for f in scene.frames)
+    about = " ".join(column_values(record, "/about", "TextDocument:text"))
+    assert f"frames recorded: all {len(scene.frames)} frames" in about
+
+
+def test_backprojection_recording_with_a_frame_step_says_so(tmp_path, capsys):
+    scene_dir = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    record = tmp_path / "bp.rrd"
+    args = ["backproject", str(scene_dir), "--oracle", "perfect", "--out", str(tmp_path / "bp")]
+    assert cli([*args, "--record", str(record), "--record-frame-step", "3"]) == 0
+    n = len(read_scene(scene_dir).frames)
+    said = f"{len(range(0, n, 3))} of {n} frames (every 3th)"
+    assert said in capsys.readouterr().err
+    assert said in " ".join(column_values(record, "/about", "TextDocument:text"))
+    assert len(entity_rows(record, "/world/camera", "Transform3D:translation")) == len(
+        range(0, n, 3)
+    )

@@ -25,13 +25,22 @@ from workbench.cli.common import (
     COUNT,
     POSITIVE,
     UNIT,
+    Parser,
     _check_record,
     _media,
     _number,
     _write_recording,
+    add_quiet_everywhere,
+    say,
+    set_quiet,
+    step,
 )
 
 IMPORT_FORMATS = ("scannet", "tum", "colmap")
+# Stage recordings log the colour image (as JPEG); depth and instance images stay in the
+# scene folder (``recipe`` / ``import --record`` record them), which keeps review
+# recordings of hundreds of frames to tens of MB.
+RECORDED_IMAGES = ("color",)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -61,7 +70,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     _check_record(args.record, inputs + [args.out])
     out = write_scene(scene, args.out, inputs=inputs)
     print(describe(scene))
-    print(f"wrote {out}")
+    say(f"wrote {out}")
     if args.record:
         from workbench.viz import record_scene
 
@@ -119,7 +128,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.out:
         with owned_file(args.out, inputs, is_workbench_json, "--out", "summary JSON") as tmp:
             tmp.write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
-        print(f"wrote {args.out}")
+        say(f"wrote {args.out}")
     return 0
 
 
@@ -138,7 +147,7 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     )
     scene = read_scene(out)
     print(describe(scene))
-    print(f"wrote {out} in {time.perf_counter() - start:.1f} s")
+    say(f"wrote {out} in {time.perf_counter() - start:.1f} s")
     if args.record:
         from workbench.viz import record_scene
 
@@ -196,19 +205,22 @@ def record_label_runs(scene_dirs, folders, record: Path, frame_step: int = 1) ->
     from workbench.dataio.scene_folder import read_scene
     from workbench.pipelines.labels import read_labels
     from workbench.viz import record_labels
+    from workbench.viz.common import describe_frames
 
     written = []
     paths = _label_recording_paths(scene_dirs, Path(record))
     for (scene_dir, path), folder in zip(paths.items(), folders, strict=True):
         scene = read_scene(scene_dir)
         result = read_labels(folder)
-        _write_recording(
-            path,
-            list(scene_dirs),
-            lambda tmp, scene=scene, result=result: record_labels(
-                scene, result, tmp, _media(scene), frame_step=frame_step
-            ),
-        )
+        frames = describe_frames(len(scene.frames[::frame_step]), len(scene.frames), frame_step)
+        with step(f"recording {frames} of {scene.name}"):
+            _write_recording(
+                path,
+                list(scene_dirs),
+                lambda tmp, scene=scene, result=result: record_labels(
+                    scene, result, tmp, _media(scene, RECORDED_IMAGES), frame_step=frame_step
+                ),
+            )
         written.append(path)
     return written
 
@@ -223,11 +235,16 @@ def cmd_backproject(args: argparse.Namespace) -> int:
     inputs = [args.scene] + [p for p in (args.detections, args.model) if p]
     check_output_dir(args.out, "backprojection", inputs)
     _check_record(args.record, inputs + [args.out])
-    scene = read_scene(args.scene)
+    with step(f"reading {args.scene}"):
+        scene = read_scene(args.scene)
     has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
-    truth_2d = bp.truth_boxes(scene) if has_truth else None
+    truth_2d = None
+    if has_truth:
+        with step(f"truth boxes from {len(scene.frames)} instance masks"):
+            truth_2d = bp.truth_boxes(scene, progress=not args.quiet)
     if args.model:
-        detections = models.model_detections(args, scene)
+        with step(f"detecting with {args.model}"):
+            detections = models.model_detections(args, scene)
     elif args.detections:
         from workbench.dataio.coco import detections_from_results, read_coco_results
 
@@ -243,8 +260,11 @@ def cmd_backproject(args: argparse.Namespace) -> int:
         ),
         args.merge_iou,
     )
-    mesh = bp.mesh_index(scene)
-    result = bp.run(config, scene, detections, truth_2d, mesh)
+    with step(f"mesh index ({scene.mesh.n_faces if scene.mesh else 0} faces)"):
+        mesh = bp.mesh_index(scene)
+    n_frames = detections["frame_id"].nunique()
+    with step(f"lifting {len(detections)} detections on {n_frames} frames, merging, evaluating"):
+        result = bp.run(config, scene, detections, truth_2d, mesh)
     bp.write(result, args.out, inputs)
     summary = result.summary()
     for key in (
@@ -257,35 +277,44 @@ def cmd_backproject(args: argparse.Namespace) -> int:
     print(f"rays             {summary['rays']}")
     if "counts" in summary:
         print(f"objects          {summary['counts']}")
-    print(f"wrote {args.out}")
+    say(f"wrote {args.out}")
     if args.record:
         from workbench.viz import record_backprojection
+        from workbench.viz.common import describe_frames
 
-        review = bp.review_data(scene, detections, result.objects, mesh)
-        _write_recording(
-            args.record,
-            inputs + [args.out],
-            lambda path: record_backprojection(
-                scene,
-                detections,
-                result.view_boxes,
-                result.objects,
-                path,
-                review,
-                _media(scene, ("color",)),
-            ),
-        )
+        step_ = args.record_frame_step
+        recorded = scene.frames[::step_]
+        ids = {f.frame_id for f in recorded}
+        with step("rays and reprojected boxes for the recording"):
+            review = bp.review_data(
+                scene, detections[detections["frame_id"].isin(ids)], result.objects, mesh
+            )
+        frames = describe_frames(len(recorded), len(scene.frames), step_)
+        with step(f"recording {frames}"):
+            _write_recording(
+                args.record,
+                inputs + [args.out],
+                lambda path: record_backprojection(
+                    scene, detections, result.view_boxes, result.objects, path, review,
+                    _media(scene, RECORDED_IMAGES), frame_step=step_,
+                ),
+            )  # fmt: skip
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from importlib import metadata
+
+    parser = Parser(
         prog="workbench",
         description="Dataflow workbench for 2D-3D object detection on reconstructions.",
     )
+    parser.add_argument(
+        "--version", action="version", version=f"workbench {metadata.version('workbench')}"
+    )
     sub = parser.add_subparsers(dest="command")
     info = sub.add_parser("info", help="summarise a scene folder")
-    info.add_argument("scene", type=Path)
+    info.add_argument("scene", type=Path, help="scene folder")
     info.set_defaults(func=cmd_info)
     imp = sub.add_parser("import", help="convert a dataset into a scene folder")
     imp.add_argument("format", choices=IMPORT_FORMATS)
@@ -302,12 +331,11 @@ def build_parser() -> argparse.ArgumentParser:
     imp.set_defaults(func=cmd_import)
     rec = sub.add_parser("recipe", help="generate a procedural scene (the embedded default data)")
     rec.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd"))
-    rec.add_argument("--preset", choices=("tiny", "default"), default="default")
-    rec.add_argument("--seed", type=_number(int, minimum=0), default=0)
+    rec.add_argument("--preset", choices=("tiny", "default"), default="default", help="scene size")
+    rec.add_argument("--seed", type=_number(int, minimum=0), default=0, help="random seed")
     rec.add_argument(
         "--out", type=Path, required=True, help="scene folder to write (replaced atomically)"
     )
-    rec.add_argument("--quiet", action="store_true", help="no progress bar")
     rec.add_argument(
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
     )
@@ -324,7 +352,6 @@ def build_parser() -> argparse.ArgumentParser:
     lab.add_argument(
         "--force", action="store_true", help="relabel even when inputs and config are unchanged"
     )
-    lab.add_argument("--quiet", action="store_true")
     lab.add_argument(
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the labels"
     )
@@ -333,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     bp = sub.add_parser(
         "backproject", help="lift 2D detections onto the mesh, merge across views, evaluate"
     )
-    bp.add_argument("scene", type=Path)
+    bp.add_argument("scene", type=Path, help="scene folder")
     src = bp.add_mutually_exclusive_group(required=True)
     src.add_argument(
         "--detections", type=Path, help="COCO result file (category ids 1..K = the scene's classes)"
@@ -344,7 +371,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("perfect", "default", "hard"),
         help="noisy-oracle detections from the truth",
     )
-    bp.add_argument("--method", choices=("core", "dense", "faces", "faces_cc"), default="faces_cc")
+    bp.add_argument(
+        "--method",
+        choices=("core", "dense", "faces", "faces_cc"),
+        default="faces_cc",
+        help="how a detection becomes a 3D box (see the README)",
+    )
     bp.add_argument("--merge-iou", type=UNIT, default=0.6, help="3D IoU to merge views, in [0, 1]")
     bp.add_argument("--dense-step", type=POSITIVE, default=8.0, help="pixels between dense rays")
     bp.add_argument(
@@ -353,17 +385,20 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="faces_cc: join same-class parts closer than this (scene units; 0: shared vertices)",
     )
-    bp.add_argument("--out", type=Path, required=True)
+    bp.add_argument("--out", type=Path, required=True, help="result folder to write")
     bp.add_argument(
         "--score-threshold", type=UNIT, default=None, help="--model: default the model's"
     )
     models.add_device_options(bp)
     bp.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    bp.add_argument("--record-frame-step", type=COUNT, default=1, help="record every N-th frame")
     bp.set_defaults(func=cmd_backproject)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
     ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")
     ev.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")
-    ev.add_argument("--metric", choices=("coco", "voc07", "voc"), default="coco")
+    ev.add_argument(
+        "--metric", choices=("coco", "voc07", "voc"), default="coco", help="AP definition"
+    )
     ev.add_argument(
         "--iou",
         type=UNIT,
@@ -374,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, default=None, help="write the summary numbers as JSON")
     ev.set_defaults(func=cmd_evaluate)
     models.add_commands(sub)
+    add_quiet_everywhere(parser)
     return parser
 
 
@@ -388,8 +424,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     prefix = f"workbench {args.command}: error:"
+    set_quiet(getattr(args, "quiet", False))
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # inside the try: a closed pipe is found here, not at exit
+        return code
+    except BrokenPipeError:
+        # The reader went away (``workbench evaluate ... | head``): stop quietly. Python
+        # would report the failed flush of stdout at exit, so point it at /dev/null.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print(
             f"workbench {args.command}: interrupted (outputs are old or new, never partial)",

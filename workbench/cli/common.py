@@ -1,10 +1,80 @@
-"""What the commands share: recordings written safely, numeric option types, frame media."""
+"""What the commands share: the parser (defaults in --help, --quiet on every command),
+messages and step timings that --quiet silences, recordings written safely, numeric
+option types, frame media."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import sys
+import time
 from pathlib import Path
+
+_QUIET = False
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """--help with each option's default (when it has one worth saying)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if (
+            "%(default)" not in text
+            and action.option_strings
+            and default is not None
+            and default is not False
+            and default is not argparse.SUPPRESS
+            and action.nargs != 0
+        ):
+            text += (" " if text else "") + "(default: %(default)s)"
+        return text
+
+
+class Parser(argparse.ArgumentParser):
+    """The workbench's argument parser: ``HelpFormatter`` for it and its sub-commands."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+def add_quiet_everywhere(parser: argparse.ArgumentParser) -> None:
+    """Give every leaf command a --quiet flag (no progress bars, no messages; results and
+    errors are still printed)."""
+    actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not actions:
+        if "--quiet" not in parser._option_string_actions:
+            parser.add_argument(
+                "--quiet", action="store_true", help="no progress bars or messages, results only"
+            )
+        return
+    for action in actions:
+        for child in set(action.choices.values()):
+            add_quiet_everywhere(child)
+
+
+def set_quiet(quiet: bool) -> None:
+    """Silence ``say`` and ``step`` (main sets it from --quiet)."""
+    global _QUIET
+    _QUIET = bool(quiet)
+
+
+def say(message: str) -> None:
+    """A progress or status line on stderr (results go to stdout); nothing under --quiet."""
+    if not _QUIET:
+        print(message, file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def step(what: str):
+    """``what ...`` when a step starts and ``what: N.N s`` when it ends (stderr), so that a
+    run that takes a while is never silent; nothing under --quiet."""
+    say(f"{what} ...")
+    start = time.perf_counter()
+    yield
+    say(f"{what}: {time.perf_counter() - start:.1f} s")
 
 
 def _media(scene, kinds=("color", "depth", "instance")):
@@ -29,7 +99,7 @@ def _write_recording(path: Path, inputs, write) -> Path:
 
     with owned_file(path, inputs, is_recording, "--record", "rerun recording") as tmp:
         write(tmp)
-    print(f"recording: {path}  (open with: rerun {path})")
+    say(f"recording: {path}  (open with: rerun {path})")
     return Path(path)
 
 

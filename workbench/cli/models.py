@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from workbench.cli.common import COUNT, UNIT, _check_record, _media, _write_recording
+from workbench.cli.common import COUNT, UNIT, _check_record, _media, _write_recording, say, step
 
 N_RECORDED_SAMPLES = 4
 
@@ -47,9 +47,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     validation = list(args.val or [])
     if not validation and len(data) >= 2:
         validation = [data.pop()]
-        print(f"validation split by scene: {validation[0]} (the last DATA; --val to choose)")
+        say(f"validation split by scene: {validation[0]} (the last DATA; --val to choose)")
     elif not validation:
-        print("one DATA folder and no --val: training without a validation split")
+        say("one DATA folder and no --val: training without a validation split")
     inputs = data + validation
     check_output_dir(args.out, "model", inputs)
     _check_record(args.record, inputs + [args.out])
@@ -63,7 +63,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if recorder:
             recorder.close()
     last = result.manifest.get("history", [{}])[-1]
-    print(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
+    say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
     if last.get("validation"):
         v = last["validation"]
         print(f"validation AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}  AP75 {v['AP75']:.4f}")
@@ -104,7 +104,7 @@ class _Recorder:
 
         self.recorder.close()
         self._context.__exit__(*sys.exc_info())
-        print(f"recording: {self.record}  (open with: rerun {self.record})")
+        say(f"recording: {self.record}  (open with: rerun {self.record})")
 
 
 def _training_recorder(record: Path, validation, config) -> _Recorder:
@@ -142,7 +142,8 @@ def cmd_detect(args: argparse.Namespace) -> int:
     _check_record(args.record, inputs + [args.out])
     scene = read_scene(args.scene)
     detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
-    detections = detect_scene(scene, detector)
+    with step(f"detecting on {len(scene.frames)} frames of {scene.name}"):
+        detections = detect_scene(scene, detector, progress=not args.quiet)
     write_coco_results(args.out, coco_results(detections, scene.classes))
     print(f"{len(detections)} detections on {len({*detections['frame_id']})} frames -> {args.out}")
     evaluation = evaluate_scene(scene, detections)
@@ -170,11 +171,11 @@ def model_detections(args: argparse.Namespace, scene):
     from workbench.pipelines.detection import detect_scene, load_detector
 
     detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
-    return detect_scene(scene, detector)
+    return detect_scene(scene, detector, progress=not args.quiet)
 
 
 def add_device_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
     parser.add_argument("--threads", type=COUNT, default=2, help="torch CPU threads")
 
 
@@ -187,16 +188,15 @@ def add_commands(sub) -> None:
     det.add_argument("--val", nargs="+", type=Path, default=None,
                      help="validation data (default: the last DATA when there are several)")  # fmt: skip
     det.add_argument("--config", type=Path, default=None, help="JSON with TrainConfig fields")
-    det.add_argument("--epochs", type=COUNT, default=None)
-    det.add_argument("--device", choices=("cpu", "cuda"), default=None)
+    det.add_argument("--epochs", type=COUNT, default=None, help="default: the config's (30)")
+    det.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cpu")
     det.add_argument("--threads", type=COUNT, default=None, help="torch CPU threads")
     det.add_argument("--resume", action="store_true", help="go on from --out's last checkpoint")
-    det.add_argument("--quiet", action="store_true", help="no progress bar")
     det.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     det.set_defaults(func=cmd_train)
 
     dt = sub.add_parser("detect", help="run a trained detector on a scene -> COCO results")
-    dt.add_argument("scene", type=Path)
+    dt.add_argument("scene", type=Path, help="scene folder")
     dt.add_argument("--model", type=Path, required=True, help="model folder (workbench train)")
     dt.add_argument("--out", type=Path, required=True, help="COCO result file to write")
     dt.add_argument("--score-threshold", type=UNIT, default=None, help="default: the model's")

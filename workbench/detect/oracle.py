@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import iou_2d
+from workbench.boxes import iou_2d, mask_boxes
 from workbench.structs import Scene
 
 
@@ -71,22 +71,14 @@ def truth_boxes_2d(scene: Scene, instance_images, min_pixels: int = 50) -> pd.Da
         if mask is None:
             continue
         ids, counts = np.unique(mask[mask >= 0], return_counts=True)
-        for object_id, count in zip(ids, counts, strict=True):
-            if count < min_pixels or int(object_id) not in id_to_class:
-                continue
-            vs, us = np.nonzero(mask == object_id)
-            rows.append(
-                (
-                    frame.frame_id,
-                    int(object_id),
-                    id_to_class[int(object_id)],
-                    us.min() - 0.5,
-                    vs.min() - 0.5,
-                    us.max() + 0.5,
-                    vs.max() + 0.5,
-                    int(count),
-                )
-            )
+        keep = [
+            int(i) for i, n in zip(ids, counts, strict=True) if n >= min_pixels and int(i) in id_to_class
+        ]  # fmt: skip
+        boxes, n_pixels = mask_boxes(mask, keep)
+        rows += [
+            (frame.frame_id, object_id, id_to_class[object_id], *box.tolist(), int(n))
+            for object_id, box, n in zip(keep, boxes, n_pixels, strict=True)
+        ]
     return pd.DataFrame(
         rows, columns=["frame_id", "object_id", "class", "x1", "y1", "x2", "y2", "n_pixels"]
     )

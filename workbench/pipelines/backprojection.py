@@ -30,6 +30,7 @@ from workbench.fuse.merge import merge_views
 from workbench.lift.backproject import backproject
 from workbench.lift.config import METHOD_NAMES, LiftConfig
 from workbench.lift.mesh_index import MeshIndex
+from workbench.pipelines.progress import frames_progress
 from workbench.structs import Scene
 
 THRESHOLDS_2D = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
@@ -154,9 +155,16 @@ class BackprojectResult:
         return summary
 
 
-def truth_boxes(scene: Scene, min_pixels: int = 50) -> pd.DataFrame:
-    """``detect.oracle.truth_boxes_2d`` with the instance masks read from the scene folder."""
-    return truth_boxes_2d(scene, lambda frame: read_frame_images(scene, frame)[1], min_pixels)
+def truth_boxes(scene: Scene, min_pixels: int = 50, progress: bool = False) -> pd.DataFrame:
+    """``detect.oracle.truth_boxes_2d`` with the instance masks read from the scene folder
+    (a progress bar over the frames with ``progress``)."""
+    read = frames_progress(
+        lambda frame: read_frame_images(scene, frame)[1],
+        len(scene.frames),
+        "instance masks",
+        progress,
+    )
+    return truth_boxes_2d(scene, read, min_pixels)
 
 
 def mesh_index(scene: Scene, use_segmenter_labels: bool = True) -> MeshIndex:

@@ -37,6 +37,7 @@ from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
 from workbench.models.config import from_dict, to_dict
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
 from workbench.models.train import EpochReport, TrainConfig, optimizer_tensors, train_detector
+from workbench.pipelines.progress import frames_progress
 from workbench.structs import Scene
 
 
@@ -285,9 +286,17 @@ def load_detector(
     )
 
 
-def detect_scene(scene: Scene, detector: TorchDetector) -> pd.DataFrame:
-    """The detector on every valid frame with a colour image (read from the scene folder)."""
-    return detector(scene, lambda frame: read_color(frame_image_path(scene, frame, "color")))
+def detect_scene(scene: Scene, detector: TorchDetector, progress: bool = False) -> pd.DataFrame:
+    """The detector on every valid frame with a colour image (read from the scene folder; a
+    progress bar over the frames with ``progress``)."""
+    frames = [f for f in scene.frames if f.valid and f.color_path]
+    read = frames_progress(
+        lambda frame: read_color(frame_image_path(scene, frame, "color")),
+        len(frames),
+        "detect",
+        progress,
+    )
+    return detector(scene, read)
 
 
 @dataclass

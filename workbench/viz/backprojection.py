@@ -1,5 +1,6 @@
 """Recording a back-projection run: detections, sampled rays and their hits, per-view and
-merged 3D boxes, and the merged boxes reprojected into each frame."""
+merged 3D boxes, the merged boxes reprojected into each frame, and an "about" note with the
+frames recorded and the colours."""
 
 from __future__ import annotations
 
@@ -10,13 +11,23 @@ import numpy as np
 from workbench.box_table import boxes_from_table
 from workbench.structs import Box3D
 from workbench.viz.common import (
+    HIGHLIGHT,
+    KEPT,
+    NEUTRAL,
+    PREDICTED,
+    REPROJECTED,
+    TRUTH,
     _rr,
-    eye_controls,
+    describe_frames,
+    frustum_length,
+    legend,
+    log_about,
     log_boxes,
     log_camera,
     log_images,
     new_recording,
     scene_eye,
+    spatial_3d_view,
 )
 from workbench.viz.scene import log_scene_static
 
@@ -37,15 +48,17 @@ def _log_boxes_2d(rec, entity: str, table, labels, color) -> None:
 
 def backprojection_blueprint(scene, centres):
     """3D view opening at the first camera, looking at the merged boxes, beside the camera's
-    2D view (detections and reprojected boxes)."""
+    2D view (detections and reprojected boxes) and the recording's note."""
     import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(
-                origin="/world", name="3D", eye_controls=eye_controls(scene_eye(scene, centres))
+            spatial_3d_view(scene_eye(scene, centres)),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="/world/camera/image", name="camera"),
+                rrb.TextDocumentView(origin="/about", name="about"),
+                row_shares=[3, 1],
             ),
-            rrb.Spatial2DView(origin="/world/camera/image", name="camera"),
             column_shares=[3, 2],
         ),
         collapse_panels=True,
@@ -60,13 +73,14 @@ def record_backprojection(
     path,
     review: dict | None = None,
     images=None,
-    max_frames: int | None = 40,
+    max_frames: int | None = None,
+    frame_step: int = 1,
 ) -> Path:
     """Back-projection review: the mesh and truth; merged boxes (static); per frame the
     camera, colour image (``images(frame)``), detections, sampled rays with their hits
     (``review["rays"]``), per-view boxes, and the merged boxes reprojected into the frame
-    (``review["reprojected"]``). The 3D view opens at the first camera, looking at the
-    merged boxes."""
+    (``review["reprojected"]``), for every ``frame_step``-th frame (the first
+    ``max_frames``). The 3D view opens at the first camera, looking at the merged boxes."""
     rr = _rr()
     review = review or {}
     rays = review.get("rays", {})
@@ -89,23 +103,33 @@ def record_backprojection(
                     f"{c} ({n} views)"
                     for c, n in zip(objects["class"], objects["n_views"], strict=True)
                 ],
-                colors=[(0, 220, 90)] * len(objects),
+                colors=[KEPT] * len(objects),
                 static=True,
             )
+        frames = scene.frames[:max_frames:frame_step]
+        log_about(
+            rec,
+            f"Back-projection on {scene.name}",
+            [f"frames recorded: {describe_frames(len(frames), len(scene.frames), frame_step)}",
+             f"{len(detections)} detections, {len(objects)} merged objects",
+             legend(("truth", TRUTH), ("merged boxes", KEPT), ("detections and per-view boxes", PREDICTED),
+                    ("merged boxes reprojected", REPROJECTED), ("ray hits", HIGHLIGHT), ("rays that missed", NEUTRAL))],
+        )  # fmt: skip
         by_frame = dict(tuple(detections.groupby("frame_id")))
         boxes_by_frame = dict(tuple(view_boxes.groupby("frame_id")))
-        for frame in scene.frames[:max_frames]:
+        frustum = frustum_length(scene)
+        for frame in frames:
             if not frame.valid:
                 continue
             rec.set_time("frame", sequence=frame.frame_id)
-            log_camera(rec, frame.camera)
+            log_camera(rec, frame.camera, frustum=frustum)
             if images is not None:
                 media = images(frame)
                 log_images(rec, rgb_encoded=media.get("rgb_encoded"), rgb=media.get("rgb"))
             dets = by_frame.get(frame.frame_id)
             if dets is not None:
                 labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
-                _log_boxes_2d(rec, "world/camera/image/detections", dets, labels, (255, 200, 0))
+                _log_boxes_2d(rec, "world/camera/image/detections", dets, labels, PREDICTED)
             if frame.frame_id in rays:
                 origins, ends, hit = rays[frame.frame_id]
                 rec.log(
@@ -113,16 +137,14 @@ def record_backprojection(
                     rr.LineStrips3D(
                         np.stack([origins, ends], axis=1),
                         radii=0.002,
-                        colors=np.where(hit[:, None], [[255, 200, 0]], [[160, 160, 160]]).astype(
-                            np.uint8
-                        ),
+                        colors=np.where(hit[:, None], [HIGHLIGHT], [NEUTRAL]).astype(np.uint8),
                     ),
                 )
-                rec.log("world/hits", rr.Points3D(ends[hit], radii=0.01, colors=(255, 80, 0)))
+                rec.log("world/hits", rr.Points3D(ends[hit], radii=0.01, colors=HIGHLIGHT))
             rp = reprojected_by_frame.get(frame.frame_id)
             if rp is not None:
                 _log_boxes_2d(
-                    rec, "world/camera/image/reprojected", rp, list(rp["class"]), (0, 220, 90)
+                    rec, "world/camera/image/reprojected", rp, list(rp["class"]), REPROJECTED
                 )
             vb = boxes_by_frame.get(frame.frame_id)
             if vb is not None:
@@ -133,7 +155,7 @@ def record_backprojection(
                     "world/view_boxes",
                     boxes,
                     labels=list(vb["class"]),
-                    colors=[(255, 140, 0)] * len(boxes),
+                    colors=[PREDICTED] * len(boxes),
                 )
     finally:
         rec.flush()

@@ -1,12 +1,37 @@
-"""What every recording shares: the recording stream, the blueprint, and the loggers of
-meshes, boxes, cameras, images and scalars. Loggers take parsed data (arrays, encoded image
-bytes, stage tables) and only log; they read no files."""
+"""What every recording shares: the recording stream, the colours, the blueprint parts, and
+the loggers of meshes, boxes, cameras, images, scalars and the recording's own description.
+Loggers take parsed data (arrays, encoded image bytes, stage tables) and only log; they read
+no files.
+
+Colours are the Okabe-Ito palette (distinct for the common forms of colour blindness): truth
+blue, kept / true positive bluish green, dropped / false positive vermillion, predicted
+orange, missed reddish purple, reprojected sky blue; each drop reason has its own colour in
+the per-frame counts. Colour images are logged as JPEG and instance masks not at all by
+default, so that a review recording of hundreds of frames stays in the tens of MB.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from workbench.transforms import matrix_to_quat
+
+# Okabe & Ito (2008), "Color universal design".
+TRUTH = (0, 114, 178)  # blue
+KEPT = (0, 158, 115)  # bluish green (also: true positive, merged boxes)
+DROPPED = (213, 94, 0)  # vermillion (also: false positive)
+PREDICTED = (230, 159, 0)  # orange (detections, per-view boxes)
+MISSED = (204, 121, 167)  # reddish purple
+REPROJECTED = (86, 180, 233)  # sky blue
+HIGHLIGHT = (240, 228, 66)  # yellow (control points, ray hits)
+NEUTRAL = (150, 150, 150)
+REASON_COLORS = {
+    "kept": KEPT, "too_few_vertices": (120, 80, 40), "size_ratio": PREDICTED,
+    "invalid_pose": NEUTRAL, "behind_camera": (0, 0, 0), "centre_outside": REPROJECTED,
+    "corners_outside": MISSED, "occluded": DROPPED, "too_small": HIGHLIGHT,
+}  # fmt: skip
+JPEG_QUALITY = 85
+STRUCTURE = "structure"  # the mesh entity of unlabelled surface (walls, floor, seabed)
 
 
 def _rr():
@@ -19,6 +44,32 @@ def _palette(n: int) -> np.ndarray:
     rng = np.random.default_rng(3)
     colors = rng.integers(60, 255, (max(n, 1), 3)).astype(np.uint8)
     return colors
+
+
+def describe_frames(n_recorded: int, n_frames: int, frame_step: int = 1) -> str:
+    """How many of a scene's frames a recording holds, said plainly (CLI and recording)."""
+    if n_recorded == n_frames:
+        return f"all {n_frames} frames"
+    if frame_step > 1:
+        return f"{n_recorded} of {n_frames} frames (every {frame_step}th)"
+    return f"the first {n_recorded} of {n_frames} frames"
+
+
+def log_about(rec, title: str, lines: list[str], entity: str = "about") -> None:
+    """What the recording holds, as a static markdown document (stage, scene, frames
+    recorded, colour legend)."""
+    rr = _rr()
+    text = f"# {title}\n\n" + "\n".join(f"- {line}" for line in lines)
+    rec.log(entity, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def legend(*pairs: tuple[str, tuple[int, int, int]]) -> str:
+    """'colours: truth blue, kept green, ...' for ``log_about``."""
+    names = {TRUTH: "blue", KEPT: "bluish green", DROPPED: "vermillion", PREDICTED: "orange",
+             MISSED: "reddish purple", REPROJECTED: "sky blue", HIGHLIGHT: "yellow", NEUTRAL: "grey"}  # fmt: skip
+    return "colours: " + ", ".join(
+        f"{what} {names.get(color, str(color))}" for what, color in pairs
+    )
 
 
 def new_recording(application_id: str = "workbench", path=None, blueprint=None):
@@ -66,17 +117,33 @@ def eye_controls(eye: dict | None):
     )
 
 
+def spatial_3d_view(eye: dict | None, name: str = "3D"):
+    """The 3D view every stage uses: the world, opening at ``eye`` (``scene_eye``); depth
+    images are left out of it (their point cloud hides the boxes; the 2D view has them)."""
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
+
+    return rrb.Spatial3DView(
+        origin="/world",
+        name=name,
+        contents=["+ /world/**", "- /world/camera/image/depth"],
+        eye_controls=eye_controls(eye),
+    )
+
+
 def default_blueprint(eye: dict | None = None):
-    """3D view (opening at ``eye``, see ``scene_eye``), the current camera's 2D view and the
-    per-frame counts."""
+    """The labels layout: 3D view (opening at ``eye``, see ``scene_eye``), the current
+    camera's 2D view, and tabs with the per-frame counts and what the recording holds."""
     import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="3D", eye_controls=eye_controls(eye)),
+            spatial_3d_view(eye),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="/world/camera/image", name="camera"),
-                rrb.TimeSeriesView(origin="/counts", name="labels per frame"),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(origin="/counts", name="labels per frame"),
+                    rrb.TextDocumentView(origin="/about", name="about"),
+                ),
             ),
             column_shares=[3, 2],
         ),
@@ -84,8 +151,21 @@ def default_blueprint(eye: dict | None = None):
     )
 
 
+def _split_by_label(mesh, labels) -> dict[str, np.ndarray]:
+    """Face indices per part: ``structure`` for faces whose first vertex has no label, one
+    part per label value otherwise."""
+    if labels is None:
+        return {STRUCTURE: np.arange(mesh.n_faces)}
+    face_label = labels[mesh.faces[:, 0]]
+    parts = {STRUCTURE: np.flatnonzero(face_label < 0)}
+    parts["objects"] = np.flatnonzero(face_label >= 0)
+    return {name: faces for name, faces in parts.items() if len(faces)}
+
+
 def log_mesh(rec, mesh, classes=(), color_by: str = "class", entity: str = "world/mesh") -> None:
-    """The reconstruction as a static Mesh3D; vertices without a label are grey."""
+    """The reconstruction as static Mesh3D parts, ``entity``/structure (unlabelled surface:
+    walls, floor, seabed; grey, so that it can be hidden in the viewer on its own) and
+    ``entity``/objects (coloured by class or instance)."""
     rr = _rr()
     labels = mesh.class_id if color_by == "class" else mesh.instance_id
     if labels is None:
@@ -98,15 +178,20 @@ def log_mesh(rec, mesh, classes=(), color_by: str = "class", entity: str = "worl
         palette = _palette(int(labels.max()) + 2)
         colors = palette[np.clip(labels, -1, None) + 1]
         colors[labels < 0] = 150
-    rec.log(
-        entity,
-        rr.Mesh3D(
-            vertex_positions=mesh.vertices.astype(np.float32),
-            triangle_indices=mesh.faces.astype(np.uint32),
-            vertex_colors=colors,
-        ),
-        static=True,
-    )
+    for name, face_index in _split_by_label(
+        mesh, mesh.instance_id if mesh.instance_id is not None else labels
+    ).items():
+        faces = mesh.faces[face_index]
+        used, inverse = np.unique(faces.reshape(-1), return_inverse=True)
+        rec.log(
+            f"{entity}/{name}",
+            rr.Mesh3D(
+                vertex_positions=mesh.vertices[used].astype(np.float32),
+                triangle_indices=inverse.reshape(-1, 3).astype(np.uint32),
+                vertex_colors=colors[used],
+            ),
+            static=True,
+        )
 
 
 def log_boxes(
@@ -132,8 +217,18 @@ def log_boxes(
     )
 
 
-def log_camera(rec, camera, entity: str = "world/camera") -> None:
-    """Transform3D (camera to world) and Pinhole (OpenCV axes: right, down, forward)."""
+def frustum_length(scene) -> float:
+    """How deep to draw the camera's frustum: a tenth of the scene's size, so that it is
+    seen from the opening view without filling it."""
+    if scene.mesh is None or not scene.mesh.n_vertices:
+        return 1.0
+    extent = np.ptp(scene.mesh.vertices, axis=0)
+    return float(np.clip(0.1 * np.linalg.norm(extent), 0.1, 5.0))
+
+
+def log_camera(rec, camera, entity: str = "world/camera", frustum: float | None = None) -> None:
+    """Transform3D (camera to world) and Pinhole (OpenCV axes: right, down, forward), its
+    frustum drawn ``frustum`` deep (scene units; rerun's default when None)."""
     rr = _rr()
     T = camera.T_world_from_cam
     K = camera.intrinsics
@@ -141,9 +236,23 @@ def log_camera(rec, camera, entity: str = "world/camera") -> None:
     rec.log(
         f"{entity}/image",
         rr.Pinhole(
-            image_from_camera=K.K, resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF
+            image_from_camera=K.K, resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF,
+            image_plane_distance=frustum, color=PREDICTED, line_width=2.0,
         ),
-    )
+    )  # fmt: skip
+
+
+def as_jpeg(contents: bytes, media_type: str, quality: int = JPEG_QUALITY) -> tuple[bytes, str]:
+    """An encoded colour image as JPEG bytes (unchanged when it is one already)."""
+    if media_type == "image/jpeg":
+        return contents, media_type
+    import cv2  # heavy: loaded on first use, so importing this module stays cheap
+
+    image = cv2.imdecode(np.frombuffer(contents, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        return contents, media_type
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    return (encoded.tobytes(), "image/jpeg") if ok else (contents, media_type)
 
 
 def log_images(
@@ -155,13 +264,17 @@ def log_images(
     rgb_encoded: tuple[bytes, str] | None = None,
     depth_encoded: bytes | None = None,
     depth_scale: float = 1000.0,
+    jpeg_quality: int | None = JPEG_QUALITY,
 ) -> None:
     """Frame images: arrays, or the files' bytes logged still encoded (recordings stay
-    small): ``rgb_encoded`` (bytes, media type), ``depth_encoded`` 16-bit PNG bytes in
-    ``depth_scale`` units per metre (``dataio.scene_folder.read_frame_media`` gives both)."""
+    small): ``rgb_encoded`` (bytes, media type; re-encoded as JPEG at ``jpeg_quality``
+    unless that is None), ``depth_encoded`` 16-bit PNG bytes in ``depth_scale`` units per
+    metre (``dataio.scene_folder.read_frame_media`` gives both)."""
     rr = _rr()
     if rgb_encoded is not None:
         contents, media_type = rgb_encoded
+        if jpeg_quality is not None:
+            contents, media_type = as_jpeg(contents, media_type, jpeg_quality)
         rec.log(f"{entity}/rgb", rr.EncodedImage(contents=contents, media_type=media_type))
     elif rgb is not None:
         rec.log(f"{entity}/rgb", rr.Image(rgb))
@@ -179,7 +292,20 @@ def log_images(
         )
 
 
+def log_count_styles(rec, reasons, entity: str = "counts") -> None:
+    """Each reason's series with its own colour and name (static)."""
+    rr = _rr()
+    for reason in reasons:
+        color = REASON_COLORS.get(reason, NEUTRAL)
+        rec.log(
+            f"{entity}/{reason}",
+            rr.SeriesLines(colors=[color], names=[reason], widths=[2.0]),
+            static=True,
+        )
+
+
 def log_counts(rec, counts: dict[str, int], entity: str = "counts") -> None:
+    """Per-frame counts (one scalar series per key)."""
     rr = _rr()
     for reason, value in counts.items():
         rec.log(f"{entity}/{reason}", rr.Scalars(float(value)))

@@ -1,12 +1,13 @@
 """Recording detector training and detector runs.
 
 Training (timeline ``epoch``): /train/loss/<term> and /validation/<metric> scalars, and for a
-few validation frames the image with the truth boxes (green) and the epoch's predictions
+few validation frames the image with the truth boxes (blue) and the epoch's predictions
 (orange) under /validation/samples/<k>.
 
 A detector run on a scene (timeline ``frame``): the camera image with detections coloured by
-outcome at IoU 0.5 (true positive green, false positive red) and missed truth boxes
-(magenta), next to the per-class AP table logged as text.
+outcome at IoU 0.5 (true positive bluish green, false positive vermillion) and missed truth
+boxes (reddish purple), next to the per-class AP table logged as text (Okabe-Ito colours,
+``viz.common``).
 """
 
 from __future__ import annotations
@@ -15,10 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from workbench.viz.common import _rr, log_images, new_recording
+from workbench.viz.common import (
+    DROPPED,
+    KEPT,
+    MISSED,
+    PREDICTED,
+    TRUTH,
+    _rr,
+    log_images,
+    new_recording,
+)
 
-TRUTH, PREDICTED = (0, 200, 80), (255, 150, 0)
-TRUE_POSITIVE, FALSE_POSITIVE, MISSED = (0, 220, 90), (230, 40, 40), (230, 0, 230)
+TRUE_POSITIVE, FALSE_POSITIVE = KEPT, DROPPED
 
 
 def _boxes(rec, entity: str, boxes, labels, color) -> None:

@@ -1,6 +1,7 @@
-"""Recording the label stage: fitted 3D boxes (kept green, dropped red with the reason),
-per frame the projected 9 control points and 2D boxes, counts per reason, and the yaw
-sweeps on their own timeline."""
+"""Recording the label stage: the scene's truth boxes, the fitted 3D boxes (kept and dropped
+in their colours, the reason as the label), per frame the camera and its image with the
+projected 9 control points and 2D boxes, counts per reason, the yaw sweeps on their own
+timeline, and an "about" note saying which frames were recorded."""
 
 from __future__ import annotations
 
@@ -10,21 +11,30 @@ import numpy as np
 
 from workbench.box_table import boxes_from_table
 from workbench.viz.common import (
+    DROPPED,
+    HIGHLIGHT,
+    KEPT,
+    TRUTH,
     _rr,
     default_blueprint,
+    describe_frames,
+    frustum_length,
+    legend,
+    log_about,
     log_boxes,
     log_camera,
+    log_count_styles,
     log_counts,
     log_images,
-    log_mesh,
     new_recording,
     scene_eye,
 )
+from workbench.viz.scene import log_scene_static
 
 
 def log_control_points(rec, frame_rows, entity: str = "world/camera/image") -> None:
     """The frame's labels: the 9 projected points of kept labels, and 2D boxes under
-    boxes/kept (green) and boxes/dropped (red, the reason as the label)."""
+    boxes/kept and boxes/dropped (the reason as the label)."""
     rr = _rr()
     points = []
     boxes = {True: [], False: []}
@@ -41,11 +51,11 @@ def log_control_points(rec, frame_rows, entity: str = "world/camera/image") -> N
     if points:
         rec.log(
             f"{entity}/control_points",
-            rr.Points2D(np.vstack(points), colors=(255, 220, 0), radii=3.0),
+            rr.Points2D(np.vstack(points), colors=HIGHLIGHT, radii=3.0),
         )
     else:
         rec.log(f"{entity}/control_points", rr.Clear(recursive=False))
-    for kept, name, color in ((True, "kept", (0, 220, 90)), (False, "dropped", (230, 60, 60))):
+    for kept, name, color in ((True, "kept", KEPT), (False, "dropped", DROPPED)):
         if boxes[kept]:
             rec.log(
                 f"{entity}/boxes/{name}",
@@ -78,19 +88,19 @@ def label_blueprint(scene, result):
 
 def log_labels(
     rec, scene, result, images=None, max_frames: int | None = None, frame_step: int = 1
-) -> None:
-    """Log the label stage on a scene into ``rec``: the scene, the fitted boxes (kept and
-    dropped styled apart, the reason as the label), per frame the camera, images
-    (``images(frame)``: log_images arguments, or None for none), projected control points
-    and 2D boxes, counts per reason, and the alignment sweeps."""
+) -> str:
+    """Log the label stage on a scene into ``rec``: the scene (mesh parts and truth boxes),
+    the fitted boxes (kept and dropped styled apart, the reason as the label), per frame the
+    camera, images (``images(frame)``: log_images arguments, or None for none), projected
+    control points and 2D boxes, counts per reason, the alignment sweeps, and an "about"
+    note. Returns which frames were recorded (``describe_frames``)."""
     rec.send_blueprint(label_blueprint(scene, result))
-    if scene.mesh is not None and scene.mesh.n_faces:
-        log_mesh(rec, scene.mesh, scene.classes)
+    log_scene_static(rec, scene)
     objects = result.objects[result.objects["cx"].notna()]
     boxes = boxes_from_table(objects)
     for kept, entity, color in (
-        (True, "world/labels/kept", (0, 220, 90)),
-        (False, "world/labels/dropped", (230, 60, 60)),
+        (True, "world/labels/kept", KEPT),
+        (False, "world/labels/dropped", DROPPED),
     ):
         sel = [i for i, k in enumerate(objects["kept"]) if bool(k) == kept]
         labels = [
@@ -109,17 +119,31 @@ def log_labels(
     log_sweeps(rec, result.sweeps)
     labels_by_frame = dict(tuple(result.frame_labels.groupby("frame_id")))
     reasons = sorted(set(result.frame_labels["reason"]))
-    for frame in scene.frames[:max_frames:frame_step]:
+    log_count_styles(rec, reasons)
+    frames = scene.frames[:max_frames:frame_step]
+    recorded = describe_frames(len(frames), len(scene.frames), frame_step)
+    log_about(
+        rec,
+        f"Labels of {scene.name}",
+        [f"frames recorded: {recorded}",
+         legend(("truth boxes", TRUTH), ("kept labels", KEPT), ("dropped labels (reason shown)", DROPPED),
+                ("control points", HIGHLIGHT)),
+         "the mesh is split into world/mesh/objects and world/mesh/structure (walls, floor, seabed): "
+         "hide the structure in the viewer's entity tree to see through it"],
+    )  # fmt: skip
+    frustum = frustum_length(scene)
+    for frame in frames:
         rec.set_time("frame", sequence=frame.frame_id)
         rows = labels_by_frame.get(frame.frame_id)
         if frame.valid:
-            log_camera(rec, frame.camera)
+            log_camera(rec, frame.camera, frustum=frustum)
             if images is not None:
                 log_images(rec, **images(frame))
         if rows is not None:
             log_control_points(rec, rows)
             counts = rows["reason"].value_counts().to_dict()
             log_counts(rec, {reason: counts.get(reason, 0) for reason in reasons})
+    return recorded
 
 
 def record_labels(

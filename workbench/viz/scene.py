@@ -9,7 +9,11 @@ import numpy as np
 
 from workbench.box_table import boxes_from_table
 from workbench.viz.common import (
+    TRUTH,
     default_blueprint,
+    describe_frames,
+    frustum_length,
+    log_about,
     log_boxes,
     log_camera,
     log_images,
@@ -33,7 +37,7 @@ def log_scene_static(rec, scene) -> None:
         labels = [
             f"{c} {i}" for c, i in zip(scene.truth["class"], scene.truth["object_id"], strict=True)
         ]
-        colors = [(120, 120, 255)] * len(scene.truth)
+        colors = [TRUTH] * len(scene.truth)
         log_boxes(
             rec,
             "world/truth",
@@ -55,10 +59,20 @@ def record_scene(
     )
     try:
         log_scene_static(rec, scene)
-        for frame in scene.frames[:max_frames:frame_step]:
+        frames = scene.frames[:max_frames:frame_step]
+        log_about(
+            rec,
+            f"Scene {scene.name}",
+            [
+                f"frames recorded: {describe_frames(len(frames), len(scene.frames), frame_step)}",
+                "truth boxes blue",
+            ],
+        )
+        frustum = frustum_length(scene)
+        for frame in frames:
             rec.set_time("frame", sequence=frame.frame_id)
             if frame.valid:
-                log_camera(rec, frame.camera)
+                log_camera(rec, frame.camera, frustum=frustum)
                 if images is not None:
                     log_images(rec, **images(frame))
     finally:
