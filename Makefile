@@ -84,11 +84,14 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_%) $$(VAL_%)) |
 models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
 	$(MODELS_DIR)/worksite_rgbd/manifest.json
 
-# Review recordings of the default dataset (every 3rd frame keeps them to tens of MB).
+# Review recordings of the default dataset: the labels of every scene and a back-projection
+# of the reef (every 3rd frame, colour as JPEG: about 35 MB in all).
 recordings: labels
 	@mkdir -p recordings
-	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --quiet --record recordings/labels.rrd --record-frame-step 3 > /dev/null
-	@ls -la recordings/
+	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --record recordings/labels.rrd --record-frame-step 3
+	$(VENV)/bin/workbench backproject $(DATA)/scenes/reef_survey_s0 --oracle default \
+		--out $(DATA)/backprojection/reef_survey_s0 --record recordings/backprojection_reef_survey_s0.rrd --record-frame-step 3
+	@du -ch recordings/labels-*.rrd recordings/backprojection_*.rrd | tail -1
 	@echo "open one with: .venv/bin/rerun recordings/<file>.rrd"
 
 notebooks: setup

@@ -52,11 +52,11 @@ def _(Path, data_recipes, mo, read_scene, scene_path, tempfile):
 @app.cell
 def _(mo):
     method = mo.ui.dropdown(["sweep", "pca", "min_area"], value="sweep", label="fit")
-    sweep_range = mo.ui.slider(5, 45, step=5, value=30, label="sweep range (deg)")
-    sweep_step = mo.ui.slider(1, 10, step=1, value=5, label="sweep step (deg)")
+    sweep_range = mo.ui.slider(5, 45, step=5, value=30, label="sweep range (deg)", show_value=True)
+    sweep_step = mo.ui.slider(1, 10, step=1, value=5, label="sweep step (deg)", show_value=True)
     occlusion = mo.ui.dropdown(["depth", "mask"], value="depth", label="occlusion method")
-    max_occluded = mo.ui.slider(0.0, 1.0, step=0.05, value=0.4, label="max occluded fraction")
-    min_corners = mo.ui.slider(0, 8, step=1, value=5, label="min corners in image")
+    max_occluded = mo.ui.slider(0.0, 1.0, step=0.05, value=0.4, label="max occluded fraction", show_value=True)
+    min_corners = mo.ui.slider(0, 8, step=1, value=5, label="min corners in image", show_value=True)
     mo.hstack([method, sweep_range, sweep_step, occlusion, max_occluded, min_corners], wrap=True)
     return (
         max_occluded,
@@ -101,13 +101,13 @@ def _(mo, result):
     import pandas as pd
 
     counts = pd.DataFrame({"reason": list(result.counts()), "count": list(result.counts().values())})
-    mo.vstack([mo.md("## Counts per reason"), mo.ui.table(counts, selection=None, label="counts per reason")])
+    mo.vstack([mo.md("## Counts per reason"), mo.ui.table(counts.to_dict("records"), selection=None, label="counts per reason")])
 
 
 @app.cell
 def _(mo, result):
     columns = ["object_id", "class", "fit_method", "symmetry", "sx", "sy", "sz", "yaw", "n_vertices", "kept", "reason"]
-    mo.vstack([mo.md("## Objects"), mo.ui.table(result.objects[columns].round(3), selection=None)])
+    mo.vstack([mo.md("## Objects (sizes in metres, yaw in radians)"), mo.ui.table(result.objects[columns].round(3).to_dict("records"), selection=None)])
 
 
 @app.cell
@@ -120,7 +120,7 @@ def _(mo, result):
 @app.cell
 def _(mo, result):
     frame_ids = [int(f) for f in sorted(result.frame_labels["frame_id"].unique())]
-    frame_pick = mo.ui.slider(0, max(len(frame_ids) - 1, 0), step=1, value=0, label="frame")
+    frame_pick = mo.ui.slider(0, max(len(frame_ids) - 1, 0), step=1, value=0, label="frame (index)", show_value=True)
     frame_pick
     return frame_ids, frame_pick
 
@@ -134,7 +134,7 @@ def _(frame_ids, frame_pick, mo, result, scene):
     import cv2
 
     picture = cv2.imencode(".png", draw_labels(frame, result.frame_labels, read_frame_arrays(scene, frame).get("color"))[:, :, ::-1])[1].tobytes()
-    mo.vstack([mo.md(f"## Frame {frame.frame_id}: green kept, red dropped (reason shown)"), mo.image(picture)])
+    mo.vstack([mo.md(f"## Frame {frame.frame_id}: kept labels **bluish green**, dropped **vermillion** (reason shown), control points **yellow**"), mo.image(picture)])
 
 
 @app.cell
@@ -150,7 +150,7 @@ def _(Path, mo, record, result, scene, tempfile):
     from workbench.viz import record_labels
 
     mo.stop(not record.value, mo.md("Press the button to write a rerun recording (.rrd) of these labels."))
-    path = record_labels(scene, result, Path(tempfile.mkdtemp()) / f"{scene.name}_labels.rrd", lambda f: read_frame_media(scene, f))
+    path = record_labels(scene, result, Path(tempfile.mkdtemp()) / f"{scene.name}_labels.rrd", lambda f: read_frame_media(scene, f, ("color",)))
     mo.md(f"Wrote `{path}`: open it with `rerun {path}` (rerun-sdk's viewer).")
 
 
@@ -166,7 +166,7 @@ def _(os, result, scene):
 
     live = new_recording("workbench_labels_notebook")
     viewer = rr.notebook.Viewer(recording=live, width="auto", height=600)
-    log_labels(live, scene, result, lambda f: _media(scene, f), frame_step=1)
+    log_labels(live, scene, result, lambda f: _media(scene, f, ("color",)), frame_step=1)
     viewer
 
 

@@ -37,9 +37,12 @@ def _(data_recipes, mo):
 
 
 @app.cell
-def _(Path, data_recipes, preset, read_scene, recipe, seed, tempfile):
+def _(Path, data_recipes, mo, preset, read_scene, recipe, seed, tempfile):
     out = Path(tempfile.mkdtemp()) / f"{recipe.value}_{preset.value}_s{seed.value}"
-    scene = read_scene(data_recipes.run(recipe.value, out, preset=preset.value, seed=int(seed.value), progress=False))
+    try:
+        scene = read_scene(data_recipes.run(recipe.value, out, preset=preset.value, seed=int(seed.value), progress=False))
+    except (ValueError, OSError) as error:
+        mo.stop(True, mo.callout(mo.md(f"**Cannot generate this scene.** {error}"), kind="danger"))
     return (scene,)
 
 
@@ -47,12 +50,12 @@ def _(Path, data_recipes, preset, read_scene, recipe, seed, tempfile):
 def _(mo, scene):
     from workbench.dataio.scene_folder import describe
 
-    mo.vstack([mo.md("## Scene"), mo.md(f"```\n{describe(scene)}\n```"), mo.md("## True boxes"), mo.ui.table(scene.truth.drop(columns=["R"]).round(3), selection=None)])
+    mo.vstack([mo.md("## Scene"), mo.md(f"```\n{describe(scene)}\n```"), mo.md("## True boxes (metres)"), mo.ui.table(scene.truth.drop(columns=["R"]).round(3).to_dict("records"), selection=None)])
 
 
 @app.cell
 def _(mo, scene):
-    frame_pick = mo.ui.slider(0, len(scene.frames) - 1, step=1, value=0, label="frame")
+    frame_pick = mo.ui.slider(0, len(scene.frames) - 1, step=1, value=0, label="frame", show_value=True)
     frame_pick
     return (frame_pick,)
 
@@ -67,6 +70,24 @@ def _(frame_pick, mo, scene):
     frame = scene.frames[frame_pick.value]
     picture = preview([scene.root], _Path(_tempfile.mkdtemp()) / "frame.png", frame_index=frame_pick.value, width=min(frame.camera.intrinsics.width, 480))
     mo.vstack([mo.md(f"## Frame {frame.frame_id}: colour, depth, instances"), mo.image(picture.read_bytes())])
+
+
+@app.cell
+def _(mo, scene):
+    # The rerun viewer, embedded (offline: RERUN_NOTEBOOK_ASSET=inline): mesh, truth, cameras.
+    import os
+
+    os.environ.setdefault("RERUN_NOTEBOOK_ASSET", "inline")
+    import rerun as rr
+    import rerun.notebook  # noqa: F401
+
+    from workbench.dataio.frame_images import read_frame_media
+    from workbench.viz import log_scene, new_recording
+
+    live = new_recording("workbench_scene_notebook")
+    viewer = rr.notebook.Viewer(recording=live, width="auto", height=600)
+    log_scene(live, scene, lambda f: read_frame_media(scene, f, ("color",)))
+    mo.vstack([mo.md("## The scene in the rerun viewer (truth boxes blue, the camera's frustum orange)"), viewer])
 
 
 if __name__ == "__main__":

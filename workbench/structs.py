@@ -1,6 +1,6 @@
 """Typed values shared by every stage: cameras, frames, meshes, scenes and 3D boxes.
 
-Conventions (see ARCHITECTURE.md): metres, radians, pixels; camera frame is OpenCV's
+Conventions (see docs/architecture.md): metres, radians, pixels; camera frame is OpenCV's
 (x right, y down, z forward); poses are named for what they map (``T_world_from_cam``);
 pixel (0, 0) is the centre of the top-left pixel; distortion is in OpenCV order
 (k1, k2, p1, p2, k3).
@@ -32,7 +32,7 @@ __all__ = [
     "CocoDataset",
 ]
 
-# Box-local signs of the 8 corners (ARCHITECTURE.md; the order of PyTorch3D and Omni3D).
+# Box-local signs of the 8 corners (docs/architecture.md; the order of PyTorch3D and Omni3D).
 CORNER_SIGNS = np.array(
     [
         [-1, -1, -1],

@@ -1,6 +1,7 @@
-"""Every notebook passes `marimo check`, runs headless without a failing cell, and the
-labels notebook renders in a real browser with its counts table and the rerun viewer."""
+"""Every notebook passes `marimo check`, runs in a real browser without a failing cell and
+shows its results, a picture and the rerun viewer; bad input shows an error callout."""
 
+import contextlib
 import os
 import re
 import shutil
@@ -32,25 +33,36 @@ def test_marimo_check(notebook):
     assert result.returncode == 0, result.stdout + result.stderr
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.name)
-def test_runs_headless_without_errors(notebook, tmp_path):
-    out = tmp_path / f"{notebook.stem}.html"
-    result = subprocess.run(
-        [str(MARIMO), "export", "html", str(notebook), "-o", str(out)],
-        capture_output=True,
-        text=True,
-        env=env(),
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    page = out.read_text()
-    if notebook.stem == "labels":
-        assert "counts per reason" in page and "Counts per reason" in page
-    if notebook.stem == "detection":
-        # Rendered outputs (the page also holds the source, so match the formatted values).
-        assert re.search(r"COCO AP above score 0\.30: AP \d\.\d{3}", page)
-        assert re.search(r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed", page)
+# What each notebook shows once every cell has run: text of its last computed cells (regexes
+# on the rendered page, so the source text cannot match).
+EXPECTED = {
+    "recipes": [r"The scene in the rerun viewer", r"Frame \d+: colour, depth, instances"],
+    "labels": [r"Counts per reason", r"centre_outside", r"Frame \d+: kept labels"],
+    "backprojection": [r"Methods side by side", r"Frame \d+: truth", r"Reprojected mAP per class"],
+    "detection": [r"COCO AP above score 0\.10: AP \d\.\d{3}",
+                  r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed"],
+}  # fmt: skip
+
+FIND_VIEWER = """() => { let hit = null;
+    const walk = (root) => root.querySelectorAll('*').forEach(e => {
+        if (e.tagName === 'CANVAS' && e.getBoundingClientRect().height >= 500) hit = e;
+        if (e.shadowRoot) walk(e.shadowRoot); });
+    walk(document); if (hit) hit.scrollIntoView(); return hit !== null; }"""
+FIND_VIEWER_BOX = FIND_VIEWER.replace(
+    "return hit !== null; }",
+    "const r = hit.getBoundingClientRect(); return {x: r.x, y: r.y, width: r.width, height: r.height}; }",
+)
+# Pictures (mo.image) are <img> elements with decoded pixels.
+PICTURES = """() => Array.from(document.querySelectorAll('img')).filter(
+    i => i.complete && i.naturalWidth >= 100 && i.naturalHeight >= 100).length"""
+
+
+def colourful_fraction(image) -> float:
+    """The share of pixels with saturated colour (max - min channel > 40 of 255)."""
+    import numpy as np
+
+    spread = image.max(axis=2).astype(np.int16) - image.min(axis=2).astype(np.int16)
+    return float((spread > 40).mean())
 
 
 def free_port() -> int:
@@ -59,25 +71,50 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@contextlib.contextmanager
+def served(notebook: Path, log_path: Path):
+    """``marimo run`` on a free port, its output in ``log_path``; the URL."""
+    port = free_port()
+    with log_path.open("wb") as log:
+        server = subprocess.Popen(
+            [str(MARIMO), "run", str(notebook), "--headless", "--host", "127.0.0.1", "--port", str(port), "--no-token"],
+            stdout=log, stderr=subprocess.STDOUT, env=env(),
+        )  # fmt: skip
+        try:
+            while True:  # no short deadline: a loaded machine starts slowly
+                if server.poll() is not None:
+                    raise AssertionError(f"marimo run ended: {log_path.read_text()[-2000:]}")
+                try:
+                    socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                    break
+                except OSError:
+                    time.sleep(0.5)
+            yield f"http://127.0.0.1:{port}"
+        finally:
+            server.terminate()
+            server.wait(timeout=60)
+
+
 @pytest.mark.slow
-def test_labels_notebook_in_a_real_browser():
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_in_a_real_browser(notebook, tmp_path):
+    """Served by ``marimo run`` and opened in Chromium: every cell runs without an error (the
+    server logs none), the expected results render, at least one picture shows, and the
+    embedded rerun viewer draws (a canvas that is not blank). Screenshots are kept."""
     playwright = pytest.importorskip("playwright.sync_api")
     chromium = shutil.which("chromium")
     if chromium is None:
-        pytest.skip("Debian's chromium is not installed (make setup installs it)")
-    port = free_port()
-    server = subprocess.Popen(
-        [str(MARIMO), "run", str(REPO / "notebooks" / "labels.py"), "--headless", "--host", "127.0.0.1", "--port", str(port), "--no-token"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env(),
-    )  # fmt: skip
-    try:
-        deadline = time.time() + 600
-        while time.time() < deadline:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=1).close()
-                break
-            except OSError:
-                time.sleep(0.5)
+        result = subprocess.run([str(MARIMO), "export", "html", str(notebook), "-o", str(tmp_path / "out.html")],
+                                capture_output=True, text=True, env=env())  # fmt: skip
+        assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+        pytest.skip(
+            "ran headless only: Debian's chromium is not installed (make setup installs it)"
+        )
+    import cv2
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    log_path = tmp_path / "server.log"
+    with served(notebook, log_path) as url:
         args = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
         with playwright.sync_playwright() as p:
@@ -85,51 +122,51 @@ def test_labels_notebook_in_a_real_browser():
             page = browser.new_page(viewport={"width": 1600, "height": 2400})
             # Generous limits, not short ones: a loaded 2-core machine renders slowly
             # (a screenshot of the WebGL viewer has taken over 30 s here).
-            page.set_default_timeout(600_000)
-            page.goto(f"http://127.0.0.1:{port}", wait_until="domcontentloaded")
-            page.get_by_text("Counts per reason").first.wait_for()
-            page.get_by_text("centre_outside").first.wait_for()
-            # The rerun viewer (600 px high, as the notebook asks) draws into a canvas inside
-            # its widget's shadow root; plotly draws SVG, so this canvas is the viewer's.
-            find_viewer = """() => { let hit = null;
-                const walk = (root) => root.querySelectorAll('*').forEach(e => {
-                    if (e.tagName === 'CANVAS' && e.getBoundingClientRect().height >= 500) hit = e;
-                    if (e.shadowRoot) walk(e.shadowRoot); });
-                walk(document); if (hit) hit.scrollIntoView(); return hit !== null; }"""
-            page.wait_for_function(find_viewer)
-            time.sleep(15)  # the recording streams in after the cell has run
-            page.evaluate(find_viewer)
-            ARTIFACTS.mkdir(exist_ok=True)
-            page.screenshot(path=str(ARTIFACTS / "labels_notebook_viewer.png"))
+            page.set_default_timeout(900_000)
+            page.goto(url, wait_until="domcontentloaded")
+            start = time.perf_counter()
+            for pattern in EXPECTED[notebook.stem]:
+                page.get_by_text(re.compile(pattern)).first.wait_for()
+            page.wait_for_function(f"() => ({PICTURES})() >= 1")
+            page.wait_for_function(FIND_VIEWER)
+            print(f"{notebook.stem}: cells shown after {time.perf_counter() - start:.0f} s")
+            viewer_png = ARTIFACTS / f"{notebook.stem}_notebook_viewer.png"
+            # The recording streams in after the cell has run. Until it has, the viewer shows
+            # "Loading Rerun...", then its grey welcome page or an empty view; drawn data (the
+            # coloured mesh, the frames) covers a good part of it with saturated colour.
+            deadline = time.perf_counter() + 900  # generous: a loaded machine draws slowly
+            while True:
+                box = page.evaluate(FIND_VIEWER_BOX)
+                page.screenshot(path=str(viewer_png), clip=box)
+                shot = cv2.imread(str(viewer_png))
+                if shot is not None and colourful_fraction(shot) > 0.05:
+                    break
+                assert time.perf_counter() < deadline, (
+                    f"the rerun viewer drew no data: {viewer_png}"
+                )
+                time.sleep(2)
+            print(f"{notebook.stem}: viewer drawn after {time.perf_counter() - start:.0f} s")
             page.evaluate("() => window.scrollTo(0, 0)")
-            page.screenshot(path=str(ARTIFACTS / "labels_notebook.png"), full_page=True)
+            page.screenshot(path=str(ARTIFACTS / f"{notebook.stem}_notebook.png"), full_page=True)
             browser.close()
-        import cv2
-
-        viewer = cv2.imread(str(ARTIFACTS / "labels_notebook_viewer.png"))
-        assert (
-            viewer is not None and viewer.std() > 10
-        )  # the viewer drew something, not a blank area
-        assert (ARTIFACTS / "labels_notebook.png").stat().st_size > 10_000
-    finally:
-        server.terminate()
-        server.wait(timeout=10)
+    log = log_path.read_text(errors="replace")
+    assert "Traceback" not in log, log[-3000:]
+    assert (ARTIFACTS / f"{notebook.stem}_notebook.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow
-def test_labels_notebook_says_why_a_scene_folder_is_bad(tmp_path):
+@pytest.mark.parametrize("notebook", ["labels", "backprojection"])
+def test_a_bad_scene_folder_shows_an_error_callout(notebook, tmp_path):
     """A folder that is not a scene shows the reader's error in the notebook, not a blank page."""
     folder = tmp_path / "not_a_scene"
     folder.mkdir()
-    source = (REPO / "notebooks" / "labels.py").read_text()
+    source = (REPO / "notebooks" / f"{notebook}.py").read_text()
     assert 'mo.ui.text(value=""' in source
-    notebook = tmp_path / "labels_bad_folder.py"
-    notebook.write_text(
-        source.replace('mo.ui.text(value=""', f"mo.ui.text(value={str(folder)!r}", 1)
-    )
+    bad = tmp_path / f"{notebook}_bad_folder.py"
+    bad.write_text(source.replace('mo.ui.text(value=""', f"mo.ui.text(value={str(folder)!r}", 1))
     out = tmp_path / "out.html"
     subprocess.run(
-        [str(MARIMO), "export", "html", str(notebook), "-o", str(out)],
+        [str(MARIMO), "export", "html", str(bad), "-o", str(out)],
         capture_output=True, text=True, env=env(), timeout=300,
     )  # fmt: skip
     page = out.read_text()

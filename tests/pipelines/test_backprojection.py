@@ -153,8 +153,12 @@ def test_cli_with_a_results_file_equals_the_same_detections_in_python(tiny_reef,
     scene, truth, det = tiny_reef
     index = {name: k + 1 for k, name in enumerate(scene.classes)}
     results = [
-        {"image_id": int(r.frame_id), "category_id": index[r["class"]], "score": float(r.score),
-         "bbox": [float(r.x1) + 0.5, float(r.y1) + 0.5, float(r.x2 - r.x1), float(r.y2 - r.y1)]}
+        {
+            "image_id": int(r.frame_id),
+            "category_id": index[r["class"]],
+            "score": float(r.score),
+            "bbox": [float(r.x1) + 0.5, float(r.y1) + 0.5, float(r.x2 - r.x1), float(r.y2 - r.y1)],
+        }
         for _, r in det.iterrows()
     ]  # fmt: skip  (COCO measures from the pixel's corner, the workbench from its centre)
     (tmp_path / "results.json").write_text(json.dumps(results))

@@ -173,7 +173,7 @@ def test_backprojection_recording_with_a_frame_step_says_so(tmp_path, capsys):
     args = ["backproject", str(scene_dir), "--oracle", "perfect", "--out", str(tmp_path / "bp")]
     assert cli([*args, "--record", str(record), "--record-frame-step", "3"]) == 0
     n = len(read_scene(scene_dir).frames)
-    said = f"{len(range(0, n, 3))} of {n} frames (every 3th)"
+    said = f"{len(range(0, n, 3))} of {n} frames (1 in 3)"
     assert said in capsys.readouterr().err
     assert said in " ".join(column_values(record, "/about", "TextDocument:text"))
     assert len(entity_rows(record, "/world/camera", "Transform3D:translation")) == len(

@@ -2,6 +2,7 @@
 
     workbench info SCENE                       summary of a scene folder
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
+                                               (TUM: --mesh tsdf fuses the depth frames into a mesh)
     workbench recipe NAME --preset tiny|default --seed N --out DIR
     workbench labels SCENE_DIR... --out DIR [--config FILE] [--workers N] [--force]
     workbench backproject SCENE (--detections FILE | --model DIR | --oracle PRESET) --method M --merge-iou X --out DIR
@@ -54,6 +55,8 @@ def cmd_import(args: argparse.Namespace) -> int:
     from workbench.dataio.scene_folder import describe, read_scene, write_scene
 
     src = Path(args.src)
+    if args.mesh != "none" and args.format != "tum":
+        raise ValueError(f"--mesh {args.mesh} is for RGB-D sequences (tum), not {args.format}")
     if args.format == "scannet":
         from workbench.dataio.scannet import read_scannet
 
@@ -62,6 +65,16 @@ def cmd_import(args: argparse.Namespace) -> int:
         from workbench.dataio.tum import read_tum_rgbd
 
         scene = read_tum_rgbd(src, only_existing_images=True)
+        if args.mesh == "tsdf":
+            from workbench.pipelines.rgbd import mesh_from_depth
+            from workbench.sfm.tsdf import TsdfConfig
+
+            config = TsdfConfig(voxel_length=args.voxel, depth_trunc=args.depth_trunc,
+                                frame_step=args.frame_step)  # fmt: skip
+            with step(
+                f"TSDF fusion of {len(scene.frames)} depth frames ({args.voxel * 100:g} cm voxels)"
+            ):
+                scene = mesh_from_depth(scene, config, progress=not args.quiet)
     else:
         from workbench.dataio.colmap import read_colmap_model
 
@@ -320,7 +333,22 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("format", choices=IMPORT_FORMATS)
     imp.add_argument("src", type=Path, help="scan / sequence / sparse-model folder")
     imp.add_argument("--out", type=Path, required=True, help="scene folder to write")
-    imp.add_argument("--frame-step", type=COUNT, default=1, help="ScanNet: keep every N-th frame")
+    imp.add_argument(
+        "--frame-step",
+        type=COUNT,
+        default=1,
+        help="ScanNet: keep every N-th frame; TUM --mesh tsdf: fuse every N-th frame",
+    )
+    imp.add_argument(
+        "--mesh",
+        choices=("none", "tsdf"),
+        default="none",
+        help="TUM: fuse the depth frames into a mesh (Open3D's scalable TSDF volume)",
+    )
+    imp.add_argument("--voxel", type=POSITIVE, default=0.01, help="--mesh tsdf: voxel size (m)")
+    imp.add_argument(
+        "--depth-trunc", type=POSITIVE, default=4.0, help="--mesh tsdf: farthest depth fused (m)"
+    )
     imp.add_argument("--name", default=None, help="COLMAP: scene name (default: folder name)")
     imp.add_argument(
         "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"

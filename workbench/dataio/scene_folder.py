@@ -1,4 +1,4 @@
-"""The scene folder (ARCHITECTURE.md), written atomically and read back exactly.
+"""The scene folder (docs/architecture.md), written atomically and read back exactly.
 
 SCENE/
   scene.json              name, up_axis, classes, source, depth_scale, format_version

@@ -5,12 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-TRUE_POSITIVE, FALSE_POSITIVE, UNMATCHED, MISSED = (
-    (0, 220, 90),
-    (230, 40, 40),
-    (255, 160, 0),
-    (230, 0, 230),
-)
+from workbench.palette import DROPPED, KEPT, MISSED, PREDICTED, REPROJECTED, TRUTH
+
+TRUE_POSITIVE, FALSE_POSITIVE, UNMATCHED = KEPT, DROPPED, PREDICTED
 
 
 def _corners(row) -> tuple[tuple[int, int], tuple[int, int]]:
@@ -24,10 +21,10 @@ def _corners(row) -> tuple[tuple[int, int], tuple[int, int]]:
 def draw_detections(
     image: np.ndarray, detections: pd.DataFrame, truth: pd.DataFrame | None = None
 ) -> np.ndarray:
-    """The (H, W, 3) uint8 image with its detections: green true positives, red false
-    positives (``outcome`` from ``evaluate.boxes2d.match_detections``; orange without one),
-    class and score written; thick magenta outlines for missed truth boxes
-    (``found == False``). Returns a new image."""
+    """The (H, W, 3) uint8 image with its detections: bluish-green true positives,
+    vermillion false positives (``outcome`` from ``evaluate.boxes2d.match_detections``;
+    orange without one), class and score written; thick reddish-purple outlines for missed
+    truth boxes (``found == False``). Returns a new image."""
     import cv2  # drawing only
 
     out = np.ascontiguousarray(image).copy()
@@ -47,3 +44,36 @@ def draw_detections(
         cv2.putText(out, f"{row['class']} {row['score']:.2f}", (a[0], max(a[1] - 3, 10)),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)  # fmt: skip
     return out
+
+
+def draw_boxes(image: np.ndarray, layers) -> np.ndarray:
+    """The (H, W, 3) uint8 image with layers of boxes drawn in order: ``layers`` is a list of
+    (table with x1, y1, x2, y2 and class, colour, line width, caption(row) -> str or None).
+    Returns a new image."""
+    import cv2  # drawing only
+
+    out = np.ascontiguousarray(image).copy()
+    for table, color, width, caption in layers:
+        if table is None:
+            continue
+        for row in table.to_dict("records"):
+            a, b = _corners(row)
+            cv2.rectangle(out, a, b, color, width)
+            text = caption(row) if caption else None
+            if text:
+                cv2.putText(out, text, (a[0], max(a[1] - 3, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                            color, 1, cv2.LINE_AA)  # fmt: skip
+    return out
+
+
+def draw_backprojection(image, truth=None, detections=None, reprojected=None) -> np.ndarray:
+    """A back-projection frame: truth boxes (blue), the detections (orange, with scores) and
+    the merged 3D boxes reprojected into the frame (sky blue, thick)."""
+    return draw_boxes(
+        image,
+        [
+            (truth, TRUTH, 1, None),
+            (detections, PREDICTED, 1, lambda r: f"{r['class']} {r['score']:.2f}"),
+            (reprojected, REPROJECTED, 2, lambda r: f"merged {r['class']}"),
+        ],
+    )

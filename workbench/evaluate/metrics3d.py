@@ -30,7 +30,7 @@ from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d_matrix
 from workbench.evaluate.voc import voc_ap
 
-# Corner permutations of the ARCHITECTURE.md order under turns about the box's z axis.
+# Corner permutations of the docs/architecture.md order under turns about the box's z axis.
 _HALF_TURN = np.array([2, 3, 0, 1, 6, 7, 4, 5, 8])
 _QUARTER_TURN = np.array([1, 2, 3, 0, 5, 6, 7, 4, 8])
 
@@ -106,7 +106,7 @@ def mean_reprojection_error(pred_uv, gt_uv) -> np.ndarray:
 def keypoint_accuracy(pred_uv, gt_uv, threshold_px: float = 5.0, symmetry=1) -> float:
     """Fraction of objects whose mean keypoint error is below ``threshold_px``.
 
-    With 9 control points (ARCHITECTURE.md order) and symmetry n, each object's error is the
+    With 9 control points (docs/architecture.md order) and symmetry n, each object's error is the
     minimum over the n equivalent corner orders.
     """
     errors = symmetric_control_point_error(pred_uv, gt_uv, symmetry)
@@ -126,7 +126,7 @@ def symmetric_control_point_error(pred_uv, gt_uv, symmetry=1) -> np.ndarray:
         return best
     if pred.shape[1] != 9:
         raise ValueError(
-            f"symmetry needs the 9 control points in ARCHITECTURE.md order, got {pred.shape[1]} keypoints"
+            f"symmetry needs the 9 control points in docs/architecture.md order, got {pred.shape[1]} keypoints"
         )
     step = _HALF_TURN if n == 2 else _QUARTER_TURN
     perm = np.arange(9)

@@ -381,14 +381,20 @@ def _measure(obj: SceneObject, camera, uv, valid, depth, instance, config: Label
 
 
 def label_scene(
-    scene: Scene, config: LabelConfig | None = None, frame_images=None, progress: bool = False
+    scene: Scene,
+    config: LabelConfig | None = None,
+    frame_images=None,
+    progress: bool = False,
+    on_frame=None,
 ) -> LabelResult:
     """Label every object in every frame.
 
     ``frame_images(frame) -> (depth (H, W) metres or None, instance (H, W) ids or None)``
     supplies each frame's images (``pipelines.labels.label_scene_folder`` reads them from the
     scene folder); whatever it does not supply, or all when it is None, is rendered from the
-    reconstruction. The stage reads no files.
+    reconstruction. The stage reads no files. ``progress`` shows a bar over the frames;
+    ``on_frame()``, when given, is called after each frame (a driver's progress across
+    processes).
     """
     config = config or LabelConfig()
     if scene.mesh is None or scene.mesh.n_faces == 0:
@@ -414,6 +420,8 @@ def label_scene(
     for frame in iterator:
         depth, instance = frame_images(frame) if frame.valid else (None, None)
         rows += label_frame(frame, objects, depth, instance, config, scene.name)
+        if on_frame is not None:
+            on_frame()
     columns = ["scene", "frame_id", "object_id", "class", "kept", "reason", "reason_value", "visible_fraction_mask",
                "visible_fraction_depth", "corners_in_image", *[f"{a}{k}" for k in range(9) for a in "uv"],
                *[f"kv{k}" for k in range(9)], "x1", "y1", "x2", "y2", "mesh_x1", "mesh_y1", "mesh_x2", "mesh_y2",

@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-# Edges of the box corner order (ARCHITECTURE.md): bottom, top, verticals.
+from workbench.palette import DROPPED, HIGHLIGHT, KEPT
+
+# Edges of the box corner order (docs/architecture.md): bottom, top, verticals.
 BOX_EDGES = [
     (0, 1),
     (1, 2),
@@ -56,7 +58,7 @@ def draw_labels(frame, frame_labels: pd.DataFrame, image: np.ndarray | None = No
         uv = np.array([[row[f"u{k}"], row[f"v{k}"]] for k in range(9)])
         if not np.all(np.isfinite(uv[8])):
             continue
-        color = (0, 220, 90) if row["kept"] else (230, 60, 60)
+        color = KEPT if row["kept"] else DROPPED
         for a, b in BOX_EDGES:
             if np.all(np.isfinite(uv[[a, b]])):
                 cv2.line(
@@ -69,7 +71,7 @@ def draw_labels(frame, frame_labels: pd.DataFrame, image: np.ndarray | None = No
                 )
         if row["kept"]:
             for p in uv:
-                cv2.circle(image, (int(round(p[0])), int(round(p[1]))), 2, (255, 220, 0), -1)
+                cv2.circle(image, (int(round(p[0])), int(round(p[1]))), 2, HIGHLIGHT, -1)
         text = f"{row['class']} {row['object_id']}" + ("" if row["kept"] else f": {row['reason']}")
         cv2.putText(
             image,

@@ -12,6 +12,7 @@ intact, is skipped.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass
@@ -49,6 +50,7 @@ class SceneJob:
     progress: bool = False
     force: bool = False
     inputs: tuple[str, ...] = ()  # every scene folder of the run (no output may touch one)
+    frames_done: object = None  # a queue that gets 1 per labelled frame (the driver's bar)
 
 
 @dataclass(frozen=True)
@@ -59,10 +61,12 @@ class LabelRunResult:
     folders: tuple[Path, ...]
 
 
-def label_scene_folder(scene: Scene, config: LabelConfig, progress: bool = False) -> LabelResult:
+def label_scene_folder(
+    scene: Scene, config: LabelConfig, progress: bool = False, on_frame=None
+) -> LabelResult:
     """``label_scene`` with the frames' depth and instance images read from the folder."""
     return label_scene(
-        scene, config, frame_images=lambda frame: read_frame_images(scene, frame), progress=progress
+        scene, config, lambda frame: read_frame_images(scene, frame), progress, on_frame
     )
 
 
@@ -124,7 +128,8 @@ def label_one(job: SceneJob) -> dict:
         manifest = unchanged(target, input_hash, config_hash(job.config))
         if manifest is not None:
             return {**_summary(manifest), "status": "skipped (unchanged)"}
-    result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress)
+    on_frame = (lambda: job.frames_done.put(1)) if job.frames_done is not None else None
+    result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress, on_frame)
     write_labels(target, scene, result, job.config, input_hash, job.inputs or (scene_dir,))
     return {**_summary(read_manifest(target)), "status": "labelled"}
 
@@ -202,23 +207,56 @@ def run(
     targets = plan_outputs(list(scene_dirs), Path(out_dir))
     executor = executor or ProcessExecutor(workers=min(2, len(scene_dirs)))
     inputs = tuple(str(d) for d in scene_dirs)
-    jobs = [
-        SceneJob(str(d), str(t), config_dict, progress and len(scene_dirs) == 1, force, inputs)
-        for d, t in zip(scene_dirs, targets, strict=True)
-    ]
-    rows = []
-    iterator = executor.map(label_one, jobs)
-    if progress and len(jobs) > 1:
-        from tqdm import tqdm  # the progress bar only where one is shown
+    several = progress and len(scene_dirs) > 1
+    with frame_counter(several) as frames_done:
+        jobs = [
+            SceneJob(str(d), str(t), config_dict, progress and not several, force, inputs, frames_done)
+            for d, t in zip(scene_dirs, targets, strict=True)
+        ]  # fmt: skip
+        rows = []
+        iterator = executor.map(label_one, jobs)
+        if several:
+            from tqdm import tqdm  # the progress bar only where one is shown
 
-        iterator = tqdm(iterator, total=len(jobs), desc="scenes", unit="scene")
-    for row in iterator:
-        rows.append(row)
+            iterator = tqdm(iterator, total=len(jobs), desc="scenes", unit="scene", position=0)
+        for row in iterator:
+            rows.append(row)
     table = pd.DataFrame(rows)
     counts = [c for c in table.columns if c.startswith("n_")]
     table[counts] = table[counts].fillna(0).astype(int)
     table = table[[c for c in table.columns if c != "status"] + ["status"]]
     return LabelRunResult(table, tuple(targets))
+
+
+@contextlib.contextmanager
+def frame_counter(enabled: bool):
+    """A queue that worker processes put 1 in per labelled frame, drained by a thread into a
+    "frames" progress bar, so that a run over several scenes is never silent; None when not
+    ``enabled``."""
+    if not enabled:
+        yield None
+        return
+    import multiprocessing
+    import threading
+
+    from tqdm import tqdm  # the progress bar only where one is shown
+
+    with multiprocessing.Manager() as manager:
+        queue = manager.Queue()
+        bar = tqdm(desc="frames labelled", unit="frame", position=1)
+
+        def drain():
+            while queue.get() is not None:
+                bar.update()
+
+        thread = threading.Thread(target=drain, daemon=True)
+        thread.start()
+        try:
+            yield queue
+        finally:
+            queue.put(None)
+            thread.join()
+            bar.close()
 
 
 def read_labels(folder: Path) -> LabelResult:

@@ -4,8 +4,10 @@ Reading, computing and logging are kept apart (as rerun's examples do): these fu
 take parsed data and stage outputs and log them; images come from a caller's
 ``images(frame)`` (``dataio.scene_folder.read_frame_media``). Entity layout:
 
-    /world/mesh                 the reconstruction (static), coloured by class or instance
+    /world/mesh/objects         the reconstruction's labelled surface (static), by class
+    /world/mesh/structure       its unlabelled surface (walls, floor, seabed): hide it to see in
     /world/truth                true boxes (static)
+    /about                      what the recording holds: stage, frames recorded, colours
     /world/labels/kept|dropped  the label stage's 3D boxes, the reason as the label
     /world/camera               the frame's camera: Transform3D + Pinhole, on timeline `frame`
     /world/camera/image         rgb, depth, instance images of the frame
@@ -17,10 +19,12 @@ take parsed data and stage outputs and log them; images come from a caller's
     /camera/detections, /camera/missed, /ap
                                 a detector run on a scene (timeline `frame`)
 
-Blueprints open the 3D view at the first camera, looking at the objects (``scene_eye``).
+Blueprints, one per stage, open the 3D view at the first camera, looking at the objects
+(``scene_eye``), with the camera's frustum drawn; depth images stay out of the 3D view.
+Colours are ``workbench.palette`` (Okabe-Ito).
 """
 
-from workbench.viz.backprojection import record_backprojection
+from workbench.viz.backprojection import log_backprojection, record_backprojection
 from workbench.viz.common import (
     default_blueprint,
     log_boxes,
@@ -31,7 +35,7 @@ from workbench.viz.common import (
     new_recording,
     scene_eye,
 )
-from workbench.viz.detection import TrainingRecorder, record_detections
+from workbench.viz.detection import TrainingRecorder, log_detections, record_detections
 from workbench.viz.labels import (
     label_blueprint,
     log_control_points,
@@ -39,7 +43,7 @@ from workbench.viz.labels import (
     log_sweeps,
     record_labels,
 )
-from workbench.viz.scene import log_scene_static, record_scene
+from workbench.viz.scene import log_scene, log_scene_static, record_scene
 
 __all__ = [
     "new_recording",
@@ -58,6 +62,9 @@ __all__ = [
     "record_labels",
     "log_labels",
     "record_backprojection",
+    "log_backprojection",
+    "log_scene",
     "record_detections",
+    "log_detections",
     "TrainingRecorder",
 ]

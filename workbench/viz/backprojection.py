@@ -65,6 +65,98 @@ def backprojection_blueprint(scene, centres):
     )
 
 
+def log_backprojection(
+    rec,
+    scene,
+    detections,
+    view_boxes,
+    objects,
+    review: dict | None = None,
+    images=None,
+    max_frames: int | None = None,
+    frame_step: int = 1,
+) -> str:
+    """Log a back-projection run into ``rec``: the mesh and truth; merged boxes (static); per
+    frame the camera, colour image (``images(frame)``), detections, sampled rays with their
+    hits (``review["rays"]``), per-view boxes, and the merged boxes reprojected into the
+    frame (``review["reprojected"]``), for every ``frame_step``-th frame (the first
+    ``max_frames``); an "about" note. Returns which frames were recorded."""
+    rr = _rr()
+    review = review or {}
+    rays = review.get("rays", {})
+    reprojected = review.get("reprojected")
+    reprojected_by_frame = (
+        dict(tuple(reprojected.groupby("image_id")))
+        if reprojected is not None and len(reprojected)
+        else {}
+    )
+    centres = objects[["cx", "cy", "cz"]].to_numpy(np.float64) if len(objects) else None
+    rec.send_blueprint(backprojection_blueprint(scene, centres))
+    log_scene_static(rec, scene)
+    if len(objects):
+        log_boxes(
+            rec,
+            "world/merged",
+            boxes_from_table(objects),
+            labels=[
+                f"{c} ({n} views)"
+                for c, n in zip(objects["class"], objects["n_views"], strict=True)
+            ],
+            colors=[KEPT] * len(objects),
+            static=True,
+        )
+    frames = scene.frames[:max_frames:frame_step]
+    log_about(
+        rec,
+        f"Back-projection on {scene.name}",
+        [f"frames recorded: {describe_frames(len(frames), len(scene.frames), frame_step)}",
+         f"{len(detections)} detections, {len(objects)} merged objects",
+         legend(("truth", TRUTH), ("merged boxes", KEPT), ("detections and per-view boxes", PREDICTED),
+                ("merged boxes reprojected", REPROJECTED), ("ray hits", HIGHLIGHT), ("rays that missed", NEUTRAL))],
+    )  # fmt: skip
+    by_frame = dict(tuple(detections.groupby("frame_id")))
+    boxes_by_frame = dict(tuple(view_boxes.groupby("frame_id")))
+    frustum = frustum_length(scene)
+    for frame in frames:
+        if not frame.valid:
+            continue
+        rec.set_time("frame", sequence=frame.frame_id)
+        log_camera(rec, frame.camera, frustum=frustum)
+        if images is not None:
+            media = images(frame)
+            log_images(rec, rgb_encoded=media.get("rgb_encoded"), rgb=media.get("rgb"))
+        dets = by_frame.get(frame.frame_id)
+        if dets is not None:
+            labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
+            _log_boxes_2d(rec, "world/camera/image/detections", dets, labels, PREDICTED)
+        if frame.frame_id in rays:
+            origins, ends, hit = rays[frame.frame_id]
+            rec.log(
+                "world/rays",
+                rr.LineStrips3D(
+                    np.stack([origins, ends], axis=1),
+                    radii=0.002,
+                    colors=np.where(hit[:, None], [HIGHLIGHT], [NEUTRAL]).astype(np.uint8),
+                ),
+            )
+            rec.log("world/hits", rr.Points3D(ends[hit], radii=0.01, colors=HIGHLIGHT))
+        rp = reprojected_by_frame.get(frame.frame_id)
+        if rp is not None:
+            _log_boxes_2d(rec, "world/camera/image/reprojected", rp, list(rp["class"]), REPROJECTED)
+        vb = boxes_by_frame.get(frame.frame_id)
+        if vb is not None:
+            vb = vb[vb["cx"].notna()]
+            boxes = [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz]) for r in vb.itertuples()]
+            log_boxes(
+                rec,
+                "world/view_boxes",
+                boxes,
+                labels=list(vb["class"]),
+                colors=[PREDICTED] * len(boxes),
+            )
+    return describe_frames(len(frames), len(scene.frames), frame_step)
+
+
 def record_backprojection(
     scene,
     detections,
@@ -76,87 +168,14 @@ def record_backprojection(
     max_frames: int | None = None,
     frame_step: int = 1,
 ) -> Path:
-    """Back-projection review: the mesh and truth; merged boxes (static); per frame the
-    camera, colour image (``images(frame)``), detections, sampled rays with their hits
-    (``review["rays"]``), per-view boxes, and the merged boxes reprojected into the frame
-    (``review["reprojected"]``), for every ``frame_step``-th frame (the first
-    ``max_frames``). The 3D view opens at the first camera, looking at the merged boxes."""
-    rr = _rr()
-    review = review or {}
-    rays = review.get("rays", {})
-    reprojected = review.get("reprojected")
-    reprojected_by_frame = (
-        dict(tuple(reprojected.groupby("image_id")))
-        if reprojected is not None and len(reprojected)
-        else {}
-    )
+    """``log_backprojection`` into an .rrd file (complete once this returns). The 3D view
+    opens at the first camera, looking at the merged boxes."""
     centres = objects[["cx", "cy", "cz"]].to_numpy(np.float64) if len(objects) else None
     rec = new_recording("workbench_backprojection", path, backprojection_blueprint(scene, centres))
     try:
-        log_scene_static(rec, scene)
-        if len(objects):
-            log_boxes(
-                rec,
-                "world/merged",
-                boxes_from_table(objects),
-                labels=[
-                    f"{c} ({n} views)"
-                    for c, n in zip(objects["class"], objects["n_views"], strict=True)
-                ],
-                colors=[KEPT] * len(objects),
-                static=True,
-            )
-        frames = scene.frames[:max_frames:frame_step]
-        log_about(
-            rec,
-            f"Back-projection on {scene.name}",
-            [f"frames recorded: {describe_frames(len(frames), len(scene.frames), frame_step)}",
-             f"{len(detections)} detections, {len(objects)} merged objects",
-             legend(("truth", TRUTH), ("merged boxes", KEPT), ("detections and per-view boxes", PREDICTED),
-                    ("merged boxes reprojected", REPROJECTED), ("ray hits", HIGHLIGHT), ("rays that missed", NEUTRAL))],
-        )  # fmt: skip
-        by_frame = dict(tuple(detections.groupby("frame_id")))
-        boxes_by_frame = dict(tuple(view_boxes.groupby("frame_id")))
-        frustum = frustum_length(scene)
-        for frame in frames:
-            if not frame.valid:
-                continue
-            rec.set_time("frame", sequence=frame.frame_id)
-            log_camera(rec, frame.camera, frustum=frustum)
-            if images is not None:
-                media = images(frame)
-                log_images(rec, rgb_encoded=media.get("rgb_encoded"), rgb=media.get("rgb"))
-            dets = by_frame.get(frame.frame_id)
-            if dets is not None:
-                labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
-                _log_boxes_2d(rec, "world/camera/image/detections", dets, labels, PREDICTED)
-            if frame.frame_id in rays:
-                origins, ends, hit = rays[frame.frame_id]
-                rec.log(
-                    "world/rays",
-                    rr.LineStrips3D(
-                        np.stack([origins, ends], axis=1),
-                        radii=0.002,
-                        colors=np.where(hit[:, None], [HIGHLIGHT], [NEUTRAL]).astype(np.uint8),
-                    ),
-                )
-                rec.log("world/hits", rr.Points3D(ends[hit], radii=0.01, colors=HIGHLIGHT))
-            rp = reprojected_by_frame.get(frame.frame_id)
-            if rp is not None:
-                _log_boxes_2d(
-                    rec, "world/camera/image/reprojected", rp, list(rp["class"]), REPROJECTED
-                )
-            vb = boxes_by_frame.get(frame.frame_id)
-            if vb is not None:
-                vb = vb[vb["cx"].notna()]
-                boxes = [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz]) for r in vb.itertuples()]
-                log_boxes(
-                    rec,
-                    "world/view_boxes",
-                    boxes,
-                    labels=list(vb["class"]),
-                    colors=[PREDICTED] * len(boxes),
-                )
+        log_backprojection(
+            rec, scene, detections, view_boxes, objects, review, images, max_frames, frame_step
+        )
     finally:
         rec.flush()
         rec.disconnect()

@@ -3,10 +3,10 @@ the loggers of meshes, boxes, cameras, images, scalars and the recording's own d
 Loggers take parsed data (arrays, encoded image bytes, stage tables) and only log; they read
 no files.
 
-Colours are the Okabe-Ito palette (distinct for the common forms of colour blindness): truth
-blue, kept / true positive bluish green, dropped / false positive vermillion, predicted
-orange, missed reddish purple, reprojected sky blue; each drop reason has its own colour in
-the per-frame counts. Colour images are logged as JPEG and instance masks not at all by
+Colours are ``workbench.palette`` (Okabe-Ito, distinct for the common forms of colour
+blindness): truth blue, kept / true positive bluish green, dropped / false positive
+vermillion, predicted orange, missed reddish purple, reprojected sky blue; each drop reason
+has its own colour in the per-frame counts. Colour images are logged as JPEG and instance masks not at all by
 default, so that a review recording of hundreds of frames stays in the tens of MB.
 """
 
@@ -14,22 +14,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.palette import (  # noqa: F401 (re-exported for the stage recorders)
+    DROPPED,
+    HIGHLIGHT,
+    KEPT,
+    MISSED,
+    NAMES,
+    NEUTRAL,
+    PREDICTED,
+    REASON_COLORS,
+    REPROJECTED,
+    TRUTH,
+)
 from workbench.transforms import matrix_to_quat
 
-# Okabe & Ito (2008), "Color universal design".
-TRUTH = (0, 114, 178)  # blue
-KEPT = (0, 158, 115)  # bluish green (also: true positive, merged boxes)
-DROPPED = (213, 94, 0)  # vermillion (also: false positive)
-PREDICTED = (230, 159, 0)  # orange (detections, per-view boxes)
-MISSED = (204, 121, 167)  # reddish purple
-REPROJECTED = (86, 180, 233)  # sky blue
-HIGHLIGHT = (240, 228, 66)  # yellow (control points, ray hits)
-NEUTRAL = (150, 150, 150)
-REASON_COLORS = {
-    "kept": KEPT, "too_few_vertices": (120, 80, 40), "size_ratio": PREDICTED,
-    "invalid_pose": NEUTRAL, "behind_camera": (0, 0, 0), "centre_outside": REPROJECTED,
-    "corners_outside": MISSED, "occluded": DROPPED, "too_small": HIGHLIGHT,
-}  # fmt: skip
 JPEG_QUALITY = 85
 STRUCTURE = "structure"  # the mesh entity of unlabelled surface (walls, floor, seabed)
 
@@ -51,7 +49,7 @@ def describe_frames(n_recorded: int, n_frames: int, frame_step: int = 1) -> str:
     if n_recorded == n_frames:
         return f"all {n_frames} frames"
     if frame_step > 1:
-        return f"{n_recorded} of {n_frames} frames (every {frame_step}th)"
+        return f"{n_recorded} of {n_frames} frames (1 in {frame_step})"
     return f"the first {n_recorded} of {n_frames} frames"
 
 
@@ -65,10 +63,8 @@ def log_about(rec, title: str, lines: list[str], entity: str = "about") -> None:
 
 def legend(*pairs: tuple[str, tuple[int, int, int]]) -> str:
     """'colours: truth blue, kept green, ...' for ``log_about``."""
-    names = {TRUTH: "blue", KEPT: "bluish green", DROPPED: "vermillion", PREDICTED: "orange",
-             MISSED: "reddish purple", REPROJECTED: "sky blue", HIGHLIGHT: "yellow", NEUTRAL: "grey"}  # fmt: skip
     return "colours: " + ", ".join(
-        f"{what} {names.get(color, str(color))}" for what, color in pairs
+        f"{what} {NAMES.get(color, str(color))}" for what, color in pairs
     )
 
 

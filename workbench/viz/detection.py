@@ -23,6 +23,9 @@ from workbench.viz.common import (
     PREDICTED,
     TRUTH,
     _rr,
+    describe_frames,
+    legend,
+    log_about,
     log_images,
     new_recording,
 )
@@ -103,57 +106,74 @@ def markdown_table(table) -> str:
     return "\n".join(lines)
 
 
-def record_detections(scene, detections, truth, path, images=None, per_class=None) -> Path:
-    """A detector run on ``scene``: per frame the image (``images(frame)`` media), the
-    detections coloured by outcome (``detections["outcome"]`` from
-    ``evaluate.boxes2d.match_detections``; orange without) and missed truth boxes
-    (``truth["found"] == False``); ``per_class`` (a DataFrame) as a text table."""
+def detections_blueprint():
+    """A detector run: the camera with its boxes beside the AP table and the recording's note."""
     import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
-    rr = _rr()
-    blueprint = rrb.Blueprint(
+    return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="/camera", name="detections"),
-            rrb.TextDocumentView(origin="/ap", name="AP per class"),
+            rrb.Vertical(
+                rrb.TextDocumentView(origin="/ap", name="AP per class"),
+                rrb.TextDocumentView(origin="/about", name="about"),
+            ),
             column_shares=[3, 1],
         ),
         collapse_panels=True,
     )
-    rec = new_recording("workbench_detections", path, blueprint)
+
+
+def log_detections(rec, scene, detections, truth, images=None, per_class=None) -> str:
+    """Log a detector run on ``scene`` into ``rec``: per frame the image (``images(frame)``
+    media), the detections coloured by outcome (``detections["outcome"]`` from
+    ``evaluate.boxes2d.match_detections``; orange without) and missed truth boxes
+    (``truth["found"] == False``); ``per_class`` (a DataFrame) as a text table; an "about"
+    note. Returns which frames were recorded."""
+    rr = _rr()
+    rec.send_blueprint(detections_blueprint())
+    frames = [f for f in scene.frames if f.valid]
+    recorded = describe_frames(len(frames), len(scene.frames))
+    log_about(rec, f"Detections on {scene.name}", [
+        f"frames recorded: {recorded}", f"{len(detections)} detections",
+        legend(("true positives", TRUE_POSITIVE), ("false positives", FALSE_POSITIVE),
+               ("detections without a match", PREDICTED), ("missed truth", MISSED)),
+    ])  # fmt: skip
+    if per_class is not None:
+        text = markdown_table(per_class.round(3))
+        rec.log("ap", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+    dets_by_frame = dict(tuple(detections.groupby("frame_id")))
+    truth_by_frame = dict(tuple(truth.groupby("frame_id"))) if truth is not None else {}
+    for frame in frames:
+        rec.set_time("frame", sequence=frame.frame_id)
+        if images is not None:
+            media = images(frame)
+            log_images(rec, "camera", rgb_encoded=media.get("rgb_encoded"))
+        dets = dets_by_frame.get(frame.frame_id)
+        if dets is not None and len(dets):
+            colors = (
+                [TRUE_POSITIVE if o == "true_positive" else FALSE_POSITIVE for o in dets["outcome"]]
+                if "outcome" in dets
+                else PREDICTED
+            )
+            labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
+            _boxes(rec, "camera/detections", dets[["x1", "y1", "x2", "y2"]], labels, colors)
+        else:
+            rec.log("camera/detections", rr.Clear(recursive=False))
+        gt = truth_by_frame.get(frame.frame_id)
+        missed = gt[~gt["found"]] if gt is not None and "found" in gt else None
+        if missed is not None and len(missed):
+            _boxes(rec, "camera/missed", missed[["x1", "y1", "x2", "y2"]],
+                   [f"missed {c}" for c in missed["class"]], MISSED)  # fmt: skip
+        else:
+            rec.log("camera/missed", rr.Clear(recursive=False))
+    return recorded
+
+
+def record_detections(scene, detections, truth, path, images=None, per_class=None) -> Path:
+    """``log_detections`` into an .rrd file (complete once this returns)."""
+    rec = new_recording("workbench_detections", path, detections_blueprint())
     try:
-        if per_class is not None:
-            text = markdown_table(per_class.round(3))
-            rec.log("ap", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
-        dets_by_frame = dict(tuple(detections.groupby("frame_id")))
-        truth_by_frame = dict(tuple(truth.groupby("frame_id"))) if truth is not None else {}
-        for frame in scene.frames:
-            if not frame.valid:
-                continue
-            rec.set_time("frame", sequence=frame.frame_id)
-            if images is not None:
-                media = images(frame)
-                log_images(rec, "camera", rgb_encoded=media.get("rgb_encoded"))
-            dets = dets_by_frame.get(frame.frame_id)
-            if dets is not None and len(dets):
-                colors = (
-                    [
-                        TRUE_POSITIVE if o == "true_positive" else FALSE_POSITIVE
-                        for o in dets["outcome"]
-                    ]
-                    if "outcome" in dets
-                    else PREDICTED
-                )
-                labels = [f"{c} {s:.2f}" for c, s in zip(dets["class"], dets["score"], strict=True)]
-                _boxes(rec, "camera/detections", dets[["x1", "y1", "x2", "y2"]], labels, colors)
-            else:
-                rec.log("camera/detections", rr.Clear(recursive=False))
-            gt = truth_by_frame.get(frame.frame_id)
-            missed = gt[~gt["found"]] if gt is not None and "found" in gt else None
-            if missed is not None and len(missed):
-                _boxes(rec, "camera/missed", missed[["x1", "y1", "x2", "y2"]],
-                       [f"missed {c}" for c in missed["class"]], MISSED)  # fmt: skip
-            else:
-                rec.log("camera/missed", rr.Clear(recursive=False))
+        log_detections(rec, scene, detections, truth, images, per_class)
     finally:
         rec.flush()
         rec.disconnect()

@@ -48,33 +48,35 @@ def log_scene_static(rec, scene) -> None:
         )
 
 
+def log_scene(rec, scene, images=None, max_frames: int | None = None, frame_step: int = 1) -> str:
+    """Log a scene into ``rec``: mesh parts, truth boxes, an "about" note, and per frame its
+    camera and images (``images(frame)``: log_images arguments). Returns which frames were
+    recorded."""
+    rec.send_blueprint(default_blueprint(scene_eye(scene, _truth_centres(scene))))
+    log_scene_static(rec, scene)
+    frames = scene.frames[:max_frames:frame_step]
+    recorded = describe_frames(len(frames), len(scene.frames), frame_step)
+    log_about(rec, f"Scene {scene.name}", [f"frames recorded: {recorded}", "truth boxes blue"])
+    frustum = frustum_length(scene)
+    for frame in frames:
+        rec.set_time("frame", sequence=frame.frame_id)
+        if frame.valid:
+            log_camera(rec, frame.camera, frustum=frustum)
+            if images is not None:
+                log_images(rec, **images(frame))
+    return recorded
+
+
 def record_scene(
     scene, path, images=None, max_frames: int | None = None, frame_step: int = 1
 ) -> Path:
-    """A recording of a scene: mesh, truth boxes, and per frame camera and images
-    (``images(frame)``: log_images arguments, e.g. ``dataio.scene_folder.read_frame_media``).
-    The 3D view opens at the first camera, looking at the objects."""
+    """A recording of a scene (``log_scene``) in an .rrd file. The 3D view opens at the
+    first camera, looking at the objects."""
     rec = new_recording(
         "workbench_scene", path, default_blueprint(scene_eye(scene, _truth_centres(scene)))
     )
     try:
-        log_scene_static(rec, scene)
-        frames = scene.frames[:max_frames:frame_step]
-        log_about(
-            rec,
-            f"Scene {scene.name}",
-            [
-                f"frames recorded: {describe_frames(len(frames), len(scene.frames), frame_step)}",
-                "truth boxes blue",
-            ],
-        )
-        frustum = frustum_length(scene)
-        for frame in frames:
-            rec.set_time("frame", sequence=frame.frame_id)
-            if frame.valid:
-                log_camera(rec, frame.camera, frustum=frustum)
-                if images is not None:
-                    log_images(rec, **images(frame))
+        log_scene(rec, scene, images, max_frames, frame_step)
     finally:
         rec.flush()
         rec.disconnect()
