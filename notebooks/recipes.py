@@ -87,7 +87,7 @@ def _(mo, scene):
     live = new_recording("workbench_scene_notebook")
     viewer = rr.notebook.Viewer(recording=live, width="auto", height=600)
     log_scene(live, scene, lambda f: read_frame_media(scene, f, ("color",)))
-    mo.vstack([mo.md("## The scene in the rerun viewer (truth boxes blue, the camera's frustum orange)"), viewer])
+    mo.vstack([mo.md("## The scene in the rerun viewer (truth boxes blue, the current camera's frustum; scrub the timeline)"), viewer])
 
 
 if __name__ == "__main__":

@@ -92,7 +92,8 @@ def test_each_stage_blueprint_opens_on_an_object_box(recipe, tmp_path):
         views, view_3d, position, target = _eye_of(blueprint)
         kinds = {type(v).__name__ for v in views}
         assert {"Spatial3DView", "Spatial2DView", "TextDocumentView"} <= kinds, stage
-        assert "- /world/camera/image/depth" in view_3d.contents  # no depth cloud over the boxes
+        # No depth cloud or image plane over the boxes; the 2D view has the images.
+        assert {"- /world/camera/image/depth", "- /world/camera/image/rgb"} <= set(view_3d.contents)
         seen = _boxes_seen(scene, position, target)
         assert seen, f"{recipe} {stage}: the opening 3D view sees no object box"
 

@@ -114,14 +114,20 @@ def eye_controls(eye: dict | None):
 
 
 def spatial_3d_view(eye: dict | None, name: str = "3D"):
-    """The 3D view every stage uses: the world, opening at ``eye`` (``scene_eye``); depth
-    images are left out of it (their point cloud hides the boxes; the 2D view has them)."""
+    """The 3D view every stage uses: the world, opening at ``eye`` (``scene_eye``), the
+    current camera drawn as its frustum; the frame's images are left out of it (drawn on the
+    frustum's image plane or as a depth cloud they hide the boxes; the 2D view has them)."""
     import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
 
     return rrb.Spatial3DView(
         origin="/world",
         name=name,
-        contents=["+ /world/**", "- /world/camera/image/depth"],
+        contents=[
+            "+ /world/**",
+            "- /world/camera/image/rgb",
+            "- /world/camera/image/depth",
+            "- /world/camera/image/instance",
+        ],
         eye_controls=eye_controls(eye),
     )
 
@@ -233,7 +239,7 @@ def log_camera(rec, camera, entity: str = "world/camera", frustum: float | None 
         f"{entity}/image",
         rr.Pinhole(
             image_from_camera=K.K, resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF,
-            image_plane_distance=frustum, color=PREDICTED, line_width=2.0,
+            image_plane_distance=frustum,
         ),
     )  # fmt: skip
 
