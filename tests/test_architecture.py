@@ -1,7 +1,7 @@
 """Package rules from docs/architecture.md, checked on the source with ast.
 
 Layers, bottom up (a module may import its own layer's peers and anything below, never
-above): transforms < structs < core (camera, boxes, box_table, render, palette) < dataio (files) and
+above): transforms < structs < core (camera, boxes, image_boxes, box_table, render, palette) < dataio (files) and
 stages (labels, detect, lift, fuse, evaluate, ...) < executors < pipelines < viz < cli.
 Stages take arrays and tables: they import neither dataio nor anything above them. Nothing
 but the command line imports viz. There is no import cycle between modules.
@@ -18,7 +18,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "workbench"
 HEAVY = ("cv2", "open3d", "torch", "kornia", "pandas", "scipy", "rerun", "marimo", "pyarrow")
-CORE = {"transforms", "structs", "camera", "boxes", "box_table", "render", "palette"}
+CORE = {"transforms", "structs", "camera", "boxes", "box_table", "render", "palette", "image_boxes"}
 STAGES = {"labels", "detect", "lift", "fuse", "evaluate", "models", "pose", "sfm"}
 MAX_LINES = 500
 
@@ -29,6 +29,7 @@ ALLOWED = {
     "structs": {"transforms"},
     "camera": {"transforms", "structs"},
     "boxes": {"transforms", "structs", "camera"},
+    "image_boxes": {"transforms", "structs", "camera", "boxes"},
     "box_table": {"transforms", "structs"},
     "render": {"transforms", "structs", "camera"},
     "dataio": CORE,

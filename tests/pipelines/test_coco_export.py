@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import data_recipes
-from workbench.boxes import boxes_from_coco, boxes_to_coco, mask_boxes
 from workbench.dataio.coco import read_coco, read_coco_results, write_coco_results
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.scene_folder import read_scene
 from workbench.evaluate.coco import evaluate_coco
 from workbench.executors import SerialExecutor
+from workbench.image_boxes import boxes_from_coco, boxes_to_coco, mask_boxes
 from workbench.pipelines.labels import run as run_labels
 
 

@@ -17,6 +17,7 @@ from workbench.dataio.coco import read_coco, read_coco_results
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.models import read_model
 from workbench.dataio.scene_folder import read_scene
+from workbench.image_boxes import boxes_from_coco
 from workbench.pipelines.detection import (
     detect_scene,
     evaluate_scene,
@@ -102,8 +103,9 @@ def test_detect_writes_coco_results_equal_to_python(trained, scenes, tmp_path, c
     python = detect_scene(scene, load_detector(trained / "m", threads=1))
     results = read_coco_results(out)
     assert len(results) == len(python)
-    np.testing.assert_allclose(results["x"], python["x1"])
-    np.testing.assert_allclose(results["x"] + results["w"], python["x2"])
+    # COCO measures from the pixel's corner: x = x1 + 0.5 (boxes.boxes_to_coco).
+    np.testing.assert_allclose(results["x"], python["x1"] + 0.5)
+    np.testing.assert_allclose(results["x"] + results["w"], python["x2"] + 0.5)
     np.testing.assert_allclose(results["score"], python["score"])
     classes = list(scene.classes)
     assert [classes[c - 1] for c in results["category_id"]] == list(python["class"])
@@ -160,13 +162,14 @@ def test_label_dataset_as_training_data(scenes, tmp_path):
     coco = read_coco(folder / "coco.json")
     names = dict(zip(coco.categories["id"], coco.categories["name"], strict=True))
     truth = samples.truth_table()
+    xyxy = boxes_from_coco(coco.annotations[["x", "y", "w", "h"]].to_numpy())  # corner -> centre
     expected = pd.DataFrame(
         {
             "class": coco.annotations["category_id"].map(names),
-            "x1": coco.annotations["x"],
-            "y1": coco.annotations["y"],
-            "x2": coco.annotations["x"] + coco.annotations["w"],
-            "y2": coco.annotations["y"] + coco.annotations["h"],
+            "x1": xyxy[:, 0],
+            "y1": xyxy[:, 1],
+            "x2": xyxy[:, 2],
+            "y2": xyxy[:, 3],
         }
     )
     assert len(truth) == len(expected) > 0
@@ -194,7 +197,8 @@ def run_cli(*args):
 
 def test_errors_are_one_line(scenes, tmp_path, capsys):
     def fails(*args) -> str:
-        assert main([str(a) for a in args]) == 2
+        # --quiet: only the error is left on stderr (status lines go there too otherwise).
+        assert main([str(a) for a in args] + ["--quiet"]) == 2
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1, err
         return err

@@ -3,7 +3,7 @@ files (a list of detections), read into pandas tables and written back.
 
 Tables read keep COCO's numbers (x, y, w, h from the top-left pixel's corner);
 ``results_to_detections`` converts to the workbench's x1..y2 pixel-centre boxes, the one
-shift both ways being ``boxes.boxes_to_coco`` / ``boxes_from_coco``.
+shift both ways being ``image_boxes.boxes_to_coco`` / ``image_boxes.boxes_from_coco``.
 
 Rules for bad input (each raises DataFormatError naming the file and the entry):
 missing keys, a bbox that is not 4 finite numbers or has negative width / height, an
@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import boxes_from_coco
 from workbench.dataio.atomic import write_text_atomic
 from workbench.dataio.checks import as_float, as_int, as_list, as_str
 from workbench.dataio.errors import DataFormatError, read_json
+from workbench.image_boxes import boxes_from_coco
 from workbench.structs import CocoDataset  # re-exported: the reader returns it
 
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import iou_2d, mask_boxes
+from workbench.boxes import iou_2d
+from workbench.image_boxes import mask_boxes
 from workbench.structs import Scene
 
 

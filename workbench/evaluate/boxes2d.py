@@ -3,7 +3,7 @@
 Both tables use the workbench's columns (frame_id, class, x1, y1, x2, y2; detections add
 score): they become a COCO ground truth (one image per listed frame id, so frames without
 objects count, category k + 1 for class k) and COCO results, boxes converted to COCO's
-corner convention by ``boxes.boxes_to_coco`` (so what is written is what pycocotools and
+corner convention by ``image_boxes.boxes_to_coco`` (so what is written is what pycocotools and
 FiftyOne expect); areas are w * h.
 """
 
@@ -12,8 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import boxes_to_coco, iou_2d
+from workbench.boxes import iou_2d
 from workbench.evaluate.coco import CocoEvalConfig, CocoEvalResult, evaluate_coco
+from workbench.image_boxes import boxes_to_coco
 from workbench.structs import CocoDataset
 
 

@@ -2,7 +2,7 @@
 singleshotpose text lines (``dataio.label_dataset`` writes them to disk).
 
 COCO measures pixels from the top-left pixel's corner, the workbench from its centre: the
-shift is applied here, once, by ``boxes.boxes_to_coco`` (and undone by the readers).
+shift is applied here, once, by ``image_boxes.boxes_to_coco`` (and undone by the readers).
 
 singleshotpose (Tekin et al.) labels are 21 numbers per object and image: class index,
 centroid (x, y), the 8 corners in their order, then the x and y ranges of those points, all
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import PIXEL_CENTRE_TO_CORNER, boxes_to_coco
+from workbench.image_boxes import PIXEL_CENTRE_TO_CORNER, boxes_to_coco
 from workbench.transforms import is_rigid_transform
 
 # singleshotpose corner k is our corner SSP_CORNER_ORDER[k] (signs -,-,-; -,-,+; -,+,-; ...).
@@ -30,7 +30,7 @@ def coco_dict(scene, frame_labels: pd.DataFrame, classes: list[str], file_name=N
     detector run over all frames evaluates); ``file_name(frame)`` names its image (default:
     the scene folder's relative path). Per annotation: ``bbox`` the object's visible box
     (the tight box of its pixels, BOP's bbox_visib), ``bbox_obj`` the projected 3D box's
-    extent (BOP's bbox_obj), both in COCO's corner convention (``boxes.boxes_to_coco``);
+    extent (BOP's bbox_obj), both in COCO's corner convention (``image_boxes.boxes_to_coco``);
     ``area`` the visible pixel count; ``keypoints`` the 9 control points, corner convention,
     with flags 2 (seen) or 1 (off the image or occluded)."""
     file_name = file_name or (lambda frame: frame.color_path)

@@ -29,8 +29,8 @@ import numpy as np
 import pandas as pd
 
 from workbench.box_table import boxes_to_table
-from workbench.boxes import mask_boxes
 from workbench.camera import in_image, project
+from workbench.image_boxes import mask_boxes
 from workbench.labels.canonical import DEFAULT_CLASS_SPECS, ClassSpec, canonicalize, spec_for
 from workbench.labels.fitting import Fit, FitConfig, fit_upright
 from workbench.labels.visibility import (

@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import boxes_from_coco
 from workbench.dataio.atomic import check_output_dir, output_kind
 from workbench.dataio.coco import read_coco
 from workbench.dataio.errors import DataFormatError
@@ -34,6 +33,7 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import truth_boxes_2d
 from workbench.detect.torch_detector import TorchDetector
 from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
+from workbench.image_boxes import boxes_from_coco
 from workbench.models.config import from_dict, to_dict
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
 from workbench.models.train import EpochReport, TrainConfig, optimizer_tensors, train_detector
