@@ -65,3 +65,25 @@ def test_depth_fraction_counts_no_measurement_as_visible():
 def test_silhouette_grid_respects_the_ray_budget():
     grid = silhouette_grid(np.array([[-400.0, -400.0], [500.0, 500.0]]), 100, 100, max_rays=1000)
     assert len(grid) <= 1100 and grid.min() >= -300 and grid.max() <= 400
+
+
+def test_keypoint_flags_from_the_depth_image():
+    """COCO flags of the 9 control points: 2 seen, 1 behind a nearer surface or off the image."""
+    from workbench.camera import project
+    from workbench.labels.pipeline import keypoint_visibility
+    from workbench.structs import Box3D
+
+    camera = Camera(Intrinsics(100.0, 100.0, 49.5, 49.5, 100, 100))  # at the origin, looking +z
+    box = Box3D([0.0, 0.0, 3.0], [0.4, 0.4, 0.4])  # corners at z 2.8 (front) and 3.2 (back)
+    uv, _ = project(camera, box.control_points())
+    assert keypoint_visibility(camera, box, uv, None, 0.015).tolist() == [2] * 9
+    far_wall = np.full((100, 100), 5.0)
+    assert keypoint_visibility(camera, box, uv, far_wall, 0.015).tolist() == [2] * 9
+    surface = np.full((100, 100), 3.0)  # the box's own middle: front corners seen, back hidden
+    flags = keypoint_visibility(camera, box, uv, surface, 0.015)
+    z = box.control_points()[:, 2]
+    assert flags[z < 3.0].tolist() == [2, 2, 2, 2] and flags[z > 3.0].tolist() == [1, 1, 1, 1]
+    assert flags[8] == 2  # the centre lies on that surface, within the tolerance
+    shifted = Box3D([3.0, 0.0, 3.0], [0.4, 0.4, 0.4])  # out of the 90 degree view
+    uv_out, _ = project(camera, shifted.control_points())
+    assert keypoint_visibility(camera, shifted, uv_out, far_wall, 0.015).tolist() == [1] * 9
