@@ -131,7 +131,9 @@ def log_detections(rec, scene, detections, truth, images=None, per_class=None) -
     note. Returns which frames were recorded."""
     rr = _rr()
     rec.send_blueprint(detections_blueprint())
-    frames = [f for f in scene.frames if f.valid]
+    # Invalid frames are skipped below, as in every stage's recording; "frames recorded"
+    # counts the scene's frames, not the detections' (which would read "the first N").
+    frames = scene.frames
     recorded = describe_frames(len(frames), len(scene.frames))
     log_about(rec, f"Detections on {scene.name}", [
         f"frames recorded: {recorded}", f"{len(detections)} detections",
@@ -144,6 +146,8 @@ def log_detections(rec, scene, detections, truth, images=None, per_class=None) -
     dets_by_frame = dict(tuple(detections.groupby("frame_id")))
     truth_by_frame = dict(tuple(truth.groupby("frame_id"))) if truth is not None else {}
     for frame in frames:
+        if not frame.valid:
+            continue
         rec.set_time("frame", sequence=frame.frame_id)
         if images is not None:
             media = images(frame)
