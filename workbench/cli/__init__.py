@@ -9,6 +9,8 @@
     workbench train detector DATA... --out DIR [--val DATA...] [--config FILE] [--epochs N] [--device cpu|cuda]
     workbench detect SCENE --model DIR --out results.json
     workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
+    workbench calibrate IMAGES... --board COLSxROWS --square SIZE --out camera.json
+    workbench reconstruct IMAGES... --camera camera.json --out SCENE [--backend two_view|pycolmap]
 
 Bad input ends with one line naming the file, the place and the problem (exit code 2), not a
 traceback.
@@ -22,6 +24,7 @@ import sys
 from pathlib import Path
 
 from workbench.cli import models
+from workbench.cli import sfm as sfm_commands
 from workbench.cli.common import (
     COUNT,
     POSITIVE,
@@ -437,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, default=None, help="write the summary numbers as JSON")
     ev.set_defaults(func=cmd_evaluate)
     models.add_commands(sub)
+    sfm_commands.add_commands(sub)
     add_quiet_everywhere(parser)
     return parser
 

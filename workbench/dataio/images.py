@@ -41,6 +41,13 @@ def read_color(path: str | Path) -> np.ndarray:
     return image[:, :, ::-1].copy()
 
 
+def read_gray(path: str | Path) -> np.ndarray:
+    """(H, W) uint8 grey (OpenCV's luminance of a colour file)."""
+    import cv2  # heavy: loaded on first use, so importing this module stays cheap
+
+    return _imread(Path(path), cv2.IMREAD_GRAYSCALE)
+
+
 def write_color(path: str | Path, rgb: np.ndarray) -> None:
     """Write (H, W, 3) uint8 RGB as PNG / JPEG (by the suffix), atomically."""
     rgb = np.asarray(rgb)

@@ -1,0 +1,164 @@
+"""The reconstruction commands: ``workbench calibrate`` (a chessboard -> camera.json and
+OpenCV's YAML) and ``workbench reconstruct`` (images -> a scene folder)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from workbench.cli.common import (
+    COUNT,
+    POSITIVE,
+    _check_record,
+    _number,
+    _write_recording,
+    say,
+    step,
+)
+
+
+def _board(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected COLSxROWS inner corners (9x6), got {text!r}"
+        ) from None
+    if cols < 2 or rows < 2:
+        raise argparse.ArgumentTypeError(f"a board needs at least 2x2 inner corners, got {text}")
+    return cols, rows
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_file, owned_file
+    from workbench.dataio.camera_file import camera_json_text, is_camera_file, opencv_yaml_text
+    from workbench.dataio.images import read_gray
+    from workbench.sfm.calibrate import ChessboardConfig, calibrate, find_corners
+
+    yaml_path = args.yaml or args.out.with_suffix(".yml")
+    if yaml_path.resolve() == args.out.resolve():
+        raise ValueError(f"--yaml and --out are the same file ({yaml_path}); --out is camera.json")
+    inputs = list(args.images)
+    for path, option in ((args.out, "--out"), (yaml_path, "--yaml")):
+        check_output_file(path, inputs, is_camera_file, option, "camera file")
+    config = ChessboardConfig(
+        *args.board, args.square, fix_aspect_ratio=args.fix_aspect_ratio,
+        zero_tangential=args.zero_tangential, fix_k3=args.fix_k3,
+        subpix_half_window=args.subpix_window,
+    )  # fmt: skip
+    corners, sizes = [], []
+    with step(f"chessboard corners in {len(inputs)} images"):
+        for path in inputs:
+            gray = read_gray(path)
+            sizes.append((gray.shape[1], gray.shape[0]))
+            corners.append(find_corners(gray, config))
+    names = [str(p) for p in inputs]
+    result = calibrate(corners, sizes, names, config)
+    K, d = result.camera.intrinsics, result.camera.distortion
+    print(f"fx {K.fx:.4f}  fy {K.fy:.4f}  cx {K.cx:.4f}  cy {K.cy:.4f}  ({K.width}x{K.height})")
+    print(f"k1 {d.k1:.6f}  k2 {d.k2:.6f}  p1 {d.p1:.6f}  p2 {d.p2:.6f}  k3 {d.k3:.6f}")
+    print(f"RMS reprojection error {result.rms:.4f} px over {len(result.used)} images")
+    table = result.per_image[["name", "found", "error_px", "reason"]]
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    board = {
+        "cols": config.cols,
+        "rows": config.rows,
+        "square": config.square,
+        "flags": config.flags,
+    }
+    with owned_file(args.out, inputs, is_camera_file, "--out", "camera file") as tmp:
+        tmp.write_text(camera_json_text(result.camera, result.rms, result.per_image, board=board))
+    yaml_text = opencv_yaml_text(
+        result.camera, result.rms, result.per_image, config.pattern, config.square, config.flags
+    )
+    with owned_file(yaml_path, inputs, is_camera_file, "--yaml", "camera file") as tmp:
+        tmp.write_text(yaml_text)
+    say(f"wrote {args.out} and {yaml_path}")
+    return 0
+
+
+def _two_view_config(args: argparse.Namespace):
+    from workbench.sfm.two_view import TwoViewConfig
+
+    config = TwoViewConfig.paper() if args.preset == "paper" else TwoViewConfig()
+    changes = {
+        "median_kernel": args.median, "gaussian_kernel": args.gaussian,
+        "detector": args.detector, "descriptor": args.descriptor,
+        "fast_threshold": args.fast_threshold, "essential": args.essential,
+        "ratio": args.ratio, "ransac_px": args.ransac_px,
+    }  # fmt: skip
+    return dataclasses.replace(config, **{k: v for k, v in changes.items() if v is not None})
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_dir
+    from workbench.dataio.camera_file import read_camera
+    from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct, write_reconstruction
+
+    camera = read_camera(args.camera)
+    config = ReconstructConfig(args.backend, _two_view_config(args), baseline=args.baseline)
+    inputs = list(args.images) + [args.camera]
+    check_output_dir(args.out, "scene", inputs)
+    _check_record(args.record, inputs + [args.out])
+    name = args.name or args.out.name
+    with step(f"{args.backend} reconstruction of {len(args.images)} images"):
+        result, images = reconstruct(args.images, camera, config, name)
+    out = write_reconstruction(result, images, args.out, inputs)
+    counts = result.report["counts"]
+    print(
+        " ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}" for k, v in counts.items())
+    )
+    print(f"frames {len(result.scene.frames)}  mesh {result.scene.mesh.n_vertices} vertices, "
+          f"{result.scene.mesh.n_faces} faces  scale {result.report['scale']}")  # fmt: skip
+    for row in result.report.get("unregistered", []):
+        print(f"not registered: {row['name']}: {row['reason']}")
+    say(f"wrote {out}")
+    if args.record:
+        from workbench.viz.sfm import record_reconstruction
+
+        _write_recording(
+            args.record, inputs + [out], lambda path: record_reconstruction(result, images, path)
+        )
+    return 0
+
+
+def add_commands(sub) -> None:
+    cal = sub.add_parser("calibrate", help="calibrate a camera from chessboard images")
+    cal.add_argument("images", nargs="+", type=Path, help="chessboard images")
+    cal.add_argument("--board", type=_board, default=(9, 6), help="inner corners COLSxROWS")
+    cal.add_argument("--square", type=POSITIVE, default=0.025, help="square side (metres)")
+    cal.add_argument("--out", type=Path, required=True, help="camera.json to write")
+    cal.add_argument("--yaml", type=Path, default=None,
+                     help="OpenCV calibration YAML to write (default: --out with .yml)")  # fmt: skip
+    cal.add_argument("--fix-aspect-ratio", action="store_true", help="fx = fy")
+    cal.add_argument("--zero-tangential", action="store_true", help="p1 = p2 = 0")
+    cal.add_argument("--fix-k3", action="store_true", help="k3 = 0")
+    cal.add_argument("--subpix-window", type=COUNT, default=11,
+                     help="half side of cornerSubPix's search window (px)")  # fmt: skip
+    cal.set_defaults(func=cmd_calibrate)
+
+    rc = sub.add_parser("reconstruct", help="reconstruct a scene folder from calibrated images")
+    rc.add_argument("images", nargs="+", type=Path, help="images (two_view: exactly two)")
+    rc.add_argument("--camera", type=Path, required=True, help="camera.json or OpenCV YAML")
+    rc.add_argument("--out", type=Path, required=True, help="scene folder to write")
+    rc.add_argument("--backend", choices=("two_view", "pycolmap"), default="two_view",
+                    help="the SfM paper's two-view pipeline or COLMAP's incremental mapping")  # fmt: skip
+    rc.add_argument("--baseline", type=POSITIVE, default=None,
+                    help="metres between the first two cameras (default: arbitrary scale)")  # fmt: skip
+    rc.add_argument("--name", default=None, help="scene name (default: the --out folder's name)")
+    rc.add_argument("--preset", choices=("default", "paper"), default="default",
+                    help="two_view settings: measured best, or the paper's pipeline")  # fmt: skip
+    odd = _number(int, minimum=0)
+    rc.add_argument("--median", type=odd, default=None, help="median filter size (0: off)")
+    rc.add_argument("--gaussian", type=odd, default=None, help="Gaussian filter size (0: off)")
+    rc.add_argument("--detector", choices=("fast", "orb", "sift"), default=None)
+    rc.add_argument("--descriptor", choices=("orb", "sift"), default=None)
+    rc.add_argument("--fast-threshold", type=COUNT, default=None)
+    rc.add_argument("--essential", choices=("fundamental", "direct"), default=None,
+                    help="E = K^T F K from RANSAC's F, or the five-point method")  # fmt: skip
+    rc.add_argument("--ratio", type=_number(float, above=0.0, maximum=1.0), default=None,
+                    help="Lowe's ratio test")  # fmt: skip
+    rc.add_argument("--ransac-px", type=POSITIVE, default=None, help="RANSAC threshold (px)")
+    rc.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    rc.set_defaults(func=cmd_reconstruct)
