@@ -142,8 +142,8 @@ def _camera_from_yaml(path: Path) -> Camera:
 
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as err:
-        raise DataFormatError(path, f"not a readable OpenCV YAML file ({err.err})") from err
+    except (cv2.error, SystemError) as err:  # OpenCV's parser errors surface as either
+        raise DataFormatError(path, "not a readable OpenCV YAML file") from err
     try:
         if not storage.isOpened():
             raise DataFormatError(path, "not a readable OpenCV YAML file")

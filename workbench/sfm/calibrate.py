@@ -11,7 +11,7 @@ Nothing here reads files; ``dataio.camera_file`` writes and reads the result.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -78,12 +78,15 @@ class ChessboardConfig:
 class Calibration:
     """A calibrated camera (identity pose), the overall RMS reprojection error in pixels and
     one row per image: name, found, reason ("" when used), error_px (RMS over its corners),
-    rvec / tvec (board-in-camera, OpenCV's rotation vector; NaN when not used)."""
+    rvec / tvec (board-in-camera, OpenCV's rotation vector; NaN when not used). ``std``
+    holds OpenCV's standard deviations of fx, fy, cx, cy, k1, k2, p1, p2, k3 (0 for a fixed
+    parameter): how well the views constrain each."""
 
     camera: Camera
     rms: float
     per_image: pd.DataFrame
     config: ChessboardConfig
+    std: dict = field(default_factory=dict)
 
     @property
     def used(self) -> pd.DataFrame:
@@ -177,7 +180,7 @@ def calibrate(
     object_points = board_points(config).astype(np.float32)
     image_points = [np.asarray(corners[i], np.float32).reshape(-1, 1, 2) for i in used]
     K0 = np.eye(3)  # only its aspect ratio is read, with CALIB_FIX_ASPECT_RATIO
-    rms, K, dist, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(
+    rms, K, dist, rvecs, tvecs, std_intrinsics, _, per_view = cv2.calibrateCameraExtended(
         [object_points] * len(used), image_points, size, K0, None, flags=config.flags
     )
     dist = np.asarray(dist, np.float64).ravel()[:5]
@@ -197,4 +200,6 @@ def calibrate(
         for k in range(3):
             table.loc[i, f"rvec{k}"] = float(np.ravel(rvecs[row])[k])
             table.loc[i, f"tvec{k}"] = float(np.ravel(tvecs[row])[k])
-    return Calibration(camera, float(rms), table, config)
+    keys = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+    std = dict(zip(keys, (float(v) for v in np.ravel(std_intrinsics)[: len(keys)]), strict=True))
+    return Calibration(camera, float(rms), table, config, std)

@@ -29,6 +29,9 @@ from workbench.transforms import pose_from_Rt
 DETECTORS = ("fast", "orb", "sift")
 DESCRIPTORS = ("orb", "sift")
 ESSENTIAL = ("fundamental", "direct")
+# OpenCV's robust estimators by name: plain RANSAC (the paper's), USAC with local
+# optimisation and a final least-squares fit of the inliers (the default), MAGSAC++.
+ROBUST = {"ransac": "RANSAC", "usac_accurate": "USAC_ACCURATE", "magsac": "USAC_MAGSAC"}
 POINT_COLUMNS = ("x", "y", "z", "u1", "v1", "u2", "v2", "error_px", "r", "g", "b", "reason")
 
 
@@ -37,15 +40,18 @@ class TwoViewConfig:
     """Every step of the two-view pipeline, switchable. ``TwoViewConfig.paper()`` is the
     paper's pipeline (median 9, Gaussian 5 x 5, FAST, RANSAC F then E = K2^T F K1); the
     defaults are what measured best on the real and the reef pairs (see the README's
-    two-view table): no filter, a low FAST threshold and the five-point essential matrix.
+    two-view table): no filter, a low FAST threshold, and the five-point essential matrix
+    under OpenCV's USAC with local optimisation.
 
     median_kernel / gaussian_kernel: filter sizes (odd; 0 turns the filter off). detector: "fast" (the paper), "orb" or "sift";
     descriptor: "orb" (binary, LSH) or "sift" (float, k-d tree). fast_threshold: FAST's
     intensity threshold; max_features keeps the strongest responses. ratio: Lowe's ratio
     test on the two nearest neighbours. essential: "fundamental" (RANSAC F, then
     E = K2^T F K1, the paper) or "direct" (OpenCV's five-point findEssentialMat with RANSAC
-    on undistorted normalised points). ransac_px, ransac_confidence: RANSAC's threshold
-    (undistorted pixels) and confidence. Point filters: max_reprojection_px (either view),
+    on undistorted normalised points). robust: OpenCV's estimator for either ("ransac",
+    "usac_accurate": USAC with local optimisation and a final fit over the inliers, or
+    "magsac"); ransac_px, ransac_confidence: its threshold (undistorted pixels) and
+    confidence. Point filters: max_reprojection_px (either view),
     isolation (mean distance to ``isolation_neighbours`` nearest points above
     ``isolation_factor`` times the median of that: a locally isolated point).
     max_edge_factor: Delaunay triangles with a 3D edge longer than this times the median
@@ -60,6 +66,7 @@ class TwoViewConfig:
     max_features: int = 8000
     ratio: float = 0.8
     essential: str = "direct"
+    robust: str = "usac_accurate"
     ransac_px: float = 1.0
     ransac_confidence: float = 0.999
     max_reprojection_px: float = 2.0
@@ -72,7 +79,10 @@ class TwoViewConfig:
     @classmethod
     def paper(cls, **changes) -> TwoViewConfig:
         """The SfM paper's pipeline: median 9, Gaussian 5 x 5, FAST, E from RANSAC's F."""
-        steps = {"median_kernel": 9, "gaussian_kernel": 5, "essential": "fundamental"}
+        steps = {
+            "median_kernel": 9, "gaussian_kernel": 5, "essential": "fundamental",
+            "robust": "ransac",
+        }  # fmt: skip
         return cls(**{**steps, **changes})
 
     def __post_init__(self) -> None:
@@ -91,6 +101,10 @@ class TwoViewConfig:
         if self.essential not in ESSENTIAL:
             raise ValueError(
                 f"TwoViewConfig.essential must be one of {ESSENTIAL}, got {self.essential!r}"
+            )
+        if self.robust not in ROBUST:
+            raise ValueError(
+                f"TwoViewConfig.robust must be one of {tuple(ROBUST)}, got {self.robust!r}"
             )
         if not 0 < self.ratio <= 1:
             raise ValueError(f"TwoViewConfig.ratio must be in (0, 1], got {self.ratio}")
@@ -213,11 +227,12 @@ def relative_pose(
     finite = np.all(np.isfinite(xy1), axis=1) & np.all(np.isfinite(xy2), axis=1)
     n1, n2 = xy1[finite], xy2[finite]
     cv2.setRNGSeed(config.flann_seed)  # RANSAC draws from OpenCV's RNG: same seed, same pose
+    robust = getattr(cv2, ROBUST[config.robust])
     try:
         if config.essential == "fundamental":
             p1, p2 = _pixels(camera1, n1), _pixels(camera2, n2)
             F, mask = cv2.findFundamentalMat(
-                p1, p2, cv2.FM_RANSAC, config.ransac_px, config.ransac_confidence
+                p1, p2, robust, config.ransac_px, config.ransac_confidence
             )
             E = (
                 None
@@ -227,7 +242,7 @@ def relative_pose(
         else:
             focal = 0.5 * (camera1.intrinsics.fx + camera1.intrinsics.fy)
             E, mask = cv2.findEssentialMat(
-                n1, n2, np.eye(3), cv2.RANSAC, config.ransac_confidence, config.ransac_px / focal
+                n1, n2, np.eye(3), robust, config.ransac_confidence, config.ransac_px / focal
             )
             # Several solutions come stacked (3k, 3); recoverPose's cheirality test on the
             # first is OpenCV's own choice too.
