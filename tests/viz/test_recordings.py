@@ -1,5 +1,6 @@
 """Recordings are valid .rrd files: read back with rerun's own reader and checked."""
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pytest
@@ -179,3 +180,26 @@ def test_backprojection_recording_with_a_frame_step_says_so(tmp_path, capsys):
     assert len(entity_rows(record, "/world/camera", "Transform3D:translation")) == len(
         range(0, n, 3)
     )
+
+
+def test_reconstruction_recording(tmp_path):
+    from workbench.dataio.frame_images import frame_image_path
+    from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct
+    from workbench.viz.sfm import error_colors, record_reconstruction
+
+    scene = read_scene(
+        data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    )
+    paths = [frame_image_path(scene, scene.frame(i), "color") for i in (0, 4)]
+    result, images = reconstruct(paths, scene.frame(0).camera, ReconstructConfig())
+    record = record_reconstruction(result, images, tmp_path / "sfm.rrd")
+    paths = set(rr_chunk.RrdReader(str(record)).store().schema().entity_paths())
+    for entity in ("/about", "/world/mesh/structure", "/world/points/kept", "/world/camera/image/rgb",
+                   "/world/cameras/000000", "/world/cameras/000001"):  # fmt: skip
+        assert entity in paths, entity
+    kept = result.points[result.points["reason"] == ""]
+    colors = column_values(record, "/world/points/kept", "Points3D:colors")
+    assert len(colors) == len(kept)
+    # the colour ramp: 0 px green, the scale and beyond orange
+    np.testing.assert_array_equal(error_colors(np.array([0.0, 2.0, 9.0, np.nan])),
+                                  [[0, 158, 115], [230, 159, 0], [230, 159, 0], [230, 159, 0]])  # fmt: skip

@@ -103,7 +103,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     _check_record(args.record, inputs + [args.out])
     name = args.name or args.out.name
     with step(f"{args.backend} reconstruction of {len(args.images)} images"):
-        result, images = reconstruct(args.images, camera, config, name)
+        result, images = reconstruct(args.images, camera, config, name, tuple(args.classes))
     out = write_reconstruction(result, images, args.out, inputs)
     counts = result.report["counts"]
     print(
@@ -147,6 +147,8 @@ def add_commands(sub) -> None:
     rc.add_argument("--baseline", type=POSITIVE, default=None,
                     help="metres between the first two cameras (default: arbitrary scale)")  # fmt: skip
     rc.add_argument("--name", default=None, help="scene name (default: the --out folder's name)")
+    rc.add_argument("--classes", nargs="+", default=(), metavar="NAME",
+                    help="the scene's classes, in the order of the detector's category ids")  # fmt: skip
     rc.add_argument("--preset", choices=("default", "paper"), default="default",
                     help="two_view settings: measured best, or the paper's pipeline")  # fmt: skip
     odd = _number(int, minimum=0)

@@ -12,6 +12,7 @@ not registered and why).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import shutil
 import tempfile
@@ -290,10 +291,12 @@ def reconstruct(
     camera: Camera,
     config: ReconstructConfig | None = None,
     name: str = "reconstruction",
+    classes: tuple[str, ...] = (),
 ) -> tuple[Reconstruction, list[np.ndarray]]:
     """Reconstruct the images at ``image_paths`` taken by ``camera`` (intrinsics and
-    distortion; its pose is ignored). Returns the reconstruction and the images read (RGB,
-    in input order), for ``write_reconstruction``."""
+    distortion; its pose is ignored). ``classes`` names the scene's classes (those of the
+    detector whose detections will be back-projected onto it). Returns the reconstruction
+    and the images read (RGB, in input order), for ``write_reconstruction``."""
     config = config or ReconstructConfig()
     paths = [Path(p) for p in image_paths]
     for path in paths:
@@ -301,9 +304,10 @@ def reconstruct(
             raise DataFormatError(path, "image not found")
     if len({p.resolve() for p in paths}) != len(paths):
         raise ValueError("the same image is given twice")
-    if config.backend == "two_view":
-        return reconstruct_pair(paths, camera, config, name)
-    return reconstruct_many(paths, camera, config, name)
+    run = reconstruct_pair if config.backend == "two_view" else reconstruct_many
+    result, images = run(paths, camera, config, name)
+    scene = dataclasses.replace(result.scene, classes=tuple(classes))
+    return dataclasses.replace(result, scene=scene), images
 
 
 def write_reconstruction(

@@ -40,8 +40,10 @@ class TwoViewConfig:
     """Every step of the two-view pipeline, switchable. ``TwoViewConfig.paper()`` is the
     paper's pipeline (median 9, Gaussian 5 x 5, FAST, RANSAC F then E = K2^T F K1); the
     defaults are what measured best on the real and the reef pairs (see the README's
-    two-view table): no filter, a low FAST threshold, and the five-point essential matrix
-    under OpenCV's USAC with local optimisation.
+    two-view tables): no filter (the Gaussian alone helps on the full-size reef frames
+    but costs the small ones their features; the median erases faint texture), a low
+    FAST threshold, and the five-point essential matrix under OpenCV's USAC with local
+    optimisation.
 
     median_kernel / gaussian_kernel: filter sizes (odd; 0 turns the filter off). detector: "fast" (the paper), "orb" or "sift";
     descriptor: "orb" (binary, LSH) or "sift" (float, k-d tree). fast_threshold: FAST's

@@ -1,0 +1,145 @@
+"""Reconstruction of a generated reef against its truth (poses and mesh), then the
+back-projection stage on the reconstructed scene; bad inputs end in one line."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from data_recipes import reef_survey
+from workbench.cli import main
+from workbench.dataio.camera_file import camera_json_text
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.scene_folder import read_scene
+from workbench.detect.oracle import NoisyOracle
+from workbench.evaluate.poses import (
+    aligned_pose_errors,
+    apply_similarity,
+    camera_from_world_relative,
+    relative_pose_error,
+    surface_distances,
+)
+from workbench.image_boxes import boxes_to_coco
+from workbench.pipelines import backprojection as bp
+from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct, write_reconstruction
+from workbench.transforms import transform_points
+
+
+@pytest.fixture(scope="module")
+def reef(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("reef") / "scene"
+    config = reef_survey.PRESETS["tiny"]
+    reef_survey.main(type(config)(**{**config.__dict__, "progress": False}), folder)
+    return read_scene(folder)
+
+
+def images_of(scene, ids):
+    return [frame_image_path(scene, scene.frame(i), "color") for i in ids]
+
+
+def test_two_views_half_a_metre_apart_in_metres(reef, tmp_path):
+    # frames 0 and 4: the left camera 0.5 m apart along the survey line (the stereo pair's
+    # 0.12 m at 2.2 m altitude is too short a baseline for two views alone: README)
+    camera = reef.frame(0).camera
+    result, images = reconstruct(images_of(reef, [0, 4]), camera, ReconstructConfig(baseline=0.5))
+    truth = camera_from_world_relative(
+        reef.frame(0).camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam
+    )
+    estimated = camera_from_world_relative(
+        *(f.camera.T_world_from_cam for f in result.scene.frames)
+    )
+    rotation, direction = relative_pose_error(estimated, truth)
+    assert rotation < 1.0 and direction < 2.0
+    assert np.linalg.norm(estimated[:3, 3]) == pytest.approx(0.5)
+    assert result.report["scale"] == "metres (baseline 0.5 m)"
+    # the surface, placed by the true first camera, lies on the true seabed and corals
+    world = transform_points(reef.frame(0).camera.T_world_from_cam, result.scene.mesh.vertices)
+    distances = surface_distances(world, reef.mesh.vertices, reef.mesh.faces)
+    assert np.median(distances) < 0.05
+    out = write_reconstruction(result, images, tmp_path / "recon")
+    scene = read_scene(out)
+    assert [f.frame_id for f in scene.frames] == [0, 1] and scene.mesh.n_faces > 50
+    points = pd.read_parquet(out / "reconstruction" / "points.parquet")
+    assert set(points["reason"]) <= {"", "behind camera", "reprojection", "isolated"}
+
+
+def test_many_views_against_the_true_poses_and_mesh(reef):
+    camera = reef.frame(0).camera
+    ids = [0, 2, 4, 6]  # the left camera along the line
+    result, _ = reconstruct(images_of(reef, ids), camera, ReconstructConfig(backend="pycolmap"))
+    assert len(result.scene.frames) == 4 and not result.report["unregistered"]
+    estimated = np.array([f.camera.T_world_from_cam for f in result.scene.frames])
+    truth = np.array(
+        [reef.frame(ids[f.frame_id]).camera.T_world_from_cam for f in result.scene.frames]
+    )
+    errors = aligned_pose_errors(estimated, truth)
+    size = np.linalg.norm(np.ptp(truth[:, :3, 3], axis=0))
+    assert np.median(errors["position"]) < 0.01 * size
+    assert np.median(errors["rotation_deg"]) < 1.0
+    world = apply_similarity(errors["S"], result.scene.mesh.vertices)
+    assert np.median(surface_distances(world, reef.mesh.vertices, reef.mesh.faces)) < 0.03
+
+
+def test_backprojection_runs_on_the_reconstructed_scene(reef, tmp_path, capsys):
+    camera_file = tmp_path / "camera.json"
+    camera_file.write_text(camera_json_text(reef.frame(0).camera))
+    recon = tmp_path / "recon"
+    ids = [0, 4]
+    code = main(["reconstruct", *map(str, images_of(reef, ids)), "--camera", str(camera_file),
+                 "--baseline", "0.5", "--classes", *reef.classes, "--out", str(recon), "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    # perfect detections on the two source frames, renumbered as the reconstruction's frames
+    detections = NoisyOracle("perfect")(reef, bp.truth_boxes(reef))
+    detections = detections[detections["frame_id"].isin(ids)]
+    xywh = boxes_to_coco(detections[["x1", "y1", "x2", "y2"]].to_numpy())
+    category = {name: k + 1 for k, name in enumerate(reef.classes)}
+    results = [
+        {
+            "image_id": ids.index(int(f)),
+            "category_id": category[c],
+            "bbox": [float(v) for v in box],
+            "score": 1.0,
+        }
+        for f, c, box in zip(detections["frame_id"], detections["class"], xywh, strict=True)
+    ]
+    results_file = tmp_path / "detections.json"
+    results_file.write_text(json.dumps(results))
+    out = tmp_path / "bp"
+    code = main(["backproject", str(recon), "--detections", str(results_file), "--method", "dense",
+                 "--out", str(out), "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    objects = pd.read_parquet(out / "objects.parquet")
+    assert len(objects)
+    # (dense: the reconstructed mesh has no per-face classes for faces_cc to follow)
+    # each merged box, placed by the true first camera, sits on a true object of its class
+    centres = transform_points(
+        reef.frame(0).camera.T_world_from_cam, objects[["cx", "cy", "cz"]].to_numpy()
+    )
+    for centre, name in zip(centres, objects["class"], strict=True):
+        same = reef.truth[reef.truth["class"] == name]
+        nearest = np.min(np.linalg.norm(same[["cx", "cy", "cz"]].to_numpy() - centre, axis=1))
+        assert nearest < 0.3, name
+
+
+def test_bad_inputs_end_in_one_line(reef, tmp_path, capsys):
+    camera_file = tmp_path / "camera.json"
+    camera_file.write_text(camera_json_text(reef.frame(0).camera))
+    three = [str(p) for p in images_of(reef, [0, 2, 4])]
+    cases = [
+        (three, "two_view backend takes exactly two images, got 3"),
+        ([three[0], three[0]], "the same image is given twice"),
+        ([three[0], str(tmp_path / "missing.png")], "missing.png: image not found"),
+    ]
+    for images, message in cases:
+        code = main(
+            ["reconstruct", *images, "--camera", str(camera_file), "--out", str(tmp_path / "o")]
+        )
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+    small = tmp_path / "small.json"
+    small.write_text(camera_json_text(type(reef.frame(0).camera)(
+        type(reef.frame(0).camera.intrinsics)(100, 100, 50, 50, 100, 100))))  # fmt: skip
+    code = main(["reconstruct", *three[:2], "--camera", str(small), "--out", str(tmp_path / "o")])
+    assert code == 2 and "image is 320x240, the camera 100x100" in capsys.readouterr().err
