@@ -75,13 +75,14 @@ def main(data: Path, quick: bool) -> None:
     ours = base = 0.0
     for i, j in pairs:
         a, b = read_color(paths[i - 1]), read_color(paths[j - 1])
-        ours += timed(
-            lambda: reconstruct_two_view(a, b, table["camera"][i - 1], table["camera"][j - 1])
-        )  # noqa: B023
+        cam1, cam2 = table["camera"][i - 1], table["camera"][j - 1]
+        start = time.perf_counter()
+        reconstruct_two_view(a, b, cam1, cam2)
+        ours += time.perf_counter() - start
         with tempfile.TemporaryDirectory() as work:
-            base += timed(
-                lambda: colmap_session([paths[i - 1], paths[j - 1]], camera, Path(work), False)
-            )  # noqa: B023
+            start = time.perf_counter()
+            colmap_session([paths[i - 1], paths[j - 1]], camera, Path(work), False)
+            base += time.perf_counter() - start
     n = len(pairs)
     print(f"{'two views, per pair':<36} ours {ours / n:7.3f} s   pycolmap SIFT+match+geometry "
           f"{base / n:7.3f} s   ratio {ours / base:5.2f}")  # fmt: skip
