@@ -41,6 +41,8 @@ EXPECTED = {
     "backprojection": [r"Methods side by side", r"Frame \d+: truth", r"Reprojected mAP per class"],
     "detection": [r"COCO AP above score 0\.10: AP \d\.\d{3}",
                   r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed"],
+    "sfm": [r"These settings: \d+ matches, \d+ inliers, \d+ points kept; rotation error \d+\.\d\d deg",
+            r"Matches: RANSAC's inliers"],
 }  # fmt: skip
 
 FIND_VIEWER = """() => { let hit = null;

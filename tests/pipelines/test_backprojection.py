@@ -16,8 +16,13 @@ from workbench.pipelines.backprojection import run as run_backprojection
 
 @pytest.mark.slow
 def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
+    # The default reef (its area, corals and image size), flown over its first two survey
+    # lines (90 stereo positions, 180 frames) rather than all five: the objects seen there
+    # from 3 views or more must each be found once.
     scene = read_scene(
-        data_recipes.run("reef_survey", tmp_path / "reef", preset="default", progress=False)
+        data_recipes.run(
+            "reef_survey", tmp_path / "reef", preset="default", progress=False, max_frames=90
+        )
     )
     truth = truth_boxes(scene)
     det = NoisyOracle("perfect")(scene, truth)

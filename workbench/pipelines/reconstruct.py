@@ -102,39 +102,45 @@ def _scale_note(scaled: bool, baseline: float | None) -> str:
     return f"metres (baseline {baseline:g} m)" if scaled else "arbitrary (no baseline given)"
 
 
+def two_view_reconstruction(
+    result: TwoViewResult, paths, camera: Camera, name: str, baseline: float | None = None
+) -> Reconstruction:
+    """A ``sfm.two_view`` result as a Reconstruction: the first camera at the origin, the
+    points in its frame, the report (the scale is metres when ``baseline`` was given)."""
+    poses = [np.eye(4), invert_pose(result.T_cam2_from_cam1)]
+    frames = tuple(
+        Frame(i, Camera(camera.intrinsics, camera.distortion, T), float(i), f"frames/color/{i:06d}.png")
+        for i, T in enumerate(poses)
+    )  # fmt: skip
+    points = result.points.drop(columns=["u1", "v1", "u2", "v2"])
+    images = pd.DataFrame(
+        {
+            "name": [Path(p).name for p in paths],
+            "frame_id": [0, 1],
+            "registered": True,
+            "reason": "",
+        }
+    )
+    counts = {k: (float(v) if isinstance(v, float) else int(v)) for k, v in result.counts.items()}
+    report = {
+        "backend": "two_view",
+        "scale": _scale_note(result.scaled, baseline),
+        "counts": counts,
+        "points_dropped": points["reason"][points["reason"] != ""].value_counts().to_dict(),
+    }
+    source = f"reconstruct:two_view scale={report['scale']}"
+    scene = Scene(name, result.mesh, frames, (), "-y", source)
+    return Reconstruction(scene, points, images, report, result)
+
+
 def reconstruct_pair(paths: list[Path], camera: Camera, config: ReconstructConfig, name: str):
     """The two_view backend on exactly two image files: (Reconstruction, the images)."""
     if len(paths) != 2:
         raise ValueError(f"the two_view backend takes exactly two images, got {len(paths)}")
     image1, image2 = _read_images(paths, camera)
     result = reconstruct_two_view(image1, image2, camera, camera, config.two_view, config.baseline)
-    T_world_from_cam2 = invert_pose(result.T_cam2_from_cam1)
-    poses = [np.eye(4), T_world_from_cam2]
-    frames = tuple(
-        Frame(
-            i,
-            Camera(camera.intrinsics, camera.distortion, T),
-            float(i),
-            f"frames/color/{i:06d}.png",
-        )
-        for i, T in enumerate(poses)
-    )
-    points = result.points.drop(columns=["u1", "v1", "u2", "v2"])
-    images = pd.DataFrame(
-        {"name": [p.name for p in paths], "frame_id": [0, 1], "registered": True, "reason": ""}
-    )
-    report = {
-        "backend": "two_view",
-        "scale": _scale_note(result.scaled, config.baseline),
-        "counts": {
-            k: (float(v) if isinstance(v, float) else int(v)) for k, v in result.counts.items()
-        },
-        "points_dropped": points["reason"][points["reason"] != ""].value_counts().to_dict(),
-    }
-    scene = Scene(
-        name, result.mesh, frames, (), "-y", f"reconstruct:two_view scale={report['scale']}"
-    )
-    return Reconstruction(scene, points, images, report, result), [image1, image2]
+    reconstruction = two_view_reconstruction(result, paths, camera, name, config.baseline)
+    return reconstruction, [image1, image2]
 
 
 def _colmap_run(paths: list[Path], camera: Camera, config: ColmapConfig, work: Path):
