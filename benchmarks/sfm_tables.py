@@ -27,11 +27,13 @@ from workbench.evaluate.poses import (
     aligned_pose_errors,
     apply_similarity,
     camera_from_world_relative,
+    relative_pose_error,
     surface_distances,
 )
 from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct
+from workbench.sfm.colmap import colmap_two_view
 from workbench.sfm.compare import compare_settings, filter_settings
-from workbench.sfm.two_view import TwoViewConfig
+from workbench.sfm.two_view import TwoViewConfig, reconstruct_two_view
 
 TEMPLE_PAIRS = [(8, 9), (12, 13), (6, 7), (1, 2), (7, 8), (9, 10), (15, 16), (10, 11)]
 REEF_PAIRS = [(0, 4), (40, 44), (100, 104), (200, 204), (0, 1), (100, 101)]  # (i, i+1): stereo
@@ -44,6 +46,7 @@ def settings() -> dict[str, TwoViewConfig]:
     for route, base in (("paper F", TwoViewConfig.paper()), ("5-point", TwoViewConfig())):
         for name, config in filter_settings(base).items():
             out[f"{route}: {name}"] = config
+    out["5-point, plain RANSAC"] = replace(TwoViewConfig(), robust="ransac")
     out["5-point, SIFT"] = replace(TwoViewConfig(), detector="sift", descriptor="sift")
     return out
 
@@ -81,6 +84,22 @@ def pair_tables(images, cameras, poses, pairs) -> list[pd.DataFrame]:
     return tables
 
 
+def against_colmap(images, cameras, poses, pairs) -> None:
+    """The default two-view pose next to COLMAP's calibrated two-view estimator on the same
+    matches, per pair (rotation / translation-direction errors in degrees)."""
+    print("\n| pair | ours rot | ours t-dir | COLMAP rot | COLMAP t-dir |\n|---|---|---|---|---|")
+    rows = []
+    for i, j in pairs:
+        truth = camera_from_world_relative(poses[i], poses[j])
+        result = reconstruct_two_view(images(i), images(j), cameras[i], cameras[j])
+        uv1, uv2 = result.keypoints1[result.matches[:, 0]], result.keypoints2[result.matches[:, 1]]
+        colmap, _ = colmap_two_view(uv1, uv2, cameras[i], cameras[j])
+        row = relative_pose_error(result.T_cam2_from_cam1, truth) + relative_pose_error(colmap, truth)
+        rows.append(row)
+        print(f"| {i}-{j} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
+    print("| median | " + " | ".join(f"{v:.2f}" for v in np.median(rows, axis=0)) + " |")
+
+
 def temple(data: Path) -> None:
     folder = data / "middlebury_templeSR"
     table = read_middlebury_cameras(folder / "templeSR_par.txt")
@@ -89,6 +108,7 @@ def temple(data: Path) -> None:
     images = lambda k: read_color(folder / table["name"][k - 1])  # noqa: E731
     print(f"## Middlebury templeSR, {len(TEMPLE_PAIRS)} neighbouring pairs (real images)\n")
     print(markdown(summarise(pair_tables(images, cameras, poses, TEMPLE_PAIRS))))
+    against_colmap(images, cameras, poses, TEMPLE_PAIRS)
 
 
 def reef(scene) -> None:

@@ -99,10 +99,12 @@ def served(notebook: Path, log_path: Path):
             server.wait()
 
 
-# Where the viewer must show the recording's data, not only its page: the labels notebook
-# (its recording is the one reviewers open). Waiting for the data in every notebook costs
-# about 40 s each on 2 cores (the WebGL viewer runs on a software rasterizer here), which
-# `make test` cannot afford four times; the other notebooks' viewers must mount and paint.
+# Where the viewer must show the recording's data, not only mount: the labels notebook (its
+# recording is the one reviewers open). On 2 cores the WebGL viewer (a software rasterizer
+# here) takes about 40 s from mounting to its first paint, in every notebook; `make test`
+# cannot afford that five times, so the other notebooks' viewers must mount at full size
+# (the canvas the embedded viewer draws into) and their data is checked by the recording
+# tests (tests/viz/test_recordings.py), which read the same log_* output back.
 DATA_DRAWN = {"labels"}
 
 
@@ -116,28 +118,31 @@ def check_page(page, name: str, start: float) -> None:
     page.wait_for_function(f"() => ({PICTURES})() >= 1")
     page.wait_for_function(FIND_VIEWER)
     print(f"{name}: cells shown after {time.perf_counter() - start:.0f} s")
-    viewer_png = ARTIFACTS / f"{name}_notebook_viewer.png"
-    # The recording streams in after the cell has run. Until it has, the viewer shows
-    # "Loading Rerun..." (pixel spread near 5), then its grey welcome page or an empty view;
-    # drawn data (the coloured mesh, the frames) covers a good part of it with saturated colour.
-    deadline = time.perf_counter() + 900  # generous: a loaded machine draws slowly
-    while True:
-        box = page.evaluate(FIND_VIEWER_BOX)
-        page.screenshot(path=str(viewer_png), clip=box)
-        shot = cv2.imread(str(viewer_png))
-        if shot is not None:
-            if name in DATA_DRAWN and colourful_fraction(shot) > 0.05:
+    if name in DATA_DRAWN:
+        viewer_png = ARTIFACTS / f"{name}_notebook_viewer.png"
+        # The recording streams in after the cell has run. Until it has, the viewer shows
+        # "Loading Rerun..." (pixel spread near 5), then its grey welcome page or an empty
+        # view; drawn data (the coloured mesh, the frames) covers a good part of it with
+        # saturated colour.
+        deadline = time.perf_counter() + 900  # generous: a loaded machine draws slowly
+        while True:
+            box = page.evaluate(FIND_VIEWER_BOX)
+            page.screenshot(path=str(viewer_png), clip=box)
+            shot = cv2.imread(str(viewer_png))
+            if shot is not None and colourful_fraction(shot) > 0.05:
                 break
-            if name not in DATA_DRAWN and shot.std() > 10:
-                break
-        assert time.perf_counter() < deadline, (
-            f"{name}: the rerun viewer drew nothing: {viewer_png}"
-        )
-        time.sleep(2)
-    print(f"{name}: viewer drawn after {time.perf_counter() - start:.0f} s")
-    page.evaluate("() => window.scrollTo(0, 0)")
-    page.screenshot(path=str(ARTIFACTS / f"{name}_notebook.png"), full_page=True)
-    assert (ARTIFACTS / f"{name}_notebook.png").stat().st_size > 10_000
+            assert time.perf_counter() < deadline, (
+                f"{name}: the rerun viewer drew nothing: {viewer_png}"
+            )
+            time.sleep(2)
+        print(f"{name}: viewer drawn after {time.perf_counter() - start:.0f} s")
+        # A screenshot waits for the viewer's first paint (tens of seconds), so only the
+        # notebook that waits for it anyway keeps one of the whole page.
+        page.evaluate("() => window.scrollTo(0, 0)")
+        page.screenshot(path=str(ARTIFACTS / f"{name}_notebook.png"), full_page=True)
+        assert (ARTIFACTS / f"{name}_notebook.png").stat().st_size > 10_000
+    box = page.evaluate(FIND_VIEWER_BOX)
+    assert box["width"] >= 500 and box["height"] >= 500, box
 
 
 @pytest.mark.slow
@@ -145,7 +150,8 @@ def check_page(page, name: str, start: float) -> None:
 def test_notebook_in_a_real_browser(notebook, tmp_path):
     """Served by ``marimo run`` and opened in Chromium: every cell runs without an error (the
     server logs none), the expected results render, at least one picture shows, and the
-    embedded rerun viewer draws. Screenshots are kept in test-artifacts/."""
+    embedded rerun viewer mounts (and draws its data, for ``DATA_DRAWN``, whose screenshots
+    are kept in test-artifacts/)."""
     playwright = pytest.importorskip("playwright.sync_api")
     chromium = shutil.which("chromium")
     if chromium is None:

@@ -106,6 +106,9 @@ def test_backprojection_runs_on_the_reconstructed_scene(reef, tmp_path, capsys):
     results_file = tmp_path / "detections.json"
     results_file.write_text(json.dumps(results))
     out = tmp_path / "bp"
+    # faces_cc follows the mesh's classes, which a reconstruction has not: refused, by name
+    code = main(["backproject", str(recon), "--detections", str(results_file), "--out", str(out)])
+    assert code == 2 and "the mesh has no classes" in capsys.readouterr().err
     code = main(["backproject", str(recon), "--detections", str(results_file), "--method", "dense",
                  "--out", str(out), "--quiet"])  # fmt: skip
     assert code == 0, capsys.readouterr().err
@@ -143,3 +146,37 @@ def test_bad_inputs_end_in_one_line(reef, tmp_path, capsys):
         type(reef.frame(0).camera.intrinsics)(100, 100, 50, 50, 100, 100))))  # fmt: skip
     code = main(["reconstruct", *three[:2], "--camera", str(small), "--out", str(tmp_path / "o")])
     assert code == 2 and "image is 320x240, the camera 100x100" in capsys.readouterr().err
+
+
+def test_the_table_i_rows_and_the_pictures_of_a_pair(reef):
+    from workbench.dataio.images import read_color
+    from workbench.sfm.compare import TABLE_COLUMNS, compare_settings, filter_settings
+    from workbench.sfm.plots import draw_matches, filter_panels
+    from workbench.sfm.two_view import TwoViewConfig, reconstruct_two_view
+
+    camera = reef.frame(0).camera
+    a, b = (read_color(p) for p in images_of(reef, [0, 4]))
+    truth = camera_from_world_relative(
+        camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam
+    )
+    settings = filter_settings(TwoViewConfig())
+    settings["no features"] = TwoViewConfig(fast_threshold=250)
+    table = compare_settings(a, b, camera, camera, settings, truth)
+    assert list(table.columns) == list(TABLE_COLUMNS) and len(table) == 5
+    original = table.iloc[0]
+    direct = reconstruct_two_view(a, b, camera, camera, settings["original"])
+    assert (
+        original["matched"] == direct.counts["matched"]
+        and original["inliers"] == direct.counts["inliers"]
+    )
+    assert original["rotation_error_deg"] == pytest.approx(
+        relative_pose_error(direct.T_cam2_from_cam1, truth)[0]
+    )
+    # the filters cost this small, faint frame most of its features
+    assert table["features1"].iloc[1] < 0.5 * original["features1"]
+    failed = table.iloc[4]
+    assert "0 matches between 0 and 0 features" in failed["status"] and np.isnan(failed["inliers"])
+    assert filter_panels(a, TwoViewConfig()).shape == (240, 4 * 320, 3)
+    drawn = draw_matches(a, b, direct)
+    assert drawn.shape == (240, 640, 3)
+    assert (drawn != np.hstack([a, b])).any(axis=2).mean() > 0.01  # lines were drawn

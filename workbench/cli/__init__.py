@@ -253,6 +253,7 @@ def cmd_backproject(args: argparse.Namespace) -> int:
     _check_record(args.record, inputs + [args.out])
     with step(f"reading {args.scene}"):
         scene = read_scene(args.scene)
+    bp.check_method_fits(scene, args.method)
     has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
     truth_2d = None
     if has_truth:

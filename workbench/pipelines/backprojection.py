@@ -155,6 +155,20 @@ class BackprojectResult:
         return summary
 
 
+def check_method_fits(scene: Scene, method: str) -> None:
+    """Refuse (ValueError) a method that follows the mesh's classes on a mesh without any
+    (no face_class_id in mesh_labels.npz, no vertex classes: a reconstructed mesh)."""
+    if method not in ("faces", "faces_cc"):
+        return
+    vertex_classes = scene.mesh.class_id if scene.mesh is not None else None
+    if read_face_labels(scene) is None and (vertex_classes is None or (vertex_classes < 0).all()):
+        raise ValueError(
+            f"{scene.root}: the mesh has no classes (no face_class_id in mesh_labels.npz, no "
+            f"vertex classes), which --method {method} follows; a reconstructed mesh has "
+            "none: use --method core or dense"
+        )
+
+
 def truth_boxes(scene: Scene, min_pixels: int = 50, progress: bool = False) -> pd.DataFrame:
     """``detect.oracle.truth_boxes_2d`` with the instance masks read from the scene folder
     (a progress bar over the frames with ``progress``)."""

@@ -3,18 +3,24 @@ side and the matches before and after RANSAC."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from workbench.palette import DROPPED, KEPT
-from workbench.sfm.two_view import TwoViewConfig, TwoViewResult, preprocess
+from workbench.sfm.two_view import TwoViewConfig, TwoViewResult, detect_features, preprocess
 
 
 def _label(image: np.ndarray, text: str) -> np.ndarray:
     import cv2  # drawing only
 
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB) if image.ndim == 2 else image.copy()
-    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 3, cv2.LINE_AA)
-    cv2.putText(out, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    scale = max(0.35, out.shape[1] / 1000)
+    (width, height), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    cv2.rectangle(out, (0, 0), (width + 8, height + base + 8), (0, 0, 0), -1)
+    cv2.putText(
+        out, text, (4, height + 4), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA
+    )
     return out
 
 
@@ -22,10 +28,6 @@ def filter_panels(image: np.ndarray, config: TwoViewConfig) -> np.ndarray:
     """(H, 4 W, 3) uint8: the grey image unfiltered, after the median alone, after the
     Gaussian alone and after both (the kernel sizes of ``config``, the paper's 9 and 5 when
     it turns them off), each with FAST's keypoint count written on it."""
-    from dataclasses import replace
-
-    from workbench.sfm.two_view import detect_features
-
     median = config.median_kernel or 9
     gaussian = config.gaussian_kernel or 5
     settings = [
