@@ -94,7 +94,9 @@ def against_colmap(images, cameras, poses, pairs) -> None:
         result = reconstruct_two_view(images(i), images(j), cameras[i], cameras[j])
         uv1, uv2 = result.keypoints1[result.matches[:, 0]], result.keypoints2[result.matches[:, 1]]
         colmap, _ = colmap_two_view(uv1, uv2, cameras[i], cameras[j])
-        row = relative_pose_error(result.T_cam2_from_cam1, truth) + relative_pose_error(colmap, truth)
+        row = relative_pose_error(result.T_cam2_from_cam1, truth) + relative_pose_error(
+            colmap, truth
+        )
         rows.append(row)
         print(f"| {i}-{j} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
     print("| median | " + " | ".join(f"{v:.2f}" for v in np.median(rows, axis=0)) + " |")

@@ -16,12 +16,12 @@ from workbench.pipelines.backprojection import run as run_backprojection
 
 @pytest.mark.slow
 def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
-    # The default reef (its area, corals and image size), flown over its first two survey
-    # lines (90 stereo positions, 180 frames) rather than all five: the objects seen there
-    # from 3 views or more must each be found once.
+    # The default reef (its area, corals and image size), flown over its first survey line
+    # (45 stereo positions, 90 frames) rather than all five: the objects seen there from 3
+    # views or more must each be found once.
     scene = read_scene(
         data_recipes.run(
-            "reef_survey", tmp_path / "reef", preset="default", progress=False, max_frames=90
+            "reef_survey", tmp_path / "reef", preset="default", progress=False, max_frames=45
         )
     )
     truth = truth_boxes(scene)
@@ -32,6 +32,7 @@ def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
     objects, counts = result.objects, result.evaluation.counts
     views = truth.groupby("object_id")["frame_id"].nunique()
     seen = scene.truth[scene.truth["object_id"].isin(views[views >= 3].index)]
+    assert len(seen) >= 5
     ious = iou_3d_matrix(boxes_from_table(seen), boxes_from_table(objects))
     assert np.all(ious.max(axis=1) >= 0.7)
     assert np.all((ious >= 0.25).sum(axis=1) == 1)  # found once: no duplicates

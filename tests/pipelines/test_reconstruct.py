@@ -180,3 +180,25 @@ def test_the_table_i_rows_and_the_pictures_of_a_pair(reef):
     drawn = draw_matches(a, b, direct)
     assert drawn.shape == (240, 640, 3)
     assert (drawn != np.hstack([a, b])).any(axis=2).mean() > 0.01  # lines were drawn
+
+
+def test_a_known_length_on_the_surface_gives_metres(reef):
+    from workbench.sfm.meshing import surface_points
+
+    camera = reef.frame(0).camera
+    pixels = np.array([[70.0, 120.0], [250.0, 125.0]])
+    truth_points = surface_points(reef.mesh, camera, pixels)
+    metres = float(np.linalg.norm(truth_points[1] - truth_points[0]))
+    config = ReconstructConfig(known_length=(*pixels.ravel(), metres))
+    result, _ = reconstruct(images_of(reef, [0, 4]), camera, config)
+    baseline = np.linalg.norm(result.scene.frames[1].camera.T_world_from_cam[:3, 3])
+    assert baseline == pytest.approx(0.5, rel=0.05)  # the true distance between the cameras
+    assert result.report["scale"].startswith("metres (known length")
+    with pytest.raises(ValueError, match=r"pixel \(-500, 0\) is outside the 320x240 image"):
+        reconstruct(
+            images_of(reef, [0, 4]),
+            camera,
+            ReconstructConfig(known_length=(-500, 0, 250, 125, 1.0)),
+        )
+    with pytest.raises(ValueError, match="not both"):
+        ReconstructConfig(baseline=1.0, known_length=(0, 0, 1, 1, 1.0))

@@ -97,7 +97,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct, write_reconstruction
 
     camera = read_camera(args.camera)
-    config = ReconstructConfig(args.backend, _two_view_config(args), baseline=args.baseline)
+    known = tuple(args.known_length) if args.known_length else None
+    config = ReconstructConfig(
+        args.backend, _two_view_config(args), baseline=args.baseline, known_length=known
+    )
     inputs = list(args.images) + [args.camera]
     check_output_dir(args.out, "scene", inputs)
     _check_record(args.record, inputs + [args.out])
@@ -146,6 +149,9 @@ def add_commands(sub) -> None:
                     help="the SfM paper's two-view pipeline or COLMAP's incremental mapping")  # fmt: skip
     rc.add_argument("--baseline", type=POSITIVE, default=None,
                     help="metres between the first two cameras (default: arbitrary scale)")  # fmt: skip
+    rc.add_argument("--known-length", type=float, nargs=5, default=None,
+                    metavar=("U1", "V1", "U2", "V2", "METRES"),
+                    help="the surface points under two pixels of the first image are METRES apart")  # fmt: skip
     rc.add_argument("--name", default=None, help="scene name (default: the --out folder's name)")
     rc.add_argument("--classes", nargs="+", default=(), metavar="NAME",
                     help="the scene's classes, in the order of the detector's category ids")  # fmt: skip

@@ -27,7 +27,7 @@ from workbench.dataio.errors import DataFormatError
 from workbench.dataio.images import read_color, write_color
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.sfm.colmap import colmap_camera, reconstruction_arrays
-from workbench.sfm.meshing import ball_pivoting_mesh
+from workbench.sfm.meshing import ball_pivoting_mesh, surface_points
 from workbench.sfm.two_view import TwoViewConfig, TwoViewResult, reconstruct_two_view
 from workbench.structs import Camera, Frame, Scene
 from workbench.transforms import compose_poses, invert_pose
@@ -58,18 +58,28 @@ class ColmapConfig:
 @dataclass(frozen=True)
 class ReconstructConfig:
     """Which backend, its settings, and the scale: ``baseline`` (metres) is the distance
-    between the first two registered cameras; without it the scale is arbitrary."""
+    between the first two registered cameras; ``known_length`` (u1, v1, u2, v2, metres)
+    says that the surface points under two pixels of the first registered image are that
+    far apart; without either the scale is arbitrary."""
 
     backend: str = "two_view"
     two_view: TwoViewConfig = field(default_factory=TwoViewConfig)
     colmap: ColmapConfig = field(default_factory=ColmapConfig)
     baseline: float | None = None
+    known_length: tuple[float, float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.baseline is not None and not self.baseline > 0:
             raise ValueError(f"baseline must be > 0 metres, got {self.baseline}")
+        if self.known_length is not None:
+            if self.baseline is not None:
+                raise ValueError("give a baseline or a known length, not both")
+            if len(self.known_length) != 5 or not self.known_length[4] > 0:
+                raise ValueError(
+                    f"known_length is (u1, v1, u2, v2, metres > 0), got {self.known_length}"
+                )
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,6 +302,49 @@ def reconstruct_many(paths: list[Path], camera: Camera, config: ReconstructConfi
     return Reconstruction(scene, points, pd.DataFrame(image_rows), report), images
 
 
+def scaled_to_known_length(result: Reconstruction, known_length) -> Reconstruction:
+    """``result`` scaled so that the mesh points under pixels (u1, v1) and (u2, v2) of the
+    first frame are ``metres`` apart (the origin, the first camera, stays put)."""
+    u1, v1, u2, v2, metres = known_length
+    first = result.scene.frames[0]
+    K = first.camera.intrinsics
+    for u, v in ((u1, v1), (u2, v2)):
+        if not (-0.5 <= u <= K.width - 0.5 and -0.5 <= v <= K.height - 0.5):
+            raise ValueError(
+                f"known length: pixel ({u:g}, {v:g}) is outside the {K.width}x{K.height} image"
+            )
+    ends = surface_points(result.scene.mesh, first.camera, np.array([[u1, v1], [u2, v2]]))
+    if not np.all(np.isfinite(ends)):
+        missed = [f"({u:g}, {v:g})" for (u, v), p in zip([(u1, v1), (u2, v2)], ends, strict=True)
+                  if not np.all(np.isfinite(p))]  # fmt: skip
+        raise ValueError(
+            f"known length: pixel {' and '.join(missed)} of the first image sees no "
+            "reconstructed surface; pick points on the mesh"
+        )
+    length = float(np.linalg.norm(ends[1] - ends[0]))
+    if length == 0:
+        raise ValueError("known length: the two pixels see the same surface point")
+    scale = metres / length
+    frames = []
+    for frame in result.scene.frames:
+        T = frame.camera.T_world_from_cam.copy()
+        T[:3, 3] *= scale
+        frames.append(
+            dataclasses.replace(frame, camera=dataclasses.replace(frame.camera, T_world_from_cam=T))
+        )
+    mesh = result.scene.mesh
+    mesh = dataclasses.replace(mesh, vertices=mesh.vertices * scale)
+    points = result.points.copy()
+    points[["x", "y", "z"]] = points[["x", "y", "z"]].to_numpy() * scale
+    note = (
+        f"metres (known length {metres:g} m between pixels ({u1:g}, {v1:g}) and ({u2:g}, {v2:g}))"
+    )
+    report = {**result.report, "scale": note}
+    source = result.scene.source.split(" scale=")[0] + f" scale={note}"
+    scene = dataclasses.replace(result.scene, frames=tuple(frames), mesh=mesh, source=source)
+    return dataclasses.replace(result, scene=scene, points=points, report=report)
+
+
 def reconstruct(
     image_paths,
     camera: Camera,
@@ -312,6 +365,8 @@ def reconstruct(
         raise ValueError("the same image is given twice")
     run = reconstruct_pair if config.backend == "two_view" else reconstruct_many
     result, images = run(paths, camera, config, name)
+    if config.known_length is not None:
+        result = scaled_to_known_length(result, config.known_length)
     scene = dataclasses.replace(result.scene, classes=tuple(classes))
     return dataclasses.replace(result, scene=scene), images
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.camera import pixel_rays
+from workbench.render import raycasting_scene
 from workbench.structs import Mesh
 
 
@@ -98,3 +100,17 @@ def ball_pivoting_mesh(
         raise RuntimeError("ball pivoting changed the vertex set; expected the input points")
     colors = None if colors is None else np.asarray(colors, np.uint8).reshape(-1, 3)
     return Mesh(vertices, faces, vertex_colors=colors)
+
+
+def surface_points(mesh: Mesh, camera, uv: np.ndarray) -> np.ndarray:
+    """(N, 3) world points where the rays of the distorted pixels ``uv`` (N, 2) of
+    ``camera`` first meet ``mesh`` (Open3D ray casting); NaN rows for rays that miss."""
+    import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
+
+    origins, directions = pixel_rays(camera, np.asarray(uv, np.float64).reshape(-1, 2))
+    scene = raycasting_scene(mesh.vertices, mesh.faces)
+    rays = np.hstack([origins, directions]).astype(np.float32)
+    hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
+    points = origins + hit[:, None] * directions
+    points[~np.isfinite(hit)] = np.nan
+    return points
