@@ -18,7 +18,10 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "workbench"
 HEAVY = ("cv2", "open3d", "torch", "kornia", "pandas", "scipy", "rerun", "marimo", "pyarrow")
-CORE = {"transforms", "structs", "camera", "boxes", "box_table", "render", "palette", "image_boxes"}
+CORE = {
+    "transforms", "structs", "camera", "boxes", "box_table", "render", "palette", "image_boxes",
+    "colmap_cameras",
+}  # fmt: skip
 STAGES = {"labels", "detect", "lift", "fuse", "evaluate", "models", "pose", "sfm"}
 MAX_LINES = 500
 
@@ -32,6 +35,7 @@ ALLOWED = {
     "image_boxes": {"transforms", "structs", "camera", "boxes"},
     "box_table": {"transforms", "structs"},
     "render": {"transforms", "structs", "camera"},
+    "colmap_cameras": {"structs"},
     "dataio": CORE,
     **{stage: CORE | STAGES for stage in STAGES},
     "executors": set(),

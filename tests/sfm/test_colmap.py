@@ -55,3 +55,12 @@ def test_colmap_two_view_on_exact_matches(rng):
     assert inliers.all()
     rotation, direction = relative_pose_error(T_est, T)
     assert rotation < 1e-4 and direction < 1e-4
+
+
+def test_full_opencv_with_rational_terms_is_refused():
+    camera = pycolmap.Camera(
+        model="FULL_OPENCV", width=640, height=480,
+        params=[500, 500, 320, 240, -0.1, 0.01, 0, 0, 0.001, 0.2, 0, 0],
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="k4, k5 or k6 set"):
+        camera_from_colmap(camera)

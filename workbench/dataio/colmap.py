@@ -3,7 +3,8 @@
 COLMAP stores cam_from_world poses as (qw qx qy qz tx ty tz) and puts pixel (0, 0) at the
 corner of the top-left pixel; OpenCV (and the workbench) put it at that pixel's centre, so
 principal points are shifted by -0.5 px on reading. Supported camera models are those that
-map onto OpenCV's 5-coefficient model: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV.
+map onto OpenCV's 5-coefficient model (``workbench.colmap_cameras``): SIMPLE_PINHOLE,
+PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, and FULL_OPENCV without its rational terms.
 """
 
 from __future__ import annotations
@@ -14,38 +15,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from workbench.colmap_cameras import CAMERA_MODELS, camera_from_params
 from workbench.dataio.checks import confined_path
 from workbench.dataio.errors import DataFormatError, read_text
 from workbench.dataio.textfiles import parse_floats, parse_int, read_lines
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 from workbench.transforms import invert_pose, pose_from_Rt, quat_to_matrix
-
-# model name -> number of parameters
-CAMERA_MODELS = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, "OPENCV": 8}
-
-
-def _camera_from_params(
-    model: str, width: int, height: int, p: np.ndarray
-) -> tuple[Intrinsics, Distortion]:
-    if model == "SIMPLE_PINHOLE":
-        f, cx, cy = p
-        fx = fy = f
-        dist = Distortion()
-    elif model == "PINHOLE":
-        fx, fy, cx, cy = p
-        dist = Distortion()
-    elif model == "SIMPLE_RADIAL":
-        f, cx, cy, k = p
-        fx = fy = f
-        dist = Distortion(k1=k)
-    elif model == "RADIAL":
-        f, cx, cy, k1, k2 = p
-        fx = fy = f
-        dist = Distortion(k1=k1, k2=k2)
-    else:  # OPENCV
-        fx, fy, cx, cy, k1, k2, p1, p2 = p
-        dist = Distortion(k1, k2, p1, p2)
-    return Intrinsics(fx, fy, cx - 0.5, cy - 0.5, width, height), dist
 
 
 @dataclass(frozen=True)
@@ -123,7 +98,7 @@ def read_cameras_txt(path: str | Path) -> dict[int, tuple[Intrinsics, Distortion
         if camera_id in cameras:
             raise DataFormatError(path, f"camera id {camera_id} appears twice", line=line)
         try:
-            cameras[camera_id] = _camera_from_params(model, width, height, params)
+            cameras[camera_id] = camera_from_params(model, width, height, params)
         except ValueError as err:
             raise DataFormatError(path, str(err), line=line) from err
     return cameras

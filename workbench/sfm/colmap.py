@@ -3,9 +3,8 @@ given matches, and a pycolmap Reconstruction as arrays (poses, points) in the wo
 conventions.
 
 COLMAP puts pixel (0, 0) at the top-left pixel's corner, the workbench (as OpenCV) at its
-centre: principal points and keypoints are shifted by 0.5 px crossing over. Its OPENCV
-camera model is the workbench's with k3 = 0; a camera with k3 != 0 goes over as
-FULL_OPENCV (the rational model) with k4 = k5 = k6 = 0, which is the same model.
+centre: principal points and keypoints are shifted by 0.5 px crossing over
+(``workbench.colmap_cameras`` maps the camera models).
 """
 
 from __future__ import annotations
@@ -13,61 +12,25 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from workbench.structs import Camera, Distortion, Intrinsics
+from workbench.colmap_cameras import PIXEL_CENTRE, camera_from_params, params_from_camera
+from workbench.structs import Camera
 from workbench.transforms import invert_pose
-
-PIXEL_CENTRE = 0.5  # workbench pixel + 0.5 = COLMAP pixel
 
 
 def colmap_camera(camera: Camera):
-    """pycolmap.Camera of ``camera``: PINHOLE without distortion, OPENCV when k3 = 0,
-    otherwise FULL_OPENCV with k4 = k5 = k6 = 0."""
+    """pycolmap.Camera of ``camera`` (``colmap_cameras.params_from_camera``'s model)."""
     import pycolmap  # heavy: loaded on first use, so importing this module stays cheap
 
-    K, d = camera.intrinsics, camera.distortion
-    cx, cy = K.cx + PIXEL_CENTRE, K.cy + PIXEL_CENTRE
-    if d.is_zero:
-        return pycolmap.Camera(
-            model="PINHOLE", width=K.width, height=K.height, params=[K.fx, K.fy, cx, cy]
-        )
-    params = [K.fx, K.fy, cx, cy, d.k1, d.k2, d.p1, d.p2]
-    if d.k3 != 0:
-        params = params + [d.k3, 0.0, 0.0, 0.0]
-        return pycolmap.Camera(model="FULL_OPENCV", width=K.width, height=K.height, params=params)
-    return pycolmap.Camera(model="OPENCV", width=K.width, height=K.height, params=params)
+    model, params = params_from_camera(camera.intrinsics, camera.distortion)
+    K = camera.intrinsics
+    return pycolmap.Camera(model=model, width=K.width, height=K.height, params=params)
 
 
 def camera_from_colmap(camera) -> Camera:
     """The workbench Camera (identity pose) of a pycolmap camera of a supported model."""
     model = camera.model.name
-    p = np.asarray(camera.params, np.float64)
-    if model == "SIMPLE_PINHOLE":
-        (f, cx, cy), dist = p, Distortion()
-        fx = fy = f
-    elif model == "PINHOLE":
-        (fx, fy, cx, cy), dist = p, Distortion()
-    elif model == "SIMPLE_RADIAL":
-        f, cx, cy, k = p
-        fx = fy = f
-        dist = Distortion(k1=k)
-    elif model == "RADIAL":
-        f, cx, cy, k1, k2 = p
-        fx = fy = f
-        dist = Distortion(k1=k1, k2=k2)
-    elif model == "OPENCV":
-        fx, fy, cx, cy, k1, k2, p1, p2 = p
-        dist = Distortion(k1, k2, p1, p2)
-    elif model == "FULL_OPENCV" and not np.any(p[9:]):
-        fx, fy, cx, cy, k1, k2, p1, p2, k3 = p[:9]
-        dist = Distortion(k1, k2, p1, p2, k3)
-    else:
-        raise ValueError(
-            f"camera_from_colmap: model {model} (with these parameters) has no OpenCV 5-coefficient form"
-        )
-    intrinsics = Intrinsics(
-        fx, fy, cx - PIXEL_CENTRE, cy - PIXEL_CENTRE, camera.width, camera.height
-    )
-    return Camera(intrinsics, dist)
+    intrinsics, distortion = camera_from_params(model, camera.width, camera.height, camera.params)
+    return Camera(intrinsics, distortion)
 
 
 def colmap_two_view(
