@@ -40,7 +40,10 @@ def test_bop_control_points_give_the_ground_truth_poses(shared_data):
     root = shared_data / "bop_lmo"
     scene = read_bop_scene(root / "test" / "000002")
     info = read_models_info(root / "models_eval" / "models_info.json").set_index("obj_id")
-    for row in scene.gt.itertuples(index=False):
+    staged = [3, 8, 17, 27]  # the frames whose images are staged (scene_gt lists all 1,517 poses)
+    gt = scene.gt[scene.gt["im_id"].isin(staged)]
+    assert len(gt) == 8 * len(staged)
+    for row in gt.itertuples(index=False):
         model = info.loc[row.obj_id]
         low = model[["min_x", "min_y", "min_z"]].to_numpy(float)
         size = model[["size_x", "size_y", "size_z"]].to_numpy(float)
