@@ -23,7 +23,7 @@ import pycolmap
 from workbench.dataio.images import read_color
 from workbench.dataio.middlebury import read_middlebury_cameras
 from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct
-from workbench.sfm.colmap import colmap_camera
+from workbench.sfm.colmap import reader_options
 from workbench.sfm.two_view import reconstruct_two_view
 
 PAIRS = [(8, 9), (12, 13), (6, 7), (1, 2)]
@@ -37,10 +37,7 @@ def colmap_session(paths: list[Path], camera, work: Path, mapping: bool):
     for path in paths:
         shutil.copyfile(path, images / path.name)
     database = work / "database.db"
-    reader = pycolmap.ImageReaderOptions()
-    colmap = colmap_camera(camera)
-    reader.camera_model = colmap.model.name
-    reader.camera_params = ",".join(f"{v:.17g}" for v in colmap.params)
+    reader = reader_options(camera)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = 1
     device = pycolmap.Device.cpu

@@ -26,7 +26,7 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.evaluate.poses import (
     aligned_pose_errors,
     apply_similarity,
-    camera_from_world_relative,
+    relative_camera_pose,
     relative_pose_error,
     surface_distances,
 )
@@ -77,7 +77,7 @@ def markdown(table: pd.DataFrame) -> str:
 def pair_tables(images, cameras, poses, pairs) -> list[pd.DataFrame]:
     tables = []
     for i, j in pairs:
-        truth = camera_from_world_relative(poses[i], poses[j])
+        truth = relative_camera_pose(poses[i], poses[j])
         tables.append(
             compare_settings(images(i), images(j), cameras[i], cameras[j], settings(), truth)
         )
@@ -90,7 +90,7 @@ def against_colmap(images, cameras, poses, pairs) -> None:
     print("\n| pair | ours rot | ours t-dir | COLMAP rot | COLMAP t-dir |\n|---|---|---|---|---|")
     rows = []
     for i, j in pairs:
-        truth = camera_from_world_relative(poses[i], poses[j])
+        truth = relative_camera_pose(poses[i], poses[j])
         result = reconstruct_two_view(images(i), images(j), cameras[i], cameras[j])
         uv1, uv2 = result.keypoints1[result.matches[:, 0]], result.keypoints2[result.matches[:, 1]]
         colmap, _ = colmap_two_view(uv1, uv2, cameras[i], cameras[j])

@@ -55,7 +55,7 @@ def _(Path, camera_path, data_recipes, image1_path, image2_path, mo, read_scene,
     from workbench.dataio.camera_file import read_camera
     from workbench.dataio.frame_images import frame_image_path
     from workbench.dataio.images import read_color
-    from workbench.evaluate.poses import camera_from_world_relative
+    from workbench.evaluate.poses import relative_camera_pose
 
     try:  # bad paths say why here, instead of blanking the cells below
         if image1_path.value.strip() or image2_path.value.strip() or camera_path.value.strip():
@@ -66,7 +66,7 @@ def _(Path, camera_path, data_recipes, image1_path, image2_path, mo, read_scene,
             reef = read_scene(data_recipes.run("reef_survey", Path(tempfile.mkdtemp()) / "reef", preset="tiny", progress=False))
             paths = [frame_image_path(reef, reef.frame(i), "color") for i in (0, 4)]
             camera = reef.frame(0).camera
-            truth = camera_from_world_relative(reef.frame(0).camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam)
+            truth = relative_camera_pose(reef.frame(0).camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam)
         images = [read_color(p) for p in paths]
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot read these inputs.** {error}"), kind="danger"))

@@ -16,7 +16,7 @@ from workbench.detect.oracle import NoisyOracle
 from workbench.evaluate.poses import (
     aligned_pose_errors,
     apply_similarity,
-    camera_from_world_relative,
+    relative_camera_pose,
     relative_pose_error,
     surface_distances,
 )
@@ -43,12 +43,10 @@ def test_two_views_half_a_metre_apart_in_metres(reef, tmp_path):
     # 0.12 m at 2.2 m altitude is too short a baseline for two views alone: README)
     camera = reef.frame(0).camera
     result, images = reconstruct(images_of(reef, [0, 4]), camera, ReconstructConfig(baseline=0.5))
-    truth = camera_from_world_relative(
+    truth = relative_camera_pose(
         reef.frame(0).camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam
     )
-    estimated = camera_from_world_relative(
-        *(f.camera.T_world_from_cam for f in result.scene.frames)
-    )
+    estimated = relative_camera_pose(*(f.camera.T_world_from_cam for f in result.scene.frames))
     rotation, direction = relative_pose_error(estimated, truth)
     assert rotation < 1.0 and direction < 2.0
     assert np.linalg.norm(estimated[:3, 3]) == pytest.approx(0.5)
@@ -156,9 +154,7 @@ def test_the_table_i_rows_and_the_pictures_of_a_pair(reef):
 
     camera = reef.frame(0).camera
     a, b = (read_color(p) for p in images_of(reef, [0, 4]))
-    truth = camera_from_world_relative(
-        camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam
-    )
+    truth = relative_camera_pose(camera.T_world_from_cam, reef.frame(4).camera.T_world_from_cam)
     settings = filter_settings(TwoViewConfig())
     settings["no features"] = TwoViewConfig(fast_threshold=250)
     table = compare_settings(a, b, camera, camera, settings, truth)

@@ -14,7 +14,7 @@ from workbench.dataio.middlebury import read_middlebury_cameras
 from workbench.dataio.scene_folder import read_scene
 from workbench.evaluate.poses import (
     aligned_pose_errors,
-    camera_from_world_relative,
+    relative_camera_pose,
     relative_pose_error,
 )
 from workbench.sfm.colmap import colmap_two_view
@@ -37,7 +37,7 @@ def test_two_view_relative_poses_against_the_truth_and_colmap(temple):
     ours, colmap = [], []
     for i, j in PAIRS:
         a, b = cameras.iloc[i - 1], cameras.iloc[j - 1]
-        truth = camera_from_world_relative(a.camera.T_world_from_cam, b.camera.T_world_from_cam)
+        truth = relative_camera_pose(a.camera.T_world_from_cam, b.camera.T_world_from_cam)
         result = reconstruct_two_view(
             read_color(folder / a["name"]), read_color(folder / b["name"]), a.camera, b.camera
         )

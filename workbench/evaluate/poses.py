@@ -91,6 +91,6 @@ def surface_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarra
     return scene.compute_distance(query).numpy().astype(np.float64)
 
 
-def camera_from_world_relative(T_world_from_cam1: np.ndarray, T_world_from_cam2: np.ndarray):
+def relative_camera_pose(T_world_from_cam1: np.ndarray, T_world_from_cam2: np.ndarray):
     """T_cam2_from_cam1 (4, 4) of two T_world_from_cam poses."""
     return invert_pose(T_world_from_cam2) @ np.asarray(T_world_from_cam1, np.float64)

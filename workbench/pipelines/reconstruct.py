@@ -26,7 +26,7 @@ from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.images import read_color, write_color
 from workbench.dataio.scene_folder import write_scene_files
-from workbench.sfm.colmap import colmap_camera, reconstruction_arrays
+from workbench.sfm.colmap import reader_options, reconstruction_arrays
 from workbench.sfm.meshing import ball_pivoting_mesh, surface_points
 from workbench.sfm.two_view import TwoViewConfig, TwoViewResult, reconstruct_two_view
 from workbench.structs import Camera, Frame, Scene
@@ -163,10 +163,7 @@ def _colmap_run(paths: list[Path], camera: Camera, config: ColmapConfig, work: P
         names.append(f"{i:06d}{path.suffix.lower()}")
         shutil.copyfile(path, image_dir / names[-1])
     database = work / "database.db"
-    reader = pycolmap.ImageReaderOptions()
-    colmap = colmap_camera(camera)
-    reader.camera_model = colmap.model.name
-    reader.camera_params = ",".join(f"{v:.17g}" for v in colmap.params)
+    reader = reader_options(camera)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = config.max_image_size
     extraction.sift.max_num_features = config.max_features

@@ -26,6 +26,18 @@ def colmap_camera(camera: Camera):
     return pycolmap.Camera(model=model, width=K.width, height=K.height, params=params)
 
 
+def reader_options(camera: Camera):
+    """pycolmap.ImageReaderOptions that give every image ``camera``'s model and parameters
+    (with CameraMode.SINGLE: one fixed, calibrated camera)."""
+    import pycolmap  # heavy: loaded on first use, so importing this module stays cheap
+
+    model, params = params_from_camera(camera.intrinsics, camera.distortion)
+    options = pycolmap.ImageReaderOptions()
+    options.camera_model = model
+    options.camera_params = ",".join(f"{v:.17g}" for v in params)
+    return options
+
+
 def camera_from_colmap(camera) -> Camera:
     """The workbench Camera (identity pose) of a pycolmap camera of a supported model."""
     model = camera.model.name

@@ -57,8 +57,8 @@ class TwoViewConfig:
     isolation (mean distance to ``isolation_neighbours`` nearest points above
     ``isolation_factor`` times the median of that: a locally isolated point).
     max_edge_factor: Delaunay triangles with a 3D edge longer than this times the median
-    edge are cut (0 keeps all). flann_checks, flann_seed: FLANN's search effort and the
-    seed of OpenCV's RNG it draws from (same config, same matches)."""
+    edge are cut (0 keeps all). flann_checks: FLANN's search effort; seed: of OpenCV's
+    RNG, which FLANN and RANSAC draw from (same config, same matches and pose)."""
 
     median_kernel: int = 0
     gaussian_kernel: int = 0
@@ -76,7 +76,7 @@ class TwoViewConfig:
     isolation_factor: float = 3.0
     max_edge_factor: float = 4.0
     flann_checks: int = 64
-    flann_seed: int = 0
+    seed: int = 0
 
     @classmethod
     def paper(cls, **changes) -> TwoViewConfig:
@@ -197,7 +197,7 @@ def match_features(desc1: np.ndarray, desc2: np.ndarray, config: TwoViewConfig) 
     else:
         index = {"algorithm": 1, "trees": 5}
         desc1, desc2 = desc1.astype(np.float32), desc2.astype(np.float32)
-    cv2.setRNGSeed(config.flann_seed)
+    cv2.setRNGSeed(config.seed)
     matcher = cv2.FlannBasedMatcher(index, {"checks": config.flann_checks})
     pairs = []
     for candidates in matcher.knnMatch(desc1, desc2, k=2):
@@ -228,7 +228,7 @@ def relative_pose(
     xy2 = undistort_pixels(camera2, uv2)
     finite = np.all(np.isfinite(xy1), axis=1) & np.all(np.isfinite(xy2), axis=1)
     n1, n2 = xy1[finite], xy2[finite]
-    cv2.setRNGSeed(config.flann_seed)  # RANSAC draws from OpenCV's RNG: same seed, same pose
+    cv2.setRNGSeed(config.seed)  # RANSAC draws from OpenCV's RNG: same seed, same pose
     robust = getattr(cv2, ROBUST[config.robust])
     try:
         if config.essential == "fundamental":
