@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models
+.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels
 
 setup: system-deps $(STAMP)
 
@@ -27,7 +27,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q -c constraints.txt torch==2.13.0
-	$(PIP) install -q -c constraints.txt -e '.[dev]'
+	$(PIP) install -q -c constraints.txt -e '.[dev,ray]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	@touch $(STAMP)
 
@@ -57,8 +57,12 @@ $(DATA)/scenes/%/scene.json: | setup
 
 scenes: $(addsuffix /scene.json,$(SCENES))
 
+# EXECUTOR=ray runs the scenes as Ray tasks (a local Ray, or RAY_ADDRESS's cluster).
+EXECUTOR ?= local
+RAY_ADDRESS ?=
+EXECUTOR_OPTIONS := --executor $(EXECUTOR) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
 labels: scenes
-	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --workers 2
+	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
 
 # The default detectors, one per recipe: trained on two seeds (one for the worksite), the
 # validation split is another seed (reported per epoch, never used to pick weights).
@@ -81,8 +85,22 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_%) $$(VAL_%)) |
 	$(VENV)/bin/workbench train detector $(TRAIN_$*) --val $(VAL_$*) --out $(MODELS_DIR)/$* \
 		--epochs $(EPOCHS_$*) --record recordings/train_$*.rrd
 
+# The default keypoint network (the localisation thesis): the label datasets of eight indoor
+# rooms (seeds 0, 1, 4-9), validated on seed 2; seed 3 stays unseen for the README's table.
+# About 45 minutes on 2 cores.
+KEYPOINT_SEEDS := 0 1 4 5 6 7 8 9
+KEYPOINT_SCENES := $(foreach s,$(KEYPOINT_SEEDS) 2 3,$(DATA)/scenes/indoor_rooms_s$(s))
+keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_SCENES))
+	$(VENV)/bin/workbench labels $(KEYPOINT_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
+
+$(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
+	@mkdir -p recordings
+	$(VENV)/bin/workbench train keypoints $(foreach s,$(KEYPOINT_SEEDS),$(DATA)/labels/indoor_rooms_default_s$(s)) \
+		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 16 \
+		--record recordings/train_indoor_keypoints.rrd
+
 models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
-	$(MODELS_DIR)/worksite_rgbd/manifest.json
+	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json
 
 # Review recordings of the default dataset: the labels of every scene and a back-projection
 # of the reef (every 3rd frame, colour as JPEG: about 35 MB in all).

@@ -1,6 +1,8 @@
 """Executors run tasks and give back their results in order."""
 
-from workbench.executors import ProcessExecutor, SerialExecutor
+import pytest
+
+from workbench.executors import ProcessExecutor, SerialExecutor, TaskError, make_executor
 
 
 def square(x: int) -> int:
@@ -13,3 +15,45 @@ def test_serial_and_process_executors_agree_in_order():
     assert list(SerialExecutor().map(square, items)) == expected
     assert list(ProcessExecutor(workers=2).map(square, items)) == expected
     assert list(ProcessExecutor(workers=1).map(square, items)) == expected
+
+
+def odd_only(x: int) -> int:
+    if x % 2 == 0:
+        raise ValueError(f"{x} is even")
+    return x
+
+
+def exits_on_three(x: int) -> int:
+    if x == 3:
+        import os
+
+        os._exit(1)
+    return x
+
+
+@pytest.mark.parametrize(
+    "executor", [SerialExecutor(), ProcessExecutor(workers=2)], ids=["serial", "process"]
+)
+def test_a_failing_task_is_reported_with_its_input_and_the_others_run(executor):
+    outcomes = list(executor.outcomes(odd_only, [1, 2, 3, 4, 5]))
+    assert [o.index for o in outcomes] == [0, 1, 2, 3, 4]
+    assert [o.result for o in outcomes if o.ok] == [1, 3, 5]
+    assert [(o.item, o.error) for o in outcomes if not o.ok] == [
+        (2, "ValueError: 2 is even"),
+        (4, "ValueError: 4 is even"),
+    ]
+    with pytest.raises(TaskError, match=r"task 1 \(2\) failed: ValueError: 2 is even"):
+        list(executor.map(odd_only, [1, 2, 3]))
+
+
+def test_a_dead_worker_process_is_reported_not_raised():
+    outcomes = list(ProcessExecutor(workers=2).outcomes(exits_on_three, [1, 3]))
+    assert not outcomes[1].ok and "worker process died" in outcomes[1].error
+
+
+def test_make_executor_names_what_it_needs():
+    assert isinstance(make_executor("local", 3), ProcessExecutor)
+    with pytest.raises(ValueError, match="one of"):
+        make_executor("dask", 2)
+    with pytest.raises(ValueError, match="--ray-address needs --executor ray"):
+        make_executor("local", 2, "127.0.0.1:6379")

@@ -1,36 +1,169 @@
 """Where pipeline tasks run: anything with ``map(fn, items) -> iterator`` of results in item
-order. ``SerialExecutor`` runs them in this process, ``ProcessExecutor`` in worker processes
-(the default for several scenes). A distributed engine takes the same place."""
+order, and ``outcomes(fn, items)`` that reports each task's result or failure instead of
+stopping at the first. ``SerialExecutor`` runs them in this process, ``ProcessExecutor``
+(the ``local`` executor) in worker processes, ``RayExecutor`` (``ray``) on a Ray cluster:
+a local one started for the run and stopped after it, or the one at ``address``.
+
+A task must write its own output atomically (``dataio.atomic``) and return a small summary;
+the driver only collects those. Then a task that fails leaves nothing half-written, a task
+retried after its worker died writes the same bytes, and a rerun skips what finished.
+
+Ray is optional (``pip install -e '.[ray]'``) and imported only by ``RayExecutor``. Its task
+retries cover workers that die (``max_retries``); an exception raised by the task itself is
+not retried, it is reported with the task's input.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One task's end: its index among the items, its input, and its result or the error
+    (``error`` is "" when it succeeded)."""
+
+    index: int
+    item: Any
+    result: Any = None
+    error: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.error == ""
+
+
+class TaskError(RuntimeError):
+    """A task failed; the message names its input and its error."""
 
 
 class Executor(Protocol):
     def map(self, fn: Callable, items: Iterable) -> Iterator: ...
 
+    def outcomes(self, fn: Callable, items: Iterable) -> Iterator[Outcome]: ...
+
+
+def _describe(error: BaseException) -> str:
+    return f"{type(error).__name__}: {error}"
+
+
+def _results(outcomes: Iterator[Outcome]) -> Iterator:
+    for outcome in outcomes:
+        if not outcome.ok:
+            raise TaskError(f"task {outcome.index} ({outcome.item!r}) failed: {outcome.error}")
+        yield outcome.result
+
 
 class SerialExecutor:
     """Each task in turn, in this process (tests, notebooks, debugging)."""
 
+    def outcomes(self, fn, items):
+        """Each task's Outcome, in item order; a task that raises does not stop the rest."""
+        for index, item in enumerate(items):
+            try:
+                yield Outcome(index, item, fn(item))
+            except Exception as error:  # noqa: BLE001 - reported with its input, not hidden
+                yield Outcome(index, item, error=_describe(error))
+
     def map(self, fn, items):
-        return map(fn, items)
+        """Results in item order; the first failure raises TaskError."""
+        return _results(self.outcomes(fn, items))
 
 
 @dataclass
 class ProcessExecutor:
-    """Tasks in ``workers`` processes; one task, or one worker, runs in this process."""
+    """Tasks in ``workers`` processes (the ``local`` executor); one task, or one worker,
+    runs in this process."""
 
     workers: int = 2
 
-    def map(self, fn, items):
+    def outcomes(self, fn, items):
+        """Each task's Outcome, in item order; a task that raises does not stop the rest
+        (a worker that dies breaks the pool: its task and those after it are reported)."""
         items = list(items)
         if self.workers <= 1 or len(items) <= 1:
-            yield from map(fn, items)
+            yield from SerialExecutor().outcomes(fn, items)
             return
         with ProcessPoolExecutor(max_workers=self.workers) as pool:
-            yield from pool.map(fn, items)
+            futures = [pool.submit(fn, item) for item in items]
+            for index, (item, future) in enumerate(zip(items, futures, strict=True)):
+                try:
+                    yield Outcome(index, item, future.result())
+                except BrokenProcessPool as error:
+                    yield Outcome(index, item, error=f"worker process died: {error}")
+                except Exception as error:  # noqa: BLE001 - reported with its input
+                    yield Outcome(index, item, error=_describe(error))
+
+    def map(self, fn, items):
+        """Results in item order; the first failure raises TaskError."""
+        return _results(self.outcomes(fn, items))
+
+
+@dataclass
+class RayExecutor:
+    """Tasks on Ray: a local Ray with ``workers`` CPUs started for the run and stopped after
+    it, or the cluster at ``address`` (``ray start --head`` prints it; "auto" finds a local
+    one). Each task takes one CPU; a task whose worker dies is retried up to
+    ``max_retries`` times."""
+
+    workers: int | None = None
+    address: str | None = None
+    max_retries: int = 3
+
+    def outcomes(self, fn, items):
+        """Each task's Outcome, in item order (all are submitted at once)."""
+        import ray  # heavy: loaded on first use, so importing this module stays cheap
+
+        items = list(items)
+        started = not ray.is_initialized()
+        if started:
+            options = {"include_dashboard": False, "log_to_driver": False}
+            if self.address is None:
+                options["num_cpus"] = self.workers
+            ray.init(address=self.address, **options)
+        try:
+            remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_call)
+            refs = [remote.remote(fn, item) for item in items]
+            for index, (item, ref) in enumerate(zip(items, refs, strict=True)):
+                try:
+                    yield Outcome(index, item, ray.get(ref))
+                except ray.exceptions.RayTaskError as error:
+                    cause = error.cause if error.cause is not None else error
+                    yield Outcome(index, item, error=_describe(cause))
+                except ray.exceptions.RayError as error:  # worker died past its retries
+                    yield Outcome(index, item, error=_describe(error))
+        finally:
+            if started:
+                ray.shutdown()
+
+    def map(self, fn, items):
+        """Results in item order; the first failure raises TaskError."""
+        return _results(self.outcomes(fn, items))
+
+
+def _call(fn, item):
+    """``fn(item)``: Ray's remote functions must be functions, and ``fn`` may be a partial."""
+    return fn(item)
+
+
+def make_executor(name: str, workers: int, address: str | None = None) -> Executor:
+    """The executor a command line names: "local" (processes) or "ray"."""
+    if name == "local":
+        if address:
+            raise ValueError("--ray-address needs --executor ray")
+        return ProcessExecutor(workers)
+    if name == "ray":
+        try:
+            import ray  # noqa: F401  heavy: loaded on first use, so importing this module stays cheap
+        except ImportError as error:
+            raise ValueError(
+                "--executor ray needs Ray: pip install -e '.[ray]' (make setup installs it)"
+            ) from error
+        return RayExecutor(workers, address)
+    raise ValueError(f"executor must be one of {EXECUTORS}, got {name!r}")

@@ -125,3 +125,20 @@ def test_folder_images_are_used_where_a_frame_has_them(tmp_path):
     assert len(stored) == len(rendered)
     a, b = stored["visible_fraction_depth"], rendered["visible_fraction_depth"]
     assert not np.allclose(a.fillna(-1), b.fillna(-1))
+
+
+def test_a_scene_that_fails_is_reported_and_the_others_are_labelled(tmp_path, capsys):
+    from workbench.cli import main
+
+    good = data_recipes.run("indoor_rooms", tmp_path / "good", preset="tiny", progress=False)
+    bad = data_recipes.run("indoor_rooms", tmp_path / "bad", preset="tiny", seed=1, progress=False)
+    (bad / "mesh.ply").write_bytes(b"ply\nbroken")  # found only when the task reads the scene
+    summary = label_scenes([good, bad], tmp_path / "labels", progress=False)
+    assert summary["status"].iloc[0] == "labelled"
+    assert summary["status"].iloc[1].startswith("failed: DataFormatError")
+    assert "mesh.ply" in summary["status"].iloc[1]
+    assert not (tmp_path / "labels" / read_scene(bad, load_mesh=False).name).exists()
+    args = ["labels", str(good), str(bad), "--out", str(tmp_path / "labels"), "--quiet"]
+    assert main(args) == 1
+    out = capsys.readouterr().out
+    assert "skipped (unchanged)" in out and "failed: DataFormatError" in out

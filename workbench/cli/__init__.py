@@ -23,6 +23,7 @@ import os
 import sys
 from pathlib import Path
 
+from workbench.cli import labels as labels_commands
 from workbench.cli import models
 from workbench.cli import sfm as sfm_commands
 from workbench.cli.common import (
@@ -44,7 +45,7 @@ IMPORT_FORMATS = ("scannet", "tum", "colmap")
 # Stage recordings log the colour image (as JPEG); depth and instance images stay in the
 # scene folder (``recipe`` / ``import --record`` record them), which keeps review
 # recordings of hundreds of frames to tens of MB.
-RECORDED_IMAGES = ("color",)
+from workbench.cli.labels import RECORDED_IMAGES  # noqa: E402
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -169,76 +170,6 @@ def cmd_recipe(args: argparse.Namespace) -> int:
 
         _write_recording(args.record, [out], lambda path: record_scene(scene, path, _media(scene)))
     return 0
-
-
-def cmd_labels(args: argparse.Namespace) -> int:
-    from workbench.dataio.errors import DataFormatError, read_json
-    from workbench.executors import ProcessExecutor
-    from workbench.labels.pipeline import LabelConfig
-    from workbench.pipelines import labels
-
-    config = LabelConfig()
-    if args.config:
-        data = read_json(args.config)
-        try:
-            config = LabelConfig.from_dict(data)
-        except (TypeError, ValueError, KeyError, AttributeError) as err:
-            raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
-    if args.record:  # refused before any work, as labels.run refuses bad outputs
-        for path in _label_recording_paths(args.scenes, Path(args.record)).values():
-            _check_record(path, list(args.scenes))
-    result = labels.run(
-        config,
-        list(args.scenes),
-        args.out,
-        ProcessExecutor(args.workers),
-        progress=not args.quiet,
-        force=args.force,
-    )
-    print(result.summary.to_string(index=False))
-    if args.record:
-        record_label_runs(args.scenes, result.folders, Path(args.record), args.record_frame_step)
-    return 0
-
-
-def _label_recording_paths(scene_dirs, record: Path) -> dict:
-    """RECORD itself for one scene, RECORD-<scene folder name>.rrd for more."""
-    from workbench.dataio.names import safe_component
-    from workbench.dataio.scene_folder import read_scene_name
-
-    if len(scene_dirs) == 1:
-        return {Path(scene_dirs[0]): record}
-    return {
-        Path(d): record.with_name(
-            f"{record.stem}-{safe_component(read_scene_name(d), Path(d) / 'scene.json')}.rrd"
-        )
-        for d in scene_dirs
-    }
-
-
-def record_label_runs(scene_dirs, folders, record: Path, frame_step: int = 1) -> list[Path]:
-    """One recording per labelled scene (``folders``: their label folders, in order)."""
-    from workbench.dataio.scene_folder import read_scene
-    from workbench.pipelines.labels import read_labels
-    from workbench.viz import record_labels
-    from workbench.viz.common import describe_frames
-
-    written = []
-    paths = _label_recording_paths(scene_dirs, Path(record))
-    for (scene_dir, path), folder in zip(paths.items(), folders, strict=True):
-        scene = read_scene(scene_dir)
-        result = read_labels(folder)
-        frames = describe_frames(len(scene.frames[::frame_step]), len(scene.frames), frame_step)
-        with step(f"recording {frames} of {scene.name}"):
-            _write_recording(
-                path,
-                list(scene_dirs),
-                lambda tmp, scene=scene, result=result: record_labels(
-                    scene, result, tmp, _media(scene, RECORDED_IMAGES), frame_step=frame_step
-                ),
-            )
-        written.append(path)
-    return written
 
 
 def cmd_backproject(args: argparse.Namespace) -> int:
@@ -372,23 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
     )
     rec.set_defaults(func=cmd_recipe)
-    lab = sub.add_parser("labels", help="label scenes: boxes, 9 control points per frame, filters")
-    lab.add_argument("scenes", nargs="+", type=Path, help="scene folders")
-    lab.add_argument(
-        "--out", type=Path, required=True, help="dataset folder (one sub-folder per scene)"
-    )
-    lab.add_argument("--config", type=Path, default=None, help="JSON with LabelConfig fields")
-    lab.add_argument(
-        "--workers", type=COUNT, default=2, help="scenes labelled in parallel processes"
-    )
-    lab.add_argument(
-        "--force", action="store_true", help="relabel even when inputs and config are unchanged"
-    )
-    lab.add_argument(
-        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the labels"
-    )
-    lab.add_argument("--record-frame-step", type=COUNT, default=1, help="record every N-th frame")
-    lab.set_defaults(func=cmd_labels)
+    labels_commands.add_commands(sub)
     bp = sub.add_parser(
         "backproject", help="lift 2D detections onto the mesh, merge across views, evaluate"
     )

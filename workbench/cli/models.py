@@ -6,36 +6,21 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from workbench.cli.common import COUNT, UNIT, _check_record, _media, _write_recording, say, step
+from workbench.cli.common import (
+    UNIT,
+    _check_record,
+    _media,
+    _train_config,
+    _write_recording,
+    add_device_options,
+    add_training_options,
+    say,
+    step,
+    training_split,
+)
+from workbench.cli.localisation import add_commands as add_localisation_commands
 
 N_RECORDED_SAMPLES = 4
-
-
-def _train_config(args):
-    import json
-
-    from workbench.dataio.errors import DataFormatError, read_json
-    from workbench.models.config import to_dict
-    from workbench.pipelines.detection import train_config_from_dict
-
-    data = {}
-    if args.config:
-        data = read_json(args.config)
-        if not isinstance(data, dict):
-            raise DataFormatError(args.config, "a training config is a JSON object")
-    for key, value in (("epochs", args.epochs), ("device", args.device), ("threads", args.threads)):
-        if value is not None:
-            data[key] = value
-    try:
-        config = train_config_from_dict(data)
-    except ValueError as err:
-        raise DataFormatError(args.config or "--config", str(err)) from err
-    if config.epochs < 1:
-        raise DataFormatError(
-            args.config or "--epochs", f"epochs must be >= 1, got {config.epochs}"
-        )
-    json.dumps(to_dict(config))  # every field JSON-ready before any work
-    return config
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -43,13 +28,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from workbench.pipelines.detection import train
 
     config = _train_config(args)
-    data = list(args.data)
-    validation = list(args.val or [])
-    if not validation and len(data) >= 2:
-        validation = [data.pop()]
-        say(f"validation split by scene: {validation[0]} (the last DATA; --val to choose)")
-    elif not validation:
-        say("one DATA folder and no --val: training without a validation split")
+    data, validation = training_split(args)
     inputs = data + validation
     check_output_dir(args.out, "model", inputs)
     _check_record(args.record, inputs + [args.out])
@@ -174,26 +153,13 @@ def model_detections(args: argparse.Namespace, scene):
     return detect_scene(scene, detector, progress=not args.quiet)
 
 
-def add_device_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
-    parser.add_argument("--threads", type=COUNT, default=2, help="torch CPU threads")
-
-
 def add_commands(sub) -> None:
     tr = sub.add_parser("train", help="train a model on label datasets or scene folders")
     kinds = tr.add_subparsers(dest="model_kind", required=True)
     det = kinds.add_parser("detector", help="the 2D box detector (CenterNet-style, models/)")
-    det.add_argument("data", nargs="+", type=Path, help="label datasets or scene folders")
-    det.add_argument("--out", type=Path, required=True, help="model folder to write")
-    det.add_argument("--val", nargs="+", type=Path, default=None,
-                     help="validation data (default: the last DATA when there are several)")  # fmt: skip
-    det.add_argument("--config", type=Path, default=None, help="JSON with TrainConfig fields")
-    det.add_argument("--epochs", type=COUNT, default=None, help="default: the config's (30)")
-    det.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cpu")
-    det.add_argument("--threads", type=COUNT, default=None, help="torch CPU threads")
-    det.add_argument("--resume", action="store_true", help="go on from --out's last checkpoint")
-    det.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    add_training_options(det, "label datasets or scene folders")
     det.set_defaults(func=cmd_train)
+    add_localisation_commands(sub, kinds)
 
     dt = sub.add_parser("detect", help="run a trained detector on a scene -> COCO results")
     dt.add_argument("scene", type=Path, help="scene folder")

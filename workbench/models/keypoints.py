@@ -247,3 +247,43 @@ def decode_keypoints(
             )
         out.append(found)
     return out
+
+
+def decode_keypoint_peaks(
+    outputs: dict, stride: int = STRIDE, min_score: float = 0.1, max_per_class: int = 8
+) -> list[list[dict]]:
+    """Several objects per class (a room holds four chairs): every cell whose confidence
+    times class probability is at least ``min_score`` and the highest of its 3 x 3
+    neighbourhood (as CenterNet's peaks), at most ``max_per_class`` per class, each with the
+    3 x 3 confidence-weighted points of ``decode_keypoints``. Entries as there, by score."""
+    pixels = to_pixels(outputs["points"], stride)
+    confidence = torch.sigmoid(outputs["confidence"])
+    scores = confidence[..., None] * torch.softmax(outputs["classes"], dim=-1)  # (B, Sh, Sw, C)
+    b, sh, sw, n_classes = scores.shape
+    grid = scores.permute(0, 3, 1, 2)
+    peaks = (grid == F.max_pool2d(grid, 3, 1, 1)) & (grid >= min_score)
+    # The 3 x 3 weighted mean of every cell at once: sums of w * p and of w over windows.
+    weights = confidence[:, None]  # (B, 1, Sh, Sw)
+    flat = pixels.reshape(b, sh, sw, N_POINTS * 2).permute(0, 3, 1, 2)
+    summed = F.avg_pool2d(weights * flat, 3, 1, 1, count_include_pad=False)
+    total = F.avg_pool2d(weights, 3, 1, 1, count_include_pad=False).clamp_min(1e-12)
+    means = (summed / total).permute(0, 2, 3, 1).reshape(b, sh, sw, N_POINTS, 2)
+    out = []
+    for i in range(b):
+        found = []
+        for k in range(n_classes):
+            rows, columns = torch.nonzero(peaks[i, k], as_tuple=True)
+            values = grid[i, k, rows, columns]
+            order = torch.argsort(values, descending=True, stable=True)[:max_per_class]
+            for j in order.tolist():
+                r, c = int(rows[j]), int(columns[j])
+                found.append(
+                    {
+                        "class": k,
+                        "score": float(values[j]),
+                        "cell": (r, c),
+                        "points": means[i, r, c],
+                    }
+                )
+        out.append(sorted(found, key=lambda d: -d["score"]))
+    return out

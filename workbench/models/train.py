@@ -181,7 +181,7 @@ def train_detector(
         model.train()
         sums: dict[str, float] = {}
         started = time.perf_counter()
-        bar = _progress(len(train), f"epoch {epoch + 1}/{config.epochs}", progress)
+        bar = progress_bar(len(train), f"epoch {epoch + 1}/{config.epochs}", progress)
         for step in range(steps_per_epoch):
             idx = order[step * config.batch_size : (step + 1) * config.batch_size]
             images = to_batch([train.images[i] for i in idx])
@@ -282,7 +282,8 @@ def evaluate_samples(model: CenterNet, samples: DetectionSamples, config: TrainC
     )
 
 
-def _progress(total: int, description: str, enabled: bool):
+def progress_bar(total: int, description: str, enabled: bool):
+    """A tqdm bar over an epoch's images (None when not ``enabled``)."""
     if not enabled:
         return None
     # heavy: loaded on first use, so importing this module stays cheap

@@ -14,7 +14,6 @@ images of the scene folder its manifest names. The validation split is by scene.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,22 +21,23 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.dataio.atomic import check_output_dir, output_kind
+from workbench.dataio.atomic import output_kind
 from workbench.dataio.coco import read_coco
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
-from workbench.dataio.label_dataset import hash_file, hash_inputs, package_versions, read_manifest
-from workbench.dataio.models import read_model, write_model
+from workbench.dataio.label_dataset import hash_file, hash_inputs, read_manifest
+from workbench.dataio.models import read_model
 from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import truth_boxes_2d
 from workbench.detect.torch_detector import TorchDetector
 from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
 from workbench.image_boxes import boxes_from_coco
-from workbench.models.config import from_dict, to_dict
+from workbench.models.config import from_dict
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
-from workbench.models.train import EpochReport, TrainConfig, optimizer_tensors, train_detector
+from workbench.models.train import EpochReport, TrainConfig, train_detector
 from workbench.pipelines.progress import frames_progress
+from workbench.pipelines.training import Checkpointer, check_split, resume_state
 from workbench.structs import Scene
 
 
@@ -59,7 +59,9 @@ def _scene_samples(scene: Scene, min_pixels: int):
     return frames, lambda f: by_frame.get(f.frame_id)
 
 
-def _label_samples(folder: Path):
+def labelled_scene(folder: Path) -> Scene:
+    """The scene folder a label dataset was made from (its manifest's scene_dir), refused
+    when the label folder is not ours or that folder now holds another scene."""
     manifest = read_manifest(folder)
     if manifest is None or "scene_dir" not in manifest:
         raise DataFormatError(folder / "manifest.json", "no scene_dir: cannot find the images")
@@ -73,6 +75,11 @@ def _label_samples(folder: Path):
             f"labelled {manifest.get('scene')!r}",
             key="scene_dir",
         )
+    return scene
+
+
+def _label_samples(folder: Path):
+    scene = labelled_scene(folder)
     coco = read_coco(folder / "coco.json")
     names = dict(zip(coco.categories["id"], coco.categories["name"], strict=True))
     files = dict(zip(coco.images["id"], coco.images["file_name"], strict=True))
@@ -186,28 +193,8 @@ def train(
             but for ``epochs``).
         on_epoch: also called after each epoch with the report and the model (recordings).
     """
-    inputs = list(train_paths) + list(validation_paths)
-    shared = {Path(p).resolve() for p in train_paths} & {
-        Path(p).resolve() for p in validation_paths
-    }
-    if shared:
-        raise DataFormatError(sorted(shared)[0], "is both training and validation data; "
-                              "the validation split is by scene")  # fmt: skip
-    check_output_dir(out_dir, "model", inputs)
-    state = None
-    history: list[dict] = []
-    if resume:
-        weights, manifest_before, optimizer = read_model(out_dir, with_optimizer=True)
-        before = {**manifest_before["config"], "epochs": config.epochs}
-        if before != to_dict(config):
-            raise DataFormatError(out_dir / "manifest.json", "its config differs from this run's; "
-                                  "resume only with the same config (epochs may differ)", key="config")  # fmt: skip
-        done = int(manifest_before.get("epochs_done", 0))
-        if done >= config.epochs:
-            raise DataFormatError(out_dir / "manifest.json", f"already trained for {done} epochs; "
-                                  "resume with more epochs (--epochs)", key="epochs_done")  # fmt: skip
-        state = {"model": weights, "optimizer": optimizer, "epoch": done}
-        history = list(manifest_before.get("history", []))
+    inputs = check_split(train_paths, validation_paths, out_dir)
+    state, previous = resume_state(out_dir, config, "detector") if resume else (None, None)
     say = print if progress else None
     samples = load_samples(train_paths, config.input_scale, config.min_box_pixels, progress=say)
     validation = (
@@ -215,48 +202,17 @@ def train(
                      samples.class_names, index0=len(samples), progress=say)
         if validation_paths else None
     )  # fmt: skip
-    hashes = data_hashes(inputs)
-    started = time.time()
-    reports: list[EpochReport] = []
-    manifest: dict = {}
-
-    per_class: list[dict] = list(manifest_before.get("per_class", [])) if resume else []
-
-    def checkpoint(report: EpochReport, model, optimizer) -> None:
-        if report.per_class is not None:
-            per_class[:] = report.per_class.to_dict(orient="records")
-        history.append(
-            {
-                "epoch": report.epoch, "losses": report.losses, "validation": report.validation,
-                "images_per_second": report.images_per_second, "seconds": report.seconds,
-            }
-        )  # fmt: skip
-        manifest.clear()
-        manifest.update(
-            {
-                "task": "detector",
-                "config": to_dict(config),
-                "classes": list(samples.class_names),
-                "train": [str(p) for p in train_paths],
-                "validation": [str(p) for p in validation_paths],
-                "n_train_images": len(samples),
-                "n_validation_images": len(validation) if validation is not None else 0,
-                "data_hashes": hashes,
-                "epochs_done": report.epoch,
-                "history": history,
-                "per_class": per_class,
-                "versions": package_versions(),
-                "training_seconds": time.time() - started,
-            }
-        )  # fmt: skip
-        if report.checkpoint:
-            write_model(out_dir, model.state_dict(), manifest, optimizer_tensors(optimizer), inputs)
-        reports.append(report)
-        if on_epoch is not None:
-            on_epoch(report, model)
-
+    fields = {
+        "classes": list(samples.class_names),
+        "train": [str(p) for p in train_paths],
+        "validation": [str(p) for p in validation_paths],
+        "n_train_images": len(samples),
+        "n_validation_images": len(validation) if validation is not None else 0,
+        "data_hashes": data_hashes(inputs),
+    }
+    checkpoint = Checkpointer(out_dir, "detector", config, fields, inputs, previous, on_epoch)
     train_detector(config, samples, validation, state, checkpoint, progress)
-    return TrainResult(Path(out_dir), dict(manifest), reports)
+    return TrainResult(Path(out_dir), dict(checkpoint.manifest), checkpoint.reports)
 
 
 def train_config_from_dict(data: dict) -> TrainConfig:

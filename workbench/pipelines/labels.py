@@ -15,6 +15,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,7 +36,7 @@ from workbench.dataio.label_dataset import (
 )
 from workbench.dataio.names import safe_component
 from workbench.dataio.scene_folder import read_scene, read_scene_name
-from workbench.executors import Executor, ProcessExecutor
+from workbench.executors import Executor, ProcessExecutor, SerialExecutor
 from workbench.labels.export import coco_dict, singleshotpose_lines
 from workbench.labels.pipeline import LabelConfig, LabelResult, label_scene
 from workbench.structs import Scene
@@ -131,7 +133,8 @@ def label_one(job: SceneJob) -> dict:
     on_frame = (lambda: job.frames_done.put(1)) if job.frames_done is not None else None
     result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress, on_frame)
     write_labels(target, scene, result, job.config, input_hash, job.inputs or (scene_dir,))
-    return {**_summary(read_manifest(target)), "status": "labelled"}
+    # "frames" feeds the run's frames/s and is not a column of the summary.
+    return {**_summary(read_manifest(target)), "status": "labelled", "frames": len(scene.frames)}
 
 
 def _summary(manifest: dict) -> dict:
@@ -199,28 +202,49 @@ def run(
     executor: Executor | None = None,
     progress: bool = True,
     force: bool = False,
+    on_task: Callable[[int, int, int, float], None] | None = None,
 ) -> LabelRunResult:
     """Label every scene into ``out_dir/<scene name>``. Every output folder is checked
-    (``plan_outputs``) before any scene runs."""
+    (``plan_outputs``) before any scene runs. A scene that fails gets the status "failed:
+    <error>" and does not stop the others. ``on_task(done, total, frames, seconds)`` after
+    each task (progress logging)."""
     config = config or LabelConfig()
     config_dict = json.loads(json.dumps(config.to_dict(), default=list))
     targets = plan_outputs(list(scene_dirs), Path(out_dir))
     executor = executor or ProcessExecutor(workers=min(2, len(scene_dirs)))
     inputs = tuple(str(d) for d in scene_dirs)
     several = progress and len(scene_dirs) > 1
-    with frame_counter(several) as frames_done:
+    # The frames bar counts through a multiprocessing queue, which Ray's workers cannot
+    # reach; there the scenes bar says tasks done and frames per second.
+    counted = several and isinstance(executor, ProcessExecutor | SerialExecutor)
+    with frame_counter(counted) as frames_done:
         jobs = [
             SceneJob(str(d), str(t), config_dict, progress and not several, force, inputs, frames_done)
             for d, t in zip(scene_dirs, targets, strict=True)
         ]  # fmt: skip
         rows = []
-        iterator = executor.map(label_one, jobs)
+        iterator = executor.outcomes(label_one, jobs)
+        bar = None
         if several:
             from tqdm import tqdm  # the progress bar only where one is shown
 
-            iterator = tqdm(iterator, total=len(jobs), desc="scenes", unit="scene", position=0)
-        for row in iterator:
-            rows.append(row)
+            bar = tqdm(total=len(jobs), desc="scenes", unit="scene", position=0)
+        started = time.perf_counter()
+        frames = 0
+        for outcome in iterator:
+            if outcome.ok:
+                rows.append(outcome.result)
+                frames += outcome.result.pop("frames", 0)
+            else:
+                name = Path(outcome.item.scene_dir).name
+                rows.append({"scene": name, "status": f"failed: {outcome.error}"})
+            if bar is not None:
+                bar.update()
+                bar.set_postfix(frames_per_s=f"{frames / (time.perf_counter() - started):.1f}")
+            if on_task is not None:
+                on_task(len(rows), len(jobs), frames, time.perf_counter() - started)
+        if bar is not None:
+            bar.close()
     table = pd.DataFrame(rows)
     counts = [c for c in table.columns if c.startswith("n_")]
     table[counts] = table[counts].fillna(0).astype(int)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from workbench.dataio.atomic import is_recording, owned_file
 from workbench.palette import (  # noqa: F401 (re-exported for the stage recorders)
     DROPPED,
     HIGHLIGHT,
@@ -311,3 +312,33 @@ def log_counts(rec, counts: dict[str, int], entity: str = "counts") -> None:
     rr = _rr()
     for reason, value in counts.items():
         rec.log(f"{entity}/{reason}", rr.Scalars(float(value)))
+
+
+class ProgressRecorder:
+    """A run's progress as a rerun recording: after each task, tasks done (of the total) and
+    frames per second on the ``seconds`` timeline (wall time since the start). Written to a
+    temporary file and committed at ``close`` (refused before the run when ``path`` is not
+    a recording's place)."""
+
+    def __init__(self, path, inputs):
+        import sys
+
+        self._exc_info = sys.exc_info
+        self._context = owned_file(
+            path, inputs, is_recording, "--progress-record", "rerun recording"
+        )
+        self.rec = new_recording("workbench_progress", self._context.__enter__())
+
+    def log(self, done: int, total: int, frames: int, seconds: float) -> None:
+        """One task finished: ``done`` of ``total``, ``frames`` labelled so far."""
+        rr = _rr()
+        self.rec.set_time("seconds", duration=seconds)
+        self.rec.log("progress/tasks_done", rr.Scalars(float(done)))
+        self.rec.log("progress/tasks_total", rr.Scalars(float(total)))
+        self.rec.log("progress/frames_per_second", rr.Scalars(frames / max(seconds, 1e-9)))
+
+    def close(self) -> None:
+        """Flush and commit the recording."""
+        self.rec.flush()
+        self.rec.disconnect()
+        self._context.__exit__(*self._exc_info())

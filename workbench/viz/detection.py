@@ -71,11 +71,17 @@ class TrainingRecorder:
     """Logs each epoch of a training run to an .rrd file.
 
     ``samples``: up to a few (image (H, W, 3) uint8, truth boxes (N, 4), truth labels) of
-    validation frames, shown with each epoch's predictions.
+    validation frames, shown with each epoch's predictions; ``metrics``: the group the
+    validation scalars are logged under (validation/AP/... for the detector).
     """
 
-    def __init__(self, path: Path, samples: list[tuple[np.ndarray, np.ndarray, list[str]]]):
-        self.samples = samples
+    def __init__(
+        self,
+        path: Path,
+        samples: list[tuple[np.ndarray, np.ndarray, list[str]]],
+        metrics: str = "AP",
+    ):
+        self.samples, self.metrics = samples, metrics
         self.rec = new_recording("workbench_training", path, training_blueprint(len(samples)))
         rr = _rr()
         for k, (image, truth, labels) in enumerate(samples):
@@ -90,7 +96,7 @@ class TrainingRecorder:
         for name, value in losses.items():
             self.rec.log(f"train/loss/{name}", rr.Scalars(float(value)))
         for name, value in validation.items():
-            self.rec.log(f"validation/AP/{name}", rr.Scalars(float(value)))
+            self.rec.log(f"validation/{self.metrics}/{name}", rr.Scalars(float(value)))
         for k, (boxes, labels) in enumerate(predictions):
             _boxes(self.rec, f"validation/samples/{k}/predicted", boxes, labels, PREDICTED)
 

@@ -1,0 +1,144 @@
+"""Localisation end to end on tiny recipe rooms: with the labels' own points as the
+prediction (an oracle) every unambiguous frame gets its stored pose back and every object
+is accurate; the commands train a keypoint model, localise with it, record, and refuse
+what they must."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import data_recipes
+from workbench.cli import main
+from workbench.dataio.label_dataset import read_label_dataset
+from workbench.dataio.scene_folder import read_scene
+from workbench.pipelines.keypoints import label_points, load_keypoint_samples
+from workbench.pipelines.localisation import (
+    LocalisationConfig,
+    localize_scene,
+    write_localisation,
+)
+
+QUICK = {
+    "epochs": 1, "batch_size": 4, "warmup_steps": 2, "input_scale": 1.0, "threads": 1,
+    "keypoints": {"head_channels": 16, "backbone": {"widths": [8, 16, 16, 16],
+                  "stem_channels": 8, "pyramid_channels": 8}},
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rooms")
+    scenes = [
+        data_recipes.run("indoor_rooms", root / f"s{s}", preset="tiny", seed=s, progress=False)
+        for s in (0, 1)
+    ]
+    assert main(["labels", *map(str, scenes), "--out", str(root / "labels"), "--quiet"]) == 0
+    labels = [root / "labels" / read_scene(s, load_mesh=False).name for s in scenes]
+    return root, scenes, labels
+
+
+class Oracle:
+    """Predicts exactly the labelled points of each frame (class names of the scene)."""
+
+    def __init__(self, labels, class_names):
+        self.labels, self.class_names = labels, tuple(class_names)
+
+    def __call__(self, frames, images):
+        out = []
+        for frame in frames:
+            points, _, names = label_points(self.labels.frame_labels, frame.frame_id)
+            out.append(
+                [{"class": self.class_names.index(n), "score": 1.0, "points": p}
+                 for p, n in zip(points, names, strict=True)]
+            )  # fmt: skip
+        return out
+
+
+def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
+    _, scenes, labels = rooms
+    scene = read_scene(scenes[1])
+    dataset = read_label_dataset(labels[1])
+    result = localize_scene(scene, dataset, Oracle(dataset, scene.classes), LocalisationConfig())
+    poses, objects = result.poses, result.objects
+    assert len(poses) == len([f for f in scene.frames if f.valid and f.color_path])
+    located = poses[poses["status"] == ""]
+    assert len(located) >= 1
+    assert located["rotation_error_deg"].max() < 1e-4
+    assert located["translation_error_cm"].max() < 1e-4
+    refused = poses[poses["status"] != ""]
+    assert refused["status"].str.match("no object predicted|ambiguous").all()
+    assert result.summary["acc5_points"] == 1.0 and result.summary["acc5_mesh"] == 1.0
+    assert objects["error_mesh_px"].max() < 1e-3 and result.summary["found"] == 1.0
+    kept = result.keypoints[result.keypoints["object_id"] >= 0]
+    assert len(kept) >= len(located)
+    write_localisation(tmp_path / "out", result, [scene.root])
+    back = pd.read_parquet(tmp_path / "out" / "poses.parquet")
+    assert len(back["T_world_from_cam"].iloc[0]) == 16
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["n_frames"] == len(poses)
+    check_recording(scene, dataset, result, tmp_path / "loc.rrd")
+
+
+def check_recording(scene, dataset, result, path):
+    """Both trajectories, the points of each frame and the errors where localised."""
+    pytest.importorskip("rerun.chunk")
+    from tests.viz.test_recordings import column_values, entity_rows
+    from workbench.viz.localisation import record_localisation
+
+    record_localisation(scene, dataset, result, path, images=None)
+    located = result.poses[result.poses["status"] == ""]
+    stored = column_values(path, "/world/trajectory/stored", "LineStrips3D:strips")
+    assert len(stored) == 1 and len(stored[0]) == len(result.poses)
+    localised = column_values(path, "/world/trajectory/localised", "Points3D:positions")
+    assert len(localised) == len(located)
+    errors = entity_rows(path, "/errors/rotation_deg", "Scalars:scalars")
+    assert sorted(f for f in errors if f is not None) == sorted(located["frame_id"])
+    labelled = entity_rows(path, "/world/camera/image/labelled/points", "Points2D:positions")
+    kept = dataset.frame_labels[dataset.frame_labels["kept"]]
+    for frame_id, count in kept.groupby("frame_id").size().items():
+        assert labelled[frame_id] == 9 * count
+
+
+def test_samples_carry_points_classes_and_symmetry(rooms):
+    _, _, labels = rooms
+    samples = load_keypoint_samples(labels[:1], input_scale=0.5)
+    dataset = read_label_dataset(labels[0])
+    assert len(samples) == dataset.frame_labels["frame_id"].nunique()
+    assert sum(len(p) for p in samples.points) == int(dataset.frame_labels["kept"].sum())
+    assert all(p.shape[1:] == (9, 2) for p in samples.points)
+    assert samples.images[0].shape[:2] == (120, 160)
+    flat = [s for per in samples.symmetry for s in per]
+    assert set(flat) <= {"none", "2-fold", "4-fold", "continuous"}
+
+
+def test_train_and_localize_commands(rooms, capsys):
+    root, scenes, labels = rooms
+    config = root / "quick.json"
+    config.write_text(json.dumps(QUICK))
+    model = root / "kp"
+    args = ["train", "keypoints", str(labels[0]), "--val", str(labels[1]), "--out", str(model),
+            "--config", str(config), "--quiet", "--record", str(root / "train.rrd")]  # fmt: skip
+    assert main(args) == 0
+    manifest = json.loads((model / "manifest.json").read_text())
+    assert manifest["task"] == "keypoints" and manifest["epochs_done"] == 1
+    assert "acc5_points" in manifest["history"][-1]["validation"]
+    assert (root / "train.rrd").stat().st_size > 0
+    out = root / "loc"
+    args = ["localize", str(scenes[1]), "--labels", str(labels[1]), "--model", str(model),
+            "--out", str(out), "--threads", "1", "--quiet", "--record", str(root / "loc.rrd")]  # fmt: skip
+    assert main(args) == 0
+    assert "localised" in capsys.readouterr().out
+    for name in ("keypoints", "poses", "objects"):
+        assert len(pd.read_parquet(out / f"{name}.parquet").columns) >= 7
+    assert (root / "loc.rrd").stat().st_size > 0
+    # A detector is not a keypoint model; another scene's labels are refused; one line each.
+    args[args.index("--model") + 1] = str(labels[0])
+    assert main(args) == 2
+    args[args.index("--model") + 1] = str(model)
+    args[args.index("--labels") + 1] = str(labels[0])
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "not a model folder" in err and "labels scene" in err
+    assert np.isfinite(json.loads((out / "summary.json").read_text())["n_frames"])

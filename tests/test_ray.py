@@ -1,0 +1,120 @@
+"""The Ray executor on a two-node Ray cluster on this machine (a head and a worker node,
+separate raylet processes on 127.0.0.1, Ray's own ``cluster_utils``): the labels it writes
+are byte-identical to the local executor's with one and with two nodes, a worker killed in
+the middle of writing is retried and leaves the same bytes and no partial output, and a
+task that raises is reported with its input while the others finish."""
+
+import functools
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+import data_recipes
+from workbench.executors import ProcessExecutor, RayExecutor
+from workbench.labels.pipeline import LabelConfig
+from workbench.pipelines import labels
+
+ray = pytest.importorskip("ray", reason="Ray is optional: pip install -e '.[ray]'")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from ray.cluster_utils import Cluster
+
+    # Functions of this module go to the workers by value (tests/ is not installed there).
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    head = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    ray.init(address=head.address, log_to_driver=False)
+    yield head
+    ray.shutdown()
+    head.shutdown()
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scenes")
+    return [
+        data_recipes.run("indoor_rooms", root / f"s{s}", preset="tiny", seed=s, progress=False)
+        for s in (0, 1)
+    ]
+
+
+def tree_bytes(folder: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_same_bytes_as_local_on_one_and_two_nodes(cluster, scenes, tmp_path):
+    labels.run(None, scenes, tmp_path / "local", ProcessExecutor(2), progress=False)
+    expected = tree_bytes(tmp_path / "local")
+    one = labels.run(None, scenes, tmp_path / "ray", RayExecutor(), progress=False)
+    assert list(one.summary["status"]) == ["labelled", "labelled"]
+    assert tree_bytes(tmp_path / "ray") == expected
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    assert sum(node["Alive"] for node in ray.nodes()) == 2
+    two = labels.run(None, scenes, tmp_path / "ray", RayExecutor(), progress=False, force=True)
+    assert list(two.summary["status"]) == ["labelled", "labelled"]
+    assert tree_bytes(tmp_path / "ray") == expected
+    again = labels.run(None, scenes, tmp_path / "ray", RayExecutor(), progress=False)
+    assert list(again.summary["status"]) == ["skipped (unchanged)"] * 2
+
+
+def die_while_writing(marker_dir: str, job):
+    """The first attempt at each scene kills its worker in the middle of writing the labels
+    (some files in the temporary folder, nothing committed); later attempts label."""
+    marker = Path(marker_dir) / Path(job.out_dir).name
+    if not marker.exists():
+        marker.touch()
+        from workbench.dataio.atomic import atomic_directory
+
+        def dying(target, *args, **kwargs):
+            with atomic_directory(target, "labels") as tmp:
+                (tmp / "objects.parquet").write_bytes(b"half")
+                os._exit(1)
+
+        labels.write_label_dataset = dying
+    return labels.label_one(job)
+
+
+class DyingFirst(RayExecutor):
+    def __init__(self, marker_dir):
+        super().__init__(max_retries=2)
+        self.marker_dir = str(marker_dir)
+
+    def outcomes(self, fn, items):
+        assert fn is labels.label_one
+        return super().outcomes(functools.partial(die_while_writing, self.marker_dir), items)
+
+
+def test_a_killed_worker_is_retried_and_leaves_the_same_bytes(cluster, scenes, tmp_path):
+    labels.run(None, scenes, tmp_path / "local", ProcessExecutor(1), progress=False)
+    (tmp_path / "markers").mkdir()
+    result = labels.run(
+        LabelConfig(), scenes, tmp_path / "ray", DyingFirst(tmp_path / "markers"), progress=False
+    )
+    assert list(result.summary["status"]) == ["labelled", "labelled"]
+    assert len(list((tmp_path / "markers").iterdir())) == 2  # each first attempt died
+    assert tree_bytes(tmp_path / "ray") == tree_bytes(tmp_path / "local")
+    assert sorted(p.name for p in (tmp_path / "ray").iterdir()) == sorted(
+        p.name for p in (tmp_path / "local").iterdir()
+    )  # no temporary folder left beside the outputs
+
+
+def fails_on_two(x: int) -> int:
+    if x == 2:
+        raise ValueError("two is not allowed")
+    return 10 * x
+
+
+def test_a_failing_task_is_reported_and_the_others_finish(cluster):
+    outcomes = list(RayExecutor().outcomes(fails_on_two, [1, 2, 3]))
+    assert [o.result for o in outcomes] == [10, None, 30]
+    assert outcomes[1].item == 2 and outcomes[1].error == "ValueError: two is not allowed"
+    with pytest.raises(RuntimeError, match=r"task 1 \(2\) failed: ValueError"):
+        list(RayExecutor().map(fails_on_two, [1, 2, 3]))

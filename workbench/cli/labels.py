@@ -1,0 +1,125 @@
+"""``workbench labels``: label scene folders into a dataset, each scene a task of an
+executor (local processes or Ray), and their review recordings."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from workbench.cli.common import COUNT, _check_record, _media, _write_recording, say, step
+
+RECORDED_IMAGES = ("color",)
+
+
+def cmd_labels(args: argparse.Namespace) -> int:
+    from workbench.dataio.errors import DataFormatError, read_json
+    from workbench.executors import make_executor
+    from workbench.labels.pipeline import LabelConfig
+    from workbench.pipelines import labels
+
+    config = LabelConfig()
+    if args.config:
+        data = read_json(args.config)
+        try:
+            config = LabelConfig.from_dict(data)
+        except (TypeError, ValueError, KeyError, AttributeError) as err:
+            raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
+    if args.record:  # refused before any work, as labels.run refuses bad outputs
+        for path in _label_recording_paths(args.scenes, Path(args.record)).values():
+            _check_record(path, list(args.scenes))
+    try:
+        executor = make_executor(args.executor, args.workers, args.ray_address)
+    except ValueError as err:
+        raise DataFormatError("--executor", str(err)) from err
+    progress = None
+    if args.progress_record:
+        from workbench.viz.common import ProgressRecorder
+
+        progress = ProgressRecorder(args.progress_record, list(args.scenes))
+    try:
+        result = labels.run(
+            config, list(args.scenes), args.out, executor, progress=not args.quiet,
+            force=args.force, on_task=progress.log if progress else None,
+        )  # fmt: skip
+    finally:
+        if progress:
+            progress.close()
+    print(result.summary.to_string(index=False))
+    failed = result.summary[result.summary["status"].str.startswith("failed")]
+    if len(failed):
+        say(f"{len(failed)} of {len(result.summary)} scenes failed (their status says why)")
+        return 1
+    if args.record:
+        record_label_runs(args.scenes, result.folders, Path(args.record), args.record_frame_step)
+    return 0
+
+
+def _label_recording_paths(scene_dirs, record: Path) -> dict:
+    """RECORD itself for one scene, RECORD-<scene folder name>.rrd for more."""
+    from workbench.dataio.names import safe_component
+    from workbench.dataio.scene_folder import read_scene_name
+
+    if len(scene_dirs) == 1:
+        return {Path(scene_dirs[0]): record}
+    return {
+        Path(d): record.with_name(
+            f"{record.stem}-{safe_component(read_scene_name(d), Path(d) / 'scene.json')}.rrd"
+        )
+        for d in scene_dirs
+    }
+
+
+def record_label_runs(scene_dirs, folders, record: Path, frame_step: int = 1) -> list[Path]:
+    """One recording per labelled scene (``folders``: their label folders, in order)."""
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.pipelines.labels import read_labels
+    from workbench.viz import record_labels
+    from workbench.viz.common import describe_frames
+
+    written = []
+    paths = _label_recording_paths(scene_dirs, Path(record))
+    for (scene_dir, path), folder in zip(paths.items(), folders, strict=True):
+        scene = read_scene(scene_dir)
+        result = read_labels(folder)
+        frames = describe_frames(len(scene.frames[::frame_step]), len(scene.frames), frame_step)
+        with step(f"recording {frames} of {scene.name}"):
+            _write_recording(
+                path,
+                list(scene_dirs),
+                lambda tmp, scene=scene, result=result: record_labels(
+                    scene, result, tmp, _media(scene, RECORDED_IMAGES), frame_step=frame_step
+                ),
+            )
+        written.append(path)
+    return written
+
+
+def add_executor_options(parser: argparse.ArgumentParser, workers_help: str) -> None:
+    """--executor local|ray, --workers, --ray-address."""
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="where the tasks run: local processes or Ray")  # fmt: skip
+    parser.add_argument("--workers", type=COUNT, default=2, help=workers_help)
+    parser.add_argument("--ray-address", default=None,
+                        help="a running Ray cluster (ray start --head prints it); default: a "
+                        "local Ray started for the run")  # fmt: skip
+
+
+def add_commands(sub) -> None:
+    """The ``labels`` command under ``sub``."""
+    lab = sub.add_parser("labels", help="label scenes: boxes, 9 control points per frame, filters")
+    lab.add_argument("scenes", nargs="+", type=Path, help="scene folders")
+    lab.add_argument(
+        "--out", type=Path, required=True, help="dataset folder (one sub-folder per scene)"
+    )
+    lab.add_argument("--config", type=Path, default=None, help="JSON with LabelConfig fields")
+    add_executor_options(lab, "scenes labelled in parallel (processes or Ray CPUs)")
+    lab.add_argument(
+        "--force", action="store_true", help="relabel even when inputs and config are unchanged"
+    )
+    lab.add_argument(
+        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the labels"
+    )
+    lab.add_argument("--record-frame-step", type=COUNT, default=1, help="record every N-th frame")
+    lab.add_argument("--progress-record", type=Path, default=None,
+                     help="write the run's progress (tasks done, frames/s) as a rerun recording")  # fmt: skip
+    lab.set_defaults(func=cmd_labels)

@@ -1,0 +1,151 @@
+"""The localisation commands: ``workbench train keypoints`` (the 9-keypoint network on label
+datasets) and ``workbench localize`` (a scene's cameras from one image each against its
+labelled room)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from workbench.cli.common import (
+    POSITIVE,
+    UNIT,
+    _check_record,
+    _train_config,
+    _write_recording,
+    add_device_options,
+    add_training_options,
+    say,
+    step,
+    training_split,
+)
+
+
+def cmd_train_keypoints(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_dir, is_recording, owned_file
+    from workbench.pipelines.keypoints import keypoint_config_from_dict, train_keypoint_model
+
+    config = _train_config(args, keypoint_config_from_dict)
+    if args.no_symmetry:
+        import dataclasses
+
+        config = dataclasses.replace(
+            config, keypoints=dataclasses.replace(config.keypoints, symmetry_aware=False)
+        )
+    data, validation = training_split(args)
+    inputs = data + validation
+    check_output_dir(args.out, "model", inputs)
+    _check_record(args.record, inputs + [args.out])
+    recorder = context = None
+    if args.record:
+        from workbench.viz.detection import TrainingRecorder
+
+        context = owned_file(args.record, inputs, is_recording, "--record", "rerun recording")
+        recorder = TrainingRecorder(context.__enter__(), [], metrics="keypoints")
+    try:
+        result = train_keypoint_model(
+            config, data, validation, args.out, resume=args.resume, progress=not args.quiet,
+            on_epoch=(lambda r, _m: recorder.log_epoch(r.epoch, r.losses, r.validation))
+            if recorder else None,
+        )  # fmt: skip
+    finally:
+        if recorder:
+            import sys
+
+            recorder.close()
+            context.__exit__(*sys.exc_info())
+            say(f"recording: {args.record}  (open with: rerun {args.record})")
+    last = result.manifest.get("history", [{}])[-1]
+    say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
+    if last.get("validation"):
+        v = last["validation"]
+        print(
+            f"validation: 5-px accuracy {v['acc5_points']:.4f} (9 points), mean error "
+            f"{v['mean_px']:.2f} px, found {v['found']:.3f} of {int(v['n_objects'])} objects"
+        )
+    return 0
+
+
+def cmd_localize(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from workbench.dataio.atomic import check_output_dir
+    from workbench.dataio.label_dataset import read_label_dataset
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.pipelines.detection import labelled_scene
+    from workbench.pipelines.keypoints import load_keypoint_model
+    from workbench.pipelines.localisation import (
+        KeypointPredictor,
+        LocalisationConfig,
+        localize_scene,
+        write_localisation,
+    )
+    from workbench.pipelines.progress import frames_progress
+    from workbench.pose.localize import LocalizeConfig
+    from workbench.pose.pnp import PnPConfig
+
+    inputs = [args.scene, args.labels, args.model]
+    check_output_dir(args.out, "localisation", inputs)
+    _check_record(args.record, inputs + [args.out])
+    scene = read_scene(args.scene)
+    labelled = labelled_scene(args.labels)
+    if labelled.name != scene.name:
+        from workbench.dataio.errors import DataFormatError
+
+        raise DataFormatError(args.labels, f"labels scene {labelled.name!r}, not {scene.name!r}")
+    labels = read_label_dataset(args.labels)
+    model, train_config = load_keypoint_model(args.model, args.device, args.threads)
+    config = LocalisationConfig(
+        LocalizeConfig(args.gate_px, dataclasses.replace(PnPConfig(), reprojection_px=args.ransac_px)),
+    )  # fmt: skip
+    predictor = KeypointPredictor(model, train_config, args.min_score)
+    frames = [f for f in scene.frames if f.valid and f.color_path]
+    bar = frames_progress(lambda frame: None, len(frames), "localize", not args.quiet)
+    with step(f"localising {len(frames)} frames of {scene.name}"):
+        result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
+    write_localisation(args.out, result, inputs, {"scene": scene.name, "model": str(args.model)})
+    s = result.summary
+    print(
+        f"localised {s['n_localised']} of {s['n_frames']} frames: median error "
+        f"{s['median_rotation_error_deg']:.2f} deg, {s['median_translation_error_cm']:.1f} cm -> {args.out}"
+    )
+    print(
+        f"objects: 5-px accuracy {s['acc5_mesh']:.3f} (mesh vertices), {s['acc5_points']:.3f} "
+        f"(9 points), mean 9-point error {s['mean_points_px']:.2f} px, found {s['found']:.3f}"
+    )
+    if s["refusals"]:
+        print("refused: " + ", ".join(f"{k} {v}" for k, v in s["refusals"].items()))
+    if args.record:
+        from workbench.dataio.frame_images import frame_image_path
+        from workbench.dataio.images import read_color
+        from workbench.viz.localisation import record_localisation
+
+        by_id = {f.frame_id: f for f in scene.frames}
+        images = lambda fid: read_color(frame_image_path(scene, by_id[fid], "color"))  # noqa: E731
+        _write_recording(
+            args.record, inputs + [args.out],
+            lambda path: record_localisation(scene, labels, result, path, images),
+        )  # fmt: skip
+    return 0
+
+
+def add_commands(sub, train_kinds) -> None:
+    """``train keypoints`` under ``train_kinds`` and ``localize`` under ``sub``."""
+    kp = train_kinds.add_parser("keypoints", help="the 9-keypoint network (localisation thesis)")
+    add_training_options(kp, "label datasets (workbench labels)")
+    kp.add_argument("--no-symmetry", action="store_true",
+                    help="plain point loss, no minimum over symmetric corner orders")  # fmt: skip
+    kp.set_defaults(func=cmd_train_keypoints)
+
+    lo = sub.add_parser("localize", help="camera poses from predicted control points + PnP")
+    lo.add_argument("scene", type=Path, help="scene folder")
+    lo.add_argument("--labels", type=Path, required=True, help="the scene's label dataset")
+    lo.add_argument("--model", type=Path, required=True, help="keypoint model (train keypoints)")
+    lo.add_argument("--out", type=Path, required=True, help="output folder to write")
+    lo.add_argument("--min-score", type=UNIT, default=None, help="default: the model's")
+    lo.add_argument("--gate-px", type=POSITIVE, default=20.0,
+                    help="mean distance of a prediction to a box's projection to associate it")  # fmt: skip
+    lo.add_argument("--ransac-px", type=POSITIVE, default=8.0, help="PnP RANSAC threshold")
+    add_device_options(lo)
+    lo.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    lo.set_defaults(func=cmd_localize)

@@ -1,0 +1,185 @@
+"""Training the 9-keypoint network on label datasets and loading it back.
+
+    samples = load_keypoint_samples([Path("data/labels/indoor_rooms_s0")])
+    result = train_keypoint_model(KeypointTrainConfig(epochs=40), [...], [...], Path("models/kp"))
+    model, config = load_keypoint_model(Path("models/kp"))
+
+Training data are label datasets (``workbench labels``): every kept label of
+frame_labels.parquet gives an object's 9 projected control points in its frame, the
+objects table its class and symmetry, and the images come from the scene folder the
+dataset's manifest names. The validation split is by scene.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workbench.dataio.atomic import output_kind
+from workbench.dataio.errors import DataFormatError
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.images import read_color
+from workbench.dataio.label_dataset import read_label_dataset
+from workbench.dataio.models import read_model
+from workbench.models.config import from_dict
+from workbench.models.data import resize_for_network
+from workbench.models.keypoint_train import (
+    KeypointSamples,
+    KeypointTrainConfig,
+    build_keypoint_model,
+    to_network_points,
+    train_keypoints,
+)
+from workbench.models.keypoints import KeypointNet
+from workbench.models.train import EpochReport, configure_torch
+from workbench.pipelines.detection import data_hashes, labelled_scene
+from workbench.pipelines.training import Checkpointer, check_split, resume_state
+from workbench.pose.localize import LABEL_SYMMETRY
+
+POINT_COLUMNS = tuple(f"{axis}{k}" for k in range(9) for axis in ("u", "v"))
+
+
+@dataclass
+class KeypointTrainResult:
+    """The model folder, the manifest written and the epoch reports."""
+
+    out_dir: Path
+    manifest: dict
+    reports: list[EpochReport]
+
+
+def label_points(frame_labels, frame_id: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The kept labels of one frame: points (N, 9, 2) frame pixels, object ids (N,) and
+    classes, in object-id order."""
+    rows = frame_labels[(frame_labels["frame_id"] == frame_id) & frame_labels["kept"]]
+    rows = rows.sort_values("object_id")
+    points = rows[list(POINT_COLUMNS)].to_numpy(np.float64).reshape(-1, 9, 2)
+    return points, rows["object_id"].to_numpy(np.int64), rows["class"].tolist()
+
+
+def object_symmetry(objects, source) -> dict[int, str]:
+    """object_id -> the network's symmetry name, from the objects table's symmetry column."""
+    out = {}
+    for object_id, value in zip(objects["object_id"], objects["symmetry"], strict=True):
+        if value not in LABEL_SYMMETRY:
+            raise DataFormatError(source, f"object {object_id}: unknown symmetry {value!r} "
+                                  f"(known: {sorted(LABEL_SYMMETRY)})", key="symmetry")  # fmt: skip
+        out[int(object_id)] = LABEL_SYMMETRY[value]
+    return out
+
+
+def load_keypoint_samples(
+    paths: list[Path],
+    input_scale: float = 0.65,
+    class_names: tuple[str, ...] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> KeypointSamples:
+    """The frames the label stage saw and their kept objects' points at network scale, from
+    label datasets (all with one class list, or ``class_names``)."""
+    images, points, classes, symmetry, object_ids, sizes, origin = [], [], [], [], [], [], []
+    names = class_names
+    for path in paths:
+        path = Path(path)
+        if output_kind(path) != "labels":
+            raise DataFormatError(path, "not a label dataset of the workbench (workbench labels)")
+        scene = labelled_scene(path)
+        labels = read_label_dataset(path)
+        if names is None:
+            names = tuple(scene.classes)
+        elif tuple(scene.classes) != tuple(names):
+            raise DataFormatError(
+                path, f"classes {list(scene.classes)} differ from the other inputs' {list(names)}"
+            )
+        index = {name: k for k, name in enumerate(names)}
+        sym = object_symmetry(labels.objects, path / "objects.parquet")
+        kept = labels.frame_labels[labels.frame_labels["kept"]]
+        # Every frame the label stage saw, also those without a kept label: they teach the
+        # confidence to stay low where no object is.
+        seen = set(labels.frame_labels["frame_id"].tolist())
+        frames = [f for f in scene.frames if f.color_path and f.valid and f.frame_id in seen]
+        if progress:
+            progress(f"reading {len(frames)} labelled frames of {scene.name}")
+        for frame in frames:
+            image = read_color(frame_image_path(scene, frame, "color"))
+            small = resize_for_network(image, input_scale)
+            size = (image.shape[1], image.shape[0])
+            scale = (small.shape[1] / size[0], small.shape[0] / size[1])
+            p, ids, cls = label_points(kept, frame.frame_id)
+            images.append(small)
+            points.append(to_network_points(p, scale))
+            classes.append(np.array([index[c] for c in cls], np.int64))
+            symmetry.append([sym.get(int(i), "none") for i in ids])
+            object_ids.append(ids)
+            sizes.append(size)
+            origin.append((scene.name, frame.frame_id))
+    return KeypointSamples(
+        images, points, classes, symmetry, object_ids, sizes, origin, tuple(names or ())
+    )
+
+
+def train_keypoint_model(
+    config: KeypointTrainConfig,
+    train_paths: list[Path],
+    validation_paths: list[Path],
+    out_dir: Path,
+    resume: bool = False,
+    on_epoch: Callable[[EpochReport, object], None] | None = None,
+    progress: bool = True,
+) -> KeypointTrainResult:
+    """Train the keypoint network on label datasets and write a checkpoint to ``out_dir``
+    (task "keypoints") after every ``checkpoint_every`` epochs and after the last;
+    ``resume`` goes on from its last checkpoint (same config but for ``epochs``)."""
+    inputs = check_split(train_paths, validation_paths, out_dir)
+    state, previous = resume_state(out_dir, config, "keypoints") if resume else (None, None)
+    say = print if progress else None
+    samples = load_keypoint_samples(train_paths, config.input_scale, progress=say)
+    if not len(samples):
+        raise DataFormatError(train_paths[0], "no frame with a kept label to train on")
+    validation = (
+        load_keypoint_samples(validation_paths, config.input_scale, samples.class_names, say)
+        if validation_paths
+        else None
+    )
+    fields = {
+        "classes": list(samples.class_names),
+        "train": [str(p) for p in train_paths],
+        "validation": [str(p) for p in validation_paths],
+        "n_train_images": len(samples),
+        "n_validation_images": len(validation) if validation is not None else 0,
+        "data_hashes": data_hashes(inputs),
+    }
+    checkpoint = Checkpointer(out_dir, "keypoints", config, fields, inputs, previous, on_epoch)
+    train_keypoints(config, samples, validation, state, checkpoint, progress)
+    return KeypointTrainResult(Path(out_dir), dict(checkpoint.manifest), checkpoint.reports)
+
+
+def keypoint_config_from_dict(data: dict) -> KeypointTrainConfig:
+    """A KeypointTrainConfig from a JSON object (unknown keys are errors)."""
+    return from_dict(KeypointTrainConfig, data)
+
+
+def load_keypoint_model(
+    model_dir: Path, device: str = "cpu", threads: int = 2
+) -> tuple[KeypointNet, KeypointTrainConfig]:
+    """The trained keypoint network in ``model_dir`` (safetensors, no pickle), in eval mode
+    on ``device``, and its training config."""
+    weights, manifest, _ = read_model(model_dir)
+    if manifest["task"] != "keypoints":
+        raise DataFormatError(model_dir / "manifest.json",
+                              f"a {manifest['task']} model, not a keypoint model", key="task")  # fmt: skip
+    try:
+        config = keypoint_config_from_dict(manifest["config"])
+    except ValueError as err:
+        raise DataFormatError(model_dir / "manifest.json", str(err), key="config") from err
+    torch_device = configure_torch(threads, device)
+    model = build_keypoint_model(config, tuple(manifest["classes"]))
+    try:
+        model.load_state_dict(weights)
+    except RuntimeError as err:
+        raise DataFormatError(
+            model_dir / "model.safetensors", f"weights do not fit: {err}"
+        ) from err
+    return model.to(torch_device).eval(), config

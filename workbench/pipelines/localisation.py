@@ -1,0 +1,269 @@
+"""Camera localisation from one image against a labelled room (the localisation thesis end
+to end): the keypoint network predicts the 9 control points of every object it sees, each
+prediction is associated with one of the room's boxes and all of them go into one PnP
+(``pose.localize``), and the result is measured against the scene's stored poses.
+
+    model, train_config = load_keypoint_model(Path("models/indoor_keypoints"))
+    predictor = KeypointPredictor(model, train_config)
+    result = localize_scene(scene, read_label_dataset(labels), predictor)
+    write_localisation(Path("out"), result, inputs=[scene.root, labels])
+
+Measured as the thesis (chapter 5): per labelled object, its matched prediction's 9-point
+error and the 2D reprojection error, the mean distance of the object's mesh vertices
+projected with the pose from the predicted points (that object alone) and with the stored
+pose; accurate when under 5 px. Per frame: the camera's rotation (degrees) and translation
+(cm) error. Unmatched objects and refused poses count as failures.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from workbench.box_table import boxes_from_table
+from workbench.camera import project
+from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.images import read_color
+from workbench.dataio.label_dataset import LabelDataset
+from workbench.evaluate.poses import rotation_angle_deg
+from workbench.models.data import resize_for_network
+from workbench.models.keypoint_train import (
+    KeypointTrainConfig,
+    match_objects,
+    predict_keypoints,
+    symmetric_point_error,
+)
+from workbench.pipelines.keypoints import POINT_COLUMNS, label_points, object_symmetry
+from workbench.pose.localize import LocalizeConfig, localize_from_objects
+from workbench.pose.pnp import PnPConfig, solve_pnp
+from workbench.structs import Camera, Scene
+from workbench.transforms import invert_pose
+
+ACCURATE_PX = 5.0  # the thesis' threshold
+
+
+@dataclass(frozen=True)
+class LocalisationConfig:
+    """The association and PnP settings, how many mesh vertices per object the reprojection
+    metric uses, the batch of frames per prediction."""
+
+    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    max_mesh_vertices: int = 2000
+    batch_size: int = 8
+
+
+@dataclass
+class LocalisationResult:
+    """keypoints: one row per predicted object (frame_id, pred_id, class, score, object_id
+    associated or -1, u0..v8); poses: one row per frame (frame_id, T_world_from_cam 16
+    floats, n_objects, n_points, n_inliers, status, error_px, rotation_error_deg,
+    translation_error_cm); objects: one row per labelled object and frame with its errors;
+    summary: the medians and accuracies; seconds: time per step."""
+
+    keypoints: pd.DataFrame
+    poses: pd.DataFrame
+    objects: pd.DataFrame
+    summary: dict
+    seconds: dict
+
+
+def object_vertices(scene: Scene, object_ids, limit: int, seed: int = 0) -> dict:
+    """object_id -> (≤ limit, 3) world vertices of its instance in the scene mesh (an evenly
+    seeded subset when larger); empty when the mesh has no instance labels."""
+    mesh = scene.mesh
+    if mesh is None or mesh.instance_id is None:
+        return {}
+    rng = np.random.default_rng(seed)
+    out = {}
+    for object_id in object_ids:
+        idx = np.flatnonzero(mesh.instance_id == object_id)
+        if len(idx) > limit:
+            idx = np.sort(rng.choice(idx, limit, replace=False))
+        out[int(object_id)] = mesh.vertices[idx]
+    return out
+
+
+def reprojection_error(vertices: np.ndarray, camera: Camera, T_estimated: np.ndarray) -> float:
+    """Mean pixel distance of ``vertices`` (N, 3) projected by ``camera`` and by the same
+    camera at ``T_estimated`` (world from camera); NaN when none projects in both."""
+    a, va = project(camera, vertices)
+    b, vb = project(Camera(camera.intrinsics, camera.distortion, T_estimated), vertices)
+    both = va & vb
+    return float(np.linalg.norm(a[both] - b[both], axis=1).mean()) if both.any() else np.nan
+
+
+def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, match_px: float):
+    """Per labelled object of the frame: matched prediction, 9-point and mesh errors."""
+    points, ids, names = label_points(labels.frame_labels, frame.frame_id)
+    classes = np.array(names)
+    found_classes = [d["class_name"] for d in found]
+    keyed = [{"class": found_classes[j], "points": d["points"]} for j, d in enumerate(found)]
+    pairs = dict(match_objects(keyed, points, classes, match_px))
+    single = PnPConfig(min_points=6, ransac=False, min_inliers=4)
+    rows = []
+    for t, object_id in enumerate(ids):
+        sym = symmetry.get(int(object_id), "none")
+        row = {"frame_id": frame.frame_id, "object_id": int(object_id), "class": names[t],
+               "symmetry": sym, "pred_id": -1, "error_points_px": np.nan, "error_mesh_px": np.nan}  # fmt: skip
+        if t in pairs:
+            prediction = found[pairs[t]]
+            row["pred_id"] = prediction["pred_id"]
+            row["error_points_px"] = symmetric_point_error(prediction["points"], points[t], sym)
+            box = boxes_by_id.get(int(object_id))
+            if box is not None and int(object_id) in vertices:
+                pose = solve_pnp(box.control_points(), prediction["points"], frame.camera, single)
+                if pose.ok:
+                    row["error_mesh_px"] = reprojection_error(
+                        vertices[int(object_id)], frame.camera, invert_pose(pose.T_cam_from_points)
+                    )
+        rows.append(row)
+    return rows
+
+
+class KeypointPredictor:
+    """The trained network as the localisation's predictor: ``predictor(frames, images)``
+    gives, per frame image (H, W, 3) uint8, the decoded objects (class index, score, points
+    (9, 2) frame pixels), resized and batched as in training."""
+
+    def __init__(self, model, train_config: KeypointTrainConfig, min_score: float | None = None):
+        self.model, self.train_config = model, train_config
+        self.class_names = tuple(model.config.classes)
+        self.min_score = train_config.min_score if min_score is None else min_score
+
+    def __call__(self, frames, images) -> list[list[dict]]:
+        small = [resize_for_network(im, self.train_config.input_scale) for im in images]
+        sizes = [(im.shape[1], im.shape[0]) for im in images]
+        return predict_keypoints(self.model, small, sizes, self.min_score, len(small))
+
+
+def localize_scene(
+    scene: Scene,
+    labels: LabelDataset,
+    predictor,
+    config: LocalisationConfig | None = None,
+    progress: Callable[[object], None] | None = None,
+    match_px: float = 64.0,
+) -> LocalisationResult:
+    """Predict (``predictor(frames, images)``, a ``KeypointPredictor`` or any callable with
+    its ``class_names``), associate and localise every valid frame with a colour image;
+    measure against the scene's stored poses and the labels (a prediction matches a label
+    within ``match_px`` of its centre). ``progress(frame)`` after each frame."""
+    config = config or LocalisationConfig()
+    class_names = tuple(predictor.class_names)
+    kept = labels.objects[labels.objects["kept"]].sort_values("object_id")
+    boxes = boxes_from_table(kept, "objects.parquet")
+    boxes_by_id = dict(zip(kept["object_id"].astype(int), boxes, strict=True))
+    symmetry = object_symmetry(kept, "objects.parquet")
+    index = {name: k for k, name in enumerate(class_names)}
+    box_classes = np.array([index.get(c, -1) for c in kept["class"]], np.int64)
+    box_symmetry = [symmetry[int(i)] for i in kept["object_id"]]
+    vertices = object_vertices(scene, kept["object_id"].tolist(), config.max_mesh_vertices)
+    frames = [f for f in scene.frames if f.valid and f.color_path]
+    seconds = {"read": 0.0, "network": 0.0, "pnp": 0.0, "evaluate": 0.0}
+    keypoint_rows, pose_rows, object_rows = [], [], []
+    next_id = 0
+    for start in range(0, len(frames), config.batch_size):
+        chunk = frames[start : start + config.batch_size]
+        t0 = time.perf_counter()
+        images = [read_color(frame_image_path(scene, f, "color")) for f in chunk]
+        t1 = time.perf_counter()
+        predicted = predictor(chunk, images)
+        t2 = time.perf_counter()
+        seconds["read"] += t1 - t0
+        seconds["network"] += t2 - t1
+        for frame, found in zip(chunk, predicted, strict=True):
+            t3 = time.perf_counter()
+            points = np.array([d["points"] for d in found]).reshape(-1, 9, 2)
+            classes = np.array([d["class"] for d in found], np.int64)
+            located = localize_from_objects(
+                points, classes, boxes, box_classes, box_symmetry, frame.camera, config.localize
+            )
+            t4 = time.perf_counter()
+            for k, d in enumerate(found):
+                d["pred_id"], d["class_name"] = next_id, class_names[d["class"]]
+                associated = located.box_index[k]
+                keypoint_rows.append(
+                    (frame.frame_id, next_id, d["class_name"], d["score"],
+                     int(kept["object_id"].iloc[associated]) if associated >= 0 else -1,
+                     *d["points"].reshape(-1).tolist())
+                )  # fmt: skip
+                next_id += 1
+            pose_rows.append(_pose_row(frame, located.pose))
+            object_rows += _object_rows(
+                frame, found, labels, boxes_by_id, symmetry, vertices, match_px
+            )
+            seconds["pnp"] += t4 - t3
+            seconds["evaluate"] += time.perf_counter() - t4
+            if progress:
+                progress(frame)
+    keypoints = pd.DataFrame(
+        keypoint_rows, columns=["frame_id", "pred_id", "class", "score", "object_id", *POINT_COLUMNS]
+    )  # fmt: skip
+    poses = pd.DataFrame(pose_rows, columns=POSE_COLUMNS)
+    objects = pd.DataFrame(object_rows, columns=OBJECT_COLUMNS)
+    return LocalisationResult(keypoints, poses, objects, summarize(poses, objects), seconds)
+
+
+POSE_COLUMNS = ["frame_id", "T_world_from_cam", "n_objects", "n_points", "n_inliers", "status",
+                "error_px", "rotation_error_deg", "translation_error_cm"]  # fmt: skip
+OBJECT_COLUMNS = ["frame_id", "object_id", "class", "symmetry", "pred_id", "error_points_px",
+                  "error_mesh_px"]  # fmt: skip
+
+
+def _pose_row(frame, pose) -> tuple:
+    stored = frame.camera.T_world_from_cam
+    if pose.T_world_from_cam is None:
+        T, rotation, translation = [np.nan] * 16, np.nan, np.nan
+    else:
+        T = pose.T_world_from_cam.reshape(-1).tolist()
+        rotation = rotation_angle_deg(stored[:3, :3].T @ pose.T_world_from_cam[:3, :3])
+        translation = 100.0 * float(np.linalg.norm(stored[:3, 3] - pose.T_world_from_cam[:3, 3]))
+    return (frame.frame_id, T, pose.n_objects, pose.n_points, pose.n_inliers, pose.status,
+            pose.error_px, rotation, translation)  # fmt: skip
+
+
+def summarize(poses: pd.DataFrame, objects: pd.DataFrame) -> dict:
+    """Frames localised, median camera errors, the thesis' 5-px accuracies (mesh vertices
+    and 9 points; failures included) and mean 9-point error over the matched objects."""
+    located = poses[poses["status"] == ""]
+    n = len(objects)
+
+    def share(column: str) -> float:
+        return float((objects[column] < ACCURATE_PX).sum() / n) if n else float("nan")
+
+    def median(column: str) -> float:
+        return float(located[column].median()) if len(located) else float("nan")
+
+    return {
+        "n_frames": len(poses),
+        "n_localised": len(located),
+        "median_rotation_error_deg": median("rotation_error_deg"),
+        "median_translation_error_cm": median("translation_error_cm"),
+        "n_objects": n,
+        "found": float((objects["pred_id"] >= 0).sum() / n) if n else float("nan"),
+        "acc5_mesh": share("error_mesh_px"),
+        "acc5_points": share("error_points_px"),
+        "mean_points_px": float(objects["error_points_px"].mean()) if n else float("nan"),
+        "refusals": poses.loc[poses["status"] != "", "status"]
+        .str.replace(r" \(.*\)$", "", regex=True)
+        .value_counts()
+        .to_dict(),
+    }
+
+
+def write_localisation(out_dir, result: LocalisationResult, inputs=(), extra: dict | None = None):
+    """OUT/keypoints.parquet, poses.parquet, objects.parquet and summary.json, written
+    atomically as an owned output (kind "localisation")."""
+    with atomic_directory(out_dir, "localisation", inputs) as tmp:
+        result.keypoints.to_parquet(tmp / "keypoints.parquet", index=False)
+        result.poses.to_parquet(tmp / "poses.parquet", index=False)
+        result.objects.to_parquet(tmp / "objects.parquet", index=False)
+        summary = {**result.summary, **(extra or {})}
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return out_dir
