@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import data_recipes
-from workbench.executors import ProcessExecutor, RayExecutor
+from workbench.executors import WORKER_NICENESS, ProcessExecutor, RayExecutor
 from workbench.labels.pipeline import LabelConfig
 from workbench.pipelines import labels
 
@@ -25,11 +25,18 @@ def cluster():
 
     # Functions of this module go to the workers by value (tests/ is not installed there).
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    # Workers at normal priority, as RayExecutor starts them (Ray nices them by default).
+    before = os.environ.get(WORKER_NICENESS)
+    os.environ[WORKER_NICENESS] = "0"
     head = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     ray.init(address=head.address, log_to_driver=False)
     yield head
     ray.shutdown()
     head.shutdown()
+    if before is None:
+        os.environ.pop(WORKER_NICENESS, None)
+    else:
+        os.environ[WORKER_NICENESS] = before
 
 
 @pytest.fixture(scope="module")
@@ -118,3 +125,14 @@ def test_a_failing_task_is_reported_and_the_others_finish(cluster):
     assert outcomes[1].item == 2 and outcomes[1].error == "ValueError: two is not allowed"
     with pytest.raises(RuntimeError, match=r"task 1 \(2\) failed: ValueError"):
         list(RayExecutor().map(fails_on_two, [1, 2, 3]))
+
+
+def test_backprojection_batches_on_ray_give_the_same_bytes(cluster, tmp_path):
+    from workbench.cli import main
+
+    reef = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    base = ["backproject", str(reef), "--oracle", "default", "--method", "faces_cc", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "one")]) == 0
+    ray_args = ["--executor", "ray", "--workers", "2", "--frames-per-task", "3"]
+    assert main(base + ["--out", str(tmp_path / "ray")] + ray_args) == 0
+    assert tree_bytes(tmp_path / "ray") == tree_bytes(tmp_path / "one")

@@ -15,6 +15,7 @@ not retried, it is reported with the task's input.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 EXECUTORS = ("local", "ray")
+WORKER_NICENESS = "RAY_worker_niceness"
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,10 @@ class RayExecutor:
         items = list(items)
         started = not ray.is_initialized()
         if started:
+            if self.address is None:
+                # Ray starts its workers niced (RAY_worker_niceness); on a busy machine they
+                # then starve behind everything else. Here they are the run's work.
+                os.environ.setdefault(WORKER_NICENESS, "0")
             options = {"include_dashboard": False, "log_to_driver": False}
             if self.address is None:
                 options["num_cpus"] = self.workers

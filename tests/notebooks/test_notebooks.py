@@ -43,6 +43,7 @@ EXPECTED = {
                   r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed"],
     "sfm": [r"These settings: \d+ matches, \d+ inliers, \d+ points kept; rotation error \d+\.\d\d deg",
             r"Matches: RANSAC's inliers"],
+    "localisation": [r"Localised \d+ of \d+ frames: median error", r"Frame \d+: labelled points"],
 }  # fmt: skip
 
 FIND_VIEWER = """() => { let hit = null;

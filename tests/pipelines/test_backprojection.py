@@ -181,3 +181,22 @@ def test_cli_with_a_results_file_equals_the_same_detections_in_python(tiny_reef,
     results[0]["category_id"] = 99
     (tmp_path / "results.json").write_text(json.dumps(results))
     assert main([*args, "--out", str(tmp_path / "bad")]) == 2
+
+
+@pytest.mark.parametrize("method", ["core", "faces_cc"])
+def test_casting_in_frame_batches_on_processes_equals_one_call(tiny_reef, method):
+    from workbench.executors import ProcessExecutor, SerialExecutor
+    from workbench.lift.backproject import backproject
+    from workbench.pipelines.backprojection import mesh_index
+    from workbench.pipelines.casting import cast_in_batches, frame_batches
+
+    scene, _, detections = tiny_reef
+    lift = LiftConfig(method)
+    expected, expected_rays = backproject(scene, detections, mesh_index(scene), lift)
+    assert len(frame_batches(detections, 3)) == -(-detections["frame_id"].nunique() // 3)
+    for executor in (SerialExecutor(), ProcessExecutor(2)):
+        table, rays = cast_in_batches(scene.root, detections, lift, executor, frames_per_task=3)
+        pd.testing.assert_frame_equal(table, expected)
+        assert rays == expected_rays
+    with pytest.raises(ValueError, match="frames_per_task"):
+        frame_batches(detections, 0)

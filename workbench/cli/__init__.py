@@ -211,8 +211,18 @@ def cmd_backproject(args: argparse.Namespace) -> int:
     with step(f"mesh index ({scene.mesh.n_faces if scene.mesh else 0} faces)"):
         mesh = bp.mesh_index(scene)
     n_frames = detections["frame_id"].nunique()
+    lifted = None
+    if args.executor != "local" or args.workers > 1:
+        from workbench.executors import make_executor
+        from workbench.pipelines.casting import cast_in_batches
+
+        executor = make_executor(args.executor, args.workers, args.ray_address)
+        with step(f"casting {len(detections)} detections on {n_frames} frames ({args.executor})"):
+            lifted = cast_in_batches(
+                args.scene, detections, config.lift, executor, args.frames_per_task
+            )
     with step(f"lifting {len(detections)} detections on {n_frames} frames, merging, evaluating"):
-        result = bp.run(config, scene, detections, truth_2d, mesh)
+        result = bp.run(config, scene, detections, truth_2d, mesh, lifted)
     bp.write(result, args.out, inputs)
     summary = result.summary()
     for key in (
@@ -339,7 +349,11 @@ def build_parser() -> argparse.ArgumentParser:
     models.add_device_options(bp)
     bp.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     bp.add_argument("--record-frame-step", type=COUNT, default=1, help="record every N-th frame")
-    bp.set_defaults(func=cmd_backproject)
+    labels_commands.add_executor_options(
+        bp, "casting tasks in parallel (1: in this process; processes or Ray CPUs)"
+    )
+    bp.add_argument("--frames-per-task", type=COUNT, default=32, help="frames per casting task")
+    bp.set_defaults(func=cmd_backproject, workers=1)
     ev = sub.add_parser("evaluate", help="AP of COCO-format detections against COCO ground truth")
     ev.add_argument("gt", type=Path, help="COCO ground-truth JSON")
     ev.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")

@@ -17,7 +17,6 @@ Shapes: points (N, 9, 2) pixels, pixel centres at integers (the workbench conven
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -37,10 +36,9 @@ from workbench.models.keypoints import (
 from workbench.models.train import (
     EpochReport,
     configure_torch,
-    learning_rate,
     load_optimizer_tensors,
     make_optimizer,
-    progress_bar,
+    run_epochs,
 )
 
 
@@ -187,59 +185,36 @@ def train_keypoints(
         load_optimizer_tensors(optimizer, resume["optimizer"])
     start = int(resume["epoch"]) if resume else 0
     size = padded_size(max(i.shape[0] for i in train.images), max(i.shape[1] for i in train.images))
-    steps_per_epoch = -(-len(train) // config.batch_size)
-    total = steps_per_epoch * config.epochs
-    for epoch in range(start, config.epochs):
-        generator = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
-        order = torch.randperm(len(train), generator=generator).tolist()
-        model.train()
-        sums: dict[str, float] = {}
-        started = time.perf_counter()
-        bar = progress_bar(len(train), f"epoch {epoch + 1}/{config.epochs}", progress)
-        for step in range(steps_per_epoch):
-            idx = order[step * config.batch_size : (step + 1) * config.batch_size]
-            images = to_batch([train.images[i] for i in idx], size)
-            targets = _targets(train, idx)
-            if config.augment.enabled:
-                images, targets = augment_keypoint_batch(
-                    images, targets, size, config.augment, generator
-                )
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(epoch * steps_per_epoch + step, total, config)
-            losses = keypoint_loss(model(images.to(device)), targets, model.config)
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            for key, value in losses.items():
-                sums[key] = sums.get(key, 0.0) + float(value.detach()) * len(idx)
-            if bar is not None:
-                bar.update(len(idx))
-                bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
-        seconds = time.perf_counter() - started
-        if bar is not None:
-            bar.close()
-        last = epoch + 1 == config.epochs
-        report = EpochReport(
-            epoch + 1, {k: v / len(train) for k, v in sums.items()}, len(train) / seconds,
-            seconds, {}, checkpoint=last or (epoch + 1) % config.checkpoint_every == 0,
-        )  # fmt: skip
-        if validation is not None and len(validation):
-            if last or (epoch + 1) % config.validate_every == 0:
-                report.validation = keypoint_accuracy(
-                    predict_keypoint_samples(model, validation, config), validation, config
-                )
-        if progress:
-            v = report.validation
-            val = f"  val acc5 {v['acc5_points']:.3f} err {v['mean_px']:.1f} px" if v else ""
-            print(
-                f"epoch {report.epoch}: loss {report.losses['total']:.3f} (points "
-                f"{report.losses['points']:.3f}) {report.images_per_second:.1f} img/s{val}",
-                flush=True,
+
+    def batch_loss(idx: list[int], generator: torch.Generator) -> dict:
+        images = to_batch([train.images[i] for i in idx], size)
+        targets = _targets(train, idx)
+        if config.augment.enabled:
+            images, targets = augment_keypoint_batch(
+                images, targets, size, config.augment, generator
             )
-        if on_epoch is not None:
-            on_epoch(report, model, optimizer)
+        return keypoint_loss(model(images.to(device)), targets, model.config)
+
+    def validate(report: EpochReport) -> None:
+        report.validation = keypoint_accuracy(
+            predict_keypoint_samples(model, validation, config), validation, config
+        )
+
+    run_epochs(
+        config, model, optimizer, len(train), batch_loss, start,
+        validate if validation is not None and len(validation) else None,
+        on_epoch, _describe if progress else None,
+    )  # fmt: skip
     return model.eval()
+
+
+def _describe(report: EpochReport) -> str:
+    v = report.validation
+    val = f"  val acc5 {v['acc5_points']:.3f} err {v['mean_px']:.1f} px" if v else ""
+    return (
+        f"epoch {report.epoch}: loss {report.losses['total']:.3f} (points "
+        f"{report.losses['points']:.3f}) {report.images_per_second:.1f} img/s{val}"
+    )
 
 
 def predict_keypoints(

@@ -173,28 +173,65 @@ def train_detector(
         load_optimizer_tensors(optimizer, resume["optimizer"])
     start = int(resume["epoch"]) if resume else 0
     size = padded_size(max(i.shape[0] for i in train.images), max(i.shape[1] for i in train.images))
-    steps_per_epoch = -(-len(train) // config.batch_size)
+
+    def batch_loss(idx: list[int], generator: torch.Generator) -> dict:
+        images = to_batch([train.images[i] for i in idx])
+        boxes = [torch.tensor(train.boxes[i], dtype=torch.float64) for i in idx]
+        classes = [torch.tensor(train.classes[i], dtype=torch.long) for i in idx]
+        if config.augment.enabled:
+            images, boxes, classes = augment_batch(
+                images, boxes, classes, size, config.augment, generator
+            )
+        targets = _targets(boxes, classes, n_classes, size, config)
+        return detection_loss(model(images.to(device)), targets)
+
+    def validate(report: EpochReport) -> None:
+        result = evaluate_samples(model, validation, config)
+        report.validation = {
+            "AP": result.stats["AP"], "AP50": result.stats["AP50"], "AP75": result.stats["AP75"]
+        }  # fmt: skip
+        report.per_class = result.per_class()
+
+    run_epochs(
+        config, model, optimizer, len(train), batch_loss, start,
+        validate if validation is not None and len(validation) else None,
+        on_epoch, _describe if progress else None,
+    )  # fmt: skip
+    return model.eval()
+
+
+def run_epochs(
+    config,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    n_train: int,
+    batch_loss: Callable[[list[int], torch.Generator], dict],
+    start: int = 0,
+    validate: Callable[[EpochReport], None] | None = None,
+    on_epoch: Callable | None = None,
+    describe: Callable[[EpochReport], str] | None = None,
+) -> None:
+    """The training loop every model shares, epochs ``start`` to ``config.epochs``: each
+    epoch's order and augmentation drawn from one generator seeded by (seed, epoch) (so a
+    resumed run draws what an uninterrupted one would have), the learning rate set per step,
+    ``batch_loss(indices, generator)``'s "total" minimised with clipped gradients, the mean
+    losses reported; ``validate(report)`` fills the report on validation epochs and the
+    last; ``describe(report)`` is printed (with a progress bar) when given; then
+    ``on_epoch(report, model, optimizer)``."""
+    steps_per_epoch = -(-n_train // config.batch_size)
     total = steps_per_epoch * config.epochs
     for epoch in range(start, config.epochs):
         generator = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
-        order = torch.randperm(len(train), generator=generator).tolist()
+        order = torch.randperm(n_train, generator=generator).tolist()
         model.train()
         sums: dict[str, float] = {}
         started = time.perf_counter()
-        bar = progress_bar(len(train), f"epoch {epoch + 1}/{config.epochs}", progress)
+        bar = progress_bar(n_train, f"epoch {epoch + 1}/{config.epochs}", describe is not None)
         for step in range(steps_per_epoch):
             idx = order[step * config.batch_size : (step + 1) * config.batch_size]
-            images = to_batch([train.images[i] for i in idx])
-            boxes = [torch.tensor(train.boxes[i], dtype=torch.float64) for i in idx]
-            classes = [torch.tensor(train.classes[i], dtype=torch.long) for i in idx]
-            if config.augment.enabled:
-                images, boxes, classes = augment_batch(
-                    images, boxes, classes, size, config.augment, generator
-                )
-            targets = _targets(boxes, classes, n_classes, size, config)
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(epoch * steps_per_epoch + step, total, config)
-            losses = detection_loss(model(images.to(device)), targets)
+            losses = batch_loss(idx, generator)
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
@@ -209,29 +246,15 @@ def train_detector(
             bar.close()
         last = epoch + 1 == config.epochs
         report = EpochReport(
-            epoch + 1,
-            {k: v / len(train) for k, v in sums.items()},
-            len(train) / seconds,
-            seconds,
-            {},
+            epoch + 1, {k: v / n_train for k, v in sums.items()}, n_train / seconds, seconds, {},
             checkpoint=last or (epoch + 1) % config.checkpoint_every == 0,
-        )
-        last = epoch + 1 == config.epochs
-        if (
-            validation is not None
-            and len(validation)
-            and (last or (epoch + 1) % config.validate_every == 0)
-        ):
-            result = evaluate_samples(model, validation, config)
-            report.validation = {
-                "AP": result.stats["AP"], "AP50": result.stats["AP50"], "AP75": result.stats["AP75"]
-            }  # fmt: skip
-            report.per_class = result.per_class()
-        if progress:
-            _print_report(report)
+        )  # fmt: skip
+        if validate is not None and (last or (epoch + 1) % config.validate_every == 0):
+            validate(report)
+        if describe is not None:
+            print(describe(report), flush=True)
         if on_epoch is not None:
             on_epoch(report, model, optimizer)
-    return model.eval()
 
 
 def predict_samples(
@@ -292,12 +315,11 @@ def progress_bar(total: int, description: str, enabled: bool):
     return tqdm(total=total, desc=description, unit="img", leave=False, dynamic_ncols=True)
 
 
-def _print_report(report: EpochReport) -> None:
+def _describe(report: EpochReport) -> str:
     v = report.validation
     val = f"  val AP {v['AP']:.3f} AP50 {v['AP50']:.3f}" if v else ""
-    print(
+    return (
         f"epoch {report.epoch}: loss {report.losses['total']:.3f} "
         f"(heatmap {report.losses['heatmap']:.3f}, size {report.losses['size']:.3f}) "
-        f"{report.images_per_second:.1f} img/s{val}",
-        flush=True,
+        f"{report.images_per_second:.1f} img/s{val}"
     )

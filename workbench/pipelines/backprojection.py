@@ -203,6 +203,7 @@ def run(
     detections: pd.DataFrame,
     truth_2d: pd.DataFrame | None = None,
     mesh: MeshIndex | None = None,
+    lifted: tuple[pd.DataFrame, dict] | None = None,
 ) -> BackprojectResult:
     """Lift, merge and (with ``truth_2d`` and the scene's truth boxes) evaluate.
 
@@ -211,9 +212,11 @@ def run(
         truth_2d: truth 2D boxes (frame_id, object_id, class, x1, y1, x2, y2), e.g.
             ``detect.oracle.truth_boxes_2d``; None skips the evaluation.
         mesh: ``mesh_index(scene)`` when the caller runs several configs on one scene.
+        lifted: (view boxes, ray stats) of ``backproject`` computed already, e.g. in
+            batches on an executor (``pipelines.casting``); they must be of ``config.lift``.
     """
     mesh = mesh or mesh_index(scene)
-    view_boxes, rays = backproject(scene, detections, mesh, config.lift)
+    view_boxes, rays = lifted or backproject(scene, detections, mesh, config.lift)
     objects = merge_views(
         view_boxes,
         config.merge_iou,

@@ -27,7 +27,6 @@ from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import hash_file, hash_inputs, read_manifest
-from workbench.dataio.models import read_model
 from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import truth_boxes_2d
 from workbench.detect.torch_detector import TorchDetector
@@ -37,7 +36,13 @@ from workbench.models.config import from_dict
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
 from workbench.models.train import EpochReport, TrainConfig, train_detector
 from workbench.pipelines.progress import frames_progress
-from workbench.pipelines.training import Checkpointer, check_split, resume_state
+from workbench.pipelines.training import (
+    Checkpointer,
+    check_split,
+    manifest_fields,
+    read_task_model,
+    resume_state,
+)
 from workbench.structs import Scene
 
 
@@ -202,14 +207,9 @@ def train(
                      samples.class_names, index0=len(samples), progress=say)
         if validation_paths else None
     )  # fmt: skip
-    fields = {
-        "classes": list(samples.class_names),
-        "train": [str(p) for p in train_paths],
-        "validation": [str(p) for p in validation_paths],
-        "n_train_images": len(samples),
-        "n_validation_images": len(validation) if validation is not None else 0,
-        "data_hashes": data_hashes(inputs),
-    }
+    fields = manifest_fields(
+        samples, validation, train_paths, validation_paths, data_hashes(inputs)
+    )
     checkpoint = Checkpointer(out_dir, "detector", config, fields, inputs, previous, on_epoch)
     train_detector(config, samples, validation, state, checkpoint, progress)
     return TrainResult(Path(out_dir), dict(checkpoint.manifest), checkpoint.reports)
@@ -228,15 +228,9 @@ def load_detector(
     batch_size: int = 8,
 ) -> TorchDetector:
     """The trained detector in ``model_dir`` (weights from safetensors, no pickle)."""
-    weights, manifest, _ = read_model(model_dir)
-    if manifest["task"] != "detector":
-        raise DataFormatError(
-            model_dir / "manifest.json", f"a {manifest['task']} model, not a detector", key="task"
-        )
-    try:
-        config = train_config_from_dict(manifest["config"])
-    except ValueError as err:
-        raise DataFormatError(model_dir / "manifest.json", str(err), key="config") from err
+    weights, manifest, config = read_task_model(
+        model_dir, "detector", train_config_from_dict, "detector"
+    )
     return TorchDetector.from_weights(
         weights, config, tuple(manifest["classes"]), device, threads, score_threshold, batch_size
     )

@@ -23,7 +23,6 @@ from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import read_label_dataset
-from workbench.dataio.models import read_model
 from workbench.models.config import from_dict
 from workbench.models.data import resize_for_network
 from workbench.models.keypoint_train import (
@@ -36,7 +35,13 @@ from workbench.models.keypoint_train import (
 from workbench.models.keypoints import KeypointNet
 from workbench.models.train import EpochReport, configure_torch
 from workbench.pipelines.detection import data_hashes, labelled_scene
-from workbench.pipelines.training import Checkpointer, check_split, resume_state
+from workbench.pipelines.training import (
+    Checkpointer,
+    check_split,
+    manifest_fields,
+    read_task_model,
+    resume_state,
+)
 from workbench.pose.localize import LABEL_SYMMETRY
 
 POINT_COLUMNS = tuple(f"{axis}{k}" for k in range(9) for axis in ("u", "v"))
@@ -143,14 +148,9 @@ def train_keypoint_model(
         if validation_paths
         else None
     )
-    fields = {
-        "classes": list(samples.class_names),
-        "train": [str(p) for p in train_paths],
-        "validation": [str(p) for p in validation_paths],
-        "n_train_images": len(samples),
-        "n_validation_images": len(validation) if validation is not None else 0,
-        "data_hashes": data_hashes(inputs),
-    }
+    fields = manifest_fields(
+        samples, validation, train_paths, validation_paths, data_hashes(inputs)
+    )
     checkpoint = Checkpointer(out_dir, "keypoints", config, fields, inputs, previous, on_epoch)
     train_keypoints(config, samples, validation, state, checkpoint, progress)
     return KeypointTrainResult(Path(out_dir), dict(checkpoint.manifest), checkpoint.reports)
@@ -166,14 +166,9 @@ def load_keypoint_model(
 ) -> tuple[KeypointNet, KeypointTrainConfig]:
     """The trained keypoint network in ``model_dir`` (safetensors, no pickle), in eval mode
     on ``device``, and its training config."""
-    weights, manifest, _ = read_model(model_dir)
-    if manifest["task"] != "keypoints":
-        raise DataFormatError(model_dir / "manifest.json",
-                              f"a {manifest['task']} model, not a keypoint model", key="task")  # fmt: skip
-    try:
-        config = keypoint_config_from_dict(manifest["config"])
-    except ValueError as err:
-        raise DataFormatError(model_dir / "manifest.json", str(err), key="config") from err
+    weights, manifest, config = read_task_model(
+        model_dir, "keypoints", keypoint_config_from_dict, "keypoint model"
+    )
     torch_device = configure_torch(threads, device)
     model = build_keypoint_model(config, tuple(manifest["classes"]))
     try:

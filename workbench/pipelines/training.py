@@ -32,6 +32,18 @@ def check_split(train_paths, validation_paths, out_dir: Path) -> list[Path]:
     return inputs
 
 
+def manifest_fields(samples, validation, train_paths, validation_paths, hashes: dict) -> dict:
+    """What a model's manifest says of its data: classes, inputs, image counts, hashes."""
+    return {
+        "classes": list(samples.class_names),
+        "train": [str(p) for p in train_paths],
+        "validation": [str(p) for p in validation_paths],
+        "n_train_images": len(samples),
+        "n_validation_images": len(validation) if validation is not None else 0,
+        "data_hashes": hashes,
+    }
+
+
 def resume_state(out_dir: Path, config, task: str) -> tuple[dict, dict]:
     """({"model", "optimizer", "epoch"}, the previous manifest) of ``out_dir``'s last
     checkpoint; its task and config must be this run's (``epochs`` may grow)."""
@@ -48,6 +60,21 @@ def resume_state(out_dir: Path, config, task: str) -> tuple[dict, dict]:
         raise DataFormatError(out_dir / "manifest.json", f"already trained for {done} epochs; "
                               "resume with more epochs (--epochs)", key="epochs_done")  # fmt: skip
     return {"model": weights, "optimizer": optimizer, "epoch": done}, manifest
+
+
+def read_task_model(model_dir: Path, task: str, config_from_dict, what: str):
+    """(weights, manifest, config) of a model folder of ``task``; DataFormatError naming the
+    folder when it holds another task's model (a ``what``, e.g. "detector", was wanted) or a
+    config this version cannot read."""
+    weights, manifest, _ = read_model(model_dir)
+    if manifest["task"] != task:
+        raise DataFormatError(Path(model_dir) / "manifest.json",
+                              f"a {manifest['task']} model, not a {what}", key="task")  # fmt: skip
+    try:
+        config = config_from_dict(manifest["config"])
+    except ValueError as err:
+        raise DataFormatError(Path(model_dir) / "manifest.json", str(err), key="config") from err
+    return weights, manifest, config
 
 
 class Checkpointer:
