@@ -229,3 +229,16 @@ def test_errors_are_one_line(scenes, tmp_path, capsys):
     fails("detect", scenes[0], "--model", tmp_path / "m", "--out", user_file)
     assert user_file.read_text() == '{"mine": 1}'
     assert not Path(tmp_path / "m").exists()
+
+
+def test_detection_in_frame_batches_on_processes_writes_the_same_results(trained, tmp_path):
+    room = data_recipes.run(
+        "indoor_rooms", tmp_path / "room", preset="tiny", seed=2, n_frames=18, progress=False
+    )
+    base = ["detect", str(room), "--model", str(trained / "m"), "--threads", "1", "--quiet"]
+    assert main(base + ["--out", str(tmp_path / "one.json")]) == 0
+    batched = ["--workers", "2", "--frames-per-task", "8"]  # three tasks: 8, 8 and 2 frames
+    assert main(base + ["--out", str(tmp_path / "tasks.json")] + batched) == 0
+    assert (tmp_path / "tasks.json").read_bytes() == (tmp_path / "one.json").read_bytes()
+    found = json.loads((tmp_path / "one.json").read_text())
+    assert len({d["image_id"] for d in found}) > 8  # detections on frames of several tasks

@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from workbench.cli.common import (
+    COUNT,
     UNIT,
     _check_record,
     _media,
@@ -18,6 +19,7 @@ from workbench.cli.common import (
     step,
     training_split,
 )
+from workbench.cli.labels import add_executor_options
 from workbench.cli.localisation import add_commands as add_localisation_commands
 
 N_RECORDED_SAMPLES = 4
@@ -114,15 +116,14 @@ def cmd_detect(args: argparse.Namespace) -> int:
     from workbench.dataio.coco import is_coco_results, write_coco_results
     from workbench.dataio.scene_folder import read_scene
     from workbench.evaluate.boxes2d import coco_results
-    from workbench.pipelines.detection import detect_scene, evaluate_scene, load_detector
+    from workbench.pipelines.detection import evaluate_scene
 
     inputs = [args.scene, args.model]
     check_output_file(args.out, inputs, is_coco_results, "--out", "COCO result file")
     _check_record(args.record, inputs + [args.out])
     scene = read_scene(args.scene)
-    detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
     with step(f"detecting on {len(scene.frames)} frames of {scene.name}"):
-        detections = detect_scene(scene, detector, progress=not args.quiet)
+        detections = model_detections(args, scene)
     write_coco_results(args.out, coco_results(detections, scene.classes))
     print(f"{len(detections)} detections on {len({*detections['frame_id']})} frames -> {args.out}")
     evaluation = evaluate_scene(scene, detections)
@@ -146,11 +147,20 @@ def cmd_detect(args: argparse.Namespace) -> int:
 
 
 def model_detections(args: argparse.Namespace, scene):
-    """``backproject --model DIR``: the trained detector's detections on the scene."""
-    from workbench.pipelines.detection import detect_scene, load_detector
+    """The trained detector's detections on the scene (``detect``, ``backproject --model``):
+    in this process, or in batches of frames on --executor with --workers."""
+    from workbench.executors import make_executor
+    from workbench.pipelines.detection import detect_in_batches, detect_scene, load_detector
 
     detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
-    return detect_scene(scene, detector, progress=not args.quiet)
+    if args.executor == "local" and args.workers == 1:
+        return detect_scene(scene, detector, progress=not args.quiet)
+    executor = make_executor(args.executor, args.workers, args.ray_address)
+    with step(f"detecting in tasks of {args.frames_per_task} frames ({args.executor})"):
+        return detect_in_batches(
+            scene, args.model, executor, args.frames_per_task, args.device, args.threads,
+            args.score_threshold,
+        )  # fmt: skip
 
 
 def add_commands(sub) -> None:
@@ -167,5 +177,8 @@ def add_commands(sub) -> None:
     dt.add_argument("--out", type=Path, required=True, help="COCO result file to write")
     dt.add_argument("--score-threshold", type=UNIT, default=None, help="default: the model's")
     add_device_options(dt)
+    add_executor_options(dt, "detection tasks in parallel (1: in this process)")
+    dt.add_argument("--frames-per-task", type=COUNT, default=64, help="frames per detection task")
+    dt.set_defaults(workers=1)
     dt.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     dt.set_defaults(func=cmd_detect)

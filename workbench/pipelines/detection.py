@@ -14,6 +14,7 @@ images of the scene folder its manifest names. The validation split is by scene.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +44,7 @@ from workbench.pipelines.training import (
     read_task_model,
     resume_state,
 )
-from workbench.structs import Scene
+from workbench.structs import DETECTION_COLUMNS, Scene
 
 
 @dataclass
@@ -247,6 +248,64 @@ def detect_scene(scene: Scene, detector: TorchDetector, progress: bool = False) 
         progress,
     )
     return detector(scene, read)
+
+
+@dataclass(frozen=True)
+class DetectTask:
+    """One batch of frames for ``detect_batch``: the scene and model folders, the frame ids,
+    and how the detector runs."""
+
+    scene_dir: str
+    model_dir: str
+    frame_ids: tuple[int, ...]
+    device: str = "cpu"
+    threads: int = 1
+    score_threshold: float | None = None
+
+
+def detect_batch(task: DetectTask) -> pd.DataFrame:
+    """The detector on one batch of frames (in a worker: it reads the scene folder and the
+    model folder itself)."""
+    scene = read_scene(task.scene_dir, load_mesh=False)
+    detector = load_detector(Path(task.model_dir), task.device, task.threads, task.score_threshold)
+    wanted = set(task.frame_ids)
+    part = dataclasses.replace(scene, frames=tuple(f for f in scene.frames if f.frame_id in wanted))
+    return detector(part, lambda frame: read_color(frame_image_path(scene, frame, "color")))
+
+
+def detect_in_batches(
+    scene: Scene,
+    model_dir: Path,
+    executor,
+    frames_per_task: int = 64,
+    device: str = "cpu",
+    threads: int = 1,
+    score_threshold: float | None = None,
+) -> pd.DataFrame:
+    """``detect_scene`` with the frames cut into tasks of an executor (local processes or
+    Ray). Tasks hold whole network batches (a multiple of the batch size of 8), so every
+    frame meets the network in the batch one call would give it, and the table (det ids
+    numbered in frame order) is the same. A failed task fails the run (RuntimeError)."""
+    if frames_per_task < 1:
+        raise ValueError(f"frames_per_task must be >= 1, got {frames_per_task}")
+    frames = [f.frame_id for f in scene.frames if f.valid and f.color_path]
+    per_task = max(8, frames_per_task // 8 * 8)
+    tasks = [
+        DetectTask(str(scene.root), str(model_dir), tuple(frames[k : k + per_task]), device,
+                   threads, score_threshold)
+        for k in range(0, len(frames), per_task)
+    ]  # fmt: skip
+    tables = []
+    for outcome in executor.outcomes(detect_batch, tasks):
+        if not outcome.ok:
+            ids = outcome.item.frame_ids
+            raise RuntimeError(f"detecting on frames {ids[0]}..{ids[-1]} failed: {outcome.error}")
+        tables.append(outcome.result)
+    if not tables:
+        return pd.DataFrame(columns=list(DETECTION_COLUMNS))
+    out = pd.concat(tables, ignore_index=True)
+    out["det_id"] = np.arange(len(out), dtype=np.int64)
+    return out
 
 
 @dataclass
