@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels
+.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection
 
 setup: system-deps $(STAMP)
 
@@ -35,11 +35,14 @@ $(STAMP): pyproject.toml constraints.txt
 TEST_ENV := XDG_CACHE_HOME=$(CURDIR)/.pytest_cache/xdg/cache XDG_CONFIG_HOME=$(CURDIR)/.pytest_cache/xdg/config \
 	XDG_DATA_HOME=$(CURDIR)/.pytest_cache/xdg/data RERUN_NOTEBOOK_ASSET=inline
 
+# The test files run on both cores (pytest-xdist): each file on one worker, so its
+# module fixtures are built once.
+TEST_WORKERS ?= 2
 test: setup
-	$(TEST_ENV) $(PY) -m pytest -q
+	$(TEST_ENV) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: setup
-	$(TEST_ENV) $(PY) -m pytest -q -m "not slow"
+	$(TEST_ENV) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 lint: setup
 	$(VENV)/bin/ruff check workbench tests data_recipes benchmarks
@@ -63,6 +66,12 @@ RAY_ADDRESS ?=
 EXECUTOR_OPTIONS := --executor $(EXECUTOR) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
 labels: scenes
 	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
+
+# The default back-projection: the reef's oracle detections lifted onto its mesh (casting in
+# tasks of 32 frames on two workers; EXECUTOR=ray as for labels).
+backprojection: scenes
+	$(VENV)/bin/workbench backproject $(DATA)/scenes/reef_survey_s0 --oracle default \
+		--out $(DATA)/backprojection/reef_survey_s0 --workers 2 $(EXECUTOR_OPTIONS)
 
 # The default detectors, one per recipe: trained on two seeds (one for the worksite), the
 # validation split is another seed (reported per epoch, never used to pick weights).

@@ -74,6 +74,10 @@ def scenes_of(preset: str, n: int, root: Path) -> list[Path]:
     ]
 
 
+def folder_mib(folder: Path) -> float:
+    return sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file()) / 2**20
+
+
 def nothing(x):
     return x
 
@@ -110,7 +114,7 @@ def main(n_scenes: int, presets: list[str]) -> None:
             "| preset | executor | workers | wall (s) | scenes/s | speed-up | peak MiB per worker | same bytes |"
         )
         print("|" + " --- |" * 8)
-        per_task = {}
+        per_task, moved = {}, {}
         for preset in presets:
             scenes = scenes_of(preset, n_scenes, tmp)
             reference, one = None, {}
@@ -135,6 +139,10 @@ def main(n_scenes: int, presets: list[str]) -> None:
                     one.setdefault(name, wall)
                     if name == "local" and workers == 1:
                         per_task[preset] = wall / len(scenes)
+                        moved[preset] = (
+                            sum(folder_mib(s) for s in scenes) / len(scenes),
+                            sum(folder_mib(p) for p in out.iterdir()) / len(scenes),
+                        )
                     print(
                         f"| {preset} | {name} | {workers} | {wall:.1f} | {len(scenes) / wall:.2f} | "
                         f"{one[name] / wall:.2f}x | {max(executor.memory):.0f} | "
@@ -148,24 +156,31 @@ def main(n_scenes: int, presets: list[str]) -> None:
             f"\nper empty task: process pool {1000 * process:.2f} ms, Ray {1000 * ray_task:.2f} ms"
         )
         for preset, seconds in per_task.items():
-            print(f"{preset}: one scene {seconds:.2f} s; Ray's overhead per task "
+            print(f"{preset}: one scene {seconds:.2f} s, reads {moved[preset][0]:.1f} MiB and "
+                  f"writes {moved[preset][1]:.1f} MiB; Ray's overhead per task "
                   f"{100 * ray_task / seconds:.3f} % of it")  # fmt: skip
         if "default" in per_task:
-            project(per_task["default"], ray_task)
+            project(per_task["default"], ray_task, *moved["default"])
 
 
-def project(seconds_per_scene: float, overhead: float) -> None:
+def project(seconds_per_scene: float, overhead: float, read_mib: float, written_mib: float) -> None:
     """ScanNet-scale labelling on a cluster from the measured costs (assumptions printed)."""
     frames_here, frames_scannet, scans = 150, 1650, 1513
     per_scan = seconds_per_scene * frames_scannet / frames_here
+    scale = frames_scannet / frames_here
+    total_gib = scans * (read_mib + written_mib) * scale / 1024
+    print(f"\nbytes moved (through shared storage, none through the driver): "
+          f"{total_gib:.0f} GiB for {scans} scans ({read_mib * scale:.0f} MiB read and "
+          f"{written_mib * scale:.0f} MiB written per scan)")  # fmt: skip
     print(f"\nprojection (assumes the label time grows with frames: {frames_here} here, "
           f"{frames_scannet} per ScanNet scan on average; {scans} scans; scenes read from "
           "shared storage; the driver submits every task and collects one summary row each):")  # fmt: skip
     for nodes, cores in ((1, 2), (4, 16), (16, 16), (64, 16)):
         workers = nodes * cores
         wall = -(-scans // workers) * per_scan + scans * overhead
-        print(f"  {nodes:3d} nodes x {cores} cores: {wall / 3600:7.2f} h "
-              f"(driver scheduling {scans * overhead:.1f} s in all)")  # fmt: skip
+        rate = scans * (read_mib + written_mib) * scale / max(wall, 1e-9)
+        print(f"  {nodes:3d} nodes x {cores} cores: {wall / 3600:7.2f} h, storage "
+              f"{rate:.0f} MiB/s on average (driver scheduling {scans * overhead:.1f} s in all)")  # fmt: skip
 
 
 if __name__ == "__main__":

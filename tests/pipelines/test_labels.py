@@ -139,6 +139,10 @@ def test_a_scene_that_fails_is_reported_and_the_others_are_labelled(tmp_path, ca
     assert "mesh.ply" in summary["status"].iloc[1]
     assert not (tmp_path / "labels" / read_scene(bad, load_mesh=False).name).exists()
     args = ["labels", str(good), str(bad), "--out", str(tmp_path / "labels"), "--quiet"]
-    assert main(args) == 1
-    out = capsys.readouterr().out
-    assert "skipped (unchanged)" in out and "failed: DataFormatError" in out
+    assert main(args) == 2
+    captured = capsys.readouterr()
+    assert "skipped (unchanged)" in captured.out and "failed: DataFormatError" in captured.out
+    assert (
+        "workbench labels: error: bad: DataFormatError: " in captured.err
+        and "mesh.ply" in captured.err
+    )

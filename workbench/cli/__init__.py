@@ -219,8 +219,9 @@ def cmd_backproject(args: argparse.Namespace) -> int:
         executor = make_executor(args.executor, args.workers, args.ray_address)
         with step(f"casting {len(detections)} detections on {n_frames} frames ({args.executor})"):
             lifted = cast_in_batches(
-                args.scene, detections, config.lift, executor, args.frames_per_task
-            )
+                args.scene, detections, config.lift, executor, args.frames_per_task,
+                progress=not args.quiet,
+            )  # fmt: skip
     with step(f"lifting {len(detections)} detections on {n_frames} frames, merging, evaluating"):
         result = bp.run(config, scene, detections, truth_2d, mesh, lifted)
     bp.write(result, args.out, inputs)

@@ -47,8 +47,16 @@ def cmd_labels(args: argparse.Namespace) -> int:
     print(result.summary.to_string(index=False))
     failed = result.summary[result.summary["status"].str.startswith("failed")]
     if len(failed):
-        say(f"{len(failed)} of {len(result.summary)} scenes failed (their status says why)")
-        return 1
+        import sys
+
+        # Each failure on one line, also under --quiet, as bad input always is (exit 2).
+        for scene, status in zip(failed["scene"], failed["status"], strict=True):
+            print(
+                f"workbench labels: error: {scene}: {status.removeprefix('failed: ')}",
+                file=sys.stderr,
+            )
+        say(f"{len(failed)} of {len(result.summary)} scenes failed; the others are written")
+        return 2
     if args.record:
         record_label_runs(args.scenes, result.folders, Path(args.record), args.record_frame_step)
     return 0

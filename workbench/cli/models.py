@@ -159,7 +159,7 @@ def model_detections(args: argparse.Namespace, scene):
     with step(f"detecting in tasks of {args.frames_per_task} frames ({args.executor})"):
         return detect_in_batches(
             scene, args.model, executor, args.frames_per_task, args.device, args.threads,
-            args.score_threshold,
+            args.score_threshold, progress=not args.quiet,
         )  # fmt: skip
 
 

@@ -21,6 +21,7 @@ from workbench.executors import Executor
 from workbench.lift.backproject import backproject
 from workbench.lift.config import STATUS, LiftConfig
 from workbench.pipelines.backprojection import mesh_index
+from workbench.pipelines.progress import tasks_progress
 
 
 @dataclass(frozen=True)
@@ -69,10 +70,12 @@ def cast_in_batches(
     executor: Executor,
     frames_per_task: int = 32,
     use_segmenter_labels: bool = True,
+    progress: bool = False,
 ) -> tuple[pd.DataFrame, dict]:
     """``lift.backproject``'s (view boxes, ray stats) for all detections, computed in
     batches of frames on ``executor``. A failed batch fails the run (RuntimeError naming
-    its frames and error): the back-projection output is one whole."""
+    its frames and error): the back-projection output is one whole. ``progress``: a bar of
+    tasks done with frames per second."""
     batches = frame_batches(detections, frames_per_task)
     if not batches:
         scene = read_scene(scene_dir)
@@ -82,7 +85,11 @@ def cast_in_batches(
         for rows in batches
     ]  # fmt: skip
     tables, stats = [], []
-    for outcome in executor.outcomes(cast_batch, tasks):
+    outcomes = tasks_progress(
+        executor.outcomes(cast_batch, tasks), len(tasks), "casting",
+        lambda o: o.item.detections["frame_id"].nunique(), progress,
+    )  # fmt: skip
+    for outcome in outcomes:
         if not outcome.ok:
             frames = sorted({int(f) for f in outcome.item.detections["frame_id"]})
             raise RuntimeError(

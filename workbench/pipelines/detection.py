@@ -36,7 +36,7 @@ from workbench.image_boxes import boxes_from_coco
 from workbench.models.config import from_dict
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
 from workbench.models.train import EpochReport, TrainConfig, train_detector
-from workbench.pipelines.progress import frames_progress
+from workbench.pipelines.progress import frames_progress, tasks_progress
 from workbench.pipelines.training import (
     Checkpointer,
     check_split,
@@ -281,11 +281,13 @@ def detect_in_batches(
     device: str = "cpu",
     threads: int = 1,
     score_threshold: float | None = None,
+    progress: bool = False,
 ) -> pd.DataFrame:
     """``detect_scene`` with the frames cut into tasks of an executor (local processes or
     Ray). Tasks hold whole network batches (a multiple of the batch size of 8), so every
     frame meets the network in the batch one call would give it, and the table (det ids
-    numbered in frame order) is the same. A failed task fails the run (RuntimeError)."""
+    numbered in frame order) is the same. A failed task fails the run (RuntimeError).
+    ``progress``: a bar of tasks done with frames per second."""
     if frames_per_task < 1:
         raise ValueError(f"frames_per_task must be >= 1, got {frames_per_task}")
     frames = [f.frame_id for f in scene.frames if f.valid and f.color_path]
@@ -296,7 +298,11 @@ def detect_in_batches(
         for k in range(0, len(frames), per_task)
     ]  # fmt: skip
     tables = []
-    for outcome in executor.outcomes(detect_batch, tasks):
+    outcomes = tasks_progress(
+        executor.outcomes(detect_batch, tasks), len(tasks), "detect",
+        lambda o: len(o.item.frame_ids), progress,
+    )  # fmt: skip
+    for outcome in outcomes:
         if not outcome.ok:
             ids = outcome.item.frame_ids
             raise RuntimeError(f"detecting on frames {ids[0]}..{ids[-1]} failed: {outcome.error}")
