@@ -2,14 +2,15 @@
 the ``ray`` executor (a local Ray) with 1 and 2 workers, on this machine, and a projection
 to a cluster from the measured per-task costs.
 
-    python benchmarks/bench_scaling.py [--scenes 4] [--presets tiny default]
+    python benchmarks/bench_scaling.py [--scenes 4] [--presets tiny default dataset]
 
 Per preset and executor: wall time, scenes (tasks) per second, the speed-up of 2 workers over
 1, peak resident memory per worker, and every output's bytes against the local 1-worker
 run. Ray's scheduling overhead per task is measured apart, with empty tasks through a
 running Ray against the same through a process pool, and set against one default scene's
 label time (target: under 5 %). The default scenes are read from data/scenes when
-``make labels`` made them, else generated into a temporary folder.
+``make labels`` made them, else generated into a temporary folder; ``dataset`` is the default
+dataset of ``make labels`` itself (three rooms, the reef and the worksite).
 """
 
 from __future__ import annotations
@@ -61,7 +62,21 @@ def tree_hash(folder: Path) -> str:
     return digest.hexdigest()
 
 
+DEFAULT_DATASET = (
+    "indoor_rooms_s0",
+    "indoor_rooms_s1",
+    "indoor_rooms_s2",
+    "reef_survey_s0",
+    "worksite_rgbd_s0",
+)  # fmt: skip  (make labels' scenes)
+
+
 def scenes_of(preset: str, n: int, root: Path) -> list[Path]:
+    if preset == "dataset":
+        found = [REPO / "data" / "scenes" / name for name in DEFAULT_DATASET]
+        if not all((p / "scene.json").is_file() for p in found):
+            raise SystemExit("--presets dataset needs make scenes (the default dataset)")
+        return found
     if preset == "default":
         found = sorted((REPO / "data" / "scenes").glob("indoor_rooms_s*"))[:n]
         if len(found) == n:

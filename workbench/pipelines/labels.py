@@ -222,8 +222,11 @@ def run(
             SceneJob(str(d), str(t), config_dict, progress and not several, force, inputs, frames_done)
             for d, t in zip(scene_dirs, targets, strict=True)
         ]  # fmt: skip
-        rows = []
-        iterator = executor.outcomes(label_one, jobs)
+        # Largest scenes first (their folders' bytes as the cost), so that no big scene starts
+        # last and keeps one worker busy alone; the summary keeps the given order.
+        order = sorted(range(len(jobs)), key=lambda k: -folder_bytes(scene_dirs[k]))
+        rows = [None] * len(jobs)
+        iterator = executor.outcomes(label_one, [jobs[k] for k in order])
         bar = None
         if several:
             from tqdm import tqdm  # the progress bar only where one is shown
@@ -231,18 +234,19 @@ def run(
             bar = tqdm(total=len(jobs), desc="scenes", unit="scene", position=0)
         started = time.perf_counter()
         frames = 0
-        for outcome in iterator:
+        for done, outcome in enumerate(iterator, 1):
+            k = order[outcome.index]
             if outcome.ok:
-                rows.append(outcome.result)
+                rows[k] = outcome.result
                 frames += outcome.result.pop("frames", 0)
             else:
                 name = Path(outcome.item.scene_dir).name
-                rows.append({"scene": name, "status": f"failed: {outcome.error}"})
+                rows[k] = {"scene": name, "status": f"failed: {outcome.error}"}
             if bar is not None:
                 bar.update()
                 bar.set_postfix(frames_per_s=f"{frames / (time.perf_counter() - started):.1f}")
             if on_task is not None:
-                on_task(len(rows), len(jobs), frames, time.perf_counter() - started)
+                on_task(done, len(jobs), frames, time.perf_counter() - started)
         if bar is not None:
             bar.close()
     table = pd.DataFrame(rows)
@@ -250,6 +254,17 @@ def run(
     table[counts] = table[counts].fillna(0).astype(int)
     table = table[[c for c in table.columns if c != "status"] + ["status"]]
     return LabelRunResult(table, tuple(targets))
+
+
+def folder_bytes(folder: Path) -> int:
+    """The bytes of the files in ``folder`` (symbolic links not followed): a scene's cost."""
+    total = 0
+    for root, _, names in os.walk(folder):
+        for name in names:
+            path = Path(root) / name
+            if not path.is_symlink():
+                total += path.stat().st_size
+    return total
 
 
 @contextlib.contextmanager
