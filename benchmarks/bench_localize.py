@@ -55,7 +55,7 @@ def main(model_dir, scene_dir, labels_dir, threads: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if scene_dir is None:
             scene_dir = data_recipes.run("indoor_rooms", Path(tmp) / "room", preset="default",
-                                         max_frames=24, progress=False)  # fmt: skip
+                                         n_frames=24, progress=False)  # fmt: skip
             workbench(["labels", str(scene_dir), "--out", str(Path(tmp) / "labels"), "--quiet"])
             labels_dir = Path(tmp) / "labels" / read_scene(scene_dir, load_mesh=False).name
         scene = read_scene(scene_dir)
