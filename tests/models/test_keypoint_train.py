@@ -8,6 +8,7 @@ import torch
 
 from tests.models.test_keypoints import SMALL
 from workbench.models.augment import AugmentConfig, corner_to_centre_affine
+from workbench.models.data import to_frame_points, to_network_points
 from workbench.models.keypoint_train import (
     KeypointSamples,
     KeypointTrainConfig,
@@ -16,8 +17,6 @@ from workbench.models.keypoint_train import (
     match_objects,
     predict_keypoint_samples,
     symmetric_point_error,
-    to_frame_points,
-    to_network_points,
     train_keypoints,
     warp_points,
 )

@@ -124,6 +124,22 @@ def photometric(images: torch.Tensor, config: AugmentConfig, generator: torch.Ge
     return out.clamp(0, 1)
 
 
+def augment_images(
+    images: torch.Tensor, out_size: tuple[int, int], config: AugmentConfig, generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The image half of the augmentation: (B, 3, H, W) -> (B, 3, out_h, out_w) zoomed,
+    cropped and colour-jittered, and the (B, 2, 3) matrices that moved them (apply them to
+    the targets)."""
+    # heavy: loaded on first use, so importing this module stays cheap
+    from kornia.geometry.transform import warp_affine
+
+    matrices = sample_affine(len(images), tuple(images.shape[-2:]), out_size, config, generator)
+    warped = warp_affine(
+        images, matrices.to(images.dtype), out_size, mode="bilinear", align_corners=True
+    )
+    return photometric(warped, config, generator), matrices
+
+
 def augment_batch(
     images: torch.Tensor,
     boxes: list[torch.Tensor],
@@ -134,14 +150,7 @@ def augment_batch(
 ):
     """Augment a batch: (B, 3, H, W) images with their boxes (N_i, 4) and classes (N_i,) ->
     (B, 3, out_h, out_w) images and the boxes and classes that stay in view."""
-    # heavy: loaded on first use, so importing this module stays cheap
-    from kornia.geometry.transform import warp_affine
-
-    matrices = sample_affine(len(images), tuple(images.shape[-2:]), out_size, config, generator)
-    warped = warp_affine(
-        images, matrices.to(images.dtype), out_size, mode="bilinear", align_corners=True
-    )
-    warped = photometric(warped, config, generator)
+    warped, matrices = augment_images(images, out_size, config, generator)
     out_boxes, out_classes = [], []
     for b in range(len(images)):
         kept_boxes, keep = warp_boxes(

@@ -73,16 +73,26 @@ def scale_of(network_shape, frame_size) -> tuple[float, float]:
     return network_shape[1] / frame_size[0], network_shape[0] / frame_size[1]
 
 
+def to_network_points(points: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
+    """(..., 2) frame pixels -> network pixels: (u + 0.5) * s - 0.5."""
+    return (np.asarray(points, np.float64) + 0.5) * np.asarray(scale, np.float64) - 0.5
+
+
+def to_frame_points(points: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
+    """Network pixels -> frame pixels; the inverse of ``to_network_points``."""
+    return (np.asarray(points, np.float64) + 0.5) / np.asarray(scale, np.float64) - 0.5
+
+
 def to_network_boxes(boxes: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
-    """Frame pixels -> network pixels, (N, 4) -> (N, 4)."""
-    s = np.array([scale[0], scale[1], scale[0], scale[1]])
-    return (np.asarray(boxes, np.float64) + 0.5) * s - 0.5
+    """Frame pixels -> network pixels, (N, 4) -> (N, 4): both corners as points."""
+    boxes = np.asarray(boxes, np.float64)
+    return to_network_points(boxes.reshape(-1, 2), scale).reshape(boxes.shape)
 
 
 def to_frame_boxes(boxes: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
     """Network pixels -> frame pixels; the inverse of ``to_network_boxes``."""
-    s = np.array([scale[0], scale[1], scale[0], scale[1]])
-    return (np.asarray(boxes, np.float64) + 0.5) / s - 0.5
+    boxes = np.asarray(boxes, np.float64)
+    return to_frame_points(boxes.reshape(-1, 2), scale).reshape(boxes.shape)
 
 
 def padded_size(height: int, width: int) -> tuple[int, int]:

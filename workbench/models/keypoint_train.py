@@ -23,8 +23,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from workbench.models.augment import AugmentConfig, photometric, sample_affine
-from workbench.models.data import padded_size, to_batch
+from workbench.models.augment import AugmentConfig, augment_images
+from workbench.models.data import padded_size, to_batch, to_frame_points
 from workbench.models.keypoints import (
     CENTRE,
     KeypointConfig,
@@ -97,16 +97,6 @@ class KeypointSamples:
         return len(self.images)
 
 
-def to_network_points(points: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
-    """(..., 2) frame pixels -> network pixels: (u + 0.5) * s - 0.5."""
-    return (np.asarray(points, np.float64) + 0.5) * np.asarray(scale) - 0.5
-
-
-def to_frame_points(points: np.ndarray, scale: tuple[float, float]) -> np.ndarray:
-    """Network pixels -> frame pixels; the inverse of ``to_network_points``."""
-    return (np.asarray(points, np.float64) + 0.5) / np.asarray(scale) - 0.5
-
-
 def warp_points(points: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
     """(N, 9, 2) pixel points under a (2, 3) pixel-centre affine matrix."""
     m = matrix.to(points.dtype)
@@ -116,14 +106,7 @@ def warp_points(points: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
 def augment_keypoint_batch(images, targets, out_size, config: AugmentConfig, generator):
     """(B, 3, H, W) images and their targets -> warped images and targets; objects whose
     centre leaves the output are dropped (their corners may lie outside)."""
-    # heavy: loaded on first use, so importing this module stays cheap
-    from kornia.geometry.transform import warp_affine
-
-    matrices = sample_affine(len(images), tuple(images.shape[-2:]), out_size, config, generator)
-    warped = warp_affine(
-        images, matrices.to(images.dtype), out_size, mode="bilinear", align_corners=True
-    )
-    warped = photometric(warped, config, generator)
+    warped, matrices = augment_images(images, out_size, config, generator)
     h, w = out_size
     out = []
     for target, matrix in zip(targets, matrices, strict=True):

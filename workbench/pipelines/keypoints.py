@@ -24,12 +24,11 @@ from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.models.config import from_dict
-from workbench.models.data import resize_for_network
+from workbench.models.data import resize_for_network, to_network_points
 from workbench.models.keypoint_train import (
     KeypointSamples,
     KeypointTrainConfig,
     build_keypoint_model,
-    to_network_points,
     train_keypoints,
 )
 from workbench.models.keypoints import KeypointNet

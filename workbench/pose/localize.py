@@ -20,6 +20,7 @@ Shapes: keypoints (K, 9, 2) pixels in the predicted order; boxes M world Box3D.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -63,10 +64,19 @@ class Localization:
     n_hypotheses: int
 
 
+@functools.cache
+def _orders(symmetry: str) -> np.ndarray:
+    """``symmetric_orders`` as a read-only numpy array, built once per symmetry name (the
+    association asks for it at every hypothesis)."""
+    orders = symmetric_orders(symmetry).numpy()
+    orders.flags.writeable = False
+    return orders
+
+
 def _candidates(k_class: int, box_classes, box_symmetry) -> list[tuple[int, np.ndarray]]:
     out = []
     for m in np.flatnonzero(box_classes == k_class):
-        for order in symmetric_orders(box_symmetry[m]).numpy():
+        for order in _orders(box_symmetry[m]):
             out.append((int(m), order))
     return out
 
@@ -97,7 +107,7 @@ def associate(
         cost = np.full((len(rows), len(boxes)), np.inf)
         best_order = np.zeros((len(rows), len(boxes), 9), np.int64)
         for j, m in enumerate(boxes):
-            options = symmetric_orders(box_symmetry[m]).numpy()  # (P, 9)
+            options = _orders(box_symmetry[m])  # (P, 9)
             # prediction point i <-> control point order[i]
             candidates = projected[m][options]  # (P, 9, 2)
             d = np.linalg.norm(keypoints[rows][:, None] - candidates[None], axis=-1).mean(-1)
@@ -114,11 +124,11 @@ def associate(
     return box_index, orders, total
 
 
-def _project_boxes(boxes: Sequence[Box3D], T_world_from_cam: np.ndarray, camera: Camera):
+def _project_points(world: np.ndarray, T_world_from_cam: np.ndarray, camera: Camera):
+    """(M, 9, 3) control points -> (M, 9, 2) pixels from the camera at T (NaN behind it)."""
     cam = Camera(camera.intrinsics, camera.distortion, T_world_from_cam)
-    points = np.concatenate([b.control_points() for b in boxes])
-    uv, valid = project(cam, points)
-    return np.where(valid[:, None], uv, np.nan).reshape(len(boxes), 9, 2)
+    uv, valid = project(cam, world.reshape(-1, 3))
+    return np.where(valid[:, None], uv, np.nan).reshape(len(world), 9, 2)
 
 
 def _final_pose(keypoints, box_index, orders, boxes, camera, config) -> CameraPose:
@@ -152,15 +162,16 @@ def localize_from_objects(
     if n == 0:
         return Localization(CameraPose(None, 0, 0, 0, NOTHING_PREDICTED, np.nan), *none, 0)
     single = PnPConfig(min_points=6, ransac=False, min_inliers=4)
+    world = np.array([b.control_points() for b in boxes], np.float64).reshape(len(boxes), 9, 3)
     hypotheses = []  # (agreeing, -cost, association key, box_index, orders)
     for k in range(n):
         for m, order in _candidates(classes[k], box_classes, box_symmetry):
-            result = solve_pnp(boxes[m].control_points()[order], keypoints[k], camera, single)
+            result = solve_pnp(world[m][order], keypoints[k], camera, single)
             if not result.ok:
                 continue
             T = invert_pose(result.T_cam_from_points)
             index, orders, cost = associate(
-                keypoints, classes, _project_boxes(boxes, T, camera), box_classes, box_symmetry,
+                keypoints, classes, _project_points(world, T, camera), box_classes, box_symmetry,
                 config.gate_px,
             )  # fmt: skip
             key = tuple((int(i), tuple(o)) for i, o in zip(index, orders, strict=True) if i >= 0)
@@ -178,7 +189,7 @@ def localize_from_objects(
     if pose.T_world_from_cam is not None:
         # Once more under the pose of all associated objects: it may admit more of them.
         again, again_orders, _ = associate(
-            keypoints, classes, _project_boxes(boxes, pose.T_world_from_cam, camera),
+            keypoints, classes, _project_points(world, pose.T_world_from_cam, camera),
             box_classes, box_symmetry, config.gate_px,
         )  # fmt: skip
         if (again >= 0).sum() > (index >= 0).sum():

@@ -12,6 +12,8 @@ default, so that a review recording of hundreds of frames stays in the tens of M
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from workbench.dataio.atomic import is_recording, owned_file
@@ -321,9 +323,6 @@ class ProgressRecorder:
     a recording's place)."""
 
     def __init__(self, path, inputs):
-        import sys
-
-        self._exc_info = sys.exc_info
         self._context = owned_file(
             path, inputs, is_recording, "--progress-record", "rerun recording"
         )
@@ -341,4 +340,4 @@ class ProgressRecorder:
         """Flush and commit the recording."""
         self.rec.flush()
         self.rec.disconnect()
-        self._context.__exit__(*self._exc_info())
+        self._context.__exit__(*sys.exc_info())
