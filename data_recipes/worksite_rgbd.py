@@ -2,7 +2,7 @@
 
 Static worksite objects (safety cone, hard hat, bucket, recycle bin, safety gloves, gas
 canister) stand along a corridor (floor, walls, ceiling); people walk through it. The robot
-drives along the corridor at 30 Hz with its RGB-D sensor at 1.0 m; its poses as stored in
+drives along the corridor (1 m/s, 30 Hz) with its RGB-D sensor at 1.0 m; its poses as stored in
 frames/index.parquet come from odometry (true increments plus noise, integrated, so they
 drift), the true poses are in truth/poses.parquet. Depth has the noise of a structured-
 light sensor (sigma = 1.2 mm + 1.9 mm (z - 0.4 m)^2, after Nguyen et al. 2012), random
@@ -61,7 +61,7 @@ class WorksiteConfig:
     n_people: int = 2
     n_frames: int = 300
     fps: float = 30.0
-    speed: float = 0.35
+    speed: float = 1.0  # m/s: 300 frames cover 10 m of the 14 m corridor
     sensor_height: float = 1.0
     width: int = 640
     height: int = 480

@@ -39,13 +39,14 @@ from workbench.dataio.errors import OutputError
 
 MARKER = ".workbench-output.json"
 MARKER_FORMAT = "workbench-output"
-OUTPUT_KINDS = ("scene", "labels", "backprojection", "model", "localisation")
+OUTPUT_KINDS = ("scene", "labels", "backprojection", "model", "localisation", "worksite")
 KIND_NAMES = {
     "scene": "a scene folder",
     "labels": "a label dataset of one scene",
     "backprojection": "a back-projection output",
     "model": "a trained model",
     "localisation": "a localisation output",
+    "worksite": "a worksite (tracking and model update) output",
 }
 # Recordings written by rerun start with these bytes (RRF2 since rerun 0.x).
 RRD_MAGIC = (b"RRF2", b"RRF0", b"RRIS")

@@ -1,0 +1,149 @@
+"""Track-to-detection assignment on volumetric IoU (the worksite paper, section 4.2).
+
+Per class, the assignment maximises the summed IoU_vol of tracks and detections; the paper
+pads the cost matrix with zeros to make it square, which is what
+``scipy.optimize.linear_sum_assignment`` does implicitly for a rectangular matrix (padded
+rows and columns add 0 to every assignment). Pairs whose IoU is below ``min_iou`` weigh 0,
+and a zero-weight pair in the optimum is not a match.
+
+Scale: only boxes whose footprint circles and height ranges meet can overlap, so candidate
+pairs come from a k-d tree on the centres, their exact IoUs from ``boxes.iou_3d_upright``,
+and the assignment is solved per connected component of the candidate graph (a pair across
+two components weighs 0, so the optimum splits). A thousand tracks then cost a thousand small
+assignments, not one dense 10^6 matrix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workbench.boxes import iou_3d_upright
+
+
+def candidate_pairs(
+    center_a: np.ndarray, size_a: np.ndarray, center_b: np.ndarray, size_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) of upright boxes a[i], b[j] that may overlap: centres closer than
+    the sum of their footprint half-diagonals. Returns two (P,) int arrays, sorted."""
+    from scipy.spatial import (
+        cKDTree,  # heavy: loaded on first use, so importing this module stays cheap
+    )
+
+    if len(center_a) == 0 or len(center_b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    reach_a = 0.5 * np.hypot(size_a[:, 0], size_a[:, 1])
+    reach_b = 0.5 * np.hypot(size_b[:, 0], size_b[:, 1])
+    radius = float(reach_a.max() + reach_b.max())
+    if len(center_a) * len(center_b) <= 4096:
+        i, j = np.meshgrid(np.arange(len(center_a)), np.arange(len(center_b)), indexing="ij")
+        i, j = i.ravel(), j.ravel()
+    else:
+        pairs = cKDTree(center_a[:, :2]).query_ball_tree(cKDTree(center_b[:, :2]), radius)
+        counts = np.fromiter((len(p) for p in pairs), np.int64, len(pairs))
+        i = np.repeat(np.arange(len(center_a)), counts)
+        j = np.fromiter((k for p in pairs for k in p), np.int64, int(counts.sum()))
+    near = np.hypot(*(center_a[i, :2] - center_b[j, :2]).T) < reach_a[i] + reach_b[j]
+    order = np.lexsort((j[near], i[near]))
+    return i[near][order], j[near][order]
+
+
+def assign_max_iou(
+    n_a: int, n_b: int, i: np.ndarray, j: np.ndarray, iou: np.ndarray, min_iou: float
+) -> np.ndarray:
+    """The one-to-one assignment of a[0..n_a) to b[0..n_b) maximising the summed IoU over the
+    given pairs (others weigh 0); pairs below ``min_iou`` weigh 0. Returns (K, 2) matched
+    (a, b) index pairs, sorted by a."""
+    from scipy.optimize import (
+        linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
+    )
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    keep = (iou >= min_iou) & (iou > 0)
+    i, j, w = i[keep], j[keep], iou[keep]
+    if not len(i):
+        return np.zeros((0, 2), np.int64)
+    if n_a * n_b <= 4096:  # small: one dense problem is cheaper than finding components
+        weights = np.zeros((n_a, n_b))
+        weights[i, j] = w
+        r, c = linear_sum_assignment(weights, maximize=True)
+        hit = weights[r, c] > 0
+        return np.column_stack([r[hit], c[hit]]).astype(np.int64)
+    graph = coo_matrix((np.ones(len(i)), (i, n_a + j)), shape=(n_a + n_b, n_a + n_b))
+    _, label = connected_components(graph, directed=False)
+    component = label[i]
+    order = np.argsort(component, kind="stable")
+    i, j, w, component = i[order], j[order], w[order], component[order]
+    bounds = np.flatnonzero(np.diff(component)) + 1
+    out = []
+    for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(i)], strict=True):
+        ci, cj, cw = i[start:stop], j[start:stop], w[start:stop]
+        if len(ci) == 1:
+            out.append((ci[0], cj[0]))
+            continue
+        rows, row_of = np.unique(ci, return_inverse=True)
+        cols, col_of = np.unique(cj, return_inverse=True)
+        weights = np.zeros((len(rows), len(cols)))
+        weights[row_of, col_of] = cw
+        r, c = linear_sum_assignment(weights, maximize=True)
+        hit = weights[r, c] > 0
+        out += list(zip(rows[r[hit]], cols[c[hit]], strict=True))
+    matches = np.array(out, dtype=np.int64).reshape(-1, 2)
+    return matches[np.argsort(matches[:, 0], kind="stable")]
+
+
+def assign_per_class(
+    center_a: np.ndarray,
+    size_a: np.ndarray,
+    yaw_a: np.ndarray,
+    class_a: np.ndarray,
+    center_b: np.ndarray,
+    size_b: np.ndarray,
+    yaw_b: np.ndarray,
+    class_b: np.ndarray,
+    min_iou: float = 0.01,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hungarian assignment on IoU_vol, separately per class, of upright boxes a (N) to b (M).
+
+    Args: centres (N, 3) / (M, 3), sizes (full extents), yaws, class labels (N,) / (M,).
+    Returns:
+        matches (K, 2) (a index, b index) and their IoUs (K,).
+    """
+    center_a = np.asarray(center_a, np.float64).reshape(-1, 3)
+    center_b = np.asarray(center_b, np.float64).reshape(-1, 3)
+    size_a = np.asarray(size_a, np.float64).reshape(-1, 3)
+    size_b = np.asarray(size_b, np.float64).reshape(-1, 3)
+    yaw_a = np.asarray(yaw_a, np.float64).reshape(-1)
+    yaw_b = np.asarray(yaw_b, np.float64).reshape(-1)
+    class_a, class_b = np.asarray(class_a), np.asarray(class_b)
+    groups = []
+    for name in np.intersect1d(class_a, class_b):
+        ia = np.flatnonzero(class_a == name)
+        ib = np.flatnonzero(class_b == name)
+        i, j = candidate_pairs(center_a[ia], size_a[ia], center_b[ib], size_b[ib])
+        if len(i):
+            groups.append((ia, ib, i, j))
+    if not groups:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    # One exact IoU call for the candidate pairs of every class (its cost is mostly per call).
+    pa = np.concatenate([ia[i] for ia, _, i, _ in groups])
+    pb = np.concatenate([ib[j] for _, ib, _, j in groups])
+    iou_all = iou_3d_upright(
+        center_a[pa], size_a[pa], yaw_a[pa], center_b[pb], size_b[pb], yaw_b[pb]
+    )
+    out, ious, start = [], [], 0
+    for ia, ib, i, j in groups:
+        iou = iou_all[start : start + len(i)]
+        start += len(i)
+        m = assign_max_iou(len(ia), len(ib), i, j, iou, min_iou)
+        if len(m):
+            weights = np.zeros((len(ia), len(ib)))
+            weights[i, j] = iou
+            ious.append(weights[m[:, 0], m[:, 1]])
+            out.append(np.column_stack([ia[m[:, 0]], ib[m[:, 1]]]))
+    if not out:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    matches = np.vstack(out)
+    ious = np.concatenate(ious)
+    order = np.argsort(matches[:, 0], kind="stable")
+    return matches[order], ious[order]

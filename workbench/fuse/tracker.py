@@ -1,0 +1,248 @@
+"""Multi-object 3D tracking (the worksite paper, section 4): one constant-velocity Kalman
+filter per track (Eq. 8-16, ``fuse.kalman``), per-class Hungarian assignment on IoU_vol
+(``fuse.association``), track sizes averaged over the assigned detections, a track
+confirmed after ``min_hits`` detections and dropped after ``max_misses`` frames without one.
+
+All tracks live in arrays (states (T, 6), covariances (T, 6, 6), sizes, counters), so one
+frame is a few batched operations whatever the number of tracks. A track's yaw is that of
+its latest detection (the paper's system predicts no orientation; the filter tracks the
+centre only).
+
+Process and measurement noise are per class (``TrackerConfig.acceleration_std`` and
+``measurement_std``, with a "default" entry), as the paper varies them between people and
+static objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from workbench.fuse import kalman
+from workbench.fuse.association import assign_per_class
+
+
+def _default_acceleration() -> dict[str, float]:
+    return {"default": 0.05, "person": 2.0}
+
+
+def _default_measurement() -> dict[str, float]:
+    return {"default": 0.08, "person": 0.15}
+
+
+def _default_velocity() -> dict[str, float]:
+    return {"default": 0.05, "person": 1.5}
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """The tracker: detections to confirm a track (the paper: 3), frames without a detection
+    before it is dropped (3), the least IoU_vol of a match, and per-class noise: acceleration
+    std (m/s^2, the process noise), measurement std (m, per axis) and the initial velocity
+    std (m/s) of a new track."""
+
+    min_hits: int = 3
+    max_misses: int = 3
+    min_iou: float = 0.01
+    acceleration_std: dict[str, float] = field(default_factory=_default_acceleration)
+    measurement_std: dict[str, float] = field(default_factory=_default_measurement)
+    initial_velocity_std: dict[str, float] = field(default_factory=_default_velocity)
+
+    def __post_init__(self) -> None:
+        if self.min_hits < 1 or self.max_misses < 1:
+            raise ValueError("TrackerConfig: min_hits and max_misses must be >= 1")
+        if not 0 <= self.min_iou <= 1:
+            raise ValueError(f"TrackerConfig.min_iou must lie in [0, 1], got {self.min_iou}")
+        for name in ("acceleration_std", "measurement_std", "initial_velocity_std"):
+            table = getattr(self, name)
+            if "default" not in table:
+                raise ValueError(f"TrackerConfig.{name} needs a 'default' entry, got {table}")
+            bad = {k: v for k, v in table.items() if not (np.isfinite(v) and v >= 0)}
+            if bad or (name == "measurement_std" and min(table.values()) <= 0):
+                raise ValueError(f"TrackerConfig.{name}: values must be positive, got {table}")
+
+    def noise(self, name: str, classes: np.ndarray) -> np.ndarray:
+        """(N,) the named noise std for each class label."""
+        table = getattr(self, name)
+        return np.array([table.get(str(c), table["default"]) for c in classes], dtype=float)
+
+
+@dataclass(frozen=True)
+class Detections3D:
+    """N upright 3D detections of one frame: centre (N, 3), size (N, 3), yaw (N,), class
+    (N,), and any per-detection ``index`` the caller wants back (defaults to 0..N-1)."""
+
+    center: np.ndarray
+    size: np.ndarray
+    yaw: np.ndarray
+    label: np.ndarray
+    index: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        center = np.asarray(self.center, np.float64).reshape(-1, 3)
+        n = len(center)
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "size", np.asarray(self.size, np.float64).reshape(n, 3))
+        object.__setattr__(self, "yaw", np.asarray(self.yaw, np.float64).reshape(n))
+        object.__setattr__(self, "label", np.asarray(self.label, dtype=object).reshape(n))
+        index = np.arange(n) if self.index is None else np.asarray(self.index).reshape(n)
+        object.__setattr__(self, "index", index)
+        for name in ("center", "size", "yaw"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"Detections3D.{name} is not finite")
+
+    def __len__(self) -> int:
+        return len(self.center)
+
+    @classmethod
+    def from_table(cls, table: pd.DataFrame) -> Detections3D:
+        """From a box table (cx, cy, cz, sx, sy, sz, yaw, class); index = the row labels."""
+        return cls(
+            table[["cx", "cy", "cz"]].to_numpy(float),
+            table[["sx", "sy", "sz"]].to_numpy(float),
+            table["yaw"].to_numpy(float),
+            table["class"].to_numpy(object),
+            table.index.to_numpy(),
+        )
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One frame's outcome: det_track (N,) the track id each detection went to (a new track
+    for unmatched ones), det_matched (N,) whether it joined an existing track, the tracks
+    that were confirmed or dropped in this frame, and the IoU of each match."""
+
+    det_track: np.ndarray
+    det_matched: np.ndarray
+    det_iou: np.ndarray
+    confirmed: np.ndarray
+    dropped: np.ndarray
+
+
+class Tracker:
+    """The worksite tracker; ``step`` once per frame with that frame's detections."""
+
+    def __init__(self, config: TrackerConfig | None = None):
+        self.config = config or TrackerConfig()
+        self.ids = np.zeros(0, np.int64)
+        self.label = np.zeros(0, dtype=object)
+        self.x = np.zeros((0, 6))
+        self.P = np.zeros((0, 6, 6))
+        self.size_sum = np.zeros((0, 3))
+        self.yaw = np.zeros(0)
+        self.hits = np.zeros(0, np.int64)
+        self.misses = np.zeros(0, np.int64)
+        self.matched = np.zeros(0, bool)
+        self.next_id = 0
+        self.time: float | None = None
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def size(self) -> np.ndarray:
+        """(T, 3) each track's mean detection size."""
+        return self.size_sum / np.maximum(self.hits, 1)[:, None]
+
+    @property
+    def confirmed(self) -> np.ndarray:
+        return self.hits >= self.config.min_hits
+
+    def predict(self, timestamp: float) -> None:
+        """Advance every track to ``timestamp`` (Eq. 12-13, per-class process noise)."""
+        dt = 0.0 if self.time is None else float(timestamp) - self.time
+        if dt < 0:
+            raise ValueError(f"Tracker: time went backwards ({self.time} -> {timestamp})")
+        self.time = float(timestamp)
+        if not len(self) or dt == 0:
+            return
+        F = kalman.constant_velocity_transition(dt)
+        accel = self.config.noise("acceleration_std", self.label)
+        Q = kalman.constant_velocity_process_noise(dt, 1.0)[None] * (accel**2)[:, None, None]
+        self.x, self.P = kalman.predict(self.x, self.P, F, Q)
+
+    def step(self, timestamp: float, detections: Detections3D) -> StepResult:
+        """Predict to ``timestamp``, assign, update, start and drop tracks (one frame)."""
+        c = self.config
+        self.predict(timestamp)
+        n_det = len(detections)
+        det_track = np.full(n_det, -1, np.int64)
+        det_iou = np.zeros(n_det)
+        matches, ious = assign_per_class(
+            self.x[:, :3], self.size, self.yaw, self.label,
+            detections.center, detections.size, detections.yaw, detections.label, c.min_iou,
+        )  # fmt: skip
+        t_idx, d_idx = matches[:, 0], matches[:, 1]
+        was_confirmed = self.confirmed.copy()
+        if len(matches):
+            sigma = c.noise("measurement_std", self.label[t_idx])
+            R = np.eye(3)[None] * (sigma**2)[:, None, None]
+            self.x[t_idx], self.P[t_idx] = kalman.update(
+                self.x[t_idx], self.P[t_idx], detections.center[d_idx],
+                kalman.position_observation(), R,
+            )  # fmt: skip
+            self.size_sum[t_idx] += detections.size[d_idx]
+            self.yaw[t_idx] = detections.yaw[d_idx]
+            self.hits[t_idx] += 1
+            det_track[d_idx] = self.ids[t_idx]
+            det_iou[d_idx] = ious
+        self.matched = np.zeros(len(self), bool)
+        self.matched[t_idx] = True
+        self.misses[self.matched] = 0
+        self.misses[~self.matched] += 1
+        newly_confirmed = self.ids[self.confirmed & ~was_confirmed]
+        gone = self.misses >= c.max_misses
+        dropped = self.ids[gone]
+        self._keep(~gone)
+        new = np.flatnonzero(det_track < 0)
+        if len(new):
+            det_track[new] = self._start(detections, new)
+            newly_confirmed = np.concatenate([newly_confirmed, self.ids[-len(new) :][self.confirmed[-len(new) :]]])  # fmt: skip
+        return StepResult(det_track, ~np.isin(np.arange(n_det), new), det_iou, newly_confirmed, dropped)  # fmt: skip
+
+    def _keep(self, keep: np.ndarray) -> None:
+        for name in ("ids", "label", "x", "P", "size_sum", "yaw", "hits", "misses", "matched"):
+            setattr(self, name, getattr(self, name)[keep])
+
+    def _start(self, detections: Detections3D, new: np.ndarray) -> np.ndarray:
+        c = self.config
+        k = len(new)
+        ids = np.arange(self.next_id, self.next_id + k)
+        self.next_id += k
+        labels = detections.label[new]
+        x = np.zeros((k, 6))
+        x[:, :3] = detections.center[new]
+        pos_var = c.noise("measurement_std", labels) ** 2
+        vel_var = c.noise("initial_velocity_std", labels) ** 2
+        P = np.zeros((k, 6, 6))
+        P[:, [0, 1, 2], [0, 1, 2]] = pos_var[:, None]
+        P[:, [3, 4, 5], [3, 4, 5]] = vel_var[:, None]
+        self.ids = np.concatenate([self.ids, ids])
+        self.label = np.concatenate([self.label, labels])
+        self.x = np.concatenate([self.x, x])
+        self.P = np.concatenate([self.P, P])
+        self.size_sum = np.concatenate([self.size_sum, detections.size[new]])
+        self.yaw = np.concatenate([self.yaw, detections.yaw[new]])
+        self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
+        self.misses = np.concatenate([self.misses, np.zeros(k, np.int64)])
+        self.matched = np.concatenate([self.matched, np.ones(k, bool)])
+        return ids
+
+    def state_table(self, frame_id: int) -> pd.DataFrame:
+        """The live tracks after a step: frame_id, track_id, class, cx..sz, yaw, vx, vy, vz,
+        hits, misses, matched (had a detection this frame), confirmed."""
+        return pd.DataFrame(
+            {
+                "frame_id": np.full(len(self), frame_id, np.int64),
+                "track_id": self.ids,
+                "class": self.label.astype(str),
+                "cx": self.x[:, 0], "cy": self.x[:, 1], "cz": self.x[:, 2],
+                "sx": self.size[:, 0], "sy": self.size[:, 1], "sz": self.size[:, 2],
+                "yaw": self.yaw,
+                "vx": self.x[:, 3], "vy": self.x[:, 4], "vz": self.x[:, 5],
+                "hits": self.hits, "misses": self.misses,
+                "matched": self.matched, "confirmed": self.confirmed,
+            }
+        )  # fmt: skip

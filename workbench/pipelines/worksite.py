@@ -1,0 +1,380 @@
+"""The worksite paper end to end: 2D detections on an RGB-D sequence are lifted to 3D boxes
+(``lift.rgbd``: frustum anchor, space carving, then the raw anchor, the geometric box or the
+learned refinement), tracked over the frames (``fuse.tracker``) and spawned into, merged with
+or updated in the building model (``fuse.building_model``); the model is measured against
+the scene's truth (precision / recall / F1 at IoU_vol 0.5, moving objects ignored).
+
+    detections = oracle_detections(scene, "default")        # or detect_scene(...)
+    result = run_worksite(scene, detections, WorksiteConfig())
+    write_worksite(Path("out"), result, inputs=[scene.root])
+
+Ablations as the paper's Table 4: ``tracking=False`` spawns every lifted detection into the
+model (merging still on), and ``merging=False`` as well adds every one as a new object.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+
+from workbench.box_table import boxes_to_table
+from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.frame_images import frame_image_path, read_frame_images
+from workbench.dataio.images import read_color
+from workbench.dataio.truth import read_truth_tracks
+from workbench.detect.oracle import NoisyOracle
+from workbench.evaluate.metrics3d import scene_precision_recall
+from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
+from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
+from workbench.lift import rgbd
+from workbench.structs import Box3D, Scene
+
+LIFTINGS = ("anchor", "geometric", "learned")
+LIFTED_COLUMNS = (
+    "det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2",
+    "anchor_x", "anchor_y", "anchor_z", "anchor_side", "n_depth_pixels",
+    "cx", "cy", "cz", "sx", "sy", "sz", "yaw", "reason",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class WorksiteConfig:
+    """The lifting variant ("anchor", "geometric", "learned"), the ablation switches, the
+    least detection score, and the stages' own configs. Truth objects count in the evaluation
+    when seen in ``min_truth_frames`` frames with ``min_truth_pixels`` pixels or more."""
+
+    lifting: str = "geometric"
+    tracking: bool = True
+    merging: bool = True
+    min_score: float = 0.3
+    lift: rgbd.RgbdLiftConfig = field(default_factory=rgbd.RgbdLiftConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    model: ModelUpdateConfig = field(default_factory=ModelUpdateConfig)
+    eval_iou: float = 0.5
+    min_truth_frames: int = 3
+    min_truth_pixels: int = 50
+
+    def __post_init__(self) -> None:
+        if self.lifting not in LIFTINGS:
+            raise ValueError(f"WorksiteConfig.lifting must be one of {LIFTINGS}, got {self.lifting!r}")  # fmt: skip
+
+    def model_update(self) -> ModelUpdateConfig:
+        return replace(self.model, merging=self.merging)
+
+
+@dataclass(frozen=True)
+class FrameLift:
+    """One frame's lifting: the table rows (LIFTED_COLUMNS), the anchor cubes (None where
+    refused) and the carving of the valid ones (for recordings and the notebook)."""
+
+    table: pd.DataFrame
+    anchor_boxes: list[Box3D | None]
+    carving: rgbd.Carving | None
+
+
+@dataclass(frozen=True)
+class WorksiteResult:
+    """Per-detection lifting (``lifted``), per-frame live tracks, the model, its events, the
+    summary (counts, precision / recall / F1) and the per-class evaluation."""
+
+    lifted: pd.DataFrame
+    tracks: pd.DataFrame
+    model: pd.DataFrame
+    events: pd.DataFrame
+    evaluation: pd.DataFrame | None
+    summary: dict
+
+
+def oracle_detections(scene: Scene, preset: str = "default", truth_2d=None) -> pd.DataFrame:
+    """The noisy oracle's detections (``detect.oracle``) from the scene's instance masks."""
+    if truth_2d is None:
+        from workbench.pipelines.backprojection import truth_boxes
+
+        truth_2d = truth_boxes(scene)
+    return NoisyOracle(preset)(scene, truth_2d)
+
+
+def lift_frame(
+    scene: Scene,
+    frame,
+    detections: pd.DataFrame,
+    config: WorksiteConfig,
+    refiner: Callable | None = None,
+    depth: np.ndarray | None = None,
+    color: np.ndarray | None = None,
+) -> FrameLift:
+    """Lift one frame's detections (rows of a detection table) to world boxes.
+
+    ``refiner(carving, anchor_boxes, labels) -> list[Box3D]`` is the learned refinement
+    (``lifting="learned"``). The frame's depth (and colour, for the refiner) are read from
+    the scene folder unless given.
+    """
+    c = config.lift
+    if depth is None:
+        depth, _ = read_frame_images(scene, frame)
+    if depth is None:
+        raise ValueError(f"{scene.root}: frame {frame.frame_id} has no depth image")
+    if color is None and config.lifting == "learned" and frame.color_path:
+        color = read_color(frame_image_path(scene, frame, "color"))
+    b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
+    anchors = rgbd.frustum_anchors(b2, depth, frame.camera, None, c.min_depth_pixels, c.border_px)
+    T = frame.camera.T_world_from_cam
+    cubes = rgbd.anchor_boxes_world(anchors, T)
+    ok = np.flatnonzero(anchors.valid)
+    valid_cubes = [cubes[i] for i in ok]
+    reason = anchors.reason.copy()
+    boxes: list[Box3D | None] = list(cubes)
+    carving = None
+    if len(ok) and config.lifting != "anchor":
+        carving = rgbd.carve(
+            valid_cubes, depth, frame.camera, color, b2[ok], None, c.grid_size,
+            c.surface_band_voxels,
+        )  # fmt: skip
+        if config.lifting == "geometric":
+            fitted, why = rgbd.geometric_boxes(
+                valid_cubes, carving, c.box_fit, c.min_occupied_voxels, c.robust_fraction
+            )
+        else:
+            if refiner is None:
+                raise ValueError("lifting 'learned' needs a trained refiner (--refine DIR)")
+            fitted = refiner(carving, valid_cubes, detections["class"].to_numpy()[ok])
+            why = np.full(len(ok), "", dtype=object)
+        for k, i in enumerate(ok):
+            boxes[i] = fitted[k]
+            reason[i] = why[k]
+    centre_world = anchors.center_cam @ T[:3, :3].T + T[:3, 3]
+    rows = detections[["det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2"]].copy()
+    rows["anchor_x"], rows["anchor_y"], rows["anchor_z"] = centre_world.T
+    rows["anchor_side"] = anchors.side
+    rows["n_depth_pixels"] = anchors.n_pixels
+    values = np.full((len(rows), 7), np.nan)
+    for i, b in enumerate(boxes):
+        if b is not None:
+            values[i] = [*b.center, *b.size, b.yaw]
+    for k, name in enumerate(("cx", "cy", "cz", "sx", "sy", "sz", "yaw")):
+        rows[name] = values[:, k]
+    rows["reason"] = reason.astype(str)
+    return FrameLift(rows.reset_index(drop=True), cubes, carving)
+
+
+def run_worksite(
+    scene: Scene,
+    detections: pd.DataFrame,
+    config: WorksiteConfig | None = None,
+    refiner: Callable | None = None,
+    truth_2d: pd.DataFrame | None = None,
+    progress: bool = False,
+) -> WorksiteResult:
+    """Lift, track and update the model over the scene's valid frames in time order.
+
+    ``truth_2d`` (``detect.oracle.truth_boxes_2d``) says which truth objects the sequence
+    shows; with it and the scene's truth, the model is evaluated.
+    """
+    config = config or WorksiteConfig()
+    started = time.perf_counter()
+    frames = sorted((f for f in scene.frames if f.valid and f.depth_path), key=lambda f: f.timestamp)  # fmt: skip
+    detections = detections[detections["score"] >= config.min_score]
+    by_frame = {k: g for k, g in detections.groupby("frame_id", sort=False)}
+    tracker = Tracker(config.tracker)
+    model = BuildingModel(scene.name, config.model_update())
+    lifted, tracks = [], []
+    bar = None
+    if progress:
+        from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
+
+        bar = tqdm(total=len(frames), desc=f"{scene.name}: worksite", unit="frame", leave=False)
+    for frame in frames:
+        dets = by_frame.get(frame.frame_id)
+        if dets is None:
+            dets = detections.iloc[:0]
+        table = lift_frame(scene, frame, dets, config, refiner).table
+        table["track_id"] = -1
+        good = table["reason"] == ""
+        kept = table[good]
+        if config.tracking:
+            step = tracker.step(frame.timestamp, Detections3D.from_table(kept))
+            table.loc[kept.index, "track_id"] = step.det_track
+            state = tracker.state_table(frame.frame_id)
+            tracks.append(state)
+            _update_model(model, frame.frame_id, state, step)
+        else:
+            for row in kept.itertuples():
+                model.spawn(frame.frame_id, int(row.det_id), row[3], [row.cx, row.cy, row.cz],
+                            [row.sx, row.sy, row.sz], row.yaw)  # fmt: skip
+        lifted.append(table)
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    lifted = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame(columns=[*LIFTED_COLUMNS, "track_id"])  # fmt: skip
+    tracks = pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame()
+    model_table = model.table()
+    evaluation = None
+    if scene.truth is not None and truth_2d is not None:
+        evaluation = scene_precision_recall(
+            seen_truth(scene, truth_2d, config), model_table, config.eval_iou
+        )
+    seconds = time.perf_counter() - started
+    summary = _summary(config, frames, lifted, tracks, model_table, model, evaluation, seconds)
+    return WorksiteResult(lifted, tracks, model_table, model.event_table(), evaluation, summary)
+
+
+def _update_model(model: BuildingModel, frame_id: int, state: pd.DataFrame, step) -> None:
+    confirmed = set(step.confirmed.tolist())
+    for row in state[state["matched"] & state["confirmed"]].itertuples():
+        centre, size = [row.cx, row.cy, row.cz], [row.sx, row.sy, row.sz]
+        if row.track_id in confirmed:
+            first = frame_id  # the object's first frame is its track's confirmation
+            model.spawn(frame_id, row.track_id, row[3], centre, size, row.yaw, row.hits, first)
+        else:
+            model.update(frame_id, row.track_id, centre, size)
+    for track_id in step.dropped.tolist():
+        model.drop(frame_id, track_id)
+
+
+def measurable_truth_2d(scene: Scene, min_pixels: int = 50, progress: bool = False) -> pd.DataFrame:
+    """``detect.oracle.truth_boxes_2d`` plus ``n_depth_pixels``: how many of the object's
+    pixels in the frame have a depth measurement (objects beyond the sensor's range have
+    none), read from the frames' instance masks and depth images in one pass."""
+    from workbench.detect.oracle import truth_boxes_2d
+    from workbench.pipelines.progress import frames_progress
+
+    counts: dict[tuple[int, int], int] = {}
+
+    def instance(frame):
+        depth, mask = read_frame_images(scene, frame)
+        if mask is None:
+            return None
+        if depth is not None:
+            ids = mask[(mask >= 0) & (depth > 0)]
+            for object_id, n in zip(*np.unique(ids, return_counts=True), strict=True):
+                counts[(frame.frame_id, int(object_id))] = int(n)
+        return mask
+
+    read = frames_progress(instance, len(scene.frames), "instance masks and depth", progress)
+    truth_2d = truth_boxes_2d(scene, read, min_pixels)
+    truth_2d["n_depth_pixels"] = [
+        counts.get((f, o), 0)
+        for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True)
+    ]
+    return truth_2d
+
+
+def measurable(truth_2d: pd.DataFrame, scene: Scene, config: WorksiteConfig) -> pd.DataFrame:
+    """The rows of ``measurable_truth_2d`` an RGB-D lifting can measure: at least
+    ``min_truth_pixels`` pixels, half of them with depth, and not cut by the image border."""
+    sizes = {
+        f.frame_id: (f.camera.intrinsics.width, f.camera.intrinsics.height) for f in scene.frames
+    }
+    w = np.array([sizes[f][0] for f in truth_2d["frame_id"]])
+    h = np.array([sizes[f][1] for f in truth_2d["frame_id"]])
+    b = config.lift.border_px
+    inside = (
+        (truth_2d["x1"] > -0.5 + b) & (truth_2d["y1"] > -0.5 + b)
+        & (truth_2d["x2"] < w - 0.5 - b) & (truth_2d["y2"] < h - 0.5 - b)
+    )  # fmt: skip
+    keep = (
+        (truth_2d["n_pixels"] >= config.min_truth_pixels)
+        & (truth_2d["n_depth_pixels"] >= 0.5 * truth_2d["n_pixels"])
+        & inside
+    )
+    return truth_2d[keep].reset_index(drop=True)
+
+
+def seen_truth(scene: Scene, truth_2d: pd.DataFrame, config: WorksiteConfig) -> pd.DataFrame:
+    """The truth objects the sequence shows: measurable (``measurable``, when truth_2d has
+    ``n_depth_pixels``; else by pixel count alone) in ``min_truth_frames`` frames; moving
+    classes left out as in the paper."""
+    if "n_depth_pixels" in truth_2d.columns:
+        visible = measurable(truth_2d, scene, config)
+    else:
+        visible = truth_2d[truth_2d["n_pixels"] >= config.min_truth_pixels]
+    counts = visible.groupby("object_id")["frame_id"].nunique()
+    seen = set(counts[counts >= config.min_truth_frames].index.tolist())
+    truth = scene.truth
+    keep = truth["object_id"].isin(seen) & ~truth["class"].isin(config.model.moving_classes)
+    return truth[keep].reset_index(drop=True)
+
+
+def _summary(config, frames, lifted, tracks, model_table, model, evaluation, seconds) -> dict:
+    reasons = lifted.loc[lifted["reason"] != "", "reason"].str.replace(r" \(.*\)$", "", regex=True)
+    out = {
+        "lifting": config.lifting,
+        "tracking": config.tracking,
+        "merging": config.merging,
+        "n_frames": len(frames),
+        "n_detections": len(lifted),
+        "n_lifted": int((lifted["reason"] == "").sum()),
+        "refusals": reasons.value_counts().to_dict(),
+        "n_tracks": int(tracks["track_id"].nunique()) if len(tracks) else 0,
+        "n_objects": len(model_table),
+        "events": model.event_table()["event"].value_counts().to_dict(),
+        "seconds": seconds,
+        "frames_per_second": len(frames) / seconds if seconds > 0 else float("nan"),
+        "config": asdict(config),
+    }
+    if evaluation is not None and len(evaluation):
+        total = evaluation[evaluation["class"] == "all"].iloc[0]
+        out.update({k: float(total[k]) for k in ("precision", "recall", "f1")})
+        out.update({k: int(total[k]) for k in ("tp", "fp", "fn")})
+    return out
+
+
+def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame) -> pd.DataFrame:
+    """Per frame, the true world boxes of the objects it shows (truth_2d's objects): static
+    ones from the truth table, moving ones from truth/tracks.parquet at that frame. Columns:
+    the box table's, with ``scene`` = "<scene>/<frame_id>" so that matching stays per frame."""
+    truth = scene.truth.set_index("object_id")
+    moving = read_truth_tracks(scene.root) if scene.root is not None else None
+    moving = moving.set_index(["frame_id", "object_id"]) if moving is not None else None
+    rows = []
+    for r in truth_2d.itertuples(index=False):
+        if moving is not None and (r.frame_id, r.object_id) in moving.index:
+            m = moving.loc[(r.frame_id, r.object_id)]
+            box, label = Box3D([m.cx, m.cy, m.cz], [m.sx, m.sy, m.sz], _rz(m.yaw)), m["class"]
+        elif r.object_id in truth.index:
+            t = truth.loc[r.object_id]
+            box, label = Box3D([t.cx, t.cy, t.cz], [t.sx, t.sy, t.sz], np.reshape(t.R, (3, 3))), t["class"]  # fmt: skip
+        else:
+            continue
+        rows.append((f"{scene.name}/{r.frame_id}", r.object_id, label, box))
+    if not rows:
+        return boxes_to_table([], scene.name, [], [])
+    tables = [boxes_to_table([b], s, [o], [c]) for s, o, c, b in rows]
+    return pd.concat(tables, ignore_index=True)
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def lifted_as_detections(scene: Scene, lifted: pd.DataFrame) -> pd.DataFrame:
+    """The lifted boxes as a 3D detection table for ``evaluate.metrics3d.evaluate_3d`` (per
+    frame scenes, as ``truth_boxes_per_frame``); refused detections are left out."""
+    kept = lifted[lifted["reason"] == ""].reset_index(drop=True)
+    out = kept[["class", "score", "cx", "cy", "cz", "sx", "sy", "sz", "yaw"]].copy()
+    out.insert(0, "scene", [f"{scene.name}/{f}" for f in kept["frame_id"]])
+    out.insert(1, "object_id", kept["det_id"].to_numpy())
+    out["R"] = [_rz(y).reshape(9).tolist() for y in kept["yaw"]]
+    return out
+
+
+def write_worksite(out_dir, result: WorksiteResult, inputs=(), extra: dict | None = None):
+    """OUT/model.parquet, tracks.parquet, events.parquet, lifted.parquet, evaluation.parquet
+    (with truth) and summary.json, written atomically as an owned output (kind "worksite")."""
+    with atomic_directory(out_dir, "worksite", inputs) as tmp:
+        result.model.to_parquet(tmp / "model.parquet", index=False)
+        result.tracks.to_parquet(tmp / "tracks.parquet", index=False)
+        result.events.to_parquet(tmp / "events.parquet", index=False)
+        result.lifted.to_parquet(tmp / "lifted.parquet", index=False)
+        if result.evaluation is not None:
+            result.evaluation.to_parquet(tmp / "evaluation.parquet", index=False)
+        summary = {**result.summary, **(extra or {})}
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return out_dir
