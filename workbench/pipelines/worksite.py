@@ -91,11 +91,12 @@ class WorksiteResult:
 
 
 def oracle_detections(scene: Scene, preset: str = "default", truth_2d=None) -> pd.DataFrame:
-    """The noisy oracle's detections (``detect.oracle``) from the scene's instance masks."""
+    """The noisy oracle's detections (``detect.oracle``) from the scene's instance masks,
+    moving objects included (``with_moving_objects``)."""
     if truth_2d is None:
         from workbench.pipelines.backprojection import truth_boxes
 
-        truth_2d = truth_boxes(scene)
+        truth_2d = truth_boxes(with_moving_objects(scene))
     return NoisyOracle(preset)(scene, truth_2d)
 
 
@@ -131,10 +132,11 @@ def lift_frame(
     boxes: list[Box3D | None] = list(cubes)
     carving = None
     if len(ok) and config.lifting != "anchor":
+        # The learned refinement reads grids of the size it was trained on.
+        grid = getattr(refiner, "grid_size", c.grid_size) if config.lifting == "learned" else c.grid_size  # fmt: skip
         carving = rgbd.carve(
-            valid_cubes, depth, frame.camera, color, b2[ok], None, c.grid_size,
-            c.surface_band_voxels,
-        )  # fmt: skip
+            valid_cubes, depth, frame.camera, color, b2[ok], None, grid, c.surface_band_voxels
+        )
         if config.lifting == "geometric":
             fitted, why = rgbd.geometric_boxes(
                 valid_cubes, carving, c.box_fit, c.min_occupied_voxels, c.robust_fraction
@@ -257,12 +259,26 @@ def measurable_truth_2d(scene: Scene, min_pixels: int = 50, progress: bool = Fal
         return mask
 
     read = frames_progress(instance, len(scene.frames), "instance masks and depth", progress)
-    truth_2d = truth_boxes_2d(scene, read, min_pixels)
+    truth_2d = truth_boxes_2d(with_moving_objects(scene), read, min_pixels)
     truth_2d["n_depth_pixels"] = [
         counts.get((f, o), 0)
         for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True)
     ]
     return truth_2d
+
+
+def with_moving_objects(scene: Scene) -> Scene:
+    """The scene with its moving objects (truth/tracks.parquet: people) added to the truth
+    table at their first frame's box, so that the oracle's truth boxes include them; the
+    evaluation leaves moving classes out again."""
+    tracks = read_truth_tracks(scene.root) if scene.root is not None and scene.truth is not None else None  # fmt: skip
+    if tracks is None or not len(tracks):
+        return scene
+    first = tracks.sort_values("frame_id").groupby("object_id", sort=True).head(1)
+    first = first[~first["object_id"].isin(scene.truth["object_id"])]
+    boxes = [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], _rz(r.yaw)) for r in first.itertuples()]
+    extra = boxes_to_table(boxes, scene.name, first["object_id"].tolist(), first["class"].tolist())
+    return replace(scene, truth=pd.concat([scene.truth, extra], ignore_index=True))
 
 
 def measurable(truth_2d: pd.DataFrame, scene: Scene, config: WorksiteConfig) -> pd.DataFrame:

@@ -1,0 +1,168 @@
+"""The worksite pipeline end to end on a short generated RGB-D sequence: lifting, tracking
+and model update with the noisy oracle, the Table 4 ablations, the written output, the
+command with its recording, and the learned refinement trained for an epoch."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import data_recipes
+from workbench.cli import main
+from workbench.dataio.scene_folder import read_scene
+from workbench.pipelines import worksite as ws
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    root = tmp_path_factory.mktemp("worksite")
+    folder = data_recipes.run(
+        "worksite_rgbd", root / "s0", preset="tiny", seed=0, n_frames=30, speed=1.0, progress=False
+    )
+    scene = read_scene(folder, load_mesh=False)
+    truth_2d = ws.measurable_truth_2d(scene)
+    return root, folder, scene, truth_2d
+
+
+def test_people_reach_the_oracle_and_far_objects_are_not_measurable(sequence):
+    _, _, scene, truth_2d = sequence
+    assert "person" in set(truth_2d["class"])  # moving objects come from truth/tracks.parquet
+    assert (truth_2d["n_depth_pixels"] <= truth_2d["n_pixels"]).all()
+    kept = ws.measurable(truth_2d, scene, ws.WorksiteConfig())
+    assert len(kept) < len(truth_2d)
+    assert (kept["n_depth_pixels"] >= 0.5 * kept["n_pixels"]).all()
+
+
+def test_perfect_detections_build_a_model_of_the_seen_objects(sequence):
+    _, _, scene, truth_2d = sequence
+    detections = ws.oracle_detections(scene, "perfect", truth_2d)
+    result = ws.run_worksite(scene, detections, ws.WorksiteConfig(), truth_2d=truth_2d)
+    s = result.summary
+    assert s["n_frames"] == 30 and s["n_detections"] == len(detections)
+    assert s["n_lifted"] + sum(s["refusals"].values()) == s["n_detections"]
+    # Every refusal says why; every kept detection has a finite box and a track.
+    lifted = result.lifted
+    refused = lifted[lifted["reason"] != ""]
+    assert refused["reason"].str.match(r"(too few|truncated)").all()
+    kept = lifted[lifted["reason"] == ""]
+    assert np.isfinite(kept[["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]].to_numpy()).all()
+    assert (kept["track_id"] >= 0).all() and (refused["track_id"] == -1).all()
+    # People are tracked but never enter the model; objects come from confirmed tracks.
+    model = result.model
+    assert len(model) and "person" not in set(model["class"])
+    assert (model["n_detections"] >= 3).all()
+    tracks = result.tracks
+    assert {"frame_id", "track_id", "class", "hits", "confirmed", "matched"} <= set(tracks.columns)
+    spawned = result.events[result.events["event"] == "spawned"]
+    assert len(spawned) == len(model)
+    assert {"precision", "recall", "f1"} <= set(s) and 0 <= s["recall"] <= 1
+    truth = ws.seen_truth(scene, truth_2d, ws.WorksiteConfig())
+    assert s["tp"] + s["fn"] == len(truth)
+
+
+def test_ablations_have_the_papers_shape_in_counts(sequence):
+    _, _, scene, truth_2d = sequence
+    detections = ws.oracle_detections(scene, "default", truth_2d)
+    runs = {
+        name: ws.run_worksite(
+            scene, detections, ws.WorksiteConfig(tracking=t, merging=m), truth_2d=truth_2d
+        )  # fmt: skip
+        for name, t, m in (
+            ("full", True, True),
+            ("no_tracking", False, True),
+            ("neither", False, False),
+        )  # fmt: skip
+    }
+    n = {k: len(r.model) for k, r in runs.items()}
+    assert n["full"] <= n["no_tracking"] <= n["neither"]
+    lifted = runs["neither"].lifted
+    static = lifted[(lifted["reason"] == "") & (lifted["class"] != "person")]
+    assert n["neither"] == len(static)  # without tracking or merging every detection is an object
+    assert runs["no_tracking"].tracks.empty
+
+
+def test_same_input_same_bytes_and_the_written_output(sequence, tmp_path):
+    _, folder, scene, truth_2d = sequence
+    detections = ws.oracle_detections(scene, "default", truth_2d)
+    a = ws.run_worksite(scene, detections, ws.WorksiteConfig(), truth_2d=truth_2d)
+    b = ws.run_worksite(scene, detections, ws.WorksiteConfig(), truth_2d=truth_2d)
+    pd.testing.assert_frame_equal(a.model, b.model)
+    pd.testing.assert_frame_equal(a.tracks, b.tracks)
+    out = ws.write_worksite(tmp_path / "out", a, [folder])
+    for name in ("model", "tracks", "events", "lifted", "evaluation"):
+        assert (out / f"{name}.parquet").is_file()
+    model = pd.read_parquet(out / "model.parquet")
+    for column in ("scene", "object_id", "class", "cx", "cy", "cz", "sx", "sy", "sz", "yaw", "R",
+                   "first_frame", "last_frame", "n_detections", "track_ids"):  # fmt: skip
+        assert column in model.columns
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_objects"] == len(model)
+
+
+def test_truth_boxes_per_frame_are_the_lifting_reference(sequence):
+    _, _, scene, truth_2d = sequence
+    gt = ws.truth_boxes_per_frame(scene, truth_2d)
+    assert len(gt) == len(truth_2d)
+    people = gt[gt["class"] == "person"]
+    assert len(people) and people["scene"].nunique() > 1  # moving: one box per frame
+    assert gt["scene"].str.startswith(f"{scene.name}/").all()
+
+
+def test_the_command_writes_records_and_refuses(sequence, tmp_path):
+    _, folder, _, _ = sequence
+    out, rrd = tmp_path / "out", tmp_path / "run.rrd"
+    code = main(["worksite", str(folder), "--oracle", "default", "--out", str(out),
+                 "--record", str(rrd), "--quiet"])  # fmt: skip
+    assert code == 0 and (out / "model.parquet").is_file() and rrd.stat().st_size > 10_000
+    # A second run replaces its own output; a folder of someone else's is refused.
+    assert main(["worksite", str(folder), "--out", str(out), "--no-tracking", "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["tracking"] is False
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep")
+    assert main(["worksite", str(folder), "--out", str(foreign), "--quiet"]) == 2
+    assert (foreign / "notes.txt").read_text() == "keep"
+    assert main(["worksite", str(folder), "--lifting", "learned", "--out", str(tmp_path / "x"), "--quiet"]) == 2  # fmt: skip
+
+
+def test_recording_logs_tracks_with_stable_ids(sequence, tmp_path):
+    pytest.importorskip("rerun.chunk")
+    from tests.viz.test_recordings import column_values, entity_rows
+    from workbench.viz.worksite import record_worksite, track_colors
+
+    _, _, scene, truth_2d = sequence
+    result = ws.run_worksite(scene, ws.oracle_detections(scene, "perfect", truth_2d), truth_2d=truth_2d)  # fmt: skip
+    path = record_worksite(scene, result, tmp_path / "w.rrd")
+    tracks = entity_rows(path, "/world/tracks", "Boxes3D:centers")
+    matched = result.tracks[result.tracks["matched"]].groupby("frame_id").size()
+    for frame_id, count in matched.items():
+        assert tracks[frame_id] == count
+    labels = column_values(path, "/world/tracks", "Boxes3D:labels")
+    ids = {int(text.split("#")[1].split()[0]) for text in labels}
+    assert ids == set(result.tracks.loc[result.tracks["matched"], "track_id"])
+    model = entity_rows(path, "/world/model", "Boxes3D:centers")
+    assert model[max(f for f in model if f is not None)] == len(result.model)
+    np.testing.assert_array_equal(track_colors([3, 7, 3])[0], track_colors([3])[0])
+    assert not np.array_equal(track_colors([3])[0], track_colors([4])[0])
+
+
+def test_refine3d_trains_and_lifts(sequence, tmp_path):
+    root, folder, _, _ = sequence
+    other = data_recipes.run("worksite_rgbd", root / "s1", preset="tiny", seed=1, n_frames=12, speed=1.0, progress=False)  # fmt: skip
+    config = tmp_path / "quick.json"
+    config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1,
+                                  "grid_size": 16, "channels": [4, 8], "hidden": 16, "frame_step": 4}))  # fmt: skip
+    model = tmp_path / "refine"
+    code = main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model),
+                 "--config", str(config), "--quiet"])  # fmt: skip
+    assert code == 0 and (model / "manifest.json").is_file()
+    manifest = json.loads((model / "manifest.json").read_text())
+    assert manifest["task"] == "refine3d" and manifest["n_train_samples"] > 0
+    assert set(manifest["history"][-1]["validation"]) == {"mean_iou", "iou50"}
+    out = tmp_path / "out"
+    assert (
+        main(["worksite", str(folder), "--refine", str(model), "--out", str(out), "--quiet"]) == 0
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["lifting"] == "learned" and summary["n_lifted"] > 0

@@ -1,0 +1,165 @@
+"""The learned 3D refinement of the worksite paper (section 3.2-3.3): a small VoxNet-like 3D CNN
+over the carved anchor grid regresses the box's position and size encodings (Eq. 4-5,
+``lift.rgbd.encode_box``) with the Huber losses of Eq. 6-7.
+
+Input channels per voxel (``grid_channels``): the paper's alpha (not free), occupied (on the
+measured surface), unknown (no measurement) and the pixel's RGB in [0, 1]. The paper joins
+the 3D features with Mask R-CNN's RoIAlign features; the workbench's detectors have no RoI
+features to share, so the detection's class (one-hot) is joined instead, which lets the
+network learn per-class size priors.
+
+Network: three 3x3x3 conv + batch norm + ReLU + 2x max-pool blocks (G = 24 -> 3), a fully
+connected layer of 128 with the class one-hot, then 6 outputs (3 position, 3 size).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from workbench.lift.rgbd import FREE, OCCUPIED, UNKNOWN
+
+N_CHANNELS = 6
+
+
+@dataclass(frozen=True)
+class Refine3DConfig:
+    """The network (grid size, conv widths, hidden width, classes for the one-hot), the
+    Huber loss' delta and weights of Eq. 6-7, and the training run."""
+
+    grid_size: int = 24
+    channels: tuple[int, ...] = (16, 32, 64)
+    hidden: int = 128
+    classes: tuple[str, ...] = ()
+    huber_delta: float = 1.0
+    position_weight: float = 1.0
+    size_weight: float = 1.0
+    epochs: int = 30
+    batch_size: int = 32
+    learning_rate: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 50
+    grad_clip: float = 10.0
+    seed: int = 0
+    threads: int = 2
+    device: str = "cpu"
+    frame_step: int = 2  # training frames: every k-th (30 Hz frames repeat each other)
+    validate_every: int = 1
+    checkpoint_every: int = 1
+    flip_augment: bool = True  # mirror grids left-right (y), with their targets
+
+    def __post_init__(self) -> None:
+        if self.grid_size % 2 ** len(self.channels):
+            raise ValueError(
+                f"Refine3DConfig: grid_size {self.grid_size} must be divisible by "
+                f"2^{len(self.channels)} (one 2x pooling per conv block)"
+            )
+        if self.epochs < 1 or self.batch_size < 1 or self.frame_step < 1:
+            raise ValueError("Refine3DConfig: epochs, batch_size and frame_step must be >= 1")
+
+
+def grid_channels(state: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+    """Carved grids -> network input: state (N, G, G, G) and rgb (N, G, G, G, 3) uint8 ->
+    (N, 6, G, G, G) float32 channels alpha, occupied, unknown, r, g, b."""
+    state = np.asarray(state)
+    out = np.empty((len(state), N_CHANNELS, *state.shape[1:]), np.float32)
+    out[:, 0] = (state != FREE) & (state != UNKNOWN)
+    out[:, 1] = state == OCCUPIED
+    out[:, 2] = state == UNKNOWN
+    out[:, 3:] = np.moveaxis(np.asarray(rgb), -1, 1) / 255.0
+    return out
+
+
+class VoxelRefiner(nn.Module):
+    """(B, 6, G, G, G) grids and (B, n_classes) one-hots -> (B, 6) encodings (Eq. 4-5)."""
+
+    def __init__(self, config: Refine3DConfig):
+        super().__init__()
+        self.config = config
+        layers, width = [], N_CHANNELS
+        for out in config.channels:
+            layers += [
+                nn.Conv3d(width, out, 3, padding=1, bias=False),
+                nn.BatchNorm3d(out),
+                nn.ReLU(inplace=True),
+                nn.MaxPool3d(2),
+            ]
+            width = out
+        self.features = nn.Sequential(*layers)
+        cells = (config.grid_size // 2 ** len(config.channels)) ** 3
+        n_classes = max(len(config.classes), 1)
+        self.head = nn.Sequential(
+            nn.Linear(width * cells + n_classes, config.hidden),
+            nn.ReLU(inplace=True),
+            nn.Linear(config.hidden, 6),
+        )
+
+    def forward(self, grids: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
+        features = self.features(grids).flatten(1)
+        return self.head(torch.cat([features, one_hot], dim=1))
+
+
+def one_hot(labels, classes: tuple[str, ...]) -> np.ndarray:
+    """(N,) class names -> (N, max(len(classes), 1)) float32; unknown names give zeros."""
+    out = np.zeros((len(labels), max(len(classes), 1)), np.float32)
+    index = {c: k for k, c in enumerate(classes)}
+    for i, name in enumerate(labels):
+        if name in index:
+            out[i, index[name]] = 1.0
+    return out
+
+
+def refine_loss(pred: torch.Tensor, target: torch.Tensor, config: Refine3DConfig) -> dict:
+    """Eq. 6-7: Huber losses of the position (first 3) and size (last 3) encodings, each the
+    mean over the batch of the per-component sum."""
+    huber = nn.functional.huber_loss
+    pos = huber(pred[:, :3], target[:, :3], delta=config.huber_delta, reduction="none").sum(1)
+    size = huber(pred[:, 3:], target[:, 3:], delta=config.huber_delta, reduction="none").sum(1)
+    pos, size = pos.mean(), size.mean()
+    total = config.position_weight * pos + config.size_weight * size
+    return {"total": total, "position": pos, "size": size}
+
+
+def flip_left_right(grids: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Mirror grids along the anchor's y (left) axis and the targets with them: the y offset
+    changes sign, sizes stay (the anchor frame is x forward, y left, z up)."""
+    flipped = targets.clone()
+    flipped[:, 1] = -flipped[:, 1]
+    return grids.flip(3), flipped
+
+
+@dataclass
+class RefineSamples:
+    """Training samples: state (N, G, G, G) uint8, rgb (N, G, G, G, 3) uint8, labels (N,),
+    targets (N, 6) Eq. 4-5 encodings, the anchor cubes (N, 5: cx, cy, cz, side, yaw) and
+    truth boxes (N, 7: cx, cy, cz, sx, sy, sz, yaw) for validation, and where each came from
+    (scene, frame_id, det_id)."""
+
+    state: np.ndarray
+    rgb: np.ndarray
+    labels: np.ndarray
+    targets: np.ndarray
+    anchors: np.ndarray
+    truth: np.ndarray
+    source: list[tuple] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+def predict_encodings(
+    model: VoxelRefiner, state: np.ndarray, rgb: np.ndarray, labels, batch_size: int = 64
+) -> np.ndarray:
+    """(N, 6) encodings for carved grids (eval mode, no gradients)."""
+    model.eval()
+    device = next(model.parameters()).device
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(state), batch_size):
+            grids = torch.from_numpy(grid_channels(state[start : start + batch_size], rgb[start : start + batch_size]))  # fmt: skip
+            hot = torch.from_numpy(one_hot(labels[start : start + batch_size], model.config.classes))  # fmt: skip
+            out.append(model(grids.to(device), hot.to(device)).cpu().double().numpy())
+    return np.concatenate(out) if out else np.zeros((0, 6))

@@ -1,0 +1,158 @@
+"""Recording a worksite run: the corridor (the prior map) and the seen truth objects (blue),
+and on the `frame` timeline the robot's camera with its image and 2D detections, the
+frame's lifted boxes (orange), the live tracks as 3D boxes labelled and coloured by track id
+(the same colour every frame), the building model as it grows (bluish green), and counts.
+
+Entities: /world/mesh, /world/truth (static), /world/trajectory (static),
+/world/camera (+ image, detections), /world/lifted, /world/tracks, /world/model,
+/counts/{tracks,objects}, /about.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from workbench.box_table import boxes_from_table
+from workbench.palette import KEPT, PREDICTED, TRUTH
+from workbench.structs import Box3D
+from workbench.viz.common import (
+    _rr,
+    frustum_length,
+    log_about,
+    log_boxes,
+    log_camera,
+    log_mesh,
+    new_recording,
+    scene_eye,
+    spatial_3d_view,
+)
+
+
+def worksite_blueprint(eye: dict | None = None):
+    """The 3D corridor with tracks and model, the camera image, the counts."""
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            spatial_3d_view(eye),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="/world/camera/image", name="image"),
+                rrb.TimeSeriesView(origin="/counts", name="tracks and objects"),
+                rrb.TextDocumentView(origin="/about", name="about"),
+                row_shares=[3, 2, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def track_colors(track_ids) -> np.ndarray:
+    """(N, 3) uint8: one fixed colour per track id (hues a golden angle apart), so the same
+    id keeps its colour in every frame and every recording."""
+    import colorsys
+
+    hues = (np.asarray(track_ids, np.float64).reshape(-1) * 0.618033988749895) % 1.0
+    return np.array([[round(255 * c) for c in colorsys.hsv_to_rgb(h, 0.75, 0.95)] for h in hues], np.uint8).reshape(-1, 3)  # fmt: skip
+
+
+def _rows_as_boxes(rows) -> list[Box3D]:
+    out = []
+    for r in rows.itertuples(index=False):
+        c, s = np.cos(r.yaw), np.sin(r.yaw)
+        out.append(Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]]))  # fmt: skip
+    return out
+
+
+def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 1) -> None:
+    """Log a ``pipelines.worksite.WorksiteResult`` of ``scene`` into ``rec``;
+    ``images(frame_id)`` gives a frame's RGB image, ``truth`` the seen truth objects."""
+    rr = _rr()
+    s = result.summary
+    lines = [
+        f"lifting: {s['lifting']}, tracking {'on' if s['tracking'] else 'off'}, merging "
+        f"{'on' if s['merging'] else 'off'}",
+        f"lifted {s['n_lifted']} of {s['n_detections']} detections; {s['n_tracks']} tracks; "
+        f"{s['n_objects']} objects in the model",
+    ]
+    if "precision" in s:
+        lines.append(f"precision {s['precision']:.3f}, recall {s['recall']:.3f}, F1 {s['f1']:.3f}")
+    lines.append("blue: truth; orange: this frame's lifted boxes; bluish green: the model; "
+                 "tracks: one colour per track id")  # fmt: skip
+    log_about(rec, f"Worksite run on {scene.name}", lines)
+    if scene.mesh is not None and scene.mesh.n_faces:
+        log_mesh(rec, scene.mesh, scene.classes)
+    if truth is not None and len(truth):
+        log_boxes(rec, "world/truth", boxes_from_table(truth), truth["class"].tolist(),
+                  colors=[TRUTH], static=True)  # fmt: skip
+    frames = sorted((f for f in scene.frames if f.valid), key=lambda f: f.timestamp)
+    if frames:
+        path = np.array([f.camera.T_world_from_cam[:3, 3] for f in frames])
+        rec.log("world/trajectory", rr.LineStrips3D([path], colors=[PREDICTED]), static=True)
+    frustum = frustum_length(scene)
+    lifted = result.lifted
+    tracks = result.tracks
+    events = result.events
+    model_rows = events.sort_values("frame_id", kind="stable") if len(events) else events
+    objects: dict[int, tuple] = {}
+    by_frame_lifted = dict(list(lifted.groupby("frame_id"))) if len(lifted) else {}
+    by_frame_tracks = dict(list(tracks.groupby("frame_id"))) if len(tracks) else {}
+    by_frame_events = dict(list(model_rows.groupby("frame_id"))) if len(model_rows) else {}
+    for k, frame in enumerate(frames):
+        fid = frame.frame_id
+        for row in by_frame_events.get(fid, model_rows.iloc[:0]).itertuples(index=False):
+            objects[int(row.object_id)] = row
+        if k % frame_step:
+            continue
+        rec.set_time("frame", sequence=fid)
+        log_camera(rec, frame.camera, frustum=frustum)
+        if images is not None:
+            rec.log("world/camera/image/rgb", rr.Image(images(fid)).compress(85))
+        dets = by_frame_lifted.get(fid, lifted.iloc[:0])
+        if len(dets):
+            rec.log("world/camera/image/detections", rr.Boxes2D(
+                array=dets[["x1", "y1", "x2", "y2"]].to_numpy(float), array_format=rr.Box2DFormat.XYXY,
+                labels=[f"{c} ({r})" if r else c for c, r in zip(dets["class"], dets["reason"], strict=True)],
+                colors=[PREDICTED]))  # fmt: skip
+        else:
+            rec.log("world/camera/image/detections", rr.Clear(recursive=False))
+        good = dets[dets["reason"] == ""]
+        log_boxes(rec, "world/lifted", _rows_as_boxes(good), good["class"].tolist(), colors=[PREDICTED])  # fmt: skip
+        live = by_frame_tracks.get(fid)
+        if live is not None and len(live):
+            shown = live[live["matched"]]
+            log_boxes(
+                rec, "world/tracks", _rows_as_boxes(shown),
+                [f"{c} #{t}" + ("" if ok else " (tentative)") for c, t, ok in zip(shown["class"], shown["track_id"], shown["confirmed"], strict=True)],
+                colors=track_colors(shown["track_id"]), radius=0.015,
+            )  # fmt: skip
+            rec.log("counts/tracks", rr.Scalars(float(len(live))))
+        else:
+            log_boxes(rec, "world/tracks", [])
+        model = list(objects.values())
+        log_boxes(rec, "world/model", _rows_as_boxes(_Rows(model)),
+                  [f"{r[4]} {r[2]}" for r in model], colors=[KEPT], radius=0.02)  # fmt: skip
+        rec.log("counts/objects", rr.Scalars(float(len(model))))
+
+
+class _Rows:
+    """Event rows (namedtuples) as something with itertuples, for ``_rows_as_boxes``."""
+
+    def __init__(self, rows):
+        self.rows = rows
+
+    def itertuples(self, index=False):
+        return iter(self.rows)
+
+
+def record_worksite(scene, result, path, images=None, truth=None, frame_step: int = 1) -> Path:
+    """A recording of a worksite run (``log_worksite``) in an .rrd file."""
+    rec = new_recording("workbench_worksite", path, worksite_blueprint(scene_eye(scene)))
+    try:
+        log_worksite(rec, scene, result, images, truth, frame_step)
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return Path(path)
