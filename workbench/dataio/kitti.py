@@ -140,3 +140,26 @@ def camera_from_projection(P: np.ndarray, width: int, height: int) -> Camera:
     return Camera(
         Intrinsics.from_K(K, width, height), T_world_from_cam=invert_pose(T_cam_from_rect)
     )
+
+
+def upright_tracking_table(labels: pd.DataFrame) -> pd.DataFrame:
+    """Tracking labels (non-DontCare rows) as upright boxes in a z-up frame, the convention of
+    the workbench's box tables and tracker: (x, y, z)_up = (x, z, -y)_camera (right-handed),
+    the centre lifted from KITTI's bottom centre by h / 2, size (l, w, h) along the box's
+    own axes, and yaw = -rotation_y (a turn about the camera's down axis is a turn the
+    other way about up). Columns: frame_id, track_id, class, cx, cy, cz, sx, sy, sz, yaw."""
+    rows = labels[labels["type"] != "DontCare"]
+    return pd.DataFrame(
+        {
+            "frame_id": rows["frame"].to_numpy(np.int64),
+            "track_id": rows["track_id"].to_numpy(np.int64),
+            "class": rows["type"].to_numpy(object),
+            "cx": rows["x"].to_numpy(float),
+            "cy": rows["z"].to_numpy(float),
+            "cz": -(rows["y"].to_numpy(float) - rows["h"].to_numpy(float) / 2),
+            "sx": rows["l"].to_numpy(float),
+            "sy": rows["w"].to_numpy(float),
+            "sz": rows["h"].to_numpy(float),
+            "yaw": -rows["rotation_y"].to_numpy(float),
+        }
+    )

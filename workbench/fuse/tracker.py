@@ -246,3 +246,16 @@ class Tracker:
                 "matched": self.matched, "confirmed": self.confirmed,
             }
         )  # fmt: skip
+
+
+PRESETS = {
+    # The worksite: static objects (small process noise) and walking people.
+    "worksite": TrackerConfig(),
+    # Road scenes in a moving car's camera frame (KITTI): every object moves relative to the
+    # camera at up to ~15 m/s, so the filter expects large accelerations and a fast start.
+    "kitti": TrackerConfig(
+        acceleration_std={"default": 4.0},
+        measurement_std={"default": 0.3},
+        initial_velocity_std={"default": 5.0},
+    ),
+}

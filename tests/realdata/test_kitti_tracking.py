@@ -1,0 +1,72 @@
+"""The worksite tracker on a real sequence: KITTI tracking 0001's labelled 3D boxes fed as
+detections, noise-free and with seeded noise at three levels, scored by motmetrics (CLEAR
+MOT and IDF1 on 3D IoU >= 0.25, as AB3DMOT's KITTI evaluation)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from workbench.box_table import boxes_to_table
+from workbench.boxes import iou_3d_matrix
+from workbench.dataio.kitti import boxes_from_labels, read_tracking_labels, upright_tracking_table
+from workbench.evaluate.mot import NOISE_LEVELS, iou_distance_frames, noisy_detections
+from workbench.fuse.tracker import PRESETS
+from workbench.pipelines.tracking import track_boxes
+from workbench.structs import Box3D
+
+mm = pytest.importorskip("motmetrics")
+
+
+@pytest.fixture(scope="module")
+def truth(shared_data):
+    labels = read_tracking_labels(shared_data / "kitti_tracking" / "label_02" / "0001.txt")
+    return labels, upright_tracking_table(labels)
+
+
+def test_upright_boxes_are_the_camera_boxes_turned_to_z_up(truth):
+    labels, table = truth
+    camera_boxes = boxes_from_labels(labels)
+    up_from_cam = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1.0]])
+    for k in range(0, len(table), 97):
+        turned = camera_boxes[k].transformed(up_from_cam)
+        r = table.iloc[k]
+        c, s = math.cos(r.yaw), math.sin(r.yaw)
+        up = Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        assert iou_3d_matrix([turned], [up])[0, 0] == pytest.approx(1.0, abs=1e-9)
+    assert len(boxes_to_table([], "x", [], [])) == 0
+
+
+def _score(table, result, name):
+    acc = mm.MOTAccumulator(auto_id=True)
+    for _, gt_ids, hyp_ids, distances in iou_distance_frames(table, result.output):
+        acc.update(gt_ids.tolist(), hyp_ids.tolist(), distances)
+    metrics = ["mota", "motp", "idf1", "num_switches", "num_false_positives", "num_misses"]
+    return mm.metrics.create().compute(acc, metrics=metrics, name=name).iloc[0], acc
+
+
+def test_tracker_on_kitti_0001_with_noise_levels(truth):
+    _, table = truth
+    frames = list(range(int(table["frame_id"].max()) + 1))
+    scores = {}
+    for level, noise in NOISE_LEVELS.items():
+        detections = noisy_detections(table, noise, seed=0)
+        result = track_boxes(detections, PRESETS["kitti"], fps=10.0, frames=frames)
+        scores[level], acc = _score(table, result, level)
+        if level == "none":
+            clean_events = acc.mot_events.reset_index()
+    clean = scores["none"]
+    # Labels as detections: no identity is lost and nothing is invented.
+    assert clean["num_switches"] == 0 and clean["num_false_positives"] == 0
+    # A track is reported once 3 detections confirm it, so each truth track's first two
+    # frames are misses: exactly one miss per track at its first and at its second frame.
+    rank = table.assign(rank=table.groupby("track_id").cumcount())
+    misses = clean_events[clean_events["Type"] == "MISS"].merge(
+        rank, left_on=["FrameId", "OId"], right_on=["frame_id", "track_id"]
+    )
+    n_tracks = table["track_id"].nunique()
+    assert (misses["rank"] == 0).sum() == n_tracks and (misses["rank"] == 1).sum() == n_tracks
+    for metric in ("mota", "idf1"):
+        values = [scores[k][metric] for k in ("none", "low", "medium", "high")]
+        assert values == sorted(values, reverse=True)  # more noise, worse tracking
+    assert scores["high"]["num_switches"] > scores["low"]["num_switches"]
