@@ -44,7 +44,7 @@ def noisy_detections(truth: pd.DataFrame, noise: DetectionNoise, seed: int = 0) 
     some dropped, false positives added (``truth_id`` -1). Same seed, same table."""
     rng = np.random.default_rng(seed)
     out = []
-    for frame_id, rows in truth.groupby("frame_id", sort=True):
+    for _, rows in truth.groupby("frame_id", sort=True):
         kept = rows[rng.random(len(rows)) >= noise.dropout].copy()
         kept["truth_id"] = kept["track_id"] if "track_id" in kept.columns else -1
         n = len(kept)
