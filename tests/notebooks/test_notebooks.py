@@ -44,6 +44,7 @@ EXPECTED = {
     "sfm": [r"These settings: \d+ matches, \d+ inliers, \d+ points kept; rotation error \d+\.\d\d deg",
             r"Matches: RANSAC's inliers"],
     "localisation": [r"Localised \d+ of \d+ frames: median error", r"Frame \d+: labelled points"],
+    "worksite": [r"Model: \d+ objects from \d+ lifted detections", r"Frame \d+: detections in their track"],
 }  # fmt: skip
 
 FIND_VIEWER = """() => { let hit = null;

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.box_table import boxes_from_table
+from workbench.fuse.plots import track_color
 from workbench.palette import KEPT, PREDICTED, TRUTH
 from workbench.structs import Box3D
 from workbench.viz.common import (
@@ -50,12 +51,9 @@ def worksite_blueprint(eye: dict | None = None):
 
 
 def track_colors(track_ids) -> np.ndarray:
-    """(N, 3) uint8: one fixed colour per track id (hues a golden angle apart), so the same
-    id keeps its colour in every frame and every recording."""
-    import colorsys
-
-    hues = (np.asarray(track_ids, np.float64).reshape(-1) * 0.618033988749895) % 1.0
-    return np.array([[round(255 * c) for c in colorsys.hsv_to_rgb(h, 0.75, 0.95)] for h in hues], np.uint8).reshape(-1, 3)  # fmt: skip
+    """(N, 3) uint8: one fixed colour per track id (``fuse.plots.track_color``), so the same
+    id keeps its colour in every frame, recording and notebook picture."""
+    return np.array([track_color(int(t)) for t in np.asarray(track_ids).reshape(-1)], np.uint8).reshape(-1, 3)  # fmt: skip
 
 
 def _rows_as_boxes(rows) -> list[Box3D]:

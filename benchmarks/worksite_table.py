@@ -1,0 +1,112 @@
+"""The README's worksite tables, in the shape of the worksite paper's Tables 2-4, on generated
+worksite_rgbd sequences.
+
+    python benchmarks/worksite_table.py data/scenes/worksite_rgbd_s0 data/scenes/worksite_rgbd_s5 \\
+        --refine models/worksite_refine3d [--detector models/worksite_rgbd] [--oracle default]
+
+Per detector (the noisy oracle, and the trained detector when given), pooled over the scenes:
+- Table 2: 2D AP per class (VOC 11-point, IoU 0.5) against the truth boxes of the instance
+  masks (objects with 50 pixels or more).
+- Table 3: 3D AP per class (11-point, IoU_vol 0.5) of the per-frame lifted boxes for each
+  lifting (raw anchor, geometric, learned) against the true boxes of the objects the depth
+  sensor can measure in that frame (``pipelines.worksite.measurable``).
+- Table 4: the building model's precision / recall / F1 at IoU_vol 0.5 (moving objects
+  ignored) for the full system, without tracking, and without tracking and merging.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pandas as pd
+
+from workbench.dataio.scene_folder import read_scene
+from workbench.evaluate.metrics3d import evaluate_3d, scene_precision_recall
+from workbench.evaluate.voc import evaluate_voc
+from workbench.pipelines import worksite as ws
+
+ABLATIONS = (("full system", True, True), ("without tracking", False, True),
+             ("without tracking / merging", False, False))  # fmt: skip
+
+
+def markdown(table: pd.DataFrame) -> str:
+    lines = ["| " + " | ".join(map(str, table.columns)) + " |", "|" + " --- |" * len(table.columns)]
+    for row in table.itertuples(index=False):
+        lines.append("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in row) + " |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, oracle: str) -> None:
+    refiner = None
+    if refine is not None:
+        from workbench.pipelines.refine3d import load_refiner
+
+        refiner = load_refiner(refine)
+    liftings = ["anchor", "geometric"] + (["learned"] if refiner else [])
+    sources = [f"oracle:{oracle}"] + ([f"detector:{detector}"] if detector else [])
+    scenes = []
+    for folder in scene_dirs:
+        scene = read_scene(folder, load_mesh=False)
+        truth_2d = ws.measurable_truth_2d(scene)
+        scenes.append((scene, truth_2d))
+    for source in sources:
+        runs: dict[tuple, list] = {}
+        gt2d, det2d, gt3d, det3d, truths = [], [], [], [], []
+        for scene, truth_2d in scenes:
+            if source.startswith("oracle"):
+                detections = ws.oracle_detections(scene, oracle, truth_2d)
+            else:
+                from workbench.pipelines.detection import detect_scene, load_detector
+
+                detections = detect_scene(scene, load_detector(detector))
+            key = lambda f, s=scene: [f"{s.name}/{x}" for x in f]  # noqa: E731
+            gt2d.append(truth_2d[truth_2d["n_pixels"] >= 50].assign(image_id=lambda t: key(t["frame_id"])))  # fmt: skip
+            det2d.append(detections.assign(image_id=key(detections["frame_id"])))
+            gt3d.append(ws.truth_boxes_per_frame(scene, ws.measurable(truth_2d, scene, ws.WorksiteConfig())))  # fmt: skip
+            truths.append(ws.seen_truth(scene, truth_2d, ws.WorksiteConfig()))
+            for lifting in liftings:
+                for name, tracking, merging in ABLATIONS:
+                    config = ws.WorksiteConfig(lifting=lifting, tracking=tracking, merging=merging)
+                    result = ws.run_worksite(scene, detections, config, refiner, truth_2d)
+                    runs.setdefault((lifting, name), []).append(result.model)
+                    if name == "full system":
+                        det3d.append(ws.lifted_as_detections(scene, result.lifted).assign(lifting=lifting))  # fmt: skip
+        print(f"\n### {source}, scenes: {', '.join(s.name for s, _ in scenes)}\n")
+        voc = evaluate_voc(pd.concat(gt2d), pd.concat(det2d), 0.5, "voc07").per_class
+        table2 = voc[["class", "ap", "n_gt"]].rename(columns={"ap": "2D AP", "n_gt": "truth boxes"})
+        print("Table 2 (2D AP, 11-point, IoU 0.5):\n")
+        print(markdown(pd.concat([table2, pd.DataFrame([{"class": "mAP", "2D AP": table2["2D AP"].mean(), "truth boxes": int(table2["truth boxes"].sum())}])])))  # fmt: skip
+        gt = pd.concat(gt3d, ignore_index=True)
+        det = pd.concat(det3d, ignore_index=True)
+        columns = {}
+        for lifting in liftings:
+            e = evaluate_3d(gt, det[det["lifting"] == lifting], (0.5,), "voc07").per_class
+            e = e[e["n_gt"] > 0].set_index("class")["ap"]
+            columns[lifting] = e
+        table3 = pd.DataFrame(columns)
+        table3.loc["mAP"] = table3.mean()
+        print("\nTable 3 (3D AP, 11-point, IoU_vol 0.5, measurable objects):\n")
+        print(markdown(table3.reset_index().rename(columns={"index": "class"})))
+        rows = []
+        truth = pd.concat(truths, ignore_index=True)
+        for (lifting, name), models in runs.items():
+            if lifting == "anchor":
+                continue
+            pr = scene_precision_recall(truth, pd.concat(models, ignore_index=True), 0.5)
+            total = pr[pr["class"] == "all"].iloc[0]
+            rows.append({"lifting": lifting, "system": name, "precision": float(total["precision"]),
+                         "recall": float(total["recall"]), "F1": float(total["f1"]),
+                         "objects": int(total["tp"] + total["fp"]), "truth": int(total["tp"] + total["fn"])})  # fmt: skip
+        print("\nTable 4 (building model vs truth, IoU_vol 0.5, moving objects ignored):\n")
+        print(markdown(pd.DataFrame(rows)))
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenes", nargs="+", type=Path, help="worksite_rgbd scene folders")
+    parser.add_argument("--refine", type=Path, default=None, help="trained refine3d model")
+    parser.add_argument("--detector", type=Path, default=None, help="trained 2D detector")
+    parser.add_argument("--oracle", default="default", help="noisy-oracle preset")
+    args = parser.parse_args()
+    main(args.scenes, args.refine, args.detector, args.oracle)

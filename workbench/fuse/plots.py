@@ -1,0 +1,87 @@
+"""Pictures of a worksite run for notebooks: a frame with its detections (coloured by the
+track they joined, refused ones grey with the reason), the carved voxel grid of one
+detection (plotly, 3D), and the tracks and model objects over the frames (plotly)."""
+
+from __future__ import annotations
+
+import colorsys
+
+import numpy as np
+import pandas as pd
+
+from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED
+
+
+def track_color(track_id: int) -> tuple[int, int, int]:
+    """A fixed RGB colour per track id (hues a golden angle apart)."""
+    hue = (float(track_id) * 0.618033988749895) % 1.0
+    return tuple(int(round(255 * c)) for c in colorsys.hsv_to_rgb(hue, 0.75, 0.95))
+
+
+def draw_detections(image: np.ndarray, lifted: pd.DataFrame, frame_id: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB copy of ``image`` with the frame's detections: lifted ones in
+    their track's colour with class and track id, refused ones grey with the reason."""
+    import cv2  # drawing only
+
+    out = np.ascontiguousarray(image).copy()
+    for row in lifted[lifted["frame_id"] == frame_id].to_dict("records"):
+        p1 = (int(round(row["x1"])), int(round(row["y1"])))
+        p2 = (int(round(row["x2"])), int(round(row["y2"])))
+        refused = bool(row["reason"])
+        color = NEUTRAL if refused else track_color(int(row.get("track_id", 0)))
+        text = (
+            row["reason"].split(" (")[0]
+            if refused
+            else f"{row['class']} #{row.get('track_id', -1)}"
+        )
+        cv2.rectangle(out, p1, p2, color, 2 if not refused else 1, cv2.LINE_AA)
+        cv2.putText(out, text, (p1[0], max(p1[1] - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    color, 1, cv2.LINE_AA)  # fmt: skip
+    return out
+
+
+def voxel_figure(state: np.ndarray, rgb: np.ndarray, centres: np.ndarray, title: str = ""):
+    """One carved grid as a plotly 3D scatter: occupied voxels in the pixel's colour,
+    occluded ones faint orange, free and unknown ones left out.
+
+    Args: state (G, G, G), rgb (G, G, G, 3), centres (G, G, G, 3) world coordinates."""
+    import plotly.graph_objects as go  # heavy: loaded on first use, so importing this module stays cheap
+
+    from workbench.lift.rgbd import OCCLUDED, OCCUPIED
+
+    fig = go.Figure()
+    occupied = state == OCCUPIED
+    if occupied.any():
+        p = centres[occupied]
+        colours = [f"rgb({r},{g},{b})" for r, g, b in rgb[occupied]]
+        fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers",
+                                   marker={"size": 3, "color": colours}, name="occupied"))  # fmt: skip
+    occluded = state == OCCLUDED
+    if occluded.any():
+        p = centres[occluded]
+        fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", opacity=0.08,
+                                   marker={"size": 2, "color": "rgb(%d,%d,%d)" % PREDICTED},
+                                   name="occluded (behind the surface)"))  # fmt: skip
+    fig.update_layout(title=title, height=420, margin={"l": 0, "r": 0, "t": 40, "b": 0},
+                      scene={"aspectmode": "data"})  # fmt: skip
+    return fig
+
+
+def growth_figure(tracks: pd.DataFrame, events: pd.DataFrame):
+    """Live tracks (all and confirmed) and model objects per frame, plotly lines."""
+    import plotly.graph_objects as go  # heavy: loaded on first use, so importing this module stays cheap
+
+    fig = go.Figure()
+    if len(tracks):
+        per_frame = tracks.groupby("frame_id").agg(live=("track_id", "size"), confirmed=("confirmed", "sum"))  # fmt: skip
+        fig.add_trace(go.Scatter(x=per_frame.index, y=per_frame["live"], name="live tracks",
+                                 line={"color": "rgb(%d,%d,%d)" % PREDICTED}))  # fmt: skip
+        fig.add_trace(go.Scatter(x=per_frame.index, y=per_frame["confirmed"], name="confirmed tracks",
+                                 line={"color": "rgb(%d,%d,%d)" % DROPPED}))  # fmt: skip
+    if len(events):
+        new = events[events["event"] == "spawned"].groupby("frame_id").size().cumsum()
+        fig.add_trace(go.Scatter(x=new.index, y=new.values, name="model objects", line_shape="hv",
+                                 line={"color": "rgb(%d,%d,%d)" % KEPT}))  # fmt: skip
+    fig.update_layout(height=300, xaxis_title="frame", yaxis_title="count",
+                      margin={"l": 40, "r": 10, "t": 10, "b": 40})  # fmt: skip
+    return fig
