@@ -60,9 +60,9 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
                 from workbench.pipelines.detection import detect_scene, load_detector
 
                 detections = detect_scene(scene, load_detector(detector))
-            key = lambda f, s=scene: [f"{s.name}/{x}" for x in f]  # noqa: E731
-            gt2d.append(truth_2d[truth_2d["n_pixels"] >= 50].assign(image_id=lambda t: key(t["frame_id"])))  # fmt: skip
-            det2d.append(detections.assign(image_id=key(detections["frame_id"])))
+            seen = truth_2d[truth_2d["n_pixels"] >= 50]
+            gt2d.append(seen.assign(image_id=[f"{scene.name}/{f}" for f in seen["frame_id"]]))
+            det2d.append(detections.assign(image_id=[f"{scene.name}/{f}" for f in detections["frame_id"]]))  # fmt: skip
             gt3d.append(ws.truth_boxes_per_frame(scene, ws.measurable(truth_2d, scene, ws.WorksiteConfig())))  # fmt: skip
             truths.append(ws.seen_truth(scene, truth_2d, ws.WorksiteConfig()))
             for lifting in liftings:

@@ -12,6 +12,10 @@ import pandas as pd
 from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED
 
 
+def _css(color: tuple[int, int, int]) -> str:
+    return "rgb({},{},{})".format(*color)
+
+
 def track_color(track_id: int) -> tuple[int, int, int]:
     """A fixed RGB colour per track id (hues a golden angle apart)."""
     hue = (float(track_id) * 0.618033988749895) % 1.0
@@ -60,7 +64,7 @@ def voxel_figure(state: np.ndarray, rgb: np.ndarray, centres: np.ndarray, title:
     if occluded.any():
         p = centres[occluded]
         fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", opacity=0.08,
-                                   marker={"size": 2, "color": "rgb(%d,%d,%d)" % PREDICTED},
+                                   marker={"size": 2, "color": _css(PREDICTED)},
                                    name="occluded (behind the surface)"))  # fmt: skip
     fig.update_layout(title=title, height=420, margin={"l": 0, "r": 0, "t": 40, "b": 0},
                       scene={"aspectmode": "data"})  # fmt: skip
@@ -75,13 +79,13 @@ def growth_figure(tracks: pd.DataFrame, events: pd.DataFrame):
     if len(tracks):
         per_frame = tracks.groupby("frame_id").agg(live=("track_id", "size"), confirmed=("confirmed", "sum"))  # fmt: skip
         fig.add_trace(go.Scatter(x=per_frame.index, y=per_frame["live"], name="live tracks",
-                                 line={"color": "rgb(%d,%d,%d)" % PREDICTED}))  # fmt: skip
+                                 line={"color": _css(PREDICTED)}))  # fmt: skip
         fig.add_trace(go.Scatter(x=per_frame.index, y=per_frame["confirmed"], name="confirmed tracks",
-                                 line={"color": "rgb(%d,%d,%d)" % DROPPED}))  # fmt: skip
+                                 line={"color": _css(DROPPED)}))  # fmt: skip
     if len(events):
         new = events[events["event"] == "spawned"].groupby("frame_id").size().cumsum()
         fig.add_trace(go.Scatter(x=new.index, y=new.values, name="model objects", line_shape="hv",
-                                 line={"color": "rgb(%d,%d,%d)" % KEPT}))  # fmt: skip
+                                 line={"color": _css(KEPT)}))  # fmt: skip
     fig.update_layout(height=300, xaxis_title="frame", yaxis_title="count",
                       margin={"l": 40, "r": 10, "t": 10, "b": 40})  # fmt: skip
     return fig
