@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection
+.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite
 
 setup: system-deps $(STAMP)
 
@@ -109,7 +109,26 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 		--record recordings/train_indoor_keypoints.rrd
 
 models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
-	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json
+	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json \
+	$(MODELS_DIR)/worksite_refine3d/manifest.json
+
+# The learned 3D refinement of the worksite paper: carved anchors of five worksite sequences
+# (seeds 1-3, 6, 7), validated on seed 4; seeds 0 and 5 stay unseen for the README's tables.
+# About 35 minutes on one core.
+REFINE_SEEDS := 1 2 3 6 7
+REFINE_SCENES := $(foreach s,$(REFINE_SEEDS),$(DATA)/scenes/worksite_rgbd_s$(s))
+$(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE_SCENES) $(DATA)/scenes/worksite_rgbd_s4) | setup
+	@mkdir -p recordings
+	$(VENV)/bin/workbench train refine3d $(REFINE_SCENES) --val $(DATA)/scenes/worksite_rgbd_s4 \
+		--out $(MODELS_DIR)/worksite_refine3d --epochs 30 --record recordings/train_worksite_refine3d.rrd
+
+# The worksite system end to end on an unseen sequence (seed 5): the trained detector, the
+# learned refinement, tracking and the model update; the run's recording for review.
+worksite: $(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/worksite_refine3d/manifest.json $(DATA)/scenes/worksite_rgbd_s5/scene.json
+	@mkdir -p recordings
+	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(MODELS_DIR)/worksite_rgbd \
+		--refine $(MODELS_DIR)/worksite_refine3d --out $(DATA)/worksite/worksite_rgbd_s5 \
+		--record recordings/worksite_rgbd_s5.rrd --record-frame-step 2
 
 # Review recordings of the default dataset: the labels of every scene and a back-projection
 # of the reef (every 3rd frame, colour as JPEG: about 35 MB in all).
@@ -118,7 +137,9 @@ recordings: labels
 	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --record recordings/labels.rrd --record-frame-step 3
 	$(VENV)/bin/workbench backproject $(DATA)/scenes/reef_survey_s0 --oracle default \
 		--out $(DATA)/backprojection/reef_survey_s0 --record recordings/backprojection_reef_survey_s0.rrd --record-frame-step 3
-	@du -ch recordings/labels-*.rrd recordings/backprojection_*.rrd | tail -1
+	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s0 --oracle default \
+		--out $(DATA)/worksite/worksite_rgbd_s0 --record recordings/worksite_rgbd_s0.rrd --record-frame-step 3
+	@du -ch recordings/labels-*.rrd recordings/backprojection_*.rrd recordings/worksite_*.rrd | tail -1
 	@echo "open one with: .venv/bin/rerun recordings/<file>.rrd"
 
 notebooks: setup

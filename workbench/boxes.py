@@ -5,8 +5,8 @@
 planes (Sutherland-Hodgman on every face, plus the cap polygon each plane cuts), and the
 volume of the resulting convex polytope is summed as pyramids from an interior point.
 ``iou_3d_upright`` is the vectorised fast path for boxes rotated about +z only: the exact
-rotated-rectangle intersection area (the same clipping in 2D, batched over pairs) times
-the height overlap.
+rotated-rectangle intersection area (the same clipping in 2D, one compiled numba loop over
+the pairs) times the height overlap.
 
 Written by hand: OpenCV's rotatedRectangleIntersection works in float32 and one pair at a
 time, scipy's HalfspaceIntersection needs an interior point and fails on touching boxes,
@@ -222,40 +222,76 @@ def iou_3d(a: Box3D, b: Box3D) -> float:
 # --------------------------------------------------------------------------- upright fast path
 
 
-def _clip_polygons_halfplane(poly: np.ndarray, count: np.ndarray, axis: int, sign: float, limit):
-    """Clip a batch of convex polygons (P, M, 2) with counts (P,) to sign * p[axis] <= limit."""
-    P, M, _ = poly.shape
-    idx = np.arange(M)
-    nxt_idx = np.where(idx[None, :] + 1 < count[:, None], idx[None, :] + 1, 0)
-    nxt = np.take_along_axis(poly, nxt_idx[..., None], axis=1)
-    valid = idx[None, :] < count[:, None]
-    s = sign * poly[..., axis] - limit[:, None]
-    s_next = sign * nxt[..., axis] - limit[:, None]
-    keep = valid & (s <= 0)
-    cross = valid & (((s < 0) & (s_next > 0)) | ((s > 0) & (s_next < 0)))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(cross, s / np.where(cross, s - s_next, 1.0), 0.0)
-    inter = poly + t[..., None] * (nxt - poly)
-    candidates = np.empty((P, 2 * M, 2))
-    candidates[:, 0::2] = poly
-    candidates[:, 1::2] = inter
-    mask = np.empty((P, 2 * M), dtype=bool)
-    mask[:, 0::2] = keep
-    mask[:, 1::2] = cross
-    # Compact the emitted vertices to the front, keeping their cyclic order.
-    slot = np.cumsum(mask, axis=1) - 1
-    new_count = slot[:, -1] + 1
-    width = max(int(new_count.max()) if P else 0, 1)
-    out = np.zeros((P, width, 2))
-    rows, cols = np.nonzero(mask)
-    out[rows, slot[rows, cols]] = candidates[rows, cols]
-    return out, new_count
+_AREA_KERNEL = None
+
+
+def _area_kernel():
+    """The compiled pair loop of ``rotated_rectangle_intersection_area`` (numba, built on
+    first use and cached on disk, so importing this module stays cheap)."""
+    global _AREA_KERNEL
+    if _AREA_KERNEL is not None:
+        return _AREA_KERNEL
+    import numba as nb  # heavy: loaded on first use, so importing this module stays cheap
+
+    @nb.njit(cache=True)
+    def areas(rel, cos_d, sin_d, half_a, half_b):  # pragma: no cover - compiled
+        n = rel.shape[0]
+        out = np.zeros(n)
+        poly = np.empty((16, 2))
+        nxt = np.empty((16, 2))
+        signs = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
+        for p in range(n):
+            for k in range(4):
+                lx, ly = signs[k][0] * half_b[p, 0], signs[k][1] * half_b[p, 1]
+                poly[k, 0] = cos_d[p] * lx - sin_d[p] * ly + rel[p, 0]
+                poly[k, 1] = sin_d[p] * lx + cos_d[p] * ly + rel[p, 1]
+            count = 4
+            # Sutherland-Hodgman against a's four sides: sign * x[axis] <= half[axis].
+            for plane in range(4):
+                axis = plane // 2
+                sign = 1.0 if plane % 2 == 0 else -1.0
+                limit = half_a[p, axis]
+                m = 0
+                for k in range(count):
+                    k1 = k + 1 if k + 1 < count else 0
+                    s0 = sign * poly[k, axis] - limit
+                    s1 = sign * poly[k1, axis] - limit
+                    if s0 <= 0:
+                        nxt[m, 0], nxt[m, 1] = poly[k, 0], poly[k, 1]
+                        m += 1
+                    if (s0 < 0 and s1 > 0) or (s0 > 0 and s1 < 0):
+                        t = s0 / (s0 - s1)
+                        nxt[m, 0] = poly[k, 0] + t * (poly[k1, 0] - poly[k, 0])
+                        nxt[m, 1] = poly[k, 1] + t * (poly[k1, 1] - poly[k, 1])
+                        m += 1
+                for k in range(m):
+                    poly[k, 0], poly[k, 1] = nxt[k, 0], nxt[k, 1]
+                count = m
+                if count == 0:
+                    break
+            if count < 3:
+                continue
+            twice = 0.0
+            for k in range(count):
+                k1 = k + 1 if k + 1 < count else 0
+                twice += poly[k, 0] * poly[k1, 1] - poly[k, 1] * poly[k1, 0]
+            area = 0.5 * abs(twice)
+            full_a = 4.0 * half_a[p, 0] * half_a[p, 1]
+            full_b = 4.0 * half_b[p, 0] * half_b[p, 1]
+            out[p] = min(area, full_a, full_b)
+        return out
+
+    _AREA_KERNEL = areas
+    return areas
 
 
 def rotated_rectangle_intersection_area(
     center_a: Any, size_a: Any, angle_a: Any, center_b: Any, size_b: Any, angle_b: Any
 ) -> np.ndarray:
     """Exact intersection areas of P pairs of rotated rectangles.
+
+    b is expressed in a's frame and clipped by a's four sides (Sutherland-Hodgman), then the
+    shoelace formula gives the area; one compiled loop over the pairs (numba).
 
     Args: centres (P, 2), full sizes (P, 2), angles (P,) in radians (counter-clockwise).
     Returns: (P,) areas.
@@ -269,39 +305,11 @@ def rotated_rectangle_intersection_area(
     P = len(ca)
     if not all(len(x) == P for x in (cb, sa, sb, ta, tb)):
         raise ValueError("rotated_rectangle_intersection_area: inputs differ in length")
-    # b in a's frame.
     cos_a, sin_a = np.cos(ta), np.sin(ta)
     d = cb - ca
     rel = np.stack([cos_a * d[:, 0] + sin_a * d[:, 1], -sin_a * d[:, 0] + cos_a * d[:, 1]], axis=1)
     dt = tb - ta
-    cos_d, sin_d = np.cos(dt), np.sin(dt)
-    signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=np.float64)
-    local = signs[None] * (0.5 * sb)[:, None, :]
-    poly = (
-        np.stack(
-            [
-                cos_d[:, None] * local[..., 0] - sin_d[:, None] * local[..., 1],
-                sin_d[:, None] * local[..., 0] + cos_d[:, None] * local[..., 1],
-            ],
-            axis=-1,
-        )
-        + rel[:, None, :]
-    )
-    count = np.full(P, 4)
-    half = 0.5 * sa
-    for axis in (0, 1):
-        for sign in (1.0, -1.0):
-            poly, count = _clip_polygons_halfplane(poly, count, axis, sign, half[:, axis])
-    # Shoelace over the first `count` vertices; padding slots repeat vertex 0.
-    M = poly.shape[1]
-    pad = np.arange(M)[None, :] >= count[:, None]
-    poly = np.where(pad[..., None], poly[:, :1, :], poly)
-    rolled = np.roll(poly, -1, axis=1)
-    area = 0.5 * np.abs(
-        np.sum(poly[..., 0] * rolled[..., 1] - poly[..., 1] * rolled[..., 0], axis=1)
-    )
-    area = np.where(count >= 3, area, 0.0)
-    return np.minimum(area, np.minimum(sa.prod(axis=1), sb.prod(axis=1)))
+    return _area_kernel()(rel, np.cos(dt), np.sin(dt), 0.5 * sa, 0.5 * sb)
 
 
 def iou_3d_upright(
