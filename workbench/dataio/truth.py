@@ -10,9 +10,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dataclasses import replace
+
+from workbench.box_table import boxes_to_table
 from workbench.dataio.checks import confined_path
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.scene_folder import read_parquet
+from workbench.structs import Box3D, Scene
 
 TRACK_COLUMNS = ("frame_id", "object_id", "class", "cx", "cy", "cz", "sx", "sy", "sz", "yaw")
 
@@ -62,3 +66,23 @@ def read_truth_tracks(scene_dir: str | Path) -> pd.DataFrame | None:
     if not np.all(np.isfinite(values)):
         raise DataFormatError(path, "box values are not finite")
     return table[list(TRACK_COLUMNS)].reset_index(drop=True)
+
+
+def with_moving_objects(scene: Scene) -> Scene:
+    """The scene with its moving objects (truth/tracks.parquet: people) added to the truth
+    table at their first frame's box, so that truth boxes from the instance masks (the
+    oracle, detector training and evaluation) include them; evaluations of static objects
+    leave them out again. The scene itself when it has no such file."""
+    if scene.root is None or scene.truth is None:
+        return scene
+    tracks = read_truth_tracks(scene.root)
+    if tracks is None or not len(tracks):
+        return scene
+    first = tracks.sort_values("frame_id", kind="stable").groupby("object_id", sort=True).head(1)
+    first = first[~first["object_id"].isin(scene.truth["object_id"])]
+    boxes = []
+    for r in first.itertuples(index=False):
+        c, s = np.cos(r.yaw), np.sin(r.yaw)
+        boxes.append(Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]]))  # fmt: skip
+    extra = boxes_to_table(boxes, scene.name, first["object_id"].tolist(), first["class"].tolist())
+    return replace(scene, truth=pd.concat([scene.truth, extra], ignore_index=True))

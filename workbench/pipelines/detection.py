@@ -29,6 +29,7 @@ from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import hash_file, hash_inputs, read_manifest
 from workbench.dataio.scene_folder import read_scene
+from workbench.dataio.truth import with_moving_objects
 from workbench.detect.oracle import truth_boxes_2d
 from workbench.detect.torch_detector import TorchDetector
 from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
@@ -57,7 +58,9 @@ class TrainResult:
 
 
 def _scene_samples(scene: Scene, min_pixels: int):
-    truth = truth_boxes_2d(scene, lambda f: read_frame_images(scene, f)[1], min_pixels)
+    # Moving objects (people) have no row in truth/objects.parquet; their ids come from
+    # truth/tracks.parquet, so that the detector learns them too.
+    truth = truth_boxes_2d(with_moving_objects(scene), lambda f: read_frame_images(scene, f)[1], min_pixels)  # fmt: skip
     by_frame = {k: g for k, g in truth.groupby("frame_id")}
     frames = [f for f in scene.frames if f.color_path and f.instance_path and f.valid]
     if not frames:
@@ -330,7 +333,7 @@ def evaluate_scene(
     masks) over every valid frame with a colour image; None when the scene has no truth."""
     if scene.truth is None or not any(f.instance_path for f in scene.frames):
         return None
-    truth = truth_boxes_2d(scene, lambda f: read_frame_images(scene, f)[1], min_pixels)
+    truth = truth_boxes_2d(with_moving_objects(scene), lambda f: read_frame_images(scene, f)[1], min_pixels)  # fmt: skip
     frames = [f for f in scene.frames if f.valid and f.color_path]
     sizes = {f.frame_id: (f.camera.intrinsics.width, f.camera.intrinsics.height) for f in frames}
     ids = [f.frame_id for f in frames]

@@ -26,7 +26,7 @@ from workbench.box_table import boxes_to_table
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
-from workbench.dataio.truth import read_truth_tracks
+from workbench.dataio.truth import read_truth_tracks, with_moving_objects
 from workbench.detect.oracle import NoisyOracle
 from workbench.evaluate.metrics3d import scene_precision_recall
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
@@ -265,20 +265,6 @@ def measurable_truth_2d(scene: Scene, min_pixels: int = 50, progress: bool = Fal
         for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True)
     ]
     return truth_2d
-
-
-def with_moving_objects(scene: Scene) -> Scene:
-    """The scene with its moving objects (truth/tracks.parquet: people) added to the truth
-    table at their first frame's box, so that the oracle's truth boxes include them; the
-    evaluation leaves moving classes out again."""
-    tracks = read_truth_tracks(scene.root) if scene.root is not None and scene.truth is not None else None  # fmt: skip
-    if tracks is None or not len(tracks):
-        return scene
-    first = tracks.sort_values("frame_id").groupby("object_id", sort=True).head(1)
-    first = first[~first["object_id"].isin(scene.truth["object_id"])]
-    boxes = [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], _rz(r.yaw)) for r in first.itertuples()]
-    extra = boxes_to_table(boxes, scene.name, first["object_id"].tolist(), first["class"].tolist())
-    return replace(scene, truth=pd.concat([scene.truth, extra], ignore_index=True))
 
 
 def measurable(truth_2d: pd.DataFrame, scene: Scene, config: WorksiteConfig) -> pd.DataFrame:
