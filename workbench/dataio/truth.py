@@ -5,12 +5,11 @@ and evaluation, never by the stages themselves."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-from dataclasses import replace
 
 from workbench.box_table import boxes_to_table
 from workbench.dataio.checks import confined_path
