@@ -103,8 +103,28 @@ def run(tracker, frames: list[Detections3D], fps: float) -> float:
     return time.perf_counter() - started
 
 
+def kitti_metrics(table: pd.DataFrame) -> None:
+    """MOTA, MOTP, IDF1, ID switches (motmetrics, 3D IoU >= 0.25) per noise level."""
+    import motmetrics as mm
+
+    from workbench.evaluate.mot import iou_distance_frames
+    from workbench.pipelines.tracking import track_boxes
+
+    frames = list(range(int(table["frame_id"].max()) + 1))
+    print("| detections | MOTA | MOTP (1 - IoU) | IDF1 | ID switches | false positives | misses |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for level, noise in NOISE_LEVELS.items():
+        result = track_boxes(noisy_detections(table, noise, seed=0), PRESETS["kitti"], 10.0, frames)
+        acc = mm.MOTAccumulator(auto_id=True)
+        for _, g, h, d in iou_distance_frames(table, result.output):
+            acc.update(g.tolist(), h.tolist(), d)
+        m = mm.metrics.create().compute(acc, metrics=["mota", "motp", "idf1", "num_switches", "num_false_positives", "num_misses"]).iloc[0]  # fmt: skip
+        print(f"| labels, {level} noise | {m.mota:.3f} | {m.motp:.3f} | {m.idf1:.3f} | {int(m.num_switches)} | {int(m.num_false_positives)} | {int(m.num_misses)} |")  # fmt: skip
+
+
 def kitti(folder: Path) -> None:
     table = upright_tracking_table(read_tracking_labels(folder / "label_02" / "0001.txt"))
+    kitti_metrics(table)
     det = noisy_detections(table, NOISE_LEVELS["medium"], seed=0)
     by = dict(list(det.groupby("frame_id")))
     frames = [Detections3D.from_table(by.get(f, det.iloc[:0])) for f in range(int(table["frame_id"].max()) + 1)]  # fmt: skip

@@ -9,6 +9,7 @@ import colorsys
 import numpy as np
 import pandas as pd
 
+from workbench.lift.rgbd import OCCLUDED, OCCUPIED
 from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED
 
 
@@ -50,8 +51,6 @@ def voxel_figure(state: np.ndarray, rgb: np.ndarray, centres: np.ndarray, title:
 
     Args: state (G, G, G), rgb (G, G, G, 3), centres (G, G, G, 3) world coordinates."""
     import plotly.graph_objects as go  # heavy: loaded on first use, so importing this module stays cheap
-
-    from workbench.lift.rgbd import OCCLUDED, OCCUPIED
 
     fig = go.Figure()
     occupied = state == OCCUPIED

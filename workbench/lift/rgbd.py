@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.camera import undistort_pixels
+from workbench.camera import project, undistort_pixels
+from workbench.labels.fitting import FitConfig, fit_upright
 from workbench.structs import Box3D, Camera
 
 FREE, OCCUPIED, OCCLUDED, UNKNOWN = 0, 1, 2, 3
@@ -236,8 +237,6 @@ def carve(
     Returns:
         Carving with (N, G, G, G) grids.
     """
-    from workbench.camera import project  # the module is light; kept local for clarity
-
     G = int(grid_size)
     n = len(boxes)
     K = camera.intrinsics
@@ -313,8 +312,6 @@ def geometric_boxes(
     corner-on then gets its fourth corner, a cylinder its far half.
     Returns the boxes (None where too few voxels) and (N,) reasons ("" when fitted).
     """
-    from workbench.labels.fitting import FitConfig, fit_upright
-
     G = carving.state.shape[1] if carving.state.ndim == 4 else 0
     out: list[Box3D | None] = []
     reasons = np.full(len(anchor_boxes), "", dtype=object)

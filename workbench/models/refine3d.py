@@ -98,6 +98,7 @@ class VoxelRefiner(nn.Module):
         )
 
     def forward(self, grids: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
+        """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, 6) encodings."""
         features = self.features(grids).flatten(1)
         return self.head(torch.cat([features, one_hot], dim=1))
 

@@ -35,7 +35,13 @@ from workbench.models.refine3d import (
     predict_encodings,
     refine_loss,
 )
-from workbench.models.train import EpochReport, configure_torch, make_optimizer, run_epochs
+from workbench.models.train import (
+    EpochReport,
+    configure_torch,
+    load_optimizer_tensors,
+    make_optimizer,
+    run_epochs,
+)
 from workbench.pipelines.detection import data_hashes
 from workbench.pipelines.training import (
     Checkpointer,
@@ -189,8 +195,6 @@ def train_refiner(
     model.to(device)
     optimizer = make_optimizer(model, config)
     if state.get("optimizer"):
-        from workbench.models.train import load_optimizer_tensors
-
         load_optimizer_tensors(optimizer, state["optimizer"])
     grids_all = train
     hot_all = one_hot(train.labels, config.classes)

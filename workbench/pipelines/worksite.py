@@ -27,11 +27,13 @@ from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.truth import read_truth_tracks, with_moving_objects
-from workbench.detect.oracle import NoisyOracle
+from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
 from workbench.evaluate.metrics3d import scene_precision_recall
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import rgbd
+from workbench.pipelines.backprojection import truth_boxes
+from workbench.pipelines.progress import frames_progress
 from workbench.structs import Box3D, Scene
 
 LIFTINGS = ("anchor", "geometric", "learned")
@@ -64,6 +66,7 @@ class WorksiteConfig:
             raise ValueError(f"WorksiteConfig.lifting must be one of {LIFTINGS}, got {self.lifting!r}")  # fmt: skip
 
     def model_update(self) -> ModelUpdateConfig:
+        """The model-update config with this run's merging switch."""
         return replace(self.model, merging=self.merging)
 
 
@@ -94,8 +97,6 @@ def oracle_detections(scene: Scene, preset: str = "default", truth_2d=None) -> p
     """The noisy oracle's detections (``detect.oracle``) from the scene's instance masks,
     moving objects included (``with_moving_objects``)."""
     if truth_2d is None:
-        from workbench.pipelines.backprojection import truth_boxes
-
         truth_2d = truth_boxes(with_moving_objects(scene))
     return NoisyOracle(preset)(scene, truth_2d)
 
@@ -243,9 +244,6 @@ def measurable_truth_2d(scene: Scene, min_pixels: int = 50, progress: bool = Fal
     """``detect.oracle.truth_boxes_2d`` plus ``n_depth_pixels``: how many of the object's
     pixels in the frame have a depth measurement (objects beyond the sensor's range have
     none), read from the frames' instance masks and depth images in one pass."""
-    from workbench.detect.oracle import truth_boxes_2d
-    from workbench.pipelines.progress import frames_progress
-
     counts: dict[tuple[int, int], int] = {}
 
     def instance(frame):
