@@ -155,8 +155,9 @@ def test_refine3d_trains_and_lifts(sequence, tmp_path):
                                   "grid_size": 16, "channels": [4, 8], "hidden": 16, "frame_step": 4}))  # fmt: skip
     model = tmp_path / "refine"
     code = main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model),
-                 "--config", str(config), "--quiet"])  # fmt: skip
+                 "--config", str(config), "--quiet", "--record", str(tmp_path / "train.rrd")])  # fmt: skip
     assert code == 0 and (model / "manifest.json").is_file()
+    assert (tmp_path / "train.rrd").stat().st_size > 0
     manifest = json.loads((model / "manifest.json").read_text())
     assert manifest["task"] == "refine3d" and manifest["n_train_samples"] > 0
     assert set(manifest["history"][-1]["validation"]) == {"mean_iou", "iou50"}

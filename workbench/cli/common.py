@@ -103,6 +103,25 @@ def _write_recording(path: Path, inputs, write) -> Path:
     return Path(path)
 
 
+@contextlib.contextmanager
+def training_recording(record: Path | None, inputs, metrics: str):
+    """The epoch callback of a training run: each epoch's losses and validation logged to
+    ``record`` (written atomically when the run ends), or None without --record."""
+    if not record:
+        yield None
+        return
+    from workbench.dataio.atomic import is_recording, owned_file
+    from workbench.viz.detection import TrainingRecorder
+
+    with owned_file(record, inputs, is_recording, "--record", "rerun recording") as tmp:
+        recorder = TrainingRecorder(tmp, [], metrics=metrics)
+        try:
+            yield lambda report, _model: recorder.log_epoch(report.epoch, report.losses, report.validation)  # fmt: skip
+        finally:
+            recorder.close()
+    say(f"recording: {record}  (open with: rerun {record})")
+
+
 def _number(kind=float, minimum=None, maximum=None, above=None):
     """An argparse type: a finite number of ``kind`` within the given bounds."""
 

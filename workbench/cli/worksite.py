@@ -16,12 +16,13 @@ from workbench.cli.common import (
     add_training_options,
     say,
     step,
+    training_recording,
     training_split,
 )
 
 
 def cmd_train_refine3d(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir, is_recording, owned_file
+    from workbench.dataio.atomic import check_output_dir
     from workbench.pipelines.refine3d import refine_config_from_dict, train_refiner
 
     config = _train_config(args, refine_config_from_dict)
@@ -29,25 +30,11 @@ def cmd_train_refine3d(args: argparse.Namespace) -> int:
     inputs = data + validation
     check_output_dir(args.out, "model", inputs)
     _check_record(args.record, inputs + [args.out])
-    recorder = context = None
-    if args.record:
-        from workbench.viz.detection import TrainingRecorder
-
-        context = owned_file(args.record, inputs, is_recording, "--record", "rerun recording")
-        recorder = TrainingRecorder(context.__enter__(), [], metrics="refine3d")
-    try:
+    with training_recording(args.record, inputs + [args.out], "refine3d") as on_epoch:
         result = train_refiner(
             data, validation, args.out, config, resume=args.resume, progress=not args.quiet,
-            on_epoch=(lambda r, _m: recorder.log_epoch(r.epoch, r.losses, r.validation))
-            if recorder else None,
+            on_epoch=on_epoch,
         )  # fmt: skip
-    finally:
-        if recorder:
-            import sys
-
-            recorder.close()
-            context.__exit__(*sys.exc_info())
-            say(f"recording: {args.record}  (open with: rerun {args.record})")
     say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
     last = result.manifest.get("history", [{}])[-1]
     if last.get("validation"):
