@@ -56,6 +56,10 @@ def test_perfect_detections_build_a_model_of_the_seen_objects(sequence):
     assert {"frame_id", "track_id", "class", "hits", "confirmed", "matched"} <= set(tracks.columns)
     spawned = result.events[result.events["event"] == "spawned"]
     assert len(spawned) == len(model)
+    # An object's first frame is its first track's first detection, before its spawn.
+    for row in model.itertuples(index=False):
+        first = lifted.loc[lifted["track_id"] == row.track_ids[0], "frame_id"].min()
+        assert row.first_frame == first <= spawned.loc[spawned["object_id"] == row.object_id, "frame_id"].iloc[0]  # fmt: skip
     assert {"precision", "recall", "f1"} <= set(s) and 0 <= s["recall"] <= 1
     truth = ws.seen_truth(scene, truth_2d, ws.WorksiteConfig())
     assert s["tp"] + s["fn"] == len(truth)

@@ -186,6 +186,7 @@ def run_worksite(
     tracker = Tracker(config.tracker)
     model = BuildingModel(scene.name, config.model_update())
     lifted, tracks = [], []
+    first_seen: dict[int, int] = {}  # track id -> the frame of its first detection
     bar = None
     if progress:
         from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
@@ -202,9 +203,11 @@ def run_worksite(
         if config.tracking:
             step = tracker.step(frame.timestamp, Detections3D.from_table(kept))
             table.loc[kept.index, "track_id"] = step.det_track
+            for track_id in step.det_track.tolist():
+                first_seen.setdefault(track_id, frame.frame_id)
             state = tracker.state_table(frame.frame_id)
             tracks.append(state)
-            _update_model(model, frame.frame_id, state, step)
+            _update_model(model, frame.frame_id, state, step, first_seen)
         else:
             for row in kept.itertuples():
                 model.spawn(frame.frame_id, int(row.det_id), row[3], [row.cx, row.cy, row.cz],
@@ -227,12 +230,12 @@ def run_worksite(
     return WorksiteResult(lifted, tracks, model_table, model.event_table(), evaluation, summary)
 
 
-def _update_model(model: BuildingModel, frame_id: int, state: pd.DataFrame, step) -> None:
+def _update_model(model: BuildingModel, frame_id: int, state: pd.DataFrame, step, first_seen) -> None:  # fmt: skip
     confirmed = set(step.confirmed.tolist())
     for row in state[state["matched"] & state["confirmed"]].itertuples():
         centre, size = [row.cx, row.cy, row.cz], [row.sx, row.sy, row.sz]
         if row.track_id in confirmed:
-            first = frame_id  # the object's first frame is its track's confirmation
+            first = first_seen.get(row.track_id, frame_id)  # the track's first detection
             model.spawn(frame_id, row.track_id, row[3], centre, size, row.yaw, row.hits, first)
         else:
             model.update(frame_id, row.track_id, centre, size)
