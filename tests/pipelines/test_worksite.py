@@ -104,6 +104,15 @@ def test_same_input_same_bytes_and_the_written_output(sequence, tmp_path):
     assert summary["n_objects"] == len(model)
 
 
+def test_a_scene_without_depth_is_refused_with_a_reason(sequence):
+    from dataclasses import replace
+
+    _, _, scene, truth_2d = sequence
+    no_depth = replace(scene, frames=tuple(replace(f, depth_path=None) for f in scene.frames))
+    with pytest.raises(ValueError, match="no valid frame with a depth image"):
+        ws.run_worksite(no_depth, ws.oracle_detections(scene, "perfect", truth_2d))
+
+
 def test_truth_boxes_per_frame_are_the_lifting_reference(sequence):
     _, _, scene, truth_2d = sequence
     gt = ws.truth_boxes_per_frame(scene, truth_2d)

@@ -181,6 +181,8 @@ def run_worksite(
     config = config or WorksiteConfig()
     started = time.perf_counter()
     frames = sorted((f for f in scene.frames if f.valid and f.depth_path), key=lambda f: f.timestamp)  # fmt: skip
+    if not frames:
+        raise ValueError(f"{scene.root or scene.name}: no valid frame with a depth image; the worksite needs an RGB-D sequence")  # fmt: skip
     detections = detections[detections["score"] >= config.min_score]
     by_frame = {k: g for k, g in detections.groupby("frame_id", sort=False)}
     tracker = Tracker(config.tracker)
