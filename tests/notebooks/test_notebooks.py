@@ -147,9 +147,20 @@ def check_page(page, name: str, start: float) -> None:
     assert box["width"] >= 500 and box["height"] >= 500, box
 
 
+# The browser tests are split over two files (this one and test_notebooks_browser.py), so
+# that the two test workers (pytest-xdist, one file each) share them.
+FIRST_HALF = NOTEBOOKS[::2]
+SECOND_HALF = NOTEBOOKS[1::2]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.name)
+@pytest.mark.parametrize("notebook", FIRST_HALF, ids=lambda p: p.name)
 def test_notebook_in_a_real_browser(notebook, tmp_path):
+    """Served by ``marimo run`` and opened in Chromium (``open_in_browser``)."""
+    open_in_browser(notebook, tmp_path)
+
+
+def open_in_browser(notebook: Path, tmp_path: Path) -> None:
     """Served by ``marimo run`` and opened in Chromium: every cell runs without an error (the
     server logs none), the expected results render, at least one picture shows, and the
     embedded rerun viewer mounts (and draws its data, for ``DATA_DRAWN``, whose screenshots
