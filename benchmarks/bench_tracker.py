@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from workbench.dataio.kitti import read_tracking_labels, upright_tracking_table
 from workbench.evaluate.mot import NOISE_LEVELS, noisy_detections
