@@ -154,6 +154,10 @@ def test_recording_logs_tracks_with_stable_ids(sequence, tmp_path):
     labels = column_values(path, "/world/tracks", "Boxes3D:labels")
     ids = {int(text.split("#")[1].split()[0]) for text in labels}
     assert ids == set(result.tracks.loc[result.tracks["matched"], "track_id"])
+    anchors = entity_rows(path, "/world/anchors", "Boxes3D:centers")
+    anchored = result.lifted[np.isfinite(result.lifted["anchor_side"])].groupby("frame_id").size()
+    for frame_id, count in anchored.items():
+        assert anchors[frame_id] == count
     model = entity_rows(path, "/world/model", "Boxes3D:centers")
     assert model[max(f for f in model if f is not None)] == len(result.model)
     np.testing.assert_array_equal(track_colors([3, 7, 3])[0], track_colors([3])[0])

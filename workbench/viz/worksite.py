@@ -1,10 +1,10 @@
 """Recording a worksite run: the corridor (the prior map) and the seen truth objects (blue),
 and on the `frame` timeline the robot's camera with its image and 2D detections, the
-frame's lifted boxes (orange), the live tracks as 3D boxes labelled and coloured by track id
+frame's anchor cubes (grey) and lifted boxes (orange), the live tracks as 3D boxes labelled and coloured by track id
 (the same colour every frame), the building model as it grows (bluish green), and counts.
 
 Entities: /world/mesh, /world/truth (static), /world/trajectory (static),
-/world/camera (+ image, detections), /world/lifted, /world/tracks, /world/model,
+/world/camera (+ image, detections), /world/anchors, /world/lifted, /world/tracks, /world/model,
 /counts/{tracks,objects}, /about.
 """
 
@@ -16,7 +16,8 @@ import numpy as np
 
 from workbench.box_table import boxes_from_table
 from workbench.fuse.plots import track_color
-from workbench.palette import KEPT, PREDICTED, TRUTH
+from workbench.lift.rgbd import upright_heading
+from workbench.palette import KEPT, NEUTRAL, PREDICTED, TRUTH
 from workbench.structs import Box3D
 from workbench.viz.common import (
     _rr,
@@ -56,12 +57,13 @@ def track_colors(track_ids) -> np.ndarray:
     return np.array([track_color(int(t)) for t in np.asarray(track_ids).reshape(-1)], np.uint8).reshape(-1, 3)  # fmt: skip
 
 
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def _rows_as_boxes(rows) -> list[Box3D]:
-    out = []
-    for r in rows.itertuples(index=False):
-        c, s = np.cos(r.yaw), np.sin(r.yaw)
-        out.append(Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]]))  # fmt: skip
-    return out
+    return [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], _rz(r.yaw)) for r in rows.itertuples(index=False)]  # fmt: skip
 
 
 def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 1) -> None:
@@ -106,6 +108,7 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
             continue
         rec.set_time("frame", sequence=fid)
         log_camera(rec, frame.camera, frustum=frustum)
+        heading = upright_heading(frame.camera.T_world_from_cam)
         if images is not None:
             rec.log("world/camera/image/rgb", rr.Image(images(fid)).compress(85))
         dets = by_frame_lifted.get(fid, lifted.iloc[:0])
@@ -118,6 +121,10 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
             rec.log("world/camera/image/detections", rr.Clear(recursive=False))
         good = dets[dets["reason"] == ""]
         log_boxes(rec, "world/lifted", _rows_as_boxes(good), good["class"].tolist(), colors=[PREDICTED])  # fmt: skip
+        anchored = dets[np.isfinite(dets["anchor_side"].to_numpy(float))]
+        cubes = [Box3D([r.anchor_x, r.anchor_y, r.anchor_z], [r.anchor_side] * 3, _rz(heading))
+                 for r in anchored.itertuples(index=False)]  # fmt: skip
+        log_boxes(rec, "world/anchors", cubes, colors=[NEUTRAL], radius=0.005)
         live = by_frame_tracks.get(fid)
         if live is not None and len(live):
             shown = live[live["matched"]]
