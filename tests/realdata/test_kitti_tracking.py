@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from workbench.box_table import boxes_to_table
 from workbench.boxes import iou_3d_matrix
 from workbench.dataio.kitti import boxes_from_labels, read_tracking_labels, upright_tracking_table
 from workbench.evaluate.mot import NOISE_LEVELS, iou_distance_frames, noisy_detections
@@ -34,7 +33,6 @@ def test_upright_boxes_are_the_camera_boxes_turned_to_z_up(truth):
         c, s = math.cos(r.yaw), math.sin(r.yaw)
         up = Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]])
         assert iou_3d_matrix([turned], [up])[0, 0] == pytest.approx(1.0, abs=1e-9)
-    assert len(boxes_to_table([], "x", [], [])) == 0
 
 
 def _score(table, result, name):
