@@ -60,9 +60,11 @@ class PerObjectTracker:
             iou = np.zeros((len(ti), len(di)))
             for a, k in enumerate(ti):
                 t = self.tracks[k]
-                tb = Box3D(t["kf"].x[:3], t["size"] / t["hits"], _rz(t["yaw"]))
+                tb = Box3D.from_upright(t["kf"].x[:3], t["size"] / t["hits"], t["yaw"])
                 for b, j in enumerate(di):
-                    iou[a, b] = iou_3d(tb, Box3D(det.center[j], det.size[j], _rz(det.yaw[j])))
+                    iou[a, b] = iou_3d(
+                        tb, Box3D.from_upright(det.center[j], det.size[j], det.yaw[j])
+                    )
             iou[iou < c.min_iou] = 0
             rows, cols = linear_sum_assignment(iou, maximize=True)
             for r, q in zip(rows, cols, strict=True):
@@ -90,11 +92,6 @@ class PerObjectTracker:
         kf.H, kf.R = kalman.position_observation(), np.eye(3) * m**2
         self.next_id += 1
         return {"kf": kf, "label": det.label[j], "size": det.size[j].copy(), "yaw": det.yaw[j], "hits": 1, "misses": 0}  # fmt: skip
-
-
-def _rz(yaw):
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def run(tracker, frames: list[Detections3D], fps: float) -> float:

@@ -60,13 +60,14 @@ def test_components_give_the_dense_optimum_on_many_boxes():
     i, j = candidate_pairs(ca, sa, cb, sb)
     assert len(i) < 150 * 150 / 10  # the k-d tree leaves most pairs out
     iou = iou_3d_upright(ca[i], sa[i], ya[i], cb[j], sb[j], yb[j])
-    sparse = assign_max_iou(150, 150, i, j, iou, 0.01)
+    sparse, sparse_iou = assign_max_iou(150, 150, i, j, iou, 0.01)
     from scipy.optimize import linear_sum_assignment
 
     dense = np.zeros((150, 150))
     dense[i, j] = np.where(iou >= 0.01, iou, 0)
     r, c = linear_sum_assignment(dense, maximize=True)
     assert dense[sparse[:, 0], sparse[:, 1]].sum() == pytest.approx(dense[r, c].sum(), abs=1e-9)
+    np.testing.assert_array_equal(sparse_iou, dense[sparse[:, 0], sparse[:, 1]])
 
 
 def test_candidate_pairs_keep_every_overlapping_pair():

@@ -79,9 +79,6 @@ def with_moving_objects(scene: Scene) -> Scene:
         return scene
     first = tracks.sort_values("frame_id", kind="stable").groupby("object_id", sort=True).head(1)
     first = first[~first["object_id"].isin(scene.truth["object_id"])]
-    boxes = []
-    for r in first.itertuples(index=False):
-        c, s = np.cos(r.yaw), np.sin(r.yaw)
-        boxes.append(Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]]))  # fmt: skip
+    boxes = [Box3D.from_upright([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], r.yaw) for r in first.itertuples(index=False)]  # fmt: skip
     extra = boxes_to_table(boxes, scene.name, first["object_id"].tolist(), first["class"].tolist())
     return replace(scene, truth=pd.concat([scene.truth, extra], ignore_index=True))

@@ -52,7 +52,7 @@ def assign_max_iou(
 ) -> np.ndarray:
     """The one-to-one assignment of a[0..n_a) to b[0..n_b) maximising the summed IoU over the
     given pairs (others weigh 0); pairs below ``min_iou`` weigh 0. Returns (K, 2) matched
-    (a, b) index pairs, sorted by a."""
+    (a, b) index pairs, sorted by a, and their IoUs (K,)."""
     from scipy.optimize import (
         linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
     )
@@ -62,24 +62,25 @@ def assign_max_iou(
     keep = (iou >= min_iou) & (iou > 0)
     i, j, w = i[keep], j[keep], iou[keep]
     if not len(i):
-        return np.zeros((0, 2), np.int64)
+        return np.zeros((0, 2), np.int64), np.zeros(0)
     if n_a * n_b <= 4096:  # small: one dense problem is cheaper than finding components
         weights = np.zeros((n_a, n_b))
         weights[i, j] = w
         r, c = linear_sum_assignment(weights, maximize=True)
         hit = weights[r, c] > 0
-        return np.column_stack([r[hit], c[hit]]).astype(np.int64)
+        return np.column_stack([r[hit], c[hit]]).astype(np.int64), weights[r[hit], c[hit]]
     graph = coo_matrix((np.ones(len(i)), (i, n_a + j)), shape=(n_a + n_b, n_a + n_b))
     _, label = connected_components(graph, directed=False)
     component = label[i]
     order = np.argsort(component, kind="stable")
     i, j, w, component = i[order], j[order], w[order], component[order]
     bounds = np.flatnonzero(np.diff(component)) + 1
-    out = []
+    out, out_iou = [], []
     for start, stop in zip(np.r_[0, bounds], np.r_[bounds, len(i)], strict=True):
         ci, cj, cw = i[start:stop], j[start:stop], w[start:stop]
         if len(ci) == 1:
             out.append((ci[0], cj[0]))
+            out_iou.append(cw[0])
             continue
         rows, row_of = np.unique(ci, return_inverse=True)
         cols, col_of = np.unique(cj, return_inverse=True)
@@ -88,8 +89,10 @@ def assign_max_iou(
         r, c = linear_sum_assignment(weights, maximize=True)
         hit = weights[r, c] > 0
         out += list(zip(rows[r[hit]], cols[c[hit]], strict=True))
+        out_iou += weights[r[hit], c[hit]].tolist()
     matches = np.array(out, dtype=np.int64).reshape(-1, 2)
-    return matches[np.argsort(matches[:, 0], kind="stable")]
+    order = np.argsort(matches[:, 0], kind="stable")
+    return matches[order], np.asarray(out_iou, np.float64)[order]
 
 
 def assign_per_class(
@@ -135,11 +138,9 @@ def assign_per_class(
     for ia, ib, i, j in groups:
         iou = iou_all[start : start + len(i)]
         start += len(i)
-        m = assign_max_iou(len(ia), len(ib), i, j, iou, min_iou)
+        m, m_iou = assign_max_iou(len(ia), len(ib), i, j, iou, min_iou)
         if len(m):
-            weights = np.zeros((len(ia), len(ib)))
-            weights[i, j] = iou
-            ious.append(weights[m[:, 0], m[:, 1]])
+            ious.append(m_iou)
             out.append(np.column_stack([ia[m[:, 0]], ib[m[:, 1]]]))
     if not out:
         return np.zeros((0, 2), np.int64), np.zeros(0)

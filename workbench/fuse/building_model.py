@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.boxes import iou_3d_upright
+from workbench.structs import Box3D
 
 EVENTS = ("spawned", "merged", "updated", "dropped")
 
@@ -152,13 +153,12 @@ class BuildingModel:
         rows = []
         for k in range(len(self)):
             centre, size, yaw = self._box(k)
-            c, s = np.cos(yaw), np.sin(yaw)
             rows.append(
                 {
                     "scene": self.scene, "object_id": k, "class": self.label[k],
                     "cx": centre[0], "cy": centre[1], "cz": centre[2],
                     "sx": size[0], "sy": size[1], "sz": size[2], "yaw": yaw,
-                    "R": [c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0],
+                    "R": Box3D.from_upright(centre, size, yaw).R.reshape(9).tolist(),
                     "first_frame": self.first_frame[k], "last_frame": self.last_frame[k],
                     "n_detections": self.n_detections[k], "track_ids": list(self.track_ids[k]),
                 }

@@ -180,11 +180,9 @@ def anchor_boxes_world(
         raise ValueError(f"anchor_boxes_world: scale must be positive, got {scale}")
     T = np.asarray(T_world_from_cam, dtype=np.float64)
     yaw = upright_heading(T)
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     centres = anchors.center_cam @ T[:3, :3].T + T[:3, 3]
     return [
-        Box3D(centres[i], np.full(3, scale * anchors.side[i]), R) if ok else None
+        Box3D.from_upright(centres[i], np.full(3, scale * anchors.side[i]), yaw) if ok else None
         for i, ok in enumerate(anchors.valid)
     ]
 

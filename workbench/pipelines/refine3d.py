@@ -22,7 +22,7 @@ from workbench.boxes import iou_3d_upright
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
-from workbench.dataio.truth import read_truth_poses, read_truth_tracks
+from workbench.dataio.truth import read_truth_poses
 from workbench.lift import rgbd
 from workbench.models.config import from_dict
 from workbench.models.refine3d import (
@@ -49,21 +49,10 @@ from workbench.pipelines.training import (
     read_task_model,
     resume_state,
 )
-from workbench.pipelines.worksite import oracle_detections
+from workbench.pipelines.worksite import TruthBoxes, oracle_detections
 from workbench.structs import Box3D, Camera
 
 TASK = "refine3d"
-
-
-def _truth_box(truth, tracks, frame_id: int, object_id: int) -> Box3D | None:
-    if tracks is not None and (frame_id, object_id) in tracks.index:
-        m = tracks.loc[(frame_id, object_id)]
-        c, s = np.cos(m.yaw), np.sin(m.yaw)
-        return Box3D([m.cx, m.cy, m.cz], [m.sx, m.sy, m.sz], [[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    if object_id in truth.index:
-        t = truth.loc[object_id]
-        return Box3D([t.cx, t.cy, t.cz], [t.sx, t.sy, t.sz], np.reshape(t.R, (3, 3)))
-    return None
 
 
 def refine_samples(
@@ -80,9 +69,7 @@ def refine_samples(
     if scene.truth is None:
         raise ValueError(f"{scene_dir}: no truth/objects.parquet; refine3d trains on generated scenes")  # fmt: skip
     poses = read_truth_poses(scene_dir) or {}
-    tracks = read_truth_tracks(scene_dir)
-    tracks = tracks.set_index(["frame_id", "object_id"]) if tracks is not None else None
-    truth = scene.truth.set_index("object_id")
+    truth_box = TruthBoxes(scene)
     frames = [f for f in scene.frames if f.valid and f.depth_path][:: config.frame_step]
     keep_ids = {f.frame_id for f in frames}
     detections = oracle_detections(replace(scene, frames=tuple(frames)), oracle)
@@ -104,8 +91,9 @@ def refine_samples(
         b2 = dets[["x1", "y1", "x2", "y2"]].to_numpy(float)
         a = rgbd.frustum_anchors(b2, depth, camera, None, lift.min_depth_pixels, lift.border_px)
         cubes = rgbd.anchor_boxes_world(a, camera.T_world_from_cam)
-        ok = [i for i in np.flatnonzero(a.valid)
-              if _truth_box(truth, tracks, frame.frame_id, int(dets["truth_object_id"].iloc[i])) is not None]  # fmt: skip
+        truth_ids = dets["truth_object_id"].to_numpy()
+        hits = {i: truth_box(frame.frame_id, int(truth_ids[i])) for i in np.flatnonzero(a.valid)}
+        ok = [i for i, hit in hits.items() if hit is not None]
         if not ok:
             continue
         valid = [cubes[i] for i in ok]
@@ -113,7 +101,7 @@ def refine_samples(
         states.append(carving.state)
         rgbs.append(carving.rgb)
         for k, i in enumerate(ok):
-            box = _truth_box(truth, tracks, frame.frame_id, int(dets["truth_object_id"].iloc[i]))
+            box = hits[i][0]
             labels.append(str(dets["class"].iloc[i]))
             targets.append(rgbd.encode_box(valid[k], box))
             anchors.append([*valid[k].center, valid[k].size[0], valid[k].yaw])
@@ -144,11 +132,9 @@ def concat_samples(parts: list[RefineSamples]) -> RefineSamples:
 def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
     """(N,) IoU_vol of the boxes decoded from ``encodings`` with the samples' true boxes."""
     a = samples.anchors
-    centre = np.empty((len(a), 3))
-    for i in range(len(a)):
-        c, s = np.cos(a[i, 4]), np.sin(a[i, 4])
-        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        centre[i] = a[i, :3] + R @ (encodings[i, :3] * a[i, 3])
+    offset = encodings[:, :3] * a[:, 3:4]  # in the anchor's axes (x forward, y left, z up)
+    c, s = np.cos(a[:, 4]), np.sin(a[:, 4])
+    centre = a[:, :3] + np.column_stack([c * offset[:, 0] - s * offset[:, 1], s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])  # fmt: skip
     size = np.clip(encodings[:, 3:] * a[:, 3:4], 1e-6, None)
     t = samples.truth
     return iou_3d_upright(centre, size, a[:, 4], t[:, :3], t[:, 3:6], t[:, 6])
@@ -196,11 +182,10 @@ def train_refiner(
     optimizer = make_optimizer(model, config)
     if state.get("optimizer"):
         load_optimizer_tensors(optimizer, state["optimizer"])
-    grids_all = train
     hot_all = one_hot(train.labels, config.classes)
 
     def batch_loss(idx, generator):
-        grids = torch.from_numpy(grid_channels(grids_all.state[idx], grids_all.rgb[idx]))
+        grids = torch.from_numpy(grid_channels(train.state[idx], train.rgb[idx]))
         target = torch.from_numpy(train.targets[idx].astype(np.float32))
         if config.flip_augment:
             flip = torch.rand(len(idx), generator=generator) < 0.5

@@ -211,9 +211,9 @@ def run_worksite(
             tracks.append(state)
             _update_model(model, frame.frame_id, state, step, first_seen)
         else:
-            for row in kept.itertuples():
-                model.spawn(frame.frame_id, int(row.det_id), row[3], [row.cx, row.cy, row.cz],
-                            [row.sx, row.sy, row.sz], row.yaw)  # fmt: skip
+            for row in kept.to_dict("records"):
+                model.spawn(frame.frame_id, int(row["det_id"]), row["class"], [row["cx"], row["cy"], row["cz"]],
+                            [row["sx"], row["sy"], row["sz"]], row["yaw"])  # fmt: skip
         lifted.append(table)
         if bar is not None:
             bar.update()
@@ -234,13 +234,14 @@ def run_worksite(
 
 def _update_model(model: BuildingModel, frame_id: int, state: pd.DataFrame, step, first_seen) -> None:  # fmt: skip
     confirmed = set(step.confirmed.tolist())
-    for row in state[state["matched"] & state["confirmed"]].itertuples():
-        centre, size = [row.cx, row.cy, row.cz], [row.sx, row.sy, row.sz]
-        if row.track_id in confirmed:
-            first = first_seen.get(row.track_id, frame_id)  # the track's first detection
-            model.spawn(frame_id, row.track_id, row[3], centre, size, row.yaw, row.hits, first)
+    for row in state[state["matched"] & state["confirmed"]].to_dict("records"):
+        centre, size = [row["cx"], row["cy"], row["cz"]], [row["sx"], row["sy"], row["sz"]]
+        track_id = int(row["track_id"])
+        if track_id in confirmed:
+            first = first_seen.get(track_id, frame_id)  # the track's first detection
+            model.spawn(frame_id, track_id, row["class"], centre, size, row["yaw"], int(row["hits"]), first)  # fmt: skip
         else:
-            model.update(frame_id, row.track_id, centre, size)
+            model.update(frame_id, track_id, centre, size)
     for track_id in step.dropped.tolist():
         model.drop(frame_id, track_id)
 
@@ -330,44 +331,49 @@ def _summary(config, frames, lifted, tracks, model_table, model, evaluation, sec
     return out
 
 
+class TruthBoxes:
+    """The true world box of an object in a frame: a moving object's (truth/tracks.parquet)
+    at that frame, else the static truth table's; ``None`` for objects of neither."""
+
+    def __init__(self, scene: Scene):
+        self.static = scene.truth.set_index("object_id")
+        moving = read_truth_tracks(scene.root) if scene.root is not None else None
+        self.moving = moving.set_index(["frame_id", "object_id"]) if moving is not None else None
+
+    def __call__(self, frame_id: int, object_id: int) -> tuple[Box3D, str] | None:
+        if self.moving is not None and (frame_id, object_id) in self.moving.index:
+            m = self.moving.loc[(frame_id, object_id)]
+            return Box3D.from_upright([m.cx, m.cy, m.cz], [m.sx, m.sy, m.sz], m.yaw), m["class"]
+        if object_id in self.static.index:
+            t = self.static.loc[object_id]
+            return Box3D([t.cx, t.cy, t.cz], [t.sx, t.sy, t.sz], np.reshape(t.R, (3, 3))), t["class"]  # fmt: skip
+        return None
+
+
 def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame) -> pd.DataFrame:
-    """Per frame, the true world boxes of the objects it shows (truth_2d's objects): static
-    ones from the truth table, moving ones from truth/tracks.parquet at that frame. Columns:
-    the box table's, with ``scene`` = "<scene>/<frame_id>" so that matching stays per frame."""
-    truth = scene.truth.set_index("object_id")
-    moving = read_truth_tracks(scene.root) if scene.root is not None else None
-    moving = moving.set_index(["frame_id", "object_id"]) if moving is not None else None
-    rows = []
-    for r in truth_2d.itertuples(index=False):
-        if moving is not None and (r.frame_id, r.object_id) in moving.index:
-            m = moving.loc[(r.frame_id, r.object_id)]
-            box, label = Box3D([m.cx, m.cy, m.cz], [m.sx, m.sy, m.sz], _rz(m.yaw)), m["class"]
-        elif r.object_id in truth.index:
-            t = truth.loc[r.object_id]
-            box, label = Box3D([t.cx, t.cy, t.cz], [t.sx, t.sy, t.sz], np.reshape(t.R, (3, 3))), t["class"]  # fmt: skip
-        else:
-            continue
-        rows.append((f"{scene.name}/{r.frame_id}", r.object_id, label, box))
-    if not rows:
-        return boxes_to_table([], scene.name, [], [])
-    tables = [boxes_to_table([b], s, [o], [c]) for s, o, c, b in rows]
-    return pd.concat(tables, ignore_index=True)
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    """Per frame, the true world boxes of the objects it shows (truth_2d's objects, by
+    ``TruthBoxes``). Columns: the box table's, with ``scene`` = "<scene>/<frame_id>" so that
+    matching stays per frame."""
+    lookup = TruthBoxes(scene)
+    rows = [(f, o, lookup(f, o)) for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True)]  # fmt: skip
+    rows = [(f, o, hit) for f, o, hit in rows if hit is not None]
+    table = boxes_to_table([h[0] for _, _, h in rows], scene.name, [o for _, o, _ in rows], [h[1] for _, _, h in rows])  # fmt: skip
+    table["scene"] = [f"{scene.name}/{f}" for f, _, _ in rows]
+    return table
 
 
 def lifted_as_detections(scene: Scene, lifted: pd.DataFrame) -> pd.DataFrame:
     """The lifted boxes as a 3D detection table for ``evaluate.metrics3d.evaluate_3d`` (per
     frame scenes, as ``truth_boxes_per_frame``); refused detections are left out."""
     kept = lifted[lifted["reason"] == ""].reset_index(drop=True)
-    out = kept[["class", "score", "cx", "cy", "cz", "sx", "sy", "sz", "yaw"]].copy()
-    out.insert(0, "scene", [f"{scene.name}/{f}" for f in kept["frame_id"]])
-    out.insert(1, "object_id", kept["det_id"].to_numpy())
-    out["R"] = [_rz(y).reshape(9).tolist() for y in kept["yaw"]]
-    return out
+    boxes = [
+        Box3D.from_upright([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], r.yaw)
+        for r in kept.itertuples(index=False)
+    ]
+    table = boxes_to_table(boxes, scene.name, kept["det_id"].tolist(), kept["class"].tolist(),
+                           score=kept["score"].tolist())  # fmt: skip
+    table["scene"] = [f"{scene.name}/{f}" for f in kept["frame_id"]]
+    return table
 
 
 def write_worksite(out_dir, result: WorksiteResult, inputs=(), extra: dict | None = None):

@@ -57,13 +57,9 @@ def track_colors(track_ids) -> np.ndarray:
     return np.array([track_color(int(t)) for t in np.asarray(track_ids).reshape(-1)], np.uint8).reshape(-1, 3)  # fmt: skip
 
 
-def _rz(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rows_as_boxes(rows) -> list[Box3D]:
-    return [Box3D([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], _rz(r.yaw)) for r in rows.itertuples(index=False)]  # fmt: skip
+def _rows_as_boxes(rows: list[dict]) -> list[Box3D]:
+    """Upright boxes of table rows (records with cx..sz, yaw)."""
+    return [Box3D.from_upright([r["cx"], r["cy"], r["cz"]], [r["sx"], r["sy"], r["sz"]], r["yaw"]) for r in rows]  # fmt: skip
 
 
 def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 1) -> None:
@@ -96,14 +92,14 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
     tracks = result.tracks
     events = result.events
     model_rows = events.sort_values("frame_id", kind="stable") if len(events) else events
-    objects: dict[int, tuple] = {}
+    objects: dict[int, dict] = {}  # object id -> its latest event (the box after it)
     by_frame_lifted = dict(list(lifted.groupby("frame_id"))) if len(lifted) else {}
     by_frame_tracks = dict(list(tracks.groupby("frame_id"))) if len(tracks) else {}
     by_frame_events = dict(list(model_rows.groupby("frame_id"))) if len(model_rows) else {}
     for k, frame in enumerate(frames):
         fid = frame.frame_id
-        for row in by_frame_events.get(fid, model_rows.iloc[:0]).itertuples(index=False):
-            objects[int(row.object_id)] = row
+        for row in by_frame_events.get(fid, model_rows.iloc[:0]).to_dict("records"):
+            objects[int(row["object_id"])] = row
         if k % frame_step:
             continue
         rec.set_time("frame", sequence=fid)
@@ -120,16 +116,16 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
         else:
             rec.log("world/camera/image/detections", rr.Clear(recursive=False))
         good = dets[dets["reason"] == ""]
-        log_boxes(rec, "world/lifted", _rows_as_boxes(good), good["class"].tolist(), colors=[PREDICTED])  # fmt: skip
+        log_boxes(rec, "world/lifted", _rows_as_boxes(good.to_dict("records")), good["class"].tolist(), colors=[PREDICTED])  # fmt: skip
         anchored = dets[np.isfinite(dets["anchor_side"].to_numpy(float))]
-        cubes = [Box3D([r.anchor_x, r.anchor_y, r.anchor_z], [r.anchor_side] * 3, _rz(heading))
+        cubes = [Box3D.from_upright([r.anchor_x, r.anchor_y, r.anchor_z], [r.anchor_side] * 3, heading)
                  for r in anchored.itertuples(index=False)]  # fmt: skip
         log_boxes(rec, "world/anchors", cubes, colors=[NEUTRAL], radius=0.005)
         live = by_frame_tracks.get(fid)
         if live is not None and len(live):
             shown = live[live["matched"]]
             log_boxes(
-                rec, "world/tracks", _rows_as_boxes(shown),
+                rec, "world/tracks", _rows_as_boxes(shown.to_dict("records")),
                 [f"{c} #{t}" + ("" if ok else " (tentative)") for c, t, ok in zip(shown["class"], shown["track_id"], shown["confirmed"], strict=True)],
                 colors=track_colors(shown["track_id"]), radius=0.015,
             )  # fmt: skip
@@ -137,19 +133,9 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
         else:
             log_boxes(rec, "world/tracks", [])
         model = list(objects.values())
-        log_boxes(rec, "world/model", _rows_as_boxes(_Rows(model)),
-                  [f"{r[4]} {r[2]}" for r in model], colors=[KEPT], radius=0.02)  # fmt: skip
+        log_boxes(rec, "world/model", _rows_as_boxes(model),
+                  [f"{r['class']} {r['object_id']}" for r in model], colors=[KEPT], radius=0.02)  # fmt: skip
         rec.log("counts/objects", rr.Scalars(float(len(model))))
-
-
-class _Rows:
-    """Event rows (namedtuples) as something with itertuples, for ``_rows_as_boxes``."""
-
-    def __init__(self, rows):
-        self.rows = rows
-
-    def itertuples(self, index=False):
-        return iter(self.rows)
 
 
 def record_worksite(scene, result, path, images=None, truth=None, frame_step: int = 1) -> Path:
