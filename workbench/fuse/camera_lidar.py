@@ -1,0 +1,219 @@
+"""Camera + lidar fusion of an object's yaw and ground position (the ship thesis, Section
+3.5, Eq. 3.26-3.40, with the parameters of Section 4.3.3).
+
+State per track (yaw, x, z, yaw rate, u, v): the constant-velocity model of Eq. 3.32-3.33,
+which is ``fuse.kalman``'s constant-velocity model in three dimensions (yaw, x, z), so the
+same batched ``predict`` / ``update`` run both this filter and the worksite tracker.
+Q is Eq. 3.36-3.37, G diag(sigma_a^2) G^T with one acceleration standard deviation per axis
+(the thesis sets all three to 0.1; it calls them variances but squares them in Eq. 3.36, so
+here they are standard deviations); the initial P is Eq. 3.38 with Eq. 4.10's values. Each
+sensor measures (yaw, x, z) with C_i = [I 0] (Eq. 3.39); the measurements present in a frame
+are stacked, C = [C_1; C_2] with the block-diagonal R = diag(R_1, R_2) (Eq. 3.40, 4.12). A
+frame with only one sensor updates with that sensor's rows alone.
+
+Yaw is an angle: each measured yaw is unwrapped to within pi of the track's predicted yaw
+before the update (the thesis does not say; without it a track crossing +-pi jumps by
+2 pi), and the filtered yaw is reported wrapped to [-pi, pi).
+
+Association is not part of this module: ``FusionFilter.step`` takes measurements keyed by
+track id (the tracker's ids, or truth ids in the KITTI check).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from workbench.fuse import kalman
+
+SENSORS = ("camera", "lidar")
+MEASURED = ("yaw", "x", "z")
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Diagonal measurement variances (yaw rad^2, x m^2, z m^2) of the camera (R_1) and the
+    lidar (R_2)."""
+
+    camera: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    lidar: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+def _thesis_noise() -> dict[str, SensorNoise]:
+    # Eq. 4.11: the camera is trusted less for cyclists.
+    return {"default": SensorNoise(), "Cyclist": SensorNoise(camera=(10.0, 10.0, 10.0))}
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """dt (s) between frames; acceleration_std (yaw rad/s^2, x and z m/s^2) for Q;
+    initial_variance: Eq. 3.38's diagonal of P; noise: SensorNoise per class, "default" for
+    the rest; max_misses: frames without a measurement before a track is dropped."""
+
+    dt: float = 0.1
+    acceleration_std: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    initial_variance: tuple[float, ...] = (1.0, 1.0, 1.0, 100.0, 100.0, 100.0)
+    noise: dict[str, SensorNoise] = field(default_factory=_thesis_noise)
+    max_misses: int = 3
+
+    def __post_init__(self):
+        if self.dt <= 0:
+            raise ValueError(f"FusionConfig.dt must be positive, got {self.dt}")
+        if len(self.initial_variance) != 6 or min(self.initial_variance) <= 0:
+            raise ValueError("FusionConfig.initial_variance must be 6 positive variances")
+        if "default" not in self.noise:
+            raise ValueError("FusionConfig.noise needs a 'default' entry")
+
+    def sensor_noise(self, class_name: str) -> SensorNoise:
+        return self.noise.get(class_name, self.noise["default"])
+
+
+def process_noise(dt: float, acceleration_std) -> np.ndarray:
+    """Eq. 3.37: Q (6, 6) for the state (yaw, x, z, yaw rate, u, v)."""
+    G = np.vstack([0.5 * dt**2 * np.eye(3), dt * np.eye(3)])  # Eq. 3.34
+    return G @ np.diag(np.asarray(acceleration_std, dtype=np.float64) ** 2) @ G.T
+
+
+def observation(n_sensors: int) -> np.ndarray:
+    """Eq. 3.39-3.40: C (3 n, 6), one [I 0] block per sensor."""
+    return np.vstack([kalman.position_observation(3)] * n_sensors)
+
+
+def unwrap_to(angle: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Each angle plus the multiple of 2 pi that brings it within pi of its reference."""
+    return reference + (angle - reference + np.pi) % (2 * np.pi) - np.pi
+
+
+def measurement_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """Check a measurement table: track_id, class, and per sensor camera_yaw, camera_x,
+    camera_z, lidar_yaw, lidar_x, lidar_z (NaN: that sensor did not see it this frame)."""
+    needed = ["track_id", "class"] + [f"{s}_{m}" for s in SENSORS for m in MEASURED]
+    missing = [c for c in needed if c not in rows.columns]
+    if missing:
+        raise ValueError(f"fusion measurements: missing columns {missing}")
+    if rows["track_id"].duplicated().any():
+        raise ValueError("fusion measurements: a track id appears twice in one frame")
+    for sensor in SENSORS:
+        values = rows[[f"{sensor}_{m}" for m in MEASURED]].to_numpy(float)
+        if np.any(np.isnan(values).any(axis=1) & ~np.isnan(values).all(axis=1)):
+            raise ValueError(f"fusion measurements: {sensor} has a partly missing (yaw, x, z)")
+        if np.isinf(values).any():
+            raise ValueError(f"fusion measurements: {sensor} has infinite values")
+    return rows
+
+
+class FusionFilter:
+    """One thesis filter per track id, all predicted and updated as one batch."""
+
+    def __init__(self, config: FusionConfig = FusionConfig()):
+        self.config = config
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.classes = np.zeros(0, dtype=object)
+        self.x = np.zeros((0, 6))
+        self.P = np.zeros((0, 6, 6))
+        self.misses = np.zeros(0, dtype=np.int64)
+        self._F = kalman.constant_velocity_transition(config.dt, 3)
+        self._Q = process_noise(config.dt, config.acceleration_std)
+
+    def _noise(self, classes, sensors: tuple[str, ...]) -> np.ndarray:
+        """(T, 3 s, 3 s) block-diagonal R for the given sensors (Eq. 4.12)."""
+        blocks = []
+        for name in classes:
+            noise = self.config.sensor_noise(name)
+            blocks.append(np.diag(np.concatenate([getattr(noise, s) for s in sensors])))
+        return np.array(blocks).reshape(len(classes), 3 * len(sensors), 3 * len(sensors))
+
+    def step(self, measurements: pd.DataFrame) -> pd.DataFrame:
+        """Predict every track one frame, update those measured, start tracks for new ids,
+        drop tracks unmeasured for more than max_misses frames. Returns the state table:
+        track_id, class, yaw, x, z, yaw_rate, u, v, sensors ("camera+lidar" | ... | "")."""
+        measurements = measurement_table(measurements)
+        if len(self.ids):
+            self.x, self.P = kalman.predict(self.x, self.P, self._F, self._Q)
+        index = {int(t): k for k, t in enumerate(self.ids)}
+        used = np.full(len(self.ids), "", dtype=object)
+        measured = np.zeros(len(self.ids), dtype=bool)
+        groups: dict[tuple[str, ...], list[tuple[int, np.ndarray]]] = {}
+        new_rows = []
+        values = {
+            s: measurements[[f"{s}_{m}" for m in MEASURED]].to_numpy(np.float64) for s in SENSORS
+        }
+        classes = measurements["class"].to_numpy(object)
+        for i, track_id in enumerate(measurements["track_id"].to_numpy(np.int64)):
+            present = tuple(s for s in SENSORS if np.isfinite(values[s][i]).all())
+            if not present:
+                continue
+            z = np.concatenate([values[s][i] for s in present])
+            k = index.get(int(track_id))
+            if k is None:
+                new_rows.append((int(track_id), classes[i], z, present))
+                continue
+            groups.setdefault(present, []).append((k, z))
+            used[k], measured[k] = "+".join(present), True
+        for sensors, items in groups.items():
+            rows = np.array([k for k, _ in items])
+            z = np.array([z for _, z in items])
+            for s in range(len(sensors)):
+                z[:, 3 * s] = unwrap_to(z[:, 3 * s], self.x[rows, 0])
+            R = self._noise(self.classes[rows], sensors)
+            x, P = kalman.update(self.x[rows], self.P[rows], z, observation(len(sensors)), R)
+            self.x[rows], self.P[rows] = x, P
+        self.misses = np.where(measured, 0, self.misses + 1)
+        keep = self.misses <= self.config.max_misses
+        self.ids, self.classes, self.x, self.P = self.ids[keep], self.classes[keep], self.x[keep], self.P[keep]  # fmt: skip
+        self.misses, used = self.misses[keep], used[keep]
+        if new_rows:
+            self._start(new_rows)
+            used = np.concatenate([used, ["+".join(r[3]) for r in new_rows]])
+        return self.state_table(used)
+
+    def _start(self, rows) -> None:
+        """New tracks: the first measurement (the lidar's where both sensors saw it, being
+        the more precise by default), zero velocities, Eq. 3.38's P."""
+        x = np.zeros((len(rows), 6))
+        for i, (_, _, z, present) in enumerate(rows):
+            first = present.index("lidar") if "lidar" in present else 0
+            x[i, :3] = z[3 * first : 3 * first + 3]
+        P = np.broadcast_to(np.diag(self.config.initial_variance), (len(rows), 6, 6)).copy()
+        self.ids = np.concatenate([self.ids, [r[0] for r in rows]]).astype(np.int64)
+        self.classes = np.concatenate([self.classes, np.array([r[1] for r in rows], dtype=object)])
+        self.x, self.P = np.concatenate([self.x, x]), np.concatenate([self.P, P])
+        self.misses = np.concatenate([self.misses, np.zeros(len(rows), dtype=np.int64)])
+
+    def state_table(self, sensors=None) -> pd.DataFrame:
+        """The tracks' current states (yaw wrapped to [-pi, pi))."""
+        table = pd.DataFrame(
+            {
+                "track_id": self.ids,
+                "class": self.classes,
+                "yaw": (self.x[:, 0] + np.pi) % (2 * np.pi) - np.pi,
+                "x": self.x[:, 1],
+                "z": self.x[:, 2],
+                "yaw_rate": self.x[:, 3],
+                "u": self.x[:, 4],
+                "v": self.x[:, 5],
+            }
+        )
+        table["sensors"] = sensors if sensors is not None else ""
+        return table
+
+
+def fuse_sequence(measurements: pd.DataFrame, config: FusionConfig = FusionConfig()) -> pd.DataFrame:
+    """Run the filter over a table with a frame_id column (and the measurement columns),
+    frame by frame in order; returns the states with frame_id, one row per live track."""
+    if "frame_id" not in measurements.columns:
+        raise ValueError("fusion measurements: missing column 'frame_id'")
+    fusion = FusionFilter(config)
+    out = []
+    frames = np.sort(measurements["frame_id"].unique())
+    by_frame = dict(tuple(measurements.groupby("frame_id", sort=True)))
+    for frame in range(int(frames[0]), int(frames[-1]) + 1) if len(frames) else ():
+        rows = by_frame.get(frame, measurements.iloc[:0])
+        states = fusion.step(rows)
+        states.insert(0, "frame_id", frame)
+        out.append(states)
+    if not out:
+        return FusionFilter(config).state_table().assign(frame_id=np.zeros(0, np.int64))
+    return pd.concat(out, ignore_index=True)
