@@ -60,7 +60,9 @@ def test_filter_equals_filterpy_with_stacked_and_single_sensors(seed):
         states = fusion.step(pd.DataFrame([row]))
         if pattern == 3 and step:
             assert states["sensors"].iloc[0] == ""
-        np.testing.assert_allclose(fusion.x[0], kf.x[:, 0], rtol=1e-9, atol=1e-12, err_msg=f"step {step}")
+        np.testing.assert_allclose(
+            fusion.x[0], kf.x[:, 0], rtol=1e-9, atol=1e-12, err_msg=f"step {step}"
+        )
         np.testing.assert_allclose(fusion.P[0], kf.P, rtol=1e-9, atol=1e-12)
 
 

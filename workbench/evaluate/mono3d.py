@@ -70,7 +70,9 @@ def detection_table(rows: pd.DataFrame, by: str = "class") -> pd.DataFrame:
                 "n_refused": int((~ok).sum()),
                 "OS": os_,
                 "OE_deg": orientation_error_deg(os_),
-                "MSE_d": mse_per_axis(group[["h", "w", "l"]], group[["true_h", "true_w", "true_l"]]),
+                "MSE_d": mse_per_axis(
+                    group[["h", "w", "l"]], group[["true_h", "true_w", "true_l"]]
+                ),
                 "MSE_t": mse_per_axis(loc, true_loc) if len(g) else math.nan,
                 "median_m": float(np.median(err)) if len(g) else math.nan,
                 "p90_m": float(np.percentile(err, 90)) if len(g) else math.nan,
@@ -89,7 +91,9 @@ def fusion_table(states: pd.DataFrame, by: str = "class") -> pd.DataFrame:
                 by: name,
                 "source": source,
                 "n": len(g),
-                "angle_error_deg": float(np.degrees(np.abs(angle_difference(g["yaw"], g["true_yaw"])).mean())),  # fmt: skip
+                "angle_error_deg": float(
+                    np.degrees(np.abs(angle_difference(g["yaw"], g["true_yaw"])).mean())
+                ),  # fmt: skip
                 "MSE_x": float(np.mean((g["x"] - g["true_x"]) ** 2)),
                 "MSE_z": float(np.mean((g["z"] - g["true_z"]) ** 2)),
             }
@@ -115,7 +119,11 @@ def camera_noise(class_name: str, scale: float = 1.0) -> tuple[float, float]:
 
 
 def simulate_camera(
-    classes: np.ndarray, yaw: np.ndarray, hwl: np.ndarray, rng: np.random.Generator, scale: float = 1.0
+    classes: np.ndarray,
+    yaw: np.ndarray,
+    hwl: np.ndarray,
+    rng: np.random.Generator,
+    scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Noisy (yaw (N,), hwl (N, 3)) as MultiBin would give them (Table 4.2's errors)."""
     noise = np.array([camera_noise(c, scale) for c in classes]).reshape(-1, 2)
@@ -125,7 +133,10 @@ def simulate_camera(
 
 
 def simulate_lidar(
-    yaw: np.ndarray, xz: np.ndarray, rng: np.random.Generator, sensors: SimulatedSensors = SimulatedSensors()
+    yaw: np.ndarray,
+    xz: np.ndarray,
+    rng: np.random.Generator,
+    sensors: SimulatedSensors = SimulatedSensors(),
 ) -> tuple[np.ndarray, np.ndarray]:
     """Section 4.1.4: (yaw, (x, z)) + uniform errors of +-2 deg and +-30 cm."""
     a = math.radians(sensors.lidar_angle_deg)

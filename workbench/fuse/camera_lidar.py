@@ -200,7 +200,9 @@ class FusionFilter:
         return table
 
 
-def fuse_sequence(measurements: pd.DataFrame, config: FusionConfig = FusionConfig()) -> pd.DataFrame:
+def fuse_sequence(
+    measurements: pd.DataFrame, config: FusionConfig = FusionConfig()
+) -> pd.DataFrame:
     """Run the filter over a table with a frame_id column (and the measurement columns),
     frame by frame in order; returns the states with frame_id, one row per live track."""
     if "frame_id" not in measurements.columns:

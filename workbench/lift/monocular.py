@@ -86,7 +86,9 @@ def configuration_table(configurations: int = 256) -> np.ndarray:
     elif configurations == 256:
         choices = (BOTTOM_CORNERS, TOP_CORNERS, BOTTOM_CORNERS, BOTTOM_CORNERS)
     else:
-        raise ValueError(f"configurations must be one of {CONFIGURATION_SETS}, got {configurations}")
+        raise ValueError(
+            f"configurations must be one of {CONFIGURATION_SETS}, got {configurations}"
+        )
     return np.array(list(itertools.product(*choices)), dtype=np.int64)
 
 
@@ -110,7 +112,9 @@ def box_corners(hwl: np.ndarray, rotation_y: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nkj->nki", R, local)
 
 
-def truncated_sides(boxes_2d: np.ndarray, image_size: tuple[int, int], border_px: float) -> np.ndarray:
+def truncated_sides(
+    boxes_2d: np.ndarray, image_size: tuple[int, int], border_px: float
+) -> np.ndarray:
     """(N, 4) boxes, image (width, height) -> (N, 4) bool: the side touches the image border."""
     width, height = image_size
     b = np.asarray(boxes_2d, dtype=np.float64).reshape(-1, 4)

@@ -26,11 +26,12 @@ def clean_labels(labels: pd.DataFrame, classes=CLASSES) -> pd.DataFrame:
 def translation_check(
     labels: pd.DataFrame,
     P: np.ndarray,
-    config: MonocularConfig = MonocularConfig(),
+    config: MonocularConfig | None = None,
     image_size: tuple[int, int] | None = None,
 ) -> pd.DataFrame:
     """Per label: the solved location from its 2D box, true h w l and rotation_y; its error,
     the error of the candidate nearest the truth, and whether the choice was that one."""
+    config = config or MonocularConfig()
     boxes = labels[["x1", "y1", "x2", "y2"]].to_numpy(float)
     hwl = labels[["h", "w", "l"]].to_numpy(float)
     truth = labels[["x", "y", "z"]].to_numpy(float)
@@ -83,11 +84,12 @@ def simulated_measurements(
     P: np.ndarray,
     image_size: tuple[int, int],
     seed: int = 0,
-    sensors: SimulatedSensors = SimulatedSensors(),
-    config: MonocularConfig = MonocularConfig(),
+    sensors: SimulatedSensors | None = None,
+    config: MonocularConfig | None = None,
 ) -> pd.DataFrame:
     """Tracking labels (frame, track_id, ...) -> per label the camera measurement (noisy yaw
     and dimensions, translation from the 2D box: NaN where refused) and the lidar one."""
+    config, sensors = config or MonocularConfig(), sensors or SimulatedSensors()
     rng = np.random.default_rng(seed)
     labels = labels[labels["type"].isin(CLASSES) & (labels["track_id"] >= 0)].reset_index(drop=True)
     classes = labels["type"].to_numpy(object)
@@ -130,8 +132,9 @@ def fusion_check(measurements: pd.DataFrame, config: FusionConfig) -> pd.DataFra
     )
 
 
-
-def acceleration_std_from_tracks(labels: pd.DataFrame, dt: float = 0.1) -> tuple[float, float, float]:
+def acceleration_std_from_tracks(
+    labels: pd.DataFrame, dt: float = 0.1
+) -> tuple[float, float, float]:
     """RMS second differences / dt^2 of (rotation_y, x, z) over consecutive frames of each
     true track: a process noise matched to a sequence's dynamics in the camera frame (the
     thesis' 0.1 fits a straight drive; an ego turn sweeps objects sideways at metres per
