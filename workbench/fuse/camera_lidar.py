@@ -67,6 +67,7 @@ class FusionConfig:
             raise ValueError("FusionConfig.noise needs a 'default' entry")
 
     def sensor_noise(self, class_name: str) -> SensorNoise:
+        """The class's SensorNoise, or the "default" one."""
         return self.noise.get(class_name, self.noise["default"])
 
 
