@@ -2,7 +2,7 @@
 dataclass, PRESETS ("tiny" for tests, "default" for `make labels`) and
 ``main(config, out_dir) -> Path`` writing a scene folder, deterministic by seed."""
 
-RECIPES = ("indoor_rooms", "reef_survey", "worksite_rgbd")
+RECIPES = ("indoor_rooms", "reef_survey", "worksite_rgbd", "harbour")
 
 
 def load(name: str):

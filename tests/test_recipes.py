@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import data_recipes
-from data_recipes import indoor_rooms, reef_survey, worksite_rgbd
+from data_recipes import harbour, indoor_rooms, reef_survey, worksite_rgbd
 from data_recipes.common import Degradation
 from workbench.box_table import boxes_from_table
 from workbench.dataio.frame_images import frame_image_path
@@ -32,7 +32,13 @@ def test_same_seed_same_bytes_different_seed_differs(name, tmp_path):
     bytes_c = folder_bytes(c)
     assert bytes_c["mesh.ply"] != bytes_a["mesh.ply"]
     scene = read_scene(a)
-    assert scene.truth is not None and len(scene.truth) >= 5 and len(scene.frames) >= 4
+    assert scene.truth is not None and len(scene.frames) >= 4
+    moving = set()
+    if (a / "truth" / "tracks.parquet").exists():  # people in the worksite, ships in the harbour
+        import pandas as pd
+
+        moving = set(pd.read_parquet(a / "truth" / "tracks.parquet")["object_id"])
+    assert len(set(scene.truth["object_id"]) | moving) >= 5
     frame = scene.frames[0]
     depth = read_depth(frame_image_path(scene, frame, "depth"), scene.depth_scale)
     instance = read_instance(frame_image_path(scene, frame, "instance"))
@@ -42,11 +48,7 @@ def test_same_seed_same_bytes_different_seed_differs(name, tmp_path):
         == (frame.camera.intrinsics.height, frame.camera.intrinsics.width)
     )
     assert (depth > 0).mean() > 0.3
-    known = set(scene.truth["object_id"])
-    if (a / "truth" / "tracks.parquet").exists():  # people walking through the worksite
-        import pandas as pd
-
-        known |= set(pd.read_parquet(a / "truth" / "tracks.parquet")["object_id"])
+    known = set(scene.truth["object_id"]) | moving
     assert set(np.unique(instance)) - {-1} <= known
 
 
@@ -150,3 +152,39 @@ def test_worksite_odometry_drifts_and_object_appears(tmp_path):
     assert added_id not in mesh_ids  # the prior map predates the added object
     tracks = pd.read_parquet(out / "truth" / "tracks.parquet")
     assert len(tracks) == 12 * config.n_people
+
+
+def test_harbour_tracks_lidar_and_timeline(tmp_path):
+    import pandas as pd
+
+    from workbench.dataio.lidar import read_scan, read_scan_index
+    from workbench.structs import Box3D
+
+    config = harbour.PRESETS["tiny"]
+    out = harbour.main(config, tmp_path / "hb")
+    scene = read_scene(out)
+    tracks = pd.read_parquet(out / "truth" / "tracks.parquet")
+    assert len(tracks) == config.n_frames * (config.n_ships + config.n_small_craft)
+    index = read_scan_index(out)
+    assert index["frame_id"].tolist() == [f.frame_id for f in scene.frames]
+    assert index["timestamp"].tolist() == [f.timestamp for f in scene.frames]  # one timeline
+    _, _, objects = harbour.build_scene(config)
+    meshes = {obj.instance_id: (obj, track) for obj, track, _ in objects}
+    hits = 0
+    for row in index.itertuples(index=False):
+        scan = read_scan(out, row._asdict())
+        world = scan.points_world()
+        boxes = tracks[tracks["frame_id"] == row.frame_id].set_index("object_id")
+        for object_id in set(np.unique(scan.truth_instance)) & set(boxes.index):
+            b = boxes.loc[object_id]
+            box = Box3D.from_upright([b.cx, b.cy, b.cz], [b.sx, b.sy, b.sz], b.yaw)
+            local = (world[scan.truth_instance == object_id] - box.center) @ box.R
+            assert np.all(np.abs(local) <= box.size / 2 + 5 * config.lidar_range_std + 1e-3)
+            hits += 1
+        # The box is tight around the posed mesh (exact truth).
+        for object_id, (obj, track) in meshes.items():
+            x, y, heading = track.pose(row.timestamp)
+            b = boxes.loc[object_id]
+            assert np.isclose(b.yaw, heading) and np.isclose(b.cz - b.sz / 2, 0.0, atol=1e-9)
+        assert (scan.truth_instance < 0).mean() < 0.2  # the sea returns little
+    assert hits > 0

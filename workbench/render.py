@@ -295,6 +295,23 @@ class Renderer:
             answer["primitive_normals"].numpy(),
         )
 
+    def cast_scene(
+        self, rays: np.ndarray, movable: list[tuple[MovableMesh, np.ndarray]] = ()
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cast (R, 6) float32 rays (origin, direction) at the mesh and the movable objects
+        at their poses: (R,) hit parameter t (inf: no hit; the range when the directions are
+        unit vectors) and (R,) instance id of what was hit (-1: nothing or unlabelled)."""
+        rays = np.ascontiguousarray(rays, dtype=np.float32)
+        t_hit, prim, _ = self.cast(rays)
+        instance = np.take(self.face_instance, prim.view(np.int32))
+        t_hit = t_hit.copy()
+        for obj, T_world_from_obj in movable:
+            t_obj, _ = self._cast_movable(obj, rays, np.asarray(T_world_from_obj, np.float64))
+            closer = t_obj < t_hit
+            t_hit[closer] = t_obj[closer]
+            instance[closer] = obj.instance_id
+        return t_hit, instance
+
     def render(
         self,
         camera: Camera,
