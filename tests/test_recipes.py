@@ -186,5 +186,10 @@ def test_harbour_tracks_lidar_and_timeline(tmp_path):
             x, y, heading = track.pose(row.timestamp)
             b = boxes.loc[object_id]
             assert np.isclose(b.yaw, heading) and np.isclose(b.cz - b.sz / 2, 0.0, atol=1e-9)
+            c, s = np.cos(heading), np.sin(heading)
+            world = obj.vertices @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + [x, y, 0]
+            box = Box3D.from_upright([b.cx, b.cy, b.cz], [b.sx, b.sy, b.sz], b.yaw)
+            local = (world - box.center) @ box.R
+            np.testing.assert_allclose(np.abs(local).max(axis=0), box.size / 2, atol=1e-6)
         assert (scan.truth_instance < 0).mean() < 0.2  # the sea returns little
     assert hits > 0
