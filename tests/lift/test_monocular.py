@@ -173,3 +173,28 @@ def test_bad_inputs_raise():
         mono.kitti_translation([[0, 0, 10, 10]], [[1, 0, 1]], [0], P)
     with pytest.raises(ValueError, match="criterion"):
         mono.MonocularConfig(criterion="closest")
+
+
+def test_world_camera_box_round_trip_and_projection():
+    from workbench.structs import Box3D
+    from workbench.transforms import invert_pose, pose_from_Rt
+
+    body_to_cam = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    yaw_cam = 0.3
+    Rz = np.array([[np.cos(yaw_cam), -np.sin(yaw_cam), 0], [np.sin(yaw_cam), np.cos(yaw_cam), 0], [0, 0, 1]])  # fmt: skip
+    T_world_from_cam = pose_from_Rt(Rz @ body_to_cam.T, [5.0, -2.0, 8.0])
+    center = np.array([[60.0, 10.0, 4.0], [30.0, -5.0, 1.0]])
+    size = np.array([[30.0, 10.0, 8.0], [8.0, 3.0, 2.0]])
+    yaw = np.array([1.0, -2.5])
+    hwl, loc, ry = mono.camera_boxes_from_upright(center, size, yaw, invert_pose(T_world_from_cam))
+    # The KITTI box's corners are the world box's corners seen from the camera.
+    for i in range(2):
+        world = Box3D.from_upright(center[i], size[i], yaw[i]).corners()
+        cam = (world - T_world_from_cam[:3, 3]) @ T_world_from_cam[:3, :3]
+        ours = mono.box_corners(hwl[i][None], [ry[i]])[0] + loc[i]
+        distance = np.linalg.norm(ours[:, None] - cam[None], axis=-1)
+        assert np.all(distance.min(axis=1) < 1e-9) and np.all(distance.min(axis=0) < 1e-9)
+    c2, s2, y2 = mono.upright_from_camera_boxes(hwl, loc, ry, T_world_from_cam)
+    np.testing.assert_allclose(c2, center, atol=1e-9)
+    np.testing.assert_allclose(s2, size, atol=1e-12)
+    np.testing.assert_allclose(mono.wrap_angle(y2 - yaw), 0, atol=1e-12)

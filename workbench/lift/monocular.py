@@ -334,3 +334,40 @@ def kitti_translation(
     the reprojection fit; NaN rows where no candidate lies in front of the camera."""
     config = MonocularConfig(configurations=configurations)
     return solve_translation(boxes_2d, hwl, rotation_y, P, config).location
+
+
+def camera_boxes_from_upright(
+    center: np.ndarray, size: np.ndarray, yaw: np.ndarray, T_cam_from_world: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upright world boxes (z up: centre (N, 3), size (N, 3) along (length, width, height),
+    yaw (N,)) in a level camera's frame, KITTI's way: hwl (N, 3), location (N, 3) (bottom
+    centre) and rotation_y (N,) (the heading's angle about the camera's y axis). For a
+    camera that is not level the yaw is that of the heading's projection."""
+    center, size = np.asarray(center, float).reshape(-1, 3), np.asarray(size, float).reshape(-1, 3)
+    yaw = np.asarray(yaw, float).reshape(-1)
+    R, t = T_cam_from_world[:3, :3], T_cam_from_world[:3, 3]
+    bottom = center - np.c_[np.zeros((len(center), 2)), size[:, 2] / 2]
+    location = bottom @ R.T + t
+    heading = np.c_[np.cos(yaw), np.sin(yaw), np.zeros(len(yaw))] @ R.T
+    rotation_y = np.arctan2(-heading[:, 2], heading[:, 0])
+    return size[:, [2, 1, 0]], location, rotation_y
+
+
+def upright_from_camera_boxes(
+    hwl: np.ndarray, location: np.ndarray, rotation_y: np.ndarray, T_world_from_cam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The inverse of ``camera_boxes_from_upright``: (centre (N, 3), size (N, 3), yaw (N,))
+    of upright world boxes (z up)."""
+    hwl = np.asarray(hwl, float).reshape(-1, 3)
+    location = np.asarray(location, float).reshape(-1, 3)
+    rotation_y = np.asarray(rotation_y, float).reshape(-1)
+    R, t = T_world_from_cam[:3, :3], T_world_from_cam[:3, 3]
+    bottom = location @ R.T + t
+    center = bottom + np.c_[np.zeros((len(bottom), 2)), hwl[:, 0] / 2]
+    heading = np.c_[np.cos(rotation_y), np.zeros(len(rotation_y)), -np.sin(rotation_y)] @ R.T
+    return center, hwl[:, [2, 1, 0]], np.arctan2(heading[:, 1], heading[:, 0])
+
+
+def pinhole_projection(K: np.ndarray) -> np.ndarray:
+    """P = K [I | 0] (3, 4): the camera frame is the solver's frame."""
+    return np.hstack([np.asarray(K, dtype=np.float64), np.zeros((3, 1))])

@@ -1,0 +1,226 @@
+"""MultiBin: orientation and dimensions from an object's crop (the ship thesis, Section
+3.4.2, Eq. 3.14-3.18; Deep3DBox, Mousavian et al. 2017).
+
+The local yaw (KITTI's alpha: the yaw relative to the ray through the object, Eq. 3.13) is
+split into ``n_bins`` bins of width w = 2 pi / n, bin i centred at c_i = i w, each widened
+by ``overlap`` w / 2 on both sides, so that neighbouring bins share an overlap of
+``overlap`` w (10 % in the thesis). The head predicts per bin a confidence (softmax over the
+bins) and an offset (cos, sin) from the bin centre, L2-normalised (Fig. 3.9), and the
+dimensions as residuals to the class's mean (h, w, l).
+
+Losses, for a batch of n objects:
+
+- L_conf: cross-entropy of the bin confidences with a target spread evenly over the bins
+  that cover the angle (one bin, or two in an overlap);
+- L_o: Eq. 3.14 per covering bin, (cos d - cos d^)^2 + (sin d - sin d^)^2 = 2 - 2 cos(d - d^)
+  for unit vectors, averaged over the covering bins and the batch (Eq. 3.15 sums over the
+  covering bins without that average, which weights overlap samples twice and lets the
+  loss go below zero);
+- L_dims: Eq. 3.17, the squared residual error summed over (h, w, l), mean over the batch;
+- L = alpha L_dims + L_conf + beta L_o (Eq. 3.18; alpha 4, beta 10 in the thesis).
+
+Decoding: the most confident bin's centre plus its offset's angle, wrapped; dimensions are
+the class mean plus the residual. Horizontal flips of a crop map alpha to pi - alpha.
+
+Network: the workbench backbone (``models.backbone``) over the crop resized to
+``crop_size``, pooled to 4 x 4, then, with the class one-hot joined, the three branches of
+Fig. 3.9 (fully connected, LeakyReLU, dropout: the thesis' changes to Deep3DBox).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from workbench.models.backbone import Backbone, BackboneConfig
+
+POOLED = 4
+
+
+@dataclass(frozen=True)
+class MultiBinConfig:
+    """The head (bins, overlap, branch widths, dropout, LeakyReLU slope), the loss weights
+    (alpha for the dimensions, beta for the offsets), classes and their mean (h, w, l)
+    (filled from the training data), and the training run."""
+
+    crop_size: int = 64
+    n_bins: int = 2
+    overlap: float = 0.1
+    backbone: BackboneConfig = field(default_factory=lambda: BackboneConfig(widths=(16, 32, 64, 96), pyramid_channels=32))  # fmt: skip
+    dims_hidden: int = 256
+    orientation_hidden: int = 256
+    dropout: float = 0.3
+    leaky_slope: float = 0.1
+    alpha: float = 4.0
+    beta: float = 10.0
+    classes: tuple[str, ...] = ()
+    mean_dims: tuple[tuple[float, float, float], ...] = ()
+    epochs: int = 30
+    batch_size: int = 32
+    learning_rate: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 50
+    grad_clip: float = 10.0
+    seed: int = 0
+    threads: int = 2
+    device: str = "cpu"
+    frame_step: int = 2
+    min_box_px: int = 12  # shorter 2D box sides are not trained on
+    min_visible_iou: float = 0.8  # mask box vs projected 3D box: "fully visible" (thesis)
+    flip_augment: bool = True
+    validate_every: int = 1
+    checkpoint_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.n_bins < 1 or not 0.0 <= self.overlap < 1.0:
+            raise ValueError("MultiBinConfig: n_bins must be >= 1 and overlap in [0, 1)")
+        if self.crop_size % 32:
+            raise ValueError(f"MultiBinConfig: crop_size {self.crop_size} must be a multiple of 32")  # fmt: skip
+        if self.mean_dims and len(self.mean_dims) != len(self.classes):
+            raise ValueError("MultiBinConfig: one mean (h, w, l) per class")
+        if self.epochs < 1 or self.batch_size < 1 or self.frame_step < 1:
+            raise ValueError("MultiBinConfig: epochs, batch_size and frame_step must be >= 1")
+
+
+def bin_centres(n_bins: int) -> np.ndarray:
+    """(n,) bin centres c_i = i 2 pi / n, wrapped to [-pi, pi)."""
+    return wrap(np.arange(n_bins) * 2 * math.pi / n_bins)
+
+
+def wrap(angle):
+    """Angles wrapped to [-pi, pi) (numpy arrays or torch tensors)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def encode_angles(alpha: np.ndarray, n_bins: int, overlap: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) local yaws -> covering (N, n) bool (the bins whose widened range holds the
+    angle) and offsets (N, n, 2): (cos, sin) of the angle minus each bin's centre."""
+    alpha = np.asarray(alpha, dtype=np.float64).reshape(-1)
+    delta = wrap(alpha[:, None] - bin_centres(n_bins)[None])
+    half = math.pi / n_bins * (1.0 + overlap)
+    covering = np.abs(delta) <= half + 1e-12
+    return covering, np.stack([np.cos(delta), np.sin(delta)], axis=-1)
+
+
+def decode_angles(confidence: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(N, n) confidences (logits or probabilities) and (N, n, 2) offsets -> (N,) local yaw:
+    the most confident bin's centre plus its offset's angle, wrapped."""
+    confidence, offsets = np.asarray(confidence), np.asarray(offsets)
+    best = np.argmax(confidence, axis=1)
+    chosen = offsets[np.arange(len(best)), best]
+    return wrap(bin_centres(confidence.shape[1])[best] + np.arctan2(chosen[:, 1], chosen[:, 0]))
+
+
+def flip_alpha(alpha):
+    """The local yaw of the horizontally mirrored crop: pi - alpha, wrapped."""
+    return wrap(math.pi - alpha)
+
+
+class MultiBinNet(nn.Module):
+    """(B, 3, S, S) crops in [0, 1] and (B, C) class one-hots -> confidences (B, n) logits,
+    offsets (B, n, 2) unit vectors, dimension residuals (B, 3)."""
+
+    def __init__(self, config: MultiBinConfig):
+        super().__init__()
+        self.config = config
+        self.backbone = Backbone(config.backbone)
+        self.pool = nn.AdaptiveAvgPool2d(POOLED)
+        width = config.backbone.pyramid_channels * POOLED * POOLED + max(len(config.classes), 1)
+
+        def branch(hidden: int, out: int) -> nn.Sequential:
+            return nn.Sequential(
+                nn.Linear(width, hidden), nn.LeakyReLU(config.leaky_slope), nn.Dropout(config.dropout),
+                nn.Linear(hidden, hidden), nn.LeakyReLU(config.leaky_slope), nn.Dropout(config.dropout),
+                nn.Linear(hidden, out),
+            )  # fmt: skip
+
+        n = config.n_bins
+        self.confidence = branch(config.orientation_hidden, n)
+        self.orientation = branch(config.orientation_hidden, 2 * n)
+        self.dimensions = branch(config.dims_hidden, 3)
+
+    def forward(self, crops: torch.Tensor, one_hot: torch.Tensor):
+        """See the class docstring."""
+        features = torch.cat([self.pool(self.backbone(crops)).flatten(1), one_hot], dim=1)
+        offsets = self.orientation(features).view(len(crops), self.config.n_bins, 2)
+        offsets = nn.functional.normalize(offsets, dim=-1)  # the L2 normalisation of Fig. 3.9
+        return self.confidence(features), offsets, self.dimensions(features)
+
+
+def multibin_loss(
+    confidence: torch.Tensor,
+    offsets: torch.Tensor,
+    residuals: torch.Tensor,
+    covering: torch.Tensor,
+    target_offsets: torch.Tensor,
+    target_residuals: torch.Tensor,
+    config: MultiBinConfig,
+) -> dict:
+    """Eq. 3.14-3.18 (see the module docstring): confidence (B, n) logits, offsets (B, n, 2),
+    residuals (B, 3); covering (B, n) bool, target offsets (B, n, 2), target residuals (B, 3).
+    Returns total, confidence, orientation and dimensions losses."""
+    cover = covering.to(confidence.dtype)
+    n_cover = cover.sum(1).clamp(min=1.0)
+    soft = cover / n_cover[:, None]
+    l_conf = -(soft * torch.log_softmax(confidence, dim=1)).sum(1).mean()
+    per_bin = ((offsets - target_offsets) ** 2).sum(-1)  # 2 - 2 cos(d - d^) for unit vectors
+    l_o = ((per_bin * cover).sum(1) / n_cover).mean()
+    l_dims = ((residuals - target_residuals) ** 2).sum(1).mean()
+    total = config.alpha * l_dims + l_conf + config.beta * l_o
+    return {"total": total, "confidence": l_conf, "orientation": l_o, "dimensions": l_dims}
+
+
+def one_hot(labels, classes: tuple[str, ...]) -> np.ndarray:
+    """(N,) class names -> (N, max(len(classes), 1)) float32; unknown names give zeros."""
+    out = np.zeros((len(labels), max(len(classes), 1)), np.float32)
+    index = {c: k for k, c in enumerate(classes)}
+    for i, name in enumerate(labels):
+        if name in index:
+            out[i, index[name]] = 1.0
+    return out
+
+
+def class_means(config: MultiBinConfig, labels) -> np.ndarray:
+    """(N, 3) each label's class mean (h, w, l); zeros for classes the model does not know."""
+    means = {c: m for c, m in zip(config.classes, config.mean_dims, strict=True)}
+    return np.array([means.get(name, (0.0, 0.0, 0.0)) for name in labels], np.float64).reshape(-1, 3)  # fmt: skip
+
+
+@dataclass
+class MultiBinSamples:
+    """Crops (N, S, S, 3) uint8, class labels (N,), local yaw alpha (N,), true (h, w, l)
+    (N, 3), and where each came from (scene, frame_id, object_id)."""
+
+    crops: np.ndarray
+    labels: np.ndarray
+    alpha: np.ndarray
+    hwl: np.ndarray
+    source: list[tuple] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+def predict(model: MultiBinNet, crops: np.ndarray, labels, batch_size: int = 64):
+    """(N, S, S, 3) uint8 crops and their classes -> (alpha (N,), hwl (N, 3), confidence
+    (N, n) softmax); eval mode, no gradients."""
+    model.eval()
+    device = next(model.parameters()).device
+    alphas, dims, confs = [], [], []
+    labels = np.asarray(labels, dtype=object)
+    with torch.no_grad():
+        for start in range(0, len(crops), batch_size):
+            batch = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch_size])).permute(0, 3, 1, 2)  # fmt: skip
+            hot = torch.from_numpy(one_hot(labels[start : start + batch_size], model.config.classes))  # fmt: skip
+            conf, off, res = model(batch.float().div(255.0).to(device), hot.to(device))
+            conf, off = conf.softmax(1).cpu().double().numpy(), off.cpu().double().numpy()
+            alphas.append(decode_angles(conf, off))
+            dims.append(res.cpu().double().numpy() + class_means(model.config, labels[start : start + batch_size]))  # fmt: skip
+            confs.append(conf)
+    if not alphas:
+        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, model.config.n_bins))
+    return np.concatenate(alphas), np.maximum(np.concatenate(dims), 1e-3), np.concatenate(confs)
