@@ -90,10 +90,20 @@ class HarbourConfig:
 
 PRESETS = {
     "tiny": HarbourConfig(
-        n_ships=2, n_small_craft=1, n_buoys=2, n_frames=6, width=320, height=180, focal=280.0,
-        region=(40.0, 120.0, 30.0), lidar_channels=16, lidar_azimuth_steps=720,
+        n_ships=2,
+        n_small_craft=1,
+        n_buoys=2,
+        n_frames=6,
+        width=320,
+        height=180,
+        focal=280.0,
+        region=(40.0, 160.0, 60.0),
+        lidar_channels=16,
+        lidar_azimuth_steps=720,
     ),  # fmt: skip
     "default": HarbourConfig(),
+    # MultiBin training data: many objects, a view per second (ships turn between frames).
+    "train": HarbourConfig(n_ships=8, n_small_craft=4, n_buoys=4, n_frames=40, fps=1.0),
 }
 
 
@@ -182,8 +192,8 @@ def _own_pose(config: HarbourConfig, t: float) -> tuple[float, float, float]:
 
 
 def _objects(config: HarbourConfig, rng: np.random.Generator):
-    """Kinds, meshes and tracks of the moving objects (no two come within a safe distance
-    over the sequence), and the buoys' positions."""
+    """Kinds, meshes and tracks of the moving objects (no two come within 10 m of touching
+    over the sequence; an object with no such track is left out), and the buoys' positions."""
     duration = config.n_frames / config.fps
     x_from, x_to, y_max = config.region
     mid_x = _own_pose(config, duration / 2)[0]
@@ -206,8 +216,8 @@ def _objects(config: HarbourConfig, rng: np.random.Generator):
                 for _, _, _, other_path, other_radius in placed_objects
             )
             if clear:
-                break
-        placed_objects.append((kind, (vertices, faces), track, path, radius))
+                placed_objects.append((kind, (vertices, faces), track, path, radius))
+                break  # (an object with no clear track after 200 draws is left out)
     buoys = []
     for _ in range(config.n_buoys):
         buoys.append((rng.uniform(x_from * 0.6, x_to * 0.6), rng.uniform(-0.6, 0.6) * y_max))

@@ -164,11 +164,12 @@ def test_harbour_tracks_lidar_and_timeline(tmp_path):
     out = harbour.main(config, tmp_path / "hb")
     scene = read_scene(out)
     tracks = pd.read_parquet(out / "truth" / "tracks.parquet")
-    assert len(tracks) == config.n_frames * (config.n_ships + config.n_small_craft)
+    _, _, objects = harbour.build_scene(config)
+    assert len(objects) == config.n_ships + config.n_small_craft  # all found clear tracks
+    assert len(tracks) == config.n_frames * len(objects)
     index = read_scan_index(out)
     assert index["frame_id"].tolist() == [f.frame_id for f in scene.frames]
     assert index["timestamp"].tolist() == [f.timestamp for f in scene.frames]  # one timeline
-    _, _, objects = harbour.build_scene(config)
     meshes = {obj.instance_id: (obj, track) for obj, track, _ in objects}
     hits = 0
     for row in index.itertuples(index=False):

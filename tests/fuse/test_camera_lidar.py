@@ -42,21 +42,28 @@ def test_filter_equals_filterpy_with_stacked_and_single_sensors(seed):
         truth = truth + [0.01, 0.3, -0.2]
         camera = truth + rng.normal(0, 0.5, 3)
         lidar = truth + rng.uniform(-0.3, 0.3, 3)
-        pattern = step % 4  # both, camera only, lidar only, neither
-        row = frame(7, "Cyclist", camera if pattern in (0, 1) else None, lidar if pattern in (0, 2) else None)  # fmt: skip
+        pattern = step % 5  # both, camera only, lidar only, neither, both but no lidar yaw
+        row = frame(7, "Cyclist", camera if pattern in (0, 1, 4) else None, lidar if pattern in (0, 2) else None)  # fmt: skip
+        if pattern == 4:
+            row = frame(7, "Cyclist", camera, [np.nan, lidar[1], lidar[2]])
         if step == 0:
             row = frame(7, "Cyclist", camera, lidar)
             kf.x = np.r_[lidar, 0, 0, 0][:, None]
             kf.P = np.diag(config.initial_variance).astype(float)
         else:
             kf.predict()
-            kf.dim_z = 6 if pattern == 0 else 3  # filterpy reshapes z to dim_z
+            kf.dim_z = {0: 6, 4: 5}.get(pattern, 3)  # filterpy reshapes z to dim_z
             if pattern == 0:
                 kf.update(np.r_[camera, lidar][:, None], R=np.diag(noise.camera + noise.lidar), H=cl.observation(2))  # fmt: skip
             elif pattern == 1:
                 kf.update(camera[:, None], R=np.diag(noise.camera), H=cl.observation(1))
             elif pattern == 2:
                 kf.update(lidar[:, None], R=np.diag(noise.lidar), H=cl.observation(1))
+            elif pattern == 4:
+                mask = np.array([True] * 4 + [True, True])
+                mask[3] = False
+                R = np.diag(np.r_[noise.camera, noise.lidar][mask])
+                kf.update(np.r_[camera, lidar[1:]][:, None], R=R, H=cl.observation(2)[mask])
         states = fusion.step(pd.DataFrame([row]))
         if pattern == 3 and step:
             assert states["sensors"].iloc[0] == ""
@@ -84,8 +91,8 @@ def test_tracks_drop_after_misses_and_bad_input_raises():
     for _ in range(2):
         assert len(fusion.step(pd.DataFrame([frame(2, "Car", [0, 1, 10])]))) == 2
     assert fusion.step(pd.DataFrame([frame(2, "Car", [0, 1, 10])]))["track_id"].tolist() == [2]
-    with pytest.raises(ValueError, match="partly missing"):
-        fusion.step(pd.DataFrame([frame(3, "Car", [0, np.nan, 10])]))
+    states = fusion.step(pd.DataFrame([frame(2, "Car", [np.nan, 2, 10], [np.nan, 2, 10])]))
+    assert states["sensors"].tolist() == ["camera+lidar"] and states["x"].iloc[0] > 1  # yaw missing
     with pytest.raises(ValueError, match="missing columns"):
         fusion.step(pd.DataFrame({"track_id": [1]}))
     with pytest.raises(ValueError, match="default"):

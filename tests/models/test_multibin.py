@@ -16,7 +16,10 @@ def test_bin_centres_and_widened_ranges():
     # Bin width pi, widened by 0.1 * pi / 2 = 0.157 each side: pi/2 +- 0.157 is in both bins.
     assert covering.tolist() == [[True, False], [True, True], [True, True], [False, True]]
     covering, _ = mb.encode_angles([math.pi / 4, math.pi / 4 - 0.01], 4, 0.0)
-    assert covering.tolist() == [[True, True, False, False], [True, False, False, False]]  # an edge is shared
+    assert covering.tolist() == [
+        [True, True, False, False],
+        [True, False, False, False],
+    ]  # an edge is shared
 
 
 @pytest.mark.parametrize("n_bins,overlap", [(2, 0.1), (4, 0.1), (8, 0.3), (1, 0.0)])
@@ -37,7 +40,9 @@ def test_encode_decode_round_trip_everywhere(n_bins, overlap):
 def test_flip_is_an_involution_and_mirrors_about_the_ray():
     alpha = np.array([0.0, 0.3, -2.0, math.pi / 2])
     np.testing.assert_allclose(mb.flip_alpha(mb.flip_alpha(alpha)), mb.wrap(alpha), atol=1e-12)
-    np.testing.assert_allclose(mb.flip_alpha(np.array([math.pi / 2])), [math.pi / 2])  # side-on stays
+    np.testing.assert_allclose(
+        mb.flip_alpha(np.array([math.pi / 2])), [math.pi / 2]
+    )  # side-on stays
 
 
 def test_loss_equals_hand_computed_values():
@@ -68,10 +73,10 @@ def test_network_shapes_and_unit_offsets():
     torch.manual_seed(0)
     config = mb.MultiBinConfig(n_bins=3, classes=("a", "b"), mean_dims=((1, 2, 3), (4, 5, 6)))
     net = mb.MultiBinNet(config)
-    conf, off, res = net(torch.rand(5, 3, 64, 64), torch.from_numpy(mb.one_hot(["a", "b", "a", "x", "b"], config.classes)))  # fmt: skip
+    conf, off, res = net(torch.rand(5, 3, 64, 64), torch.from_numpy(mb.one_hot(["a", "b", "a", "x", "b"], config.classes)), torch.zeros(5, 1))  # fmt: skip
     assert conf.shape == (5, 3) and off.shape == (5, 3, 2) and res.shape == (5, 3)
     np.testing.assert_allclose(off.norm(dim=-1).detach().numpy(), 1.0, rtol=1e-6)
-    alpha, hwl, p = mb.predict(net, np.zeros((2, 64, 64, 3), np.uint8), ["a", "b"])
+    alpha, hwl, p = mb.predict(net, np.zeros((2, 64, 64, 3), np.uint8), ["a", "b"], [[0, 0, 40, 10], [0, 0, 5, 20]])  # fmt: skip
     assert alpha.shape == (2,) and hwl.shape == (2, 3) and np.allclose(p.sum(1), 1.0)
 
 
@@ -82,3 +87,10 @@ def test_config_errors():
         mb.MultiBinConfig(overlap=1.5)
     with pytest.raises(ValueError, match="mean"):
         mb.MultiBinConfig(classes=("a",), mean_dims=((1, 1, 1), (2, 2, 2)))
+
+
+def test_dimension_residuals_decode_through_predict():
+    config = mb.MultiBinConfig(classes=("a",), mean_dims=((2.0, 4.0, 10.0),))
+    res = mb.dimension_residuals(config, ["a"], [[3.0, 4.0, 5.0]])
+    np.testing.assert_allclose(res, [[0.5, 0.0, -0.5]])
+    np.testing.assert_allclose(mb.class_means(config, ["a"]) * (1 + res), [[3.0, 4.0, 5.0]])

@@ -305,7 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     imp.set_defaults(func=cmd_import)
     rec = sub.add_parser("recipe", help="generate a procedural scene (the embedded default data)")
     rec.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd", "harbour"))
-    rec.add_argument("--preset", choices=("tiny", "default"), default="default", help="scene size")
+    rec.add_argument(
+        "--preset",
+        choices=("tiny", "default", "train"),
+        default="default",
+        help="scene size (train: the harbour's MultiBin training data)",
+    )
     rec.add_argument("--seed", type=_number(int, minimum=0), default=0, help="random seed")
     rec.add_argument(
         "--out", type=Path, required=True, help="scene folder to write (replaced atomically)"

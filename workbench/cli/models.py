@@ -21,6 +21,7 @@ from workbench.cli.common import (
 )
 from workbench.cli.labels import add_executor_options
 from workbench.cli.localisation import add_commands as add_localisation_commands
+from workbench.cli.mono3d import add_commands as add_mono3d_commands
 from workbench.cli.worksite import add_commands as add_worksite_commands
 
 N_RECORDED_SAMPLES = 4
@@ -172,6 +173,7 @@ def add_commands(sub) -> None:
     det.set_defaults(func=cmd_train)
     add_localisation_commands(sub, kinds)
     add_worksite_commands(sub, kinds)
+    add_mono3d_commands(sub, kinds)
 
     dt = sub.add_parser("detect", help="run a trained detector on a scene -> COCO results")
     dt.add_argument("scene", type=Path, help="scene folder")

@@ -39,7 +39,7 @@ from workbench.dataio.errors import OutputError
 
 MARKER = ".workbench-output.json"
 MARKER_FORMAT = "workbench-output"
-OUTPUT_KINDS = ("scene", "labels", "backprojection", "model", "localisation", "worksite")
+OUTPUT_KINDS = ("scene", "labels", "backprojection", "model", "localisation", "worksite", "mono3d")
 KIND_NAMES = {
     "scene": "a scene folder",
     "labels": "a label dataset of one scene",
@@ -47,6 +47,7 @@ KIND_NAMES = {
     "model": "a trained model",
     "localisation": "a localisation output",
     "worksite": "a worksite (tracking and model update) output",
+    "mono3d": "a monocular 3D (and camera + lidar fusion) output",
 }
 # Recordings written by rerun start with these bytes (RRF2 since rerun 0.x).
 RRD_MAGIC = (b"RRF2", b"RRF0", b"RRIS")

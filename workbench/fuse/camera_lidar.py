@@ -9,7 +9,9 @@ Q is Eq. 3.36-3.37, G diag(sigma_a^2) G^T with one acceleration standard deviati
 here they are standard deviations); the initial P is Eq. 3.38 with Eq. 4.10's values. Each
 sensor measures (yaw, x, z) with C_i = [I 0] (Eq. 3.39); the measurements present in a frame
 are stacked, C = [C_1; C_2] with the block-diagonal R = diag(R_1, R_2) (Eq. 3.40, 4.12). A
-frame with only one sensor updates with that sensor's rows alone.
+measurement may lack components (NaN: a sensor that did not see the object, or a lidar
+cluster too short to give a yaw): the update uses the rows of C and R of the components
+present, which is the same filter with that sensor's noise taken as infinite.
 
 Yaw is an angle: each measured yaw is unwrapped to within pi of the track's predicted yaw
 before the update (the thesis does not say; without it a track crossing +-pi jumps by
@@ -87,6 +89,11 @@ def unwrap_to(angle: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return reference + (angle - reference + np.pi) % (2 * np.pi) - np.pi
 
 
+def _sensor_names(present: np.ndarray) -> str:
+    """ "camera+lidar", "camera", "lidar" or "" from a (6,) mask of measured components."""
+    return "+".join(s for k, s in enumerate(SENSORS) if present[3 * k : 3 * k + 3].any())
+
+
 def measurement_table(rows: pd.DataFrame) -> pd.DataFrame:
     """Check a measurement table: track_id, class, and per sensor camera_yaw, camera_x,
     camera_z, lidar_yaw, lidar_x, lidar_z (NaN: that sensor did not see it this frame)."""
@@ -98,8 +105,6 @@ def measurement_table(rows: pd.DataFrame) -> pd.DataFrame:
         raise ValueError("fusion measurements: a track id appears twice in one frame")
     for sensor in SENSORS:
         values = rows[[f"{sensor}_{m}" for m in MEASURED]].to_numpy(float)
-        if np.any(np.isnan(values).any(axis=1) & ~np.isnan(values).all(axis=1)):
-            raise ValueError(f"fusion measurements: {sensor} has a partly missing (yaw, x, z)")
         if np.isinf(values).any():
             raise ValueError(f"fusion measurements: {sensor} has infinite values")
     return rows
@@ -118,13 +123,14 @@ class FusionFilter:
         self._F = kalman.constant_velocity_transition(config.dt, 3)
         self._Q = process_noise(config.dt, config.acceleration_std)
 
-    def _noise(self, classes, sensors: tuple[str, ...]) -> np.ndarray:
-        """(T, 3 s, 3 s) block-diagonal R for the given sensors (Eq. 4.12)."""
-        blocks = []
+    def _noise(self, classes, mask: np.ndarray) -> np.ndarray:
+        """(T, m, m) diagonal R of the measured components (Eq. 4.12's blocks, cut to the
+        components present)."""
+        variances = []
         for name in classes:
             noise = self.config.sensor_noise(name)
-            blocks.append(np.diag(np.concatenate([getattr(noise, s) for s in sensors])))
-        return np.array(blocks).reshape(len(classes), 3 * len(sensors), 3 * len(sensors))
+            variances.append(np.concatenate([noise.camera, noise.lidar])[mask])
+        return np.stack([np.diag(v) for v in variances])
 
     def step(self, measurements: pd.DataFrame) -> pd.DataFrame:
         """Predict every track one frame, update those measured, start tracks for new ids,
@@ -136,47 +142,47 @@ class FusionFilter:
         index = {int(t): k for k, t in enumerate(self.ids)}
         used = np.full(len(self.ids), "", dtype=object)
         measured = np.zeros(len(self.ids), dtype=bool)
-        groups: dict[tuple[str, ...], list[tuple[int, np.ndarray]]] = {}
-        new_rows = []
-        values = {
-            s: measurements[[f"{s}_{m}" for m in MEASURED]].to_numpy(np.float64) for s in SENSORS
-        }
+        columns = [f"{s}_{m}" for s in SENSORS for m in MEASURED]
+        values = measurements[columns].to_numpy(np.float64).reshape(-1, 6)
+        present = np.isfinite(values)
         classes = measurements["class"].to_numpy(object)
+        groups: dict[tuple[bool, ...], list[tuple[int, int]]] = {}
+        new_rows = []
         for i, track_id in enumerate(measurements["track_id"].to_numpy(np.int64)):
-            present = tuple(s for s in SENSORS if np.isfinite(values[s][i]).all())
-            if not present:
+            if not present[i].any():
                 continue
-            z = np.concatenate([values[s][i] for s in present])
             k = index.get(int(track_id))
             if k is None:
-                new_rows.append((int(track_id), classes[i], z, present))
+                new_rows.append((int(track_id), classes[i], values[i], present[i]))
                 continue
-            groups.setdefault(present, []).append((k, z))
-            used[k], measured[k] = "+".join(present), True
-        for sensors, items in groups.items():
+            groups.setdefault(tuple(present[i]), []).append((k, i))
+            used[k], measured[k] = _sensor_names(present[i]), True
+        for mask, items in groups.items():
+            mask = np.array(mask)
             rows = np.array([k for k, _ in items])
-            z = np.array([z for _, z in items])
-            for s in range(len(sensors)):
-                z[:, 3 * s] = unwrap_to(z[:, 3 * s], self.x[rows, 0])
-            R = self._noise(self.classes[rows], sensors)
-            x, P = kalman.update(self.x[rows], self.P[rows], z, observation(len(sensors)), R)
-            self.x[rows], self.P[rows] = x, P
+            z = values[[i for _, i in items]][:, mask]
+            H = observation(2)[mask]
+            for col in np.flatnonzero(np.isin(np.flatnonzero(mask), (0, 3))):  # the yaws
+                z[:, col] = unwrap_to(z[:, col], self.x[rows, 0])
+            R = self._noise(self.classes[rows], mask)
+            self.x[rows], self.P[rows] = kalman.update(self.x[rows], self.P[rows], z, H, R)
         self.misses = np.where(measured, 0, self.misses + 1)
         keep = self.misses <= self.config.max_misses
         self.ids, self.classes, self.x, self.P = self.ids[keep], self.classes[keep], self.x[keep], self.P[keep]  # fmt: skip
         self.misses, used = self.misses[keep], used[keep]
         if new_rows:
             self._start(new_rows)
-            used = np.concatenate([used, ["+".join(r[3]) for r in new_rows]])
+            used = np.concatenate([used, [_sensor_names(r[3]) for r in new_rows]])
         return self.state_table(used)
 
     def _start(self, rows) -> None:
-        """New tracks: the first measurement (the lidar's where both sensors saw it, being
-        the more precise by default), zero velocities, Eq. 3.38's P."""
+        """New tracks: each measured component from the first measurement (the lidar's where
+        both sensors have it, being the more precise by default), zero velocities, Eq.
+        3.38's P; a component neither sensor measured starts at 0 with P's variance."""
         x = np.zeros((len(rows), 6))
-        for i, (_, _, z, present) in enumerate(rows):
-            first = present.index("lidar") if "lidar" in present else 0
-            x[i, :3] = z[3 * first : 3 * first + 3]
+        for i, (_, _, values, present) in enumerate(rows):
+            first = np.where(present[3:], values[3:], np.where(present[:3], values[:3], 0.0))
+            x[i, :3] = first
         P = np.broadcast_to(np.diag(self.config.initial_variance), (len(rows), 6, 6)).copy()
         self.ids = np.concatenate([self.ids, [r[0] for r in rows]]).astype(np.int64)
         self.classes = np.concatenate([self.classes, np.array([r[1] for r in rows], dtype=object)])

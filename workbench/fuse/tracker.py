@@ -258,4 +258,11 @@ PRESETS = {
         measurement_std={"default": 0.3},
         initial_velocity_std={"default": 5.0},
     ),
+    # Ships in the world frame, measured by a monocular camera at tens to hundreds of metres:
+    # slow manoeuvres, metres of measurement error, and no fast start.
+    "harbour": TrackerConfig(
+        acceleration_std={"default": 0.5},
+        measurement_std={"default": 3.0, "small_craft": 1.0, "buoy": 1.0},
+        initial_velocity_std={"default": 4.0, "buoy": 0.5},
+    ),
 }

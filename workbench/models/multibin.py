@@ -17,14 +17,20 @@ Losses, for a batch of n objects:
   covering bins without that average, which weights overlap samples twice and lets the
   loss go below zero);
 - L_dims: Eq. 3.17, the squared residual error summed over (h, w, l), mean over the batch;
+  the residuals are relative to the class mean, (D - D_mean) / D_mean, not metres: ship
+  classes span 6 m small craft to 130 m container ships, where a metre residual would
+  let the largest class dominate the loss (for KITTI's cars the two differ by a factor);
 - L = alpha L_dims + L_conf + beta L_o (Eq. 3.18; alpha 4, beta 10 in the thesis).
 
 Decoding: the most confident bin's centre plus its offset's angle, wrapped; dimensions are
-the class mean plus the residual. Horizontal flips of a crop map alpha to pi - alpha.
+the class mean times (1 + the residual). Horizontal flips of a crop map alpha to pi - alpha.
 
 Network: the workbench backbone (``models.backbone``) over the crop resized to
-``crop_size``, pooled to 4 x 4, then, with the class one-hot joined, the three branches of
-Fig. 3.9 (fully connected, LeakyReLU, dropout: the thesis' changes to Deep3DBox).
+``crop_size``, pooled to 4 x 4, then, with the class one-hot and the 2D box's log aspect
+ratio joined, the three branches of Fig. 3.9 (fully connected, LeakyReLU, dropout: the
+thesis' changes to Deep3DBox). The crop is resized to a square, as in Deep3DBox, which
+hides the box's shape; for a 20:1 container ship that shape is most of what tells its
+yaw, so it is given back as an input.
 """
 
 from __future__ import annotations
@@ -69,7 +75,7 @@ class MultiBinConfig:
     threads: int = 2
     device: str = "cpu"
     frame_step: int = 2
-    min_box_px: int = 12  # shorter 2D box sides are not trained on
+    min_box_px: int = 6  # shorter 2D box sides are not trained on
     min_visible_iou: float = 0.8  # mask box vs projected 3D box: "fully visible" (thesis)
     flip_augment: bool = True
     validate_every: int = 1
@@ -121,15 +127,16 @@ def flip_alpha(alpha):
 
 
 class MultiBinNet(nn.Module):
-    """(B, 3, S, S) crops in [0, 1] and (B, C) class one-hots -> confidences (B, n) logits,
-    offsets (B, n, 2) unit vectors, dimension residuals (B, 3)."""
+    """(B, 3, S, S) crops in [0, 1], (B, C) class one-hots and (B, 1) log aspect ratios of
+    the 2D boxes -> confidences (B, n) logits, offsets (B, n, 2) unit vectors, dimension
+    residuals (B, 3)."""
 
     def __init__(self, config: MultiBinConfig):
         super().__init__()
         self.config = config
         self.backbone = Backbone(config.backbone)
         self.pool = nn.AdaptiveAvgPool2d(POOLED)
-        width = config.backbone.pyramid_channels * POOLED * POOLED + max(len(config.classes), 1)
+        width = config.backbone.pyramid_channels * POOLED * POOLED + max(len(config.classes), 1) + 1
 
         def branch(hidden: int, out: int) -> nn.Sequential:
             return nn.Sequential(
@@ -143,9 +150,9 @@ class MultiBinNet(nn.Module):
         self.orientation = branch(config.orientation_hidden, 2 * n)
         self.dimensions = branch(config.dims_hidden, 3)
 
-    def forward(self, crops: torch.Tensor, one_hot: torch.Tensor):
+    def forward(self, crops: torch.Tensor, one_hot: torch.Tensor, log_aspect: torch.Tensor):
         """See the class docstring."""
-        features = torch.cat([self.pool(self.backbone(crops)).flatten(1), one_hot], dim=1)
+        features = torch.cat([self.pool(self.backbone(crops)).flatten(1), one_hot, log_aspect], dim=1)  # fmt: skip
         offsets = self.orientation(features).view(len(crops), self.config.n_bins, 2)
         offsets = nn.functional.normalize(offsets, dim=-1)  # the L2 normalisation of Fig. 3.9
         return self.confidence(features), offsets, self.dimensions(features)
@@ -184,42 +191,60 @@ def one_hot(labels, classes: tuple[str, ...]) -> np.ndarray:
     return out
 
 
+def dimension_residuals(config: MultiBinConfig, labels, hwl: np.ndarray) -> np.ndarray:
+    """(N, 3) targets of the dimension branch: (hwl - class mean) / class mean."""
+    means = class_means(config, labels)
+    return (np.asarray(hwl, dtype=np.float64) - means) / np.where(means > 0, means, 1.0)
+
+
 def class_means(config: MultiBinConfig, labels) -> np.ndarray:
     """(N, 3) each label's class mean (h, w, l); zeros for classes the model does not know."""
     means = {c: m for c, m in zip(config.classes, config.mean_dims, strict=True)}
     return np.array([means.get(name, (0.0, 0.0, 0.0)) for name in labels], np.float64).reshape(-1, 3)  # fmt: skip
 
 
+def log_aspect(boxes: np.ndarray) -> np.ndarray:
+    """(N, 4) boxes -> (N, 1) float32 log(width / height)."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    return np.log(np.maximum(b[:, 2] - b[:, 0], 1e-3) / np.maximum(b[:, 3] - b[:, 1], 1e-3)).astype(np.float32)[:, None]  # fmt: skip
+
+
 @dataclass
 class MultiBinSamples:
     """Crops (N, S, S, 3) uint8, class labels (N,), local yaw alpha (N,), true (h, w, l)
-    (N, 3), and where each came from (scene, frame_id, object_id)."""
+    (N, 3), the 2D boxes (N, 4), and where each came from (scene, frame_id, object_id)."""
 
     crops: np.ndarray
     labels: np.ndarray
     alpha: np.ndarray
     hwl: np.ndarray
+    boxes: np.ndarray
     source: list[tuple] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.labels)
 
 
-def predict(model: MultiBinNet, crops: np.ndarray, labels, batch_size: int = 64):
-    """(N, S, S, 3) uint8 crops and their classes -> (alpha (N,), hwl (N, 3), confidence
-    (N, n) softmax); eval mode, no gradients."""
+def predict(model: MultiBinNet, crops: np.ndarray, labels, boxes: np.ndarray, batch_size: int = 64):  # fmt: skip
+    """(N, S, S, 3) uint8 crops, their classes and 2D boxes (N, 4) -> (alpha (N,), hwl
+    (N, 3), confidence (N, n) softmax); eval mode, no gradients."""
     model.eval()
     device = next(model.parameters()).device
     alphas, dims, confs = [], [], []
     labels = np.asarray(labels, dtype=object)
+    aspect = log_aspect(boxes)
     with torch.no_grad():
         for start in range(0, len(crops), batch_size):
             batch = torch.from_numpy(np.ascontiguousarray(crops[start : start + batch_size])).permute(0, 3, 1, 2)  # fmt: skip
             hot = torch.from_numpy(one_hot(labels[start : start + batch_size], model.config.classes))  # fmt: skip
-            conf, off, res = model(batch.float().div(255.0).to(device), hot.to(device))
+            ratio = torch.from_numpy(aspect[start : start + batch_size])
+            conf, off, res = model(
+                batch.float().div(255.0).to(device), hot.to(device), ratio.to(device)
+            )
             conf, off = conf.softmax(1).cpu().double().numpy(), off.cpu().double().numpy()
             alphas.append(decode_angles(conf, off))
-            dims.append(res.cpu().double().numpy() + class_means(model.config, labels[start : start + batch_size]))  # fmt: skip
+            means = class_means(model.config, labels[start : start + batch_size])
+            dims.append(means * (1.0 + res.cpu().double().numpy()))
             confs.append(conf)
     if not alphas:
         return np.zeros(0), np.zeros((0, 3)), np.zeros((0, model.config.n_bins))

@@ -1,0 +1,169 @@
+"""The ship thesis' commands: ``workbench train multibin`` (orientation and dimensions from
+crops of generated scenes) and ``workbench mono3d`` (2D detections -> MultiBin ->
+translation -> world boxes, camera only or fused with the lidar)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from workbench.cli.common import (
+    COUNT,
+    UNIT,
+    _check_record,
+    _train_config,
+    _write_recording,
+    add_device_options,
+    add_training_options,
+    say,
+    step,
+    training_recording,
+    training_split,
+)
+
+
+def cmd_train_multibin(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_dir
+    from workbench.pipelines.multibin import multibin_config_from_dict, train_multibin
+
+    config = _train_config(args, multibin_config_from_dict)
+    data, validation = training_split(args)
+    inputs = data + validation
+    check_output_dir(args.out, "model", inputs)
+    _check_record(args.record, inputs + [args.out])
+    with training_recording(args.record, inputs + [args.out], "multibin") as on_epoch:
+        result = train_multibin(
+            data, validation, args.out, config, resume=args.resume, progress=not args.quiet,
+            on_epoch=on_epoch,
+        )  # fmt: skip
+    say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs, {result.manifest['n_train_samples']} crops)")  # fmt: skip
+    last = result.manifest.get("history", [{}])[-1]
+    if last.get("validation"):
+        v = last["validation"]
+        print(f"validation: OS {v['OS']:.4f} (OE {v['OE_deg']:.1f} deg), median yaw error {v['median_error_deg']:.1f} deg, MSE_d {v['MSE_d']:.4f}")  # fmt: skip
+    return 0
+
+
+def mono3d_config(args: argparse.Namespace):
+    """The run's Mono3DConfig from the command line."""
+    from dataclasses import replace
+
+    from workbench.pipelines.mono3d import Mono3DConfig
+
+    config = Mono3DConfig(use_lidar=args.lidar, min_score=args.min_score)
+    monocular = replace(config.monocular, configurations=args.configurations)
+    return replace(config, monocular=monocular)
+
+
+def cmd_mono3d(args: argparse.Namespace) -> int:
+    from workbench.dataio.atomic import check_output_dir
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.pipelines import mono3d, mono3d_eval
+    from workbench.pipelines.multibin import load_multibin
+
+    config = mono3d_config(args)
+    inputs = [args.scene, args.multibin] + ([args.detector] if args.detector else [])
+    check_output_dir(args.out, "mono3d", inputs)
+    _check_record(args.record, inputs + [args.out])
+    with step(f"reading {args.scene}"):
+        scene = read_scene(args.scene, load_mesh=False)
+    has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
+    if args.detector:
+        from workbench.pipelines.detection import detect_scene, load_detector
+
+        detector = load_detector(args.detector, args.device, args.threads, args.min_score)
+        with step(f"detecting with {args.detector}"):
+            detections = detect_scene(scene, detector, progress=not args.quiet)
+    else:
+        if not has_truth:
+            raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
+        from workbench.pipelines.worksite import oracle_detections
+
+        detections = oracle_detections(scene, args.oracle)
+    estimator = load_multibin(args.multibin, args.device, args.threads)
+    what = "camera + lidar" if args.lidar else "camera only"
+    with step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
+        result = mono3d.run_mono3d(scene, detections, estimator, config, progress=not args.quiet)
+    evaluation, matched = None, None
+    if has_truth:
+        with step("matching to the truth"):
+            matched = mono3d_eval.match_truth(scene, result.boxes)
+            evaluation = mono3d_eval.evaluation_table(matched)
+    boxes = result.boxes
+    summary = {
+        "scene": scene.name,
+        "detector": str(args.detector) if args.detector else f"oracle:{args.oracle}",
+        "multibin": str(args.multibin), "lidar": args.lidar,
+        "configurations": args.configurations,
+        "n_detections": int(len(boxes)),
+        "n_lifted": int((boxes["reason"] == "").sum()) if len(boxes) else 0,
+        "refusals": boxes.loc[boxes["reason"] != "", "reason"].value_counts().to_dict() if len(boxes) else {},  # fmt: skip
+        "n_tracks": int(boxes.loc[boxes["track_id"] >= 0, "track_id"].nunique()) if len(boxes) else 0,  # fmt: skip
+    }  # fmt: skip
+    if args.lidar and len(boxes):
+        summary["n_lidar_measured"] = int(boxes["lidar_cx"].notna().sum())
+    if evaluation is not None:
+        summary["evaluation"] = evaluation.to_dict(orient="records")
+    out_result = mono3d.Mono3DResult(matched if matched is not None else boxes, result.states)
+    mono3d_eval.write_mono3d(args.out, out_result, evaluation, inputs, summary)
+    print(f"lifted {summary['n_lifted']} of {summary['n_detections']} detections, {summary['n_tracks']} tracks -> {args.out}")  # fmt: skip
+    if summary["refusals"]:
+        print("refused: " + ", ".join(f"{k} {v}" for k, v in summary["refusals"].items()))
+    if evaluation is not None and len(evaluation):
+        print(evaluation.round(3).to_string(index=False))
+    if args.record:
+        _record(args, scene, out_result, inputs)
+    return 0
+
+
+def _record(args, scene, result, inputs) -> None:
+    """The run's recording: images, lidar scans and the truth read here (viz reads no files)."""
+    from workbench.dataio.frame_images import frame_image_path
+    from workbench.dataio.images import read_color
+    from workbench.dataio.lidar import read_scan, read_scan_index
+    from workbench.dataio.truth import read_truth_tracks
+    from workbench.viz.mono3d import record_mono3d
+
+    by_id = {f.frame_id: f for f in scene.frames}
+    index = read_scan_index(scene.root) if args.lidar else None
+    rows = {int(r["frame_id"]): r for _, r in index.iterrows()} if index is not None else {}
+
+    def images(frame_id):
+        return read_color(frame_image_path(scene, by_id[frame_id], "color"))
+
+    def scans(frame_id):
+        row = rows.get(int(frame_id))
+        return read_scan(scene.root, row).points_world() if row is not None else None
+
+    truth = read_truth_tracks(scene.root) if scene.root is not None else None
+    _write_recording(
+        args.record, inputs + [args.out],
+        lambda path: record_mono3d(scene, result, path, args.record_frame_step, images,
+                                   scans if args.lidar else None, truth),
+    )  # fmt: skip
+
+
+def add_commands(sub, train_kinds) -> None:
+    """``train multibin`` under ``train_kinds`` and ``mono3d`` under ``sub``."""
+    mb = train_kinds.add_parser(
+        "multibin", help="MultiBin orientation and dimensions (ship thesis)"
+    )
+    add_training_options(mb, "generated scene folders with a level camera (with truth)")
+    mb.set_defaults(func=cmd_train_multibin)
+
+    mo = sub.add_parser("mono3d", help="monocular 3D boxes, camera only or fused with lidar")
+    mo.add_argument("scene", type=Path, help="scene folder (a camera sequence, lidar optional)")
+    source = mo.add_mutually_exclusive_group()
+    source.add_argument("--detector", type=Path, default=None, help="trained 2D detector folder")
+    source.add_argument("--oracle", default="default", choices=("perfect", "default", "hard"),
+                        help="noisy-oracle preset (without --detector)")  # fmt: skip
+    mo.add_argument("--multibin", type=Path, required=True, help="trained MultiBin (train multibin)")  # fmt: skip
+    mo.add_argument("--lidar", action="store_true", help="fuse the scene's lidar scans")
+    mo.add_argument("--configurations", type=int, choices=(256, 1024, 4096), default=256,
+                    help="correspondence-constraint configurations (Eq. 3.19-3.25)")  # fmt: skip
+    mo.add_argument("--min-score", type=UNIT, default=0.3, help="least detection score")
+    mo.add_argument("--out", type=Path, required=True, help="output folder to write")
+    add_device_options(mo)
+    mo.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    mo.add_argument("--record-frame-step", type=COUNT, default=1, help="record every k-th frame")
+    mo.set_defaults(func=cmd_mono3d)

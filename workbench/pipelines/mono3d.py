@@ -1,0 +1,207 @@
+"""The ship thesis end to end on a scene with a level camera (and a lidar): 2D detections ->
+MultiBin (local yaw, dimensions) -> global yaw (Eq. 3.13) -> translation by the
+correspondence constraint (``lift.monocular``) -> world boxes; with the lidar, each
+detection's cluster (``lift.lidar_cluster``) chooses among the candidate translations
+and measures the yaw; the tracker's association (``fuse.tracker``, on the best box of each
+detection) gives the track ids that the thesis' fusion filter (``fuse.camera_lidar``) runs
+over.
+
+The fusion runs in the world's ground plane: its (x, z) are the world's (x, y) (the thesis
+fuses in the camera frame of a car; here the own vessel moves and turns, and it is the
+targets, not their motion relative to the camera, that keep a constant velocity).
+
+    boxes, states = run_mono3d(scene, detections, load_multibin(dir), Mono3DConfig(use_lidar=True))
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.images import read_color
+from workbench.dataio.lidar import read_scan, read_scan_index
+from workbench.fuse.camera_lidar import FusionConfig, FusionFilter, SensorNoise
+from workbench.fuse.tracker import PRESETS as TRACKER_PRESETS
+from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
+from workbench.lift import lidar_cluster
+from workbench.lift import monocular as mono
+from workbench.pipelines.progress import frames_progress
+from workbench.structs import Scene
+from workbench.transforms import invert_pose
+
+BOX = ["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]
+
+
+def harbour_fusion_config(dt: float = 0.1) -> FusionConfig:
+    """The thesis' filter for ships in the world frame: R from the camera's and the lidar's
+    errors at harbour ranges (camera: ~10 deg, ~5 m; lidar: ~5 deg footprint yaw, ~1 m
+    centre), the thesis' P; accelerations of slow ships."""
+    camera = (math.radians(10.0) ** 2, 25.0, 25.0)
+    lidar = (math.radians(5.0) ** 2, 1.0, 1.0)
+    return FusionConfig(
+        dt=dt, acceleration_std=(0.05, 0.3, 0.3),
+        noise={"default": SensorNoise(camera, lidar), "buoy": SensorNoise((1.0, 4.0, 4.0), (1.0, 0.25, 0.25))},
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Mono3DConfig:
+    """The translation solver, the lidar clustering (used with ``use_lidar``), the fusion
+    filter, the tracker that associates detections over frames, and the least detection
+    score lifted."""
+
+    monocular: mono.MonocularConfig = field(default_factory=mono.MonocularConfig)
+    lidar: lidar_cluster.LidarClusterConfig = field(default_factory=lidar_cluster.LidarClusterConfig)  # fmt: skip
+    use_lidar: bool = False
+    fusion: FusionConfig = field(default_factory=harbour_fusion_config)
+    tracking: TrackerConfig = field(default_factory=lambda: TRACKER_PRESETS["harbour"])
+    min_score: float = 0.3
+
+
+def undistorted_boxes(camera, boxes: np.ndarray) -> np.ndarray:
+    """2D boxes in a distorted image -> the enclosing boxes of their undistorted corners and
+    side midpoints (exact for a pinhole camera; an approximation under distortion)."""
+    from workbench.camera import undistort_pixels
+
+    if camera.distortion.is_zero or not len(boxes):
+        return np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    xm, ym = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+    pts = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]],
+                    np.c_[xm, b[:, 1]], np.c_[b[:, 2], ym], np.c_[xm, b[:, 3]], np.c_[b[:, 0], ym]], axis=1)  # fmt: skip
+    und = undistort_pixels(camera.intrinsics, camera.distortion, pts.reshape(-1, 2)).reshape(
+        -1, 8, 2
+    )
+    return np.concatenate([und.min(axis=1), und.max(axis=1)], axis=1)
+
+
+def lift_frame(
+    frame, image: np.ndarray, detections: pd.DataFrame, estimator: Callable, config: Mono3DConfig,
+    points_world: np.ndarray | None = None,
+) -> pd.DataFrame:  # fmt: skip
+    """One frame's detections -> one row each: the MultiBin estimate, the camera's world box
+    (``cx``.. ``yaw``, NaN where the translation was refused, with ``reason``), the chosen
+    configuration; with lidar points (world frame), the lidar's box (``lidar_cx``..), its
+    footprint yaw and point count (``lidar_reason`` when it gives nothing)."""
+    dets = detections[detections["score"] >= config.min_score].reset_index(drop=True)
+    K = frame.camera.intrinsics
+    P = mono.pinhole_projection(K.K)
+    T_world_from_cam = frame.camera.T_world_from_cam
+    boxes = dets[["x1", "y1", "x2", "y2"]].to_numpy(float)
+    classes = dets["class"].to_numpy(object)
+    alpha, hwl, confidence = estimator(image, boxes, classes, frame=frame)
+    solver_boxes = undistorted_boxes(frame.camera, boxes)
+    rotation_y = mono.global_yaw(alpha, (solver_boxes[:, 0] + solver_boxes[:, 2]) / 2, P)
+    image_size = (K.width, K.height)
+    camera = mono.solve_translation(solver_boxes, hwl, rotation_y, P, config.monocular, image_size)
+    out = dets[["det_id", "class", "score", "x1", "y1", "x2", "y2"]].copy()
+    out.insert(0, "frame_id", int(frame.frame_id))
+    out["alpha"], out["rotation_y"] = alpha, rotation_y
+    out["h"], out["w"], out["l"] = hwl[:, 0], hwl[:, 1], hwl[:, 2]
+    out["bin_confidence"] = confidence.max(axis=1) if len(confidence) else np.zeros(0)
+    centre, size, yaw = mono.upright_from_camera_boxes(hwl, camera.location, rotation_y, T_world_from_cam)  # fmt: skip
+    out[BOX] = np.c_[centre, size, yaw]
+    out["configuration"], out["reason"] = camera.chosen, camera.reason
+    if points_world is None:
+        return out
+    camera_range = np.linalg.norm(camera.location, axis=1)
+    lidar = lidar_cluster.measure(points_world, invert_pose(T_world_from_cam), solver_boxes, P, yaw, size[:, :2], camera_range, config.lidar)  # fmt: skip
+    cam = [
+        p @ np.linalg.inv(T_world_from_cam)[:3, :3].T + np.linalg.inv(T_world_from_cam)[:3, 3]
+        for p in (points_world[idx] for idx in lidar.points)
+    ]
+    has = np.array([r == "" or r.startswith("footprint") for r in lidar.reason], dtype=bool)
+    chosen = mono.solve_translation(
+        solver_boxes, hwl, rotation_y, P, replace(config.monocular, criterion="lidar"), image_size,
+        points=[c if ok else None for c, ok in zip(cam, has, strict=True)],
+    )  # fmt: skip
+    lidar_centre, _, _ = mono.upright_from_camera_boxes(hwl, chosen.location, rotation_y, T_world_from_cam)  # fmt: skip
+    out["lidar_points"] = [len(p) for p in lidar.points]
+    # The lidar's measurement: the box fitted to its points (yaw from the footprint) ...
+    out["lidar_cx"], out["lidar_cy"] = lidar.centre[:, 0], lidar.centre[:, 1]
+    out["lidar_cz"] = np.where(np.isfinite(lidar.centre[:, 0]), size[:, 2] / 2, np.nan)
+    out["lidar_yaw"] = lidar.yaw
+    # ... and, for comparison, the thesis' proposal: the lidar choosing among the candidates.
+    out["chosen_cx"] = np.where(has, lidar_centre[:, 0], np.nan)
+    out["chosen_cy"] = np.where(has, lidar_centre[:, 1], np.nan)
+    out["chosen_cz"] = np.where(has, lidar_centre[:, 2], np.nan)
+    out["lidar_configuration"] = np.where(has, chosen.chosen, -1)
+    out["lidar_reason"] = lidar.reason
+    return out
+
+
+@dataclass(frozen=True)
+class Mono3DResult:
+    """Per detection (``lift_frame``'s rows plus track_id and the fused yaw and ground
+    position fused_yaw, fused_x, fused_y); the fusion filter's states per frame."""
+
+    boxes: pd.DataFrame
+    states: pd.DataFrame
+
+
+def _measurements(rows: pd.DataFrame, track_ids: np.ndarray, use_lidar: bool) -> pd.DataFrame:
+    ok = rows["reason"] == ""
+    m = pd.DataFrame({
+        "track_id": track_ids, "class": rows["class"].to_numpy(object),
+        "camera_yaw": np.where(ok, rows["yaw"], np.nan), "camera_x": rows["cx"], "camera_z": rows["cy"],
+    })  # fmt: skip
+    if use_lidar:
+        m["lidar_yaw"], m["lidar_x"], m["lidar_z"] = rows["lidar_yaw"], rows["lidar_cx"], rows["lidar_cy"]  # fmt: skip
+    else:
+        m["lidar_yaw"] = m["lidar_x"] = m["lidar_z"] = np.nan
+    return m[track_ids >= 0]
+
+
+def run_mono3d(
+    scene: Scene,
+    detections: pd.DataFrame,
+    estimator: Callable,
+    config: Mono3DConfig | None = None,
+    progress: bool = False,
+) -> Mono3DResult:
+    """Every valid frame with a colour image: lift its detections, associate them with the
+    tracker and fuse them (camera only, or camera + lidar with ``use_lidar``)."""
+    config = config or Mono3DConfig()
+    scans = read_scan_index(scene.root) if config.use_lidar and scene.root is not None else None
+    if config.use_lidar and scans is None:
+        raise ValueError(f"{scene.root}: no lidar/index.parquet; run without the lidar")
+    scan_rows = {int(r["frame_id"]): r for _, r in scans.iterrows()} if scans is not None else {}
+    frames = [f for f in scene.frames if f.valid and f.color_path]
+    by_frame = dict(list(detections.groupby("frame_id")))
+    empty = detections.iloc[:0]
+    tracker, fusion = Tracker(config.tracking), FusionFilter(config.fusion)
+    read = frames_progress(lambda f: read_color(frame_image_path(scene, f, "color")), len(frames), "mono3d", progress)  # fmt: skip
+    lifted, states = [], []
+    for frame in frames:
+        points = None
+        if config.use_lidar:
+            row = scan_rows.get(int(frame.frame_id))
+            points = read_scan(scene.root, row).points_world() if row is not None else np.zeros((0, 3))  # fmt: skip
+        rows = lift_frame(frame, read(frame), by_frame.get(frame.frame_id, empty), estimator, config, points)  # fmt: skip
+        best = rows[BOX].copy()
+        if config.use_lidar:
+            has = rows["lidar_cx"].notna().to_numpy()
+            best.loc[has, ["cx", "cy", "cz"]] = rows.loc[has, ["lidar_cx", "lidar_cy", "lidar_cz"]].to_numpy()  # fmt: skip
+        usable = best.notna().all(axis=1).to_numpy()
+        track_ids = np.full(len(rows), -1, np.int64)
+        table = best[usable].assign(**{"class": rows.loc[usable, "class"].to_numpy(object)})
+        step = tracker.step(frame.timestamp, Detections3D.from_table(table.reset_index(drop=True)))
+        track_ids[np.flatnonzero(usable)] = step.det_track
+        state = fusion.step(_measurements(rows, track_ids, config.use_lidar))
+        state.insert(0, "frame_id", int(frame.frame_id))
+        states.append(state)
+        fused = state.set_index("track_id")
+        rows["track_id"] = track_ids
+        for name, column in (("fused_yaw", "yaw"), ("fused_x", "x"), ("fused_y", "z")):
+            rows[name] = [fused[column].get(t, np.nan) if t >= 0 else np.nan for t in track_ids]
+        lifted.append(rows)
+    boxes = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame()
+    states = pd.concat(states, ignore_index=True) if states else pd.DataFrame()
+    if len(states):
+        states = states.rename(columns={"z": "y", "v": "v_y", "u": "v_x"})
+    return Mono3DResult(boxes, states)
