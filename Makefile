@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite
+.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite mono3d
 
 setup: system-deps $(STAMP)
 
@@ -58,6 +58,10 @@ $(DATA)/scenes/%/scene.json: | setup
 	echo "generating $$name (recipe $$recipe, seed $$seed)"; \
 	$(VENV)/bin/workbench recipe $$recipe --preset default --seed $$seed --out $(DATA)/scenes/$$name
 
+# The harbour's MultiBin training scenes: many objects, one view per second.
+$(DATA)/scenes/harbour_train_s%/scene.json: | setup
+	$(VENV)/bin/workbench recipe harbour --preset train --seed $* --out $(DATA)/scenes/harbour_train_s$*
+
 scenes: $(addsuffix /scene.json,$(SCENES))
 
 # EXECUTOR=ray runs the scenes as Ray tasks (a local Ray, or RAY_ADDRESS's cluster).
@@ -81,12 +85,15 @@ MODELS_DIR ?= models
 EPOCHS_reef_survey := 15
 EPOCHS_indoor_rooms := 40
 EPOCHS_worksite_rgbd := 30
+EPOCHS_harbour := 20
 TRAIN_reef_survey := $(DATA)/scenes/reef_survey_s0 $(DATA)/scenes/reef_survey_s1
 VAL_reef_survey := $(DATA)/scenes/reef_survey_s2
 TRAIN_indoor_rooms := $(DATA)/scenes/indoor_rooms_s0 $(DATA)/scenes/indoor_rooms_s1
 VAL_indoor_rooms := $(DATA)/scenes/indoor_rooms_s2
 TRAIN_worksite_rgbd := $(DATA)/scenes/worksite_rgbd_s0
 VAL_worksite_rgbd := $(DATA)/scenes/worksite_rgbd_s1
+TRAIN_harbour := $(DATA)/scenes/harbour_s0 $(DATA)/scenes/harbour_s1 $(DATA)/scenes/harbour_s2
+VAL_harbour := $(DATA)/scenes/harbour_s3
 
 .SECONDEXPANSION:
 $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_%) $$(VAL_%)) | setup
@@ -110,7 +117,27 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 
 models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
 	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json \
-	$(MODELS_DIR)/worksite_refine3d/manifest.json
+	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
+	$(MODELS_DIR)/harbour_multibin/manifest.json
+
+# MultiBin of the ship thesis: crops of the fully visible objects in sixteen harbour training
+# scenes (seeds 10-25), validated on harbour seed 4; seed 5 stays unseen for the README's
+# table. About 10 minutes on 2 cores.
+MULTIBIN_SCENES := $(foreach s,$(shell seq 10 25),$(DATA)/scenes/harbour_train_s$(s))
+$(MODELS_DIR)/harbour_multibin/manifest.json: $(addsuffix /scene.json,$(MULTIBIN_SCENES) $(DATA)/scenes/harbour_s4) | setup
+	@mkdir -p recordings
+	$(VENV)/bin/workbench train multibin $(MULTIBIN_SCENES) --val $(DATA)/scenes/harbour_s4 \
+		--out $(MODELS_DIR)/harbour_multibin --epochs 30 --record recordings/train_harbour_multibin.rrd
+
+# The ship thesis end to end on an unseen harbour sequence (seed 5): the trained detector,
+# MultiBin, the translation, and the fusion, camera only and with the lidar.
+mono3d: $(MODELS_DIR)/harbour/manifest.json $(MODELS_DIR)/harbour_multibin/manifest.json $(DATA)/scenes/harbour_s5/scene.json
+	@mkdir -p recordings
+	$(VENV)/bin/workbench mono3d $(DATA)/scenes/harbour_s5 --detector $(MODELS_DIR)/harbour \
+		--multibin $(MODELS_DIR)/harbour_multibin --out $(DATA)/mono3d/harbour_s5_camera
+	$(VENV)/bin/workbench mono3d $(DATA)/scenes/harbour_s5 --detector $(MODELS_DIR)/harbour \
+		--multibin $(MODELS_DIR)/harbour_multibin --lidar --out $(DATA)/mono3d/harbour_s5_lidar \
+		--record recordings/mono3d_harbour_s5.rrd --record-frame-step 2
 
 # The learned 3D refinement of the worksite paper: carved anchors of five worksite sequences
 # (seeds 1-3, 6, 7), validated on seed 4; seeds 0 and 5 stay unseen for the README's tables.

@@ -94,20 +94,23 @@ def _sensor_names(present: np.ndarray) -> str:
     return "+".join(s for k, s in enumerate(SENSORS) if present[3 * k : 3 * k + 3].any())
 
 
-def measurement_table(rows: pd.DataFrame) -> pd.DataFrame:
-    """Check a measurement table: track_id, class, and per sensor camera_yaw, camera_x,
-    camera_z, lidar_yaw, lidar_x, lidar_z (NaN: that sensor did not see it this frame)."""
-    needed = ["track_id", "class"] + [f"{s}_{m}" for s in SENSORS for m in MEASURED]
-    missing = [c for c in needed if c not in rows.columns]
+MEASUREMENT_COLUMNS = [f"{s}_{m}" for s in SENSORS for m in MEASURED]
+
+
+def measurement_arrays(rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Check a measurement table (track_id, class, camera_yaw, camera_x, camera_z, lidar_yaw,
+    lidar_x, lidar_z; NaN: not measured this frame) -> (track ids (N,), classes (N,),
+    values (N, 6))."""
+    missing = [c for c in ["track_id", "class", *MEASUREMENT_COLUMNS] if c not in rows.columns]
     if missing:
         raise ValueError(f"fusion measurements: missing columns {missing}")
-    if rows["track_id"].duplicated().any():
+    track_ids = rows["track_id"].to_numpy(np.int64)
+    if len(np.unique(track_ids)) != len(track_ids):
         raise ValueError("fusion measurements: a track id appears twice in one frame")
-    for sensor in SENSORS:
-        values = rows[[f"{sensor}_{m}" for m in MEASURED]].to_numpy(float)
-        if np.isinf(values).any():
-            raise ValueError(f"fusion measurements: {sensor} has infinite values")
-    return rows
+    values = rows[MEASUREMENT_COLUMNS].to_numpy(np.float64).reshape(-1, 6)
+    if np.isinf(values).any():
+        raise ValueError("fusion measurements: infinite values")
+    return track_ids, rows["class"].to_numpy(object), values
 
 
 class FusionFilter:
@@ -126,46 +129,46 @@ class FusionFilter:
     def _noise(self, classes, mask: np.ndarray) -> np.ndarray:
         """(T, m, m) diagonal R of the measured components (Eq. 4.12's blocks, cut to the
         components present)."""
-        variances = []
-        for name in classes:
-            noise = self.config.sensor_noise(name)
-            variances.append(np.concatenate([noise.camera, noise.lidar])[mask])
-        return np.stack([np.diag(v) for v in variances])
+        names, inverse = np.unique(np.asarray(classes, dtype=str), return_inverse=True)
+        per_class = np.array([np.concatenate([self.config.sensor_noise(n).camera, self.config.sensor_noise(n).lidar])[mask] for n in names])  # fmt: skip
+        variances = per_class[inverse]
+        out = np.zeros((len(variances), mask.sum(), mask.sum()))
+        idx = np.arange(mask.sum())
+        out[:, idx, idx] = variances
+        return out
 
     def step(self, measurements: pd.DataFrame) -> pd.DataFrame:
         """Predict every track one frame, update those measured, start tracks for new ids,
         drop tracks unmeasured for more than max_misses frames. Returns the state table:
         track_id, class, yaw, x, z, yaw_rate, u, v, sensors ("camera+lidar" | ... | "")."""
-        measurements = measurement_table(measurements)
+        return self.state_table(self.step_arrays(*measurement_arrays(measurements)))
+
+    def step_arrays(self, track_ids: np.ndarray, classes: np.ndarray, values: np.ndarray) -> np.ndarray:  # fmt: skip
+        """``step`` on arrays: track ids (N,), classes (N,), values (N, 6) in MEASUREMENT_COLUMNS'
+        order (NaN: not measured). Returns the sensors that updated each track now held."""
         if len(self.ids):
             self.x, self.P = kalman.predict(self.x, self.P, self._F, self._Q)
-        index = {int(t): k for k, t in enumerate(self.ids)}
+        values = np.asarray(values, dtype=np.float64).reshape(-1, 6)
+        track_ids = np.asarray(track_ids, dtype=np.int64)
+        present = np.isfinite(values)
+        some = present.any(axis=1)
+        k_of = pd.Index(self.ids).get_indexer(track_ids)  # -1: a new track
+        old = some & (k_of >= 0)
         used = np.full(len(self.ids), "", dtype=object)
         measured = np.zeros(len(self.ids), dtype=bool)
-        columns = [f"{s}_{m}" for s in SENSORS for m in MEASURED]
-        values = measurements[columns].to_numpy(np.float64).reshape(-1, 6)
-        present = np.isfinite(values)
-        classes = measurements["class"].to_numpy(object)
-        groups: dict[tuple[bool, ...], list[tuple[int, int]]] = {}
-        new_rows = []
-        for i, track_id in enumerate(measurements["track_id"].to_numpy(np.int64)):
-            if not present[i].any():
-                continue
-            k = index.get(int(track_id))
-            if k is None:
-                new_rows.append((int(track_id), classes[i], values[i], present[i]))
-                continue
-            groups.setdefault(tuple(present[i]), []).append((k, i))
-            used[k], measured[k] = _sensor_names(present[i]), True
-        for mask, items in groups.items():
-            mask = np.array(mask)
-            rows = np.array([k for k, _ in items])
-            z = values[[i for _, i in items]][:, mask]
-            H = observation(2)[mask]
+        measured[k_of[old]] = True
+        codes = present.astype(np.int64) @ (1 << np.arange(6))  # the measured components
+        for code in np.unique(codes[old]):
+            i = np.flatnonzero(old & (codes == code))
+            mask, rows = present[i[0]], k_of[i]
+            used[rows] = _sensor_names(mask)
+            z = values[i][:, mask]
             for col in np.flatnonzero(np.isin(np.flatnonzero(mask), (0, 3))):  # the yaws
                 z[:, col] = unwrap_to(z[:, col], self.x[rows, 0])
             R = self._noise(self.classes[rows], mask)
-            self.x[rows], self.P[rows] = kalman.update(self.x[rows], self.P[rows], z, H, R)
+            self.x[rows], self.P[rows] = kalman.update(self.x[rows], self.P[rows], z, observation(2)[mask], R)  # fmt: skip
+        new = np.flatnonzero(some & (k_of < 0))
+        new_rows = [(int(track_ids[i]), classes[i], values[i], present[i]) for i in new]
         self.misses = np.where(measured, 0, self.misses + 1)
         keep = self.misses <= self.config.max_misses
         self.ids, self.classes, self.x, self.P = self.ids[keep], self.classes[keep], self.x[keep], self.P[keep]  # fmt: skip
@@ -173,7 +176,7 @@ class FusionFilter:
         if new_rows:
             self._start(new_rows)
             used = np.concatenate([used, [_sensor_names(r[3]) for r in new_rows]])
-        return self.state_table(used)
+        return used
 
     def _start(self, rows) -> None:
         """New tracks: each measured component from the first measurement (the lidar's where

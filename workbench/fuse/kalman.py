@@ -42,8 +42,10 @@ def predict(
     T, n = x.shape
     F = _batched(F, T, (n, n), "F")
     Q = _batched(Q, T, (n, n), "Q")
-    x_pred = np.einsum("tij,tj->ti", F, x)
-    P_pred = np.einsum("tij,tjk,tlk->til", F, P, F) + Q
+    # Batched matmul, not three-operand einsum: einsum without a contraction plan loops over
+    # all four indices at once (10x slower at 1,000 tracks).
+    x_pred = (F @ x[:, :, None])[:, :, 0]
+    P_pred = F @ P @ np.swapaxes(F, 1, 2) + Q
     return x_pred, P_pred
 
 
@@ -65,14 +67,14 @@ def update(
     R = _batched(R, T, (m, m), "R")
     if not np.all(np.isfinite(z)):
         raise ValueError("kalman.update: measurements are not finite")
-    PHt = np.einsum("tij,tkj->tik", P, H)  # P H^T (T, n, m)
-    S = np.einsum("tij,tjk->tik", H, PHt) + R  # innovation covariance (T, m, m)
+    PHt = P @ np.swapaxes(H, 1, 2)  # P H^T (T, n, m)
+    S = H @ PHt + R  # innovation covariance (T, m, m)
     # K = P H^T S^-1, solved rather than inverted: K^T = S^-T (P H^T)^T.
     K = np.linalg.solve(np.swapaxes(S, 1, 2), np.swapaxes(PHt, 1, 2)).swapaxes(1, 2)
-    innovation = z - np.einsum("tij,tj->ti", H, x)
-    x_new = x + np.einsum("tij,tj->ti", K, innovation)
-    I_KH = np.eye(n) - np.einsum("tij,tjk->tik", K, H)
-    P_new = np.einsum("tij,tjk,tlk->til", I_KH, P, I_KH) + np.einsum("tij,tjk,tlk->til", K, R, K)
+    innovation = z - (H @ x[:, :, None])[:, :, 0]
+    x_new = x + (K @ innovation[:, :, None])[:, :, 0]
+    I_KH = np.eye(n) - K @ H
+    P_new = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
     return x_new, P_new
 
 
