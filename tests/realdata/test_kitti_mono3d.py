@@ -42,6 +42,17 @@ def test_translation_from_true_boxes_on_the_tracking_sequence(sequence):
     assert summary.loc["Pedestrian", "median_m"] > summary.loc["Pedestrian", "nearest_median_m"]
 
 
+def test_the_lidar_criterion_picks_the_nearest_candidate_more_often(sequence):
+    labels, P = sequence
+    clean = km.clean_labels(labels)
+    fit = km.translation_check(clean, P, MonocularConfig(), IMAGE)
+    lidar = km.translation_check(clean, P, MonocularConfig(criterion="lidar"), IMAGE, km.simulated_lidar_positions(clean))  # fmt: skip
+    by_fit, by_lidar = km.translation_summary(fit).set_index("class"), km.translation_summary(lidar).set_index("class")  # fmt: skip
+    # Pedestrians: the 2D box fits badly (limbs), a lidar position fixes the choice.
+    assert by_lidar.loc["Pedestrian", "median_m"] < by_fit.loc["Pedestrian", "median_m"] / 2
+    assert by_lidar.loc["Pedestrian", "picked_nearest"] > by_fit.loc["Pedestrian", "picked_nearest"]
+
+
 def test_configuration_sets_agree_on_upright_kitti_boxes(sequence):
     labels, P = sequence
     clean = km.clean_labels(labels).iloc[::5]

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.camera import project
+from workbench.fuse.plots import track_color
 from workbench.palette import NEUTRAL, PREDICTED, TRUTH
 from workbench.structs import Box3D
 
@@ -91,8 +92,6 @@ def birdseye_figure(boxes: pd.DataFrame, truth: pd.DataFrame | None = None, titl
     fig.add_trace(go.Scatter(x=ok["cx"], y=ok["cy"], mode="markers", name="camera",
                              marker={"size": 4, "color": _css(PREDICTED)}))  # fmt: skip
     if "fused_x" in ok.columns:
-        from workbench.fuse.plots import track_color
-
         tracked = ok[ok["track_id"] >= 0]
         for track_id, g in tracked.groupby("track_id"):
             if len(g) < 3:

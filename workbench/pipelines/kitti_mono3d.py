@@ -28,14 +28,16 @@ def translation_check(
     P: np.ndarray,
     config: MonocularConfig | None = None,
     image_size: tuple[int, int] | None = None,
+    reference: np.ndarray | None = None,
 ) -> pd.DataFrame:
     """Per label: the solved location from its 2D box, true h w l and rotation_y; its error,
-    the error of the candidate nearest the truth, and whether the choice was that one."""
+    the error of the candidate nearest the truth, and whether the choice was that one.
+    ``reference`` (N, 3): the lidar positions for the "lidar" criterion."""
     config = config or MonocularConfig()
     boxes = labels[["x1", "y1", "x2", "y2"]].to_numpy(float)
     hwl = labels[["h", "w", "l"]].to_numpy(float)
     truth = labels[["x", "y", "z"]].to_numpy(float)
-    result = solve_translation(boxes, hwl, labels["rotation_y"].to_numpy(float), P, config, image_size)  # fmt: skip
+    result = solve_translation(boxes, hwl, labels["rotation_y"].to_numpy(float), P, config, image_size, reference)  # fmt: skip
     error = np.linalg.norm(result.location - truth, axis=1)
     candidate_error = np.linalg.norm(result.candidates - truth[:, None], axis=-1)
     candidate_error[~result.in_front] = np.inf
@@ -151,3 +153,14 @@ def acceleration_std_from_tracks(
         raise ValueError("acceleration_std_from_tracks: no track with 3 consecutive frames")
     rms = np.sqrt(np.mean(np.vstack(second) ** 2, axis=0))
     return float(rms[0]), float(rms[1]), float(rms[2])
+
+
+def simulated_lidar_positions(
+    labels: pd.DataFrame, seed: int = 0, error_m: float = 0.3
+) -> np.ndarray:
+    """(N, 3) the labels' bottom centres plus the thesis' uniform lidar error on x and z (the
+    lidar's reference for the "lidar" criterion; y, the height, is the camera's business)."""
+    rng = np.random.default_rng(seed)
+    out = labels[["x", "y", "z"]].to_numpy(float).copy()
+    out[:, [0, 2]] += rng.uniform(-error_m, error_m, (len(out), 2))
+    return out

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
+from workbench.camera import undistort_pixels
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.lidar import read_scan, read_scan_index
@@ -66,8 +67,6 @@ class Mono3DConfig:
 def undistorted_boxes(camera, boxes: np.ndarray) -> np.ndarray:
     """2D boxes in a distorted image -> the enclosing boxes of their undistorted corners and
     side midpoints (exact for a pinhole camera; an approximation under distortion)."""
-    from workbench.camera import undistort_pixels
-
     if camera.distortion.is_zero or not len(boxes):
         return np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)

@@ -17,14 +17,17 @@ import math
 import numpy as np
 import pandas as pd
 
-from workbench.boxes import iou_2d
+from workbench.boxes import box2d_from_points, iou_2d
+from workbench.camera import project_camera_points
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.truth import with_moving_objects
 from workbench.evaluate.mono3d import angle_difference, orientation_error_deg, orientation_score
+from workbench.lift import monocular as mono
 from workbench.pipelines.backprojection import truth_boxes
 from workbench.pipelines.mono3d import Mono3DResult
 from workbench.pipelines.worksite import TruthBoxes
 from workbench.structs import Scene
+from workbench.transforms import invert_pose
 
 SYMMETRIC_CLASSES = ("buoy",)
 SOURCES = {
@@ -47,9 +50,6 @@ class TruthEstimator:
         self.lookup = TruthBoxes(scene)
 
     def __call__(self, image, boxes, classes, frame=None):
-        from workbench.lift import monocular as mono
-        from workbench.transforms import invert_pose
-
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         rows = pd.DataFrame({"frame_id": frame.frame_id, "x1": boxes[:, 0], "y1": boxes[:, 1],
                              "x2": boxes[:, 2], "y2": boxes[:, 3], "score": 1.0})  # fmt: skip
@@ -73,10 +73,6 @@ def projected_truth_detections(scene: Scene, truth_2d=None) -> pd.DataFrame:
     constraint holds exactly for them, while an object's pixels (the instance-mask box, the
     oracle's and a detector's target) need not reach its box's corners (a ship's bow and
     superstructure do not fill its box). Columns as the oracle's, score 1."""
-    from workbench.boxes import box2d_from_points
-    from workbench.camera import project_camera_points
-    from workbench.transforms import invert_pose
-
     if truth_2d is None:
         truth_2d = truth_boxes(with_moving_objects(scene))
     lookup = TruthBoxes(scene)
