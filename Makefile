@@ -64,6 +64,10 @@ $(DATA)/scenes/harbour_train_s%/scene.json: | setup
 
 scenes: $(addsuffix /scene.json,$(SCENES))
 
+# Scenes built only as a model's prerequisites are intermediate files to make, which deletes
+# them after the build (leaving folders without scene.json); keep them.
+.PRECIOUS: $(DATA)/scenes/%/scene.json $(DATA)/scenes/harbour_train_s%/scene.json
+
 # EXECUTOR=ray runs the scenes as Ray tasks (a local Ray, or RAY_ADDRESS's cluster).
 EXECUTOR ?= local
 RAY_ADDRESS ?=
@@ -85,18 +89,19 @@ MODELS_DIR ?= models
 EPOCHS_reef_survey := 15
 EPOCHS_indoor_rooms := 40
 EPOCHS_worksite_rgbd := 30
-EPOCHS_harbour := 20
+EPOCHS_harbour := 30
 TRAIN_reef_survey := $(DATA)/scenes/reef_survey_s0 $(DATA)/scenes/reef_survey_s1
 VAL_reef_survey := $(DATA)/scenes/reef_survey_s2
 TRAIN_indoor_rooms := $(DATA)/scenes/indoor_rooms_s0 $(DATA)/scenes/indoor_rooms_s1
 VAL_indoor_rooms := $(DATA)/scenes/indoor_rooms_s2
 TRAIN_worksite_rgbd := $(DATA)/scenes/worksite_rgbd_s0
 VAL_worksite_rgbd := $(DATA)/scenes/worksite_rgbd_s1
-TRAIN_harbour := $(DATA)/scenes/harbour_s0 $(DATA)/scenes/harbour_s1 $(DATA)/scenes/harbour_s2
+TRAIN_harbour := $(DATA)/scenes/harbour_s0 $(DATA)/scenes/harbour_s1 $(DATA)/scenes/harbour_s2 \
+	$(foreach s,10 11 12 13 14 15 16 17,$(DATA)/scenes/harbour_train_s$(s))
 VAL_harbour := $(DATA)/scenes/harbour_s3
 
 .SECONDEXPANSION:
-$(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_%) $$(VAL_%)) | setup
+$(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_$$*) $$(VAL_$$*)) | setup
 	@mkdir -p recordings
 	$(VENV)/bin/workbench train detector $(TRAIN_$*) --val $(VAL_$*) --out $(MODELS_DIR)/$* \
 		--epochs $(EPOCHS_$*) --record recordings/train_$*.rrd

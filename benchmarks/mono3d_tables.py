@@ -37,12 +37,18 @@ def kitti_tables(root: Path) -> None:
     print(f"KITTI tracking 0001: {len(clean)} fully visible, untruncated labels "
           f"({clean['type'].value_counts().to_dict()})")  # fmt: skip
     for configurations in (256, 1024, 4096):
-        check = km.translation_check(clean, P, MonocularConfig(configurations=configurations), IMAGE)
+        check = km.translation_check(
+            clean, P, MonocularConfig(configurations=configurations), IMAGE
+        )
         refused = int((check["reason"] != "").sum())
-        print(f"\n{configurations} configurations (fit criterion; {refused} refused at the image corner):")
+        print(
+            f"\n{configurations} configurations (fit criterion; {refused} refused at the image corner):"
+        )
         print(km.translation_summary(check).round(3).to_string(index=False))
     lidar = km.translation_check(clean, P, MonocularConfig(criterion="lidar"), IMAGE, km.simulated_lidar_positions(clean))  # fmt: skip
-    print("\n256 configurations, the lidar criterion (the candidate nearest a simulated lidar position, +-30 cm):")
+    print(
+        "\n256 configurations, the lidar criterion (the candidate nearest a simulated lidar position, +-30 cm):"
+    )
     print(km.translation_summary(lidar).round(3).to_string(index=False))
     measurements = km.simulated_measurements(labels, P, IMAGE, seed=0)
     thesis = km.thesis_fusion_config()

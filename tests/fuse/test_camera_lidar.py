@@ -104,3 +104,13 @@ def test_fuse_sequence_runs_frame_by_frame():
     states = cl.fuse_sequence(pd.DataFrame(rows))
     assert states["frame_id"].tolist() == [0, 1, 2, 3, 4]
     assert states["x"].iloc[-1] == pytest.approx(0.4, abs=0.05)
+
+
+def test_half_turn_period_ignores_flipped_yaws():
+    config = cl.FusionConfig(yaw_period=np.pi)
+    fusion = cl.FusionFilter(config)
+    for k in range(10):
+        yaw = 0.5 + (np.pi if k % 3 == 1 else 0.0)  # every third measurement flipped
+        fusion.step(pd.DataFrame([frame(1, "Car", [yaw, 0, 10], [yaw, 0, 10])]))
+    assert abs(fusion.x[0, 0] - 0.5) < 1e-6
+    np.testing.assert_allclose(cl.unwrap_to(np.array([3.5]), np.array([0.3]), np.pi), [3.5 - np.pi])

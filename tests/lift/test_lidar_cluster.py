@@ -27,9 +27,9 @@ def rectangle_sides(centre, length, width, yaw, sides=("front", "left"), n=60):
 def test_l_shape_axis_recovers_the_rectangle_orientation(yaw):
     points = rectangle_sides([50.0, 20.0], 30.0, 10.0, yaw)
     points += np.random.default_rng(0).normal(0, 0.02, points.shape)
-    axis, extent = lc.footprint_axis(points)
+    axis, along, across = lc.footprint_axis(points)
     diff = (axis - yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
-    assert abs(diff) < math.radians(1.0) and extent == pytest.approx(30.0, abs=0.3)
+    assert abs(diff) < math.radians(1.0) and max(along, across) == pytest.approx(30.0, abs=0.3)
     assert lc.resolve_quarter_turn(axis, yaw + 0.3) == pytest.approx(lc.resolve_quarter_turn(yaw, yaw), abs=math.radians(1.0))  # fmt: skip
 
 
@@ -71,3 +71,22 @@ def test_measure_gates_and_reasons():
     assert "covers" in narrow.reason[0]
     few = lc.measure(near[:3], T_cam_from_world, box, P, [0.0])
     assert few.reason[0].startswith("too few lidar points (3")
+
+
+def test_a_long_footprint_fixes_the_quarter_turn_against_a_poor_reference():
+    P = np.array([[500.0, 0, 320, 0], [0, 500.0, 240, 0], [0, 0, 1, 0]])
+    yaw = 0.3  # the ship's heading in the ground plane (x, y); here the "world" is camera-like
+    side = rectangle_sides([0.0, 0.0], 30.0, 8.0, yaw, ("left",), n=80)
+    # Put the ground plane (x, y) of the points at camera x and depth z, height above the sea.
+    points = np.c_[side[:, 0], side[:, 1] + 60.0, np.full(len(side), 2.0)]
+    T = np.array(
+        [[1.0, 0, 0, 0], [0, 0, -1, 5.0], [0, 1, 0, 0], [0, 0, 0, 1]]
+    )  # z up -> y down, y -> z
+    cam = points @ T[:3, :3].T + T[:3, 3]
+    h = cam @ P[:, :3].T
+    uv = h[:, :2] / h[:, 2:]
+    box = np.r_[uv.min(0) - 2, uv.max(0) + 2][None]
+    poor = yaw + 1.3  # a camera yaw 75 deg off: the quarter turn alone would be wrong
+    m = lc.measure(points, T, box, P, [poor], np.array([[30.0, 8.0]]))
+    assert m.reason[0] == ""
+    assert abs((m.yaw[0] - yaw + math.pi / 2) % math.pi - math.pi / 2) < math.radians(1.0)

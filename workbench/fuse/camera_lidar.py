@@ -23,6 +23,7 @@ track id (the tracker's ids, or truth ids in the KITTI check).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,13 +53,16 @@ def _thesis_noise() -> dict[str, SensorNoise]:
 class FusionConfig:
     """dt (s) between frames; acceleration_std (yaw rad/s^2, x and z m/s^2) for Q;
     initial_variance: Eq. 3.38's diagonal of P; noise: SensorNoise per class, "default" for
-    the rest; max_misses: frames without a measurement before a track is dropped."""
+    the rest; max_misses: frames without a measurement before a track is dropped;
+    yaw_period: 2 pi for a heading, pi when the sensors cannot tell front from back (a box's
+    yaw from its silhouette or its footprint): measured yaws are then taken modulo pi."""
 
     dt: float = 0.1
     acceleration_std: tuple[float, float, float] = (0.1, 0.1, 0.1)
     initial_variance: tuple[float, ...] = (1.0, 1.0, 1.0, 100.0, 100.0, 100.0)
     noise: dict[str, SensorNoise] = field(default_factory=_thesis_noise)
     max_misses: int = 3
+    yaw_period: float = 2 * math.pi
 
     def __post_init__(self):
         if self.dt <= 0:
@@ -84,9 +88,10 @@ def observation(n_sensors: int) -> np.ndarray:
     return np.vstack([kalman.position_observation(3)] * n_sensors)
 
 
-def unwrap_to(angle: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Each angle plus the multiple of 2 pi that brings it within pi of its reference."""
-    return reference + (angle - reference + np.pi) % (2 * np.pi) - np.pi
+def unwrap_to(angle: np.ndarray, reference: np.ndarray, period: float = 2 * np.pi) -> np.ndarray:
+    """Each angle plus the multiple of ``period`` that brings it within half a period of its
+    reference."""
+    return reference + (angle - reference + period / 2) % period - period / 2
 
 
 def _sensor_names(present: np.ndarray) -> str:
@@ -164,7 +169,7 @@ class FusionFilter:
             used[rows] = _sensor_names(mask)
             z = values[i][:, mask]
             for col in np.flatnonzero(np.isin(np.flatnonzero(mask), (0, 3))):  # the yaws
-                z[:, col] = unwrap_to(z[:, col], self.x[rows, 0])
+                z[:, col] = unwrap_to(z[:, col], self.x[rows, 0], self.config.yaw_period)
             R = self._noise(self.classes[rows], mask)
             self.x[rows], self.P[rows] = kalman.update(self.x[rows], self.P[rows], z, observation(2)[mask], R)  # fmt: skip
         new = np.flatnonzero(some & (k_of < 0))

@@ -9,8 +9,10 @@ and connected components; the footprint's
 orientation comes from L-shape fitting (Zhang et al. 2017, the closeness criterion: the
 rectangle whose edges the points hug; written here, no well-kept library has it; OpenCV's
 minimum-area rectangle follows a ship's pointed bow instead of its sides). It is ambiguous
-by quarter turns, so it is resolved to the quarter turn nearest a reference yaw (the
-camera's).
+by quarter turns: when one side of the footprint is longer than the object is wide
+(``length_ratio`` times the camera's width), that side is the length and only bow or stern
+is left to the reference yaw (the camera's); otherwise the quarter turn nearest the
+reference is taken.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class LidarClusterConfig:
     min_depth: float = 1.0
     max_range_ratio: float = 2.0  # the cluster's range may differ from the camera's this much
     min_coverage: float = 0.6  # the cluster's share of the 2D box's width
+    length_ratio: float = 1.2  # a footprint side this much longer than the width is the length
 
 
 def frustum_points(points_cam: np.ndarray, boxes_2d: np.ndarray, P: np.ndarray, min_depth: float) -> list[np.ndarray]:  # fmt: skip
@@ -76,8 +79,9 @@ def largest_cluster(points: np.ndarray, radius: float) -> np.ndarray:
     return np.flatnonzero(labels == min(candidates, key=lambda c: nearest[c]))
 
 
-def footprint_axis(points_xy: np.ndarray, step_deg: float = 0.5) -> tuple[float, float]:
-    """(k, 2) ground points -> (axis angle in [0, pi / 2), the footprint's longer side (m)):
+def footprint_axis(points_xy: np.ndarray, step_deg: float = 0.5) -> tuple[float, float, float]:
+    """(k, 2) ground points -> (axis angle in [0, pi / 2), the footprint's extent along that
+    axis and across it (m)):
     L-shape fitting with the closeness criterion (Zhang et al., "Efficient L-shape fitting
     for vehicle detection using laser scanners", 2017): the rectangle orientation whose
     edges the points lie closest to, searched over a quarter turn."""
@@ -90,13 +94,13 @@ def footprint_axis(points_xy: np.ndarray, step_deg: float = 0.5) -> tuple[float,
     db = np.minimum(b - b.min(axis=0), b.max(axis=0) - b)
     distance = np.maximum(np.minimum(da, db), 0.05)  # Zhang et al.'s d0, here 5 cm
     best = int(np.argmax((1.0 / distance).sum(axis=0)))
-    extent = max(float(np.ptp(a[:, best])), float(np.ptp(b[:, best])))
-    return float(angles[best]), extent
+    return float(angles[best]), float(np.ptp(a[:, best])), float(np.ptp(b[:, best]))
 
 
-def resolve_quarter_turn(axis: float, reference: float) -> float:
-    """The angle among axis + k pi / 2 nearest ``reference``, wrapped to [-pi, pi)."""
-    candidates = axis + np.arange(-4, 5) * math.pi / 2
+def resolve_quarter_turn(axis: float, reference: float, step: float = math.pi / 2) -> float:
+    """The angle among axis + k ``step`` (a quarter turn by default) nearest ``reference``,
+    wrapped to [-pi, pi)."""
+    candidates = axis + np.arange(-8, 9) * step
     diff = (candidates - reference + math.pi) % (2 * math.pi) - math.pi
     best = candidates[np.argmin(np.abs(diff))]
     return float((best + math.pi) % (2 * math.pi) - math.pi)
@@ -180,11 +184,16 @@ def measure(
                 continue
         world = points_world[kept[cluster]]
         centroid[i] = world.mean(axis=0)
-        axis, extent = footprint_axis(world[:, :2])
-        if extent < config.min_extent:
-            reason[i] = f"footprint too short for a yaw ({extent:.2f} m)"
+        axis, along, across = footprint_axis(world[:, :2])
+        if max(along, across) < config.min_extent:
+            reason[i] = f"footprint too short for a yaw ({max(along, across):.2f} m)"
             continue
         yaw[i] = resolve_quarter_turn(axis, float(reference_yaw[i]))
+        if footprint is not None and max(along, across) > config.length_ratio * footprint[i][1]:
+            # Longer than the object is wide: that side is its length, which fixes the
+            # quarter turn; the reference only chooses bow or stern.
+            length_axis = axis if along >= across else axis + math.pi / 2
+            yaw[i] = resolve_quarter_turn(length_axis, float(reference_yaw[i]), math.pi)
         if footprint is not None:
             centre[i] = footprint_centre(world[:, :2], yaw[i], *footprint[i], sensor_xy)
     return LidarMeasurements(clusters, centroid, yaw, centre, reason)

@@ -41,11 +41,12 @@ BOX = ["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]
 def harbour_fusion_config(dt: float = 0.1) -> FusionConfig:
     """The thesis' filter for ships in the world frame: R from the camera's and the lidar's
     errors at harbour ranges (camera: ~10 deg, ~5 m; lidar: ~5 deg footprint yaw, ~1 m
-    centre), the thesis' P; accelerations of slow ships."""
+    centre), the thesis' P; accelerations of slow ships; yaws modulo pi (MultiBin's yaw can
+    flip bow for stern, the lidar's footprint cannot tell them apart)."""
     camera = (math.radians(10.0) ** 2, 25.0, 25.0)
     lidar = (math.radians(5.0) ** 2, 1.0, 1.0)
     return FusionConfig(
-        dt=dt, acceleration_std=(0.05, 0.3, 0.3),
+        dt=dt, acceleration_std=(0.05, 0.3, 0.3), yaw_period=math.pi,
         noise={"default": SensorNoise(camera, lidar), "buoy": SensorNoise((1.0, 4.0, 4.0), (1.0, 0.25, 0.25))},
     )  # fmt: skip
 
