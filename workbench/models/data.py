@@ -110,3 +110,13 @@ def to_batch(images: list[np.ndarray], size: tuple[int, int] | None = None) -> t
         h, w = image.shape[:2]
         batch[b, :, :h, :w] = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)
     return batch / 255.0
+
+
+def one_hot(labels, classes: tuple[str, ...]) -> np.ndarray:
+    """(N,) class names -> (N, max(len(classes), 1)) float32; unknown names give zeros."""
+    out = np.zeros((len(labels), max(len(classes), 1)), np.float32)
+    index = {c: k for k, c in enumerate(classes)}
+    for i, name in enumerate(labels):
+        if name in index:
+            out[i, index[name]] = 1.0
+    return out

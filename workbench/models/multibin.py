@@ -43,6 +43,7 @@ import torch
 from torch import nn
 
 from workbench.models.backbone import Backbone, BackboneConfig
+from workbench.models.data import one_hot
 
 POOLED = 4
 
@@ -179,16 +180,6 @@ def multibin_loss(
     l_dims = ((residuals - target_residuals) ** 2).sum(1).mean()
     total = config.alpha * l_dims + l_conf + config.beta * l_o
     return {"total": total, "confidence": l_conf, "orientation": l_o, "dimensions": l_dims}
-
-
-def one_hot(labels, classes: tuple[str, ...]) -> np.ndarray:
-    """(N,) class names -> (N, max(len(classes), 1)) float32; unknown names give zeros."""
-    out = np.zeros((len(labels), max(len(classes), 1)), np.float32)
-    index = {c: k for k, c in enumerate(classes)}
-    for i, name in enumerate(labels):
-        if name in index:
-            out[i, index[name]] = 1.0
-    return out
 
 
 def dimension_residuals(config: MultiBinConfig, labels, hwl: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from workbench.lift.rgbd import FREE, OCCUPIED, UNKNOWN
+from workbench.models.data import one_hot
 
 N_CHANNELS = 6
 
@@ -101,16 +102,6 @@ class VoxelRefiner(nn.Module):
         """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, 6) encodings."""
         features = self.features(grids).flatten(1)
         return self.head(torch.cat([features, one_hot], dim=1))
-
-
-def one_hot(labels, classes: tuple[str, ...]) -> np.ndarray:
-    """(N,) class names -> (N, max(len(classes), 1)) float32; unknown names give zeros."""
-    out = np.zeros((len(labels), max(len(classes), 1)), np.float32)
-    index = {c: k for k, c in enumerate(classes)}
-    for i, name in enumerate(labels):
-        if name in index:
-            out[i, index[name]] = 1.0
-    return out
 
 
 def refine_loss(pred: torch.Tensor, target: torch.Tensor, config: Refine3DConfig) -> dict:

@@ -37,7 +37,13 @@ from workbench.models.train import (
 )
 from workbench.pipelines.backprojection import truth_boxes
 from workbench.pipelines.detection import data_hashes
-from workbench.pipelines.training import Checkpointer, check_split, read_task_model, resume_state
+from workbench.pipelines.training import (
+    Checkpointer,
+    check_split,
+    read_task_model,
+    resume_state,
+    sample_fields,
+)
 from workbench.pipelines.worksite import TruthBoxes
 from workbench.transforms import invert_pose
 
@@ -214,14 +220,8 @@ def train_multibin(
         val = f"  val OE {v['OE_deg']:.1f} deg, median {v['median_error_deg']:.1f} deg, MSE_d {v['MSE_d']:.3f}" if v else ""  # fmt: skip
         return f"epoch {report.epoch}: loss {losses['total']:.4f} (conf {losses['confidence']:.3f}, orientation {losses['orientation']:.4f}, dims {losses['dimensions']:.4f}) {report.images_per_second:.0f} crops/s{val}"  # fmt: skip
 
-    fields = {
-        "classes": list(config.classes),
-        "train": [str(p) for p in train_paths],
-        "validation": [str(p) for p in validation_paths],
-        "n_train_samples": len(train),
-        "n_validation_samples": len(validation) if validation is not None else 0,
-        "data_hashes": data_hashes(inputs),
-    }
+    n_validation = len(validation) if validation is not None else 0
+    fields = sample_fields(config, train_paths, validation_paths, len(train), n_validation, data_hashes(inputs))  # fmt: skip
     checkpointer = Checkpointer(out_dir, TASK, config, fields, inputs, previous, on_epoch)
     run_epochs(
         config, model, optimizer, len(train), batch_loss, state.get("epoch", 0), validate,

@@ -48,6 +48,7 @@ from workbench.pipelines.training import (
     check_split,
     read_task_model,
     resume_state,
+    sample_fields,
 )
 from workbench.pipelines.worksite import TruthBoxes, oracle_detections
 from workbench.structs import Box3D, Camera
@@ -207,14 +208,8 @@ def train_refiner(
         val = f"  val mean IoU {v['mean_iou']:.3f}, > 0.5 {v['iou50']:.3f}" if v else ""
         return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip
 
-    fields = {
-        "classes": list(config.classes),
-        "train": [str(p) for p in train_paths],
-        "validation": [str(p) for p in validation_paths],
-        "n_train_samples": len(train),
-        "n_validation_samples": len(validation) if validation is not None else 0,
-        "data_hashes": data_hashes(inputs),
-    }
+    n_validation = len(validation) if validation is not None else 0
+    fields = sample_fields(config, train_paths, validation_paths, len(train), n_validation, data_hashes(inputs))  # fmt: skip
     checkpointer = Checkpointer(out_dir, TASK, config, fields, inputs, previous, on_epoch)
     run_epochs(
         config, model, optimizer, len(train), batch_loss, state.get("epoch", 0), validate,

@@ -44,6 +44,19 @@ def manifest_fields(samples, validation, train_paths, validation_paths, hashes: 
     }
 
 
+def sample_fields(config, train_paths, validation_paths, n_train: int, n_validation: int, hashes: dict) -> dict:  # fmt: skip
+    """What a sample-based model's manifest says of its data (refine3d, multibin): classes,
+    inputs, sample counts, data hashes."""
+    return {
+        "classes": list(config.classes),
+        "train": [str(p) for p in train_paths],
+        "validation": [str(p) for p in validation_paths],
+        "n_train_samples": n_train,
+        "n_validation_samples": n_validation,
+        "data_hashes": hashes,
+    }
+
+
 def resume_state(out_dir: Path, config, task: str) -> tuple[dict, dict]:
     """({"model", "optimizer", "epoch"}, the previous manifest) of ``out_dir``'s last
     checkpoint; its task and config must be this run's (``epochs`` may grow)."""
