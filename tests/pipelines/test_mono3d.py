@@ -127,3 +127,21 @@ def test_fusion_follows_tracks_over_frames(harbour):
     per_object = mono3d_eval.match_truth(scene, boxes).query("truth_object_id >= 0").groupby("truth_object_id")["track_id"].nunique()  # fmt: skip
     assert (per_object == 1).mean() >= 0.5
     assert set(result.states.columns) >= {"frame_id", "track_id", "yaw", "x", "y", "sensors"}
+
+
+def test_a_distorted_camera_is_undistorted_before_the_constraint(tmp_path):
+    folder = data_recipes.run("harbour", tmp_path / "d", preset="tiny", seed=0, n_frames=6,
+                              distortion=(-0.15, 0.02, 0.0, 0.0, 0.0), progress=False)  # fmt: skip
+    scene = read_scene(folder, load_mesh=False)
+    matched = run_with_truth(scene, use_lidar=False)
+    ok = matched[(matched["reason"] == "") & (matched["truth_object_id"] >= 0)]
+    ok = ok[(ok["x1"] > 0) & (ok["y1"] > 0) & (ok["x2"] < 319) & (ok["y2"] < 179)]
+    assert len(ok) > 10
+    error = np.linalg.norm(ok[["cx", "cy", "cz"]].to_numpy() - ok[["true_cx", "true_cy", "true_cz"]].to_numpy(), axis=1)  # fmt: skip
+    centre = scene.frames[0].camera.T_world_from_cam[:2, 3]
+    range_ = np.linalg.norm(ok[["true_cx", "true_cy"]].to_numpy() - centre, axis=1)
+    # The distorted box's corners and side midpoints, undistorted, bound the pinhole box
+    # approximately (a straight box edge is curved in the image): about 1 % of the range.
+    assert np.median(error / range_) < 0.03
+    distorted = mono3d.undistorted_boxes(scene.frames[0].camera, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # fmt: skip
+    assert not np.allclose(distorted, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # it did undistort

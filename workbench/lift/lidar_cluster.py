@@ -1,18 +1,17 @@
 """A lidar measurement of a detected object (for the ship thesis' fusion and its choice of
 translation): the scan's points inside the detection's frustum, the water removed, split
-into Euclidean clusters, the largest cluster kept; its ground footprint's orientation, and the
-ground centre of a box of the camera's dimensions fitted to the sides the lidar sees.
+into Euclidean clusters, the largest cluster kept; its ground footprint's orientation, and
+the ground centre of a box of the camera's dimensions fitted to the sides the lidar sees.
 
 The thesis simulates its lidar as truth plus noise; with a scan, the object's points must
 be found first. The frustum test is plain numpy, the Euclidean clustering scipy's k-d tree
-and connected components; the footprint's
-orientation comes from L-shape fitting (Zhang et al. 2017, the closeness criterion: the
-rectangle whose edges the points hug; written here, no well-kept library has it; OpenCV's
-minimum-area rectangle follows a ship's pointed bow instead of its sides). It is ambiguous
-by quarter turns: when one side of the footprint is longer than the object is wide
-(``length_ratio`` times the camera's width), that side is the length and only bow or stern
-is left to the reference yaw (the camera's); otherwise the quarter turn nearest the
-reference is taken.
+and connected components. The footprint's orientation comes from L-shape fitting (Zhang et
+al. 2017, the closeness criterion: the rectangle whose edges the points hug), written here
+because no well-kept library has it; OpenCV's minimum-area rectangle follows a ship's
+pointed bow instead of its sides. It is ambiguous by quarter turns: when one side of the
+footprint is longer than the object is wide (``length_ratio`` times the camera's width),
+that side is the length and only bow or stern is left to the reference yaw (the camera's);
+otherwise the quarter turn nearest the reference is taken.
 """
 
 from __future__ import annotations

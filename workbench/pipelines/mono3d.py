@@ -74,9 +74,9 @@ def undistorted_boxes(camera, boxes: np.ndarray) -> np.ndarray:
     xm, ym = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
     pts = np.stack([b[:, [0, 1]], b[:, [2, 1]], b[:, [2, 3]], b[:, [0, 3]],
                     np.c_[xm, b[:, 1]], np.c_[b[:, 2], ym], np.c_[xm, b[:, 3]], np.c_[b[:, 0], ym]], axis=1)  # fmt: skip
-    und = undistort_pixels(camera.intrinsics, camera.distortion, pts.reshape(-1, 2)).reshape(
-        -1, 8, 2
-    )
+    xy = undistort_pixels(camera, pts.reshape(-1, 2))  # ideal normalised coordinates
+    K = camera.intrinsics
+    und = np.c_[K.fx * xy[:, 0] + K.cx, K.fy * xy[:, 1] + K.cy].reshape(-1, 8, 2)
     return np.concatenate([und.min(axis=1), und.max(axis=1)], axis=1)
 
 
@@ -111,10 +111,8 @@ def lift_frame(
         return out
     camera_range = np.linalg.norm(camera.location, axis=1)
     lidar = lidar_cluster.measure(points_world, invert_pose(T_world_from_cam), solver_boxes, P, yaw, size[:, :2], camera_range, config.lidar)  # fmt: skip
-    cam = [
-        p @ np.linalg.inv(T_world_from_cam)[:3, :3].T + np.linalg.inv(T_world_from_cam)[:3, 3]
-        for p in (points_world[idx] for idx in lidar.points)
-    ]
+    T_cam_from_world = invert_pose(T_world_from_cam)
+    cam = [points_world[idx] @ T_cam_from_world[:3, :3].T + T_cam_from_world[:3, 3] for idx in lidar.points]  # fmt: skip
     has = np.array([r == "" or r.startswith("footprint") for r in lidar.reason], dtype=bool)
     chosen = mono.solve_translation(
         solver_boxes, hwl, rotation_y, P, replace(config.monocular, criterion="lidar"), image_size,
