@@ -2,13 +2,14 @@
 (confirmation after 3 detections, drop after 3 misses, sizes averaged, classes kept apart)."""
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from workbench.boxes import iou_3d_upright
 from workbench.fuse.association import assign_max_iou, assign_per_class, candidate_pairs
-from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
+from workbench.fuse.tracker import PRESETS, Detections3D, Tracker, TrackerConfig
 
 
 def _random_boxes(rng, n, spread=2.0):
@@ -137,3 +138,55 @@ def test_errors():
         tracker.step(0.5, _det([0, 0, 0]))
     with pytest.raises(ValueError, match="not finite"):
         _det([np.nan, 0, 0])
+
+
+def test_mahalanobis_assignment_equals_brute_force_and_gates():
+    import itertools
+
+    from workbench.fuse.association import assign_mahalanobis
+
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        n_a, n_b = rng.integers(1, 5), rng.integers(1, 5)
+        mean = rng.uniform(0, 20, (n_a, 3))
+        cov = np.stack([np.diag(rng.uniform(0.5, 4.0, 3)) for _ in range(n_a)])
+        point = rng.uniform(0, 20, (n_b, 3))
+        gate = 11.345
+        matches, d2 = assign_mahalanobis(mean, cov, ["c"] * n_a, point, ["c"] * n_b, gate)
+        full = np.array([[(p - m) @ np.linalg.inv(S) @ (p - m) for p in point] for m, S in zip(mean, cov, strict=True)])  # fmt: skip
+        np.testing.assert_allclose(d2, full[matches[:, 0], matches[:, 1]])
+        assert np.all(d2 <= gate)
+        # Brute force: the most gated pairs first, then the least summed distance.
+        best = (0, 0.0)
+        for k in range(min(n_a, n_b), 0, -1):
+            for rows in itertools.permutations(range(n_a), k):
+                for cols in itertools.combinations(range(n_b), k):
+                    pairs = [(r, c) for r, c in zip(rows, cols, strict=True) if full[r, c] <= gate]
+                    if len(pairs) < k:
+                        continue
+                    cost = sum(full[r, c] for r, c in pairs)
+                    if k > best[0] or (k == best[0] and cost < best[1]):
+                        best = (k, cost)
+        assert len(matches) == best[0]
+        if best[0]:
+            assert d2.sum() == pytest.approx(best[1])
+
+
+def test_mahalanobis_tracker_holds_a_jumpy_track_that_iou_loses():
+    rng = np.random.default_rng(3)
+    truth = np.array([100.0, 20.0, 2.0])
+    configs = {
+        name: replace(PRESETS["harbour"], association=name) for name in ("iou", "mahalanobis")
+    }
+    tracks = {}
+    for name, config in configs.items():
+        tracker = Tracker(config)
+        ids = set()
+        for k in range(30):
+            centre = (
+                truth + [0.3 * k, 0, 0] + rng.normal(0, [6.0, 6.0, 0.0])
+            )  # metres off, a 9 m boat
+            det = Detections3D(centre[None], [[9.0, 3.0, 2.5]], [0.0], ["small_craft"])
+            ids |= set(tracker.step(0.1 * k, det).det_track.tolist())
+        tracks[name] = len(ids)
+    assert tracks["mahalanobis"] == 1 and tracks["iou"] > 5

@@ -1,4 +1,6 @@
-"""Track-to-detection assignment on volumetric IoU (the worksite paper, section 4.2).
+"""Track-to-detection assignment on volumetric IoU (the worksite paper, section 4.2), or on
+gated Mahalanobis distances of the centres (``assign_mahalanobis``: for measurements whose
+errors exceed the objects' size, as a monocular camera's at range).
 
 Per class, the assignment maximises the summed IoU_vol of tracks and detections; the paper
 pads the cost matrix with zeros to make it square, which is what
@@ -148,3 +150,41 @@ def assign_per_class(
     ious = np.concatenate(ious)
     order = np.argsort(matches[:, 0], kind="stable")
     return matches[order], ious[order]
+
+
+def assign_mahalanobis(
+    mean_a: np.ndarray,
+    cov_a: np.ndarray,
+    class_a: np.ndarray,
+    point_b: np.ndarray,
+    class_b: np.ndarray,
+    gate: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hungarian assignment, per class, of predicted positions a (N, 3) with innovation
+    covariances (N, 3, 3) to measured positions b (M, 3), minimising the summed squared
+    Mahalanobis distances; pairs beyond ``gate`` (a chi-square quantile, e.g. 11.34 for 3
+    dof at 0.99) are never matched (Bar-Shalom's gated global nearest neighbour).
+    Returns matches (K, 2) (a, b), sorted by a, and their squared distances (K,)."""
+    from scipy.optimize import (
+        linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
+    )
+
+    mean_a = np.asarray(mean_a, np.float64).reshape(-1, 3)
+    point_b = np.asarray(point_b, np.float64).reshape(-1, 3)
+    class_a, class_b = np.asarray(class_a), np.asarray(class_b)
+    out, out_d2 = [], []
+    for name in np.intersect1d(class_a, class_b):
+        ia, ib = np.flatnonzero(class_a == name), np.flatnonzero(class_b == name)
+        diff = point_b[ib][None, :, :] - mean_a[ia][:, None, :]  # (Ta, Db, 3)
+        inverse = np.linalg.inv(np.asarray(cov_a, np.float64)[ia])
+        d2 = np.einsum("tdi,tij,tdj->td", diff, inverse, diff)
+        cost = np.where(d2 <= gate, d2, gate * 1e6)  # gated pairs: never chosen over a miss
+        r, c = linear_sum_assignment(cost)
+        keep = d2[r, c] <= gate
+        out.append(np.column_stack([ia[r[keep]], ib[c[keep]]]))
+        out_d2.append(d2[r[keep], c[keep]])
+    if not out:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    matches, d2 = np.vstack(out).astype(np.int64), np.concatenate(out_d2)
+    order = np.argsort(matches[:, 0], kind="stable")
+    return matches[order], d2[order]

@@ -1,6 +1,6 @@
 """Multi-object 3D tracking (the worksite paper, section 4): one constant-velocity Kalman
 filter per track (Eq. 8-16, ``fuse.kalman``), per-class Hungarian assignment on IoU_vol
-(``fuse.association``), track sizes averaged over the assigned detections, a track
+(``fuse.association``; or, as an option, on gated Mahalanobis distances of the centres), track sizes averaged over the assigned detections, a track
 confirmed after ``min_hits`` detections and dropped after ``max_misses`` frames without one.
 
 All tracks live in arrays (states (T, 6), covariances (T, 6, 6), sizes, counters), so one
@@ -20,8 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from workbench.boxes import iou_3d_upright
 from workbench.fuse import kalman
-from workbench.fuse.association import assign_per_class
+from workbench.fuse.association import assign_mahalanobis, assign_per_class
+
+ASSOCIATIONS = ("iou", "mahalanobis")
+CHI2_3DOF_99 = 11.345  # the 0.99 quantile of chi-square with 3 degrees of freedom
 
 
 def _default_acceleration() -> dict[str, float]:
@@ -41,11 +45,15 @@ class TrackerConfig:
     """The tracker: detections to confirm a track (the paper: 3), frames without a detection
     before it is dropped (3), the least IoU_vol of a match, and per-class noise: acceleration
     std (m/s^2, the process noise), measurement std (m, per axis) and the initial velocity
-    std (m/s) of a new track."""
+    std (m/s) of a new track. ``association``: "iou" (the paper's) or "mahalanobis" (the
+    centres' squared Mahalanobis distance under the innovation covariance, gated at
+    ``gate``)."""
 
     min_hits: int = 3
     max_misses: int = 3
     min_iou: float = 0.01
+    association: str = "iou"
+    gate: float = CHI2_3DOF_99
     acceleration_std: dict[str, float] = field(default_factory=_default_acceleration)
     measurement_std: dict[str, float] = field(default_factory=_default_measurement)
     initial_velocity_std: dict[str, float] = field(default_factory=_default_velocity)
@@ -55,6 +63,10 @@ class TrackerConfig:
             raise ValueError("TrackerConfig: min_hits and max_misses must be >= 1")
         if not 0 <= self.min_iou <= 1:
             raise ValueError(f"TrackerConfig.min_iou must lie in [0, 1], got {self.min_iou}")
+        if self.association not in ASSOCIATIONS:
+            raise ValueError(f"TrackerConfig.association must be one of {ASSOCIATIONS}, got {self.association!r}")  # fmt: skip
+        if not self.gate > 0:
+            raise ValueError(f"TrackerConfig.gate must be positive, got {self.gate}")
         for name in ("acceleration_std", "measurement_std", "initial_velocity_std"):
             table = getattr(self, name)
             if "default" not in table:
@@ -170,10 +182,17 @@ class Tracker:
         n_det = len(detections)
         det_track = np.full(n_det, -1, np.int64)
         det_iou = np.zeros(n_det)
-        matches, ious = assign_per_class(
-            self.x[:, :3], self.size, self.yaw, self.label,
-            detections.center, detections.size, detections.yaw, detections.label, c.min_iou,
-        )  # fmt: skip
+        if c.association == "iou":
+            matches, ious = assign_per_class(
+                self.x[:, :3], self.size, self.yaw, self.label,
+                detections.center, detections.size, detections.yaw, detections.label, c.min_iou,
+            )  # fmt: skip
+        else:
+            sigma = c.noise("measurement_std", self.label)
+            S = self.P[:, :3, :3] + np.eye(3)[None] * (sigma**2)[:, None, None]
+            matches, _ = assign_mahalanobis(self.x[:, :3], S, self.label, detections.center, detections.label, c.gate)  # fmt: skip
+            a, b = matches[:, 0], matches[:, 1]
+            ious = iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b]) if len(matches) else np.zeros(0)  # fmt: skip
         t_idx, d_idx = matches[:, 0], matches[:, 1]
         was_confirmed = self.confirmed.copy()
         if len(matches):
@@ -260,9 +279,12 @@ PRESETS = {
     ),
     # Ships in the world frame, measured by a monocular camera at tens to hundreds of metres:
     # slow manoeuvres, metres of measurement error, and no fast start.
+    # Association by gated Mahalanobis distance: the camera's boxes miss by more than a
+    # ship's length at range, so they rarely overlap their track's.
     "harbour": TrackerConfig(
+        association="mahalanobis",
         acceleration_std={"default": 0.5},
-        measurement_std={"default": 3.0, "small_craft": 1.0, "buoy": 1.0},
+        measurement_std={"default": 10.0, "small_craft": 6.0, "buoy": 6.0},
         initial_velocity_std={"default": 4.0, "buoy": 0.5},
     ),
 }
