@@ -125,10 +125,10 @@ models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manif
 	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
 	$(MODELS_DIR)/harbour_multibin/manifest.json
 
-# MultiBin of the ship thesis: crops of the fully visible objects in sixteen harbour training
-# scenes (seeds 10-25), validated on harbour seed 4; seed 5 stays unseen for the README's
+# MultiBin of the ship thesis: crops of the fully visible objects in 32 harbour training
+# scenes (seeds 10-41), validated on harbour seed 4; seed 5 stays unseen for the README's
 # table. About 10 minutes on 2 cores.
-MULTIBIN_SCENES := $(foreach s,$(shell seq 10 25),$(DATA)/scenes/harbour_train_s$(s))
+MULTIBIN_SCENES := $(foreach s,$(shell seq 10 41),$(DATA)/scenes/harbour_train_s$(s))
 $(MODELS_DIR)/harbour_multibin/manifest.json: $(addsuffix /scene.json,$(MULTIBIN_SCENES) $(DATA)/scenes/harbour_s4) | setup
 	@mkdir -p recordings
 	$(VENV)/bin/workbench train multibin $(MULTIBIN_SCENES) --val $(DATA)/scenes/harbour_s4 \

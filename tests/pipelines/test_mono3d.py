@@ -145,3 +145,31 @@ def test_a_distorted_camera_is_undistorted_before_the_constraint(tmp_path):
     assert np.median(error / range_) < 0.03
     distorted = mono3d.undistorted_boxes(scene.frames[0].camera, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # fmt: skip
     assert not np.allclose(distorted, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # it did undistort
+
+
+def test_recording_logs_lidar_boxes_and_tracks_per_frame(harbour, tmp_path):
+    pytest.importorskip("rerun.chunk")
+    from tests.viz.test_recordings import column_values, entity_rows
+    from workbench.dataio.lidar import read_scan, read_scan_index
+    from workbench.dataio.truth import read_truth_tracks
+    from workbench.viz.mono3d import record_mono3d
+
+    _, _, scene = harbour
+    detections = oracle_detections(scene, "perfect")
+    result = mono3d.run_mono3d(scene, detections, mono3d_eval.TruthEstimator(scene), mono3d.Mono3DConfig(use_lidar=True))  # fmt: skip
+    index = read_scan_index(scene.root)
+    rows = {int(r["frame_id"]): r for _, r in index.iterrows()}
+    path = record_mono3d(scene, result, tmp_path / "m.rrd", 1, None,
+                         lambda fid: read_scan(scene.root, rows[fid]).points_world(),
+                         read_truth_tracks(scene.root))  # fmt: skip
+    lidar = entity_rows(path, "/world/lidar", "Points3D:positions")
+    for fid, row in rows.items():
+        assert lidar[fid] == len(read_scan(scene.root, row).points)
+    fused = entity_rows(path, "/world/fused", "Boxes3D:centers")
+    good = result.boxes[(result.boxes["reason"] == "") & (result.boxes["track_id"] >= 0)]
+    for fid, count in good.groupby("frame_id").size().items():
+        assert fused[fid] == count
+    labels = column_values(path, "/world/fused", "Boxes3D:labels")
+    assert {int(t.split("#")[1]) for t in labels} == set(good["track_id"])
+    truth = entity_rows(path, "/world/truth", "Boxes3D:centers")
+    assert truth[0] == (read_truth_tracks(scene.root)["frame_id"] == 0).sum()
