@@ -40,7 +40,8 @@ class LidarClusterConfig:
     min_depth: float = 1.0
     max_range_ratio: float = 2.0  # the cluster's range may differ from the camera's this much
     min_coverage: float = 0.6  # the cluster's share of the 2D box's width
-    length_ratio: float = 1.2  # a footprint side this much longer than the width is the length
+    length_ratio: float = 1.2  # a footprint side this much longer than the width (and than
+    # half the length) is the length
 
 
 def frustum_points(points_cam: np.ndarray, boxes_2d: np.ndarray, P: np.ndarray, min_depth: float) -> list[np.ndarray]:  # fmt: skip
@@ -188,7 +189,8 @@ def measure(
             reason[i] = f"footprint too short for a yaw ({max(along, across):.2f} m)"
             continue
         yaw[i] = resolve_quarter_turn(axis, float(reference_yaw[i]))
-        if footprint is not None and max(along, across) > config.length_ratio * footprint[i][1]:
+        longest = max(along, across)
+        if footprint is not None and longest > max(config.length_ratio * footprint[i][1], footprint[i][0] / 2):  # fmt: skip
             # Longer than the object is wide: that side is its length, which fixes the
             # quarter turn; the reference only chooses bow or stern.
             length_axis = axis if along >= across else axis + math.pi / 2

@@ -140,10 +140,17 @@ def match_truth(scene: Scene, boxes: pd.DataFrame, min_iou: float = 0.5, truth_2
     return out
 
 
+def axis_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b modulo a half turn, in [-pi / 2, pi / 2): the box's orientation error whichever
+    way it points (bow for stern is no error here; it is a half turn in the yaw error)."""
+    return (np.asarray(a, float) - np.asarray(b, float) + np.pi / 2) % np.pi - np.pi / 2
+
+
 def evaluation_table(matched: pd.DataFrame) -> pd.DataFrame:
     """Per true class (a detection's own label may be wrong; the estimate is measured
-    against the object it found) and source: n, OS, OE (deg), median |d yaw| (deg), MSE_d (m^2), MSE_t (m^2,
-    the centre's 3 axes, Eq. 4.9), median ground-position error (m)."""
+    against the object it found) and source: n, OS, OE (deg), median |d yaw| (deg), median
+    axis error (|d yaw| modulo a half turn, deg), MSE_d (m^2), MSE_t (m^2, the centre's 3
+    axes, Eq. 4.9), median ground-position error (m)."""
     rows = []
     m = matched[matched["truth_object_id"] >= 0]
     for source, (yaw_col, *centre_cols) in SOURCES.items():
@@ -166,6 +173,7 @@ def evaluation_table(matched: pd.DataFrame) -> pd.DataFrame:
                     "OS": os_,
                     "OE_deg": orientation_error_deg(os_) if np.isfinite(os_) else math.nan,
                     "median_yaw_error_deg": float(np.degrees(np.median(np.abs(angle_difference(yaw[has_yaw], g["true_yaw"].to_numpy(float)[has_yaw]))))) if has_yaw.any() else math.nan,  # fmt: skip
+                    "median_axis_error_deg": float(np.degrees(np.median(np.abs(axis_difference(yaw[has_yaw], g["true_yaw"].to_numpy(float)[has_yaw]))))) if has_yaw.any() else math.nan,  # fmt: skip
                     "MSE_d": float(np.mean(np.sum((dims - true_dims) ** 2, axis=1) / 3)),
                     "MSE_t": float(np.mean(np.sum((centre - true_centre) ** 2, axis=1) / 3)),
                     "median_ground_error_m": float(np.median(np.linalg.norm(centre[:, :2] - true_centre[:, :2], axis=1))),  # fmt: skip
