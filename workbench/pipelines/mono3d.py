@@ -163,7 +163,8 @@ def run_mono3d(
     progress: bool = False,
 ) -> Mono3DResult:
     """Every valid frame with a colour image: lift its detections, associate them with the
-    tracker and fuse them (camera only, or camera + lidar with ``use_lidar``)."""
+    tracker and fuse them (camera only, or camera + lidar with ``use_lidar``); the fusion's
+    dt is the frames' median interval."""
     config = config or Mono3DConfig()
     scans = read_scan_index(scene.root) if config.use_lidar and scene.root is not None else None
     if config.use_lidar and scans is None:
@@ -172,7 +173,12 @@ def run_mono3d(
     frames = [f for f in scene.frames if f.valid and f.color_path]
     by_frame = dict(list(detections.groupby("frame_id")))
     empty = detections.iloc[:0]
-    tracker, fusion = Tracker(config.tracking), FusionFilter(config.fusion)
+    stamps = np.array([f.timestamp for f in frames], dtype=np.float64)
+    steps = np.diff(stamps)
+    fusion_config = config.fusion
+    if len(steps) and np.all(steps > 0):  # the filter's dt is the scene's frame interval
+        fusion_config = replace(config.fusion, dt=float(np.median(steps)))
+    tracker, fusion = Tracker(config.tracking), FusionFilter(fusion_config)
     read = frames_progress(lambda f: read_color(frame_image_path(scene, f, "color")), len(frames), "mono3d", progress)  # fmt: skip
     lifted, states = [], []
     for frame in frames:
