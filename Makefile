@@ -83,7 +83,8 @@ backprojection: scenes
 
 # The default detectors, one per recipe: trained on two seeds (one for the worksite), the
 # validation split is another seed (reported per epoch, never used to pick weights).
-# About 15, 13 and 12 minutes on 2 cores; each writes models/<recipe>/ and its training
+# About 15, 13, 12 and 10 minutes on 2 cores (the harbour's on eleven scenes: three sequences and
+# eight MultiBin training scenes); each writes models/<recipe>/ and its training
 # recording. A second run retrains only a model whose folder is missing.
 MODELS_DIR ?= models
 EPOCHS_reef_survey := 15
