@@ -86,3 +86,10 @@ def test_rotation_checks(rng):
     T[3, 0] = 1
     with pytest.raises(ValueError, match="last row"):
         check_rigid_transform(T)
+
+
+def test_wrap_angle_known_values():
+    from workbench.transforms import wrap_angle
+
+    np.testing.assert_allclose(wrap_angle([0.0, np.pi, -np.pi, 3 * np.pi / 2, -7.0, 7.0]),
+                               [0.0, -np.pi, -np.pi, -np.pi / 2, -7.0 + 2 * np.pi, 7.0 - 2 * np.pi])  # fmt: skip

@@ -35,6 +35,11 @@ __all__ = [
 # --------------------------------------------------------------------------- validation
 
 
+def wrap_angle(angle: Any) -> np.ndarray:
+    """Angles (radians) wrapped to [-pi, pi)."""
+    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
 def as_points(points: Any, dim: int, name: str = "points") -> np.ndarray:
     """Validate and return an (N, dim) float64 array; a single (dim,) point becomes (1, dim)."""
     array = np.asarray(points, dtype=np.float64)

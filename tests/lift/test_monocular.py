@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from workbench.lift import monocular as mono
+from workbench.transforms import wrap_angle
 
 K = np.array([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]])
 P = np.hstack([K, K @ np.array([[0.06], [-0.001], [0.003]])])  # KITTI-like P2 = K [I | t]
@@ -159,10 +160,10 @@ def test_yaw_conversions_round_trip_and_match_kitti_alpha():
     rotation_y = rng.uniform(-np.pi, np.pi, 50)
     Pc = np.hstack([K, np.zeros((3, 1))])
     alpha = mono.local_yaw(rotation_y, u, Pc)
-    expected = mono.wrap_angle(rotation_y - np.arctan2(x, z))  # KITTI's alpha
+    expected = wrap_angle(rotation_y - np.arctan2(x, z))  # KITTI's alpha
     np.testing.assert_allclose(alpha, expected, atol=1e-12)
     np.testing.assert_allclose(
-        mono.wrap_angle(mono.global_yaw(alpha, u, Pc) - rotation_y), 0, atol=1e-12
+        wrap_angle(mono.global_yaw(alpha, u, Pc) - rotation_y), 0, atol=1e-12
     )
 
 
@@ -197,4 +198,4 @@ def test_world_camera_box_round_trip_and_projection():
     c2, s2, y2 = mono.upright_from_camera_boxes(hwl, loc, ry, T_world_from_cam)
     np.testing.assert_allclose(c2, center, atol=1e-9)
     np.testing.assert_allclose(s2, size, atol=1e-12)
-    np.testing.assert_allclose(mono.wrap_angle(y2 - yaw), 0, atol=1e-12)
+    np.testing.assert_allclose(wrap_angle(y2 - yaw), 0, atol=1e-12)

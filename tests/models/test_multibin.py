@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from workbench.models import multibin as mb
+from workbench.transforms import wrap_angle
 
 
 def test_bin_centres_and_widened_ranges():
@@ -33,13 +34,13 @@ def test_encode_decode_round_trip_everywhere(n_bins, overlap):
         if confident:
             conf = conf * np.arange(1, n_bins + 1)  # prefer the last covering bin
         decoded = mb.decode_angles(conf, offsets)
-        np.testing.assert_allclose(mb.wrap(decoded - alpha), 0.0, atol=1e-9)
+        np.testing.assert_allclose(wrap_angle(decoded - alpha), 0.0, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(offsets, axis=-1), 1.0)
 
 
 def test_flip_is_an_involution_and_mirrors_about_the_ray():
     alpha = np.array([0.0, 0.3, -2.0, math.pi / 2])
-    np.testing.assert_allclose(mb.flip_alpha(mb.flip_alpha(alpha)), mb.wrap(alpha), atol=1e-12)
+    np.testing.assert_allclose(mb.flip_alpha(mb.flip_alpha(alpha)), wrap_angle(alpha), atol=1e-12)
     np.testing.assert_allclose(
         mb.flip_alpha(np.array([math.pi / 2])), [math.pi / 2]
     )  # side-on stays

@@ -12,9 +12,9 @@ import pytest
 import data_recipes
 from workbench.cli import main
 from workbench.dataio.scene_folder import read_scene
-from workbench.lift import monocular as mono
 from workbench.pipelines import mono3d, mono3d_eval
 from workbench.pipelines.worksite import oracle_detections
+from workbench.transforms import wrap_angle
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def test_true_yaw_and_dimensions_give_the_true_position(harbour):
     matched = run_with_truth(scene, use_lidar=True)
     ok = matched[(matched["reason"] == "") & (matched["truth_object_id"] >= 0)]
     assert len(ok) > 10
-    np.testing.assert_allclose(mono.wrap_angle(ok["yaw"] - ok["true_yaw"]), 0, atol=1e-6)
+    np.testing.assert_allclose(wrap_angle(ok["yaw"] - ok["true_yaw"]), 0, atol=1e-6)
     np.testing.assert_allclose(ok[["sx", "sy", "sz"]], ok[["true_sx", "true_sy", "true_sz"]], atol=1e-9)  # fmt: skip
     error = np.linalg.norm(ok[["cx", "cy", "cz"]].to_numpy() - ok[["true_cx", "true_cy", "true_cz"]].to_numpy(), axis=1)  # fmt: skip
     # The projected true box satisfies the constraint exactly: an untruncated object's

@@ -1,9 +1,6 @@
-"""Monocular 3D box metrics of the ship thesis (Section 4.2.2, Table 4.2-4.3) and its
-simulated sensors (Section 4.1.4).
+"""The ship thesis' Table 4.3 and its simulated sensors (Section 4.1.4). Table 4.2's OS, OE,
+MSE_d and MSE_t are ``evaluate.metrics3d``'s (Eq. 4.8-4.9).
 
-- orientation score OS = mean (1 + cos d_theta) / 2 (Eq. 4.8) and the orientation error it
-  implies, OE = arccos(2 OS - 1) (Section 4.4.2);
-- MSE_d = mean (dw^2 + dh^2 + dl^2) / 3 and MSE_t = mean (dTx^2 + dTy^2 + dTz^2) / 3 (Eq. 4.9);
 - Table 4.3's per-track columns: mean absolute angle error, MSE_x, MSE_z.
 
 The simulated camera perturbs the true yaw and dimensions with the errors the thesis
@@ -21,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from workbench.evaluate.metrics3d import yaw_difference
+
 # Table 4.2 (KITTI): orientation error (deg) and MSE of dimensions (m^2) per class.
 TABLE_42 = {
     "Car": {"oe_deg": 2.7, "mse_d": 0.0078},
@@ -28,57 +27,6 @@ TABLE_42 = {
     "Pedestrian": {"oe_deg": 18.0, "mse_d": 0.0103},
 }
 KITTI_CLASS_OF = {"Car": "Car", "Van": "Car", "Cyclist": "Cyclist", "Pedestrian": "Pedestrian"}
-
-
-def angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a - b wrapped to [-pi, pi)."""
-    return (np.asarray(a, float) - np.asarray(b, float) + np.pi) % (2 * np.pi) - np.pi
-
-
-def orientation_score(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Eq. 4.8: mean (1 + cos(predicted - truth)) / 2."""
-    return float(np.mean((1.0 + np.cos(np.asarray(predicted) - np.asarray(truth))) / 2.0))
-
-
-def orientation_error_deg(score: float) -> float:
-    """The thesis' OE = arccos(2 OS - 1) in degrees."""
-    return math.degrees(math.acos(min(1.0, max(-1.0, 2.0 * score - 1.0))))
-
-
-def mse_per_axis(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Eq. 4.9: mean over objects of the mean squared error over the 3 axes."""
-    d = np.asarray(predicted, float) - np.asarray(truth, float)
-    return float(np.mean(np.sum(d**2, axis=1) / 3.0))
-
-
-def detection_table(rows: pd.DataFrame, by: str = "class") -> pd.DataFrame:
-    """Table 4.2 per group: rows with yaw, true_yaw, h w l, true_h true_w true_l, x y z,
-    true_x true_y true_z (NaN locations: refused, counted in n_refused) -> n, OS, OE (deg),
-    MSE_d, MSE_t, median and 90th-percentile location error (m)."""
-    out = []
-    for name, group in rows.groupby(by, sort=True):
-        ok = group[["x", "y", "z"]].notna().all(axis=1)
-        g = group[ok]
-        os_ = orientation_score(group["yaw"], group["true_yaw"])
-        loc = g[["x", "y", "z"]].to_numpy(float)
-        true_loc = g[["true_x", "true_y", "true_z"]].to_numpy(float)
-        err = np.linalg.norm(loc - true_loc, axis=1)
-        out.append(
-            {
-                by: name,
-                "n": len(group),
-                "n_refused": int((~ok).sum()),
-                "OS": os_,
-                "OE_deg": orientation_error_deg(os_),
-                "MSE_d": mse_per_axis(
-                    group[["h", "w", "l"]], group[["true_h", "true_w", "true_l"]]
-                ),
-                "MSE_t": mse_per_axis(loc, true_loc) if len(g) else math.nan,
-                "median_m": float(np.median(err)) if len(g) else math.nan,
-                "p90_m": float(np.percentile(err, 90)) if len(g) else math.nan,
-            }
-        )
-    return pd.DataFrame(out)
 
 
 def fusion_table(states: pd.DataFrame, by: str = "class") -> pd.DataFrame:
@@ -92,8 +40,8 @@ def fusion_table(states: pd.DataFrame, by: str = "class") -> pd.DataFrame:
                 "source": source,
                 "n": len(g),
                 "angle_error_deg": float(
-                    np.degrees(np.abs(angle_difference(g["yaw"], g["true_yaw"])).mean())
-                ),  # fmt: skip
+                    np.degrees(yaw_difference(g["yaw"], g["true_yaw"]).mean())
+                ),
                 "MSE_x": float(np.mean((g["x"] - g["true_x"]) ** 2)),
                 "MSE_z": float(np.mean((g["z"] - g["true_z"]) ** 2)),
             }

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.fuse import kalman
+from workbench.transforms import wrap_angle
 
 SENSORS = ("camera", "lidar")
 MEASURED = ("yaw", "x", "z")
@@ -203,7 +204,7 @@ class FusionFilter:
             {
                 "track_id": self.ids,
                 "class": self.classes,
-                "yaw": (self.x[:, 0] + np.pi) % (2 * np.pi) - np.pi,
+                "yaw": wrap_angle(self.x[:, 0]),
                 "x": self.x[:, 1],
                 "z": self.x[:, 2],
                 "yaw_rate": self.x[:, 3],

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workbench.transforms import invert_pose
+from workbench.transforms import invert_pose, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -101,9 +101,8 @@ def resolve_quarter_turn(axis: float, reference: float, step: float = math.pi / 
     """The angle among axis + k ``step`` (a quarter turn by default) nearest ``reference``,
     wrapped to [-pi, pi)."""
     candidates = axis + np.arange(-8, 9) * step
-    diff = (candidates - reference + math.pi) % (2 * math.pi) - math.pi
-    best = candidates[np.argmin(np.abs(diff))]
-    return float((best + math.pi) % (2 * math.pi) - math.pi)
+    best = candidates[np.argmin(np.abs(wrap_angle(candidates - reference)))]
+    return float(wrap_angle(best))
 
 
 def footprint_centre(points_xy: np.ndarray, yaw: float, length: float, width: float, sensor_xy) -> np.ndarray:  # fmt: skip

@@ -10,10 +10,9 @@ import pandas as pd
 
 from workbench.camera import project
 from workbench.fuse.plots import track_color
+from workbench.labels.plots import BOX_EDGES
 from workbench.palette import NEUTRAL, PREDICTED, TRUTH
 from workbench.structs import Box3D
-
-EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))  # fmt: skip
 
 
 def _css(color) -> str:
@@ -28,7 +27,7 @@ def _draw_box(out, camera, box: Box3D, color, thickness: int) -> None:
     if cam[:, 2].min() <= 0.5:
         return
     uv, _ = project(camera, corners)
-    for a, b in EDGES:
+    for a, b in BOX_EDGES:
         p, q = tuple(int(round(v)) for v in uv[a]), tuple(int(round(v)) for v in uv[b])
         cv2.line(out, p, q, color, thickness, cv2.LINE_AA)
 

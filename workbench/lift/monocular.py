@@ -45,6 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workbench.transforms import wrap_angle
+
 CONFIGURATION_SETS = (4096, 1024, 256)
 SIDES = ("x_min", "y_min", "x_max", "y_max")
 SIDE_ROW = np.array([0, 1, 0, 1])  # image row of each side: u for x, v for y
@@ -315,11 +317,6 @@ def global_yaw(local_yaw: np.ndarray, u: np.ndarray, P: np.ndarray) -> np.ndarra
 def local_yaw(rotation_y: np.ndarray, u: np.ndarray, P: np.ndarray) -> np.ndarray:
     """The inverse of ``global_yaw``: alpha = rotation_y - the ray angle, wrapped."""
     return wrap_angle(np.asarray(rotation_y, dtype=np.float64) - ray_angle(u, P))
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
 def kitti_translation(

@@ -44,6 +44,7 @@ from torch import nn
 
 from workbench.models.backbone import Backbone, BackboneConfig
 from workbench.models.data import one_hot
+from workbench.transforms import wrap_angle
 
 POOLED = 4
 
@@ -95,19 +96,14 @@ class MultiBinConfig:
 
 def bin_centres(n_bins: int) -> np.ndarray:
     """(n,) bin centres c_i = i 2 pi / n, wrapped to [-pi, pi)."""
-    return wrap(np.arange(n_bins) * 2 * math.pi / n_bins)
-
-
-def wrap(angle):
-    """Angles wrapped to [-pi, pi) (numpy arrays or torch tensors)."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
+    return wrap_angle(np.arange(n_bins) * 2 * math.pi / n_bins)
 
 
 def encode_angles(alpha: np.ndarray, n_bins: int, overlap: float) -> tuple[np.ndarray, np.ndarray]:
     """(N,) local yaws -> covering (N, n) bool (the bins whose widened range holds the
     angle) and offsets (N, n, 2): (cos, sin) of the angle minus each bin's centre."""
     alpha = np.asarray(alpha, dtype=np.float64).reshape(-1)
-    delta = wrap(alpha[:, None] - bin_centres(n_bins)[None])
+    delta = wrap_angle(alpha[:, None] - bin_centres(n_bins)[None])
     half = math.pi / n_bins * (1.0 + overlap)
     covering = np.abs(delta) <= half + 1e-12
     return covering, np.stack([np.cos(delta), np.sin(delta)], axis=-1)
@@ -119,12 +115,14 @@ def decode_angles(confidence: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     confidence, offsets = np.asarray(confidence), np.asarray(offsets)
     best = np.argmax(confidence, axis=1)
     chosen = offsets[np.arange(len(best)), best]
-    return wrap(bin_centres(confidence.shape[1])[best] + np.arctan2(chosen[:, 1], chosen[:, 0]))
+    return wrap_angle(
+        bin_centres(confidence.shape[1])[best] + np.arctan2(chosen[:, 1], chosen[:, 0])
+    )
 
 
 def flip_alpha(alpha):
     """The local yaw of the horizontally mirrored crop: pi - alpha, wrapped."""
-    return wrap(math.pi - alpha)
+    return wrap_angle(math.pi - alpha)
 
 
 class MultiBinNet(nn.Module):

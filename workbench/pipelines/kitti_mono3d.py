@@ -13,6 +13,7 @@ import pandas as pd
 from workbench.evaluate.mono3d import SimulatedSensors, simulate_camera, simulate_lidar
 from workbench.fuse.camera_lidar import FusionConfig, fuse_sequence
 from workbench.lift.monocular import MonocularConfig, solve_translation
+from workbench.transforms import wrap_angle
 
 CLASSES = ("Car", "Van", "Pedestrian", "Cyclist")
 
@@ -147,7 +148,7 @@ def acceleration_std_from_tracks(
         g = g[g["frame"].diff().fillna(1).to_numpy() == 1]
         if len(g) >= 3:
             d = np.diff(g[["rotation_y", "x", "z"]].to_numpy(float), 2, axis=0)
-            d[:, 0] = (d[:, 0] + np.pi) % (2 * np.pi) - np.pi
+            d[:, 0] = wrap_angle(d[:, 0])
             second.append(d / dt**2)
     if not second:
         raise ValueError("acceleration_std_from_tracks: no track with 3 consecutive frames")

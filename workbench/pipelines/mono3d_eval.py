@@ -21,7 +21,13 @@ from workbench.boxes import box2d_from_points, iou_2d
 from workbench.camera import project_camera_points
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.truth import with_moving_objects
-from workbench.evaluate.mono3d import angle_difference, orientation_error_deg, orientation_score
+from workbench.evaluate.metrics3d import (
+    mse_dimensions,
+    mse_translation,
+    orientation_error,
+    orientation_score,
+    yaw_difference,
+)
 from workbench.lift import monocular as mono
 from workbench.pipelines.backprojection import truth_boxes
 from workbench.pipelines.mono3d import Mono3DResult
@@ -140,12 +146,6 @@ def match_truth(scene: Scene, boxes: pd.DataFrame, min_iou: float = 0.5, truth_2
     return out
 
 
-def axis_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a - b modulo a half turn, in [-pi / 2, pi / 2): the box's orientation error whichever
-    way it points (bow for stern is no error here; it is a half turn in the yaw error)."""
-    return (np.asarray(a, float) - np.asarray(b, float) + np.pi / 2) % np.pi - np.pi / 2
-
-
 def evaluation_table(matched: pd.DataFrame) -> pd.DataFrame:
     """Per true class (a detection's own label may be wrong; the estimate is measured
     against the object it found) and source: n, OS, OE (deg), median |d yaw| (deg), median
@@ -166,16 +166,18 @@ def evaluation_table(matched: pd.DataFrame) -> pd.DataFrame:
             true_dims = g[["true_sx", "true_sy", "true_sz"]].to_numpy(float)
             yaw = g[yaw_col].to_numpy(float)
             has_yaw = np.isfinite(yaw) & (name not in SYMMETRIC_CLASSES)
-            os_ = orientation_score(yaw[has_yaw], g["true_yaw"].to_numpy(float)[has_yaw]) if has_yaw.any() else math.nan  # fmt: skip
+            yaw, true_yaw = yaw[has_yaw], g["true_yaw"].to_numpy(float)[has_yaw]
+            os_ = orientation_score(yaw, true_yaw) if len(yaw) else math.nan
             rows.append(
                 {
                     "class": name, "source": source, "n": len(g),
                     "OS": os_,
-                    "OE_deg": orientation_error_deg(os_) if np.isfinite(os_) else math.nan,
-                    "median_yaw_error_deg": float(np.degrees(np.median(np.abs(angle_difference(yaw[has_yaw], g["true_yaw"].to_numpy(float)[has_yaw]))))) if has_yaw.any() else math.nan,  # fmt: skip
-                    "median_axis_error_deg": float(np.degrees(np.median(np.abs(axis_difference(yaw[has_yaw], g["true_yaw"].to_numpy(float)[has_yaw]))))) if has_yaw.any() else math.nan,  # fmt: skip
-                    "MSE_d": float(np.mean(np.sum((dims - true_dims) ** 2, axis=1) / 3)),
-                    "MSE_t": float(np.mean(np.sum((centre - true_centre) ** 2, axis=1) / 3)),
+                    "OE_deg": math.degrees(orientation_error(os_)) if len(yaw) else math.nan,
+                    "median_yaw_error_deg": float(np.degrees(np.median(yaw_difference(yaw, true_yaw)))) if len(yaw) else math.nan,  # fmt: skip
+                    # The box's axis whichever way it points: bow for stern is no error here.
+                    "median_axis_error_deg": float(np.degrees(np.median(yaw_difference(yaw, true_yaw, symmetry=2)))) if len(yaw) else math.nan,  # fmt: skip
+                    "MSE_d": mse_dimensions(dims, true_dims),
+                    "MSE_t": mse_translation(centre, true_centre),
                     "median_ground_error_m": float(np.median(np.linalg.norm(centre[:, :2] - true_centre[:, :2], axis=1))),  # fmt: skip
                 }
             )  # fmt: skip

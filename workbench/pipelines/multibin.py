@@ -12,6 +12,7 @@ yaw through the box centre's ray and the true (h, w, l).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -24,7 +25,12 @@ from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import with_moving_objects
-from workbench.evaluate.mono3d import angle_difference, orientation_error_deg, orientation_score
+from workbench.evaluate.metrics3d import (
+    mse_dimensions,
+    orientation_error,
+    orientation_score,
+    yaw_difference,
+)
 from workbench.lift import monocular as mono
 from workbench.models import multibin as mb
 from workbench.models.config import from_dict
@@ -140,11 +146,9 @@ def validation_metrics(model: mb.MultiBinNet, samples: mb.MultiBinSamples) -> di
     os_ = orientation_score(alpha, samples.alpha)
     return {
         "OS": os_,
-        "OE_deg": orientation_error_deg(os_),
-        "median_error_deg": float(
-            np.degrees(np.median(np.abs(angle_difference(alpha, samples.alpha))))
-        ),  # fmt: skip
-        "MSE_d": float(np.mean(np.sum((hwl - samples.hwl) ** 2, axis=1) / 3)),
+        "OE_deg": math.degrees(orientation_error(os_)),
+        "median_error_deg": float(np.degrees(np.median(yaw_difference(alpha, samples.alpha)))),
+        "MSE_d": mse_dimensions(hwl, samples.hwl),
     }
 
 

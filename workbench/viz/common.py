@@ -116,6 +116,26 @@ def eye_controls(eye: dict | None):
     )
 
 
+def image_and_series_blueprint(eye: dict | None, series_origin: str, series_name: str):
+    """The layout of the sequence stages: the 3D world (``spatial_3d_view``) beside the
+    camera image, one time-series panel and the about text."""
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            spatial_3d_view(eye),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="/world/camera/image", name="image"),
+                rrb.TimeSeriesView(origin=series_origin, name=series_name),
+                rrb.TextDocumentView(origin="/about", name="about"),
+                row_shares=[3, 2, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
 def spatial_3d_view(eye: dict | None, name: str = "3D"):
     """The 3D view every stage uses: the world, opening at ``eye`` (``scene_eye``), the
     current camera drawn as its frustum; the frame's images are left out of it (drawn on the

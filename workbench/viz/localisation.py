@@ -20,13 +20,13 @@ from workbench.palette import PREDICTED, TRUTH
 from workbench.viz.common import (
     _rr,
     frustum_length,
+    image_and_series_blueprint,
     log_about,
     log_boxes,
     log_camera,
     log_mesh,
     new_recording,
     scene_eye,
-    spatial_3d_view,
 )
 
 EDGES = np.array(BOX_EDGES)  # the 12 edges of a box as corner indices
@@ -34,21 +34,7 @@ EDGES = np.array(BOX_EDGES)  # the 12 edges of a box as corner indices
 
 def localisation_blueprint(eye: dict | None = None):
     """The 3D room with both trajectories, the image with the points, the error curves."""
-    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            spatial_3d_view(eye),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="/world/camera/image", name="image"),
-                rrb.TimeSeriesView(origin="/errors", name="camera error"),
-                rrb.TextDocumentView(origin="/about", name="about"),
-                row_shares=[3, 2, 1],
-            ),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
-    )
+    return image_and_series_blueprint(eye, "/errors", "camera error")
 
 
 def box_edges(points: np.ndarray) -> np.ndarray:

@@ -18,32 +18,18 @@ from workbench.palette import MISSED, NEUTRAL, PREDICTED, TRUTH
 from workbench.structs import Box3D
 from workbench.viz.common import (
     _rr,
+    image_and_series_blueprint,
     log_about,
     log_boxes,
     log_camera,
     new_recording,
-    spatial_3d_view,
 )
 from workbench.viz.worksite import track_colors
 
 
 def mono3d_blueprint():
     """The 3D scene with boxes and lidar, the camera image, the counts."""
-    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            spatial_3d_view(None),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="/world/camera/image", name="image"),
-                rrb.TimeSeriesView(origin="/counts", name="detections and lidar points"),
-                rrb.TextDocumentView(origin="/about", name="about"),
-                row_shares=[3, 2, 1],
-            ),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
-    )
+    return image_and_series_blueprint(None, "/counts", "detections and lidar points")
 
 
 def _boxes(rows, columns) -> list[Box3D]:

@@ -22,33 +22,19 @@ from workbench.structs import Box3D
 from workbench.viz.common import (
     _rr,
     frustum_length,
+    image_and_series_blueprint,
     log_about,
     log_boxes,
     log_camera,
     log_mesh,
     new_recording,
     scene_eye,
-    spatial_3d_view,
 )
 
 
 def worksite_blueprint(eye: dict | None = None):
     """The 3D corridor with tracks and model, the camera image, the counts."""
-    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            spatial_3d_view(eye),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="/world/camera/image", name="image"),
-                rrb.TimeSeriesView(origin="/counts", name="tracks and objects"),
-                rrb.TextDocumentView(origin="/about", name="about"),
-                row_shares=[3, 2, 1],
-            ),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
-    )
+    return image_and_series_blueprint(eye, "/counts", "tracks and objects")
 
 
 def track_colors(track_ids) -> np.ndarray:
