@@ -63,7 +63,7 @@ def _(Path, data_recipes, mo, read_scene, scene_choice, tempfile):
 
 @app.cell
 def _(Path, mo, model_choice, recipe, scene, tempfile, tiny_scene):
-    from workbench.models.config import from_dict
+    from workbench.config import from_dict
     from workbench.models.train import TrainConfig
     from workbench.pipelines.detection import detect_scene, load_detector, train
 

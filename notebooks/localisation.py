@@ -81,7 +81,11 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
 
 @app.cell
 def _(gate, labels, mo, model, ransac, scene, train_config):
-    from workbench.pipelines.localisation import KeypointPredictor, LocalisationConfig, localize_scene
+    from workbench.pipelines.localisation import (
+        KeypointPredictor,
+        LocalisationConfig,
+        localize_scene,
+    )
     from workbench.pose.localize import LocalizeConfig
     from workbench.pose.pnp import PnPConfig
 

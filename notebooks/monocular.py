@@ -73,7 +73,7 @@ def _(Path, configurations, lidar, mo, multibin_path, oracle, scene):
     from dataclasses import replace
 
     from workbench.pipelines import mono3d, mono3d_eval
-    from workbench.pipelines.worksite import oracle_detections
+    from workbench.pipelines.scene_inputs import oracle_detections
 
     if multibin_path.value.strip():
         from workbench.pipelines.multibin import load_multibin

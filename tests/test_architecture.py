@@ -1,10 +1,12 @@
 """Package rules from docs/architecture.md, checked on the source with ast.
 
 Layers, bottom up (a module may import its own layer's peers and anything below, never
-above): transforms < structs < core (camera, boxes, image_boxes, box_table, render, palette) < dataio (files) and
-stages (labels, detect, lift, fuse, evaluate, ...) < executors < pipelines < viz < cli.
-Stages take arrays and tables: they import neither dataio nor anything above them. Nothing
-but the command line imports viz. There is no import cycle between modules.
+above): transforms < structs < core (camera, boxes, image_boxes, box_table, detection_table,
+render, palette) < dataio (files) and stages (labels, detect, lift, fuse, evaluate, ...) <
+executors < pipelines < viz < cli. Between the stages an explicit allow-list, with no cycle
+between packages. Stages take arrays and tables: they import neither dataio nor anything
+above them. Nothing but the command line imports viz. There is no import cycle between
+modules, and the drivers (pipelines) write no files themselves: dataio does.
 """
 
 from __future__ import annotations
@@ -19,10 +21,25 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "workbench"
 HEAVY = ("cv2", "open3d", "torch", "kornia", "pandas", "scipy", "rerun", "marimo", "pyarrow")
 CORE = {
-    "transforms", "structs", "camera", "boxes", "box_table", "render", "palette", "image_boxes",
-    "colmap_cameras",
+    "transforms", "structs", "camera", "boxes", "box_table", "detection_table", "render",
+    "palette", "image_boxes", "colmap_cameras", "config",
 }  # fmt: skip
 STAGES = {"labels", "detect", "lift", "fuse", "evaluate", "models", "pose", "sfm"}
+# Which other stages each stage may import: a DAG (labels and evaluate at the bottom, the
+# detectors above the models they run, the fusion above the lifting it reads).
+STAGE_IMPORTS = {
+    "labels": set(),
+    "evaluate": set(),
+    "pose": set(),
+    "lift": {"labels"},
+    "models": {"evaluate", "lift"},
+    "detect": {"models"},
+    "fuse": {"labels", "lift"},
+    "sfm": {"evaluate"},
+}
+# Function-level imports are for optional or slow dependencies only (and the command line,
+# which imports per command to start fast); these are neither.
+EAGER = ("cv2", "scipy", "tqdm", "numpy", "pandas", "workbench")
 MAX_LINES = 500
 
 # Which top-level parts each part may import (besides itself).
@@ -34,10 +51,12 @@ ALLOWED = {
     "boxes": {"transforms", "structs", "camera"},
     "image_boxes": {"transforms", "structs", "camera", "boxes"},
     "box_table": {"transforms", "structs"},
+    "detection_table": set(),
+    "config": set(),
     "render": {"transforms", "structs", "camera"},
     "colmap_cameras": {"structs"},
     "dataio": CORE,
-    **{stage: CORE | STAGES for stage in STAGES},
+    **{stage: CORE | STAGE_IMPORTS[stage] for stage in STAGES},
     "executors": set(),
     "pipelines": CORE | STAGES | {"dataio", "executors"},
     "viz": CORE | STAGES | {"dataio"},
@@ -135,12 +154,85 @@ def layer_violations(files: dict[str, Path]) -> list[str]:
     return problems
 
 
+def package_graph(files: dict[str, Path]) -> dict[str, set[str]]:
+    """top-level part -> the other parts its modules import (workbench.lift.rays -> lift)."""
+    graph: dict[str, set[str]] = {}
+    for name, targets in import_graph(files).items():
+        if name == "workbench":
+            continue
+        graph.setdefault(part_of(name), set()).update(
+            part_of(t) for t in targets if part_of(t) != part_of(name)
+        )
+    return graph
+
+
+def function_level_imports(files: dict[str, Path]) -> list[str]:
+    """``path:line module`` of every import inside a function of ``EAGER``'s modules."""
+    late = []
+    for name, path in files.items():
+        if name == "workbench.cli" or name.startswith("workbench.cli."):
+            continue
+        tree = ast.parse(path.read_text())
+        top = {id(node) for node in tree.body}
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Import | ast.ImportFrom) or id(node) in top:
+                continue
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+            )
+            late += [f"{name}:{node.lineno} {n}" for n in names if n.split(".")[0] in EAGER]
+    return late
+
+
+WRITERS = {
+    "write_text", "write_bytes", "to_parquet", "to_csv", "savez", "savez_compressed", "save",
+    "imwrite", "dump", "atomic_directory", "owned_file", "save_file", "mkdir", "copyfile",
+    "rmtree", "unlink",
+}  # fmt: skip
+
+
+def file_writes(path: Path) -> list[int]:
+    """Lines of ``path`` that call a file writer (``WRITERS``) or open a file for writing."""
+    lines = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if not isinstance(node, ast.Call):
+            continue
+        func = node.func
+        name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+        mode = [a.value for a in node.args[1:2] if isinstance(a, ast.Constant)]
+        if name in WRITERS or (
+            name == "open" and any("w" in str(m) or "a" in str(m) for m in mode)
+        ):
+            lines.append(node.lineno)
+    return lines
+
+
+def test_no_package_level_cycle():
+    """Packages form a DAG (detect -> models -> lift, fuse -> lift; never back)."""
+    assert find_cycle(package_graph(modules())) is None, find_cycle(package_graph(modules()))
+
+
 def test_no_import_cycle():
     assert find_cycle(import_graph(modules())) is None, find_cycle(import_graph(modules()))
 
 
 def test_no_module_imports_a_layer_above_it():
     assert layer_violations(modules()) == []
+
+
+def test_function_level_imports_only_for_slow_or_optional_dependencies():
+    assert function_level_imports(modules()) == []
+
+
+def test_the_drivers_write_no_files():
+    """pipelines/ calls dataio's writers; every write (atomic, owned) happens there."""
+    writes = {
+        str(path.relative_to(PACKAGE)): file_writes(path)
+        for path in sorted((PACKAGE / "pipelines").rglob("*.py"))
+    }
+    assert {k: v for k, v in writes.items() if v} == {}
 
 
 def test_the_checks_catch_a_cycle_and_an_upward_import(tmp_path):
@@ -157,6 +249,18 @@ def test_the_checks_catch_a_cycle_and_an_upward_import(tmp_path):
     )
     graph = import_graph({**files, "workbench.structs": back})
     assert set(find_cycle(graph)) >= {"workbench.structs", "workbench.camera"}
+    # A stage outside its allow-list, a package cycle, a late import, a write in a driver.
+    sideways = tmp_path / "sideways.py"
+    sideways.write_text("from workbench.fuse.merge import merge_views\n")
+    assert any("(lift) imports workbench.fuse" in p for p in layer_violations({**files, "workbench.lift.sideways": sideways}))  # fmt: skip
+    packages = package_graph({**files, "workbench.lift.sideways": sideways})
+    assert set(find_cycle(packages)) >= {"lift", "fuse"}
+    late = tmp_path / "late.py"
+    late.write_text("def f():\n    import scipy.spatial\n    import torch\n")
+    assert function_level_imports({"workbench.lift.late": late}) == ["workbench.lift.late:2 scipy.spatial"]  # fmt: skip
+    writer = tmp_path / "writer.py"
+    writer.write_text("def f(t, p):\n    t.to_parquet(p)\n    open(p, 'w')\n    open(p)\n")
+    assert file_writes(writer) == [2, 3]
 
 
 def test_function_level_imports_only_in_the_command_line():

@@ -39,6 +39,9 @@ __all__ = [
     "nms_2d",
     "nms_3d",
     "boxes_to_arrays",
+    "BOX_EDGES",
+    "SYMMETRIES",
+    "symmetric_orders",
 ]
 
 # The 6 faces of a box as corner indices, each in cyclic order.
@@ -52,6 +55,37 @@ BOX_FACES = np.array(
         [1, 2, 6, 5],  # x+
     ]
 )
+
+# The 12 edges of the corner order (docs/architecture.md): bottom, top, verticals.
+BOX_EDGES = (
+    (0, 1), (1, 2), (2, 3), (3, 0),
+    (4, 5), (5, 6), (6, 7), (7, 4),
+    (0, 4), (1, 5), (2, 6), (3, 7),
+)  # fmt: skip
+
+# Rotational symmetries of an object about its box's z axis (the localisation thesis'
+# future work): which control-point orders describe the same box.
+SYMMETRIES = ("none", "2-fold", "4-fold", "continuous")
+
+
+def symmetric_orders(symmetry: str) -> np.ndarray:
+    """(P, 9) int64 index orders of the 9 control points (8 corners, centre) that describe
+    the same box: the identity, and for "2-fold" the half turn, for "4-fold" / "continuous"
+    the quarter turns about the box's z axis (corner signs (x, y) -> (-y, x): 0 -> 1 -> 2 ->
+    3 -> 0, 4 -> 5 -> 6 -> 7). Row k is the order after k turns; ``points[order]``."""
+    if symmetry not in SYMMETRIES:
+        raise ValueError(f"symmetry must be one of {SYMMETRIES}, got {symmetry!r}")
+    quarter = np.array([3, 0, 1, 2, 7, 4, 5, 6, 8])  # order[i]: the corner that takes i's place
+    turns = {"none": 0, "2-fold": 1, "4-fold": 3, "continuous": 3}[symmetry]
+    step = 2 if symmetry == "2-fold" else 1
+    current = np.arange(9, dtype=np.int64)
+    orders = [current.copy()]
+    for _ in range(turns):
+        for _ in range(step):
+            current = current[quarter]
+        orders.append(current.copy())
+    return np.stack(orders)
+
 
 # Snap tolerance for plane tests, relative to the boxes' scale: points this close to a
 # plane are treated as on it, so touching and coincident faces make no slivers.

@@ -2,6 +2,8 @@
 plots): the Okabe-Ito palette (Okabe & Ito 2008, "Color universal design"), whose colours
 stay distinct for the common forms of colour blindness. RGB tuples, 0-255."""
 
+import colorsys
+
 TRUTH = (0, 114, 178)  # blue
 KEPT = (0, 158, 115)  # bluish green: kept labels, true positives, merged boxes
 DROPPED = (213, 94, 0)  # vermillion: dropped labels, false positives
@@ -22,3 +24,9 @@ REASON_COLORS = {
     "invalid_pose": NEUTRAL, "behind_camera": (0, 0, 0), "centre_outside": REPROJECTED,
     "corners_outside": MISSED, "occluded": DROPPED, "too_small": HIGHLIGHT,
 }  # fmt: skip
+
+
+def track_color(track_id: int) -> tuple[int, int, int]:
+    """A fixed RGB colour per track id (hues a golden angle apart)."""
+    hue = (float(track_id) * 0.618033988749895) % 1.0
+    return tuple(int(round(255 * c)) for c in colorsys.hsv_to_rgb(hue, 0.75, 0.95))

@@ -28,7 +28,6 @@ __all__ = [
     "Scene",
     "Box3D",
     "CORNER_SIGNS",
-    "DETECTION_COLUMNS",
     "CocoDataset",
 ]
 
@@ -47,11 +46,6 @@ CORNER_SIGNS = np.array(
     dtype=np.float64,
 )
 CORNER_SIGNS.setflags(write=False)
-
-# Columns of a 2D detections table (pandas), as the detect stage writes it and every later
-# stage reads it: one row per detection, boxes in pixels (x1, y1, x2, y2; pixel (0, 0) the
-# centre of the top-left pixel). The one definition (``workbench.detect`` re-exports it).
-DETECTION_COLUMNS = ("det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2")
 
 
 def _frozen_array(value: Any, shape: tuple[int, ...], name: str, dtype=np.float64) -> np.ndarray:

@@ -7,11 +7,12 @@ import pytest
 
 from tests.models.synthetic import TINY_DETECTOR, rectangles
 from workbench.detect.torch_detector import TorchDetector
+from workbench.detection_table import DETECTION_COLUMNS
 from workbench.evaluate.boxes2d import evaluate_boxes
 from workbench.models.augment import AugmentConfig
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
 from workbench.models.train import TrainConfig, train_detector
-from workbench.structs import DETECTION_COLUMNS, Scene
+from workbench.structs import Scene
 
 
 @pytest.fixture(scope="module")

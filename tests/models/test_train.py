@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from tests.models.synthetic import TINY_DETECTOR, rectangles
+from workbench.config import from_dict, to_dict
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.models import read_model, write_model
 from workbench.models.augment import AugmentConfig
-from workbench.models.config import from_dict, to_dict
 from workbench.models.train import (
     TrainConfig,
     evaluate_samples,

@@ -200,3 +200,35 @@ def test_casting_in_frame_batches_on_processes_equals_one_call(tiny_reef, method
         assert rays == expected_rays
     with pytest.raises(ValueError, match="frames_per_task"):
         frame_batches(detections, 0)
+
+
+def test_main_reads_runs_and_writes_what_the_command_writes(tmp_path, capsys):
+    """``main`` is the whole workflow; the command is parse -> config -> main -> print, and
+    --config reaches every field (box_fit here), with flags on top of the file."""
+    import json
+
+    from workbench.cli import main as cli
+    from workbench.dataio.backprojection import read_backprojection
+    from workbench.pipelines import backprojection as bp
+    from workbench.pipelines.sources import DetectionSource
+
+    scene_dir = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    config = BackprojectConfig(LiftConfig(method="core"), 0.6, box_fit="aabb")
+    run = bp.main(config, scene_dir, tmp_path / "main", DetectionSource(oracle="perfect"))
+    written = read_backprojection(tmp_path / "main")
+    assert written.summary == json.loads(json.dumps(run.result.summary(), default=float))
+    assert run.inputs.scene.name == read_scene(scene_dir).name
+    (tmp_path / "config.json").write_text(json.dumps({"lift": {"method": "faces"}, "box_fit": "aabb"}))  # fmt: skip
+    args = ["backproject", str(scene_dir), "--oracle", "perfect", "--config", str(tmp_path / "config.json")]  # fmt: skip
+    assert cli([*args, "--method", "core", "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    from_cli = read_backprojection(tmp_path / "cli")
+    assert from_cli.summary == written.summary  # the flag's method over the file's
+    for name, table in written.tables.items():
+        pd.testing.assert_frame_equal(from_cli.tables[name], table)
+    (tmp_path / "bad.json").write_text(json.dumps({"lift": {"methd": "core"}}))
+    capsys.readouterr()
+    assert cli(["backproject", str(scene_dir), "--oracle", "perfect", "--config",
+                str(tmp_path / "bad.json"), "--out", str(tmp_path / "bad")]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "bad.json" in err and "lift: unknown keys ['methd']" in err
+    assert not (tmp_path / "bad").exists()

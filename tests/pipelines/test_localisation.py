@@ -12,12 +12,13 @@ import pytest
 import data_recipes
 from workbench.cli import main
 from workbench.dataio.label_dataset import read_label_dataset
+from workbench.dataio.outputs import read_localisation, write_localisation
 from workbench.dataio.scene_folder import read_scene
 from workbench.pipelines.keypoints import label_points, load_keypoint_samples
 from workbench.pipelines.localisation import (
     LocalisationConfig,
     localize_scene,
-    write_localisation,
+    result_tables,
 )
 
 QUICK = {
@@ -73,8 +74,11 @@ def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
     assert objects["error_mesh_px"].max() < 1e-3 and result.summary["found"] == 1.0
     kept = result.keypoints[result.keypoints["object_id"] >= 0]
     assert len(kept) >= len(located)
-    write_localisation(tmp_path / "out", result, [scene.root])
+    write_localisation(tmp_path / "out", result_tables(result), result.summary, [scene.root])
     back = pd.read_parquet(tmp_path / "out" / "poses.parquet")
+    read = read_localisation(tmp_path / "out")
+    pd.testing.assert_frame_equal(read.tables["poses"], back)
+    assert set(read.tables) == {"keypoints", "poses", "objects"}
     assert len(back["T_world_from_cam"].iloc[0]) == 16
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["n_frames"] == len(poses)

@@ -13,7 +13,7 @@ import data_recipes
 from workbench.cli import main
 from workbench.dataio.scene_folder import read_scene
 from workbench.pipelines import mono3d, mono3d_eval
-from workbench.pipelines.worksite import oracle_detections
+from workbench.pipelines.scene_inputs import oracle_detections
 from workbench.transforms import wrap_angle
 
 

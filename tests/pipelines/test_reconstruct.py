@@ -11,6 +11,7 @@ from data_recipes import reef_survey
 from workbench.cli import main
 from workbench.dataio.camera_file import camera_json_text
 from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.reconstruction import read_reconstruction, write_reconstruction
 from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import NoisyOracle
 from workbench.evaluate.poses import (
@@ -22,7 +23,7 @@ from workbench.evaluate.poses import (
 )
 from workbench.image_boxes import boxes_to_coco
 from workbench.pipelines import backprojection as bp
-from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct, write_reconstruction
+from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct
 from workbench.transforms import transform_points
 
 
@@ -55,7 +56,11 @@ def test_two_views_half_a_metre_apart_in_metres(reef, tmp_path):
     world = transform_points(reef.frame(0).camera.T_world_from_cam, result.scene.mesh.vertices)
     distances = surface_distances(world, reef.mesh.vertices, reef.mesh.faces)
     assert np.median(distances) < 0.05
-    out = write_reconstruction(result, images, tmp_path / "recon")
+    out = write_reconstruction(
+        tmp_path / "recon", result.scene, images, result.points, result.images, result.report
+    )
+    back = read_reconstruction(out)
+    assert back.report == json.loads(json.dumps(result.report)) and len(back.images) == 2
     scene = read_scene(out)
     assert [f.frame_id for f in scene.frames] == [0, 1] and scene.mesh.n_faces > 50
     points = pd.read_parquet(out / "reconstruction" / "points.parquet")

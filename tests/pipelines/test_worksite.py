@@ -10,6 +10,7 @@ import pytest
 
 import data_recipes
 from workbench.cli import main
+from workbench.dataio.outputs import read_worksite, write_worksite
 from workbench.dataio.scene_folder import read_scene
 from workbench.pipelines import worksite as ws
 
@@ -93,7 +94,9 @@ def test_same_input_same_bytes_and_the_written_output(sequence, tmp_path):
     b = ws.run_worksite(scene, detections, ws.WorksiteConfig(), truth_2d=truth_2d)
     pd.testing.assert_frame_equal(a.model, b.model)
     pd.testing.assert_frame_equal(a.tracks, b.tracks)
-    out = ws.write_worksite(tmp_path / "out", a, [folder])
+    out = write_worksite(tmp_path / "out", ws.result_tables(a), a.summary, [folder])
+    back = read_worksite(out)
+    pd.testing.assert_frame_equal(back.tables["model"], pd.read_parquet(out / "model.parquet"))
     for name in ("model", "tracks", "events", "lifted", "evaluation"):
         assert (out / f"{name}.parquet").is_file()
     model = pd.read_parquet(out / "model.parquet")

@@ -35,10 +35,16 @@ from workbench.cli.common import (
     _media,
     _number,
     _write_recording,
+    add_config_option,
     add_quiet_everywhere,
+    config_default,
+    detection_source,
+    executor_of,
+    progress_of,
     say,
     set_quiet,
     step,
+    workflow_config,
 )
 
 IMPORT_FORMATS = ("scannet", "tum", "colmap")
@@ -172,93 +178,70 @@ def cmd_recipe(args: argparse.Namespace) -> int:
     return 0
 
 
+BACKPROJECT_FLAGS = {
+    "lift.method": "method", "merge_iou": "merge_iou", "lift.dense_step_px": "dense_step",
+    "lift.component_gap": "component_gap",
+}  # fmt: skip
+
+
 def cmd_backproject(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.dataio.scene_folder import read_scene
-    from workbench.detect.oracle import NoisyOracle
-    from workbench.lift.config import LiftConfig
     from workbench.pipelines import backprojection as bp
 
-    inputs = [args.scene] + [p for p in (args.detections, args.model) if p]
-    check_output_dir(args.out, "backprojection", inputs)
+    config = workflow_config(args, bp.BackprojectConfig, BACKPROJECT_FLAGS)
+    source = detection_source(args, oracle=args.oracle, results=args.detections, model=args.model)
+    inputs = [args.scene, *source.inputs]
     _check_record(args.record, inputs + [args.out])
-    with step(f"reading {args.scene}"):
-        scene = read_scene(args.scene)
-    bp.check_method_fits(scene, args.method)
-    has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
-    truth_2d = None
-    if has_truth:
-        with step(f"truth boxes from {len(scene.frames)} instance masks"):
-            truth_2d = bp.truth_boxes(scene, progress=not args.quiet)
-    if args.model:
-        with step(f"detecting with {args.model}"):
-            detections = models.model_detections(args, scene)
-    elif args.detections:
-        from workbench.dataio.coco import detections_from_results, read_coco_results
+    run = bp.main(
+        config, args.scene, args.out, source, executor=executor_of(args),
+        frames_per_task=args.frames_per_task, progress=progress_of(args),
+    )  # fmt: skip
+    print_summary(run.result.summary(), BACKPROJECT_SUMMARY)
+    say(f"wrote {args.out}")
+    if args.record:
+        _record_backprojection(args, run, inputs)
+    return 0
 
-        results = read_coco_results(args.detections)
-        detections = detections_from_results(results, scene.classes, args.detections)
-    else:
-        if truth_2d is None:
-            raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
-        detections = NoisyOracle(args.oracle)(scene, truth_2d)
-    config = bp.BackprojectConfig(
-        LiftConfig(
-            method=args.method, dense_step_px=args.dense_step, component_gap=args.component_gap
-        ),
-        args.merge_iou,
-    )
-    with step(f"mesh index ({scene.mesh.n_faces if scene.mesh else 0} faces)"):
-        mesh = bp.mesh_index(scene)
-    n_frames = detections["frame_id"].nunique()
-    lifted = None
-    if args.executor != "local" or args.workers > 1:
-        from workbench.executors import make_executor
-        from workbench.pipelines.casting import cast_in_batches
 
-        executor = make_executor(args.executor, args.workers, args.ray_address)
-        with step(f"casting {len(detections)} detections on {n_frames} frames ({args.executor})"):
-            lifted = cast_in_batches(
-                args.scene, detections, config.lift, executor, args.frames_per_task,
-                progress=not args.quiet,
-            )  # fmt: skip
-    with step(f"lifting {len(detections)} detections on {n_frames} frames, merging, evaluating"):
-        result = bp.run(config, scene, detections, truth_2d, mesh, lifted)
-    bp.write(result, args.out, inputs)
-    summary = result.summary()
-    for key in (
-        "n_view_boxes", "n_objects", "map_2d", "map_reprojected", "map_reprojected_visible",
-        "ap3d_25", "ap3d_50",
-    ):  # fmt: skip
+BACKPROJECT_SUMMARY = (
+    "n_view_boxes", "n_objects", "map_2d", "map_reprojected", "map_reprojected_visible",
+    "ap3d_25", "ap3d_50",
+)  # fmt: skip
+
+
+def print_summary(summary: dict, keys) -> None:
+    """The summary's numbers, one per line, then its rays and object counts."""
+    for key in keys:
         if key in summary:
             value = summary[key]
             print(f"{key:<16} {value:.4f}" if isinstance(value, float) else f"{key:<16} {value}")
     print(f"rays             {summary['rays']}")
     if "counts" in summary:
         print(f"objects          {summary['counts']}")
-    say(f"wrote {args.out}")
-    if args.record:
-        from workbench.viz import record_backprojection
-        from workbench.viz.common import describe_frames
 
-        step_ = args.record_frame_step
-        recorded = scene.frames[::step_]
-        ids = {f.frame_id for f in recorded}
-        with step("rays and reprojected boxes for the recording"):
-            review = bp.review_data(
-                scene, detections[detections["frame_id"].isin(ids)], result.objects, mesh
-            )
-        frames = describe_frames(len(recorded), len(scene.frames), step_)
-        with step(f"recording {frames}"):
-            _write_recording(
-                args.record,
-                inputs + [args.out],
-                lambda path: record_backprojection(
-                    scene, detections, result.view_boxes, result.objects, path, review,
-                    _media(scene, RECORDED_IMAGES), frame_step=step_,
-                ),
-            )  # fmt: skip
-    return 0
+
+def _record_backprojection(args, run, inputs) -> None:
+    from workbench.pipelines import backprojection as bp
+    from workbench.viz import record_backprojection
+    from workbench.viz.common import describe_frames
+
+    scene, detections, result = run.inputs.scene, run.inputs.detections, run.result
+    step_ = args.record_frame_step
+    recorded = scene.frames[::step_]
+    ids = {f.frame_id for f in recorded}
+    with step("rays and reprojected boxes for the recording"):
+        review = bp.review_data(
+            scene, detections[detections["frame_id"].isin(ids)], result.objects, run.inputs.mesh
+        )
+    frames = describe_frames(len(recorded), len(scene.frames), step_)
+    with step(f"recording {frames}"):
+        _write_recording(
+            args.record,
+            inputs + [args.out],
+            lambda path: record_backprojection(
+                scene, detections, result.view_boxes, result.objects, path, review,
+                _media(scene, RECORDED_IMAGES), frame_step=step_,
+            ),
+        )  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -334,20 +317,29 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("perfect", "default", "hard"),
         help="noisy-oracle detections from the truth",
     )
+
+    def default(field: str) -> str:
+        return config_default("workbench.pipelines.backprojection", "BackprojectConfig", field)
+
     bp.add_argument(
         "--method",
         choices=("core", "dense", "faces", "faces_cc"),
-        default="faces_cc",
-        help="how a detection becomes a 3D box (see the README)",
+        default=None,
+        help="how a detection becomes a 3D box (docs/workflows/backprojection.md)"
+        + default("lift.method"),
     )
-    bp.add_argument("--merge-iou", type=UNIT, default=0.6, help="3D IoU to merge views, in [0, 1]")
-    bp.add_argument("--dense-step", type=POSITIVE, default=8.0, help="pixels between dense rays")
+    bp.add_argument("--merge-iou", type=UNIT, default=None,
+                    help="3D IoU to merge views, in [0, 1]" + default("merge_iou"))  # fmt: skip
+    bp.add_argument("--dense-step", type=POSITIVE, default=None,
+                    help="pixels between dense rays" + default("lift.dense_step_px"))  # fmt: skip
     bp.add_argument(
         "--component-gap",
         type=_number(float, minimum=0.0),
-        default=0.0,
-        help="faces_cc: join same-class parts closer than this (scene units; 0: shared vertices)",
+        default=None,
+        help="faces_cc: join same-class parts closer than this (scene units; 0: shared "
+        "vertices)" + default("lift.component_gap"),
     )
+    add_config_option(bp, "BackprojectConfig (lift, merge_iou, box_fit)")
     bp.add_argument("--out", type=Path, required=True, help="result folder to write")
     bp.add_argument(
         "--score-threshold", type=UNIT, default=None, help="--model: default the model's"

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
             and action.nargs != 0
         ):
             text += (" " if text else "") + "(default: %(default)s)"
-        return text
+        return _CONFIG_DEFAULT.sub(_config_default_value, text)
 
 
 class Parser(argparse.ArgumentParser):
@@ -155,8 +156,8 @@ def _train_config(args, config_from_dict=None):
     (``config_from_dict``: the model's reader, the detector's by default)."""
     import json
 
+    from workbench.config import to_dict
     from workbench.dataio.errors import DataFormatError, read_json
-    from workbench.models.config import to_dict
     from workbench.pipelines.detection import train_config_from_dict
 
     config_from_dict = config_from_dict or train_config_from_dict
@@ -210,3 +211,86 @@ def add_training_options(parser: argparse.ArgumentParser, what: str) -> None:
 def add_device_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
     parser.add_argument("--threads", type=COUNT, default=2, help="torch CPU threads")
+
+
+def add_config_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """--config FILE: a JSON object of ``what``'s fields (nested configs as nested objects);
+    the flags given on the command line go on top of it."""
+    parser.add_argument("--config", type=Path, default=None,
+                        help=f"JSON with {what}'s fields (any field; flags override it)")  # fmt: skip
+
+
+_CONFIG_DEFAULT = re.compile(r"\{config-default:([\w.]+):(\w+):([\w.]+)\}")
+
+
+def config_default(module: str, cls: str, field: str) -> str:
+    """ " (default: VALUE)" for --help, VALUE being the default of the dotted ``field`` of
+    config class ``module.cls``. Resolved when the help is shown, so that building the parser
+    imports no pipeline (``workbench --help`` stays fast)."""
+    return f" (default: {{config-default:{module}:{cls}:{field}}})"
+
+
+def _config_default_value(match: re.Match) -> str:
+    import importlib
+
+    value = getattr(importlib.import_module(match[1]), match[2])()
+    for name in match[3].split("."):
+        value = getattr(value, name)
+    return str(value)
+
+
+def workflow_config(args: argparse.Namespace, cls, flags: dict[str, str]):
+    """The run's config: --config's JSON (every field of ``cls`` reachable), then each flag
+    that was given (``flags``: dotted field -> argument name; None means not given) on top.
+    A bad file, key or value is a DataFormatError naming --config's file or the flag."""
+    from workbench.config import from_dict, with_overrides
+    from workbench.dataio.errors import DataFormatError, read_json
+
+    data = {}
+    if args.config:
+        data = read_json(args.config)
+        if not isinstance(data, dict):
+            raise DataFormatError(args.config, f"a {cls.__name__} is a JSON object")
+    try:
+        config = from_dict(cls, data)
+    except (TypeError, ValueError) as err:
+        raise DataFormatError(args.config, f"not a {cls.__name__}: {err}") from err
+    given = {field: getattr(args, name) for field, name in flags.items()}
+    given = {field: value for field, value in given.items() if value is not None}
+    try:
+        return with_overrides(config, given)
+    except (TypeError, ValueError) as err:
+        names = ", ".join("--" + flags[f].replace("_", "-") for f in given)
+        raise DataFormatError(names or "--config", str(err)) from err
+
+
+def progress_of(args: argparse.Namespace):
+    """The drivers' progress (step lines and bars on stderr), None under --quiet."""
+    from workbench.pipelines.progress import Progress
+
+    return None if getattr(args, "quiet", False) else Progress()
+
+
+def executor_of(args: argparse.Namespace):
+    """--executor / --workers / --ray-address as an executor, or None to run in this process
+    (the local executor with one worker)."""
+    from workbench.executors import make_executor
+
+    if args.executor == "local" and args.workers == 1 and not args.ray_address:
+        return None
+    return make_executor(args.executor, args.workers, args.ray_address)
+
+
+def detection_source(
+    args: argparse.Namespace, *, oracle=None, results=None, model=None, score=None
+):
+    """The run's DetectionSource from its source flags and --device / --threads (the score
+    threshold: ``score``, else --score-threshold when the command has one)."""
+    from workbench.pipelines.sources import DetectionSource
+
+    if score is None:
+        score = getattr(args, "score_threshold", None)
+    if model is not None or results is not None:
+        oracle = None
+    return DetectionSource(oracle=oracle, results=results, model=model, device=args.device,
+                           threads=args.threads, score_threshold=score)  # fmt: skip

@@ -13,12 +13,16 @@ from workbench.cli.common import (
     _check_record,
     _train_config,
     _write_recording,
+    add_config_option,
     add_device_options,
     add_training_options,
+    config_default,
+    detection_source,
+    progress_of,
     say,
-    step,
     training_recording,
     training_split,
+    workflow_config,
 )
 
 
@@ -53,45 +57,20 @@ def cmd_train_keypoints(args: argparse.Namespace) -> int:
     return 0
 
 
+LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.pnp.reprojection_px": "ransac_px"}
+
+
 def cmd_localize(args: argparse.Namespace) -> int:
-    import dataclasses
+    from workbench.pipelines import localisation
 
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.dataio.label_dataset import read_label_dataset
-    from workbench.dataio.scene_folder import read_scene
-    from workbench.pipelines.detection import labelled_scene
-    from workbench.pipelines.keypoints import load_keypoint_model
-    from workbench.pipelines.localisation import (
-        KeypointPredictor,
-        LocalisationConfig,
-        localize_scene,
-        write_localisation,
-    )
-    from workbench.pipelines.progress import frames_progress
-    from workbench.pose.localize import LocalizeConfig
-    from workbench.pose.pnp import PnPConfig
-
+    config = workflow_config(args, localisation.LocalisationConfig, LOCALIZE_FLAGS)
+    source = detection_source(args, model=args.model, score=args.min_score)
     inputs = [args.scene, args.labels, args.model]
-    check_output_dir(args.out, "localisation", inputs)
     _check_record(args.record, inputs + [args.out])
-    scene = read_scene(args.scene)
-    labelled = labelled_scene(args.labels)
-    if labelled.name != scene.name:
-        from workbench.dataio.errors import DataFormatError
-
-        raise DataFormatError(args.labels, f"labels scene {labelled.name!r}, not {scene.name!r}")
-    labels = read_label_dataset(args.labels)
-    model, train_config = load_keypoint_model(args.model, args.device, args.threads)
-    config = LocalisationConfig(
-        LocalizeConfig(args.gate_px, dataclasses.replace(PnPConfig(), reprojection_px=args.ransac_px)),
-    )  # fmt: skip
-    predictor = KeypointPredictor(model, train_config, args.min_score)
-    frames = [f for f in scene.frames if f.valid and f.color_path]
-    bar = frames_progress(lambda frame: None, len(frames), "localize", not args.quiet)
-    with step(f"localising {len(frames)} frames of {scene.name}"):
-        result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
-    write_localisation(args.out, result, inputs, {"scene": scene.name, "model": str(args.model)})
-    s = result.summary
+    run = localisation.main(
+        config, args.scene, args.out, source, labels_dir=args.labels, progress=progress_of(args)
+    )
+    s = run.result.summary
     print(
         f"localised {s['n_localised']} of {s['n_frames']} frames: median error "
         f"{s['median_rotation_error_deg']:.2f} deg, {s['median_translation_error_cm']:.1f} cm -> {args.out}"
@@ -107,11 +86,12 @@ def cmd_localize(args: argparse.Namespace) -> int:
         from workbench.dataio.images import read_color
         from workbench.viz.localisation import record_localisation
 
+        scene = run.scene
         by_id = {f.frame_id: f for f in scene.frames}
         images = lambda fid: read_color(frame_image_path(scene, by_id[fid], "color"))  # noqa: E731
         _write_recording(
             args.record, inputs + [args.out],
-            lambda path: record_localisation(scene, labels, result, path, images),
+            lambda path: record_localisation(scene, run.labels, run.result, path, images),
         )  # fmt: skip
     return 0
 
@@ -130,9 +110,16 @@ def add_commands(sub, train_kinds) -> None:
     lo.add_argument("--model", type=Path, required=True, help="keypoint model (train keypoints)")
     lo.add_argument("--out", type=Path, required=True, help="output folder to write")
     lo.add_argument("--min-score", type=UNIT, default=None, help="default: the model's")
-    lo.add_argument("--gate-px", type=POSITIVE, default=20.0,
-                    help="mean distance of a prediction to a box's projection to associate it")  # fmt: skip
-    lo.add_argument("--ransac-px", type=POSITIVE, default=8.0, help="PnP RANSAC threshold")
+
+    def default(field: str) -> str:
+        return config_default("workbench.pipelines.localisation", "LocalisationConfig", field)
+
+    lo.add_argument("--gate-px", type=POSITIVE, default=None,
+                    help="mean distance of a prediction to a box's projection to associate it"
+                    + default("localize.gate_px"))  # fmt: skip
+    lo.add_argument("--ransac-px", type=POSITIVE, default=None,
+                    help="PnP RANSAC threshold" + default("localize.pnp.reprojection_px"))  # fmt: skip
+    add_config_option(lo, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")
     add_device_options(lo)
     lo.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     lo.set_defaults(func=cmd_localize)

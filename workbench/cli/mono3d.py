@@ -13,12 +13,16 @@ from workbench.cli.common import (
     _check_record,
     _train_config,
     _write_recording,
+    add_config_option,
     add_device_options,
     add_training_options,
+    config_default,
+    detection_source,
+    progress_of,
     say,
-    step,
     training_recording,
     training_split,
+    workflow_config,
 )
 
 
@@ -44,79 +48,42 @@ def cmd_train_multibin(args: argparse.Namespace) -> int:
     return 0
 
 
-def mono3d_config(args: argparse.Namespace):
-    """The run's Mono3DConfig from the command line."""
-    from dataclasses import replace
+MONO3D_FLAGS = {
+    "use_lidar": "use_lidar", "min_score": "min_score",
+    "monocular.configurations": "configurations",
+}  # fmt: skip
 
+
+def mono3d_config(args: argparse.Namespace):
+    """The run's Mono3DConfig: --config's fields with the flags given on top."""
     from workbench.pipelines.mono3d import Mono3DConfig
 
-    config = Mono3DConfig(use_lidar=args.lidar, min_score=args.min_score)
-    monocular = replace(config.monocular, configurations=args.configurations)
-    return replace(config, monocular=monocular)
+    args.use_lidar = True if args.lidar else None
+    return workflow_config(args, Mono3DConfig, MONO3D_FLAGS)
 
 
 def cmd_mono3d(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.dataio.scene_folder import read_scene
-    from workbench.pipelines import mono3d, mono3d_eval
-    from workbench.pipelines.multibin import load_multibin
+    from workbench.pipelines import mono3d
 
     config = mono3d_config(args)
-    inputs = [args.scene, args.multibin] + ([args.detector] if args.detector else [])
-    check_output_dir(args.out, "mono3d", inputs)
+    source = detection_source(args, oracle=args.oracle, model=args.detector, score=config.min_score)
+    inputs = [args.scene, args.multibin, *source.inputs]
     _check_record(args.record, inputs + [args.out])
-    with step(f"reading {args.scene}"):
-        scene = read_scene(args.scene, load_mesh=False)
-    has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
-    if args.detector:
-        from workbench.pipelines.detection import detect_scene, load_detector
-
-        detector = load_detector(args.detector, args.device, args.threads, args.min_score)
-        with step(f"detecting with {args.detector}"):
-            detections = detect_scene(scene, detector, progress=not args.quiet)
-    else:
-        if not has_truth:
-            raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
-        from workbench.pipelines.worksite import oracle_detections
-
-        detections = oracle_detections(scene, args.oracle)
-    estimator = load_multibin(args.multibin, args.device, args.threads)
-    what = "camera + lidar" if args.lidar else "camera only"
-    with step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
-        result = mono3d.run_mono3d(scene, detections, estimator, config, progress=not args.quiet)
-    evaluation, matched = None, None
-    if has_truth:
-        with step("matching to the truth"):
-            matched = mono3d_eval.match_truth(scene, result.boxes)
-            evaluation = mono3d_eval.evaluation_table(matched)
-    boxes = result.boxes
-    summary = {
-        "scene": scene.name,
-        "detector": str(args.detector) if args.detector else f"oracle:{args.oracle}",
-        "multibin": str(args.multibin), "lidar": args.lidar,
-        "configurations": args.configurations,
-        "n_detections": int(len(boxes)),
-        "n_lifted": int((boxes["reason"] == "").sum()) if len(boxes) else 0,
-        "refusals": boxes.loc[boxes["reason"] != "", "reason"].value_counts().to_dict() if len(boxes) else {},  # fmt: skip
-        "n_tracks": int(boxes.loc[boxes["track_id"] >= 0, "track_id"].nunique()) if len(boxes) else 0,  # fmt: skip
-    }  # fmt: skip
-    if args.lidar and len(boxes):
-        summary["n_lidar_measured"] = int(boxes["lidar_cx"].notna().sum())
-    if evaluation is not None:
-        summary["evaluation"] = evaluation.to_dict(orient="records")
-    out_result = mono3d.Mono3DResult(matched if matched is not None else boxes, result.states)
-    mono3d_eval.write_mono3d(args.out, out_result, evaluation, inputs, summary)
+    run = mono3d.main(
+        config, args.scene, args.out, source, multibin=args.multibin, progress=progress_of(args)
+    )
+    summary, evaluation = run.summary, run.evaluation
     print(f"lifted {summary['n_lifted']} of {summary['n_detections']} detections, {summary['n_tracks']} tracks -> {args.out}")  # fmt: skip
     if summary["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in summary["refusals"].items()))
     if evaluation is not None and len(evaluation):
         print(evaluation.round(3).to_string(index=False))
     if args.record:
-        _record(args, scene, out_result, inputs)
+        _record(args, run.scene, run.result, inputs, config.use_lidar)
     return 0
 
 
-def _record(args, scene, result, inputs) -> None:
+def _record(args, scene, result, inputs, use_lidar: bool) -> None:
     """The run's recording: images, lidar scans and the truth read here (viz reads no files)."""
     from workbench.dataio.frame_images import frame_image_path
     from workbench.dataio.images import read_color
@@ -125,7 +92,7 @@ def _record(args, scene, result, inputs) -> None:
     from workbench.viz.mono3d import record_mono3d
 
     by_id = {f.frame_id: f for f in scene.frames}
-    index = read_scan_index(scene.root) if args.lidar else None
+    index = read_scan_index(scene.root) if use_lidar else None
     rows = {int(r["frame_id"]): r for _, r in index.iterrows()} if index is not None else {}
 
     def images(frame_id):
@@ -139,7 +106,7 @@ def _record(args, scene, result, inputs) -> None:
     _write_recording(
         args.record, inputs + [args.out],
         lambda path: record_mono3d(scene, result, path, args.record_frame_step, images,
-                                   scans if args.lidar else None, truth),
+                                   scans if use_lidar else None, truth),
     )  # fmt: skip
 
 
@@ -159,9 +126,16 @@ def add_commands(sub, train_kinds) -> None:
                         help="noisy-oracle preset (without --detector)")  # fmt: skip
     mo.add_argument("--multibin", type=Path, required=True, help="trained MultiBin (train multibin)")  # fmt: skip
     mo.add_argument("--lidar", action="store_true", help="fuse the scene's lidar scans")
-    mo.add_argument("--configurations", type=int, choices=(256, 1024, 4096), default=256,
-                    help="correspondence-constraint configurations (Eq. 3.19-3.25)")  # fmt: skip
-    mo.add_argument("--min-score", type=UNIT, default=0.3, help="least detection score")
+
+    def default(field: str) -> str:
+        return config_default("workbench.pipelines.mono3d", "Mono3DConfig", field)
+
+    mo.add_argument("--configurations", type=int, choices=(256, 1024, 4096), default=None,
+                    help="correspondence-constraint configurations (Eq. 3.19-3.25)"
+                    + default("monocular.configurations"))  # fmt: skip
+    mo.add_argument("--min-score", type=UNIT, default=None,
+                    help="least detection score" + default("min_score"))  # fmt: skip
+    add_config_option(mo, "Mono3DConfig (monocular, lidar, use_lidar, fusion, tracking, ...)")
     mo.add_argument("--out", type=Path, required=True, help="output folder to write")
     add_device_options(mo)
     mo.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")

@@ -13,6 +13,7 @@ from workbench.cli.common import (
     _check_record,
     _number,
     _write_recording,
+    progress_of,
     say,
     step,
 )
@@ -92,22 +93,19 @@ def _two_view_config(args: argparse.Namespace):
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.dataio.camera_file import read_camera
-    from workbench.pipelines.reconstruct import ReconstructConfig, reconstruct, write_reconstruction
+    from workbench.pipelines.reconstruct import ReconstructConfig, main
 
-    camera = read_camera(args.camera)
     known = tuple(args.known_length) if args.known_length else None
     config = ReconstructConfig(
         args.backend, _two_view_config(args), baseline=args.baseline, known_length=known
     )
     inputs = list(args.images) + [args.camera]
-    check_output_dir(args.out, "scene", inputs)
     _check_record(args.record, inputs + [args.out])
-    name = args.name or args.out.name
-    with step(f"{args.backend} reconstruction of {len(args.images)} images"):
-        result, images = reconstruct(args.images, camera, config, name, tuple(args.classes))
-    out = write_reconstruction(result, images, args.out, inputs)
+    result, images = main(
+        config, args.images, args.out, args.camera, name=args.name, classes=tuple(args.classes),
+        progress=progress_of(args),
+    )  # fmt: skip
+    out = args.out
     counts = result.report["counts"]
     print(
         " ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}" for k, v in counts.items())

@@ -12,12 +12,16 @@ from workbench.cli.common import (
     _check_record,
     _train_config,
     _write_recording,
+    add_config_option,
     add_device_options,
     add_training_options,
+    config_default,
+    detection_source,
+    progress_of,
     say,
-    step,
     training_recording,
     training_split,
+    workflow_config,
 )
 
 
@@ -43,59 +47,36 @@ def cmd_train_refine3d(args: argparse.Namespace) -> int:
     return 0
 
 
-def worksite_config(args: argparse.Namespace):
-    """The run's WorksiteConfig from the command line."""
-    from dataclasses import replace
+WORKSITE_FLAGS = {
+    "lifting": "lifting", "tracking": "tracking", "merging": "merging", "min_score": "min_score",
+    "tracker.min_hits": "min_hits", "tracker.max_misses": "max_misses",
+    "tracker.min_iou": "min_iou",
+}  # fmt: skip
 
+
+def worksite_config(args: argparse.Namespace):
+    """The run's WorksiteConfig: --config's fields with the flags given on top (--refine
+    without --lifting means the learned lifting)."""
     from workbench.pipelines.worksite import WorksiteConfig
 
-    lifting = args.lifting or ("learned" if args.refine else "geometric")
-    config = WorksiteConfig(
-        lifting=lifting, tracking=not args.no_tracking, merging=not args.no_merging,
-        min_score=args.min_score,
-    )  # fmt: skip
-    tracker = replace(config.tracker, min_hits=args.min_hits, max_misses=args.max_misses, min_iou=args.min_iou)  # fmt: skip
-    return replace(config, tracker=tracker)
+    args.lifting = args.lifting or ("learned" if args.refine else None)
+    args.tracking = False if args.no_tracking else None
+    args.merging = False if args.no_merging else None
+    return workflow_config(args, WorksiteConfig, WORKSITE_FLAGS)
 
 
 def cmd_worksite(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.dataio.scene_folder import read_scene
     from workbench.pipelines import worksite as ws
 
     config = worksite_config(args)
-    if config.lifting == "learned" and not args.refine:
-        raise ValueError("--lifting learned needs a trained refinement (--refine DIR)")
-    inputs = [args.scene] + [p for p in (args.model, args.refine) if p]
-    check_output_dir(args.out, "worksite", inputs)
+    source = detection_source(args, oracle=args.oracle, model=args.model, score=config.min_score)
+    inputs = [args.scene, *source.inputs] + ([args.refine] if args.refine else [])
     _check_record(args.record, inputs + [args.out])
-    with step(f"reading {args.scene}"):
-        scene = read_scene(args.scene, load_mesh=bool(args.record))
-    truth_2d = None
-    if scene.truth is not None and any(f.instance_path for f in scene.frames):
-        with step(f"truth boxes from {len(scene.frames)} instance masks"):
-            truth_2d = ws.measurable_truth_2d(scene, progress=not args.quiet)
-    if args.model:
-        from workbench.pipelines.detection import detect_scene, load_detector
-
-        detector = load_detector(args.model, args.device, args.threads, args.min_score)
-        with step(f"detecting with {args.model}"):
-            detections = detect_scene(scene, detector, progress=not args.quiet)
-    else:
-        if truth_2d is None:
-            raise ValueError(f"{args.scene}: the oracle needs truth boxes and instance masks")
-        detections = ws.oracle_detections(scene, args.oracle, truth_2d)
-    refiner = None
-    if args.refine:
-        from workbench.pipelines.refine3d import load_refiner
-
-        refiner = load_refiner(args.refine, args.device, args.threads)
-    what = f"{config.lifting} lifting" + ("" if config.tracking else ", no tracking") + ("" if config.merging else ", no merging")  # fmt: skip
-    with step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
-        result = ws.run_worksite(scene, detections, config, refiner, truth_2d, progress=not args.quiet)  # fmt: skip
-    extra = {"scene": scene.name, "detector": str(args.model) if args.model else f"oracle:{args.oracle}"}  # fmt: skip
-    ws.write_worksite(args.out, result, inputs, extra)
-    s = result.summary
+    run = ws.main(
+        config, args.scene, args.out, source, refine=args.refine, load_mesh=bool(args.record),
+        progress=progress_of(args),
+    )  # fmt: skip
+    s = run.result.summary
     print(
         f"lifted {s['n_lifted']} of {s['n_detections']} detections, {s['n_tracks']} tracks, "
         f"{s['n_objects']} objects in the model ({s['frames_per_second']:.1f} frames/s) -> {args.out}"
@@ -108,22 +89,27 @@ def cmd_worksite(args: argparse.Namespace) -> int:
             f"recall {s['recall']:.3f}, F1 {s['f1']:.3f} (tp {s['tp']}, fp {s['fp']}, fn {s['fn']})"
         )
     if args.record:
-        from workbench.viz.worksite import record_worksite
-
-        by_id = {f.frame_id: f for f in scene.frames}
-
-        def images(frame_id):
-            from workbench.dataio.frame_images import frame_image_path
-            from workbench.dataio.images import read_color
-
-            return read_color(frame_image_path(scene, by_id[frame_id], "color"))
-
-        truth = ws.seen_truth(scene, truth_2d, config) if truth_2d is not None else None
-        _write_recording(
-            args.record, inputs + [args.out],
-            lambda path: record_worksite(scene, result, path, images, truth, args.record_frame_step),
-        )  # fmt: skip
+        _record(args, run, config, inputs)
     return 0
+
+
+def _record(args, run, config, inputs) -> None:
+    from workbench.dataio.frame_images import frame_image_path
+    from workbench.dataio.images import read_color
+    from workbench.pipelines.worksite import seen_truth
+    from workbench.viz.worksite import record_worksite
+
+    scene, truth_2d = run.scene, run.truth_2d
+    by_id = {f.frame_id: f for f in scene.frames}
+
+    def images(frame_id):
+        return read_color(frame_image_path(scene, by_id[frame_id], "color"))
+
+    truth = seen_truth(scene, truth_2d, config) if truth_2d is not None else None
+    _write_recording(
+        args.record, inputs + [args.out],
+        lambda path: record_worksite(scene, run.result, path, images, truth, args.record_frame_step),
+    )  # fmt: skip
 
 
 def add_commands(sub, train_kinds) -> None:
@@ -148,10 +134,19 @@ def add_commands(sub, train_kinds) -> None:
                     help="ablation: every lifted detection goes into the model")  # fmt: skip
     ws.add_argument("--no-merging", action="store_true",
                     help="ablation: no merging of same-class overlapping objects")  # fmt: skip
-    ws.add_argument("--min-score", type=UNIT, default=0.3, help="least detection score")
-    ws.add_argument("--min-hits", type=COUNT, default=3, help="detections that confirm a track")
-    ws.add_argument("--max-misses", type=COUNT, default=3, help="missed frames that drop a track")
-    ws.add_argument("--min-iou", type=UNIT, default=0.01, help="least IoU_vol of a track match")
+
+    def default(field: str) -> str:
+        return config_default("workbench.pipelines.worksite", "WorksiteConfig", field)
+
+    ws.add_argument("--min-score", type=UNIT, default=None,
+                    help="least detection score" + default("min_score"))  # fmt: skip
+    ws.add_argument("--min-hits", type=COUNT, default=None,
+                    help="detections that confirm a track" + default("tracker.min_hits"))  # fmt: skip
+    ws.add_argument("--max-misses", type=COUNT, default=None,
+                    help="missed frames that drop a track" + default("tracker.max_misses"))  # fmt: skip
+    ws.add_argument("--min-iou", type=UNIT, default=None,
+                    help="least IoU_vol of a track match" + default("tracker.min_iou"))  # fmt: skip
+    add_config_option(ws, "WorksiteConfig (lifting, lift, tracker, model, ...)")
     ws.add_argument("--out", type=Path, required=True, help="output folder to write")
     add_device_options(ws)
     ws.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")

@@ -14,6 +14,7 @@ import json
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -66,7 +67,6 @@ def opencv_yaml_text(
 ) -> str:
     """OpenCV's calibration YAML (the layout of its calibration sample's output, as
     left_intrinsics.yml) for the images of ``per_image`` that were used."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     used = per_image[per_image["found"]]
     storage = cv2.FileStorage(
@@ -138,7 +138,6 @@ def _yaml_matrix(storage, path: Path, key: str, shapes) -> np.ndarray:
 
 
 def _camera_from_yaml(path: Path) -> Camera:
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)

@@ -222,7 +222,7 @@ def write_coco_results(path: str | Path, results: pd.DataFrame) -> Path:
 def results_to_detections(
     results: pd.DataFrame, categories: pd.DataFrame, source: str | Path = "results"
 ) -> pd.DataFrame:
-    """COCO results -> the detections table (``structs.DETECTION_COLUMNS``; det_id = the row),
+    """COCO results -> the detections table (``detection_table.DETECTION_COLUMNS``; det_id = the row),
     boxes from COCO's corner convention to the workbench's pixel centres
     (``boxes.boxes_from_coco``), classes named by ``categories`` (id, name); a category
     without a name is an error."""

@@ -9,6 +9,9 @@ PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, and FULL_OPENCV without its rational ter
 
 from __future__ import annotations
 
+import contextlib
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -200,3 +203,19 @@ def read_colmap_model(model_dir: str | Path) -> ColmapModel:
             columns=["point_id", "x", "y", "z", "r", "g", "b", "error", "track_length"]
         )
     return ColmapModel(cameras, images, points, model_dir)
+
+
+@contextlib.contextmanager
+def colmap_workspace(paths: list[Path]):
+    """A temporary COLMAP workspace (removed on exit) with copies of the image files
+    ``paths`` under ``images/`` as 000000.EXT, 000001.EXT, ... (COLMAP writes its database
+    and sparse models beside them). Yields (workspace, image folder, image names)."""
+    with tempfile.TemporaryDirectory(prefix="workbench-colmap-") as work:
+        work = Path(work)
+        image_dir = work / "images"
+        image_dir.mkdir()
+        names = []
+        for i, path in enumerate(paths):
+            names.append(f"{i:06d}{Path(path).suffix.lower()}")
+            shutil.copyfile(path, image_dir / names[-1])
+        yield work, image_dir, names

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from workbench.dataio.atomic import atomic_file
@@ -13,7 +14,6 @@ from workbench.dataio.errors import DataFormatError
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     if not path.is_file():
         raise DataFormatError(path, "image file not found")
@@ -24,7 +24,6 @@ def _imread(path: Path, flags: int) -> np.ndarray:
 
 
 def _imwrite(path: Path, image: np.ndarray) -> None:
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     with atomic_file(path) as tmp:
         ok, buffer = cv2.imencode(path.suffix or ".png", image)
@@ -35,7 +34,6 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
 
 def read_color(path: str | Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     image = _imread(Path(path), cv2.IMREAD_COLOR)
     return image[:, :, ::-1].copy()
@@ -43,7 +41,6 @@ def read_color(path: str | Path) -> np.ndarray:
 
 def read_gray(path: str | Path) -> np.ndarray:
     """(H, W) uint8 grey (OpenCV's luminance of a colour file)."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     return _imread(Path(path), cv2.IMREAD_GRAYSCALE)
 
@@ -60,7 +57,6 @@ def write_color(path: str | Path, rgb: np.ndarray) -> None:
 
 def read_depth(path: str | Path, depth_scale: float) -> np.ndarray:
     """(H, W) float32 metres; 0 where the sensor gave no value."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     raw = _imread(Path(path), cv2.IMREAD_UNCHANGED)
     if raw.ndim != 2 or raw.dtype != np.uint16:
@@ -86,7 +82,6 @@ def write_depth(path: str | Path, depth_m: np.ndarray, depth_scale: float) -> No
 
 def read_instance(path: str | Path) -> np.ndarray:
     """(H, W) int32 instance ids, -1 for none."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     raw = _imread(Path(path), cv2.IMREAD_UNCHANGED)
     if raw.ndim != 2:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from workbench.dataio.checks import as_int, as_list, as_str
@@ -102,7 +103,6 @@ def read_scannet_frames(
     frames_dir: str | Path, frame_step: int = 1, image_size: tuple[int, int] | None = None
 ) -> list[Frame]:
     """Frames exported by SensReader: pose/*.txt, intrinsic/intrinsic_color.txt, color/*.jpg."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     frames_dir = Path(frames_dir)
     K = read_matrix_file(frames_dir / "intrinsic" / "intrinsic_color.txt", (4, 4))[:3, :3]

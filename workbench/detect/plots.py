@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -25,7 +26,6 @@ def draw_detections(
     vermillion false positives (``outcome`` from ``evaluate.boxes2d.match_detections``;
     orange without one), class and score written; thick reddish-purple outlines for missed
     truth boxes (``found == False``). Returns a new image."""
-    import cv2  # drawing only
 
     out = np.ascontiguousarray(image).copy()
     if truth is not None and "found" in truth:
@@ -50,7 +50,6 @@ def draw_boxes(image: np.ndarray, layers) -> np.ndarray:
     """The (H, W, 3) uint8 image with layers of boxes drawn in order: ``layers`` is a list of
     (table with x1, y1, x2, y2 and class, colour, line width, caption(row) -> str or None).
     Returns a new image."""
-    import cv2  # drawing only
 
     out = np.ascontiguousarray(image).copy()
     for table, color, width, caption in layers:

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from workbench.detection_table import DETECTION_COLUMNS
 from workbench.models.centernet import CenterNet
 from workbench.models.data import resize_for_network
 from workbench.models.train import (
@@ -25,7 +26,7 @@ from workbench.models.train import (
     detections_table,
     predict_samples,
 )
-from workbench.structs import DETECTION_COLUMNS, Scene
+from workbench.structs import Scene
 
 
 class TorchDetector:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import linear_sum_assignment
 
 from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d_matrix
@@ -258,9 +259,6 @@ def scene_precision_recall(
     summed IoU over pairs with IoU > threshold (Hungarian assignment). Undefined ratios
     (no predictions, no truth) are NaN with counts that show why.
     """
-    from scipy.optimize import (
-        linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     gt = gt.reset_index(drop=True)
     pred = pred.reset_index(drop=True)

@@ -18,6 +18,10 @@ assignments, not one dense 10^6 matrix.
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from workbench.boxes import iou_3d_upright
 
@@ -27,9 +31,6 @@ def candidate_pairs(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i, j) of upright boxes a[i], b[j] that may overlap: centres closer than
     the sum of their footprint half-diagonals. Returns two (P,) int arrays, sorted."""
-    from scipy.spatial import (
-        cKDTree,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     if len(center_a) == 0 or len(center_b) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -55,11 +56,6 @@ def assign_max_iou(
     """The one-to-one assignment of a[0..n_a) to b[0..n_b) maximising the summed IoU over the
     given pairs (others weigh 0); pairs below ``min_iou`` weigh 0. Returns (K, 2) matched
     (a, b) index pairs, sorted by a, and their IoUs (K,)."""
-    from scipy.optimize import (
-        linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
-    )
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
     keep = (iou >= min_iou) & (iou > 0)
     i, j, w = i[keep], j[keep], iou[keep]
@@ -165,9 +161,6 @@ def assign_mahalanobis(
     Mahalanobis distances; pairs beyond ``gate`` (a chi-square quantile, e.g. 11.34 for 3
     dof at 0.99) are never matched (Bar-Shalom's gated global nearest neighbour).
     Returns matches (K, 2) (a, b), sorted by a, and their squared distances (K,)."""
-    from scipy.optimize import (
-        linear_sum_assignment,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     mean_a = np.asarray(mean_a, np.float64).reshape(-1, 3)
     point_b = np.asarray(point_b, np.float64).reshape(-1, 3)

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from workbench.labels.fitting import FitConfig, fit_upright
 
@@ -36,15 +39,6 @@ def merge_views(
     ``vertices`` / ``faces`` (the mesh) let merged boxes come from the members' faces, fitted
     as ``box_fit``: "aabb" (the paper's min / max of x, y, z) or "min_area" (an upright box
     by rotating calipers, aligned with the object like the truth boxes; up = +z)."""
-    from scipy.sparse import (
-        coo_matrix,  # heavy: loaded on first use, so importing this module stays cheap
-    )
-    from scipy.sparse.csgraph import (
-        connected_components,  # heavy: loaded on first use, so importing this module stays cheap
-    )
-    from scipy.spatial import (
-        cKDTree,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     boxes = view_boxes[view_boxes["cx"].notna()].reset_index(drop=True)
     rows = []

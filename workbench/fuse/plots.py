@@ -4,29 +4,21 @@ detection (plotly, 3D), and the tracks and model objects over the frames (plotly
 
 from __future__ import annotations
 
-import colorsys
-
+import cv2
 import numpy as np
 import pandas as pd
 
 from workbench.lift.rgbd import OCCLUDED, OCCUPIED
-from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED
+from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED, track_color
 
 
 def _css(color: tuple[int, int, int]) -> str:
     return "rgb({},{},{})".format(*color)
 
 
-def track_color(track_id: int) -> tuple[int, int, int]:
-    """A fixed RGB colour per track id (hues a golden angle apart)."""
-    hue = (float(track_id) * 0.618033988749895) % 1.0
-    return tuple(int(round(255 * c)) for c in colorsys.hsv_to_rgb(hue, 0.75, 0.95))
-
-
 def draw_detections(image: np.ndarray, lifted: pd.DataFrame, frame_id: int) -> np.ndarray:
     """(H, W, 3) uint8 RGB copy of ``image`` with the frame's detections: lifted ones in
     their track's colour with class and track id, refused ones grey with the reason."""
-    import cv2  # drawing only
 
     out = np.ascontiguousarray(image).copy()
     for row in lifted[lifted["frame_id"] == frame_id].to_dict("records"):

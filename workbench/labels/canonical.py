@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 from workbench.boxes import Box3D
 
@@ -77,10 +78,6 @@ def detect_table_symmetry(
 ) -> str:
     """A table's symmetry from its (N, 2) footprint points: continuous (round), 4-fold (square) or
     2-fold (rectangular)."""
-    from scipy.spatial import (  # heavy: loaded on first use, so importing this module stays cheap
-        ConvexHull,
-        QhullError,
-    )
 
     sx, sy = box.size[0], box.size[1]
     if max(sx, sy) <= 0:

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.transform import Rotation
 
 from workbench.boxes import Box3D
 
@@ -130,10 +132,6 @@ def _drop_outliers(points: np.ndarray, fraction: float) -> np.ndarray:
 
 def min_area_yaw(xy: np.ndarray) -> float:
     """Yaw of the minimum-area enclosing rectangle (rotating calipers on the hull)."""
-    from scipy.spatial import (  # heavy: loaded on first use, so importing this module stays cheap
-        ConvexHull,
-        QhullError,
-    )
 
     try:
         hull = xy[ConvexHull(xy).vertices]
@@ -188,9 +186,6 @@ def fit_upright(vertices: np.ndarray, config: FitConfig | None = None) -> Fit:
 
 def _fit_with_tilt(points: np.ndarray, config: FitConfig, n_vertices: int) -> Fit:
     """Tilt sweeps in the zx and yz planes around the upright fit, smallest volume wins."""
-    from scipy.spatial.transform import (
-        Rotation,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     base = replace(config, tilt_sweep=False)
     center = points.mean(axis=0)

@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from workbench.box_table import boxes_to_table
 from workbench.camera import in_image, project
@@ -414,8 +415,6 @@ def label_scene(
     frames = scene.frames
     iterator = frames
     if progress:
-        from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
-
         iterator = tqdm(frames, desc=f"{scene.name}: labels", unit="frame", leave=False)
     for frame in iterator:
         depth, instance = frame_images(frame) if frame.valid else (None, None)

@@ -3,26 +3,12 @@ boxes drawn in (numpy image)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 
+from workbench.boxes import BOX_EDGES
 from workbench.palette import DROPPED, HIGHLIGHT, KEPT
-
-# Edges of the box corner order (docs/architecture.md): bottom, top, verticals.
-BOX_EDGES = [
-    (0, 1),
-    (1, 2),
-    (2, 3),
-    (3, 0),
-    (4, 5),
-    (5, 6),
-    (6, 7),
-    (7, 4),
-    (0, 4),
-    (1, 5),
-    (2, 6),
-    (3, 7),
-]
 
 
 def plot_sweeps(sweeps: pd.DataFrame, title: str = "yaw sweep"):
@@ -48,7 +34,6 @@ def plot_sweeps(sweeps: pd.DataFrame, title: str = "yaw sweep"):
 def draw_labels(frame, frame_labels: pd.DataFrame, image: np.ndarray | None = None) -> np.ndarray:
     """The frame's colour image ((H, W, 3) uint8 RGB; black when None) with each candidate's
     projected box: green kept, red dropped (its reason written), yellow control points."""
-    import cv2  # drawing only
 
     K = frame.camera.intrinsics
     image = np.zeros((K.height, K.width, 3), np.uint8) if image is None else image

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from workbench.detect import check_detections
+from workbench.detection_table import check_detections
 from workbench.lift import kernels
 from workbench.lift.components import NO_FACES
 from workbench.lift.config import METHOD_NAMES, STATUS, LiftConfig

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from workbench.render import raycasting_scene
 
@@ -30,12 +32,6 @@ def face_components(
     Returns:
         (K,) int labels.
     """
-    from scipy.sparse import (
-        coo_matrix,  # heavy: loaded on first use, so importing this module stays cheap
-    )
-    from scipy.sparse.csgraph import (
-        connected_components,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     face_ids = np.asarray(face_ids, np.int64)
     local = np.arange(len(face_ids))
@@ -86,12 +82,6 @@ def join_within_gap(
         transitively. Only pairs whose bounds come within ``gap`` are measured.
     """
     import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
-    from scipy.sparse import (
-        coo_matrix,  # heavy: loaded on first use, so importing this module stays cheap
-    )
-    from scipy.sparse.csgraph import (
-        connected_components,  # heavy: loaded on first use, so importing this module stays cheap
-    )
 
     labels = np.unique(labels, return_inverse=True)[1].reshape(-1)
     n = int(labels.max()) + 1 if len(labels) else 0

@@ -20,6 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from workbench.transforms import invert_pose, wrap_angle
 
@@ -63,9 +66,6 @@ def largest_cluster(points: np.ndarray, radius: float) -> np.ndarray:
     """(k, 3) points -> the indices of the largest Euclidean cluster (connected components
     of the points within ``radius`` of each other; ties: the one holding the nearest point
     to the origin)."""
-    from scipy.sparse import coo_matrix  # heavy: loaded on first use
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not len(points):

@@ -5,13 +5,13 @@ the fused and the true ground positions over time (plotly)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 
+from workbench.boxes import BOX_EDGES
 from workbench.camera import project
-from workbench.fuse.plots import track_color
-from workbench.labels.plots import BOX_EDGES
-from workbench.palette import NEUTRAL, PREDICTED, TRUTH
+from workbench.palette import NEUTRAL, PREDICTED, TRUTH, track_color
 from workbench.structs import Box3D
 
 
@@ -20,7 +20,6 @@ def _css(color) -> str:
 
 
 def _draw_box(out, camera, box: Box3D, color, thickness: int) -> None:
-    import cv2  # drawing only
 
     corners = box.corners()
     cam = (corners - camera.T_world_from_cam[:3, 3]) @ camera.T_world_from_cam[:3, :3]
@@ -35,7 +34,6 @@ def _draw_box(out, camera, box: Box3D, color, thickness: int) -> None:
 def draw_frame(image: np.ndarray, camera, boxes: pd.DataFrame, frame_id: int, truth: pd.DataFrame | None = None) -> np.ndarray:  # fmt: skip
     """(H, W, 3) uint8 RGB copy of ``image`` with the frame's 2D boxes (grey), the camera's
     3D boxes projected (orange, labelled) and the true boxes (blue)."""
-    import cv2  # drawing only
 
     out = np.ascontiguousarray(image).copy()
     if truth is not None:

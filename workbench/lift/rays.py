@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.camera import pixel_centre_rays_complete, pixel_centre_xy, undistort_pixels
-from workbench.detect import DetectionArrays, check_detections
+from workbench.detection_table import DetectionArrays, check_detections
 from workbench.lift import kernels
 from workbench.lift.config import LiftConfig
 from workbench.structs import Camera

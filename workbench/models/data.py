@@ -12,7 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+import pandas as pd
 import torch
 
 MULTIPLE = 32
@@ -39,9 +41,6 @@ class DetectionSamples:
 
     def truth_table(self):
         """DataFrame: frame_id, class, x1, y1, x2, y2 of every box, in original frame pixels."""
-        # heavy: loaded on first use, so importing this module stays cheap
-        import pandas as pd
-
         rows = []
         for frame_id, boxes, classes, image, size in zip(
             self.frame_ids, self.boxes, self.classes, self.images, self.frame_sizes, strict=True
@@ -54,9 +53,6 @@ class DetectionSamples:
 
 def resize_for_network(image: np.ndarray, input_scale: float) -> np.ndarray:
     """(H, W, 3) uint8 -> (round(H s), round(W s), 3) uint8, area-averaged."""
-    # heavy: loaded on first use, so importing this module stays cheap
-    import cv2
-
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"image must be (H, W, 3), got {image.shape}")
     if input_scale == 1.0:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
 
 from workbench.models.augment import AugmentConfig, augment_images
 from workbench.models.data import padded_size, to_batch, to_frame_points
@@ -251,9 +252,6 @@ def match_objects(found: list[dict], truth_points, truth_classes, match_px: floa
     """Predictions to labelled objects of one image, per class, one to one (Hungarian on the
     centre distance, pairs beyond ``match_px`` refused): a list of (truth index, found
     index) pairs."""
-    # heavy: loaded on first use, so importing this module stays cheap
-    from scipy.optimize import linear_sum_assignment
-
     pairs = []
     for c in np.unique(truth_classes):
         rows = np.flatnonzero(truth_classes == c)

@@ -32,12 +32,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from workbench.boxes import symmetric_orders as box_symmetric_orders
 from workbench.models.backbone import Backbone, BackboneConfig, conv_bn_relu
 
 STRIDE = 32
 N_POINTS = 9
 CENTRE = 8  # index of the centre among the 9 control points
-SYMMETRIES = ("none", "2-fold", "4-fold", "continuous")
 
 
 @dataclass(frozen=True)
@@ -117,21 +117,8 @@ def keypoint_confidence(
 
 
 def symmetric_orders(symmetry: str) -> torch.Tensor:
-    """(P, 9) index orders of the control points that describe the same box: the identity,
-    and for "2-fold" the half turn, for "4-fold" / "continuous" the quarter turns about the
-    box's z axis (corner signs (x, y) -> (-y, x): 0 -> 1 -> 2 -> 3 -> 0, 4 -> 5 -> 6 -> 7)."""
-    if symmetry not in SYMMETRIES:
-        raise ValueError(f"symmetry must be one of {SYMMETRIES}, got {symmetry!r}")
-    quarter = torch.tensor([3, 0, 1, 2, 7, 4, 5, 6, 8])  # order[i]: the corner that takes i's place
-    orders = [torch.arange(N_POINTS)]
-    turns = {"none": 0, "2-fold": 1, "4-fold": 3, "continuous": 3}[symmetry]
-    step = 2 if symmetry == "2-fold" else 1
-    current = torch.arange(N_POINTS)
-    for _ in range(turns):
-        for _ in range(step):
-            current = current[quarter]
-        orders.append(current.clone())
-    return torch.stack(orders)
+    """``boxes.symmetric_orders`` as a (P, 9) int64 tensor (the loss' minimum over orders)."""
+    return torch.from_numpy(box_symmetric_orders(symmetry))
 
 
 def cell_of(points_px: torch.Tensor, grid: tuple[int, int], stride: int = STRIDE) -> torch.Tensor:

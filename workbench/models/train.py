@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 import torch
+from tqdm import tqdm
 
 from workbench.evaluate.boxes2d import evaluate_boxes
 from workbench.models.augment import AugmentConfig, augment_batch
@@ -309,9 +310,6 @@ def progress_bar(total: int, description: str, enabled: bool):
     """A tqdm bar over an epoch's images (None when not ``enabled``)."""
     if not enabled:
         return None
-    # heavy: loaded on first use, so importing this module stays cheap
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=description, unit="img", leave=False, dynamic_ncols=True)
 
 

@@ -4,8 +4,11 @@
 from, VOC 11-point mAP at IoU 0.2..0.8 per class) and beyond it (into every image where the
 object is visible; 3D AP at IoU_vol 0.25 and 0.5; objects found, missed and duplicated).
 
-    result = run(BackprojectConfig(LiftConfig("faces_cc"), merge_iou=0.6), scene, detections, truth_2d)
-    result.objects, result.view_boxes, result.ap3d_50, result.evaluation.map_reprojected
+    run = main(BackprojectConfig(), scene_dir, out_dir, DetectionSource(oracle="default"))
+    run.result.objects, run.result.ap3d_50, run.inputs.scene     # read -> ... -> written
+
+    inputs = prepare(BackprojectConfig(), scene_dir, source)    # read, truth, detections, mesh
+    result = run_config(config, inputs)                         # one config on prepared inputs
     compare_methods(scene, detections, truth_2d)   # the paper's Table 2, one row per method
 """
 
@@ -19,10 +22,9 @@ import numpy as np
 import pandas as pd
 
 from workbench.camera import pixel_rays
+from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.backprojection import write_backprojection
-from workbench.dataio.frame_images import read_frame_images
-from workbench.dataio.scene_folder import read_face_labels
-from workbench.detect.oracle import truth_boxes_2d
+from workbench.dataio.scene_folder import read_scene
 from workbench.evaluate.metrics3d import evaluate_3d
 from workbench.evaluate.objects import found_missed_duplicated, reproject
 from workbench.evaluate.voc import mean_ap_over_thresholds
@@ -30,7 +32,10 @@ from workbench.fuse.merge import merge_views
 from workbench.lift.backproject import backproject
 from workbench.lift.config import METHOD_NAMES, LiftConfig
 from workbench.lift.mesh_index import MeshIndex
-from workbench.pipelines.progress import frames_progress
+from workbench.pipelines.casting import cast_in_batches
+from workbench.pipelines.progress import Progress, progress_or_quiet
+from workbench.pipelines.scene_inputs import check_method_fits, mesh_index, truth_boxes
+from workbench.pipelines.sources import DetectionSource, detections_for
 from workbench.structs import Scene
 
 THRESHOLDS_2D = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
@@ -155,48 +160,6 @@ class BackprojectResult:
         return summary
 
 
-def check_method_fits(scene: Scene, method: str) -> None:
-    """Refuse (ValueError) a method that follows the mesh's classes on a mesh without any
-    (no face_class_id in mesh_labels.npz, no vertex classes: a reconstructed mesh)."""
-    if method not in ("faces", "faces_cc"):
-        return
-    vertex_classes = scene.mesh.class_id if scene.mesh is not None else None
-    if read_face_labels(scene) is None and (vertex_classes is None or (vertex_classes < 0).all()):
-        raise ValueError(
-            f"{scene.root}: the mesh has no classes (no face_class_id in mesh_labels.npz, no "
-            f"vertex classes), which --method {method} follows; a reconstructed mesh has "
-            "none: use --method core or dense"
-        )
-
-
-def truth_boxes(scene: Scene, min_pixels: int = 50, progress: bool = False) -> pd.DataFrame:
-    """``detect.oracle.truth_boxes_2d`` with the instance masks read from the scene folder
-    (a progress bar over the frames with ``progress``)."""
-    read = frames_progress(
-        lambda frame: read_frame_images(scene, frame)[1],
-        len(scene.frames),
-        "instance masks",
-        progress,
-    )
-    return truth_boxes_2d(scene, read, min_pixels)
-
-
-def mesh_index(scene: Scene, use_segmenter_labels: bool = True) -> MeshIndex:
-    """The scene's mesh with per-face class labels: the segmenter's (``face_class_id`` in
-    mesh_labels.npz) when present, else the class of each face's first vertex."""
-    mesh = scene.mesh
-    if mesh is None or mesh.n_faces == 0:
-        where = f"{scene.root}/mesh.ply" if scene.root is not None else f"scene {scene.name!r}"
-        raise ValueError(
-            f"{where}: back-projection needs a triangle mesh, "
-            + ("the scene has none" if mesh is None else "this one has no faces (a point cloud)")
-        )
-    face_class = read_face_labels(scene) if use_segmenter_labels else None
-    if face_class is None and mesh.class_id is not None:
-        face_class = mesh.class_id[mesh.faces[:, 0]]
-    return MeshIndex(mesh.vertices, mesh.faces, face_class)
-
-
 def run(
     config: BackprojectConfig,
     scene: Scene,
@@ -208,7 +171,7 @@ def run(
     """Lift, merge and (with ``truth_2d`` and the scene's truth boxes) evaluate.
 
     Args:
-        detections: the detections table (``structs.DETECTION_COLUMNS``).
+        detections: the detections table (``detection_table.DETECTION_COLUMNS``).
         truth_2d: truth 2D boxes (frame_id, object_id, class, x1, y1, x2, y2), e.g.
             ``detect.oracle.truth_boxes_2d``; None skips the evaluation.
         mesh: ``mesh_index(scene)`` when the caller runs several configs on one scene.
@@ -306,6 +269,90 @@ def write(result: BackprojectResult, out_dir: str | Path, inputs=()) -> Path:
     return write_backprojection(
         out_dir, result.view_boxes, result.objects, result.summary(), tables, inputs
     )
+
+
+@dataclass(frozen=True, eq=False)
+class BackprojectInputs:
+    """What a run reads and derives before lifting: the scene, its truth 2D boxes (None
+    without truth), the detections and the mesh with its face classes."""
+
+    scene: Scene
+    truth_2d: pd.DataFrame | None
+    detections: pd.DataFrame
+    mesh: MeshIndex
+
+
+@dataclass(frozen=True, eq=False)
+class BackprojectRun:
+    """What ``main`` returns: the prepared inputs, the result and the folder written."""
+
+    inputs: BackprojectInputs
+    result: BackprojectResult
+    out_dir: Path
+
+
+def prepare(
+    config: BackprojectConfig,
+    scene_dir: str | Path,
+    source: DetectionSource,
+    *,
+    executor=None,
+    frames_per_task: int = 32,
+    progress: Progress | None = None,
+) -> BackprojectInputs:
+    """Read the scene, check the method fits its mesh, take the truth boxes from its
+    instance masks (when it has truth), the detections from ``source`` and the mesh index."""
+    progress = progress_or_quiet(progress)
+    with progress.step(f"reading {scene_dir}"):
+        scene = read_scene(scene_dir)
+    check_method_fits(scene, config.lift.method)
+    truth_2d = None
+    if scene.truth is not None and any(f.instance_path for f in scene.frames):
+        with progress.step(f"truth boxes from {len(scene.frames)} instance masks"):
+            truth_2d = truth_boxes(scene, progress=progress.bars)
+    detections = detections_for(
+        scene, source, truth_2d, executor=executor, frames_per_task=frames_per_task,
+        progress=progress,
+    )  # fmt: skip
+    with progress.step(f"mesh index ({scene.mesh.n_faces if scene.mesh else 0} faces)"):
+        mesh = mesh_index(scene)
+    return BackprojectInputs(scene, truth_2d, detections, mesh)
+
+
+def main(
+    config: BackprojectConfig,
+    scene_dir: str | Path,
+    out_dir: str | Path,
+    source: DetectionSource,
+    *,
+    executor=None,
+    frames_per_task: int = 32,
+    progress: Progress | None = None,
+) -> BackprojectRun:
+    """The back-projection workflow: read -> check -> truth -> detections -> lift (in this
+    process, or on ``executor`` in tasks of ``frames_per_task`` frames) -> merge ->
+    evaluate -> write ``out_dir`` (``dataio.backprojection``; refused before any work when
+    it is not the workbench's to replace)."""
+    progress = progress_or_quiet(progress)
+    inputs = [Path(scene_dir), *source.inputs]
+    check_output_dir(out_dir, "backprojection", inputs)
+    prepared = prepare(
+        config, scene_dir, source, executor=executor, frames_per_task=frames_per_task,
+        progress=progress,
+    )  # fmt: skip
+    detections = prepared.detections
+    n_frames = detections["frame_id"].nunique()
+    lifted = None
+    if executor is not None:
+        with progress.step(f"casting {len(detections)} detections on {n_frames} frames"):
+            lifted = cast_in_batches(
+                scene_dir, detections, config.lift, executor, frames_per_task,
+                progress=progress.bars,
+            )  # fmt: skip
+    with progress.step(f"lifting {len(detections)} detections on {n_frames} frames, merging, evaluating"):  # fmt: skip
+        result = run(config, prepared.scene, detections, prepared.truth_2d, prepared.mesh, lifted)
+    write(result, out_dir, inputs)
+    return BackprojectRun(prepared, result, Path(out_dir))
 
 
 def review_data(

@@ -20,8 +20,8 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.executors import Executor
 from workbench.lift.backproject import backproject
 from workbench.lift.config import STATUS, LiftConfig
-from workbench.pipelines.backprojection import mesh_index
 from workbench.pipelines.progress import tasks_progress
+from workbench.pipelines.scene_inputs import mesh_index
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from workbench.config import from_dict
 from workbench.dataio.atomic import output_kind
 from workbench.dataio.coco import read_coco
 from workbench.dataio.errors import DataFormatError
@@ -32,9 +33,9 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import with_moving_objects
 from workbench.detect.oracle import truth_boxes_2d
 from workbench.detect.torch_detector import TorchDetector
+from workbench.detection_table import DETECTION_COLUMNS
 from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
 from workbench.image_boxes import boxes_from_coco
-from workbench.models.config import from_dict
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
 from workbench.models.train import EpochReport, TrainConfig, train_detector
 from workbench.pipelines.progress import frames_progress, tasks_progress
@@ -45,7 +46,7 @@ from workbench.pipelines.training import (
     read_task_model,
     resume_state,
 )
-from workbench.structs import DETECTION_COLUMNS, Scene
+from workbench.structs import Scene
 
 
 @dataclass

@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.config import from_dict
 from workbench.dataio.atomic import output_kind
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import read_label_dataset
-from workbench.models.config import from_dict
 from workbench.models.data import resize_for_network, to_network_points
 from workbench.models.keypoint_train import (
     KeypointSamples,

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+from tqdm import tqdm
 
 from workbench.dataio.atomic import check_output_dir, output_kind
 from workbench.dataio.errors import OutputError
@@ -229,8 +230,6 @@ def run(
         iterator = executor.outcomes(label_one, [jobs[k] for k in order])
         bar = None
         if several:
-            from tqdm import tqdm  # the progress bar only where one is shown
-
             bar = tqdm(total=len(jobs), desc="scenes", unit="scene", position=0)
         started = time.perf_counter()
         frames = 0
@@ -277,8 +276,6 @@ def frame_counter(enabled: bool):
         return
     import multiprocessing
     import threading
-
-    from tqdm import tqdm  # the progress bar only where one is shown
 
     with multiprocessing.Manager() as manager:
         queue = manager.Queue()

@@ -5,8 +5,10 @@ prediction is associated with one of the room's boxes and all of them go into on
 
     model, train_config = load_keypoint_model(Path("models/indoor_keypoints"))
     predictor = KeypointPredictor(model, train_config)
-    result = localize_scene(scene, read_label_dataset(labels), predictor)
-    write_localisation(Path("out"), result, inputs=[scene.root, labels])
+    result = localize_scene(scene, read_label_dataset(labels), predictor)   # in memory
+
+    run = main(LocalisationConfig(), scene_dir, out_dir,
+               DetectionSource(model=Path("models/indoor_keypoints")), labels_dir=labels)
 
 Measured as the thesis (chapter 5): per labelled object, its matched prediction's 9-point
 error and the 2D reprojection error, the mean distance of the object's mesh vertices
@@ -17,20 +19,23 @@ pose; accurate when under 5 px. Per frame: the camera's rotation (degrees) and t
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from workbench.box_table import boxes_from_table
 from workbench.camera import project
-from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
-from workbench.dataio.label_dataset import LabelDataset
+from workbench.dataio.label_dataset import LabelDataset, read_label_dataset
+from workbench.dataio.outputs import write_localisation
+from workbench.dataio.scene_folder import read_scene
 from workbench.evaluate.poses import rotation_angle_deg
 from workbench.models.data import resize_for_network
 from workbench.models.keypoint_train import (
@@ -39,7 +44,15 @@ from workbench.models.keypoint_train import (
     predict_keypoints,
     symmetric_point_error,
 )
-from workbench.pipelines.keypoints import POINT_COLUMNS, label_points, object_symmetry
+from workbench.pipelines.detection import labelled_scene
+from workbench.pipelines.keypoints import (
+    POINT_COLUMNS,
+    label_points,
+    load_keypoint_model,
+    object_symmetry,
+)
+from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
+from workbench.pipelines.sources import DetectionSource
 from workbench.pose.localize import LocalizeConfig, localize_from_objects
 from workbench.pose.pnp import PnPConfig, solve_pnp
 from workbench.structs import Camera, Scene
@@ -257,13 +270,53 @@ def summarize(poses: pd.DataFrame, objects: pd.DataFrame) -> dict:
     }
 
 
-def write_localisation(out_dir, result: LocalisationResult, inputs=(), extra: dict | None = None):
-    """OUT/keypoints.parquet, poses.parquet, objects.parquet and summary.json, written
-    atomically as an owned output (kind "localisation")."""
-    with atomic_directory(out_dir, "localisation", inputs) as tmp:
-        result.keypoints.to_parquet(tmp / "keypoints.parquet", index=False)
-        result.poses.to_parquet(tmp / "poses.parquet", index=False)
-        result.objects.to_parquet(tmp / "objects.parquet", index=False)
-        summary = {**result.summary, **(extra or {})}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    return out_dir
+@dataclass(frozen=True, eq=False)
+class LocalisationRun:
+    """What ``main`` returns: the scene read, its label dataset, the result and the folder
+    written."""
+
+    scene: Scene
+    labels: LabelDataset
+    result: LocalisationResult
+    out_dir: Path
+
+
+def main(
+    config: LocalisationConfig,
+    scene_dir: str | Path,
+    out_dir: str | Path,
+    source: DetectionSource,
+    *,
+    labels_dir: str | Path,
+    progress: Progress | None = None,
+) -> LocalisationRun:
+    """The localisation workflow: read the scene and its label dataset (``labels_dir``,
+    which must be of this scene) -> the keypoint model (``source.model``, on its device and
+    threads, keeping predictions of ``source.score_threshold``; None: the model's) predicts
+    every valid frame's control points -> association and PnP -> measured against the
+    stored poses -> write ``out_dir`` (``dataio.outputs.write_localisation``; refused before
+    any work when it is not the workbench's to replace)."""
+    progress = progress_or_quiet(progress)
+    if not source.model:
+        raise ValueError("localisation needs a keypoint model (train keypoints) as its source")
+    inputs = [Path(scene_dir), Path(labels_dir), Path(source.model)]
+    check_output_dir(out_dir, "localisation", inputs)
+    scene = read_scene(scene_dir)
+    labelled = labelled_scene(Path(labels_dir))
+    if labelled.name != scene.name:
+        raise DataFormatError(labels_dir, f"labels scene {labelled.name!r}, not {scene.name!r}")
+    labels = read_label_dataset(labels_dir)
+    model, train_config = load_keypoint_model(source.model, source.device, source.threads)
+    predictor = KeypointPredictor(model, train_config, source.score_threshold)
+    frames = [f for f in scene.frames if f.valid and f.color_path]
+    bar = frames_progress(lambda frame: None, len(frames), "localize", progress.bars)
+    with progress.step(f"localising {len(frames)} frames of {scene.name}"):
+        result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
+    summary = {**result.summary, "scene": scene.name, "model": str(source.model)}
+    write_localisation(out_dir, result_tables(result), summary, inputs)
+    return LocalisationRun(scene, labels, result, Path(out_dir))
+
+
+def result_tables(result: LocalisationResult) -> dict:
+    """The result's tables by the names of the output folder (``dataio.outputs``)."""
+    return {"keypoints": result.keypoints, "poses": result.poses, "objects": result.objects}

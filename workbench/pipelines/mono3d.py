@@ -18,20 +18,29 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from workbench.camera import undistort_pixels
+from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.lidar import read_scan, read_scan_index
+from workbench.dataio.outputs import write_mono3d
+from workbench.dataio.scene_folder import read_scene
+from workbench.dataio.truth import with_moving_objects
 from workbench.fuse.camera_lidar import FusionConfig, FusionFilter, SensorNoise
 from workbench.fuse.tracker import PRESETS as TRACKER_PRESETS
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import lidar_cluster
 from workbench.lift import monocular as mono
-from workbench.pipelines.progress import frames_progress
+from workbench.pipelines.mono3d_eval import evaluation_table, match_truth
+from workbench.pipelines.multibin import load_multibin
+from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
+from workbench.pipelines.scene_inputs import truth_boxes
+from workbench.pipelines.sources import DetectionSource, detections_for
 from workbench.structs import Scene
 from workbench.transforms import invert_pose
 
@@ -209,3 +218,75 @@ def run_mono3d(
     if len(states):
         states = states.rename(columns={"z": "y", "v": "v_y", "u": "v_x"})
     return Mono3DResult(boxes, states)
+
+
+@dataclass(frozen=True, eq=False)
+class Mono3DRun:
+    """What ``main`` returns: the scene read, the detections, the result (its boxes matched
+    to the truth when the scene has it), the evaluation table (None without truth), the
+    summary and the folder written."""
+
+    scene: Scene
+    detections: pd.DataFrame
+    result: Mono3DResult
+    evaluation: pd.DataFrame | None
+    summary: dict
+    out_dir: Path
+
+
+def main(
+    config: Mono3DConfig,
+    scene_dir: str | Path,
+    out_dir: str | Path,
+    source: DetectionSource,
+    *,
+    multibin: str | Path,
+    progress: Progress | None = None,
+) -> Mono3DRun:
+    """The ship thesis' workflow: read -> detections (the oracle's from the truth with
+    moving objects, or a detector's) -> MultiBin (``multibin``: the trained model, on the
+    source's device and threads) -> translation -> tracking and fusion (with the lidar when
+    ``config.use_lidar``) -> matched to the truth and evaluated -> write ``out_dir``
+    (``dataio.outputs.write_mono3d``; refused before any work when it is not the workbench's
+    to replace)."""
+    progress = progress_or_quiet(progress)
+    inputs = [Path(scene_dir), Path(multibin), *source.inputs]
+    check_output_dir(out_dir, "mono3d", inputs)
+    with progress.step(f"reading {scene_dir}"):
+        scene = read_scene(scene_dir, load_mesh=False)
+    has_truth = scene.truth is not None and any(f.instance_path for f in scene.frames)
+    truth_2d = truth_boxes(with_moving_objects(scene)) if source.oracle and has_truth else None
+    detections = detections_for(scene, source, truth_2d, progress=progress)
+    estimator = load_multibin(multibin, source.device, source.threads)
+    what = "camera + lidar" if config.use_lidar else "camera only"
+    with progress.step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
+        result = run_mono3d(scene, detections, estimator, config, progress=progress.bars)
+    evaluation, matched = None, None
+    if has_truth:
+        with progress.step("matching to the truth"):
+            matched = match_truth(scene, result.boxes)
+            evaluation = evaluation_table(matched)
+    summary = summarize(scene, result.boxes, evaluation, config, source.describe(), multibin)
+    result = Mono3DResult(matched if matched is not None else result.boxes, result.states)
+    tables = {"boxes": result.boxes, "states": result.states, "evaluation": evaluation}
+    write_mono3d(out_dir, tables, summary, inputs)
+    return Mono3DRun(scene, detections, result, evaluation, summary, Path(out_dir))
+
+
+def summarize(scene: Scene, boxes: pd.DataFrame, evaluation, config: Mono3DConfig, detector: str, multibin) -> dict:  # fmt: skip
+    """summary.json of a run: the inputs, counts of lifted and refused detections (with the
+    reasons), tracks, lidar measurements and the evaluation's rows."""
+    lifted = boxes["reason"] == "" if len(boxes) else None
+    summary = {
+        "scene": scene.name, "detector": detector, "multibin": str(multibin),
+        "lidar": config.use_lidar, "configurations": config.monocular.configurations,
+        "n_detections": int(len(boxes)),
+        "n_lifted": int(lifted.sum()) if len(boxes) else 0,
+        "refusals": boxes.loc[~lifted, "reason"].value_counts().to_dict() if len(boxes) else {},
+        "n_tracks": int(boxes.loc[boxes["track_id"] >= 0, "track_id"].nunique()) if len(boxes) else 0,
+    }  # fmt: skip
+    if config.use_lidar and len(boxes):
+        summary["n_lidar_measured"] = int(boxes["lidar_cx"].notna().sum())
+    if evaluation is not None:
+        summary["evaluation"] = evaluation.to_dict(orient="records")
+    return summary

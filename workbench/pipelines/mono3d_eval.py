@@ -11,7 +11,6 @@ Buoys are round: their yaw is not an orientation, so their OS / OE are left out 
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -19,7 +18,6 @@ import pandas as pd
 
 from workbench.boxes import box2d_from_points, iou_2d
 from workbench.camera import project_camera_points
-from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.truth import with_moving_objects
 from workbench.evaluate.metrics3d import (
     mse_dimensions,
@@ -29,9 +27,7 @@ from workbench.evaluate.metrics3d import (
     yaw_difference,
 )
 from workbench.lift import monocular as mono
-from workbench.pipelines.backprojection import truth_boxes
-from workbench.pipelines.mono3d import Mono3DResult
-from workbench.pipelines.worksite import TruthBoxes
+from workbench.pipelines.scene_inputs import TruthBoxes, truth_boxes
 from workbench.structs import Scene
 from workbench.transforms import invert_pose
 
@@ -182,15 +178,3 @@ def evaluation_table(matched: pd.DataFrame) -> pd.DataFrame:
                 }
             )  # fmt: skip
     return pd.DataFrame(rows)
-
-
-def write_mono3d(out_dir, result: Mono3DResult, evaluation=None, inputs=(), summary=None):
-    """OUT/boxes.parquet, states.parquet, evaluation.parquet (with truth) and summary.json,
-    written atomically as an owned output (kind "mono3d")."""
-    with atomic_directory(out_dir, "mono3d", inputs) as tmp:
-        result.boxes.to_parquet(tmp / "boxes.parquet", index=False)
-        result.states.to_parquet(tmp / "states.parquet", index=False)
-        if evaluation is not None:
-            evaluation.to_parquet(tmp / "evaluation.parquet", index=False)
-        (tmp / "summary.json").write_text(json.dumps(summary or {}, indent=2, default=str) + "\n")
-    return out_dir

@@ -16,11 +16,13 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 from workbench.boxes import box2d_from_points, iou_2d
 from workbench.camera import project_camera_points
+from workbench.config import from_dict
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
@@ -33,7 +35,6 @@ from workbench.evaluate.metrics3d import (
 )
 from workbench.lift import monocular as mono
 from workbench.models import multibin as mb
-from workbench.models.config import from_dict
 from workbench.models.train import (
     EpochReport,
     configure_torch,
@@ -41,8 +42,8 @@ from workbench.models.train import (
     make_optimizer,
     run_epochs,
 )
-from workbench.pipelines.backprojection import truth_boxes
 from workbench.pipelines.detection import data_hashes
+from workbench.pipelines.scene_inputs import TruthBoxes, truth_boxes
 from workbench.pipelines.training import (
     Checkpointer,
     check_split,
@@ -50,7 +51,6 @@ from workbench.pipelines.training import (
     resume_state,
     sample_fields,
 )
-from workbench.pipelines.worksite import TruthBoxes
 from workbench.transforms import invert_pose
 
 TASK = "multibin"
@@ -59,7 +59,6 @@ TASK = "multibin"
 def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int) -> np.ndarray:
     """(H, W, 3) image, (N, 4) boxes (outer pixel edges) -> (N, size, size, 3) uint8 crops,
     each box's pixels resized to the square (its aspect ratio is not kept, as Deep3DBox)."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     height, width = image.shape[:2]
     out = np.zeros((len(boxes), size, size, 3), np.uint8)

@@ -13,19 +13,19 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.camera_file import read_camera
+from workbench.dataio.colmap import colmap_workspace
 from workbench.dataio.errors import DataFormatError
-from workbench.dataio.images import read_color, write_color
-from workbench.dataio.scene_folder import write_scene_files
+from workbench.dataio.images import read_color
+from workbench.dataio.reconstruction import write_reconstruction
+from workbench.pipelines.progress import Progress, progress_or_quiet
 from workbench.sfm.colmap import reader_options, reconstruction_arrays
 from workbench.sfm.meshing import ball_pivoting_mesh, surface_points
 from workbench.sfm.two_view import TwoViewConfig, TwoViewResult, reconstruct_two_view
@@ -153,15 +153,11 @@ def reconstruct_pair(paths: list[Path], camera: Camera, config: ReconstructConfi
     return reconstruction, [image1, image2]
 
 
-def _colmap_run(paths: list[Path], camera: Camera, config: ColmapConfig, work: Path):
+def _colmap_run(
+    work: Path, image_dir: Path, names: list[str], camera: Camera, config: ColmapConfig
+):
     import pycolmap  # heavy: loaded on first use, so importing this module stays cheap
 
-    image_dir = work / "images"
-    image_dir.mkdir()
-    names = []
-    for i, path in enumerate(paths):
-        names.append(f"{i:06d}{path.suffix.lower()}")
-        shutil.copyfile(path, image_dir / names[-1])
     database = work / "database.db"
     reader = reader_options(camera)
     extraction = pycolmap.FeatureExtractionOptions()
@@ -226,9 +222,9 @@ def reconstruct_many(paths: list[Path], camera: Camera, config: ReconstructConfi
     if len(paths) < 2:
         raise ValueError(f"the pycolmap backend needs at least two images, got {len(paths)}")
     images = _read_images(paths, camera)
-    with tempfile.TemporaryDirectory(prefix="workbench-colmap-") as work:
+    with colmap_workspace(paths) as (work, image_dir, names):
         with _colmap_log(not config.colmap.verbose):
-            names, models, counts = _colmap_run(paths, camera, config.colmap, Path(work))
+            names, models, counts = _colmap_run(work, image_dir, names, camera, config.colmap)
     if not models:
         raise ValueError(
             f"COLMAP registered no image pair out of {len(paths)} images (too few matches; "
@@ -352,7 +348,7 @@ def reconstruct(
     """Reconstruct the images at ``image_paths`` taken by ``camera`` (intrinsics and
     distortion; its pose is ignored). ``classes`` names the scene's classes (those of the
     detector whose detections will be back-projected onto it). Returns the reconstruction
-    and the images read (RGB, in input order), for ``write_reconstruction``."""
+    and the images read (RGB, in input order), for ``dataio.reconstruction.write_reconstruction``."""
     config = config or ReconstructConfig()
     paths = [Path(p) for p in image_paths]
     for path in paths:
@@ -368,20 +364,30 @@ def reconstruct(
     return dataclasses.replace(result, scene=scene), images
 
 
-def write_reconstruction(
-    result: Reconstruction, images: list[np.ndarray], out_dir, inputs=()
-) -> Path:
-    """Write the scene folder (atomically; ``out_dir`` replaced only when the workbench wrote
-    it) with the registered frames' images, the points table and the report."""
-    out_dir = Path(out_dir)
-    with atomic_directory(out_dir, "scene", inputs) as tmp:
-        (tmp / "frames" / "color").mkdir(parents=True)
-        for frame in result.scene.frames:
-            write_color(tmp / frame.color_path, images[frame.frame_id])
-        write_scene_files(tmp, result.scene)
-        folder = tmp / "reconstruction"
-        folder.mkdir()
-        result.points.to_parquet(folder / "points.parquet", index=False)
-        result.images.to_parquet(folder / "images.parquet", index=False)
-        (folder / "report.json").write_text(json.dumps(result.report, indent=2) + "\n")
-    return out_dir
+def main(
+    config: ReconstructConfig,
+    image_paths,
+    out_dir: str | Path,
+    camera_file: str | Path,
+    *,
+    name: str | None = None,
+    classes: tuple[str, ...] = (),
+    progress: Progress | None = None,
+) -> tuple[Reconstruction, list[np.ndarray]]:
+    """The reconstruction workflow: read the camera (``camera_file``, ``workbench
+    calibrate``'s JSON) -> reconstruct the images -> write the scene folder ``out_dir``
+    (``dataio.reconstruction``; refused before any work when it is not the workbench's to
+    replace). ``name``: the scene's (default: the folder's). Returns what ``reconstruct``
+    does."""
+    progress = progress_or_quiet(progress)
+    camera = read_camera(camera_file)
+    inputs = [*map(Path, image_paths), Path(camera_file)]
+    check_output_dir(out_dir, "scene", inputs)
+    with progress.step(f"{config.backend} reconstruction of {len(inputs) - 1} images"):
+        result, images = reconstruct(
+            image_paths, camera, config, name or Path(out_dir).name, tuple(classes)
+        )
+    write_reconstruction(
+        out_dir, result.scene, images, result.points, result.images, result.report, inputs
+    )
+    return result, images

@@ -17,14 +17,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from workbench.boxes import iou_3d_upright
+from workbench.config import from_dict
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import read_truth_poses
 from workbench.lift import rgbd
-from workbench.models.config import from_dict
 from workbench.models.refine3d import (
     Refine3DConfig,
     RefineSamples,
@@ -43,6 +44,7 @@ from workbench.models.train import (
     run_epochs,
 )
 from workbench.pipelines.detection import data_hashes
+from workbench.pipelines.scene_inputs import TruthBoxes, oracle_detections
 from workbench.pipelines.training import (
     Checkpointer,
     check_split,
@@ -50,7 +52,6 @@ from workbench.pipelines.training import (
     resume_state,
     sample_fields,
 )
-from workbench.pipelines.worksite import TruthBoxes, oracle_detections
 from workbench.structs import Box3D, Camera
 
 TASK = "refine3d"
@@ -79,8 +80,6 @@ def refine_samples(
     states, rgbs, labels, targets, anchors, truths, source = [], [], [], [], [], [], []
     iterator = frames
     if progress:
-        from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
-
         iterator = tqdm(frames, desc=f"{scene.name}: carving", unit="frame", leave=False)
     for frame in iterator:
         dets = by_frame.get(frame.frame_id)

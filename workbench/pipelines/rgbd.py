@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from tqdm import tqdm
+
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color, read_depth
 from workbench.sfm.tsdf import TsdfConfig, integrate_tsdf
@@ -29,8 +31,6 @@ def mesh_from_depth(
     frames = [f for f in scene.frames if f.depth_path]
     bar = None
     if progress:
-        from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
-
         n = len([f for f in frames if f.valid][:: config.frame_step])
         bar = tqdm(total=n, desc=f"{scene.name}: TSDF fusion", unit="frame", leave=False)
     try:

@@ -10,11 +10,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from workbench.config import to_dict
 from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import package_versions
 from workbench.dataio.models import read_model, write_model
-from workbench.models.config import to_dict
 from workbench.models.train import EpochReport, optimizer_tensors
 
 

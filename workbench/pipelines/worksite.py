@@ -4,9 +4,11 @@ learned refinement), tracked over the frames (``fuse.tracker``) and spawned into
 or updated in the building model (``fuse.building_model``); the model is measured against
 the scene's truth (precision / recall / F1 at IoU_vol 0.5, moving objects ignored).
 
-    detections = oracle_detections(scene, "default")        # or detect_scene(...)
-    result = run_worksite(scene, detections, WorksiteConfig())
-    write_worksite(Path("out"), result, inputs=[scene.root])
+    run = main(WorksiteConfig(), scene_dir, out_dir, DetectionSource(oracle="default"))
+    run.result.model, run.result.summary["f1"]              # read -> ... -> written
+
+    detections = oracle_detections(scene, "default")        # or detections_for(...)
+    result = run_worksite(scene, detections, WorksiteConfig())   # on a scene in memory
 
 Ablations as the paper's Table 4: ``tracking=False`` spawns every lifted detection into the
 model (merging still on), and ``merging=False`` as well adds every one as a new object.
@@ -14,26 +16,32 @@ model (merging still on), and ``merging=False`` as well adds every one as a new 
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from workbench.box_table import boxes_to_table
-from workbench.dataio.atomic import atomic_directory
+from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
-from workbench.dataio.truth import read_truth_tracks, with_moving_objects
-from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+from workbench.dataio.outputs import write_worksite
+from workbench.dataio.scene_folder import read_scene
+from workbench.dataio.truth import with_moving_objects
+from workbench.detect.oracle import truth_boxes_2d
 from workbench.evaluate.metrics3d import scene_precision_recall
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import rgbd
-from workbench.pipelines.backprojection import truth_boxes
-from workbench.pipelines.progress import frames_progress
+from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
+from workbench.pipelines.refine3d import load_refiner
+from workbench.pipelines.scene_inputs import TruthBoxes
+from workbench.pipelines.scene_inputs import oracle_detections as oracle_detections
+from workbench.pipelines.sources import DetectionSource, detections_for
 from workbench.structs import Box3D, Scene
 
 LIFTINGS = ("anchor", "geometric", "learned")
@@ -91,14 +99,6 @@ class WorksiteResult:
     events: pd.DataFrame
     evaluation: pd.DataFrame | None
     summary: dict
-
-
-def oracle_detections(scene: Scene, preset: str = "default", truth_2d=None) -> pd.DataFrame:
-    """The noisy oracle's detections (``detect.oracle``) from the scene's instance masks,
-    moving objects included (``with_moving_objects``)."""
-    if truth_2d is None:
-        truth_2d = truth_boxes(with_moving_objects(scene))
-    return NoisyOracle(preset)(scene, truth_2d)
 
 
 def lift_frame(
@@ -191,8 +191,6 @@ def run_worksite(
     first_seen: dict[int, int] = {}  # track id -> the frame of its first detection
     bar = None
     if progress:
-        from tqdm import tqdm  # heavy: loaded on first use, so importing this module stays cheap
-
         bar = tqdm(total=len(frames), desc=f"{scene.name}: worksite", unit="frame", leave=False)
     for frame in frames:
         dets = by_frame.get(frame.frame_id)
@@ -331,25 +329,6 @@ def _summary(config, frames, lifted, tracks, model_table, model, evaluation, sec
     return out
 
 
-class TruthBoxes:
-    """The true world box of an object in a frame: a moving object's (truth/tracks.parquet)
-    at that frame, else the static truth table's; ``None`` for objects of neither."""
-
-    def __init__(self, scene: Scene):
-        self.static = scene.truth.set_index("object_id")
-        moving = read_truth_tracks(scene.root) if scene.root is not None else None
-        self.moving = moving.set_index(["frame_id", "object_id"]) if moving is not None else None
-
-    def __call__(self, frame_id: int, object_id: int) -> tuple[Box3D, str] | None:
-        if self.moving is not None and (frame_id, object_id) in self.moving.index:
-            m = self.moving.loc[(frame_id, object_id)]
-            return Box3D.from_upright([m.cx, m.cy, m.cz], [m.sx, m.sy, m.sz], m.yaw), m["class"]
-        if object_id in self.static.index:
-            t = self.static.loc[object_id]
-            return Box3D([t.cx, t.cy, t.cz], [t.sx, t.sy, t.sz], np.reshape(t.R, (3, 3))), t["class"]  # fmt: skip
-        return None
-
-
 def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame) -> pd.DataFrame:
     """Per frame, the true world boxes of the objects it shows (truth_2d's objects, by
     ``TruthBoxes``). Columns: the box table's, with ``scene`` = "<scene>/<frame_id>" so that
@@ -376,16 +355,57 @@ def lifted_as_detections(scene: Scene, lifted: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
-def write_worksite(out_dir, result: WorksiteResult, inputs=(), extra: dict | None = None):
-    """OUT/model.parquet, tracks.parquet, events.parquet, lifted.parquet, evaluation.parquet
-    (with truth) and summary.json, written atomically as an owned output (kind "worksite")."""
-    with atomic_directory(out_dir, "worksite", inputs) as tmp:
-        result.model.to_parquet(tmp / "model.parquet", index=False)
-        result.tracks.to_parquet(tmp / "tracks.parquet", index=False)
-        result.events.to_parquet(tmp / "events.parquet", index=False)
-        result.lifted.to_parquet(tmp / "lifted.parquet", index=False)
-        if result.evaluation is not None:
-            result.evaluation.to_parquet(tmp / "evaluation.parquet", index=False)
-        summary = {**result.summary, **(extra or {})}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    return out_dir
+@dataclass(frozen=True, eq=False)
+class WorksiteRun:
+    """What ``main`` returns: the scene read, its truth 2D boxes (None without truth), the
+    detections, the result and the folder written."""
+
+    scene: Scene
+    truth_2d: pd.DataFrame | None
+    detections: pd.DataFrame
+    result: WorksiteResult
+    out_dir: Path
+
+
+def main(
+    config: WorksiteConfig,
+    scene_dir: str | Path,
+    out_dir: str | Path,
+    source: DetectionSource,
+    *,
+    refine: str | Path | None = None,
+    load_mesh: bool = False,
+    progress: Progress | None = None,
+) -> WorksiteRun:
+    """The worksite workflow: read -> truth (the instance masks, moving objects included) ->
+    detections -> lift (``refine``: the trained refinement, run on the source's device and
+    threads; needed for ``lifting="learned"``) -> track -> model update -> evaluate ->
+    write ``out_dir`` (``dataio.outputs.write_worksite``, refused before any work when it is
+    not the workbench's to replace). ``load_mesh``: read the mesh too (recordings show it)."""
+    progress = progress_or_quiet(progress)
+    if config.lifting == "learned" and not refine:
+        raise ValueError("--lifting learned needs a trained refinement (--refine DIR)")
+    inputs = [Path(scene_dir), *source.inputs, *([Path(refine)] if refine else [])]
+    check_output_dir(out_dir, "worksite", inputs)
+    with progress.step(f"reading {scene_dir}"):
+        scene = read_scene(scene_dir, load_mesh=load_mesh)
+    truth_2d = None
+    if scene.truth is not None and any(f.instance_path for f in scene.frames):
+        with progress.step(f"truth boxes from {len(scene.frames)} instance masks"):
+            truth_2d = measurable_truth_2d(scene, progress=progress.bars)
+    detections = detections_for(scene, source, truth_2d, progress=progress)
+    refiner = load_refiner(refine, source.device, source.threads) if refine else None
+    what = f"{config.lifting} lifting" + ("" if config.tracking else ", no tracking") + ("" if config.merging else ", no merging")  # fmt: skip
+    with progress.step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
+        result = run_worksite(scene, detections, config, refiner, truth_2d, progress=progress.bars)  # fmt: skip
+    summary = {**result.summary, "scene": scene.name, "detector": source.describe()}
+    write_worksite(out_dir, result_tables(result), summary, inputs)
+    return WorksiteRun(scene, truth_2d, detections, result, Path(out_dir))
+
+
+def result_tables(result: WorksiteResult) -> dict:
+    """The result's tables by the names of the output folder (``dataio.outputs``)."""
+    return {
+        "model": result.model, "tracks": result.tracks, "events": result.events,
+        "lifted": result.lifted, "evaluation": result.evaluation,
+    }  # fmt: skip

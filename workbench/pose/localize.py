@@ -25,9 +25,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
+from workbench.boxes import symmetric_orders
 from workbench.camera import project
-from workbench.models.keypoints import symmetric_orders
 from workbench.pose.pnp import CameraPose, PnPConfig, localize_camera, solve_pnp
 from workbench.structs import Box3D, Camera
 from workbench.transforms import invert_pose
@@ -68,7 +69,7 @@ class Localization:
 def _orders(symmetry: str) -> np.ndarray:
     """``symmetric_orders`` as a read-only numpy array, built once per symmetry name (the
     association asks for it at every hypothesis)."""
-    orders = symmetric_orders(symmetry).numpy()
+    orders = symmetric_orders(symmetry)
     orders.flags.writeable = False
     return orders
 
@@ -92,9 +93,6 @@ def associate(
     """Predictions to boxes under one pose. ``projected`` (M, 9, 2) the boxes' control points
     (NaN where behind the camera). Returns box_index (K,), orders (K, 9) and the summed
     mean-pixel cost of the associated; per class one to one, cost under ``gate_px``."""
-    # heavy: loaded on first use, so importing this module stays cheap
-    from scipy.optimize import linear_sum_assignment
-
     n = len(keypoints)
     box_index = np.full(n, -1, np.int64)
     orders = np.tile(np.arange(9), (n, 1))

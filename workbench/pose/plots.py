@@ -3,10 +3,11 @@ control points and box edges (OpenCV), and histograms of the errors (plotly)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 
-from workbench.labels.plots import BOX_EDGES
+from workbench.boxes import BOX_EDGES
 from workbench.palette import PREDICTED, TRUTH
 
 POINTS = [f"{axis}{k}" for k in range(9) for axis in ("u", "v")]
@@ -17,7 +18,6 @@ def draw_keypoints(
 ) -> np.ndarray:
     """(H, W, 3) uint8 RGB copy of ``image`` with the frame's kept labels (blue) and
     predictions (orange, their class and score written) as points and box edges."""
-    import cv2  # drawing only
 
     out = np.ascontiguousarray(image).copy()
     labelled = frame_labels[(frame_labels["frame_id"] == frame_id) & frame_labels["kept"]]

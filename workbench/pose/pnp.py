@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from workbench.camera import project
@@ -75,7 +76,6 @@ def solve_pnp(
     """The pose of ``camera`` (its intrinsics and distortion; its pose is ignored) that
     projects ``points_3d`` (N, 3) onto the distorted pixels ``points_2d`` (N, 2). Rows with
     a non-finite pixel (a point not predicted) are left out and are never inliers."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     config = config or PnPConfig()
     X = np.asarray(points_3d, np.float64)

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -62,7 +63,6 @@ class ChessboardConfig:
 
     @property
     def flags(self) -> int:
-        import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
         flags = 0
         if self.fix_aspect_ratio:
@@ -110,8 +110,6 @@ def as_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return image
     if image.ndim == 3 and image.shape[2] == 3:
-        import cv2  # heavy: loaded on first use, so importing this module stays cheap
-
         return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     raise ValueError(f"image: expected (H, W) or (H, W, 3), got {image.shape}")
 
@@ -119,7 +117,6 @@ def as_gray(image: np.ndarray) -> np.ndarray:
 def find_corners(image: np.ndarray, config: ChessboardConfig) -> np.ndarray | None:
     """(cols * rows, 2) sub-pixel inner corners of the board in ``image`` (pixel centres at
     integers, as OpenCV), or None when the whole board is not found."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     gray = as_gray(image)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -148,7 +145,6 @@ def calibrate(
     used image's size (others are listed with the reason). Raises ValueError when fewer
     than 3 images have a board (Zhang's method needs 3 views of a plane for 5 intrinsics).
     """
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     config = config or ChessboardConfig()
     if not len(corners) == len(image_sizes) == len(names):

@@ -10,6 +10,7 @@ pivots the ball. Written here is only the rule that cuts triangles spanning dept
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from workbench.camera import pixel_rays
 from workbench.render import raycasting_scene
@@ -36,7 +37,6 @@ def delaunay_faces(
     their image points ``uv`` (N, 2); triangles with a 3D edge longer than
     ``max_edge_factor`` times the median 3D edge are cut (0 keeps every triangle).
     Fewer than 3 points, or points on a line, give no triangles."""
-    from scipy.spatial import Delaunay, QhullError  # heavy: loaded on first use
 
     uv = np.asarray(uv, np.float64).reshape(-1, 2)
     vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
@@ -75,7 +75,6 @@ def ball_pivoting_mesh(
     each oriented towards the nearest of ``camera_centres`` (K, 3). ``colors`` (N, 3) uint8
     become vertex colours."""
     import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
-    from scipy.spatial import cKDTree  # heavy: loaded on first use
 
     points = np.asarray(points, np.float64).reshape(-1, 3)
     if len(points) < 4:

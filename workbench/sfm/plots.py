@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from workbench.palette import DROPPED, KEPT
@@ -12,7 +13,6 @@ from workbench.sfm.two_view import TwoViewConfig, TwoViewResult, detect_features
 
 
 def _label(image: np.ndarray, text: str) -> np.ndarray:
-    import cv2  # drawing only
 
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB) if image.ndim == 2 else image.copy()
     scale = max(0.35, out.shape[1] / 1000)
@@ -52,7 +52,6 @@ def draw_matches(
 ) -> np.ndarray:
     """(H, W1 + W2, 3) uint8: the two images side by side with up to ``max_lines`` matches
     (evenly sampled): RANSAC's inliers bluish green, the matches it rejected vermillion."""
-    import cv2  # drawing only
 
     def rgb(image):
         return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB) if image.ndim == 2 else image

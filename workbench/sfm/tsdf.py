@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from workbench.structs import Frame, Mesh
@@ -47,7 +48,6 @@ class TsdfConfig:
 
 
 def _undistort_maps(camera):
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     K = camera.intrinsics
     size = (K.width, K.height)
@@ -74,7 +74,6 @@ def integrate_tsdf(
         no instance or class labels). Raises ValueError when no frame can be integrated or
         the volume holds no surface.
     """
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
     import open3d as o3d  # heavy: loaded on first use, so importing this module stays cheap
     import open3d.core as o3c  # heavy: loaded on first use, so importing this module stays cheap
 

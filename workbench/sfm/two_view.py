@@ -17,8 +17,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import pandas as pd
+from scipy.spatial import cKDTree
 
 from workbench.camera import project_camera_points, undistort_pixels
 from workbench.sfm.calibrate import as_gray
@@ -147,7 +149,6 @@ class TwoViewResult:
 
 def preprocess(image: np.ndarray, config: TwoViewConfig) -> np.ndarray:
     """(H, W) uint8: the grey image after the median then the Gaussian filter (either off)."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     gray = as_gray(image)
     if config.median_kernel:
@@ -161,7 +162,6 @@ def preprocess(image: np.ndarray, config: TwoViewConfig) -> np.ndarray:
 def detect_features(gray: np.ndarray, config: TwoViewConfig) -> tuple[np.ndarray, np.ndarray]:
     """Keypoints (N, 2) pixels and descriptors (N, D) (uint8 for ORB, float32 for SIFT), the
     ``max_features`` strongest, sorted by response then position (deterministic)."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     if config.detector == "fast":
         detector = cv2.FastFeatureDetector_create(config.fast_threshold, True)
@@ -188,7 +188,6 @@ def detect_features(gray: np.ndarray, config: TwoViewConfig) -> tuple[np.ndarray
 def match_features(desc1: np.ndarray, desc2: np.ndarray, config: TwoViewConfig) -> np.ndarray:
     """(M, 2) index pairs passing the ratio test, FLANN (LSH for binary descriptors, k-d
     trees for SIFT), each query's best match only."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     if len(desc1) < 2 or len(desc2) < 2:
         return np.zeros((0, 2), np.int64)
@@ -220,7 +219,6 @@ def relative_pose(
     """From matched distorted pixels (M, 2) each: (T_cam2_from_cam1 (4, 4) with |t| = 1,
     ransac_inliers (M,) bool, inliers (M,) bool: RANSAC's inliers in front of both cameras).
     Raises ValueError when fewer than 8 matches are given or no pose is found."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     if len(uv1) < 8:
         raise ValueError(f"relative_pose: {len(uv1)} matches; at least 8 are needed")
@@ -271,7 +269,6 @@ def triangulate(
 ) -> np.ndarray:
     """(M, 3) points in camera 1's frame from matched distorted pixels (linear triangulation,
     OpenCV's triangulatePoints, on undistorted normalised coordinates)."""
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     xy1 = undistort_pixels(camera1, uv1)
     xy2 = undistort_pixels(camera2, uv2)
@@ -293,7 +290,6 @@ def filter_points(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(reasons (M,) str: "" kept, "behind camera", "reprojection" or "isolated"; errors (M,)
     the larger reprojection error of the two views in pixels, distortion included)."""
-    from scipy.spatial import cKDTree  # heavy: loaded on first use, so importing stays cheap
 
     reasons = np.full(len(points), "", dtype=object)
     in2 = points @ T_cam2_from_cam1[:3, :3].T + T_cam2_from_cam1[:3, 3]

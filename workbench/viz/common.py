@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 
+import cv2
 import numpy as np
 
 from workbench.dataio.atomic import is_recording, owned_file
@@ -271,7 +272,6 @@ def as_jpeg(contents: bytes, media_type: str, quality: int = JPEG_QUALITY) -> tu
     """An encoded colour image as JPEG bytes (unchanged when it is one already)."""
     if media_type == "image/jpeg":
         return contents, media_type
-    import cv2  # heavy: loaded on first use, so importing this module stays cheap
 
     image = cv2.imdecode(np.frombuffer(contents, np.uint8), cv2.IMREAD_COLOR)
     if image is None:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from workbench.box_table import boxes_from_table
-from workbench.labels.plots import BOX_EDGES
+from workbench.boxes import BOX_EDGES
 from workbench.palette import PREDICTED, TRUTH
 from workbench.viz.common import (
     _rr,

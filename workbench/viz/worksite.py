@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from workbench.box_table import boxes_from_table
-from workbench.fuse.plots import track_color
 from workbench.lift.rgbd import upright_heading
-from workbench.palette import KEPT, NEUTRAL, PREDICTED, TRUTH
+from workbench.palette import KEPT, NEUTRAL, PREDICTED, TRUTH, track_color
 from workbench.structs import Box3D
 from workbench.viz.common import (
     _rr,

@@ -1,4 +1,5 @@
-"""Training configs to and from plain dicts (JSON files, manifests), every key checked.
+"""Configs (frozen dataclasses) to and from plain dicts (JSON files, manifests), every key
+checked, and overridden field by field (command-line flags over a --config file).
 
 ``from_dict(TrainConfig, {"epochs": 5, "detector": {"head_channels": 32}})`` fills what the
 dict leaves out with the defaults; an unknown key or a value of the wrong kind is a
@@ -56,6 +57,11 @@ def _convert(hint, value, key: str):
         if len(args) != len(value):
             raise ValueError(f"{key}: expected {len(args)} values, got {len(value)}")
         return tuple(_convert(a, v, key) for a, v in zip(args, value, strict=True))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"{key}: expected an object, got {value!r}")
+        value_hint = typing.get_args(hint)[1] if typing.get_args(hint) else None
+        return {k: _convert(value_hint, v, f"{key}.{k}") for k, v in value.items()}
     if hint is bool:
         if not isinstance(value, bool):
             raise ValueError(f"{key}: expected true or false, got {value!r}")
@@ -73,3 +79,26 @@ def _convert(hint, value, key: str):
             raise ValueError(f"{key}: expected a string, got {value!r}")
         return value
     return value
+
+
+def with_overrides(config, overrides: dict, where: str = ""):
+    """``config`` with the fields named by dotted keys replaced (``{"lift.method": "core"}``
+    replaces ``config.lift.method``); values are checked as ``from_dict`` checks them. An
+    unknown key is a ValueError naming it."""
+    grouped: dict[str, dict] = {}
+    values = {}
+    fields = {f.name for f in dataclasses.fields(config)}
+    hints = typing.get_type_hints(type(config))
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        path = f"{where}.{head}" if where else head
+        if head not in fields:
+            raise ValueError(f"{path}: unknown key (known: {sorted(fields)})")
+        if rest:
+            grouped.setdefault(head, {})[rest] = value
+        else:
+            values[head] = _convert(hints[head], value, path)
+    for head, inner in grouped.items():
+        path = f"{where}.{head}" if where else head
+        values[head] = with_overrides(getattr(config, head), inner, path)
+    return dataclasses.replace(config, **values)
