@@ -13,9 +13,8 @@ import tempfile
 from pathlib import Path
 
 import data_recipes
-from workbench.dataio.scene_folder import read_scene
-from workbench.detect.oracle import NoisyOracle
-from workbench.pipelines.backprojection import compare_methods, truth_boxes
+from workbench.pipelines.backprojection import BackprojectConfig, compare_methods, prepare
+from workbench.pipelines.sources import DetectionSource
 
 COLUMNS = (
     ("core", "3D mAP"),
@@ -30,12 +29,13 @@ def main(oracle: str, scene_dir: Path | None) -> None:
         scene_dir = scene_dir or data_recipes.run(
             "reef_survey", Path(tmp) / "reef", preset="default", progress=False
         )
-        scene = read_scene(scene_dir)
-        truth = truth_boxes(scene)
-        detections = NoisyOracle(oracle)(scene, truth)
+        # The driver's first half: the scene, its truth boxes, the detections, the mesh.
+        inputs = prepare(BackprojectConfig(), scene_dir, DetectionSource(oracle=oracle))
+        scene, detections = inputs.scene, inputs.detections
         table = compare_methods(
-            scene, detections, truth, [m for m, _ in COLUMNS], merge_ious=(0.6, 0.8)
-        )
+            scene, detections, inputs.truth_2d, [m for m, _ in COLUMNS], merge_ious=(0.6, 0.8),
+            mesh=inputs.mesh,
+        )  # fmt: skip
         rows = []
         for merge, part in table.groupby("merge_iou", sort=True):
             row = {"merge": merge}

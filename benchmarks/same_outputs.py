@@ -1,9 +1,11 @@
-"""Are `workbench labels` and `workbench backproject` outputs on the tiny presets
-byte-identical between two revisions? Runs the command line of each revision (a git worktree
-of ``--base``, and this checkout) on the same recipe scenes, in separate processes, and
-compares every output file by SHA-256. manifest.json is compared without the fields that
-name the machine (``scene_dir``, ``versions``) and the per-file hashes (the files themselves
-are compared).
+"""Are the outputs of `workbench labels`, `backproject` (every method), `worksite`,
+`mono3d` (camera only and with the lidar) and `localize` on the tiny presets byte-identical
+between two revisions? Runs the command line of each revision (a git worktree of ``--base``,
+and this checkout) on the same recipe scenes, with the same small models trained once by
+this checkout, in separate processes, and compares every output file by SHA-256.
+manifest.json is compared without the fields that name the machine (``scene_dir``,
+``versions``) and the per-file hashes (the files themselves are compared); summary.json
+without the run's speed (``frames_per_second``, ``seconds``).
 
     python benchmarks/same_outputs.py --base REV [--methods core dense faces faces_cc]
 """
@@ -20,8 +22,16 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-RECIPES = ("indoor_rooms", "reef_survey", "worksite_rgbd")
+RECIPES = ("indoor_rooms", "reef_survey", "worksite_rgbd", "harbour")
 MACHINE_FIELDS = ("scene_dir", "versions", "files", "format")
+SPEED_FIELDS = ("frames_per_second", "seconds")
+# Small models, trained once by this checkout and read by both revisions (seconds each).
+BACKBONE = {"stem_channels": 8, "pyramid_channels": 8}
+KEYPOINTS = {"epochs": 1, "batch_size": 4, "warmup_steps": 2, "input_scale": 1.0, "threads": 1,
+             "keypoints": {"head_channels": 16, "backbone": {"widths": [8, 16, 16, 16], **BACKBONE}}}  # fmt: skip
+MULTIBIN = {"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "crop_size": 32,
+            "dims_hidden": 16, "orientation_hidden": 16,
+            "backbone": {"widths": [8, 8, 8, 8], "blocks": [1, 1, 1, 1], **BACKBONE}}  # fmt: skip
 
 
 def workbench(checkout: Path, *args) -> None:
@@ -49,13 +59,19 @@ def fingerprint(folder: Path) -> dict[str, str]:
                 manifest.pop(key, None)
             data = json.dumps(manifest, sort_keys=True).encode()
             MANIFESTS.setdefault(str(path), manifest)
+        elif path.name == "summary.json":
+            summary = json.loads(data)
+            for key in SPEED_FIELDS:
+                summary.pop(key, None)
+            data = json.dumps(summary, sort_keys=True).encode()
         prints[str(path.relative_to(folder))] = hashlib.sha256(data).hexdigest()
     return prints
 
 
-def outputs(checkout: Path, scenes: dict[str, Path], work: Path, methods) -> dict[str, str]:
+def outputs(checkout: Path, scenes: dict[str, Path], models: dict[str, Path], work: Path, methods) -> dict[str, str]:  # fmt: skip
     prints = {}
-    workbench(checkout, "labels", *scenes.values(), "--out", work / "labels", "--quiet")
+    labelled = [scenes[name] for name in RECIPES if name != "harbour"]
+    workbench(checkout, "labels", *labelled, "--out", work / "labels", "--quiet")
     prints.update({f"labels/{k}": v for k, v in fingerprint(work / "labels").items()})
     for name in ("reef_survey", "indoor_rooms"):
         for method in methods:
@@ -72,7 +88,60 @@ def outputs(checkout: Path, scenes: dict[str, Path], work: Path, methods) -> dic
                 out,
             )
             prints.update({f"{out.name}/{k}": v for k, v in fingerprint(out).items()})
+    runs = {
+        "worksite": ["worksite", scenes["worksite_rgbd"], "--oracle", "default"],
+        "mono3d_camera": [
+            "mono3d",
+            scenes["harbour"],
+            "--oracle",
+            "default",
+            "--multibin",
+            models["multibin"],
+        ],  # fmt: skip
+        "mono3d_lidar": [
+            "mono3d",
+            scenes["harbour"],
+            "--oracle",
+            "default",
+            "--multibin",
+            models["multibin"],
+            "--lidar",
+        ],  # fmt: skip
+        "localize": [
+            "localize",
+            scenes["indoor_rooms"],
+            "--labels",
+            work / "labels" / "indoor_rooms",
+            "--model",
+            models["keypoints"],
+            "--threads",
+            "1",
+        ],  # fmt: skip
+    }
+    for name, args in runs.items():
+        workbench(checkout, *args, "--out", work / name, "--quiet")
+        prints.update({f"{name}/{k}": v for k, v in fingerprint(work / name).items()})
     return prints
+
+
+def label_folder(labels: Path, scene_dir: Path) -> Path:
+    """The folder ``workbench labels`` wrote for ``scene_dir`` (named after its scene)."""
+    name = json.loads((scene_dir / "scene.json").read_text())["name"]
+    return labels / name
+
+
+def train_models(scenes: dict[str, Path], work: Path) -> dict[str, Path]:
+    """The small keypoint model and MultiBin both revisions run (trained by this checkout)."""
+    work.mkdir(parents=True)
+    (work / "keypoints.json").write_text(json.dumps(KEYPOINTS))
+    (work / "multibin.json").write_text(json.dumps(MULTIBIN))
+    workbench(REPO, "labels", scenes["indoor_rooms"], "--out", work / "labels", "--quiet")
+    labels = label_folder(work / "labels", scenes["indoor_rooms"])
+    workbench(REPO, "train", "keypoints", labels, "--out", work / "keypoints",
+              "--config", work / "keypoints.json", "--quiet")  # fmt: skip
+    workbench(REPO, "train", "multibin", scenes["harbour"], "--out", work / "multibin",
+              "--config", work / "multibin.json", "--quiet")  # fmt: skip
+    return {"keypoints": work / "keypoints", "multibin": work / "multibin"}
 
 
 def main(base: str, methods) -> int:
@@ -91,8 +160,9 @@ def main(base: str, methods) -> int:
                 workbench(
                     REPO, "recipe", name, "--preset", "tiny", "--out", scenes[name], "--quiet"
                 )
-            before = outputs(tmp / "base", scenes, tmp / "before", methods)
-            after = outputs(REPO, scenes, tmp / "after", methods)
+            models = train_models(scenes, tmp / "models")
+            before = outputs(tmp / "base", scenes, models, tmp / "before", methods)
+            after = outputs(REPO, scenes, models, tmp / "after", methods)
         finally:
             subprocess.run(
                 ["git", "worktree", "remove", "--force", str(tmp / "base")], cwd=REPO, check=True

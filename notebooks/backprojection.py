@@ -59,18 +59,16 @@ def _(Path, data_recipes, mo, read_scene, scene_name, scene_path, tempfile):
 
 @app.cell
 def _(gap, merge, method, mo, oracle, scene):
-    from workbench.detect.oracle import NoisyOracle
     from workbench.lift.config import LiftConfig
     from workbench.pipelines import backprojection as bp
+    from workbench.pipelines.sources import DetectionSource
 
-    try:
-        mesh = bp.mesh_index(scene)
-        if scene.truth is None or not any(f.instance_path for f in scene.frames):
-            raise ValueError(f"{scene.root}: the noisy oracle needs truth boxes and instance masks (a recipe scene has both)")
-        truth = bp.truth_boxes(scene)
-        detections = NoisyOracle(oracle.value)(scene, truth)
+    try:  # the driver's first half (read, check, truth, detections, mesh), then one run per config
+        config = bp.BackprojectConfig(LiftConfig(method=method.value, component_gap=gap.value), merge.value)
+        inputs = bp.prepare(config, scene.root, DetectionSource(oracle=oracle.value))
+        mesh, truth, detections = inputs.mesh, inputs.truth_2d, inputs.detections
         rows = bp.compare_methods(scene, detections, truth, merge_ious=(merge.value,), lift=LiftConfig(component_gap=gap.value), mesh=mesh)
-        result = bp.run(bp.BackprojectConfig(LiftConfig(method=method.value, component_gap=gap.value), merge.value), scene, detections, truth, mesh)
+        result = bp.run(config, scene, detections, truth, mesh)
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot back-project on this scene.** {error}"), kind="danger"))
     view_boxes, objects, evaluation = result.view_boxes, result.objects, result.evaluation

@@ -45,7 +45,7 @@ EXPECTED = {
             r"Matches: RANSAC's inliers"],
     "localisation": [r"Localised \d+ of \d+ frames: median error", r"Frame \d+: labelled points"],
     "worksite": [r"Model: \d+ objects from \d+ lifted detections", r"Frame \d+: detections in their track"],
-    "monocular": [r"Lifted \d+ of \d+ detections: camera, lidar and fused", r"Frame \d+: 2D boxes, the camera's 3D boxes"],
+    "mono3d": [r"Lifted \d+ of \d+ detections: camera, lidar and fused", r"Frame \d+: 2D boxes, the camera's 3D boxes"],
 }  # fmt: skip
 
 FIND_VIEWER = """() => { let hit = null;

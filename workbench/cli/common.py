@@ -13,6 +13,10 @@ import time
 from pathlib import Path
 
 _QUIET = False
+# Stage recordings log the colour image (as JPEG); depth and instance images stay in the
+# scene folder (``recipe`` / ``import --record`` record them), which keeps review
+# recordings of hundreds of frames to tens of MB.
+RECORDED_IMAGES = ("color",)
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -112,7 +116,7 @@ def training_recording(record: Path | None, inputs, metrics: str):
         yield None
         return
     from workbench.dataio.atomic import is_recording, owned_file
-    from workbench.viz.detection import TrainingRecorder
+    from workbench.viz.detection import TrainingRecorder  # rerun: loaded only when recording
 
     with owned_file(record, inputs, is_recording, "--record", "rerun recording") as tmp:
         recorder = TrainingRecorder(tmp, [], metrics=metrics)
@@ -206,6 +210,16 @@ def add_training_options(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument("--threads", type=COUNT, default=None, help="torch CPU threads")
     parser.add_argument("--resume", action="store_true", help="go on from --out's last checkpoint")
     parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+
+
+def add_executor_options(parser: argparse.ArgumentParser, workers_help: str) -> None:
+    """--executor local|ray, --workers, --ray-address."""
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="where the tasks run: local processes or Ray")  # fmt: skip
+    parser.add_argument("--workers", type=COUNT, default=2, help=workers_help)
+    parser.add_argument("--ray-address", default=None,
+                        help="a running Ray cluster (ray start --head prints it); default: a "
+                        "local Ray started for the run")  # fmt: skip
 
 
 def add_device_options(parser: argparse.ArgumentParser) -> None:

@@ -4,18 +4,29 @@ executor (local processes or Ray), and their review recordings."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from workbench.cli.common import COUNT, _check_record, _media, _write_recording, say, step
-
-RECORDED_IMAGES = ("color",)
+from workbench.cli.common import (
+    COUNT,
+    RECORDED_IMAGES,
+    _check_record,
+    _media,
+    _write_recording,
+    add_executor_options,
+    say,
+    step,
+)
+from workbench.dataio.errors import DataFormatError, read_json
+from workbench.dataio.names import safe_component
+from workbench.dataio.scene_folder import read_scene, read_scene_name
+from workbench.executors import make_executor
+from workbench.labels.pipeline import LabelConfig
+from workbench.pipelines import labels
+from workbench.pipelines.labels import read_labels
 
 
 def cmd_labels(args: argparse.Namespace) -> int:
-    from workbench.dataio.errors import DataFormatError, read_json
-    from workbench.executors import make_executor
-    from workbench.labels.pipeline import LabelConfig
-    from workbench.pipelines import labels
 
     config = LabelConfig()
     if args.config:
@@ -33,7 +44,7 @@ def cmd_labels(args: argparse.Namespace) -> int:
         raise DataFormatError("--executor", str(err)) from err
     progress = None
     if args.progress_record:
-        from workbench.viz.common import ProgressRecorder
+        from workbench.viz.common import ProgressRecorder  # rerun: loaded only when recording
 
         progress = ProgressRecorder(args.progress_record, list(args.scenes))
     try:
@@ -47,8 +58,6 @@ def cmd_labels(args: argparse.Namespace) -> int:
     print(result.summary.to_string(index=False))
     failed = result.summary[result.summary["status"].str.startswith("failed")]
     if len(failed):
-        import sys
-
         # Each failure on one line, also under --quiet, as bad input always is (exit 2).
         for scene, status in zip(failed["scene"], failed["status"], strict=True):
             print(
@@ -64,8 +73,6 @@ def cmd_labels(args: argparse.Namespace) -> int:
 
 def _label_recording_paths(scene_dirs, record: Path) -> dict:
     """RECORD itself for one scene, RECORD-<scene folder name>.rrd for more."""
-    from workbench.dataio.names import safe_component
-    from workbench.dataio.scene_folder import read_scene_name
 
     if len(scene_dirs) == 1:
         return {Path(scene_dirs[0]): record}
@@ -79,10 +86,8 @@ def _label_recording_paths(scene_dirs, record: Path) -> dict:
 
 def record_label_runs(scene_dirs, folders, record: Path, frame_step: int = 1) -> list[Path]:
     """One recording per labelled scene (``folders``: their label folders, in order)."""
-    from workbench.dataio.scene_folder import read_scene
-    from workbench.pipelines.labels import read_labels
-    from workbench.viz import record_labels
-    from workbench.viz.common import describe_frames
+    from workbench.viz import record_labels  # rerun: loaded only when recording
+    from workbench.viz.common import describe_frames  # rerun: loaded only when recording
 
     written = []
     paths = _label_recording_paths(scene_dirs, Path(record))
@@ -102,32 +107,23 @@ def record_label_runs(scene_dirs, folders, record: Path, frame_step: int = 1) ->
     return written
 
 
-def add_executor_options(parser: argparse.ArgumentParser, workers_help: str) -> None:
-    """--executor local|ray, --workers, --ray-address."""
-    parser.add_argument("--executor", choices=("local", "ray"), default="local",
-                        help="where the tasks run: local processes or Ray")  # fmt: skip
-    parser.add_argument("--workers", type=COUNT, default=2, help=workers_help)
-    parser.add_argument("--ray-address", default=None,
-                        help="a running Ray cluster (ray start --head prints it); default: a "
-                        "local Ray started for the run")  # fmt: skip
-
-
-def add_commands(sub) -> None:
-    """The ``labels`` command under ``sub``."""
-    lab = sub.add_parser("labels", help="label scenes: boxes, 9 control points per frame, filters")
-    lab.add_argument("scenes", nargs="+", type=Path, help="scene folders")
-    lab.add_argument(
+def add_labels(parser) -> None:
+    """``workbench labels SCENE... --out DIR``."""
+    parser.add_argument("scenes", nargs="+", type=Path, help="scene folders")
+    parser.add_argument(
         "--out", type=Path, required=True, help="dataset folder (one sub-folder per scene)"
     )
-    lab.add_argument("--config", type=Path, default=None, help="JSON with LabelConfig fields")
-    add_executor_options(lab, "scenes labelled in parallel (processes or Ray CPUs)")
-    lab.add_argument(
+    parser.add_argument("--config", type=Path, default=None, help="JSON with LabelConfig fields")
+    add_executor_options(parser, "scenes labelled in parallel (processes or Ray CPUs)")
+    parser.add_argument(
         "--force", action="store_true", help="relabel even when inputs and config are unchanged"
     )
-    lab.add_argument(
+    parser.add_argument(
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the labels"
     )
-    lab.add_argument("--record-frame-step", type=COUNT, default=1, help="record every N-th frame")
-    lab.add_argument("--progress-record", type=Path, default=None,
+    parser.add_argument(
+        "--record-frame-step", type=COUNT, default=1, help="record every N-th frame"
+    )
+    parser.add_argument("--progress-record", type=Path, default=None,
                      help="write the run's progress (tasks done, frames/s) as a rerun recording")  # fmt: skip
-    lab.set_defaults(func=cmd_labels)
+    parser.set_defaults(func=cmd_labels)

@@ -5,6 +5,7 @@ labelled room)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from workbench.cli.common import (
@@ -24,16 +25,17 @@ from workbench.cli.common import (
     training_split,
     workflow_config,
 )
+from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.images import read_color
+from workbench.pipelines import localisation
+from workbench.pipelines.keypoints import keypoint_config_from_dict, train_keypoint_model
 
 
 def cmd_train_keypoints(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.pipelines.keypoints import keypoint_config_from_dict, train_keypoint_model
 
     config = _train_config(args, keypoint_config_from_dict)
     if args.no_symmetry:
-        import dataclasses
-
         config = dataclasses.replace(
             config, keypoints=dataclasses.replace(config.keypoints, symmetry_aware=False)
         )
@@ -61,7 +63,6 @@ LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.pnp.reprojection_px":
 
 
 def cmd_localize(args: argparse.Namespace) -> int:
-    from workbench.pipelines import localisation
 
     config = workflow_config(args, localisation.LocalisationConfig, LOCALIZE_FLAGS)
     source = detection_source(args, model=args.model, score=args.min_score)
@@ -70,7 +71,7 @@ def cmd_localize(args: argparse.Namespace) -> int:
     run = localisation.main(
         config, args.scene, args.out, source, labels_dir=args.labels, progress=progress_of(args)
     )
-    s = run.result.summary
+    s = run.summary
     print(
         f"localised {s['n_localised']} of {s['n_frames']} frames: median error "
         f"{s['median_rotation_error_deg']:.2f} deg, {s['median_translation_error_cm']:.1f} cm -> {args.out}"
@@ -82,9 +83,9 @@ def cmd_localize(args: argparse.Namespace) -> int:
     if s["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in s["refusals"].items()))
     if args.record:
-        from workbench.dataio.frame_images import frame_image_path
-        from workbench.dataio.images import read_color
-        from workbench.viz.localisation import record_localisation
+        from workbench.viz.localisation import (
+            record_localisation,
+        )  # rerun: loaded only when recording
 
         scene = run.scene
         by_id = {f.frame_id: f for f in scene.frames}
@@ -96,30 +97,33 @@ def cmd_localize(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_commands(sub, train_kinds) -> None:
-    """``train keypoints`` under ``train_kinds`` and ``localize`` under ``sub``."""
-    kp = train_kinds.add_parser("keypoints", help="the 9-keypoint network (localisation thesis)")
-    add_training_options(kp, "label datasets (workbench labels)")
-    kp.add_argument("--no-symmetry", action="store_true",
+def add_train_keypoints(parser) -> None:
+    """``workbench train keypoints``."""
+    add_training_options(parser, "label datasets (workbench labels)")
+    parser.add_argument("--no-symmetry", action="store_true",
                     help="plain point loss, no minimum over symmetric corner orders")  # fmt: skip
-    kp.set_defaults(func=cmd_train_keypoints)
+    parser.set_defaults(func=cmd_train_keypoints)
 
-    lo = sub.add_parser("localize", help="camera poses from predicted control points + PnP")
-    lo.add_argument("scene", type=Path, help="scene folder")
-    lo.add_argument("--labels", type=Path, required=True, help="the scene's label dataset")
-    lo.add_argument("--model", type=Path, required=True, help="keypoint model (train keypoints)")
-    lo.add_argument("--out", type=Path, required=True, help="output folder to write")
-    lo.add_argument("--min-score", type=UNIT, default=None, help="default: the model's")
+
+def add_localize(parser) -> None:
+    """``workbench localize SCENE --labels DIR --model DIR --out DIR``."""
+    parser.add_argument("scene", type=Path, help="scene folder")
+    parser.add_argument("--labels", type=Path, required=True, help="the scene's label dataset")
+    parser.add_argument(
+        "--model", type=Path, required=True, help="keypoint model (train keypoints)"
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output folder to write")
+    parser.add_argument("--min-score", type=UNIT, default=None, help="default: the model's")
 
     def default(field: str) -> str:
         return config_default("workbench.pipelines.localisation", "LocalisationConfig", field)
 
-    lo.add_argument("--gate-px", type=POSITIVE, default=None,
+    parser.add_argument("--gate-px", type=POSITIVE, default=None,
                     help="mean distance of a prediction to a box's projection to associate it"
                     + default("localize.gate_px"))  # fmt: skip
-    lo.add_argument("--ransac-px", type=POSITIVE, default=None,
+    parser.add_argument("--ransac-px", type=POSITIVE, default=None,
                     help="PnP RANSAC threshold" + default("localize.pnp.reprojection_px"))  # fmt: skip
-    add_config_option(lo, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")
-    add_device_options(lo)
-    lo.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
-    lo.set_defaults(func=cmd_localize)
+    add_config_option(parser, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")
+    add_device_options(parser)
+    parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    parser.set_defaults(func=cmd_localize)

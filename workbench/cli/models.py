@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+
+import cv2
 
 from workbench.cli.common import (
     COUNT,
@@ -14,22 +17,35 @@ from workbench.cli.common import (
     _train_config,
     _write_recording,
     add_device_options,
+    add_executor_options,
     add_training_options,
+    detection_source,
+    executor_of,
+    progress_of,
     say,
     step,
     training_split,
 )
-from workbench.cli.labels import add_executor_options
-from workbench.cli.localisation import add_commands as add_localisation_commands
-from workbench.cli.mono3d import add_commands as add_mono3d_commands
-from workbench.cli.worksite import add_commands as add_worksite_commands
+from workbench.cli.localisation import add_train_keypoints
+from workbench.cli.mono3d import add_train_multibin
+from workbench.cli.worksite import add_train_refine3d
+from workbench.dataio.atomic import check_output_dir, check_output_file, is_recording, owned_file
+from workbench.dataio.coco import is_coco_results, write_coco_results
+from workbench.dataio.scene_folder import read_scene
+from workbench.evaluate.boxes2d import coco_results
+from workbench.models.data import scale_of, to_frame_boxes
+from workbench.models.train import predict_samples
+from workbench.pipelines.detection import (
+    evaluate_scene,
+    load_samples,
+    train,
+)
+from workbench.pipelines.sources import detections_for
 
 N_RECORDED_SAMPLES = 4
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.pipelines.detection import train
 
     config = _train_config(args)
     data, validation = training_split(args)
@@ -57,8 +73,7 @@ class _Recorder:
     """Training recording written to a temporary file, committed when the run ends."""
 
     def __init__(self, record: Path, samples, inputs):
-        from workbench.dataio.atomic import is_recording, owned_file
-        from workbench.viz.detection import TrainingRecorder
+        from workbench.viz.detection import TrainingRecorder  # rerun: loaded only when recording
 
         self._context = owned_file(record, inputs, is_recording, "--record", "rerun recording")
         tmp = self._context.__enter__()
@@ -68,7 +83,6 @@ class _Recorder:
 
     def on_epoch(self, report, model) -> None:
         """Curves every epoch; the sample frames' predictions on the validated epochs."""
-        from workbench.models.train import predict_samples
 
         predictions = []
         if report.validation and self.samples:
@@ -83,7 +97,6 @@ class _Recorder:
         self.recorder.log_epoch(report.epoch, report.losses, report.validation, predictions)
 
     def close(self) -> None:
-        import sys
 
         self.recorder.close()
         self._context.__exit__(*sys.exc_info())
@@ -92,8 +105,6 @@ class _Recorder:
 
 def _training_recorder(record: Path, validation, config) -> _Recorder:
     """A few frames of the first validation input for the recording's sample views."""
-    from workbench.models.data import scale_of, to_frame_boxes
-    from workbench.pipelines.detection import load_samples
 
     samples = []
     if validation:
@@ -108,24 +119,21 @@ def _training_recorder(record: Path, validation, config) -> _Recorder:
 
 
 def _upscaled(small, size):
-    import cv2
 
     return cv2.resize(small, size, interpolation=cv2.INTER_LINEAR)
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_file
-    from workbench.dataio.coco import is_coco_results, write_coco_results
-    from workbench.dataio.scene_folder import read_scene
-    from workbench.evaluate.boxes2d import coco_results
-    from workbench.pipelines.detection import evaluate_scene
-
     inputs = [args.scene, args.model]
     check_output_file(args.out, inputs, is_coco_results, "--out", "COCO result file")
     _check_record(args.record, inputs + [args.out])
     scene = read_scene(args.scene)
     with step(f"detecting on {len(scene.frames)} frames of {scene.name}"):
-        detections = model_detections(args, scene)
+        source = detection_source(args, model=args.model)
+        detections = detections_for(
+            scene, source, executor=executor_of(args), frames_per_task=args.frames_per_task,
+            progress=progress_of(args),
+        )  # fmt: skip
     write_coco_results(args.out, coco_results(detections, scene.classes))
     print(f"{len(detections)} detections on {len({*detections['frame_id']})} frames -> {args.out}")
     evaluation = evaluate_scene(scene, detections)
@@ -136,7 +144,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
         )
         print(evaluation.result.per_class().round(4).to_string(index=False))
     if args.record:
-        from workbench.viz.detection import record_detections
+        from workbench.viz.detection import record_detections  # rerun: loaded only when recording
 
         dets = evaluation.detections if evaluation else detections
         truth = evaluation.truth if evaluation else None
@@ -148,41 +156,28 @@ def cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def model_detections(args: argparse.Namespace, scene):
-    """The trained detector's detections on the scene (``detect``, ``backproject --model``):
-    in this process, or in batches of frames on --executor with --workers."""
-    from workbench.executors import make_executor
-    from workbench.pipelines.detection import detect_in_batches, detect_scene, load_detector
-
-    detector = load_detector(args.model, args.device, args.threads, args.score_threshold)
-    if args.executor == "local" and args.workers == 1:
-        return detect_scene(scene, detector, progress=not args.quiet)
-    executor = make_executor(args.executor, args.workers, args.ray_address)
-    with step(f"detecting in tasks of {args.frames_per_task} frames ({args.executor})"):
-        return detect_in_batches(
-            scene, args.model, executor, args.frames_per_task, args.device, args.threads,
-            args.score_threshold, progress=not args.quiet,
-        )  # fmt: skip
-
-
-def add_commands(sub) -> None:
-    tr = sub.add_parser("train", help="train a model on label datasets or scene folders")
-    kinds = tr.add_subparsers(dest="model_kind", required=True)
+def add_train(parser) -> None:
+    """``workbench train KIND ...``: the detector, the keypoint network, the 3D refinement and
+    MultiBin."""
+    kinds = parser.add_subparsers(dest="model_kind", required=True)
     det = kinds.add_parser("detector", help="the 2D box detector (CenterNet-style, models/)")
     add_training_options(det, "label datasets or scene folders")
     det.set_defaults(func=cmd_train)
-    add_localisation_commands(sub, kinds)
-    add_worksite_commands(sub, kinds)
-    add_mono3d_commands(sub, kinds)
+    add_train_keypoints(kinds.add_parser("keypoints", help="the 9-keypoint network (localisation thesis)"))  # fmt: skip
+    add_train_refine3d(kinds.add_parser("refine3d", help="the learned 3D box refinement (worksite paper)"))  # fmt: skip
+    add_train_multibin(kinds.add_parser("multibin", help="MultiBin orientation and dimensions (ship thesis)"))  # fmt: skip
 
-    dt = sub.add_parser("detect", help="run a trained detector on a scene -> COCO results")
-    dt.add_argument("scene", type=Path, help="scene folder")
-    dt.add_argument("--model", type=Path, required=True, help="model folder (workbench train)")
-    dt.add_argument("--out", type=Path, required=True, help="COCO result file to write")
-    dt.add_argument("--score-threshold", type=UNIT, default=None, help="default: the model's")
-    add_device_options(dt)
-    add_executor_options(dt, "detection tasks in parallel (1: in this process)")
-    dt.add_argument("--frames-per-task", type=COUNT, default=64, help="frames per detection task")
-    dt.set_defaults(workers=1)
-    dt.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
-    dt.set_defaults(func=cmd_detect)
+
+def add_detect(parser) -> None:
+    """``workbench detect SCENE --model DIR --out results.json``."""
+    parser.add_argument("scene", type=Path, help="scene folder")
+    parser.add_argument("--model", type=Path, required=True, help="model folder (workbench train)")
+    parser.add_argument("--out", type=Path, required=True, help="COCO result file to write")
+    parser.add_argument("--score-threshold", type=UNIT, default=None, help="default: the model's")
+    add_device_options(parser)
+    add_executor_options(parser, "detection tasks in parallel (1: in this process)")
+    parser.add_argument(
+        "--frames-per-task", type=COUNT, default=64, help="frames per detection task"
+    )
+    parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    parser.set_defaults(func=cmd_detect, workers=1)

@@ -24,11 +24,17 @@ from workbench.cli.common import (
     training_split,
     workflow_config,
 )
+from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.images import read_color
+from workbench.dataio.lidar import read_scan, read_scan_index
+from workbench.dataio.truth import read_truth_tracks
+from workbench.pipelines import mono3d
+from workbench.pipelines.mono3d import Mono3DConfig
+from workbench.pipelines.multibin import multibin_config_from_dict, train_multibin
 
 
 def cmd_train_multibin(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.pipelines.multibin import multibin_config_from_dict, train_multibin
 
     config = _train_config(args, multibin_config_from_dict)
     data, validation = training_split(args)
@@ -56,14 +62,12 @@ MONO3D_FLAGS = {
 
 def mono3d_config(args: argparse.Namespace):
     """The run's Mono3DConfig: --config's fields with the flags given on top."""
-    from workbench.pipelines.mono3d import Mono3DConfig
 
     args.use_lidar = True if args.lidar else None
     return workflow_config(args, Mono3DConfig, MONO3D_FLAGS)
 
 
 def cmd_mono3d(args: argparse.Namespace) -> int:
-    from workbench.pipelines import mono3d
 
     config = mono3d_config(args)
     source = detection_source(args, oracle=args.oracle, model=args.detector, score=config.min_score)
@@ -85,10 +89,6 @@ def cmd_mono3d(args: argparse.Namespace) -> int:
 
 def _record(args, scene, result, inputs, use_lidar: bool) -> None:
     """The run's recording: images, lidar scans and the truth read here (viz reads no files)."""
-    from workbench.dataio.frame_images import frame_image_path
-    from workbench.dataio.images import read_color
-    from workbench.dataio.lidar import read_scan, read_scan_index
-    from workbench.dataio.truth import read_truth_tracks
     from workbench.viz.mono3d import record_mono3d
 
     by_id = {f.frame_id: f for f in scene.frames}
@@ -110,34 +110,35 @@ def _record(args, scene, result, inputs, use_lidar: bool) -> None:
     )  # fmt: skip
 
 
-def add_commands(sub, train_kinds) -> None:
-    """``train multibin`` under ``train_kinds`` and ``mono3d`` under ``sub``."""
-    mb = train_kinds.add_parser(
-        "multibin", help="MultiBin orientation and dimensions (ship thesis)"
-    )
-    add_training_options(mb, "generated scene folders with a level camera (with truth)")
-    mb.set_defaults(func=cmd_train_multibin)
+def add_train_multibin(parser) -> None:
+    """``workbench train multibin``."""
+    add_training_options(parser, "generated scene folders with a level camera (with truth)")
+    parser.set_defaults(func=cmd_train_multibin)
 
-    mo = sub.add_parser("mono3d", help="monocular 3D boxes, camera only or fused with lidar")
-    mo.add_argument("scene", type=Path, help="scene folder (a camera sequence, lidar optional)")
-    source = mo.add_mutually_exclusive_group()
+
+def add_mono3d(parser) -> None:
+    """``workbench mono3d SCENE --multibin DIR --out DIR``."""
+    parser.add_argument("scene", type=Path, help="scene folder (a camera sequence, lidar optional)")
+    source = parser.add_mutually_exclusive_group()
     source.add_argument("--detector", type=Path, default=None, help="trained 2D detector folder")
     source.add_argument("--oracle", default="default", choices=("perfect", "default", "hard"),
                         help="noisy-oracle preset (without --detector)")  # fmt: skip
-    mo.add_argument("--multibin", type=Path, required=True, help="trained MultiBin (train multibin)")  # fmt: skip
-    mo.add_argument("--lidar", action="store_true", help="fuse the scene's lidar scans")
+    parser.add_argument("--multibin", type=Path, required=True, help="trained MultiBin (train multibin)")  # fmt: skip
+    parser.add_argument("--lidar", action="store_true", help="fuse the scene's lidar scans")
 
     def default(field: str) -> str:
         return config_default("workbench.pipelines.mono3d", "Mono3DConfig", field)
 
-    mo.add_argument("--configurations", type=int, choices=(256, 1024, 4096), default=None,
+    parser.add_argument("--configurations", type=int, choices=(256, 1024, 4096), default=None,
                     help="correspondence-constraint configurations (Eq. 3.19-3.25)"
                     + default("monocular.configurations"))  # fmt: skip
-    mo.add_argument("--min-score", type=UNIT, default=None,
+    parser.add_argument("--min-score", type=UNIT, default=None,
                     help="least detection score" + default("min_score"))  # fmt: skip
-    add_config_option(mo, "Mono3DConfig (monocular, lidar, use_lidar, fusion, tracking, ...)")
-    mo.add_argument("--out", type=Path, required=True, help="output folder to write")
-    add_device_options(mo)
-    mo.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
-    mo.add_argument("--record-frame-step", type=COUNT, default=1, help="record every k-th frame")
-    mo.set_defaults(func=cmd_mono3d)
+    add_config_option(parser, "Mono3DConfig (monocular, lidar, use_lidar, fusion, tracking, ...)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder to write")
+    add_device_options(parser)
+    parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    parser.add_argument(
+        "--record-frame-step", type=COUNT, default=1, help="record every k-th frame"
+    )
+    parser.set_defaults(func=cmd_mono3d)

@@ -17,6 +17,12 @@ from workbench.cli.common import (
     say,
     step,
 )
+from workbench.dataio.atomic import check_output_file, owned_file
+from workbench.dataio.camera_file import camera_json_text, is_camera_file, opencv_yaml_text
+from workbench.dataio.images import read_gray
+from workbench.pipelines.reconstruct import ReconstructConfig, main
+from workbench.sfm.calibrate import ChessboardConfig, calibrate, find_corners
+from workbench.sfm.two_view import TwoViewConfig
 
 
 def _board(text: str) -> tuple[int, int]:
@@ -32,10 +38,6 @@ def _board(text: str) -> tuple[int, int]:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_file, owned_file
-    from workbench.dataio.camera_file import camera_json_text, is_camera_file, opencv_yaml_text
-    from workbench.dataio.images import read_gray
-    from workbench.sfm.calibrate import ChessboardConfig, calibrate, find_corners
 
     yaml_path = args.yaml or args.out.with_suffix(".yml")
     if yaml_path.resolve() == args.out.resolve():
@@ -80,7 +82,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _two_view_config(args: argparse.Namespace):
-    from workbench.sfm.two_view import TwoViewConfig
 
     config = TwoViewConfig.paper() if args.preset == "paper" else TwoViewConfig()
     changes = {
@@ -93,7 +94,6 @@ def _two_view_config(args: argparse.Namespace):
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
-    from workbench.pipelines.reconstruct import ReconstructConfig, main
 
     known = tuple(args.known_length) if args.known_length else None
     config = ReconstructConfig(
@@ -116,7 +116,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         print(f"not registered: {row['name']}: {row['reason']}")
     say(f"wrote {out}")
     if args.record:
-        from workbench.viz.sfm import record_reconstruction
+        from workbench.viz.sfm import record_reconstruction  # rerun: loaded only when recording
 
         _write_recording(
             args.record, inputs + [out], lambda path: record_reconstruction(result, images, path)
@@ -124,47 +124,51 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_commands(sub) -> None:
-    cal = sub.add_parser("calibrate", help="calibrate a camera from chessboard images")
-    cal.add_argument("images", nargs="+", type=Path, help="chessboard images")
-    cal.add_argument("--board", type=_board, default=(9, 6), help="inner corners COLSxROWS")
-    cal.add_argument("--square", type=POSITIVE, default=0.025, help="square side (metres)")
-    cal.add_argument("--out", type=Path, required=True, help="camera.json to write")
-    cal.add_argument("--yaml", type=Path, default=None,
+def add_calibrate(parser) -> None:
+    """``workbench calibrate IMAGES... --out camera.json``."""
+    parser.add_argument("images", nargs="+", type=Path, help="chessboard images")
+    parser.add_argument("--board", type=_board, default=(9, 6), help="inner corners COLSxROWS")
+    parser.add_argument("--square", type=POSITIVE, default=0.025, help="square side (metres)")
+    parser.add_argument("--out", type=Path, required=True, help="camera.json to write")
+    parser.add_argument("--yaml", type=Path, default=None,
                      help="OpenCV calibration YAML to write (default: --out with .yml)")  # fmt: skip
-    cal.add_argument("--fix-aspect-ratio", action="store_true", help="fx = fy")
-    cal.add_argument("--zero-tangential", action="store_true", help="p1 = p2 = 0")
-    cal.add_argument("--fix-k3", action="store_true", help="k3 = 0")
-    cal.add_argument("--subpix-window", type=COUNT, default=11,
+    parser.add_argument("--fix-aspect-ratio", action="store_true", help="fx = fy")
+    parser.add_argument("--zero-tangential", action="store_true", help="p1 = p2 = 0")
+    parser.add_argument("--fix-k3", action="store_true", help="k3 = 0")
+    parser.add_argument("--subpix-window", type=COUNT, default=11,
                      help="half side of cornerSubPix's search window (px)")  # fmt: skip
-    cal.set_defaults(func=cmd_calibrate)
+    parser.set_defaults(func=cmd_calibrate)
 
-    rc = sub.add_parser("reconstruct", help="reconstruct a scene folder from calibrated images")
-    rc.add_argument("images", nargs="+", type=Path, help="images (two_view: exactly two)")
-    rc.add_argument("--camera", type=Path, required=True, help="camera.json or OpenCV YAML")
-    rc.add_argument("--out", type=Path, required=True, help="scene folder to write")
-    rc.add_argument("--backend", choices=("two_view", "pycolmap"), default="two_view",
+
+def add_reconstruct(parser) -> None:
+    """``workbench reconstruct IMAGES... --camera camera.json --out SCENE``."""
+    parser.add_argument("images", nargs="+", type=Path, help="images (two_view: exactly two)")
+    parser.add_argument("--camera", type=Path, required=True, help="camera.json or OpenCV YAML")
+    parser.add_argument("--out", type=Path, required=True, help="scene folder to write")
+    parser.add_argument("--backend", choices=("two_view", "pycolmap"), default="two_view",
                     help="the SfM paper's two-view pipeline or COLMAP's incremental mapping")  # fmt: skip
-    rc.add_argument("--baseline", type=POSITIVE, default=None,
+    parser.add_argument("--baseline", type=POSITIVE, default=None,
                     help="metres between the first two cameras (default: arbitrary scale)")  # fmt: skip
-    rc.add_argument("--known-length", type=float, nargs=5, default=None,
+    parser.add_argument("--known-length", type=float, nargs=5, default=None,
                     metavar=("U1", "V1", "U2", "V2", "METRES"),
                     help="the surface points under two pixels of the first image are METRES apart")  # fmt: skip
-    rc.add_argument("--name", default=None, help="scene name (default: the --out folder's name)")
-    rc.add_argument("--classes", nargs="+", default=(), metavar="NAME",
+    parser.add_argument(
+        "--name", default=None, help="scene name (default: the --out folder's name)"
+    )
+    parser.add_argument("--classes", nargs="+", default=(), metavar="NAME",
                     help="the scene's classes, in the order of the detector's category ids")  # fmt: skip
-    rc.add_argument("--preset", choices=("default", "paper"), default="default",
+    parser.add_argument("--preset", choices=("default", "paper"), default="default",
                     help="two_view settings: measured best, or the paper's pipeline")  # fmt: skip
     odd = _number(int, minimum=0)
-    rc.add_argument("--median", type=odd, default=None, help="median filter size (0: off)")
-    rc.add_argument("--gaussian", type=odd, default=None, help="Gaussian filter size (0: off)")
-    rc.add_argument("--detector", choices=("fast", "orb", "sift"), default=None)
-    rc.add_argument("--descriptor", choices=("orb", "sift"), default=None)
-    rc.add_argument("--fast-threshold", type=COUNT, default=None)
-    rc.add_argument("--essential", choices=("fundamental", "direct"), default=None,
+    parser.add_argument("--median", type=odd, default=None, help="median filter size (0: off)")
+    parser.add_argument("--gaussian", type=odd, default=None, help="Gaussian filter size (0: off)")
+    parser.add_argument("--detector", choices=("fast", "orb", "sift"), default=None)
+    parser.add_argument("--descriptor", choices=("orb", "sift"), default=None)
+    parser.add_argument("--fast-threshold", type=COUNT, default=None)
+    parser.add_argument("--essential", choices=("fundamental", "direct"), default=None,
                     help="E = K^T F K from RANSAC's F, or the five-point method")  # fmt: skip
-    rc.add_argument("--ratio", type=_number(float, above=0.0, maximum=1.0), default=None,
+    parser.add_argument("--ratio", type=_number(float, above=0.0, maximum=1.0), default=None,
                     help="Lowe's ratio test")  # fmt: skip
-    rc.add_argument("--ransac-px", type=POSITIVE, default=None, help="RANSAC threshold (px)")
-    rc.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
-    rc.set_defaults(func=cmd_reconstruct)
+    parser.add_argument("--ransac-px", type=POSITIVE, default=None, help="RANSAC threshold (px)")
+    parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    parser.set_defaults(func=cmd_reconstruct)

@@ -8,6 +8,7 @@ import argparse
 from pathlib import Path
 
 from workbench.cli.common import (
+    COUNT,
     UNIT,
     _check_record,
     _train_config,
@@ -23,11 +24,15 @@ from workbench.cli.common import (
     training_split,
     workflow_config,
 )
+from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.frame_images import frame_image_path
+from workbench.dataio.images import read_color
+from workbench.pipelines import worksite as ws
+from workbench.pipelines.refine3d import refine_config_from_dict, train_refiner
+from workbench.pipelines.worksite import WorksiteConfig, seen_truth
 
 
 def cmd_train_refine3d(args: argparse.Namespace) -> int:
-    from workbench.dataio.atomic import check_output_dir
-    from workbench.pipelines.refine3d import refine_config_from_dict, train_refiner
 
     config = _train_config(args, refine_config_from_dict)
     data, validation = training_split(args)
@@ -57,7 +62,6 @@ WORKSITE_FLAGS = {
 def worksite_config(args: argparse.Namespace):
     """The run's WorksiteConfig: --config's fields with the flags given on top (--refine
     without --lifting means the learned lifting)."""
-    from workbench.pipelines.worksite import WorksiteConfig
 
     args.lifting = args.lifting or ("learned" if args.refine else None)
     args.tracking = False if args.no_tracking else None
@@ -66,7 +70,6 @@ def worksite_config(args: argparse.Namespace):
 
 
 def cmd_worksite(args: argparse.Namespace) -> int:
-    from workbench.pipelines import worksite as ws
 
     config = worksite_config(args)
     source = detection_source(args, oracle=args.oracle, model=args.model, score=config.min_score)
@@ -76,7 +79,7 @@ def cmd_worksite(args: argparse.Namespace) -> int:
         config, args.scene, args.out, source, refine=args.refine, load_mesh=bool(args.record),
         progress=progress_of(args),
     )  # fmt: skip
-    s = run.result.summary
+    s = run.summary
     print(
         f"lifted {s['n_lifted']} of {s['n_detections']} detections, {s['n_tracks']} tracks, "
         f"{s['n_objects']} objects in the model ({s['frames_per_second']:.1f} frames/s) -> {args.out}"
@@ -94,10 +97,7 @@ def cmd_worksite(args: argparse.Namespace) -> int:
 
 
 def _record(args, run, config, inputs) -> None:
-    from workbench.dataio.frame_images import frame_image_path
-    from workbench.dataio.images import read_color
-    from workbench.pipelines.worksite import seen_truth
-    from workbench.viz.worksite import record_worksite
+    from workbench.viz.worksite import record_worksite  # rerun: loaded only when recording
 
     scene, truth_2d = run.scene, run.truth_2d
     by_id = {f.frame_id: f for f in scene.frames}
@@ -112,43 +112,47 @@ def _record(args, run, config, inputs) -> None:
     )  # fmt: skip
 
 
-def add_commands(sub, train_kinds) -> None:
-    """``train refine3d`` under ``train_kinds`` and ``worksite`` under ``sub``."""
-    from workbench.cli.common import COUNT
+def add_train_refine3d(parser) -> None:
+    """``workbench train refine3d``."""
 
-    rf = train_kinds.add_parser("refine3d", help="the learned 3D box refinement (worksite paper)")
-    add_training_options(rf, "generated RGB-D scene folders (with truth)")
-    rf.set_defaults(func=cmd_train_refine3d)
+    add_training_options(parser, "generated RGB-D scene folders (with truth)")
+    parser.set_defaults(func=cmd_train_refine3d)
 
-    ws = sub.add_parser("worksite", help="RGB-D lifting, tracking and building-model update")
-    ws.add_argument("scene", type=Path, help="scene folder (an RGB-D sequence)")
-    source = ws.add_mutually_exclusive_group()
+
+def add_worksite(parser) -> None:
+    """``workbench worksite SCENE --out DIR``."""
+    parser.add_argument("scene", type=Path, help="scene folder (an RGB-D sequence)")
+    source = parser.add_mutually_exclusive_group()
     source.add_argument("--model", type=Path, default=None, help="trained 2D detector folder")
     source.add_argument("--oracle", default="default", choices=("perfect", "default", "hard"),
                         help="noisy-oracle preset (without --model)")  # fmt: skip
-    ws.add_argument("--lifting", choices=("anchor", "geometric", "learned"), default=None,
+    parser.add_argument("--lifting", choices=("anchor", "geometric", "learned"), default=None,
                     help="3D box from the anchor: the raw cube, the carved voxels' extent, or "
                     "the learned refinement (default: learned with --refine, else geometric)")  # fmt: skip
-    ws.add_argument("--refine", type=Path, default=None, help="trained refinement (train refine3d)")
-    ws.add_argument("--no-tracking", action="store_true",
+    parser.add_argument(
+        "--refine", type=Path, default=None, help="trained refinement (train refine3d)"
+    )
+    parser.add_argument("--no-tracking", action="store_true",
                     help="ablation: every lifted detection goes into the model")  # fmt: skip
-    ws.add_argument("--no-merging", action="store_true",
+    parser.add_argument("--no-merging", action="store_true",
                     help="ablation: no merging of same-class overlapping objects")  # fmt: skip
 
     def default(field: str) -> str:
         return config_default("workbench.pipelines.worksite", "WorksiteConfig", field)
 
-    ws.add_argument("--min-score", type=UNIT, default=None,
+    parser.add_argument("--min-score", type=UNIT, default=None,
                     help="least detection score" + default("min_score"))  # fmt: skip
-    ws.add_argument("--min-hits", type=COUNT, default=None,
+    parser.add_argument("--min-hits", type=COUNT, default=None,
                     help="detections that confirm a track" + default("tracker.min_hits"))  # fmt: skip
-    ws.add_argument("--max-misses", type=COUNT, default=None,
+    parser.add_argument("--max-misses", type=COUNT, default=None,
                     help="missed frames that drop a track" + default("tracker.max_misses"))  # fmt: skip
-    ws.add_argument("--min-iou", type=UNIT, default=None,
+    parser.add_argument("--min-iou", type=UNIT, default=None,
                     help="least IoU_vol of a track match" + default("tracker.min_iou"))  # fmt: skip
-    add_config_option(ws, "WorksiteConfig (lifting, lift, tracker, model, ...)")
-    ws.add_argument("--out", type=Path, required=True, help="output folder to write")
-    add_device_options(ws)
-    ws.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
-    ws.add_argument("--record-frame-step", type=COUNT, default=1, help="record every k-th frame")
-    ws.set_defaults(func=cmd_worksite)
+    add_config_option(parser, "WorksiteConfig (lifting, lift, tracker, model, ...)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder to write")
+    add_device_options(parser)
+    parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    parser.add_argument(
+        "--record-frame-step", type=COUNT, default=1, help="record every k-th frame"
+    )
+    parser.set_defaults(func=cmd_worksite)

@@ -290,6 +290,11 @@ class BackprojectRun:
     result: BackprojectResult
     out_dir: Path
 
+    @property
+    def summary(self) -> dict:
+        """What summary.json holds (every driver's run has one)."""
+        return self.result.summary()
+
 
 def prepare(
     config: BackprojectConfig,

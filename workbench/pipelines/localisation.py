@@ -272,12 +272,13 @@ def summarize(poses: pd.DataFrame, objects: pd.DataFrame) -> dict:
 
 @dataclass(frozen=True, eq=False)
 class LocalisationRun:
-    """What ``main`` returns: the scene read, its label dataset, the result and the folder
-    written."""
+    """What ``main`` returns: the scene read, its label dataset, the result, what
+    summary.json holds and the folder written."""
 
     scene: Scene
     labels: LabelDataset
     result: LocalisationResult
+    summary: dict
     out_dir: Path
 
 
@@ -314,7 +315,7 @@ def main(
         result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
     summary = {**result.summary, "scene": scene.name, "model": str(source.model)}
     write_localisation(out_dir, result_tables(result), summary, inputs)
-    return LocalisationRun(scene, labels, result, Path(out_dir))
+    return LocalisationRun(scene, labels, result, summary, Path(out_dir))
 
 
 def result_tables(result: LocalisationResult) -> dict:

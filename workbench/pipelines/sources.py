@@ -86,10 +86,10 @@ def detections_for(
         results = read_coco_results(source.results)
         return detections_from_results(results, scene.classes, source.results)
     with progress.step(f"detecting with {source.model}"):
+        # Loaded here also for the executor's tasks (each loads its own): a bad model folder
+        # is refused before any task starts.
+        detector = load_detector(source.model, source.device, source.threads, source.score_threshold)  # fmt: skip
         if executor is None:
-            detector = load_detector(
-                source.model, source.device, source.threads, source.score_threshold
-            )
             return detect_scene(scene, detector, progress=progress.bars)
         return detect_in_batches(
             scene, source.model, executor, frames_per_task, source.device, source.threads,

@@ -358,12 +358,13 @@ def lifted_as_detections(scene: Scene, lifted: pd.DataFrame) -> pd.DataFrame:
 @dataclass(frozen=True, eq=False)
 class WorksiteRun:
     """What ``main`` returns: the scene read, its truth 2D boxes (None without truth), the
-    detections, the result and the folder written."""
+    detections, the result, what summary.json holds and the folder written."""
 
     scene: Scene
     truth_2d: pd.DataFrame | None
     detections: pd.DataFrame
     result: WorksiteResult
+    summary: dict
     out_dir: Path
 
 
@@ -400,7 +401,7 @@ def main(
         result = run_worksite(scene, detections, config, refiner, truth_2d, progress=progress.bars)  # fmt: skip
     summary = {**result.summary, "scene": scene.name, "detector": source.describe()}
     write_worksite(out_dir, result_tables(result), summary, inputs)
-    return WorksiteRun(scene, truth_2d, detections, result, Path(out_dir))
+    return WorksiteRun(scene, truth_2d, detections, result, summary, Path(out_dir))
 
 
 def result_tables(result: WorksiteResult) -> dict:

@@ -1,0 +1,75 @@
+"""``workbench evaluate``: AP of COCO-format detections against COCO ground truth (COCO
+AP@[.5:.95], VOC 11-point or all-point AP at given IoUs)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from workbench.cli.common import UNIT, say
+from workbench.dataio.atomic import check_output_file, is_workbench_json, owned_file
+from workbench.dataio.coco import coco_to_voc_tables, read_coco, read_coco_results
+from workbench.evaluate.coco import CocoEvalConfig, evaluate_coco
+from workbench.evaluate.voc import mean_ap_over_thresholds
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+
+    inputs = [args.gt, args.detections]
+    if args.out:
+        check_output_file(args.out, inputs, is_workbench_json, "--out", "summary JSON")
+    gt = read_coco(args.gt)
+    results = read_coco_results(args.detections, gt)
+    if args.metric == "coco":
+        config = CocoEvalConfig(iou_thresholds=tuple(args.iou)) if args.iou else CocoEvalConfig()
+        result = evaluate_coco(gt, results, config)
+        for name, value in result.stats.items():
+            print(f"{name:<6} {value:8.4f}")
+        per_class = result.per_class()
+        print(per_class.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+        summary = {
+            "written_by": "workbench evaluate",
+            "metric": "coco",
+            **result.stats,
+            "per_class": dict(zip(per_class["class"], per_class["AP"], strict=True)),
+        }
+    else:
+        thresholds = tuple(args.iou) if args.iou else (0.5,)
+        gt_table, det_table = coco_to_voc_tables(gt, results)
+        table = mean_ap_over_thresholds(gt_table, det_table, thresholds, args.metric)
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+        overall = table[table["class"] == "mAP"].iloc[0]
+        per_class = table[table["class"] != "mAP"].set_index("class")
+        summary = {
+            "written_by": "workbench evaluate",
+            "metric": args.metric,
+            "iou_thresholds": list(thresholds),
+            "mAP": float(overall["mean"]),
+            "per_class": {
+                str(k): {c: float(v) for c, v in row.items()} for k, row in per_class.iterrows()
+            },
+        }
+    if args.out:
+        with owned_file(args.out, inputs, is_workbench_json, "--out", "summary JSON") as tmp:
+            tmp.write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+        say(f"wrote {args.out}")
+    return 0
+
+
+def add_evaluate(parser) -> None:
+    """``workbench evaluate GT.json DETECTIONS.json``."""
+    parser.add_argument("gt", type=Path, help="COCO ground-truth JSON")
+    parser.add_argument("detections", type=Path, help="COCO result JSON (list of detections)")
+    parser.add_argument(
+        "--metric", choices=("coco", "voc07", "voc"), default="coco", help="AP definition"
+    )
+    parser.add_argument(
+        "--iou",
+        type=UNIT,
+        nargs="+",
+        default=None,
+        help="IoU thresholds (coco: replaces .50:.05:.95)",
+    )
+    parser.add_argument("--out", type=Path, default=None, help="write the summary numbers as JSON")
+    parser.set_defaults(func=cmd_evaluate)

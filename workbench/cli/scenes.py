@@ -1,0 +1,142 @@
+"""``workbench info``, ``workbench import`` (ScanNet, TUM RGB-D, COLMAP into a scene
+folder) and ``workbench recipe`` (a procedural scene)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import data_recipes
+from workbench.cli.common import (
+    COUNT,
+    POSITIVE,
+    _check_record,
+    _media,
+    _number,
+    _write_recording,
+    say,
+    step,
+)
+from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.colmap import read_colmap_model
+from workbench.dataio.scannet import read_scannet
+from workbench.dataio.scene_folder import describe, read_scene, write_scene
+from workbench.dataio.tum import read_tum_rgbd
+from workbench.pipelines.rgbd import mesh_from_depth
+from workbench.sfm.tsdf import TsdfConfig
+
+IMPORT_FORMATS = ("scannet", "tum", "colmap")
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+
+    print(describe(read_scene(args.scene)))
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+
+    src = Path(args.src)
+    if args.mesh != "none" and args.format != "tum":
+        raise ValueError(f"--mesh {args.mesh} is for RGB-D sequences (tum), not {args.format}")
+    if args.format == "scannet":
+        scene = read_scannet(src, frame_step=args.frame_step)
+    elif args.format == "tum":
+        scene = read_tum_rgbd(src, only_existing_images=True)
+        if args.mesh == "tsdf":
+            config = TsdfConfig(voxel_length=args.voxel, depth_trunc=args.depth_trunc,
+                                frame_step=args.frame_step)  # fmt: skip
+            with step(
+                f"TSDF fusion of {len(scene.frames)} depth frames ({args.voxel * 100:g} cm voxels)"
+            ):
+                scene = mesh_from_depth(scene, config, progress=not args.quiet)
+    else:
+        scene = read_colmap_model(src).to_scene(args.name or src.name, image_root=args.images)
+    inputs = [src] + ([args.images] if getattr(args, "images", None) else [])
+    _check_record(args.record, inputs + [args.out])
+    out = write_scene(scene, args.out, inputs=inputs)
+    print(describe(scene))
+    say(f"wrote {out}")
+    if args.record:
+        from workbench.viz import record_scene  # rerun: loaded only when recording
+
+        scene = read_scene(out)
+        _write_recording(
+            args.record, inputs + [out], lambda path: record_scene(scene, path, _media(scene))
+        )
+    return 0
+
+
+def cmd_recipe(args: argparse.Namespace) -> int:
+
+    check_output_dir(args.out, "scene")
+    _check_record(args.record, [args.out])
+    start = time.perf_counter()
+    out = data_recipes.run(
+        args.name, args.out, preset=args.preset, seed=args.seed, progress=not args.quiet
+    )
+    scene = read_scene(out)
+    print(describe(scene))
+    say(f"wrote {out} in {time.perf_counter() - start:.1f} s")
+    if args.record:
+        from workbench.viz import record_scene  # rerun: loaded only when recording
+
+        _write_recording(args.record, [out], lambda path: record_scene(scene, path, _media(scene)))
+    return 0
+
+
+def add_info(parser) -> None:
+    """``workbench info SCENE``."""
+    parser.add_argument("scene", type=Path, help="scene folder")
+    parser.set_defaults(func=cmd_info)
+
+
+def add_import(parser) -> None:
+    """``workbench import FORMAT SRC --out SCENE``."""
+    parser.add_argument("format", choices=IMPORT_FORMATS)
+    parser.add_argument("src", type=Path, help="scan / sequence / sparse-model folder")
+    parser.add_argument("--out", type=Path, required=True, help="scene folder to write")
+    parser.add_argument(
+        "--frame-step",
+        type=COUNT,
+        default=1,
+        help="ScanNet: keep every N-th frame; TUM --mesh tsdf: fuse every N-th frame",
+    )
+    parser.add_argument(
+        "--mesh",
+        choices=("none", "tsdf"),
+        default="none",
+        help="TUM: fuse the depth frames into a mesh (Open3D's scalable TSDF volume)",
+    )
+    parser.add_argument("--voxel", type=POSITIVE, default=0.01, help="--mesh tsdf: voxel size (m)")
+    parser.add_argument(
+        "--depth-trunc", type=POSITIVE, default=4.0, help="--mesh tsdf: farthest depth fused (m)"
+    )
+    parser.add_argument("--name", default=None, help="COLMAP: scene name (default: folder name)")
+    parser.add_argument(
+        "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"
+    )
+    parser.add_argument(
+        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
+    )
+    parser.set_defaults(func=cmd_import)
+
+
+def add_recipe(parser) -> None:
+    """``workbench recipe NAME --out DIR``."""
+    parser.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd", "harbour"))
+    parser.add_argument(
+        "--preset",
+        choices=("tiny", "default", "train"),
+        default="default",
+        help="scene size (train: the harbour's MultiBin training data)",
+    )
+    parser.add_argument("--seed", type=_number(int, minimum=0), default=0, help="random seed")
+    parser.add_argument(
+        "--out", type=Path, required=True, help="scene folder to write (replaced atomically)"
+    )
+    parser.add_argument(
+        "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
+    )
+    parser.set_defaults(func=cmd_recipe)
