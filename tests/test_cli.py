@@ -187,3 +187,23 @@ def test_quiet_silences_messages_but_not_results(tmp_path, capsys):
     quiet = capsys.readouterr()
     assert "wrote" in loud.err and quiet.err == ""
     assert quiet.out == loud.out and "AP50" in quiet.out
+
+
+def test_reconstruct_config_from_the_file_the_preset_and_the_flags(tmp_path):
+    """--config reaches nested fields (colmap, two_view); --preset paper replaces the
+    two-view settings, and the flags given go on top of both."""
+    from dataclasses import replace
+
+    from workbench.cli import build_parser
+    from workbench.cli.sfm import reconstruct_config
+    from workbench.sfm.two_view import TwoViewConfig
+
+    (tmp_path / "c.json").write_text(json.dumps({"backend": "pycolmap", "colmap": {"max_features": 500}, "two_view": {"ratio": 0.6}}))  # fmt: skip
+    base = ["reconstruct", "a.png", "b.png", "--camera", "c.json", "--out", "o", "--config", str(tmp_path / "c.json")]  # fmt: skip
+    parser = build_parser("reconstruct")
+    config = reconstruct_config(parser.parse_args([*base, "--ransac-px", "2"]))
+    assert config.backend == "pycolmap" and config.colmap.max_features == 500
+    assert config.two_view.ratio == 0.6 and config.two_view.ransac_px == 2.0
+    config = reconstruct_config(parser.parse_args([*base, "--preset", "paper", "--ratio", "0.7"]))
+    assert config.two_view == replace(TwoViewConfig.paper(), ratio=0.7)
+    assert config.colmap.max_features == 500

@@ -12,6 +12,7 @@ import pytest
 import data_recipes
 from workbench.cli import main
 from workbench.dataio.scene_folder import read_scene
+from workbench.lift import mono_frame
 from workbench.pipelines import mono3d, mono3d_eval
 from workbench.pipelines.scene_inputs import oracle_detections
 from workbench.transforms import wrap_angle
@@ -143,7 +144,7 @@ def test_a_distorted_camera_is_undistorted_before_the_constraint(tmp_path):
     # The distorted box's corners and side midpoints, undistorted, bound the pinhole box
     # approximately (a straight box edge is curved in the image): about 1 % of the range.
     assert np.median(error / range_) < 0.03
-    distorted = mono3d.undistorted_boxes(scene.frames[0].camera, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # fmt: skip
+    distorted = mono_frame.undistorted_boxes(scene.frames[0].camera, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # fmt: skip
     assert not np.allclose(distorted, ok[["x1", "y1", "x2", "y2"]].to_numpy())  # it did undistort
 
 

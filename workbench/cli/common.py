@@ -253,10 +253,11 @@ def _config_default_value(match: re.Match) -> str:
     return str(value)
 
 
-def workflow_config(args: argparse.Namespace, cls, flags: dict[str, str]):
+def workflow_config(args: argparse.Namespace, cls, flags: dict[str, str], base=None):
     """The run's config: --config's JSON (every field of ``cls`` reachable), then each flag
     that was given (``flags``: dotted field -> argument name; None means not given) on top.
-    A bad file, key or value is a DataFormatError naming --config's file or the flag."""
+    ``base(config) -> config`` goes between the two (a preset the flags refine). A bad file,
+    key or value is a DataFormatError naming --config's file or the flag."""
     from workbench.config import from_dict, with_overrides
     from workbench.dataio.errors import DataFormatError, read_json
 
@@ -269,6 +270,8 @@ def workflow_config(args: argparse.Namespace, cls, flags: dict[str, str]):
         config = from_dict(cls, data)
     except (TypeError, ValueError) as err:
         raise DataFormatError(args.config, f"not a {cls.__name__}: {err}") from err
+    if base is not None:
+        config = base(config)
     given = {field: getattr(args, name) for field, name in flags.items()}
     given = {field: value for field, value in given.items() if value is not None}
     try:

@@ -13,9 +13,12 @@ from workbench.cli.common import (
     _check_record,
     _number,
     _write_recording,
+    add_config_option,
+    config_default,
     progress_of,
     say,
     step,
+    workflow_config,
 )
 from workbench.dataio.atomic import check_output_file, owned_file
 from workbench.dataio.camera_file import camera_json_text, is_camera_file, opencv_yaml_text
@@ -81,24 +84,32 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _two_view_config(args: argparse.Namespace):
+RECONSTRUCT_FLAGS = {
+    "backend": "backend", "baseline": "baseline", "known_length": "known_length",
+    "two_view.median_kernel": "median", "two_view.gaussian_kernel": "gaussian",
+    "two_view.detector": "detector", "two_view.descriptor": "descriptor",
+    "two_view.fast_threshold": "fast_threshold", "two_view.essential": "essential",
+    "two_view.ratio": "ratio", "two_view.ransac_px": "ransac_px",
+}  # fmt: skip
 
-    config = TwoViewConfig.paper() if args.preset == "paper" else TwoViewConfig()
-    changes = {
-        "median_kernel": args.median, "gaussian_kernel": args.gaussian,
-        "detector": args.detector, "descriptor": args.descriptor,
-        "fast_threshold": args.fast_threshold, "essential": args.essential,
-        "ratio": args.ratio, "ransac_px": args.ransac_px,
-    }  # fmt: skip
-    return dataclasses.replace(config, **{k: v for k, v in changes.items() if v is not None})
+
+def reconstruct_config(args: argparse.Namespace):
+    """The run's ReconstructConfig: --config's fields, --preset paper's two-view settings,
+    then the flags given."""
+    if args.known_length:
+        args.known_length = tuple(args.known_length)
+
+    def preset(config):
+        if args.preset == "paper":
+            return dataclasses.replace(config, two_view=TwoViewConfig.paper())
+        return config
+
+    return workflow_config(args, ReconstructConfig, RECONSTRUCT_FLAGS, base=preset)
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
 
-    known = tuple(args.known_length) if args.known_length else None
-    config = ReconstructConfig(
-        args.backend, _two_view_config(args), baseline=args.baseline, known_length=known
-    )
+    config = reconstruct_config(args)
     inputs = list(args.images) + [args.camera]
     _check_record(args.record, inputs + [args.out])
     result, images = main(
@@ -145,8 +156,9 @@ def add_reconstruct(parser) -> None:
     parser.add_argument("images", nargs="+", type=Path, help="images (two_view: exactly two)")
     parser.add_argument("--camera", type=Path, required=True, help="camera.json or OpenCV YAML")
     parser.add_argument("--out", type=Path, required=True, help="scene folder to write")
-    parser.add_argument("--backend", choices=("two_view", "pycolmap"), default="two_view",
-                    help="the SfM paper's two-view pipeline or COLMAP's incremental mapping")  # fmt: skip
+    parser.add_argument("--backend", choices=("two_view", "pycolmap"), default=None,
+                    help="the SfM paper's two-view pipeline or COLMAP's incremental mapping"
+                    + config_default("workbench.pipelines.reconstruct", "ReconstructConfig", "backend"))  # fmt: skip
     parser.add_argument("--baseline", type=POSITIVE, default=None,
                     help="metres between the first two cameras (default: arbitrary scale)")  # fmt: skip
     parser.add_argument("--known-length", type=float, nargs=5, default=None,
@@ -158,7 +170,10 @@ def add_reconstruct(parser) -> None:
     parser.add_argument("--classes", nargs="+", default=(), metavar="NAME",
                     help="the scene's classes, in the order of the detector's category ids")  # fmt: skip
     parser.add_argument("--preset", choices=("default", "paper"), default="default",
-                    help="two_view settings: measured best, or the paper's pipeline")  # fmt: skip
+                    help="two_view settings: measured best (or --config's), or the paper's pipeline")  # fmt: skip
+    add_config_option(
+        parser, "ReconstructConfig (backend, two_view, colmap, baseline, known_length)"
+    )
     odd = _number(int, minimum=0)
     parser.add_argument("--median", type=odd, default=None, help="median filter size (0: off)")
     parser.add_argument("--gaussian", type=odd, default=None, help="Gaussian filter size (0: off)")

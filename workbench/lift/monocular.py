@@ -368,3 +368,9 @@ def upright_from_camera_boxes(
 def pinhole_projection(K: np.ndarray) -> np.ndarray:
     """P = K [I | 0] (3, 4): the camera frame is the solver's frame."""
     return np.hstack([np.asarray(K, dtype=np.float64), np.zeros((3, 1))])
+
+
+def box_centre_columns(boxes: np.ndarray) -> np.ndarray:
+    """(N, 4) boxes -> (N,) the column of each box's centre (the ray of Eq. 3.13)."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    return (boxes[:, 0] + boxes[:, 2]) / 2

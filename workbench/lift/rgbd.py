@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from workbench.camera import project, undistort_pixels
 from workbench.labels.fitting import FitConfig, fit_upright
@@ -377,3 +378,69 @@ def decode_box(anchor: Box3D, encoding: np.ndarray) -> Box3D:
     side = float(anchor.size[0])
     centre = anchor.center + anchor.R @ (encoding[:3] * side)
     return Box3D(centre, np.clip(encoding[3:] * side, 0.0, None), anchor.R)
+
+
+@dataclass(frozen=True)
+class FrameLift:
+    """One frame's lifting: the table rows (LIFTED_COLUMNS), the anchor cubes (None where
+    refused) and the carving of the valid ones (for recordings and the notebook)."""
+
+    table: pd.DataFrame
+    anchor_boxes: list[Box3D | None]
+    carving: Carving | None
+
+
+def lift_detections(
+    camera: Camera,
+    detections: pd.DataFrame,
+    depth: np.ndarray,
+    color: np.ndarray | None,
+    config: RgbdLiftConfig,
+    lifting: str = "geometric",
+    refiner=None,
+) -> FrameLift:
+    """One frame's detections (rows of a detection table) lifted to world boxes: the
+    frustum anchors (Eq. 1-3), then for ``lifting`` "anchor" the raw cubes, "geometric" the
+    carved voxels' box, "learned" ``refiner(carving, anchor_boxes, labels) -> list[Box3D]``.
+    ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's input) or None."""
+    c = config
+    b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
+    anchors = frustum_anchors(b2, depth, camera, None, c.min_depth_pixels, c.border_px)
+    T = camera.T_world_from_cam
+    cubes = anchor_boxes_world(anchors, T)
+    ok = np.flatnonzero(anchors.valid)
+    valid_cubes = [cubes[i] for i in ok]
+    reason = anchors.reason.copy()
+    boxes: list[Box3D | None] = list(cubes)
+    carving = None
+    if len(ok) and lifting != "anchor":
+        # The learned refinement reads grids of the size it was trained on.
+        grid = getattr(refiner, "grid_size", c.grid_size) if lifting == "learned" else c.grid_size  # fmt: skip
+        carving = carve(
+            valid_cubes, depth, camera, color, b2[ok], None, grid, c.surface_band_voxels
+        )
+        if lifting == "geometric":
+            fitted, why = geometric_boxes(
+                valid_cubes, carving, c.box_fit, c.min_occupied_voxels, c.robust_fraction
+            )
+        else:
+            if refiner is None:
+                raise ValueError("lifting 'learned' needs a trained refiner (--refine DIR)")
+            fitted = refiner(carving, valid_cubes, detections["class"].to_numpy()[ok])
+            why = np.full(len(ok), "", dtype=object)
+        for k, i in enumerate(ok):
+            boxes[i] = fitted[k]
+            reason[i] = why[k]
+    centre_world = anchors.center_cam @ T[:3, :3].T + T[:3, 3]
+    rows = detections[["det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2"]].copy()
+    rows["anchor_x"], rows["anchor_y"], rows["anchor_z"] = centre_world.T
+    rows["anchor_side"] = anchors.side
+    rows["n_depth_pixels"] = anchors.n_pixels
+    values = np.full((len(rows), 7), np.nan)
+    for i, b in enumerate(boxes):
+        if b is not None:
+            values[i] = [*b.center, *b.size, b.yaw]
+    for k, name in enumerate(("cx", "cy", "cz", "sx", "sy", "sz", "yaw")):
+        rows[name] = values[:, k]
+    rows["reason"] = reason.astype(str)
+    return FrameLift(rows.reset_index(drop=True), cubes, carving)

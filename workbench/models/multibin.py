@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -213,6 +214,15 @@ class MultiBinSamples:
     def __len__(self) -> int:
         return len(self.labels)
 
+    @classmethod
+    def concat(cls, parts: list[MultiBinSamples]) -> MultiBinSamples:
+        """One sample set from several scenes'."""
+        return cls(
+            np.concatenate([p.crops for p in parts]), np.concatenate([p.labels for p in parts]),
+            np.concatenate([p.alpha for p in parts]), np.concatenate([p.hwl for p in parts]),
+            np.concatenate([p.boxes for p in parts]), [s for p in parts for s in p.source],
+        )  # fmt: skip
+
 
 def predict(model: MultiBinNet, crops: np.ndarray, labels, boxes: np.ndarray, batch_size: int = 64):  # fmt: skip
     """(N, S, S, 3) uint8 crops, their classes and 2D boxes (N, 4) -> (alpha (N,), hwl
@@ -238,3 +248,18 @@ def predict(model: MultiBinNet, crops: np.ndarray, labels, boxes: np.ndarray, ba
     if not alphas:
         return np.zeros(0), np.zeros((0, 3)), np.zeros((0, model.config.n_bins))
     return np.concatenate(alphas), np.maximum(np.concatenate(dims), 1e-3), np.concatenate(confs)
+
+
+def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int) -> np.ndarray:
+    """(H, W, 3) image, (N, 4) boxes (outer pixel edges) -> (N, size, size, 3) uint8 crops,
+    each box's pixels resized to the square (its aspect ratio is not kept, as Deep3DBox)."""
+
+    height, width = image.shape[:2]
+    out = np.zeros((len(boxes), size, size, 3), np.uint8)
+    for i, (x1, y1, x2, y2) in enumerate(np.asarray(boxes, dtype=np.float64).reshape(-1, 4)):
+        c1, r1 = max(int(np.floor(x1 + 0.5)), 0), max(int(np.floor(y1 + 0.5)), 0)
+        c2, r2 = min(int(np.ceil(x2 - 0.5)), width - 1), min(int(np.ceil(y2 - 0.5)), height - 1)
+        if c2 < c1 or r2 < r1:
+            continue
+        out[i] = cv2.resize(image[r1 : r2 + 1, c1 : c2 + 1], (size, size), interpolation=cv2.INTER_AREA)  # fmt: skip
+    return out

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from workbench.boxes import iou_3d_upright
 from workbench.lift.rgbd import FREE, OCCUPIED, UNKNOWN
 from workbench.models.data import one_hot
 
@@ -141,6 +142,16 @@ class RefineSamples:
     def __len__(self) -> int:
         return len(self.labels)
 
+    @classmethod
+    def concat(cls, parts: list[RefineSamples]) -> RefineSamples:
+        """One sample set from several scenes'."""
+        return cls(
+            np.concatenate([p.state for p in parts]), np.concatenate([p.rgb for p in parts]),
+            np.concatenate([p.labels for p in parts]), np.concatenate([p.targets for p in parts]),
+            np.concatenate([p.anchors for p in parts]), np.concatenate([p.truth for p in parts]),
+            [s for p in parts for s in p.source],
+        )  # fmt: skip
+
 
 def predict_encodings(
     model: VoxelRefiner, state: np.ndarray, rgb: np.ndarray, labels, batch_size: int = 64
@@ -155,3 +166,14 @@ def predict_encodings(
             hot = torch.from_numpy(one_hot(labels[start : start + batch_size], model.config.classes))  # fmt: skip
             out.append(model(grids.to(device), hot.to(device)).cpu().double().numpy())
     return np.concatenate(out) if out else np.zeros((0, 6))
+
+
+def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
+    """(N,) IoU_vol of the boxes decoded from ``encodings`` with the samples' true boxes."""
+    a = samples.anchors
+    offset = encodings[:, :3] * a[:, 3:4]  # in the anchor's axes (x forward, y left, z up)
+    c, s = np.cos(a[:, 4]), np.sin(a[:, 4])
+    centre = a[:, :3] + np.column_stack([c * offset[:, 0] - s * offset[:, 1], s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])  # fmt: skip
+    size = np.clip(encodings[:, 3:] * a[:, 3:4], 1e-6, None)
+    t = samples.truth
+    return iou_3d_upright(centre, size, a[:, 4], t[:, :3], t[:, 3:6], t[:, 6])

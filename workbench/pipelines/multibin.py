@@ -16,7 +16,6 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -56,27 +55,6 @@ from workbench.transforms import invert_pose
 TASK = "multibin"
 
 
-def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int) -> np.ndarray:
-    """(H, W, 3) image, (N, 4) boxes (outer pixel edges) -> (N, size, size, 3) uint8 crops,
-    each box's pixels resized to the square (its aspect ratio is not kept, as Deep3DBox)."""
-
-    height, width = image.shape[:2]
-    out = np.zeros((len(boxes), size, size, 3), np.uint8)
-    for i, (x1, y1, x2, y2) in enumerate(np.asarray(boxes, dtype=np.float64).reshape(-1, 4)):
-        c1, r1 = max(int(np.floor(x1 + 0.5)), 0), max(int(np.floor(y1 + 0.5)), 0)
-        c2, r2 = min(int(np.ceil(x2 - 0.5)), width - 1), min(int(np.ceil(y2 - 0.5)), height - 1)
-        if c2 < c1 or r2 < r1:
-            continue
-        out[i] = cv2.resize(image[r1 : r2 + 1, c1 : c2 + 1], (size, size), interpolation=cv2.INTER_AREA)  # fmt: skip
-    return out
-
-
-def box_centre_columns(boxes: np.ndarray) -> np.ndarray:
-    """(N, 4) boxes -> (N,) the column of each box's centre (the ray of Eq. 3.13)."""
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    return (boxes[:, 0] + boxes[:, 2]) / 2
-
-
 def multibin_samples(scene_dir: Path, config: mb.MultiBinConfig, progress: bool = False) -> mb.MultiBinSamples:  # fmt: skip
     """Crops and targets of the fully visible objects in every ``config.frame_step``-th frame
     of a generated scene (see the module docstring)."""
@@ -114,28 +92,19 @@ def multibin_samples(scene_dir: Path, config: mb.MultiBinConfig, progress: bool 
                 hwl, _, ry = mono.camera_boxes_from_upright(world.center, world.size, [world.yaw], T_cam)  # fmt: skip
                 keep.append(i)
                 labels.append(str(rows["class"].iloc[i]))
-                alphas.append(mono.local_yaw(ry, box_centre_columns(b), mono.pinhole_projection(K.K))[0])  # fmt: skip
+                alphas.append(mono.local_yaw(ry, mono.box_centre_columns(b), mono.pinhole_projection(K.K))[0])  # fmt: skip
                 dims.append(hwl[0])
                 kept_boxes.append(b)
                 source.append((scene.name, int(frame.frame_id), int(object_id)))
         if keep:
             image = read_color(frame_image_path(scene, frame, "color"))
-            crops.append(crop_boxes(image, boxes[keep], config.crop_size))
+            crops.append(mb.crop_boxes(image, boxes[keep], config.crop_size))
     S = config.crop_size
     return mb.MultiBinSamples(
         np.concatenate(crops) if crops else np.zeros((0, S, S, 3), np.uint8),
         np.array(labels, dtype=object), np.array(alphas, dtype=np.float64),
         np.array(dims, dtype=np.float64).reshape(-1, 3),
         np.array(kept_boxes, dtype=np.float64).reshape(-1, 4), source,
-    )  # fmt: skip
-
-
-def concat_samples(parts: list[mb.MultiBinSamples]) -> mb.MultiBinSamples:
-    """One sample set from several scenes'."""
-    return mb.MultiBinSamples(
-        np.concatenate([p.crops for p in parts]), np.concatenate([p.labels for p in parts]),
-        np.concatenate([p.alpha for p in parts]), np.concatenate([p.hwl for p in parts]),
-        np.concatenate([p.boxes for p in parts]), [s for p in parts for s in p.source],
     )  # fmt: skip
 
 
@@ -174,11 +143,11 @@ def train_multibin(
     config = config or mb.MultiBinConfig()
     inputs = check_split(train_paths, validation_paths, out_dir)
     device = configure_torch(config.threads, config.device)
-    train = concat_samples([multibin_samples(p, config, progress) for p in train_paths])
+    train = mb.MultiBinSamples.concat([multibin_samples(p, config, progress) for p in train_paths])
     if not len(train):
         raise ValueError(f"{train_paths[0]}: no fully visible objects to train on")
     validation = (
-        concat_samples([multibin_samples(p, config, progress) for p in validation_paths])
+        mb.MultiBinSamples.concat([multibin_samples(p, config, progress) for p in validation_paths])
         if validation_paths else None
     )  # fmt: skip
     if not config.classes:
@@ -247,7 +216,7 @@ class MultiBinEstimator:
         self.model = model.eval()
 
     def __call__(self, image: np.ndarray, boxes: np.ndarray, classes, frame=None):
-        crops = crop_boxes(image, boxes, self.model.config.crop_size)
+        crops = mb.crop_boxes(image, boxes, self.model.config.crop_size)
         return mb.predict(self.model, crops, classes, boxes)
 
 

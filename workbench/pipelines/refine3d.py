@@ -19,7 +19,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from workbench.boxes import iou_3d_upright
 from workbench.config import from_dict
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
@@ -30,6 +29,7 @@ from workbench.models.refine3d import (
     Refine3DConfig,
     RefineSamples,
     VoxelRefiner,
+    decoded_iou,
     flip_left_right,
     grid_channels,
     one_hot,
@@ -119,27 +119,6 @@ def refine_samples(
     )
 
 
-def concat_samples(parts: list[RefineSamples]) -> RefineSamples:
-    """One sample set from several scenes'."""
-    return RefineSamples(
-        np.concatenate([p.state for p in parts]), np.concatenate([p.rgb for p in parts]),
-        np.concatenate([p.labels for p in parts]), np.concatenate([p.targets for p in parts]),
-        np.concatenate([p.anchors for p in parts]), np.concatenate([p.truth for p in parts]),
-        [s for p in parts for s in p.source],
-    )  # fmt: skip
-
-
-def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
-    """(N,) IoU_vol of the boxes decoded from ``encodings`` with the samples' true boxes."""
-    a = samples.anchors
-    offset = encodings[:, :3] * a[:, 3:4]  # in the anchor's axes (x forward, y left, z up)
-    c, s = np.cos(a[:, 4]), np.sin(a[:, 4])
-    centre = a[:, :3] + np.column_stack([c * offset[:, 0] - s * offset[:, 1], s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])  # fmt: skip
-    size = np.clip(encodings[:, 3:] * a[:, 3:4], 1e-6, None)
-    t = samples.truth
-    return iou_3d_upright(centre, size, a[:, 4], t[:, :3], t[:, 3:6], t[:, 6])
-
-
 @dataclass(frozen=True)
 class RefineTrainResult:
     """The trained model, the epochs' reports and the manifest written."""
@@ -164,11 +143,13 @@ def train_refiner(
     config = config or Refine3DConfig()
     inputs = check_split(train_paths, validation_paths, out_dir)
     device = configure_torch(config.threads, config.device)
-    train = concat_samples([refine_samples(p, config, progress=progress) for p in train_paths])
+    train = RefineSamples.concat(
+        [refine_samples(p, config, progress=progress) for p in train_paths]
+    )
     if not len(train):
         raise ValueError(f"{train_paths[0]}: no detections with depth to train on")
     validation = (
-        concat_samples([refine_samples(p, config, progress=progress) for p in validation_paths])
+        RefineSamples.concat([refine_samples(p, config, progress=progress) for p in validation_paths])
         if validation_paths else None
     )  # fmt: skip
     if not config.classes:

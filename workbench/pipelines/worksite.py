@@ -79,16 +79,6 @@ class WorksiteConfig:
 
 
 @dataclass(frozen=True)
-class FrameLift:
-    """One frame's lifting: the table rows (LIFTED_COLUMNS), the anchor cubes (None where
-    refused) and the carving of the valid ones (for recordings and the notebook)."""
-
-    table: pd.DataFrame
-    anchor_boxes: list[Box3D | None]
-    carving: rgbd.Carving | None
-
-
-@dataclass(frozen=True)
 class WorksiteResult:
     """Per-detection lifting (``lifted``), per-frame live tracks, the model, its events, the
     summary (counts, precision / recall / F1) and the per-class evaluation."""
@@ -109,60 +99,20 @@ def lift_frame(
     refiner: Callable | None = None,
     depth: np.ndarray | None = None,
     color: np.ndarray | None = None,
-) -> FrameLift:
-    """Lift one frame's detections (rows of a detection table) to world boxes.
+) -> rgbd.FrameLift:
+    """``lift.rgbd.lift_detections`` on one frame of the scene folder: its depth (and
+    colour, for the learned refinement) read from the folder unless given.
 
     ``refiner(carving, anchor_boxes, labels) -> list[Box3D]`` is the learned refinement
-    (``lifting="learned"``). The frame's depth (and colour, for the refiner) are read from
-    the scene folder unless given.
+    (``lifting="learned"``).
     """
-    c = config.lift
     if depth is None:
         depth, _ = read_frame_images(scene, frame)
     if depth is None:
         raise ValueError(f"{scene.root}: frame {frame.frame_id} has no depth image")
     if color is None and config.lifting == "learned" and frame.color_path:
         color = read_color(frame_image_path(scene, frame, "color"))
-    b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
-    anchors = rgbd.frustum_anchors(b2, depth, frame.camera, None, c.min_depth_pixels, c.border_px)
-    T = frame.camera.T_world_from_cam
-    cubes = rgbd.anchor_boxes_world(anchors, T)
-    ok = np.flatnonzero(anchors.valid)
-    valid_cubes = [cubes[i] for i in ok]
-    reason = anchors.reason.copy()
-    boxes: list[Box3D | None] = list(cubes)
-    carving = None
-    if len(ok) and config.lifting != "anchor":
-        # The learned refinement reads grids of the size it was trained on.
-        grid = getattr(refiner, "grid_size", c.grid_size) if config.lifting == "learned" else c.grid_size  # fmt: skip
-        carving = rgbd.carve(
-            valid_cubes, depth, frame.camera, color, b2[ok], None, grid, c.surface_band_voxels
-        )
-        if config.lifting == "geometric":
-            fitted, why = rgbd.geometric_boxes(
-                valid_cubes, carving, c.box_fit, c.min_occupied_voxels, c.robust_fraction
-            )
-        else:
-            if refiner is None:
-                raise ValueError("lifting 'learned' needs a trained refiner (--refine DIR)")
-            fitted = refiner(carving, valid_cubes, detections["class"].to_numpy()[ok])
-            why = np.full(len(ok), "", dtype=object)
-        for k, i in enumerate(ok):
-            boxes[i] = fitted[k]
-            reason[i] = why[k]
-    centre_world = anchors.center_cam @ T[:3, :3].T + T[:3, 3]
-    rows = detections[["det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2"]].copy()
-    rows["anchor_x"], rows["anchor_y"], rows["anchor_z"] = centre_world.T
-    rows["anchor_side"] = anchors.side
-    rows["n_depth_pixels"] = anchors.n_pixels
-    values = np.full((len(rows), 7), np.nan)
-    for i, b in enumerate(boxes):
-        if b is not None:
-            values[i] = [*b.center, *b.size, b.yaw]
-    for k, name in enumerate(("cx", "cy", "cz", "sx", "sy", "sz", "yaw")):
-        rows[name] = values[:, k]
-    rows["reason"] = reason.astype(str)
-    return FrameLift(rows.reset_index(drop=True), cubes, carving)
+    return rgbd.lift_detections(frame.camera, detections, depth, color, config.lift, config.lifting, refiner)  # fmt: skip
 
 
 def run_worksite(
