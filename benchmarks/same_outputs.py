@@ -1,11 +1,13 @@
 """Are the outputs of `workbench labels`, `backproject` (every method), `worksite`,
-`mono3d` (camera only and with the lidar) and `localize` on the tiny presets byte-identical
-between two revisions? Runs the command line of each revision (a git worktree of ``--base``,
-and this checkout) on the same recipe scenes, with the same small models trained once by
-this checkout, in separate processes, and compares every output file by SHA-256.
+`mono3d` (camera only and with the lidar), `localize` and `train` (all four models) on the
+tiny presets byte-identical between two revisions? Runs the command line of each revision
+(a git worktree of ``--base``, and this checkout) on the same recipe scenes, in separate
+processes, and compares every output file by SHA-256; the workflows read the same small
+models, trained once by this checkout, and each revision trains its own small models too.
 manifest.json is compared without the fields that name the machine (``scene_dir``,
-``versions``) and the per-file hashes (the files themselves are compared); summary.json
-without the run's speed (``frames_per_second``, ``seconds``).
+``versions``), the per-file hashes (the files themselves are compared) and the training
+time (``training_seconds``, each epoch's ``seconds`` and ``images_per_second``);
+summary.json without the run's speed (``frames_per_second``, ``seconds``).
 
     python benchmarks/same_outputs.py --base REV [--methods core dense faces faces_cc]
 """
@@ -29,6 +31,12 @@ SPEED_FIELDS = ("frames_per_second", "seconds")
 BACKBONE = {"stem_channels": 8, "pyramid_channels": 8}
 KEYPOINTS = {"epochs": 1, "batch_size": 4, "warmup_steps": 2, "input_scale": 1.0, "threads": 1,
              "keypoints": {"head_channels": 16, "backbone": {"widths": [8, 16, 16, 16], **BACKBONE}}}  # fmt: skip
+DETECTOR = {"epochs": 1, "batch_size": 4, "warmup_steps": 2, "threads": 1,
+            "detector": {"head_channels": 16, "backbone": {"widths": [8, 16, 16, 16], **BACKBONE}}}  # fmt: skip
+REFINE3D = {"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
+            "channels": [4, 8], "hidden": 16, "frame_step": 4}  # fmt: skip
+TIME_FIELDS = ("training_seconds",)
+EPOCH_TIME_FIELDS = ("seconds", "images_per_second")
 MULTIBIN = {"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "crop_size": 32,
             "dims_hidden": 16, "orientation_hidden": 16,
             "backbone": {"widths": [8, 8, 8, 8], "blocks": [1, 1, 1, 1], **BACKBONE}}  # fmt: skip
@@ -55,9 +63,13 @@ def fingerprint(folder: Path) -> dict[str, str]:
         data = path.read_bytes()
         if path.name == "manifest.json":
             manifest = json.loads(data)
-            for key in MACHINE_FIELDS:
+            for key in MACHINE_FIELDS + TIME_FIELDS:
                 manifest.pop(key, None)
-            data = json.dumps(manifest, sort_keys=True).encode()
+            for epoch in manifest.get("history", []):
+                for key in EPOCH_TIME_FIELDS:
+                    epoch.pop(key, None)
+            # the revision's own work folder (a model's training data) named alike
+            data = json.dumps(manifest, sort_keys=True).replace(str(folder.parent), "<work>").encode()  # fmt: skip
             MANIFESTS.setdefault(str(path), manifest)
         elif path.name == "summary.json":
             summary = json.loads(data)
@@ -121,6 +133,17 @@ def outputs(checkout: Path, scenes: dict[str, Path], models: dict[str, Path], wo
     for name, args in runs.items():
         workbench(checkout, *args, "--out", work / name, "--quiet")
         prints.update({f"{name}/{k}": v for k, v in fingerprint(work / name).items()})
+    trainings = {
+        "detector": [scenes["indoor_rooms"], DETECTOR],
+        "keypoints": [work / "labels" / "indoor_rooms", KEYPOINTS],
+        "refine3d": [scenes["worksite_rgbd"], REFINE3D],
+        "multibin": [scenes["harbour"], MULTIBIN],
+    }
+    for kind, (data, config) in trainings.items():
+        (work / f"{kind}.json").write_text(json.dumps(config))
+        out = work / f"train_{kind}"
+        workbench(checkout, "train", kind, data, "--out", out, "--config", work / f"{kind}.json", "--quiet")  # fmt: skip
+        prints.update({f"{out.name}/{k}": v for k, v in fingerprint(out).items()})
     return prints
 
 
