@@ -30,11 +30,11 @@ from workbench.detect.torch_detector import TorchDetector
 from workbench.models.augment import augment_batch
 from workbench.models.centernet import detection_loss
 from workbench.models.data import padded_size, resize_for_network, to_batch
+from workbench.models.optimisation import make_optimizer
 from workbench.models.train import (
     TrainConfig,
     _targets,
     build_model,
-    make_optimizer,
 )
 from workbench.pipelines.detection import detect_scene, load_detector, load_samples
 

@@ -123,7 +123,7 @@ def outputs(checkout: Path, scenes: dict[str, Path], models: dict[str, Path], wo
             "localize",
             scenes["indoor_rooms"],
             "--labels",
-            work / "labels" / "indoor_rooms",
+            label_folder(work / "labels", scenes["indoor_rooms"]),
             "--model",
             models["keypoints"],
             "--threads",
@@ -135,7 +135,7 @@ def outputs(checkout: Path, scenes: dict[str, Path], models: dict[str, Path], wo
         prints.update({f"{name}/{k}": v for k, v in fingerprint(work / name).items()})
     trainings = {
         "detector": [scenes["indoor_rooms"], DETECTOR],
-        "keypoints": [work / "labels" / "indoor_rooms", KEYPOINTS],
+        "keypoints": [label_folder(work / "labels", scenes["indoor_rooms"]), KEYPOINTS],
         "refine3d": [scenes["worksite_rgbd"], REFINE3D],
         "multibin": [scenes["harbour"], MULTIBIN],
     }

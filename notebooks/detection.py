@@ -65,14 +65,15 @@ def _(Path, data_recipes, mo, read_scene, scene_choice, tempfile):
 def _(Path, mo, model_choice, recipe, scene, tempfile, tiny_scene):
     from workbench.config import from_dict
     from workbench.models.train import TrainConfig
-    from workbench.pipelines.detection import detect_scene, load_detector, train
+    from workbench.pipelines import train
+    from workbench.pipelines.detection import detect_scene, load_detector
 
     if model_choice.value == "train a small one here":
         # One torch thread: beside the notebook server and a browser on a small machine, two
         # OpenMP threads contend and train 7x slower (measured on 2 cores).
         quick = from_dict(TrainConfig, {"epochs": 60, "batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "checkpoint_every": 60, "validate_every": 60, "threads": 1})
         model_dir = Path(tempfile.mkdtemp()) / "model"
-        train(quick, [tiny_scene(recipe, 0)], [], model_dir, progress=False)
+        train.main("detector", quick, [tiny_scene(recipe, 0)], [], model_dir)
     else:
         model_dir = Path(model_choice.value)
     try:

@@ -55,7 +55,8 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
     from workbench.models.backbone import BackboneConfig
     from workbench.models.keypoint_train import KeypointTrainConfig
     from workbench.models.keypoints import KeypointConfig
-    from workbench.pipelines.keypoints import load_keypoint_model, train_keypoint_model
+    from workbench.pipelines import train
+    from workbench.pipelines.keypoints import load_keypoint_model
 
     try:  # bad paths say why here, instead of blanking the cells below
         if scene_path.value.strip():
@@ -72,7 +73,7 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
         else:
             small = KeypointConfig(backbone=BackboneConfig(widths=(8, 16, 32, 32), stem_channels=8, pyramid_channels=16), head_channels=32)
             quick = KeypointTrainConfig(keypoints=small, epochs=10, batch_size=6, input_scale=1.0, warmup_steps=10, threads=2)
-            train_keypoint_model(quick, [labels_dir], [], root / "model", progress=False)
+            train.main("keypoints", quick, [labels_dir], [], root / "model")
             model, train_config = load_keypoint_model(root / "model")
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot read these inputs.** {error}"), kind="danger"))

@@ -13,10 +13,10 @@ from workbench.config import from_dict, to_dict
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.models import read_model, write_model
 from workbench.models.augment import AugmentConfig
+from workbench.models.optimisation import optimizer_tensors
 from workbench.models.train import (
     TrainConfig,
     evaluate_samples,
-    optimizer_tensors,
     train_detector,
 )
 

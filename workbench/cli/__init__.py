@@ -37,7 +37,7 @@ COMMANDS = {
     "labels": ("labels", "add_labels", "label scenes: boxes, 9 control points per frame, filters"),
     "backproject": ("backproject", "add_backproject", "lift 2D detections onto the mesh, merge across views, evaluate"),
     "evaluate": ("evaluate", "add_evaluate", "AP of COCO-format detections against COCO ground truth"),
-    "train": ("models", "add_train", "train a model on label datasets or scene folders"),
+    "train": ("train", "add_train", "train a model on label datasets or scene folders"),
     "localize": ("localisation", "add_localize", "camera poses from predicted control points + PnP"),
     "worksite": ("worksite", "add_worksite", "RGB-D lifting, tracking and building-model update"),
     "mono3d": ("mono3d", "add_mono3d", "monocular 3D boxes, camera only or fused with lidar"),

@@ -108,25 +108,6 @@ def _write_recording(path: Path, inputs, write) -> Path:
     return Path(path)
 
 
-@contextlib.contextmanager
-def training_recording(record: Path | None, inputs, metrics: str):
-    """The epoch callback of a training run: each epoch's losses and validation logged to
-    ``record`` (written atomically when the run ends), or None without --record."""
-    if not record:
-        yield None
-        return
-    from workbench.dataio.atomic import is_recording, owned_file
-    from workbench.viz.detection import TrainingRecorder  # rerun: loaded only when recording
-
-    with owned_file(record, inputs, is_recording, "--record", "rerun recording") as tmp:
-        recorder = TrainingRecorder(tmp, [], metrics=metrics)
-        try:
-            yield lambda report, _model: recorder.log_epoch(report.epoch, report.losses, report.validation)  # fmt: skip
-        finally:
-            recorder.close()
-    say(f"recording: {record}  (open with: rerun {record})")
-
-
 def _number(kind=float, minimum=None, maximum=None, above=None):
     """An argparse type: a finite number of ``kind`` within the given bounds."""
 
@@ -153,63 +134,6 @@ def _number(kind=float, minimum=None, maximum=None, above=None):
 UNIT = _number(float, 0.0, 1.0)
 POSITIVE = _number(float, above=0.0)
 COUNT = _number(int, minimum=1)
-
-
-def _train_config(args, config_from_dict=None):
-    """The run's training config: --config's JSON with --epochs, --device and --threads on top
-    (``config_from_dict``: the model's reader, the detector's by default)."""
-    import json
-
-    from workbench.config import to_dict
-    from workbench.dataio.errors import DataFormatError, read_json
-    from workbench.pipelines.detection import train_config_from_dict
-
-    config_from_dict = config_from_dict or train_config_from_dict
-
-    data = {}
-    if args.config:
-        data = read_json(args.config)
-        if not isinstance(data, dict):
-            raise DataFormatError(args.config, "a training config is a JSON object")
-    for key, value in (("epochs", args.epochs), ("device", args.device), ("threads", args.threads)):
-        if value is not None:
-            data[key] = value
-    try:
-        config = config_from_dict(data)
-    except ValueError as err:
-        raise DataFormatError(args.config or "--config", str(err)) from err
-    if config.epochs < 1:
-        raise DataFormatError(
-            args.config or "--epochs", f"epochs must be >= 1, got {config.epochs}"
-        )
-    json.dumps(to_dict(config))  # every field JSON-ready before any work
-    return config
-
-
-def training_split(args) -> tuple[list[Path], list[Path]]:
-    """(training, validation) data: --val, else the last DATA when there are several."""
-    data = list(args.data)
-    validation = list(args.val or [])
-    if not validation and len(data) >= 2:
-        validation = [data.pop()]
-        say(f"validation split by scene: {validation[0]} (the last DATA; --val to choose)")
-    elif not validation:
-        say("one DATA folder and no --val: training without a validation split")
-    return data, validation
-
-
-def add_training_options(parser: argparse.ArgumentParser, what: str) -> None:
-    """DATA..., --out, --val, --config, --epochs, --device, --threads, --resume, --record."""
-    parser.add_argument("data", nargs="+", type=Path, help=what)
-    parser.add_argument("--out", type=Path, required=True, help="model folder to write")
-    parser.add_argument("--val", nargs="+", type=Path, default=None,
-                        help="validation data (default: the last DATA when there are several)")  # fmt: skip
-    parser.add_argument("--config", type=Path, default=None, help="JSON with the config's fields")
-    parser.add_argument("--epochs", type=COUNT, default=None, help="default: the config's")
-    parser.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cpu")
-    parser.add_argument("--threads", type=COUNT, default=None, help="torch CPU threads")
-    parser.add_argument("--resume", action="store_true", help="go on from --out's last checkpoint")
-    parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
 
 
 def add_executor_options(parser: argparse.ArgumentParser, workers_help: str) -> None:

@@ -1,63 +1,27 @@
-"""The localisation commands: ``workbench train keypoints`` (the 9-keypoint network on label
-datasets) and ``workbench localize`` (a scene's cameras from one image each against its
-labelled room)."""
+"""``workbench localize``, the localisation thesis' workflow: a scene's cameras from one
+image each against its labelled room (the 9-keypoint network is trained by ``workbench
+train keypoints``)."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from workbench.cli.common import (
     POSITIVE,
     UNIT,
     _check_record,
-    _train_config,
     _write_recording,
     add_config_option,
     add_device_options,
-    add_training_options,
     config_default,
     detection_source,
     progress_of,
-    say,
-    training_recording,
-    training_split,
     workflow_config,
 )
-from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.pipelines import localisation
-from workbench.pipelines.keypoints import keypoint_config_from_dict, train_keypoint_model
-
-
-def cmd_train_keypoints(args: argparse.Namespace) -> int:
-
-    config = _train_config(args, keypoint_config_from_dict)
-    if args.no_symmetry:
-        config = dataclasses.replace(
-            config, keypoints=dataclasses.replace(config.keypoints, symmetry_aware=False)
-        )
-    data, validation = training_split(args)
-    inputs = data + validation
-    check_output_dir(args.out, "model", inputs)
-    _check_record(args.record, inputs + [args.out])
-    with training_recording(args.record, inputs + [args.out], "keypoints") as on_epoch:
-        result = train_keypoint_model(
-            config, data, validation, args.out, resume=args.resume, progress=not args.quiet,
-            on_epoch=on_epoch,
-        )  # fmt: skip
-    last = result.manifest.get("history", [{}])[-1]
-    say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
-    if last.get("validation"):
-        v = last["validation"]
-        print(
-            f"validation: 5-px accuracy {v['acc5_points']:.4f} (9 points), mean error "
-            f"{v['mean_px']:.2f} px, found {v['found']:.3f} of {int(v['n_objects'])} objects"
-        )
-    return 0
-
 
 LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.pnp.reprojection_px": "ransac_px"}
 
@@ -95,14 +59,6 @@ def cmd_localize(args: argparse.Namespace) -> int:
             lambda path: record_localisation(scene, run.labels, run.result, path, images),
         )  # fmt: skip
     return 0
-
-
-def add_train_keypoints(parser) -> None:
-    """``workbench train keypoints``."""
-    add_training_options(parser, "label datasets (workbench labels)")
-    parser.add_argument("--no-symmetry", action="store_true",
-                    help="plain point loss, no minimum over symmetric corner orders")  # fmt: skip
-    parser.set_defaults(func=cmd_train_keypoints)
 
 
 def add_localize(parser) -> None:

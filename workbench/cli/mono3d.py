@@ -1,6 +1,6 @@
-"""The ship thesis' commands: ``workbench train multibin`` (orientation and dimensions from
-crops of generated scenes) and ``workbench mono3d`` (2D detections -> MultiBin ->
-translation -> world boxes, camera only or fused with the lidar)."""
+"""``workbench mono3d``, the ship thesis' workflow: 2D detections -> MultiBin -> translation
+-> world boxes, camera only or fused with the lidar (MultiBin is trained by ``workbench
+train multibin``)."""
 
 from __future__ import annotations
 
@@ -11,48 +11,20 @@ from workbench.cli.common import (
     COUNT,
     UNIT,
     _check_record,
-    _train_config,
     _write_recording,
     add_config_option,
     add_device_options,
-    add_training_options,
     config_default,
     detection_source,
     progress_of,
-    say,
-    training_recording,
-    training_split,
     workflow_config,
 )
-from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.lidar import read_scan, read_scan_index
 from workbench.dataio.truth import read_truth_tracks
 from workbench.pipelines import mono3d
 from workbench.pipelines.mono3d import Mono3DConfig
-from workbench.pipelines.multibin import multibin_config_from_dict, train_multibin
-
-
-def cmd_train_multibin(args: argparse.Namespace) -> int:
-
-    config = _train_config(args, multibin_config_from_dict)
-    data, validation = training_split(args)
-    inputs = data + validation
-    check_output_dir(args.out, "model", inputs)
-    _check_record(args.record, inputs + [args.out])
-    with training_recording(args.record, inputs + [args.out], "multibin") as on_epoch:
-        result = train_multibin(
-            data, validation, args.out, config, resume=args.resume, progress=not args.quiet,
-            on_epoch=on_epoch,
-        )  # fmt: skip
-    say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs, {result.manifest['n_train_samples']} crops)")  # fmt: skip
-    last = result.manifest.get("history", [{}])[-1]
-    if last.get("validation"):
-        v = last["validation"]
-        print(f"validation: OS {v['OS']:.4f} (OE {v['OE_deg']:.1f} deg), median yaw error {v['median_error_deg']:.1f} deg, MSE_d {v['MSE_d']:.4f}")  # fmt: skip
-    return 0
-
 
 MONO3D_FLAGS = {
     "use_lidar": "use_lidar", "min_score": "min_score",
@@ -108,12 +80,6 @@ def _record(args, scene, result, inputs, use_lidar: bool) -> None:
         lambda path: record_mono3d(scene, result, path, args.record_frame_step, images,
                                    scans if use_lidar else None, truth),
     )  # fmt: skip
-
-
-def add_train_multibin(parser) -> None:
-    """``workbench train multibin``."""
-    add_training_options(parser, "generated scene folders with a level camera (with truth)")
-    parser.set_defaults(func=cmd_train_multibin)
 
 
 def add_mono3d(parser) -> None:

@@ -1,6 +1,6 @@
-"""The worksite commands: ``workbench train refine3d`` (the learned 3D refinement on generated
-RGB-D scenes) and ``workbench worksite`` (lifting, tracking and building-model update over an
-RGB-D sequence)."""
+"""``workbench worksite``, the worksite paper's workflow: lifting, tracking and
+building-model update over an RGB-D sequence (the learned 3D refinement is trained by
+``workbench train refine3d``)."""
 
 from __future__ import annotations
 
@@ -11,46 +11,18 @@ from workbench.cli.common import (
     COUNT,
     UNIT,
     _check_record,
-    _train_config,
     _write_recording,
     add_config_option,
     add_device_options,
-    add_training_options,
     config_default,
     detection_source,
     progress_of,
-    say,
-    training_recording,
-    training_split,
     workflow_config,
 )
-from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.pipelines import worksite as ws
-from workbench.pipelines.refine3d import refine_config_from_dict, train_refiner
 from workbench.pipelines.worksite import WorksiteConfig, seen_truth
-
-
-def cmd_train_refine3d(args: argparse.Namespace) -> int:
-
-    config = _train_config(args, refine_config_from_dict)
-    data, validation = training_split(args)
-    inputs = data + validation
-    check_output_dir(args.out, "model", inputs)
-    _check_record(args.record, inputs + [args.out])
-    with training_recording(args.record, inputs + [args.out], "refine3d") as on_epoch:
-        result = train_refiner(
-            data, validation, args.out, config, resume=args.resume, progress=not args.quiet,
-            on_epoch=on_epoch,
-        )  # fmt: skip
-    say(f"wrote {args.out} ({result.manifest.get('epochs_done', 0)} epochs)")
-    last = result.manifest.get("history", [{}])[-1]
-    if last.get("validation"):
-        v = last["validation"]
-        print(f"validation: mean IoU_vol {v['mean_iou']:.4f}, share above 0.5 {v['iou50']:.4f}")
-    return 0
-
 
 WORKSITE_FLAGS = {
     "lifting": "lifting", "tracking": "tracking", "merging": "merging", "min_score": "min_score",
@@ -110,13 +82,6 @@ def _record(args, run, config, inputs) -> None:
         args.record, inputs + [args.out],
         lambda path: record_worksite(scene, run.result, path, images, truth, args.record_frame_step),
     )  # fmt: skip
-
-
-def add_train_refine3d(parser) -> None:
-    """``workbench train refine3d``."""
-
-    add_training_options(parser, "generated RGB-D scene folders (with truth)")
-    parser.set_defaults(func=cmd_train_refine3d)
 
 
 def add_worksite(parser) -> None:

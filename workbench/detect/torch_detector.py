@@ -19,10 +19,10 @@ import torch
 from workbench.detection_table import DETECTION_COLUMNS
 from workbench.models.centernet import CenterNet
 from workbench.models.data import resize_for_network
+from workbench.models.optimisation import configure_torch
 from workbench.models.train import (
     TrainConfig,
     build_model,
-    configure_torch,
     detections_table,
     predict_samples,
 )

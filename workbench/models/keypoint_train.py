@@ -1,7 +1,7 @@
 """Training and inference of the 9-keypoint network (``models.keypoints``) on in-memory
 samples: frames at network scale with the 9 control points of every labelled object.
 
-``train_keypoints`` is the detector's loop (``models.train``: AdamW, warm-up and cosine
+``train_keypoints`` is the shared loop (``models.optimisation``: AdamW, warm-up and cosine
 schedule, seeded per epoch, a callback per epoch for checkpoints and recordings) with the
 thesis' loss. Augmentation is the detector's zoom / crop and colour jitter with the points
 moved by the same affine matrix; there is no flip, since a mirrored box has its corners in
@@ -34,8 +34,9 @@ from workbench.models.keypoints import (
     keypoint_loss,
     symmetric_orders,
 )
-from workbench.models.train import (
+from workbench.models.optimisation import (
     EpochReport,
+    Optimisation,
     configure_torch,
     load_optimizer_tensors,
     make_optimizer,
@@ -44,35 +45,23 @@ from workbench.models.train import (
 
 
 @dataclass(frozen=True)
-class KeypointTrainConfig:
-    """Everything a keypoint training run depends on (saved in the model's manifest).
+class KeypointTrainConfig(Optimisation):
+    """Everything a keypoint training run depends on (saved in the model's manifest): the
+    network, the augmentation (no flip), the input scale, the decoding's score and the
+    validation's match distance, with the shared optimisation (40 epochs, batch 8).
     ``input_scale`` 0.65 brings 640 x 480 frames to 416 x 312, the thesis' 416 wide."""
 
+    epochs: int = 40
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
     augment: AugmentConfig = field(default_factory=lambda: AugmentConfig(flip=0.0))
     input_scale: float = 0.65
-    epochs: int = 40
-    batch_size: int = 8
-    learning_rate: float = 2e-3
-    weight_decay: float = 1e-4
-    warmup_steps: int = 100
-    grad_clip: float = 10.0
-    seed: int = 0
-    threads: int = 2
-    device: str = "cpu"
     min_score: float = 0.1  # confidence x class probability of a decoded object
     match_px: float = 64.0  # a prediction's centre within this of a label's (frame pixels)
-    validate_every: int = 1
-    checkpoint_every: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "threads", "validate_every", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        super().__post_init__()
         if not 0 < self.input_scale <= 4:
             raise ValueError(f"input_scale must be in (0, 4], got {self.input_scale}")
-        if self.learning_rate <= 0:
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
         if self.augment.flip != 0:
             raise ValueError("augment.flip must be 0 for keypoints (a flip mirrors the corners)")
         if not 0 <= self.min_score < 1 or not self.match_px > 0:

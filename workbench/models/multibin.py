@@ -36,6 +36,7 @@ yaw, so it is given back as an input.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -43,18 +44,33 @@ import numpy as np
 import torch
 from torch import nn
 
+from workbench.evaluate.metrics3d import (
+    mse_dimensions,
+    orientation_error,
+    orientation_score,
+    yaw_difference,
+)
 from workbench.models.backbone import Backbone, BackboneConfig
 from workbench.models.data import one_hot
+from workbench.models.optimisation import (
+    EpochReport,
+    Optimisation,
+    configure_torch,
+    load_optimizer_tensors,
+    make_optimizer,
+    run_epochs,
+)
 from workbench.transforms import wrap_angle
 
 POOLED = 4
 
 
 @dataclass(frozen=True)
-class MultiBinConfig:
+class MultiBinConfig(Optimisation):
     """The head (bins, overlap, branch widths, dropout, LeakyReLU slope), the loss weights
     (alpha for the dimensions, beta for the offsets), classes and their mean (h, w, l)
-    (filled from the training data), and the training run."""
+    (filled from the training data), and the training run: the frames and boxes trained
+    on, the flip augmentation and the shared optimisation (30 epochs, batch 32)."""
 
     crop_size: int = 64
     n_bins: int = 2
@@ -68,31 +84,23 @@ class MultiBinConfig:
     beta: float = 10.0
     classes: tuple[str, ...] = ()
     mean_dims: tuple[tuple[float, float, float], ...] = ()
-    epochs: int = 30
     batch_size: int = 32
-    learning_rate: float = 2e-3
-    weight_decay: float = 1e-4
     warmup_steps: int = 50
-    grad_clip: float = 10.0
-    seed: int = 0
-    threads: int = 2
-    device: str = "cpu"
     frame_step: int = 2
     min_box_px: int = 6  # shorter 2D box sides are not trained on
     min_visible_iou: float = 0.8  # mask box vs projected 3D box: "fully visible" (thesis)
     flip_augment: bool = True
-    validate_every: int = 1
-    checkpoint_every: int = 1
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.n_bins < 1 or not 0.0 <= self.overlap < 1.0:
             raise ValueError("MultiBinConfig: n_bins must be >= 1 and overlap in [0, 1)")
         if self.crop_size % 32:
             raise ValueError(f"MultiBinConfig: crop_size {self.crop_size} must be a multiple of 32")  # fmt: skip
         if self.mean_dims and len(self.mean_dims) != len(self.classes):
             raise ValueError("MultiBinConfig: one mean (h, w, l) per class")
-        if self.epochs < 1 or self.batch_size < 1 or self.frame_step < 1:
-            raise ValueError("MultiBinConfig: epochs, batch_size and frame_step must be >= 1")
+        if self.frame_step < 1:
+            raise ValueError(f"MultiBinConfig: frame_step must be >= 1, got {self.frame_step}")
 
 
 def bin_centres(n_bins: int) -> np.ndarray:
@@ -263,3 +271,76 @@ def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int) -> np.ndarray:
             continue
         out[i] = cv2.resize(image[r1 : r2 + 1, c1 : c2 + 1], (size, size), interpolation=cv2.INTER_AREA)  # fmt: skip
     return out
+
+
+def validation_metrics(model: MultiBinNet, samples: MultiBinSamples) -> dict:
+    """Table 4.2's OS, OE (deg) and MSE_d over the samples, and the median |d alpha| (deg)."""
+    alpha, hwl, _ = predict(model, samples.crops, samples.labels, samples.boxes)
+    os_ = orientation_score(alpha, samples.alpha)
+    return {
+        "OS": os_,
+        "OE_deg": math.degrees(orientation_error(os_)),
+        "median_error_deg": float(np.degrees(np.median(yaw_difference(alpha, samples.alpha)))),
+        "MSE_d": mse_dimensions(hwl, samples.hwl),
+    }
+
+
+def train_multibin_net(
+    config: MultiBinConfig,
+    train: MultiBinSamples,
+    validation: MultiBinSamples | None = None,
+    resume: dict | None = None,
+    on_epoch: Callable[[EpochReport, MultiBinNet, torch.optim.Optimizer], None] | None = None,
+    progress: bool = True,
+) -> MultiBinNet:
+    """Train MultiBin on ``train`` (``config.classes`` and ``mean_dims`` set) with the shared
+    epoch loop, crops mirrored at random (``flip_augment``, the local yaw with them);
+    validation reports Table 4.2's metrics (``validation_metrics``). ``resume``: {"model",
+    "optimizer", "epoch"} to go on from. Returns the model in eval mode."""
+    if len(train) == 0:
+        raise ValueError("no training samples")
+    device = configure_torch(config.threads, config.device)
+    resume = resume or {}
+    torch.manual_seed(config.seed)
+    model = MultiBinNet(config)
+    if resume.get("model") is not None:
+        model.load_state_dict(resume["model"])
+    model.to(device)
+    optimizer = make_optimizer(model, config)
+    if resume.get("optimizer"):
+        load_optimizer_tensors(optimizer, resume["optimizer"])
+    hot_all = one_hot(train.labels, config.classes)
+    residual_all = dimension_residuals(config, train.labels, train.hwl)
+    aspect_all = log_aspect(train.boxes)
+
+    def batch_loss(idx, generator):
+        crops = torch.from_numpy(train.crops[idx]).permute(0, 3, 1, 2).float().div(255.0)
+        alpha = train.alpha[idx].copy()
+        if config.flip_augment:
+            flip = (torch.rand(len(idx), generator=generator) < 0.5).numpy()
+            if flip.any():
+                crops[flip] = crops[flip].flip(3)
+                alpha[flip] = flip_alpha(alpha[flip])
+        covering, offsets = encode_angles(alpha, config.n_bins, config.overlap)
+        out = model(crops.to(device), torch.from_numpy(hot_all[idx]).to(device), torch.from_numpy(aspect_all[idx]).to(device))  # fmt: skip
+        return multibin_loss(
+            *out, torch.from_numpy(covering).to(device),
+            torch.from_numpy(offsets.astype(np.float32)).to(device),
+            torch.from_numpy(residual_all[idx].astype(np.float32)).to(device), config,
+        )  # fmt: skip
+
+    def validate(report: EpochReport):
+        if validation is not None and len(validation):
+            report.validation.update(validation_metrics(model, validation))
+
+    run_epochs(
+        config, model, optimizer, len(train), batch_loss, resume.get("epoch", 0), validate,
+        on_epoch, _describe if progress else None,
+    )  # fmt: skip
+    return model.eval()
+
+
+def _describe(report: EpochReport) -> str:
+    v, losses = report.validation, report.losses
+    val = f"  val OE {v['OE_deg']:.1f} deg, median {v['median_error_deg']:.1f} deg, MSE_d {v['MSE_d']:.3f}" if v else ""  # fmt: skip
+    return f"epoch {report.epoch}: loss {losses['total']:.4f} (conf {losses['confidence']:.3f}, orientation {losses['orientation']:.4f}, dims {losses['dimensions']:.4f}) {report.images_per_second:.0f} crops/s{val}"  # fmt: skip

@@ -14,6 +14,7 @@ connected layer of 128 with the class one-hot, then 6 outputs (3 position, 3 siz
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,14 +24,23 @@ from torch import nn
 from workbench.boxes import iou_3d_upright
 from workbench.lift.rgbd import FREE, OCCUPIED, UNKNOWN
 from workbench.models.data import one_hot
+from workbench.models.optimisation import (
+    EpochReport,
+    Optimisation,
+    configure_torch,
+    load_optimizer_tensors,
+    make_optimizer,
+    run_epochs,
+)
 
 N_CHANNELS = 6
 
 
 @dataclass(frozen=True)
-class Refine3DConfig:
+class Refine3DConfig(Optimisation):
     """The network (grid size, conv widths, hidden width, classes for the one-hot), the
-    Huber loss' delta and weights of Eq. 6-7, and the training run."""
+    Huber loss' delta and weights of Eq. 6-7, and the training run: the frames trained on,
+    the flip augmentation and the shared optimisation (30 epochs, batch 32)."""
 
     grid_size: int = 24
     channels: tuple[int, ...] = (16, 32, 64)
@@ -39,28 +49,20 @@ class Refine3DConfig:
     huber_delta: float = 1.0
     position_weight: float = 1.0
     size_weight: float = 1.0
-    epochs: int = 30
     batch_size: int = 32
-    learning_rate: float = 2e-3
-    weight_decay: float = 1e-4
     warmup_steps: int = 50
-    grad_clip: float = 10.0
-    seed: int = 0
-    threads: int = 2
-    device: str = "cpu"
     frame_step: int = 2  # training frames: every k-th (30 Hz frames repeat each other)
-    validate_every: int = 1
-    checkpoint_every: int = 1
     flip_augment: bool = True  # mirror grids left-right (y), with their targets
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.grid_size % 2 ** len(self.channels):
             raise ValueError(
                 f"Refine3DConfig: grid_size {self.grid_size} must be divisible by "
                 f"2^{len(self.channels)} (one 2x pooling per conv block)"
             )
-        if self.epochs < 1 or self.batch_size < 1 or self.frame_step < 1:
-            raise ValueError("Refine3DConfig: epochs, batch_size and frame_step must be >= 1")
+        if self.frame_step < 1:
+            raise ValueError(f"Refine3DConfig: frame_step must be >= 1, got {self.frame_step}")
 
 
 def grid_channels(state: np.ndarray, rgb: np.ndarray) -> np.ndarray:
@@ -177,3 +179,60 @@ def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
     size = np.clip(encodings[:, 3:] * a[:, 3:4], 1e-6, None)
     t = samples.truth
     return iou_3d_upright(centre, size, a[:, 4], t[:, :3], t[:, 3:6], t[:, 6])
+
+
+def train_voxel_refiner(
+    config: Refine3DConfig,
+    train: RefineSamples,
+    validation: RefineSamples | None = None,
+    resume: dict | None = None,
+    on_epoch: Callable[[EpochReport, VoxelRefiner, torch.optim.Optimizer], None] | None = None,
+    progress: bool = True,
+) -> VoxelRefiner:
+    """Train the refinement on ``train`` (``config.classes`` set) with the shared epoch loop,
+    grids mirrored left-right at random (``flip_augment``); validation reports the decoded
+    boxes' mean IoU_vol with the truth and the share above 0.5. ``resume``: {"model",
+    "optimizer", "epoch"} to go on from. Returns the model in eval mode."""
+    if len(train) == 0:
+        raise ValueError("no training samples")
+    device = configure_torch(config.threads, config.device)
+    resume = resume or {}
+    torch.manual_seed(config.seed)
+    model = VoxelRefiner(config)
+    if resume.get("model") is not None:
+        model.load_state_dict(resume["model"])
+    model.to(device)
+    optimizer = make_optimizer(model, config)
+    if resume.get("optimizer"):
+        load_optimizer_tensors(optimizer, resume["optimizer"])
+    hot_all = one_hot(train.labels, config.classes)
+
+    def batch_loss(idx, generator):
+        grids = torch.from_numpy(grid_channels(train.state[idx], train.rgb[idx]))
+        target = torch.from_numpy(train.targets[idx].astype(np.float32))
+        if config.flip_augment:
+            flip = torch.rand(len(idx), generator=generator) < 0.5
+            if flip.any():
+                g, t = flip_left_right(grids[flip], target[flip])
+                grids, target = grids.clone(), target.clone()
+                grids[flip], target[flip] = g, t
+        hot = torch.from_numpy(hot_all[idx])
+        return refine_loss(model(grids.to(device), hot.to(device)), target.to(device), config)
+
+    def validate(report: EpochReport):
+        if validation is None or not len(validation):
+            return
+        iou = decoded_iou(validation, predict_encodings(model, validation.state, validation.rgb, validation.labels))  # fmt: skip
+        report.validation.update({"mean_iou": float(iou.mean()), "iou50": float((iou > 0.5).mean())})  # fmt: skip
+
+    run_epochs(
+        config, model, optimizer, len(train), batch_loss, resume.get("epoch", 0), validate,
+        on_epoch, _describe if progress else None,
+    )  # fmt: skip
+    return model.eval()
+
+
+def _describe(report: EpochReport) -> str:
+    v = report.validation
+    val = f"  val mean IoU {v['mean_iou']:.3f}, > 0.5 {v['iou50']:.3f}" if v else ""
+    return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip

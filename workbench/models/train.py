@@ -1,23 +1,19 @@
 """Training and inference of the box detector on in-memory samples (``models.data``).
 
-``train_detector`` runs epochs of AdamW with a warm-up and cosine learning-rate schedule,
+``train_detector`` runs the shared epoch loop (``models.optimisation``: AdamW, warm-up and
+cosine schedule, seeded so that a resumed run draws what an uninterrupted one would have),
 evaluates COCO AP on the validation samples after each epoch and hands each epoch's state to
-a callback (the pipeline writes checkpoints and the recording from it). It is seeded: the
-initial weights from ``seed``, each epoch's order and augmentation from (seed, epoch), so a
-run resumed from epoch k's checkpoint draws what an uninterrupted run would have drawn.
-On CPU, with the same thread count, two runs of one config give the same weights.
+a callback (the pipeline writes checkpoints and the recording from it).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
 import torch
-from tqdm import tqdm
 
 from workbench.evaluate.boxes2d import evaluate_boxes
 from workbench.models.augment import AugmentConfig, augment_batch
@@ -29,66 +25,31 @@ from workbench.models.centernet import (
     detection_loss,
 )
 from workbench.models.data import DetectionSamples, padded_size, scale_of, to_batch, to_frame_boxes
+from workbench.models.optimisation import (
+    EpochReport,
+    Optimisation,
+    configure_torch,
+    load_optimizer_tensors,
+    make_optimizer,
+    run_epochs,
+)
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run depends on (saved in the model's manifest)."""
+class TrainConfig(Optimisation):
+    """Everything a detector's training run depends on (saved in the model's manifest): the
+    network, the augmentation, the input scale and the smallest box trained on, with the
+    optimisation every model shares (``Optimisation``: epochs 30, batch 8)."""
 
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     input_scale: float = 0.5  # network pixels per frame pixel
-    epochs: int = 30
-    batch_size: int = 8
-    learning_rate: float = 2e-3
-    weight_decay: float = 1e-4
-    warmup_steps: int = 100
-    grad_clip: float = 10.0
-    seed: int = 0
-    threads: int = 2
-    device: str = "cpu"
     min_box_pixels: int = 50  # truth boxes of objects with fewer mask pixels are left out
-    validate_every: int = 1  # epochs between validations (the last epoch always validates)
-    checkpoint_every: int = 1  # epochs between checkpoints (the last epoch always writes one)
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "threads", "validate_every", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        super().__post_init__()
         if not 0 < self.input_scale <= 4:
             raise ValueError(f"input_scale must be in (0, 4], got {self.input_scale}")
-        if self.learning_rate <= 0:
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
-
-
-@dataclass
-class EpochReport:
-    """What one epoch produced: its mean losses, speed and validation AP (empty on epochs
-    without validation); ``checkpoint`` says whether this epoch's state should be saved."""
-
-    epoch: int  # 1-based, the number of epochs done
-    losses: dict[str, float]
-    images_per_second: float
-    seconds: float
-    validation: dict[str, float]  # AP, AP50, AP75 (empty without validation samples)
-    per_class: pd.DataFrame | None = None
-    checkpoint: bool = True
-
-
-def configure_torch(threads: int, device: str) -> torch.device:
-    """Thread count, deterministic kernels on CUDA; the device checked (cuda only when present)."""
-    if threads < 1:
-        raise ValueError(f"threads must be >= 1, got {threads}")
-    torch.set_num_threads(threads)
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device 'cuda' asked for, but torch sees no CUDA device")
-    if device not in ("cpu", "cuda"):
-        raise ValueError(f"device must be 'cpu' or 'cuda', got {device!r}")
-    if device == "cuda":
-        # CPU kernels are deterministic already; on CUDA this picks deterministic ones (and
-        # costs seconds of imports, so it is not paid on CPU).
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    return torch.device(device)
 
 
 def build_model(config: TrainConfig, n_classes: int, state: dict | None = None) -> CenterNet:
@@ -98,45 +59,6 @@ def build_model(config: TrainConfig, n_classes: int, state: dict | None = None) 
     if state is not None:
         model.load_state_dict(state)
     return model
-
-
-def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
-    """AdamW without weight decay on norms and biases."""
-    decay = [p for n, p in model.named_parameters() if p.ndim > 1]
-    no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
-    return torch.optim.AdamW(
-        [{"params": decay, "weight_decay": config.weight_decay},
-         {"params": no_decay, "weight_decay": 0.0}],
-        lr=config.learning_rate,
-    )  # fmt: skip
-
-
-def learning_rate(step: int, total: int, config: TrainConfig) -> float:
-    """Linear warm-up over ``warmup_steps``, then cosine decay to 1 % at ``total``."""
-    if step < config.warmup_steps:
-        return config.learning_rate * (step + 1) / config.warmup_steps
-    t = (step - config.warmup_steps) / max(1, total - config.warmup_steps)
-    return config.learning_rate * (0.01 + 0.99 * 0.5 * (1 + np.cos(np.pi * min(t, 1.0))))
-
-
-def optimizer_tensors(optimizer: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
-    """The optimizer's per-parameter state as flat named tensors (for safetensors)."""
-    out = {}
-    for index, state in optimizer.state_dict()["state"].items():
-        for key, value in state.items():
-            out[f"{index}.{key}"] = torch.as_tensor(value).clone()
-    return out
-
-
-def load_optimizer_tensors(optimizer: torch.optim.Optimizer, tensors: dict) -> None:
-    """Inverse of ``optimizer_tensors`` (hyper-parameters come from the config)."""
-    state_dict = optimizer.state_dict()
-    state: dict[int, dict] = {}
-    for name, value in tensors.items():
-        index, key = name.split(".", 1)
-        state.setdefault(int(index), {})[key] = value
-    state_dict["state"] = state
-    optimizer.load_state_dict(state_dict)
 
 
 def _targets(boxes, classes, n_classes, size, config: TrainConfig):
@@ -201,63 +123,6 @@ def train_detector(
     return model.eval()
 
 
-def run_epochs(
-    config,
-    model: torch.nn.Module,
-    optimizer: torch.optim.Optimizer,
-    n_train: int,
-    batch_loss: Callable[[list[int], torch.Generator], dict],
-    start: int = 0,
-    validate: Callable[[EpochReport], None] | None = None,
-    on_epoch: Callable | None = None,
-    describe: Callable[[EpochReport], str] | None = None,
-) -> None:
-    """The training loop every model shares, epochs ``start`` to ``config.epochs``: each
-    epoch's order and augmentation drawn from one generator seeded by (seed, epoch) (so a
-    resumed run draws what an uninterrupted one would have), the learning rate set per step,
-    ``batch_loss(indices, generator)``'s "total" minimised with clipped gradients, the mean
-    losses reported; ``validate(report)`` fills the report on validation epochs and the
-    last; ``describe(report)`` is printed (with a progress bar) when given; then
-    ``on_epoch(report, model, optimizer)``."""
-    steps_per_epoch = -(-n_train // config.batch_size)
-    total = steps_per_epoch * config.epochs
-    for epoch in range(start, config.epochs):
-        generator = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
-        order = torch.randperm(n_train, generator=generator).tolist()
-        model.train()
-        sums: dict[str, float] = {}
-        started = time.perf_counter()
-        bar = progress_bar(n_train, f"epoch {epoch + 1}/{config.epochs}", describe is not None)
-        for step in range(steps_per_epoch):
-            idx = order[step * config.batch_size : (step + 1) * config.batch_size]
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(epoch * steps_per_epoch + step, total, config)
-            losses = batch_loss(idx, generator)
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
-            for key, value in losses.items():
-                sums[key] = sums.get(key, 0.0) + float(value.detach()) * len(idx)
-            if bar is not None:
-                bar.update(len(idx))
-                bar.set_postfix(loss=f"{float(losses['total'].detach()):.3f}")
-        seconds = time.perf_counter() - started
-        if bar is not None:
-            bar.close()
-        last = epoch + 1 == config.epochs
-        report = EpochReport(
-            epoch + 1, {k: v / n_train for k, v in sums.items()}, n_train / seconds, seconds, {},
-            checkpoint=last or (epoch + 1) % config.checkpoint_every == 0,
-        )  # fmt: skip
-        if validate is not None and (last or (epoch + 1) % config.validate_every == 0):
-            validate(report)
-        if describe is not None:
-            print(describe(report), flush=True)
-        if on_epoch is not None:
-            on_epoch(report, model, optimizer)
-
-
 def predict_samples(
     model: CenterNet, images: list[np.ndarray], frame_sizes, batch_size: int = 8
 ) -> list[dict]:
@@ -304,13 +169,6 @@ def evaluate_samples(model: CenterNet, samples: DetectionSamples, config: TrainC
     return evaluate_boxes(
         samples.truth_table(), detections, samples.class_names, samples.frame_ids, sizes
     )
-
-
-def progress_bar(total: int, description: str, enabled: bool):
-    """A tqdm bar over an epoch's images (None when not ``enabled``)."""
-    if not enabled:
-        return None
-    return tqdm(total=total, desc=description, unit="img", leave=False, dynamic_ncols=True)
 
 
 def _describe(report: EpochReport) -> str:

@@ -1,8 +1,9 @@
-"""Training a detector on label datasets or scene folders, and running it on scenes.
+"""Training a detector on label datasets or scene folders (``DETECTOR``, the task that
+``pipelines.train`` runs), and running it on scenes.
 
     samples = load_samples([Path("data/scenes/reef_survey_s0")], input_scale=0.5)
-    result = train(TrainConfig(epochs=20), [Path("scenes/a"), Path("scenes/b")],
-                   [Path("scenes/c")], Path("models/reef"))
+    result = train.main("detector", TrainConfig(epochs=20), [Path("scenes/a"), Path("scenes/b")],
+                        [Path("scenes/c")], Path("models/reef"))
     detector = load_detector(Path("models/reef"))
     detections = detect_scene(scene, detector)      # DETECTION_COLUMNS, frame pixels
 
@@ -28,7 +29,7 @@ from workbench.dataio.coco import read_coco
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
-from workbench.dataio.label_dataset import hash_file, hash_inputs, read_manifest
+from workbench.dataio.label_dataset import read_manifest
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import with_moving_objects
 from workbench.detect.oracle import truth_boxes_2d
@@ -37,25 +38,10 @@ from workbench.detection_table import DETECTION_COLUMNS
 from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
 from workbench.image_boxes import boxes_from_coco
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
-from workbench.models.train import EpochReport, TrainConfig, train_detector
+from workbench.models.train import TrainConfig, train_detector
 from workbench.pipelines.progress import frames_progress, tasks_progress
-from workbench.pipelines.training import (
-    Checkpointer,
-    check_split,
-    manifest_fields,
-    read_task_model,
-    resume_state,
-)
+from workbench.pipelines.training import TrainingTask, image_fields, read_task_model
 from workbench.structs import Scene
-
-
-@dataclass
-class TrainResult:
-    """What ``train`` returns: the model folder, the manifest written and the epoch reports."""
-
-    out_dir: Path
-    manifest: dict
-    reports: list[EpochReport]
 
 
 def _scene_samples(scene: Scene, min_pixels: int):
@@ -72,9 +58,14 @@ def _scene_samples(scene: Scene, min_pixels: int):
 def labelled_scene(folder: Path) -> Scene:
     """The scene folder a label dataset was made from (its manifest's scene_dir), refused
     when the label folder is not ours or that folder now holds another scene."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataFormatError(folder, "no such label dataset (a folder written by workbench labels)")  # fmt: skip
     manifest = read_manifest(folder)
-    if manifest is None or "scene_dir" not in manifest:
-        raise DataFormatError(folder / "manifest.json", "no scene_dir: cannot find the images")
+    if manifest is None:
+        raise DataFormatError(folder, "not a label dataset of the workbench (workbench labels)")
+    if "scene_dir" not in manifest:
+        raise DataFormatError(folder / "manifest.json", "no scene_dir: cannot find the images", key="scene_dir")  # fmt: skip
     # The manifest names the scene folder the labels were made from (the workbench wrote
     # it); it must still be that scene, so a moved or replaced folder is not read instead.
     scene = read_scene(manifest["scene_dir"])
@@ -174,55 +165,29 @@ def load_samples(
     )  # fmt: skip
 
 
-def data_hashes(paths: list[Path]) -> dict[str, str]:
-    """SHA-256 per input: a scene folder's input hash, a label dataset's coco.json hash."""
-    out = {}
-    for path in paths:
-        path = Path(path)
-        if output_kind(path) == "labels":
-            out[str(path)] = hash_file(path / "coco.json")
-        else:
-            out[str(path)] = hash_inputs(path)
-    return out
+def training_samples(config: TrainConfig, paths: list[Path], like: DetectionSamples | None, progress=None) -> DetectionSamples:  # fmt: skip
+    """The detector's samples of ``paths`` (``like``: the training samples, whose class names
+    and frame numbering the validation samples continue)."""
+    if like is None:
+        return load_samples(paths, config.input_scale, config.min_box_pixels, progress=progress)
+    return load_samples(paths, config.input_scale, config.min_box_pixels, like.class_names,
+                        index0=len(like), progress=progress)  # fmt: skip
 
 
-def train(
-    config: TrainConfig,
-    train_paths: list[Path],
-    validation_paths: list[Path],
-    out_dir: Path,
-    resume: bool = False,
-    on_epoch: Callable[[EpochReport, object], None] | None = None,
-    progress: bool = True,
-) -> TrainResult:
-    """Train the box detector and write a checkpoint to ``out_dir`` after every
-    ``config.checkpoint_every`` epochs and after the last.
-
-    Args:
-        resume: go on from ``out_dir``'s last checkpoint (its config must equal ``config``
-            but for ``epochs``).
-        on_epoch: also called after each epoch with the report and the model (recordings).
-    """
-    inputs = check_split(train_paths, validation_paths, out_dir)
-    state, previous = resume_state(out_dir, config, "detector") if resume else (None, None)
-    say = print if progress else None
-    samples = load_samples(train_paths, config.input_scale, config.min_box_pixels, progress=say)
-    validation = (
-        load_samples(validation_paths, config.input_scale, config.min_box_pixels,
-                     samples.class_names, index0=len(samples), progress=say)
-        if validation_paths else None
-    )  # fmt: skip
-    fields = manifest_fields(
-        samples, validation, train_paths, validation_paths, data_hashes(inputs)
-    )
-    checkpoint = Checkpointer(out_dir, "detector", config, fields, inputs, previous, on_epoch)
-    train_detector(config, samples, validation, state, checkpoint, progress)
-    return TrainResult(Path(out_dir), dict(checkpoint.manifest), checkpoint.reports)
+def validation_summary(v: dict) -> str:
+    """The detector's validation in one line."""
+    return f"validation AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}  AP75 {v['AP75']:.4f}"
 
 
 def train_config_from_dict(data: dict) -> TrainConfig:
     """A TrainConfig from a JSON object (unknown keys are errors)."""
     return from_dict(TrainConfig, data)
+
+
+DETECTOR = TrainingTask(
+    "detector", TrainConfig, training_samples, "no frame to train on",
+    image_fields, train_detector, summary=validation_summary,
+)  # fmt: skip
 
 
 def load_detector(

@@ -1,7 +1,8 @@
-"""Training the 9-keypoint network on label datasets and loading it back.
+"""Training the 9-keypoint network on label datasets (``KEYPOINTS``, the task that
+``pipelines.train`` runs) and loading it back.
 
     samples = load_keypoint_samples([Path("data/labels/indoor_rooms_s0")])
-    result = train_keypoint_model(KeypointTrainConfig(epochs=40), [...], [...], Path("models/kp"))
+    result = train.main("keypoints", KeypointTrainConfig(epochs=40), [...], [...], Path("models/kp"))
     model, config = load_keypoint_model(Path("models/kp"))
 
 Training data are label datasets (``workbench labels``): every kept label of
@@ -13,7 +14,6 @@ dataset's manifest names. The validation split is by scene.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,27 +32,12 @@ from workbench.models.keypoint_train import (
     train_keypoints,
 )
 from workbench.models.keypoints import KeypointNet
-from workbench.models.train import EpochReport, configure_torch
-from workbench.pipelines.detection import data_hashes, labelled_scene
-from workbench.pipelines.training import (
-    Checkpointer,
-    check_split,
-    manifest_fields,
-    read_task_model,
-    resume_state,
-)
+from workbench.models.optimisation import configure_torch
+from workbench.pipelines.detection import labelled_scene
+from workbench.pipelines.training import TrainingTask, image_fields, read_task_model
 from workbench.pose.localize import LABEL_SYMMETRY
 
 POINT_COLUMNS = tuple(f"{axis}{k}" for k in range(9) for axis in ("u", "v"))
-
-
-@dataclass
-class KeypointTrainResult:
-    """The model folder, the manifest written and the epoch reports."""
-
-    out_dir: Path
-    manifest: dict
-    reports: list[EpochReport]
 
 
 def label_points(frame_labels, frame_id: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -124,40 +109,27 @@ def load_keypoint_samples(
     )
 
 
-def train_keypoint_model(
-    config: KeypointTrainConfig,
-    train_paths: list[Path],
-    validation_paths: list[Path],
-    out_dir: Path,
-    resume: bool = False,
-    on_epoch: Callable[[EpochReport, object], None] | None = None,
-    progress: bool = True,
-) -> KeypointTrainResult:
-    """Train the keypoint network on label datasets and write a checkpoint to ``out_dir``
-    (task "keypoints") after every ``checkpoint_every`` epochs and after the last;
-    ``resume`` goes on from its last checkpoint (same config but for ``epochs``)."""
-    inputs = check_split(train_paths, validation_paths, out_dir)
-    state, previous = resume_state(out_dir, config, "keypoints") if resume else (None, None)
-    say = print if progress else None
-    samples = load_keypoint_samples(train_paths, config.input_scale, progress=say)
-    if not len(samples):
-        raise DataFormatError(train_paths[0], "no frame with a kept label to train on")
-    validation = (
-        load_keypoint_samples(validation_paths, config.input_scale, samples.class_names, say)
-        if validation_paths
-        else None
-    )
-    fields = manifest_fields(
-        samples, validation, train_paths, validation_paths, data_hashes(inputs)
-    )
-    checkpoint = Checkpointer(out_dir, "keypoints", config, fields, inputs, previous, on_epoch)
-    train_keypoints(config, samples, validation, state, checkpoint, progress)
-    return KeypointTrainResult(Path(out_dir), dict(checkpoint.manifest), checkpoint.reports)
+def training_samples(config: KeypointTrainConfig, paths: list[Path], like: KeypointSamples | None, progress=None) -> KeypointSamples:  # fmt: skip
+    """The keypoint network's samples of ``paths`` (``like``: the training samples, whose
+    class names the validation samples keep)."""
+    return load_keypoint_samples(paths, config.input_scale, like.class_names if like else None, progress)  # fmt: skip
+
+
+def validation_summary(v: dict) -> str:
+    """The keypoint network's validation in one line."""
+    return (f"validation: 5-px accuracy {v['acc5_points']:.4f} (9 points), mean error "
+            f"{v['mean_px']:.2f} px, found {v['found']:.3f} of {int(v['n_objects'])} objects")  # fmt: skip
 
 
 def keypoint_config_from_dict(data: dict) -> KeypointTrainConfig:
     """A KeypointTrainConfig from a JSON object (unknown keys are errors)."""
     return from_dict(KeypointTrainConfig, data)
+
+
+KEYPOINTS = TrainingTask(
+    "keypoints", KeypointTrainConfig, training_samples, "no frame with a kept label to train on",
+    image_fields, train_keypoints, summary=validation_summary,
+)  # fmt: skip
 
 
 def load_keypoint_model(

@@ -1,23 +1,22 @@
-"""Training and using MultiBin (``models.multibin``) on generated scenes with a level camera
+"""Training (``MULTIBIN``, the task that ``pipelines.train`` runs) and using MultiBin
+(``models.multibin``) on generated scenes with a level camera
 (the harbour recipe): every k-th frame's fully visible objects (their instance-mask box
 agrees with their projected true box, and it does not touch the image border, as the thesis
 trains on fully visible objects only) are cropped and resized; the targets are the local
 yaw through the box centre's ray and the true (h, w, l).
 
-    result = train_multibin([Path("scenes/harbour_s1")], [Path("scenes/harbour_s3")],
-                            Path("models/harbour_multibin"), MultiBinConfig(epochs=30))
+    result = train.main("multibin", MultiBinConfig(epochs=30), [Path("scenes/harbour_s1")],
+                        [Path("scenes/harbour_s3")], Path("models/harbour_multibin"))
     estimator = load_multibin(Path("models/harbour_multibin"))
     alpha, hwl, _ = estimator(image, boxes_2d, classes)
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from workbench.boxes import box2d_from_points, iou_2d
 from workbench.camera import project_camera_points
@@ -26,33 +25,12 @@ from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import with_moving_objects
-from workbench.evaluate.metrics3d import (
-    mse_dimensions,
-    orientation_error,
-    orientation_score,
-    yaw_difference,
-)
 from workbench.lift import monocular as mono
 from workbench.models import multibin as mb
-from workbench.models.train import (
-    EpochReport,
-    configure_torch,
-    load_optimizer_tensors,
-    make_optimizer,
-    run_epochs,
-)
-from workbench.pipelines.detection import data_hashes
+from workbench.models.optimisation import configure_torch
 from workbench.pipelines.scene_inputs import TruthBoxes, truth_boxes
-from workbench.pipelines.training import (
-    Checkpointer,
-    check_split,
-    read_task_model,
-    resume_state,
-    sample_fields,
-)
+from workbench.pipelines.training import TrainingTask, read_task_model, sample_fields
 from workbench.transforms import invert_pose
-
-TASK = "multibin"
 
 
 def multibin_samples(scene_dir: Path, config: mb.MultiBinConfig, progress: bool = False) -> mb.MultiBinSamples:  # fmt: skip
@@ -108,103 +86,35 @@ def multibin_samples(scene_dir: Path, config: mb.MultiBinConfig, progress: bool 
     )  # fmt: skip
 
 
-def validation_metrics(model: mb.MultiBinNet, samples: mb.MultiBinSamples) -> dict:
-    """Table 4.2's OS, OE (deg) and MSE_d over the samples, and the median |d alpha| (deg)."""
-    alpha, hwl, _ = mb.predict(model, samples.crops, samples.labels, samples.boxes)
-    os_ = orientation_score(alpha, samples.alpha)
-    return {
-        "OS": os_,
-        "OE_deg": math.degrees(orientation_error(os_)),
-        "median_error_deg": float(np.degrees(np.median(yaw_difference(alpha, samples.alpha)))),
-        "MSE_d": mse_dimensions(hwl, samples.hwl),
-    }
+def training_samples(config: mb.MultiBinConfig, paths: list[Path], like=None, progress=None) -> mb.MultiBinSamples:  # fmt: skip
+    """MultiBin's samples of the scenes ``paths`` (progress bars when ``progress``)."""
+    return mb.MultiBinSamples.concat([multibin_samples(p, config, progress is not None) for p in paths])  # fmt: skip
 
 
-@dataclass(frozen=True)
-class MultiBinTrainResult:
-    """The trained model, the epochs' reports and the manifest written."""
+def with_classes(config: mb.MultiBinConfig, samples: mb.MultiBinSamples) -> mb.MultiBinConfig:
+    """``config`` with the training data's classes and their mean (h, w, l) when it names
+    no classes."""
+    if config.classes:
+        return config
+    classes = tuple(sorted(set(samples.labels.tolist())))
+    means = tuple(tuple(float(v) for v in samples.hwl[samples.labels == c].mean(axis=0)) for c in classes)  # fmt: skip
+    return replace(config, classes=classes, mean_dims=means)
 
-    model: mb.MultiBinNet
-    reports: list[EpochReport]
-    manifest: dict
 
-
-def train_multibin(
-    train_paths: list[Path],
-    validation_paths: list[Path],
-    out_dir: Path,
-    config: mb.MultiBinConfig | None = None,
-    resume: bool = False,
-    progress: bool = True,
-    on_epoch=None,
-) -> MultiBinTrainResult:
-    """Train MultiBin on generated scenes; OUT is a model folder (task "multibin") written
-    after every checkpoint epoch. The class means of (h, w, l) come from the training data."""
-    config = config or mb.MultiBinConfig()
-    inputs = check_split(train_paths, validation_paths, out_dir)
-    device = configure_torch(config.threads, config.device)
-    train = mb.MultiBinSamples.concat([multibin_samples(p, config, progress) for p in train_paths])
-    if not len(train):
-        raise ValueError(f"{train_paths[0]}: no fully visible objects to train on")
-    validation = (
-        mb.MultiBinSamples.concat([multibin_samples(p, config, progress) for p in validation_paths])
-        if validation_paths else None
-    )  # fmt: skip
-    if not config.classes:
-        classes = tuple(sorted(set(train.labels.tolist())))
-        means = tuple(tuple(float(v) for v in train.hwl[train.labels == c].mean(axis=0)) for c in classes)  # fmt: skip
-        config = replace(config, classes=classes, mean_dims=means)
-    state, previous = resume_state(out_dir, config, TASK) if resume else ({}, None)
-    torch.manual_seed(config.seed)
-    model = mb.MultiBinNet(config)
-    if state.get("model") is not None:
-        model.load_state_dict(state["model"])
-    model.to(device)
-    optimizer = make_optimizer(model, config)
-    if state.get("optimizer"):
-        load_optimizer_tensors(optimizer, state["optimizer"])
-    hot_all = mb.one_hot(train.labels, config.classes)
-    residual_all = mb.dimension_residuals(config, train.labels, train.hwl)
-    aspect_all = mb.log_aspect(train.boxes)
-
-    def batch_loss(idx, generator):
-        crops = torch.from_numpy(train.crops[idx]).permute(0, 3, 1, 2).float().div(255.0)
-        alpha = train.alpha[idx].copy()
-        if config.flip_augment:
-            flip = (torch.rand(len(idx), generator=generator) < 0.5).numpy()
-            if flip.any():
-                crops[flip] = crops[flip].flip(3)
-                alpha[flip] = mb.flip_alpha(alpha[flip])
-        covering, offsets = mb.encode_angles(alpha, config.n_bins, config.overlap)
-        out = model(crops.to(device), torch.from_numpy(hot_all[idx]).to(device), torch.from_numpy(aspect_all[idx]).to(device))  # fmt: skip
-        return mb.multibin_loss(
-            *out, torch.from_numpy(covering).to(device),
-            torch.from_numpy(offsets.astype(np.float32)).to(device),
-            torch.from_numpy(residual_all[idx].astype(np.float32)).to(device), config,
-        )  # fmt: skip
-
-    def validate(report: EpochReport):
-        if validation is not None and len(validation):
-            report.validation.update(validation_metrics(model, validation))
-
-    def describe(report: EpochReport) -> str:
-        v, losses = report.validation, report.losses
-        val = f"  val OE {v['OE_deg']:.1f} deg, median {v['median_error_deg']:.1f} deg, MSE_d {v['MSE_d']:.3f}" if v else ""  # fmt: skip
-        return f"epoch {report.epoch}: loss {losses['total']:.4f} (conf {losses['confidence']:.3f}, orientation {losses['orientation']:.4f}, dims {losses['dimensions']:.4f}) {report.images_per_second:.0f} crops/s{val}"  # fmt: skip
-
-    n_validation = len(validation) if validation is not None else 0
-    fields = sample_fields(config, train_paths, validation_paths, len(train), n_validation, data_hashes(inputs))  # fmt: skip
-    checkpointer = Checkpointer(out_dir, TASK, config, fields, inputs, previous, on_epoch)
-    run_epochs(
-        config, model, optimizer, len(train), batch_loss, state.get("epoch", 0), validate,
-        checkpointer, describe if progress else None,
-    )  # fmt: skip
-    return MultiBinTrainResult(model.eval(), checkpointer.reports, checkpointer.manifest)
+def validation_summary(v: dict) -> str:
+    """MultiBin's validation in one line."""
+    return f"validation: OS {v['OS']:.4f} (OE {v['OE_deg']:.1f} deg), median yaw error {v['median_error_deg']:.1f} deg, MSE_d {v['MSE_d']:.4f}"  # fmt: skip
 
 
 def multibin_config_from_dict(data: dict) -> mb.MultiBinConfig:
     """A MultiBinConfig from a manifest's config."""
     return from_dict(mb.MultiBinConfig, data)
+
+
+MULTIBIN = TrainingTask(
+    "multibin", mb.MultiBinConfig, training_samples, "no fully visible object to train on",
+    sample_fields, mb.train_multibin_net, complete=with_classes, summary=validation_summary,
+)  # fmt: skip
 
 
 class MultiBinEstimator:
@@ -222,7 +132,7 @@ class MultiBinEstimator:
 
 def load_multibin(model_dir: Path, device: str = "cpu", threads: int = 2) -> MultiBinEstimator:
     """The estimator of a model folder (task "multibin")."""
-    weights, _, config = read_task_model(Path(model_dir), TASK, multibin_config_from_dict, "MultiBin model")  # fmt: skip
+    weights, _, config = read_task_model(Path(model_dir), "multibin", multibin_config_from_dict, "MultiBin model")  # fmt: skip
     torch_device = configure_torch(threads, device)
     model = mb.MultiBinNet(config)
     model.load_state_dict(weights)

@@ -1,22 +1,21 @@
-"""Training and using the learned 3D refinement (``models.refine3d``) from generated RGB-D
-scenes: every k-th frame's noisy-oracle detections of true objects are anchored and carved
+"""Training (``REFINE3D``, the task that ``pipelines.train`` runs) and using the learned 3D
+refinement (``models.refine3d``) from generated RGB-D scenes: every k-th frame's noisy-oracle detections of true objects are anchored and carved
 with the frame's true pose (so grid and target agree; at run time the stored, drifting pose
 places the result in the world), and the targets are the Eq. 4-5 encodings of the object's
 true box.
 
-    result = train_refiner([Path("scenes/worksite_rgbd_s1")], [Path("scenes/..._s2")],
-                           Path("models/worksite_refine3d"), Refine3DConfig(epochs=30))
+    result = train.main("refine3d", Refine3DConfig(epochs=30), [Path("scenes/worksite_rgbd_s1")],
+                        [Path("scenes/..._s2")], Path("models/worksite_refine3d"))
     refiner = load_refiner(Path("models/worksite_refine3d"))
     run_worksite(scene, detections, WorksiteConfig(lifting="learned"), refiner)
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from workbench.config import from_dict
@@ -25,36 +24,17 @@ from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import read_truth_poses
 from workbench.lift import rgbd
+from workbench.models.optimisation import configure_torch
 from workbench.models.refine3d import (
     Refine3DConfig,
     RefineSamples,
     VoxelRefiner,
-    decoded_iou,
-    flip_left_right,
-    grid_channels,
-    one_hot,
     predict_encodings,
-    refine_loss,
+    train_voxel_refiner,
 )
-from workbench.models.train import (
-    EpochReport,
-    configure_torch,
-    load_optimizer_tensors,
-    make_optimizer,
-    run_epochs,
-)
-from workbench.pipelines.detection import data_hashes
 from workbench.pipelines.scene_inputs import TruthBoxes, oracle_detections
-from workbench.pipelines.training import (
-    Checkpointer,
-    check_split,
-    read_task_model,
-    resume_state,
-    sample_fields,
-)
+from workbench.pipelines.training import TrainingTask, read_task_model, sample_fields
 from workbench.structs import Box3D, Camera
-
-TASK = "refine3d"
 
 
 def refine_samples(
@@ -119,88 +99,33 @@ def refine_samples(
     )
 
 
-@dataclass(frozen=True)
-class RefineTrainResult:
-    """The trained model, the epochs' reports and the manifest written."""
-
-    model: VoxelRefiner
-    reports: list[EpochReport]
-    manifest: dict
+def training_samples(config: Refine3DConfig, paths: list[Path], like=None, progress=None) -> RefineSamples:  # fmt: skip
+    """The refinement's samples of the scenes ``paths`` (a progress bar per scene when
+    ``progress``)."""
+    return RefineSamples.concat([refine_samples(p, config, progress=progress is not None) for p in paths])  # fmt: skip
 
 
-def train_refiner(
-    train_paths: list[Path],
-    validation_paths: list[Path],
-    out_dir: Path,
-    config: Refine3DConfig | None = None,
-    resume: bool = False,
-    progress: bool = True,
-    on_epoch=None,
-) -> RefineTrainResult:
-    """Train the 3D refinement on generated scenes; OUT is a model folder (task "refine3d")
-    written after every checkpoint epoch. Validation reports the decoded boxes' mean IoU_vol
-    with the truth and the share above 0.5."""
-    config = config or Refine3DConfig()
-    inputs = check_split(train_paths, validation_paths, out_dir)
-    device = configure_torch(config.threads, config.device)
-    train = RefineSamples.concat(
-        [refine_samples(p, config, progress=progress) for p in train_paths]
-    )
-    if not len(train):
-        raise ValueError(f"{train_paths[0]}: no detections with depth to train on")
-    validation = (
-        RefineSamples.concat([refine_samples(p, config, progress=progress) for p in validation_paths])
-        if validation_paths else None
-    )  # fmt: skip
-    if not config.classes:
-        config = replace(config, classes=tuple(sorted(set(train.labels.tolist()))))
-    state, previous = resume_state(out_dir, config, TASK) if resume else ({}, None)
-    torch.manual_seed(config.seed)
-    model = VoxelRefiner(config)
-    if state.get("model") is not None:
-        model.load_state_dict(state["model"])
-    model.to(device)
-    optimizer = make_optimizer(model, config)
-    if state.get("optimizer"):
-        load_optimizer_tensors(optimizer, state["optimizer"])
-    hot_all = one_hot(train.labels, config.classes)
+def with_classes(config: Refine3DConfig, samples: RefineSamples) -> Refine3DConfig:
+    """``config`` with the training data's classes when it names none."""
+    if config.classes:
+        return config
+    return replace(config, classes=tuple(sorted(set(samples.labels.tolist()))))
 
-    def batch_loss(idx, generator):
-        grids = torch.from_numpy(grid_channels(train.state[idx], train.rgb[idx]))
-        target = torch.from_numpy(train.targets[idx].astype(np.float32))
-        if config.flip_augment:
-            flip = torch.rand(len(idx), generator=generator) < 0.5
-            if flip.any():
-                g, t = flip_left_right(grids[flip], target[flip])
-                grids, target = grids.clone(), target.clone()
-                grids[flip], target[flip] = g, t
-        hot = torch.from_numpy(hot_all[idx])
-        return refine_loss(model(grids.to(device), hot.to(device)), target.to(device), config)
 
-    def validate(report: EpochReport):
-        if validation is None or not len(validation):
-            return
-        iou = decoded_iou(validation, predict_encodings(model, validation.state, validation.rgb, validation.labels))  # fmt: skip
-        report.validation.update({"mean_iou": float(iou.mean()), "iou50": float((iou > 0.5).mean())})  # fmt: skip
-
-    def describe(report: EpochReport) -> str:
-        v = report.validation
-        val = f"  val mean IoU {v['mean_iou']:.3f}, > 0.5 {v['iou50']:.3f}" if v else ""
-        return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip
-
-    n_validation = len(validation) if validation is not None else 0
-    fields = sample_fields(config, train_paths, validation_paths, len(train), n_validation, data_hashes(inputs))  # fmt: skip
-    checkpointer = Checkpointer(out_dir, TASK, config, fields, inputs, previous, on_epoch)
-    run_epochs(
-        config, model, optimizer, len(train), batch_loss, state.get("epoch", 0), validate,
-        checkpointer, describe if progress else None,
-    )  # fmt: skip
-    return RefineTrainResult(model.eval(), checkpointer.reports, checkpointer.manifest)
+def validation_summary(v: dict) -> str:
+    """The refinement's validation in one line."""
+    return f"validation: mean IoU_vol {v['mean_iou']:.4f}, share above 0.5 {v['iou50']:.4f}"
 
 
 def refine_config_from_dict(data: dict) -> Refine3DConfig:
     """A Refine3DConfig from a manifest's config."""
     return from_dict(Refine3DConfig, data)
+
+
+REFINE3D = TrainingTask(
+    "refine3d", Refine3DConfig, training_samples, "no detection with depth to train on",
+    sample_fields, train_voxel_refiner, complete=with_classes, summary=validation_summary,
+)  # fmt: skip
 
 
 class Refiner:
@@ -218,7 +143,7 @@ class Refiner:
 
 def load_refiner(model_dir: Path, device: str = "cpu", threads: int = 2) -> Refiner:
     """The refiner of a model folder (task "refine3d")."""
-    weights, _, config = read_task_model(Path(model_dir), TASK, refine_config_from_dict, "3D refinement")  # fmt: skip
+    weights, _, config = read_task_model(Path(model_dir), "refine3d", refine_config_from_dict, "3D refinement")  # fmt: skip
     torch_device = configure_torch(threads, device)
     model = VoxelRefiner(config)
     model.load_state_dict(weights)

@@ -1,21 +1,148 @@
-"""What every model's training run shares: checking the data split, resuming from a model
-folder's last checkpoint, and writing a checkpoint (weights, optimizer, manifest) after each
-epoch. The detector (``pipelines.detection``) and the keypoint network
-(``pipelines.keypoints``) differ only in their samples and loop.
+"""What every model's training run shares, and the run itself: ``fit(task, config, train,
+validation, out_dir)`` checks the data split, reads the samples, completes the config from
+them, resumes from the model folder's last checkpoint, runs the model's loop and writes a
+checkpoint (weights, optimizer, manifest) after each checkpoint epoch. A ``TrainingTask``
+says what differs between the detector, the keypoint network, the 3D refinement and
+MultiBin: how samples are read, how the config is completed, the manifest's counts and the
+loop (``models``); ``pipelines.train`` names the four.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from workbench.config import to_dict
-from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.atomic import check_output_dir, output_kind
 from workbench.dataio.errors import DataFormatError
-from workbench.dataio.label_dataset import package_versions
+from workbench.dataio.label_dataset import hash_file, hash_inputs, package_versions
 from workbench.dataio.models import read_model, write_model
-from workbench.models.train import EpochReport, optimizer_tensors
+from workbench.models.optimisation import EpochReport, Optimisation, optimizer_tensors
+from workbench.pipelines.progress import Progress, progress_or_quiet
+
+
+@dataclass(frozen=True)
+class TrainingTask:
+    """What one model's training run has of its own.
+
+    Attributes:
+        name: the manifest's ``task`` ("detector", "keypoints", "refine3d", "multibin").
+        config_type: its config dataclass (an ``Optimisation``).
+        samples: ``(config, paths, like, progress) -> samples`` read from data folders;
+            ``like`` is the training samples when reading the validation ones (their class
+            names and numbering), else None.
+        nothing_to_train: why an empty training set cannot train (the error's text).
+        fields: ``(config, train_paths, validation_paths, samples, validation) -> dict``:
+            the manifest's counts and classes.
+        train: ``(config, samples, validation, resume, on_epoch, progress) -> model``: the
+            model's loop (``models``), ``resume`` {"model", "optimizer", "epoch"} or None.
+        complete: ``(config, samples) -> config``: fields learnt from the training data
+            (classes, their mean sizes), before the config is compared with a resumed one.
+        summary: ``(validation dict) -> str``: the last validation in one line.
+    """
+
+    name: str
+    config_type: type
+    samples: Callable
+    nothing_to_train: str
+    fields: Callable
+    train: Callable
+    complete: Callable = lambda config, samples: config
+    summary: Callable[[dict], str] = lambda validation: ""
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """A training run: the model folder, the manifest written, the epochs' reports and the
+    trained model (eval mode); ``summary`` is the run in a JSON-ready dict."""
+
+    task: TrainingTask
+    out_dir: Path
+    manifest: dict
+    reports: list[EpochReport]
+    model: object
+
+    @property
+    def summary(self) -> dict:
+        """task, out_dir, epochs_done and the last epoch's validation."""
+        history = self.manifest.get("history") or [{}]
+        return {
+            "task": self.task.name, "out_dir": str(self.out_dir),
+            "epochs_done": int(self.manifest.get("epochs_done", 0)),
+            "validation": dict(history[-1].get("validation") or {}),
+        }  # fmt: skip
+
+    def validation_line(self) -> str:
+        """The last validation in one line ("" without a validation split)."""
+        validation = self.summary["validation"]
+        return self.task.summary(validation) if validation else ""
+
+
+def fit(
+    task: TrainingTask,
+    config: Optimisation,
+    train_paths: list[Path],
+    validation_paths: list[Path],
+    out_dir: Path,
+    *,
+    resume: bool = False,
+    on_epoch: Callable[[EpochReport, object], None] | None = None,
+    progress: Progress | None = None,
+) -> TrainResult:
+    """Train ``task``'s model on ``train_paths`` (validated on ``validation_paths``, a split
+    by scene) and write its model folder ``out_dir`` after every ``config.checkpoint_every``
+    epochs and after the last.
+
+    Args:
+        resume: go on from ``out_dir``'s last checkpoint (its config must equal this run's
+            but for ``epochs``).
+        on_epoch: also called after each epoch with the report and the model (recordings).
+        progress: sample reading and epoch lines with bars; None: quiet.
+    """
+    if not isinstance(config, task.config_type):
+        raise TypeError(f"a {task.name} run takes a {task.config_type.__name__}, got {type(config).__name__}")  # fmt: skip
+    progress = progress_or_quiet(progress)
+    train_paths, validation_paths = [Path(p) for p in train_paths], [Path(p) for p in validation_paths]  # fmt: skip
+    inputs = check_split(train_paths, validation_paths, out_dir)
+    hashes = data_hashes(inputs)
+    check_distinct_data(train_paths, validation_paths, hashes)
+    if resume:
+        read_checkpoint(out_dir, task.name)  # a wrong folder is named before samples are read
+    say = progress.say if progress.messages else None
+    samples = task.samples(config, train_paths, None, say)
+    if not len(samples):
+        raise DataFormatError(train_paths[0], task.nothing_to_train)
+    validation = task.samples(config, validation_paths, samples, say) if validation_paths else None
+    config = task.complete(config, samples)
+    state, previous = resume_state(out_dir, config, task.name) if resume else (None, None)
+    fields = {**task.fields(config, train_paths, validation_paths, samples, validation), "data_hashes": hashes}  # fmt: skip
+    checkpoint = Checkpointer(out_dir, task.name, config, fields, inputs, previous, on_epoch)
+    model = task.train(config, samples, validation, state, checkpoint, progress.bars)
+    return TrainResult(task, Path(out_dir), dict(checkpoint.manifest), checkpoint.reports, model)
+
+
+def data_hashes(paths: list[Path]) -> dict[str, str]:
+    """SHA-256 per input: a scene folder's input hash, a label dataset's coco.json hash."""
+    out = {}
+    for path in paths:
+        path = Path(path)
+        if output_kind(path) == "labels":
+            out[str(path)] = hash_file(path / "coco.json")
+        else:
+            out[str(path)] = hash_inputs(path)
+    return out
+
+
+def check_distinct_data(train_paths, validation_paths, hashes: dict[str, str]) -> None:
+    """Refuse a validation folder whose data hash equals a training folder's (a copy)."""
+    trained = {hashes[str(p)]: p for p in train_paths}
+    for path in validation_paths:
+        if hashes[str(path)] in trained:
+            raise DataFormatError(path, f"holds the same data as the training folder "
+                                  f"{trained[hashes[str(path)]]} (equal data hashes); the "
+                                  "validation split is by scene")  # fmt: skip
 
 
 def check_split(train_paths, validation_paths, out_dir: Path) -> list[Path]:
@@ -32,38 +159,44 @@ def check_split(train_paths, validation_paths, out_dir: Path) -> list[Path]:
     return inputs
 
 
-def manifest_fields(samples, validation, train_paths, validation_paths, hashes: dict) -> dict:
-    """What a model's manifest says of its data: classes, inputs, image counts, hashes."""
+def image_fields(config, train_paths, validation_paths, samples, validation) -> dict:
+    """What an image-based model's manifest says of its data (detector, keypoints): classes,
+    inputs, image counts."""
     return {
         "classes": list(samples.class_names),
         "train": [str(p) for p in train_paths],
         "validation": [str(p) for p in validation_paths],
         "n_train_images": len(samples),
         "n_validation_images": len(validation) if validation is not None else 0,
-        "data_hashes": hashes,
     }
 
 
-def sample_fields(config, train_paths, validation_paths, n_train: int, n_validation: int, hashes: dict) -> dict:  # fmt: skip
+def sample_fields(config, train_paths, validation_paths, samples, validation) -> dict:
     """What a sample-based model's manifest says of its data (refine3d, multibin): classes,
-    inputs, sample counts, data hashes."""
+    inputs, sample counts."""
     return {
         "classes": list(config.classes),
         "train": [str(p) for p in train_paths],
         "validation": [str(p) for p in validation_paths],
-        "n_train_samples": n_train,
-        "n_validation_samples": n_validation,
-        "data_hashes": hashes,
+        "n_train_samples": len(samples),
+        "n_validation_samples": len(validation) if validation is not None else 0,
     }
+
+
+def read_checkpoint(out_dir: Path, task: str) -> tuple[dict, dict, dict]:
+    """(weights, manifest, optimizer tensors) of ``out_dir``'s last checkpoint, which must
+    be a ``task`` model."""
+    weights, manifest, optimizer = read_model(out_dir, with_optimizer=True)
+    if manifest["task"] != task:
+        raise DataFormatError(Path(out_dir) / "manifest.json", f"a {manifest['task']} model, not a "
+                              f"{task}; resume with the same task", key="task")  # fmt: skip
+    return weights, manifest, optimizer
 
 
 def resume_state(out_dir: Path, config, task: str) -> tuple[dict, dict]:
     """({"model", "optimizer", "epoch"}, the previous manifest) of ``out_dir``'s last
     checkpoint; its task and config must be this run's (``epochs`` may grow)."""
-    weights, manifest, optimizer = read_model(out_dir, with_optimizer=True)
-    if manifest["task"] != task:
-        raise DataFormatError(out_dir / "manifest.json", f"a {manifest['task']} model, not a "
-                              f"{task}; resume with the same task", key="task")  # fmt: skip
+    weights, manifest, optimizer = read_checkpoint(out_dir, task)
     before = {**manifest["config"], "epochs": config.epochs}
     if before != to_dict(config):
         raise DataFormatError(out_dir / "manifest.json", "its config differs from this run's; "

@@ -1,0 +1,135 @@
+"""The one training driver (``pipelines.train``): the four kinds share the optimisation
+config, the run (split checks, resume, checkpoints, summary) and the command's options; a
+validation copy of the training data, a config of another kind and bad optimisation fields
+are refused by name. Cost: about 10 s (a refine3d scene of 12 frames, two 1-epoch runs of a
+tiny network)."""
+
+import dataclasses
+import json
+import math
+import shutil
+
+import pytest
+
+import data_recipes
+from workbench.cli import build_parser, main
+from workbench.config import to_dict
+from workbench.dataio.errors import DataFormatError
+from workbench.dataio.models import read_model
+from workbench.models.optimisation import Optimisation
+from workbench.pipelines import train
+from workbench.pipelines.progress import QUIET
+
+TINY_REFINE = {"epochs": 2, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
+               "channels": [4, 8], "hidden": 16, "frame_step": 4}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    return [
+        data_recipes.run(
+            "worksite_rgbd",
+            root / f"s{seed}",
+            preset="tiny",
+            seed=seed,
+            n_frames=12,
+            speed=1.0,
+            progress=False,
+        )  # fmt: skip
+        for seed in (0, 1)
+    ]
+
+
+def test_every_kind_extends_the_shared_optimisation():
+    shared = {f.name for f in dataclasses.fields(Optimisation)}
+    assert {"epochs", "batch_size", "learning_rate", "seed", "threads", "device"} <= shared
+    for kind, task in train.TASKS.items():
+        assert issubclass(task.config_type, Optimisation), kind
+        config = task.config_type()
+        assert shared <= set(to_dict(config)), kind
+        assert train.config_from_dict(kind, {}) == config
+
+
+@pytest.mark.parametrize("kind", list(train.TASKS))
+@pytest.mark.parametrize(
+    ("field", "value", "words"),
+    [("learning_rate", math.nan, "learning_rate must be a finite number > 0"),
+     ("learning_rate", 0.0, "learning_rate must be a finite number > 0"),
+     ("epochs", 0, "epochs must be >= 1"), ("weight_decay", -1.0, "weight_decay"),
+     ("device", "tpu", "device must be 'cpu' or 'cuda'")],
+)  # fmt: skip
+def test_bad_optimisation_fields_are_named_for_every_kind(kind, field, value, words):
+    with pytest.raises(ValueError, match=words):
+        train.config_from_dict(kind, {field: value})
+
+
+def test_an_unknown_kind_and_a_config_of_another_kind_are_refused(scenes, tmp_path):
+    with pytest.raises(ValueError, match="known: detector, keypoints, refine3d, multibin"):
+        train.main("segmenter", None, scenes[:1], [], tmp_path / "m")
+    with pytest.raises(TypeError, match="a refine3d run takes a Refine3DConfig"):
+        train.main("refine3d", train.TASKS["multibin"].config_type(), scenes[:1], [], tmp_path / "m")  # fmt: skip
+    assert not (tmp_path / "m").exists()
+
+
+def test_a_copy_of_the_training_scene_is_no_validation_split(scenes, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(scenes[0], copy)
+    config = train.config_from_dict("refine3d", TINY_REFINE)
+    with pytest.raises(DataFormatError, match="same data as the training folder") as err:
+        train.main("refine3d", config, [scenes[0]], [copy], tmp_path / "m", progress=QUIET)
+    assert str(copy) in str(err.value)
+    assert not (tmp_path / "m").exists()
+
+
+def test_a_run_and_its_resumption_give_the_uninterrupted_weights(scenes, tmp_path):
+    config = train.config_from_dict("refine3d", TINY_REFINE)
+    whole = train.main("refine3d", config, [scenes[0]], [scenes[1]], tmp_path / "whole")
+    assert whole.summary == {
+        "task": "refine3d", "out_dir": str(tmp_path / "whole"), "epochs_done": 2,
+        "validation": whole.manifest["history"][-1]["validation"],
+    }  # fmt: skip
+    assert set(whole.summary["validation"]) == {"mean_iou", "iou50"}
+    assert whole.validation_line().startswith("validation: mean IoU_vol")
+    json.dumps(whole.summary)
+    first = dataclasses.replace(config, epochs=1)
+    train.main("refine3d", first, [scenes[0]], [scenes[1]], tmp_path / "parts")
+    resumed = train.main("refine3d", config, [scenes[0]], [scenes[1]], tmp_path / "parts", resume=True)  # fmt: skip
+    assert [r.epoch for r in resumed.reports] == [2]
+    a, _, _ = read_model(tmp_path / "whole")
+    b, manifest, _ = read_model(tmp_path / "parts")
+    assert a.keys() == b.keys() and all(a[k].equal(b[k]) for k in a)
+    assert manifest["epochs_done"] == 2 and len(manifest["history"]) == 2
+
+
+def test_resuming_onto_another_kind_is_refused_before_any_sample_is_read(scenes, tmp_path):
+    config = train.config_from_dict("refine3d", {**TINY_REFINE, "epochs": 1})
+    train.main("refine3d", config, [scenes[0]], [], tmp_path / "m")
+    with pytest.raises(DataFormatError, match="a refine3d model, not a multibin"):
+        train.main("multibin", None, [scenes[0]], [], tmp_path / "m", resume=True)
+
+
+def test_every_kind_takes_the_same_options():
+    parser = build_parser("train")
+    shared = {"--out", "--val", "--config", "--epochs", "--device", "--threads", "--resume", "--record"}  # fmt: skip
+    for kind in train.TASKS:
+        args = parser.parse_args(["train", kind, "DATA", "--out", "OUT"])
+        assert args.model_kind == kind and args.func.__name__ == "cmd_train"
+        sub = next(a for a in parser._actions if a.dest == "command").choices["train"]
+        child = next(a for a in sub._actions if a.dest == "model_kind").choices[kind]
+        options = {o for a in child._actions for o in a.option_strings}
+        assert shared <= options, kind
+
+
+def test_the_command_prints_the_validation_and_refuses_a_bad_config(scenes, tmp_path, capsys):
+    config = tmp_path / "quick.json"
+    config.write_text(json.dumps({**TINY_REFINE, "epochs": 1}))
+    code = main(["train", "refine3d", str(scenes[0]), "--val", str(scenes[1]), "--out",
+                 str(tmp_path / "m"), "--config", str(config), "--quiet"])  # fmt: skip
+    assert code == 0
+    assert capsys.readouterr().out.startswith("validation: mean IoU_vol")
+    config.write_text(json.dumps({**TINY_REFINE, "learning_rate": -1}))
+    code = main(["train", "refine3d", str(scenes[0]), "--out", str(tmp_path / "m2"), "--config", str(config), "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and str(config) in err and "learning_rate" in err
+    assert not (tmp_path / "m2").exists()

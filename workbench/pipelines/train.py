@@ -1,0 +1,68 @@
+"""The one training driver: ``main(kind, config, train_paths, validation_paths, out_dir)``
+trains one of the four models the workbench learns and writes its model folder.
+
+    config = config_from_dict("refine3d", {"epochs": 30})
+    result = main("refine3d", config, [Path("scenes/worksite_rgbd_s1")],
+                  [Path("scenes/worksite_rgbd_s2")], Path("models/worksite_refine3d"),
+                  progress=Progress())
+    print(result.summary, result.validation_line())
+
+| kind | model | data | task |
+|---|---|---|---|
+| detector | the 2D box detector (CenterNet-style) | label datasets or scene folders | ``detection.DETECTOR`` |
+| keypoints | the 9-keypoint network (localisation) | label datasets | ``keypoints.KEYPOINTS`` |
+| refine3d | the learned 3D box refinement (worksite) | generated RGB-D scenes | ``refine3d.REFINE3D`` |
+| multibin | MultiBin orientation and size (mono3d) | generated level-camera scenes | ``multibin.MULTIBIN`` |
+
+Every config extends ``models.optimisation.Optimisation`` (epochs, batch, AdamW, warm-up,
+seed, threads, device, validation and checkpoint intervals); the run is
+``pipelines.training.fit``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from workbench.config import from_dict
+from workbench.models.optimisation import EpochReport, Optimisation
+from workbench.pipelines.detection import DETECTOR
+from workbench.pipelines.keypoints import KEYPOINTS
+from workbench.pipelines.multibin import MULTIBIN
+from workbench.pipelines.progress import Progress
+from workbench.pipelines.refine3d import REFINE3D
+from workbench.pipelines.training import TrainingTask, TrainResult, fit
+
+TASKS: dict[str, TrainingTask] = {task.name: task for task in (DETECTOR, KEYPOINTS, REFINE3D, MULTIBIN)}  # fmt: skip
+
+
+def task_of(kind: str) -> TrainingTask:
+    """The training task named ``kind`` (ValueError naming the known ones otherwise)."""
+    if kind not in TASKS:
+        raise ValueError(f"no model kind {kind!r}; known: {', '.join(TASKS)}")
+    return TASKS[kind]
+
+
+def config_from_dict(kind: str, data: dict) -> Optimisation:
+    """``kind``'s config from a JSON object (nested configs as objects; unknown keys and
+    invalid values are ValueErrors)."""
+    return from_dict(task_of(kind).config_type, data)
+
+
+def main(
+    kind: str,
+    config: Optimisation | None,
+    train_paths: list[Path],
+    validation_paths: list[Path],
+    out_dir: Path,
+    *,
+    resume: bool = False,
+    on_epoch: Callable[[EpochReport, object], None] | None = None,
+    progress: Progress | None = None,
+) -> TrainResult:
+    """Train a ``kind`` model (``TASKS``) with ``config`` (None: its defaults) and write its
+    model folder ``out_dir`` (see ``pipelines.training.fit``)."""
+    task = task_of(kind)
+    config = task.config_type() if config is None else config
+    return fit(task, config, train_paths, validation_paths, out_dir, resume=resume,
+               on_epoch=on_epoch, progress=progress)  # fmt: skip
