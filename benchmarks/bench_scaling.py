@@ -145,7 +145,7 @@ def main(n_scenes: int, presets: list[str]) -> None:
                         inner = ProcessExecutor(workers)
                     executor = Measuring(inner)
                     start = time.perf_counter()
-                    labels.run(None, scenes, out, executor, progress=False)
+                    labels.main(None, scenes, out, executor)
                     wall = time.perf_counter() - start
                     if name == "ray":
                         ray.shutdown()

@@ -239,7 +239,7 @@ def test_the_checks_catch_a_cycle_and_an_upward_import(tmp_path):
     """The rules fail when broken: a stage importing a pipeline, and camera <-> structs."""
     files = modules()
     upward = tmp_path / "upward.py"
-    upward.write_text("from workbench.pipelines.labels import run\n")
+    upward.write_text("from workbench.pipelines.labels import main\n")
     broken = dict(files)
     broken["workbench.lift.upward"] = upward
     assert any("(lift) imports workbench.pipelines.labels" in p for p in layer_violations(broken))

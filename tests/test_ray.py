@@ -42,10 +42,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     root = tmp_path_factory.mktemp("scenes")
-    return [
-        data_recipes.run("indoor_rooms", root / f"s{s}", preset="tiny", seed=s, progress=False)
-        for s in (0, 1)
-    ]
+    return [data_recipes.run("indoor_rooms", root / f"s{s}", preset="tiny", seed=s) for s in (0, 1)]
 
 
 def tree_bytes(folder: Path) -> dict[str, bytes]:
@@ -57,18 +54,18 @@ def tree_bytes(folder: Path) -> dict[str, bytes]:
 
 
 def test_same_bytes_as_local_on_one_and_two_nodes(cluster, scenes, tmp_path):
-    labels.run(None, scenes, tmp_path / "local", ProcessExecutor(2), progress=False)
+    labels.main(None, scenes, tmp_path / "local", ProcessExecutor(2))
     expected = tree_bytes(tmp_path / "local")
-    one = labels.run(None, scenes, tmp_path / "ray", RayExecutor(), progress=False)
+    one = labels.main(None, scenes, tmp_path / "ray", RayExecutor())
     assert list(one.summary["status"]) == ["labelled", "labelled"]
     assert tree_bytes(tmp_path / "ray") == expected
     cluster.add_node(num_cpus=1)
     cluster.wait_for_nodes()
     assert sum(node["Alive"] for node in ray.nodes()) == 2
-    two = labels.run(None, scenes, tmp_path / "ray", RayExecutor(), progress=False, force=True)
+    two = labels.main(None, scenes, tmp_path / "ray", RayExecutor(), force=True)
     assert list(two.summary["status"]) == ["labelled", "labelled"]
     assert tree_bytes(tmp_path / "ray") == expected
-    again = labels.run(None, scenes, tmp_path / "ray", RayExecutor(), progress=False)
+    again = labels.main(None, scenes, tmp_path / "ray", RayExecutor())
     assert list(again.summary["status"]) == ["skipped (unchanged)"] * 2
 
 
@@ -100,11 +97,9 @@ class DyingFirst(RayExecutor):
 
 
 def test_a_killed_worker_is_retried_and_leaves_the_same_bytes(cluster, scenes, tmp_path):
-    labels.run(None, scenes, tmp_path / "local", ProcessExecutor(1), progress=False)
+    labels.main(None, scenes, tmp_path / "local", ProcessExecutor(1))
     (tmp_path / "markers").mkdir()
-    result = labels.run(
-        LabelConfig(), scenes, tmp_path / "ray", DyingFirst(tmp_path / "markers"), progress=False
-    )
+    result = labels.main(LabelConfig(), scenes, tmp_path / "ray", DyingFirst(tmp_path / "markers"))
     assert list(result.summary["status"]) == ["labelled", "labelled"]
     assert len(list((tmp_path / "markers").iterdir())) == 2  # each first attempt died
     assert tree_bytes(tmp_path / "ray") == tree_bytes(tmp_path / "local")
@@ -130,7 +125,7 @@ def test_a_failing_task_is_reported_and_the_others_finish(cluster):
 def test_backprojection_batches_on_ray_give_the_same_bytes(cluster, tmp_path):
     from workbench.cli import main
 
-    reef = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    reef = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny")
     base = ["backproject", str(reef), "--oracle", "default", "--method", "faces_cc", "--quiet"]
     assert main(base + ["--out", str(tmp_path / "one")]) == 0
     ray_args = ["--executor", "ray", "--workers", "2", "--frames-per-task", "3"]

@@ -17,7 +17,7 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.evaluate.coco import evaluate_coco
 from workbench.executors import SerialExecutor
 from workbench.image_boxes import boxes_from_coco, boxes_to_coco, mask_boxes
-from workbench.pipelines.labels import run as run_labels
+from workbench.pipelines.labels import main as run_labels
 
 
 @pytest.fixture(scope="module", params=["reef_survey", "indoor_rooms"])
@@ -26,7 +26,7 @@ def exported(request, tmp_path_factory):
     are far from its objects' visible boxes; half the indoor frames have no kept label."""
     tmp = tmp_path_factory.mktemp("coco_export")
     scene_dir = data_recipes.run(request.param, tmp / "scene", preset="tiny", progress=False)
-    result = run_labels(None, [scene_dir], tmp / "labels", SerialExecutor(), progress=False)
+    result = run_labels(None, [scene_dir], tmp / "labels", SerialExecutor())
     folder = result.folders[0]
     return read_scene(scene_dir), folder, json.loads((folder / "coco.json").read_text())
 

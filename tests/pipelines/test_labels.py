@@ -12,7 +12,7 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.executors import SerialExecutor
 from workbench.labels.export import SSP_CORNER_ORDER
 from workbench.labels.pipeline import LabelConfig
-from workbench.pipelines.labels import run as run_labels
+from workbench.pipelines.labels import main as run_labels
 
 
 def label_scenes(scene_dirs, out, config=None, **options):
@@ -21,10 +21,8 @@ def label_scenes(scene_dirs, out, config=None, **options):
 
 
 def test_outputs_skip_and_atomicity(tmp_path):
-    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
-    summary = label_scenes(
-        [scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False
-    )
+    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny")
+    summary = label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor())
     name = read_scene(scene_dir).name
     out = tmp_path / "labels" / name
     for f in (
@@ -71,22 +69,19 @@ def test_outputs_skip_and_atomicity(tmp_path):
     c = SSP_CORNER_ORDER[1]
     assert values[5] == pytest.approx(kept[f"u{c}"] / K.width, abs=1e-6)
     # A second run with the same inputs and config skips the scene.
-    again = label_scenes(
-        [scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False
-    )
+    again = label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor())
     assert again.loc[0, "status"] == "skipped (unchanged)"
     changed = label_scenes(
         [scene_dir],
         tmp_path / "labels",
         LabelConfig(min_box_px=11),
         executor=SerialExecutor(),
-        progress=False,
     )
     assert changed.loc[0, "status"] == "labelled"
 
 
 def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
-    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
+    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny")
     import workbench.pipelines.labels as pipeline
 
     def boom(*args, **kwargs):
@@ -94,7 +89,7 @@ def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
 
     monkeypatch.setattr(pipeline, "singleshotpose_lines", boom)
     with pytest.raises(KeyboardInterrupt):
-        label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor(), progress=False)
+        label_scenes([scene_dir], tmp_path / "labels", executor=SerialExecutor())
     assert not any(p.name.endswith(("_s0", "tiny_s0")) for p in (tmp_path / "labels").glob("*"))
     assert [p for p in (tmp_path / "labels").glob("*") if not p.name.startswith(".")] == []
 
@@ -102,8 +97,8 @@ def test_killed_run_leaves_no_half_written_dataset(tmp_path, monkeypatch):
 def test_label_folder_reads_back_as_the_stage_result(tmp_path):
     from workbench.pipelines.labels import label_scene_folder, read_labels
 
-    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny", progress=False)
-    result = run_labels(None, [scene_dir], tmp_path / "labels", SerialExecutor(), progress=False)
+    scene_dir = data_recipes.run("indoor_rooms", tmp_path / "scene", preset="tiny")
+    result = run_labels(None, [scene_dir], tmp_path / "labels", SerialExecutor())
     back = read_labels(result.folders[0])
     direct = label_scene_folder(read_scene(scene_dir), LabelConfig())
     pd.testing.assert_frame_equal(back.frame_labels, direct.frame_labels)
@@ -117,9 +112,7 @@ def test_folder_images_are_used_where_a_frame_has_them(tmp_path):
     from workbench.labels.pipeline import label_scene
     from workbench.pipelines.labels import label_scene_folder
 
-    scene = read_scene(
-        data_recipes.run("worksite_rgbd", tmp_path / "w", preset="tiny", progress=False)
-    )
+    scene = read_scene(data_recipes.run("worksite_rgbd", tmp_path / "w", preset="tiny"))
     stored = label_scene_folder(scene, LabelConfig()).frame_labels
     rendered = label_scene(scene, LabelConfig()).frame_labels
     assert len(stored) == len(rendered)
@@ -130,10 +123,10 @@ def test_folder_images_are_used_where_a_frame_has_them(tmp_path):
 def test_a_scene_that_fails_is_reported_and_the_others_are_labelled(tmp_path, capsys):
     from workbench.cli import main
 
-    good = data_recipes.run("indoor_rooms", tmp_path / "good", preset="tiny", progress=False)
-    bad = data_recipes.run("indoor_rooms", tmp_path / "bad", preset="tiny", seed=1, progress=False)
+    good = data_recipes.run("indoor_rooms", tmp_path / "good", preset="tiny")
+    bad = data_recipes.run("indoor_rooms", tmp_path / "bad", preset="tiny", seed=1)
     (bad / "mesh.ply").write_bytes(b"ply\nbroken")  # found only when the task reads the scene
-    summary = label_scenes([good, bad], tmp_path / "labels", progress=False)
+    summary = label_scenes([good, bad], tmp_path / "labels")
     assert summary["status"].iloc[0] == "labelled"
     assert summary["status"].iloc[1].startswith("failed: DataFormatError")
     assert "mesh.ply" in summary["status"].iloc[1]

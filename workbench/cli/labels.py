@@ -14,6 +14,7 @@ from workbench.cli.common import (
     _media,
     _write_recording,
     add_executor_options,
+    progress_of,
     say,
     step,
 )
@@ -35,26 +36,26 @@ def cmd_labels(args: argparse.Namespace) -> int:
             config = LabelConfig.from_dict(data)
         except (TypeError, ValueError, KeyError, AttributeError) as err:
             raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
-    if args.record:  # refused before any work, as labels.run refuses bad outputs
+    if args.record:  # refused before any work, as labels.main refuses bad outputs
         for path in _label_recording_paths(args.scenes, Path(args.record)).values():
             _check_record(path, list(args.scenes))
     try:
         executor = make_executor(args.executor, args.workers, args.ray_address)
     except ValueError as err:
         raise DataFormatError("--executor", str(err)) from err
-    progress = None
+    recorder = None
     if args.progress_record:
         from workbench.viz.common import ProgressRecorder  # rerun: loaded only when recording
 
-        progress = ProgressRecorder(args.progress_record, list(args.scenes))
+        recorder = ProgressRecorder(args.progress_record, list(args.scenes))
     try:
-        result = labels.run(
-            config, list(args.scenes), args.out, executor, progress=not args.quiet,
-            force=args.force, on_task=progress.log if progress else None,
+        result = labels.main(
+            config, list(args.scenes), args.out, executor, progress=progress_of(args),
+            force=args.force, on_task=recorder.log if recorder else None,
         )  # fmt: skip
     finally:
-        if progress:
-            progress.close()
+        if recorder:
+            recorder.close()
     print(result.summary.to_string(index=False))
     failed = result.summary[result.summary["status"].str.startswith("failed")]
     if len(failed):

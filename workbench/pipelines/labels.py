@@ -40,6 +40,7 @@ from workbench.dataio.scene_folder import read_scene, read_scene_name
 from workbench.executors import Executor, ProcessExecutor, SerialExecutor
 from workbench.labels.export import coco_dict, singleshotpose_lines
 from workbench.labels.pipeline import LabelConfig, LabelResult, label_scene
+from workbench.pipelines.progress import Progress, progress_or_quiet
 from workbench.structs import Scene
 
 
@@ -196,19 +197,21 @@ def plan_outputs(scene_dirs: list[Path], out_dir: Path) -> list[Path]:
     return targets
 
 
-def run(
+def main(
     config: LabelConfig | None,
     scene_dirs: list[Path],
     out_dir: Path,
     executor: Executor | None = None,
-    progress: bool = True,
+    *,
+    progress: Progress | None = None,
     force: bool = False,
     on_task: Callable[[int, int, int, float], None] | None = None,
 ) -> LabelRunResult:
     """Label every scene into ``out_dir/<scene name>``. Every output folder is checked
     (``plan_outputs``) before any scene runs. A scene that fails gets the status "failed:
-    <error>" and does not stop the others. ``on_task(done, total, frames, seconds)`` after
-    each task (progress logging)."""
+    <error>" and does not stop the others. ``progress``: the scenes' and frames' bars (None:
+    quiet); ``on_task(done, total, frames, seconds)`` after each task (progress logging)."""
+    progress = progress_or_quiet(progress).bars
     config = config or LabelConfig()
     config_dict = json.loads(json.dumps(config.to_dict(), default=list))
     targets = plan_outputs(list(scene_dirs), Path(out_dir))
