@@ -207,3 +207,12 @@ def test_reconstruct_config_from_the_file_the_preset_and_the_flags(tmp_path):
     config = reconstruct_config(parser.parse_args([*base, "--preset", "paper", "--ratio", "0.7"]))
     assert config.two_view == replace(TwoViewConfig.paper(), ratio=0.7)
     assert config.colmap.max_features == 500
+
+
+def test_an_earlier_command_name_runs_its_command():
+    from workbench.cli import ALIASES, COMMANDS, build_parser
+
+    for alias, name in ALIASES.items():
+        assert name in COMMANDS and alias not in COMMANDS
+        args = build_parser(alias).parse_args([alias, "SCENE", "--labels", "L", "--model", "M", "--out", "O"])  # fmt: skip
+        assert args.func.__name__ == f"cmd_{name}"

@@ -130,7 +130,7 @@ def test_train_and_localize_commands(rooms, capsys):
     assert "acc5_points" in manifest["history"][-1]["validation"]
     assert (root / "train.rrd").stat().st_size > 0
     out = root / "loc"
-    args = ["localize", str(scenes[1]), "--labels", str(labels[1]), "--model", str(model),
+    args = ["localisation", str(scenes[1]), "--labels", str(labels[1]), "--model", str(model),
             "--out", str(out), "--threads", "1", "--quiet", "--record", str(root / "loc.rrd")]  # fmt: skip
     assert main(args) == 0
     assert "localised" in capsys.readouterr().out

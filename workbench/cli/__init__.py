@@ -38,13 +38,15 @@ COMMANDS = {
     "backproject": ("backproject", "add_backproject", "lift 2D detections onto the mesh, merge across views, evaluate"),
     "evaluate": ("evaluate", "add_evaluate", "AP of COCO-format detections against COCO ground truth"),
     "train": ("train", "add_train", "train a model on label datasets or scene folders"),
-    "localize": ("localisation", "add_localize", "camera poses from predicted control points + PnP"),
+    "localisation": ("localisation", "add_localisation", "camera poses from predicted control points + PnP"),
     "worksite": ("worksite", "add_worksite", "RGB-D lifting, tracking and building-model update"),
     "mono3d": ("mono3d", "add_mono3d", "monocular 3D boxes, camera only or fused with lidar"),
     "detect": ("models", "add_detect", "run a trained detector on a scene -> COCO results"),
     "calibrate": ("sfm", "add_calibrate", "calibrate a camera from chessboard images"),
     "reconstruct": ("sfm", "add_reconstruct", "reconstruct a scene folder from calibrated images"),
 }  # fmt: skip
+# Earlier names that still run their command (shown beside it in the help).
+ALIASES = {"localize": "localisation"}
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -58,8 +60,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--version", action="version", version=f"workbench {metadata.version('workbench')}"
     )
     sub = parser.add_subparsers(dest="command")
+    command = ALIASES.get(command, command)
     for name, (module, add, help_text) in COMMANDS.items():
-        child = sub.add_parser(name, help=help_text)
+        child = sub.add_parser(name, help=help_text, aliases=[a for a, n in ALIASES.items() if n == name])  # fmt: skip
         if command is None or name == command:
             getattr(importlib.import_module(f"workbench.cli.{module}"), add)(child)
     add_quiet_everywhere(parser)

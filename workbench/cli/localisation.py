@@ -1,4 +1,4 @@
-"""``workbench localize``, the localisation thesis' workflow: a scene's cameras from one
+"""``workbench localisation``, the localisation thesis' workflow: a scene's cameras from one
 image each against its labelled room (the 9-keypoint network is trained by ``workbench
 train keypoints``)."""
 
@@ -26,7 +26,7 @@ from workbench.pipelines import localisation
 LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.pnp.reprojection_px": "ransac_px"}
 
 
-def cmd_localize(args: argparse.Namespace) -> int:
+def cmd_localisation(args: argparse.Namespace) -> int:
 
     config = workflow_config(args, localisation.LocalisationConfig, LOCALIZE_FLAGS)
     source = detection_source(args, model=args.model, score=args.min_score)
@@ -61,8 +61,8 @@ def cmd_localize(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_localize(parser) -> None:
-    """``workbench localize SCENE --labels DIR --model DIR --out DIR``."""
+def add_localisation(parser) -> None:
+    """``workbench localisation SCENE --labels DIR --model DIR --out DIR``."""
     parser.add_argument("scene", type=Path, help="scene folder")
     parser.add_argument("--labels", type=Path, required=True, help="the scene's label dataset")
     parser.add_argument(
@@ -82,4 +82,4 @@ def add_localize(parser) -> None:
     add_config_option(parser, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")
     add_device_options(parser)
     parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
-    parser.set_defaults(func=cmd_localize)
+    parser.set_defaults(func=cmd_localisation)
