@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite mono3d
+.PHONY: setup test test-fast test-costs lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite mono3d
 
 setup: system-deps $(STAMP)
 
@@ -43,6 +43,14 @@ test: setup
 
 test-fast: setup
 	$(TEST_ENV) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
+
+# The whole suite, then each test file's measured cost against the cost its docstring
+# states (tests/costs.py); COST_OPTIONS=--write states the measured ones.
+COSTS_REPORT := .pytest_cache/costs.xml
+COST_OPTIONS ?=
+test-costs: setup
+	$(TEST_ENV) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --junitxml=$(COSTS_REPORT)
+	$(PY) -m tests.costs $(COSTS_REPORT) $(COST_OPTIONS)
 
 lint: setup
 	$(VENV)/bin/ruff check workbench tests data_recipes benchmarks

@@ -72,7 +72,7 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
             model, train_config = load_keypoint_model(Path(model_path.value.strip()))
         else:
             small = KeypointConfig(backbone=BackboneConfig(widths=(8, 16, 32, 32), stem_channels=8, pyramid_channels=16), head_channels=32)
-            quick = KeypointTrainConfig(keypoints=small, epochs=10, batch_size=6, input_scale=1.0, warmup_steps=10, threads=2)
+            quick = KeypointTrainConfig(keypoints=small, epochs=10, batch_size=6, input_scale=1.0, warmup_steps=10, threads=1)
             train.main("keypoints", quick, [labels_dir], [], root / "model")
             model, train_config = load_keypoint_model(root / "model")
     except (ValueError, OSError) as error:

@@ -7,6 +7,8 @@ executors < pipelines < viz < cli. Between the stages an explicit allow-list, wi
 between packages. Stages take arrays and tables: they import neither dataio nor anything
 above them. Nothing but the command line imports viz. There is no import cycle between
 modules, and the drivers (pipelines) write no files themselves: dataio does.
+
+Cost: about 6 s on one test worker.
 """
 
 from __future__ import annotations

@@ -1,3 +1,8 @@
+"""Boxes: the corner order, yaw round trips, transforms, validation, and 2D / 3D IoU against
+closed forms and Monte Carlo.
+
+Cost: about 3 s on one test worker."""
+
 import math
 
 import cv2

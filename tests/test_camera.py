@@ -1,3 +1,8 @@
+"""The camera model against OpenCV: projection, undistortion run to convergence, rays and their
+round trips, and errors.
+
+Cost: about 15 s on one test worker."""
+
 import cv2
 import numpy as np
 import pytest

@@ -1,3 +1,9 @@
+"""The command line as a user meets it: import then info, evaluate against pycocotools and the
+VOC formula, one-line errors, --quiet, --help with defaults, a closed pipe, --config files and
+the earlier command names.
+
+Cost: about 2 s on one test worker."""
+
 import json
 import subprocess
 import sys

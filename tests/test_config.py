@@ -1,5 +1,7 @@
 """Configs from dicts and field-by-field overrides (``workbench.config``): known values,
-nested fields, dicts of dataclasses, and errors that name the key."""
+nested fields, dicts of dataclasses, and errors that name the key.
+
+Cost: under 1 s on one test worker."""
 
 import pytest
 

@@ -1,4 +1,6 @@
-"""Executors run tasks and give back their results in order."""
+"""Executors run tasks and give back their results in order.
+
+Cost: under 1 s on one test worker."""
 
 import pytest
 

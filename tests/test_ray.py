@@ -2,7 +2,9 @@
 separate raylet processes on 127.0.0.1, Ray's own ``cluster_utils``): the labels it writes
 are byte-identical to the local executor's with one and with two nodes, a worker killed in
 the middle of writing is retried and leaves the same bytes and no partial output, and a
-task that raises is reported with its input while the others finish."""
+task that raises is reported with its input while the others finish.
+
+Cost: about 23 s on one test worker."""
 
 import functools
 import os

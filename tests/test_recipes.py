@@ -1,4 +1,6 @@
-"""The procedural recipes: determinism, exact truth, degradations, scene folders."""
+"""The procedural recipes: determinism, exact truth, degradations, scene folders.
+
+Cost: about 5 s on one test worker."""
 
 from dataclasses import replace
 from pathlib import Path

@@ -1,3 +1,8 @@
+"""The ray-cast renderer against its geometry: projected vertices on their faces, depth as the
+hit's z, labels, normals and colour, movable objects that occlude, and input errors.
+
+Cost: under 1 s on one test worker."""
+
 import numpy as np
 import pytest
 

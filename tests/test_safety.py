@@ -1,6 +1,8 @@
 """Data safety end to end, through the `workbench` command: every case a new user met
 (issue "Data safety and input validation"), each refused with a named error or handled
-correctly, and no file outside the run's own outputs deleted, changed or read."""
+correctly, and no file outside the run's own outputs deleted, changed or read.
+
+Cost: about 7 s on one test worker."""
 
 from __future__ import annotations
 

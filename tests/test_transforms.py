@@ -1,4 +1,6 @@
-"""Pose, rotation and quaternion helpers against scipy and closed forms."""
+"""Pose, rotation and quaternion helpers against scipy and closed forms.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

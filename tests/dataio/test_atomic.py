@@ -3,6 +3,8 @@ run leaves behind.
 
 Kills are simulated in a child process that patches one step of the commit to call
 ``os._exit`` (no finally blocks run, as with SIGKILL); no timing is involved.
+
+Cost: under 1 s on one test worker.
 """
 
 from __future__ import annotations

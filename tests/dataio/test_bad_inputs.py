@@ -3,6 +3,8 @@
 Each case damages one valid input the way users do by mistake and asserts that the reader
 raises a DataFormatError whose message names the file and the field (or line) at fault,
 not any other exception and not a silent result.
+
+Cost: about 1 s on one test worker.
 """
 
 from __future__ import annotations

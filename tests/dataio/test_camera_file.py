@@ -1,5 +1,7 @@
 """camera.json and OpenCV's calibration YAML: round trips, OpenCV reads ours, bad files
-are refused by name."""
+are refused by name.
+
+Cost: under 1 s on one test worker."""
 
 import cv2
 import numpy as np

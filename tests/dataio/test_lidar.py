@@ -1,4 +1,6 @@
-"""Lidar scans beside a scene folder: round trip and clear errors."""
+"""Lidar scans beside a scene folder: round trip and clear errors.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pandas as pd

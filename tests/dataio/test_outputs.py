@@ -1,5 +1,7 @@
 """The workflows' output folders (``dataio.outputs``): round trips, refusals of folders of
-another kind or not ours, and unknown table names."""
+another kind or not ours, and unknown table names.
+
+Cost: under 1 s on one test worker."""
 
 import pandas as pd
 import pytest

@@ -1,7 +1,9 @@
 """Property-based checks (hypothesis): valid scene folders and COCO files, mutated at
 random, through the `workbench` command. Whatever the mutation, the command either works
 (exit 0) or stops with a named error (exit 2): never an internal error (exit 3), never a
-traceback, never a change outside its --out folder."""
+traceback, never a change outside its --out folder.
+
+Cost: about 2 s on one test worker."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Readers on small files written in the formats' own layouts, including bad input."""
+"""Readers on small files written in the formats' own layouts, including bad input.
+
+Cost: under 1 s on one test worker."""
 
 import json
 

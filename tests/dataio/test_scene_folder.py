@@ -1,3 +1,8 @@
+"""Scene folders and PLY meshes: exact round trips, atomic writes, and errors that name the key
+or the file.
+
+Cost: under 1 s on one test worker."""
+
 import json
 
 import numpy as np

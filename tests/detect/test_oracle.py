@@ -1,4 +1,6 @@
-"""The noisy oracle and the truth 2D boxes it starts from."""
+"""The noisy oracle and the truth 2D boxes it starts from.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pandas as pd

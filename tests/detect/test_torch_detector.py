@@ -1,5 +1,7 @@
 """TorchDetector: a network trained at half scale finds the boxes in full-size frames
-(the frame <-> network mapping end to end), clips to the frame, refuses foreign classes."""
+(the frame <-> network mapping end to end), clips to the frame, refuses foreign classes.
+
+Cost: about 3 s on one test worker."""
 
 from dataclasses import replace
 

@@ -1,4 +1,6 @@
-"""Tables -> COCO: AP equal to pycocotools on the same boxes; matching at one threshold."""
+"""Tables -> COCO: AP equal to pycocotools on the same boxes; matching at one threshold.
+
+Cost: under 1 s on one test worker."""
 
 import contextlib
 import io

@@ -1,3 +1,8 @@
+"""COCO evaluation identical to pycocotools on random and hand-worked cases, including its rules
+for unknown images and categories, ties and the ignore flag.
+
+Cost: about 9 s on one test worker."""
+
 import numpy as np
 import pytest
 

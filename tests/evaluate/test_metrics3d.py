@@ -1,3 +1,8 @@
+"""3D metrics against hand cases: 3D AP per scene and class, scene precision and recall,
+orientation score, MSE, symmetric corner orders, keypoint accuracy and pose errors.
+
+Cost: under 1 s on one test worker."""
+
 import math
 
 import numpy as np

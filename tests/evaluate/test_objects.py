@@ -1,4 +1,6 @@
-"""Object-level evaluation: reprojection into member and visible frames."""
+"""Object-level evaluation: reprojection into member and visible frames.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pandas as pd

@@ -1,4 +1,6 @@
-"""Pose and surface errors against closed forms."""
+"""Pose and surface errors against closed forms.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

@@ -1,3 +1,8 @@
+"""VOC average precision: a hand-worked case, the formula as the reference, difficult and
+duplicate detections, the devkit's +1 areas, classes without truth, and bad input.
+
+Cost: under 1 s on one test worker."""
+
 import numpy as np
 import pandas as pd
 import pytest

@@ -1,5 +1,7 @@
 """The building model: spawn, merge above IoU_vol 0.5 only within a class, running-mean
-boxes, moving classes kept out, the event log."""
+boxes, moving classes kept out, the event log.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,6 @@
-"""The thesis' fusion filter (Eq. 3.26-3.40) against filterpy, with its Q written out."""
+"""The thesis' fusion filter (Eq. 3.26-3.40) against filterpy, with its Q written out.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pandas as pd

@@ -1,4 +1,6 @@
-"""The batched Kalman filter against filterpy, step by step, on random sequences."""
+"""The batched Kalman filter against filterpy, step by step, on random sequences.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

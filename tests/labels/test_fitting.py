@@ -1,3 +1,8 @@
+"""Box fitting: the minimum-area rectangle against OpenCV, clean boxes recovered, robustness to
+uneven density, outliers and tilt, the canonical front and symmetries.
+
+Cost: under 1 s on one test worker."""
+
 import math
 
 import cv2

@@ -1,3 +1,8 @@
+"""The label pipeline's reasons, each with its value, occlusion measured both ways, and labels
+against the generator's truth on clean and degraded scenes.
+
+Cost: about 2 s on one test worker."""
+
 from dataclasses import replace
 
 import numpy as np

@@ -1,5 +1,7 @@
 """Occlusion estimates of the label stage against closed forms: a square seen head-on,
-half covered in the instance mask or behind a nearer depth."""
+half covered in the instance mask or behind a nearer depth.
+
+Cost: under 1 s on one test worker."""
 
 import math
 

@@ -1,3 +1,7 @@
+"""Back-projection methods on two cubes with known answers, and the count of rays that miss.
+
+Cost: under 1 s on one test worker."""
+
 import numpy as np
 import pandas as pd
 import pytest

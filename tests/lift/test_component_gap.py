@@ -1,6 +1,8 @@
 """faces_cc components across gaps (``LiftConfig.component_gap``, ``lift.components.join_within_gap``):
 checked against a brute-force point-to-triangle distance and on objects built of unwelded
-parts, like the indoor recipe's furniture."""
+parts, like the indoor recipe's furniture.
+
+Cost: about 1 s on one test worker."""
 
 import numpy as np
 import pandas as pd

@@ -1,4 +1,6 @@
-"""The face-centre grid answers box queries as brute force does."""
+"""The face-centre grid answers box queries as brute force does.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 

@@ -1,5 +1,7 @@
 """The lidar's measurement of a detection: clustering, L-shape orientation, the fitted
-centre, the gates, against closed forms and brute force."""
+centre, the gates, against closed forms and brute force.
+
+Cost: under 1 s on one test worker."""
 
 import math
 

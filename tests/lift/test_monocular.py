@@ -1,5 +1,7 @@
 """The correspondence constraint (ship thesis Eq. 3.19-3.25) against a per-configuration
-numpy loop, closed-form recoveries, truncation and the choice criteria."""
+numpy loop, closed-form recoveries, truncation and the choice criteria.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

@@ -1,6 +1,8 @@
 """Per-function tests of the back-projection's ray generation and per-detection reductions,
 each against an independent computation (cv2 / the exact camera model, Open3D cast per
-detection, plain per-detection loops)."""
+detection, plain per-detection loops).
+
+Cost: about 4 s on one test worker."""
 
 import cv2
 import numpy as np

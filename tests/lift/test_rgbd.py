@@ -1,5 +1,7 @@
 """RGB-D lifting: Eq. 1-3 against hand-computed anchors, carving against a per-voxel loop,
-the geometric box against a cube whose depth image is known in closed form."""
+the geometric box against a cube whose depth image is known in closed form.
+
+Cost: under 1 s on one test worker."""
 
 import math
 

@@ -1,5 +1,7 @@
 """Augmentation: boxes follow the image (cv2.warpAffine of masks as the reference), the
-photometric jitter stays in range, and the draws come from the generator alone."""
+photometric jitter stays in range, and the draws come from the generator alone.
+
+Cost: about 1 s on one test worker."""
 
 import cv2
 import numpy as np

@@ -1,5 +1,7 @@
 """CenterNet head: box coding round trips, targets, losses against hand-computed values,
-decoding of a planted heatmap, output shapes."""
+decoding of a planted heatmap, output shapes.
+
+Cost: under 1 s on one test worker."""
 
 import math
 

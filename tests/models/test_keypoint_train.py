@@ -1,6 +1,8 @@
 """Training the keypoint network: points move with the image under augmentation, the peak
 decode against the single-best decode and brute force, matching and accuracy against
-hand-computed values, and a short seeded run that is reproducible and learns."""
+hand-computed values, and a short seeded run that is reproducible and learns.
+
+Cost: about 3 s on one test worker."""
 
 import numpy as np
 import pytest

@@ -1,6 +1,8 @@
 """The single-shot keypoint head: shapes, the confidence function and the loss against
 hand-computed values, the symmetry-aware minimum, the 3 x 3 weighted decode, and a tiny
-network that learns one image."""
+network that learns one image.
+
+Cost: under 1 s on one test worker."""
 
 import math
 

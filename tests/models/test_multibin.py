@@ -1,5 +1,7 @@
 """MultiBin (ship thesis Eq. 3.14-3.18): bin encoding round trips at edges and overlaps,
-the loss against hand-computed values, the network's shapes."""
+the loss against hand-computed values, the network's shapes.
+
+Cost: under 1 s on one test worker."""
 
 import math
 

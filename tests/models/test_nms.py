@@ -1,4 +1,6 @@
-"""Torch NMS against workbench.boxes.nms_2d (the numpy reference) on random cases."""
+"""Torch NMS against workbench.boxes.nms_2d (the numpy reference) on random cases.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

@@ -1,5 +1,7 @@
 """Training: overfitting one small batch reaches AP50 = 1, the same seed gives the same
-weights, a resumed run equals an uninterrupted one, checkpoints are safetensors."""
+weights, a resumed run equals an uninterrupted one, checkpoints are safetensors.
+
+Cost: about 3 s on one test worker."""
 
 import json
 import pickle

@@ -1,5 +1,7 @@
 """Every notebook passes `marimo check`, runs in a real browser without a failing cell and
-shows its results, a picture and the rerun viewer; bad input shows an error callout."""
+shows its results, a picture and the rerun viewer; bad input shows an error callout.
+
+Cost: about 123 s on one test worker."""
 
 import contextlib
 import os
@@ -25,10 +27,13 @@ def env():
     return out
 
 
-@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=lambda p: p.name)
-def test_marimo_check(notebook):
+def test_marimo_check():
+    """Every notebook in one ``marimo check`` (its report names the file at fault)."""
     result = subprocess.run(
-        [str(MARIMO), "check", "--strict", str(notebook)], capture_output=True, text=True, env=env()
+        [str(MARIMO), "check", "--strict", *map(str, NOTEBOOKS)],
+        capture_output=True,
+        text=True,
+        env=env(),
     )
     assert result.returncode == 0, result.stdout + result.stderr
 
@@ -178,7 +183,7 @@ def open_in_browser(notebook: Path, tmp_path: Path) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
     log_path = tmp_path / "server.log"
     with served(notebook, log_path) as url:
-        args = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+        args = ["--no-sandbox", "--disable-gpu-compositing", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
         with playwright.sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=args, headless=True)

@@ -1,4 +1,6 @@
-"""The back-projection pipeline: typed results, the method comparison, the output folder."""
+"""The back-projection pipeline: typed results, the method comparison, the output folder.
+
+Cost: about 20 s on one test worker."""
 
 import numpy as np
 import pandas as pd

@@ -1,7 +1,9 @@
 """The label datasets' coco.json as pycocotools and FiftyOne read it: visible boxes in COCO's
 corner convention (checked against the generator's instance images), the projected box as
 bbox_obj, every frame listed, file names that open from the label folder, keypoint flags;
-the truth evaluated against itself scores AP = 1 in pycocotools."""
+the truth evaluated against itself scores AP = 1 in pycocotools.
+
+Cost: about 1 s on one test worker."""
 
 import contextlib
 import io

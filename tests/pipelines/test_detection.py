@@ -1,5 +1,7 @@
 """The detector end to end on tiny recipe scenes: `workbench train detector`, `detect`,
-`backproject --model`, resuming, label datasets as training data, and the errors."""
+`backproject --model`, resuming, label datasets as training data, and the errors.
+
+Cost: about 15 s on one test worker."""
 
 import json
 import subprocess

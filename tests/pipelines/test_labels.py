@@ -1,4 +1,6 @@
-"""The labels pipeline: outputs, skipping, atomicity."""
+"""The labels pipeline: outputs, skipping, atomicity.
+
+Cost: about 3 s on one test worker."""
 
 import json
 

@@ -1,7 +1,9 @@
 """Localisation end to end on tiny recipe rooms: with the labels' own points as the
 prediction (an oracle) every unambiguous frame gets its stored pose back and every object
 is accurate; the commands train a keypoint model, localise with it, record, and refuse
-what they must."""
+what they must.
+
+Cost: about 2 s on one test worker."""
 
 import json
 

@@ -1,7 +1,9 @@
 """The ship thesis' chain on a short generated harbour sequence: with perfect 2D boxes and
 the true yaw and dimensions the camera's translations land on the truth (the geometry is
 exact) and the lidar narrows them further; the fusion over tracks; the written output, the
-command with its recording; MultiBin trained for an epoch."""
+command with its recording; MultiBin trained for an epoch.
+
+Cost: about 8 s on one test worker."""
 
 import json
 

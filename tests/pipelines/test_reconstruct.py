@@ -1,5 +1,7 @@
 """Reconstruction of a generated reef against its truth (poses and mesh), then the
-back-projection stage on the reconstructed scene; bad inputs end in one line."""
+back-projection stage on the reconstructed scene; bad inputs end in one line.
+
+Cost: about 1 s on one test worker."""
 
 import json
 

@@ -1,5 +1,7 @@
 """The detection source every workflow takes (``pipelines.sources``): exactly one kind,
-checked fields, and ``detections_for`` against the stages it stands for."""
+checked fields, and ``detections_for`` against the stages it stands for.
+
+Cost: under 1 s on one test worker."""
 
 import json
 

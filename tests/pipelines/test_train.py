@@ -2,7 +2,9 @@
 config, the run (split checks, resume, checkpoints, summary) and the command's options; a
 validation copy of the training data, a config of another kind and bad optimisation fields
 are refused by name. Cost: about 10 s (a refine3d scene of 12 frames, two 1-epoch runs of a
-tiny network)."""
+tiny network).
+
+Cost: about 5 s on one test worker."""
 
 import dataclasses
 import json

@@ -1,6 +1,8 @@
 """The worksite pipeline end to end on a short generated RGB-D sequence: lifting, tracking
 and model update with the noisy oracle, the Table 4 ablations, the written output, the
-command with its recording, and the learned refinement trained for an epoch."""
+command with its recording, and the learned refinement trained for an epoch.
+
+Cost: about 11 s on one test worker."""
 
 import json
 

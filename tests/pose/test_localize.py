@@ -1,5 +1,7 @@
 """Association by pose consensus against exact projections: four chairs of one class, a
-2-fold cabinet seen in its swapped order, an outlier, and the refusals."""
+2-fold cabinet seen in its swapped order, an outlier, and the refusals.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

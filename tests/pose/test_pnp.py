@@ -1,5 +1,7 @@
 """PnP localisation against closed forms: exact projections give back the pose, outliers
-are rejected, and every refusal says why."""
+are rejected, and every refusal says why.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,6 @@
-"""BOP LM-O scene 000002 on the real files in ../shared/data."""
+"""BOP LM-O scene 000002 on the real files in ../shared/data.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 

@@ -1,7 +1,9 @@
 """Back-projection of BOP LM-O's visible boxes onto the GT-posed meshes (real frames).
 
 References: BOP's own ``px_count_visib`` and ``bbox_visib`` (computed by the BOP toolkit
-from its renderings and the real depth images), and the posed model's 3D box."""
+from its renderings and the real depth images), and the posed model's 3D box.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pandas as pd

@@ -1,4 +1,6 @@
-"""The label stage on BOP LM-O: GT-posed models as the reconstruction of each frame."""
+"""The label stage on BOP LM-O: GT-posed models as the reconstruction of each frame.
+
+Cost: about 1 s on one test worker."""
 
 import numpy as np
 

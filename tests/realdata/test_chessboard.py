@@ -1,5 +1,7 @@
 """Calibration on OpenCV's own chessboard set (left01..14, 9x6, 25 mm) against OpenCV's
-reference calibration (left_intrinsics.yml) and OpenCV's calibrateCamera on our corners."""
+reference calibration (left_intrinsics.yml) and OpenCV's calibrateCamera on our corners.
+
+Cost: under 1 s on one test worker."""
 
 import cv2
 import numpy as np

@@ -1,4 +1,6 @@
-"""KITTI object and tracking on the real files in ../shared/data."""
+"""KITTI object and tracking on the real files in ../shared/data.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 

@@ -1,5 +1,7 @@
 """The ship thesis' KITTI checks on the real labels: translation from the true 2D box,
-dimensions and yaw; fusion with the thesis' simulated camera and lidar (Table 4.3's shape)."""
+dimensions and yaw; fusion with the thesis' simulated camera and lidar (Table 4.3's shape).
+
+Cost: about 3 s on one test worker."""
 
 from dataclasses import replace
 

@@ -1,6 +1,8 @@
 """The worksite tracker on a real sequence: KITTI tracking 0001's labelled 3D boxes fed as
 detections, noise-free and with seeded noise at three levels, scored by motmetrics (CLEAR
-MOT and IDF1 on 3D IoU >= 0.25, as AB3DMOT's KITTI evaluation)."""
+MOT and IDF1 on 3D IoU >= 0.25, as AB3DMOT's KITTI evaluation).
+
+Cost: about 12 s on one test worker."""
 
 import math
 

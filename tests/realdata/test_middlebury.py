@@ -1,6 +1,8 @@
 """Reconstruction of Middlebury's temple (16 views on a ring, true K, R, t): two-view
 relative poses next to COLMAP's two-view geometry on the same matches, and the pycolmap
-backend's cameras after a similarity alignment."""
+backend's cameras after a similarity alignment.
+
+Cost: about 6 s on one test worker."""
 
 import json
 

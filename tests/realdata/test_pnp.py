@@ -1,5 +1,7 @@
 """PnP on real cameras: OpenCV's chessboard views against their reference extrinsics, and
-BOP LM-O objects' control points against the ground-truth poses."""
+BOP LM-O objects' control points against the ground-truth poses.
+
+Cost: under 1 s on one test worker."""
 
 import cv2
 import numpy as np

@@ -1,4 +1,6 @@
-"""TUM RGB-D freiburg1_rpy on the real files in ../shared/data."""
+"""TUM RGB-D freiburg1_rpy on the real files in ../shared/data.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 

@@ -1,6 +1,8 @@
 """TUM fr1_rpy without a reconstruction: its depth frames fused into a mesh (``import tum
 --mesh tsdf``) predict a frame they were not fused from. Mocap poses and the other frames'
-depth are the reference, not the mesh itself."""
+depth are the reference, not the mesh itself.
+
+Cost: about 3 s on one test worker."""
 
 from dataclasses import replace
 

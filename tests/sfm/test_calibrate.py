@@ -1,5 +1,7 @@
 """Chessboard calibration on boards rendered through a known lens: the intrinsics and the
-distortion come back, every image is accounted for, the per-image errors are what they say."""
+distortion come back, every image is accounted for, the per-image errors are what they say.
+
+Cost: about 2 s on one test worker."""
 
 import functools
 

@@ -1,5 +1,7 @@
 """The workbench's cameras as COLMAP's: the same projection (with COLMAP's half-pixel
-shift), round trips, and COLMAP's two-view geometry on exact matches."""
+shift), round trips, and COLMAP's two-view geometry on exact matches.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pycolmap

@@ -1,5 +1,7 @@
 """TSDF fusion (sfm.tsdf) against generator truth: the depth frames of a recipe scene, fused,
-give a surface on the true mesh; bad settings and frames are clear errors."""
+give a surface on the true mesh; bad settings and frames are clear errors.
+
+Cost: about 2 s on one test worker."""
 
 from dataclasses import replace
 

@@ -1,5 +1,7 @@
 """The two-view pipeline's steps against closed forms: exact projections give back the
-pose and the points, each point filter drops what it names, Delaunay faces as built."""
+pose and the points, each point filter drops what it names, Delaunay faces as built.
+
+Cost: under 1 s on one test worker."""
 
 import numpy as np
 import pytest

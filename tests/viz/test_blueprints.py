@@ -1,5 +1,7 @@
 """Recordings open on the data: the 3D view starts at the first camera, looking at the
-objects, with the scene's up axis."""
+objects, with the scene's up axis.
+
+Cost: about 1 s on one test worker."""
 
 from dataclasses import replace
 

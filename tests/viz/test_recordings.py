@@ -1,4 +1,6 @@
-"""Recordings are valid .rrd files: read back with rerun's own reader and checked."""
+"""Recordings are valid .rrd files: read back with rerun's own reader and checked.
+
+Cost: about 4 s on one test worker."""
 
 import numpy as np
 import pandas as pd
