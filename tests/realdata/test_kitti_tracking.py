@@ -60,12 +60,16 @@ def test_tracker_on_kitti_0001_with_noise_levels(truth):
     assert clean["num_switches"] == 0 and clean["num_false_positives"] == 0
     # A track is reported once 3 detections confirm it, so each truth track's first two
     # frames are misses: exactly one miss per track at its first and at its second frame.
+    # The pedestrians have no other (their boxes, seen from the moving car, rarely overlap
+    # from one frame to the next: GIoU association keeps them).
     rank = table.assign(rank=table.groupby("track_id").cumcount())
     misses = clean_events[clean_events["Type"] == "MISS"].merge(
         rank, left_on=["FrameId", "OId"], right_on=["frame_id", "track_id"]
     )
     n_tracks = table["track_id"].nunique()
     assert (misses["rank"] == 0).sum() == n_tracks and (misses["rank"] == 1).sum() == n_tracks
+    pedestrians = table.loc[table["class"] == "Pedestrian", "track_id"].unique()
+    assert len(pedestrians) and (misses["track_id"].isin(pedestrians)).sum() == 2 * len(pedestrians)
     for metric in ("mota", "idf1"):
         values = [scores[k][metric] for k in ("none", "low", "medium", "high")]
         assert values == sorted(values, reverse=True)  # more noise, worse tracking

@@ -1,6 +1,7 @@
-"""Track-to-detection assignment on volumetric IoU (the worksite paper, section 4.2), or on
-gated Mahalanobis distances of the centres (``assign_mahalanobis``: for measurements whose
-errors exceed the objects' size, as a monocular camera's at range).
+"""Track-to-detection assignment on volumetric IoU (the worksite paper, section 4.2), on
+GIoU (``assign_per_class_giou``, AB3DMOT's score: it matches boxes that moved further than
+their size), or on gated Mahalanobis distances of the centres (``assign_mahalanobis``: for
+measurements whose errors exceed the objects' size, as a monocular camera's at range).
 
 Per class, the assignment maximises the summed IoU_vol of tracks and detections; the paper
 pads the cost matrix with zeros to make it square, which is what
@@ -24,6 +25,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from workbench.boxes import iou_3d_upright
+from workbench.fuse.giou import giou_and_iou_3d_upright, giou_reach
 
 
 def candidate_pairs(
@@ -146,6 +148,86 @@ def assign_per_class(
     ious = np.concatenate(ious)
     order = np.argsort(matches[:, 0], kind="stable")
     return matches[order], ious[order]
+
+
+def assign_per_class_giou(
+    center_a: np.ndarray,
+    size_a: np.ndarray,
+    yaw_a: np.ndarray,
+    class_a: np.ndarray,
+    center_b: np.ndarray,
+    size_b: np.ndarray,
+    yaw_b: np.ndarray,
+    class_b: np.ndarray,
+    min_giou: dict[str, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hungarian assignment on GIoU, separately per class, of upright boxes a (N) to b (M).
+
+    A pair can match when its GIoU reaches its class's ``min_giou`` (the "default" entry for
+    classes not named); the assignment maximises the summed margin GIoU - min_giou over the
+    matched pairs (a pair below the threshold weighs 0 and is never a match). AB3DMOT instead
+    solves the assignment on the raw GIoU of every pair and drops matches below the
+    threshold afterwards, which can trade a good match for two poor ones.
+    Candidate pairs are those within ``giou.giou_reach`` of each other (a bound, so no pair
+    that reaches its threshold is missed).
+
+    Args: centres (N, 3) / (M, 3), sizes (full extents), yaws, class labels (N,) / (M,).
+    Returns: matches (K, 2) (a index, b index), sorted by a, their GIoUs (K,) and IoUs (K,).
+    """
+    center_a = np.asarray(center_a, np.float64).reshape(-1, 3)
+    center_b = np.asarray(center_b, np.float64).reshape(-1, 3)
+    size_a = np.asarray(size_a, np.float64).reshape(-1, 3)
+    size_b = np.asarray(size_b, np.float64).reshape(-1, 3)
+    yaw_a = np.asarray(yaw_a, np.float64).reshape(-1)
+    yaw_b = np.asarray(yaw_b, np.float64).reshape(-1)
+    class_a, class_b = np.asarray(class_a), np.asarray(class_b)
+    out = []
+    for name in np.intersect1d(class_a, class_b):
+        threshold = float(min_giou.get(str(name), min_giou["default"]))
+        ia, ib = np.flatnonzero(class_a == name), np.flatnonzero(class_b == name)
+        if len(ia) * len(ib) <= 4096:
+            i, j = np.meshgrid(np.arange(len(ia)), np.arange(len(ib)), indexing="ij")
+            i, j = i.ravel(), j.ravel()
+        else:
+            radius = _largest_giou_reach(size_a[ia], size_b[ib], threshold)
+            pairs = cKDTree(center_a[ia, :2]).query_ball_tree(cKDTree(center_b[ib, :2]), radius)
+            counts = np.fromiter((len(p) for p in pairs), np.int64, len(pairs))
+            i = np.repeat(np.arange(len(ia)), counts)
+            j = np.fromiter((k for p in pairs for k in p), np.int64, int(counts.sum()))
+            order = np.lexsort((j, i))
+            i, j = i[order], j[order]
+        distance = np.hypot(*(center_a[ia[i], :2] - center_b[ib[j], :2]).T)
+        near = distance <= giou_reach(size_a[ia[i]], size_b[ib[j]], threshold)
+        i, j = i[near], j[near]
+        if not len(i):
+            continue
+        giou, iou = giou_and_iou_3d_upright(center_a[ia[i]], size_a[ia[i]], yaw_a[ia[i]], center_b[ib[j]], size_b[ib[j]], yaw_b[ib[j]])  # fmt: skip
+        # The margin over the threshold, nudged above 0 so that a pair exactly at it counts.
+        margin = np.where(giou >= threshold, giou - threshold + 1e-9, 0.0)
+        m, _ = assign_max_iou(len(ia), len(ib), i, j, margin, 0.0)
+        if len(m):
+            key = i * len(ib) + j  # the pairs come sorted by (i, j), so their keys are sorted
+            at = np.searchsorted(key, m[:, 0] * len(ib) + m[:, 1])
+            out.append((np.column_stack([ia[m[:, 0]], ib[m[:, 1]]]), giou[at], iou[at]))
+    if not out:
+        return np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0)
+    matches = np.vstack([m for m, _, _ in out]).astype(np.int64)
+    scores = np.concatenate([g for _, g, _ in out])
+    ious = np.concatenate([v for _, _, v in out])
+    order = np.argsort(matches[:, 0], kind="stable")
+    return matches[order], scores[order], ious[order]
+
+
+def _largest_giou_reach(size_a: np.ndarray, size_b: np.ndarray, min_giou: float) -> float:
+    """An upper bound of ``giou_reach`` over every pair of sizes a (N, 3) and b (M, 3): the
+    largest volumes and diagonals over the smallest inscribed radii and heights."""
+    diagonal = 0.5 * (np.hypot(*size_a[:, :2].T).max() + np.hypot(*size_b[:, :2].T).max())
+    radii = 0.5 * (size_a[:, :2].min(axis=1).min() + size_b[:, :2].min(axis=1).min())
+    height = max(size_a[:, 2].min(), size_b[:, 2].min())
+    volume = size_a.prod(axis=1).max() + size_b.prod(axis=1).max()
+    if radii * height <= 0:
+        return float("inf")
+    return float(max(diagonal, volume / ((1.0 + min_giou) * radii * height)))
 
 
 def assign_mahalanobis(

@@ -1,7 +1,9 @@
 """Multi-object 3D tracking (the worksite paper, section 4): one constant-velocity Kalman
 filter per track (Eq. 8-16, ``fuse.kalman``), per-class Hungarian assignment on IoU_vol
-(``fuse.association``; or, as an option, on gated Mahalanobis distances of the centres), track sizes averaged over the assigned detections, a track
-confirmed after ``min_hits`` detections and dropped after ``max_misses`` frames without one.
+(``fuse.association``; or, as options, on GIoU as AB3DMOT, which matches boxes that moved
+further than their size, or on gated Mahalanobis distances of the centres), track sizes
+averaged over the assigned detections, a track confirmed after ``min_hits`` detections and
+dropped after ``max_misses`` frames without one.
 
 All tracks live in arrays (states (T, 6), covariances (T, 6, 6), sizes, counters), so one
 frame is a few batched operations whatever the number of tracks. A track's yaw is that of
@@ -22,9 +24,9 @@ import pandas as pd
 
 from workbench.boxes import iou_3d_upright
 from workbench.fuse import kalman
-from workbench.fuse.association import assign_mahalanobis, assign_per_class
+from workbench.fuse.association import assign_mahalanobis, assign_per_class, assign_per_class_giou
 
-ASSOCIATIONS = ("iou", "mahalanobis")
+ASSOCIATIONS = ("iou", "giou", "mahalanobis")
 CHI2_3DOF_99 = 11.345  # the 0.99 quantile of chi-square with 3 degrees of freedom
 
 
@@ -40,20 +42,29 @@ def _default_velocity() -> dict[str, float]:
     return {"default": 0.05, "person": 1.5}
 
 
+def _default_min_giou() -> dict[str, float]:
+    return {"default": -0.2}
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
     """The tracker: detections to confirm a track (the paper: 3), frames without a detection
     before it is dropped (3), the least IoU_vol of a match, and per-class noise: acceleration
     std (m/s^2, the process noise), measurement std (m, per axis) and the initial velocity
-    std (m/s) of a new track. ``association``: "iou" (the paper's) or "mahalanobis" (the
-    centres' squared Mahalanobis distance under the innovation covariance, gated at
-    ``gate``)."""
+    std (m/s) of a new track. ``association``: "iou" (the paper's, pairs from ``min_iou``),
+    "giou" (AB3DMOT's, pairs from the per-class ``min_giou`` in (-1, 1]) or "mahalanobis"
+    (the centres' squared Mahalanobis distance under the innovation covariance, gated at
+    ``gate``). ``coasting_frames``: the tracker's output also holds confirmed tracks that
+    missed up to this many frames in a row, at their predicted boxes (AB3DMOT reports them
+    until it drops them; the paper's tracker reports matched tracks only: 0)."""
 
     min_hits: int = 3
     max_misses: int = 3
     min_iou: float = 0.01
     association: str = "iou"
     gate: float = CHI2_3DOF_99
+    min_giou: dict[str, float] = field(default_factory=_default_min_giou)
+    coasting_frames: int = 0
     acceleration_std: dict[str, float] = field(default_factory=_default_acceleration)
     measurement_std: dict[str, float] = field(default_factory=_default_measurement)
     initial_velocity_std: dict[str, float] = field(default_factory=_default_velocity)
@@ -61,12 +72,21 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_misses < 1:
             raise ValueError("TrackerConfig: min_hits and max_misses must be >= 1")
+        if self.coasting_frames < 0:
+            raise ValueError(
+                f"TrackerConfig.coasting_frames must be >= 0, got {self.coasting_frames}"
+            )
         if not 0 <= self.min_iou <= 1:
             raise ValueError(f"TrackerConfig.min_iou must lie in [0, 1], got {self.min_iou}")
         if self.association not in ASSOCIATIONS:
             raise ValueError(f"TrackerConfig.association must be one of {ASSOCIATIONS}, got {self.association!r}")  # fmt: skip
         if not self.gate > 0:
             raise ValueError(f"TrackerConfig.gate must be positive, got {self.gate}")
+        if "default" not in self.min_giou:
+            raise ValueError(f"TrackerConfig.min_giou needs a 'default' entry, got {self.min_giou}")
+        bad = {k: v for k, v in self.min_giou.items() if not (np.isfinite(v) and -1 < v <= 1)}
+        if bad:
+            raise ValueError(f"TrackerConfig.min_giou: values must lie in (-1, 1], got {bad}")
         for name in ("acceleration_std", "measurement_std", "initial_velocity_std"):
             table = getattr(self, name)
             if "default" not in table:
@@ -187,6 +207,11 @@ class Tracker:
                 self.x[:, :3], self.size, self.yaw, self.label,
                 detections.center, detections.size, detections.yaw, detections.label, c.min_iou,
             )  # fmt: skip
+        elif c.association == "giou":
+            matches, _, ious = assign_per_class_giou(
+                self.x[:, :3], self.size, self.yaw, self.label,
+                detections.center, detections.size, detections.yaw, detections.label, c.min_giou,
+            )  # fmt: skip
         else:
             sigma = c.noise("measurement_std", self.label)
             S = self.P[:, :3, :3] + np.eye(3)[None] * (sigma**2)[:, None, None]
@@ -272,7 +297,11 @@ PRESETS = {
     "worksite": TrackerConfig(),
     # Road scenes in a moving car's camera frame (KITTI): every object moves relative to the
     # camera at up to ~15 m/s, so the filter expects large accelerations and a fast start.
+    # Association by GIoU (AB3DMOT's thresholds): seen from a car moving ~1 m a frame, a
+    # pedestrian's box rarely overlaps its own previous one, so IoU would lose it.
     "kitti": TrackerConfig(
+        association="giou",
+        min_giou={"default": -0.2, "Pedestrian": -0.4, "Cyclist": -0.4},
         acceleration_std={"default": 4.0},
         measurement_std={"default": 0.3},
         initial_velocity_std={"default": 5.0},

@@ -5,6 +5,7 @@ tracker).
 
     result = track_boxes(detections, TrackerConfig(), fps=10.0)
     result.output    # per frame, the confirmed tracks that had a detection (the MOT output)
+                     # (and those coasting, with TrackerConfig.coasting_frames)
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 @dataclass(frozen=True)
 class TrackingResult:
     """Every live track after each frame (``tracks``), the tracker's output (confirmed tracks
-    matched in that frame, as AB3DMOT reports them), and the seconds spent in the tracker."""
+    matched in that frame, and with ``TrackerConfig.coasting_frames`` also those that missed
+    it, at their predicted boxes), and the seconds spent in the tracker."""
 
     tracks: pd.DataFrame
     output: pd.DataFrame
@@ -57,5 +59,10 @@ def track_boxes(
         seconds += time.perf_counter() - started
         states.append(tracker.state_table(frame_id))
     tracks = pd.concat(states, ignore_index=True) if states else pd.DataFrame()
-    output = tracks[tracks["matched"] & tracks["confirmed"]].reset_index(drop=True) if len(tracks) else tracks  # fmt: skip
+    if len(tracks):
+        coasting = tracks["misses"] <= tracker.config.coasting_frames
+        reported = tracks["confirmed"] & (tracks["matched"] | coasting)
+        output = tracks[reported].reset_index(drop=True)
+    else:
+        output = tracks
     return TrackingResult(tracks, output, seconds, len(frames))
