@@ -1,7 +1,8 @@
 """GIoU of upright boxes against closed forms and a brute-force reference (the exact
 polytope IoU and scipy's Qhull of the footprints); its reach bound; the per-class GIoU
 assignment against a dense Hungarian on every pair; the tracker keeping a pedestrian that
-moves further than its size each frame, and reporting coasting tracks.
+moves further than its size each frame (by GIoU, or by the young tracks' speed gate and
+two-point start), and reporting coasting tracks.
 
 Cost: about 3 s on one test worker."""
 
@@ -124,16 +125,32 @@ def _walker(n_frames=20, step=1.0):
     return [Detections3D([[k * step, 5.0, 0.9]], [[0.6, 0.6, 1.8]], [0.0], ["Pedestrian"]) for k in range(n_frames)]  # fmt: skip
 
 
+def _track_ids(config, frames):
+    tracker = Tracker(config)
+    return [int(tracker.step(k / 10, d).det_track[0]) for k, d in enumerate(frames)]
+
+
 def test_giou_keeps_a_pedestrian_that_iou_loses():
-    base = replace(PRESETS["kitti"], min_giou={"default": -0.2, "Pedestrian": -0.4})
-    ids = {}
-    for association in ("iou", "giou"):
-        tracker = Tracker(replace(base, association=association))
-        ids[association] = [
-            int(tracker.step(k / 10, d).det_track[0]) for k, d in enumerate(_walker())
-        ]
-    assert len(set(ids["giou"])) == 1
-    assert len(set(ids["iou"])) == 20  # every frame a new track: no two boxes overlap
+    base = replace(PRESETS["kitti"], min_giou={"default": -0.2, "Pedestrian": -0.4}, young_max_speed={})  # fmt: skip
+    assert len(set(_track_ids(replace(base, association="giou"), _walker()))) == 1
+    # Every frame a new track: no two boxes overlap.
+    assert len(set(_track_ids(replace(base, association="iou"), _walker()))) == 20
+
+
+def test_young_tracks_are_matched_by_speed_and_start_their_velocity():
+    base = replace(PRESETS["kitti"], association="iou", young_max_speed={"default": 12.0})
+    # 1 m a frame at 10 frames/s is 10 m/s: within 12 m/s the second box joins the first and
+    # the velocity it starts lets IoU follow; at 8 m/s every frame is a new track.
+    assert len(set(_track_ids(base, _walker()))) == 1
+    assert len(set(_track_ids(replace(base, young_max_speed={"default": 8.0}), _walker()))) == 20
+    tracker = Tracker(base)
+    for k, d in enumerate(_walker(2)):
+        tracker.step(k / 10, d)
+    np.testing.assert_allclose(tracker.x[0, 3:], [10.0, 0.0, 0.0], atol=1e-9)  # two-point start
+    np.testing.assert_allclose(tracker.x[0, :3], [1.0, 5.0, 0.9], atol=1e-9)
+    sigma2 = base.measurement_std["default"] ** 2
+    assert tracker.P[0, 3, 3] == pytest.approx(2 * sigma2 / 0.1**2)
+    assert tracker.P[0, 0, 3] == pytest.approx(sigma2 / 0.1)
 
 
 def test_coasting_tracks_are_reported_at_their_prediction_when_asked():
@@ -162,6 +179,11 @@ def test_coasting_tracks_are_reported_at_their_prediction_when_asked():
         ({"min_giou": {"default": -1.0}}, r"min_giou: values must lie in \(-1, 1\]"),
         ({"min_giou": {"default": float("nan")}}, r"min_giou: values must lie in \(-1, 1\]"),
         ({"coasting_frames": -1}, "coasting_frames must be >= 0"),
+        ({"young_max_speed": {"Car": 20.0}}, "young_max_speed needs a 'default' entry"),
+        (
+            {"young_max_speed": {"default": 0.0}},
+            "young_max_speed needs a 'default' entry and positive",
+        ),
         ({"association": "distance"}, "association must be one of"),
     ],
 )

@@ -3,7 +3,10 @@ filter per track (Eq. 8-16, ``fuse.kalman``), per-class Hungarian assignment on 
 (``fuse.association``; or, as options, on GIoU as AB3DMOT, which matches boxes that moved
 further than their size, or on gated Mahalanobis distances of the centres), track sizes
 averaged over the assigned detections, a track confirmed after ``min_hits`` detections and
-dropped after ``max_misses`` frames without one.
+dropped after ``max_misses`` frames without one. Optionally (``young_max_speed``) a track
+seen once is also matched by centre distance and starts its velocity from its first two
+detections (two-point initialisation, Bar-Shalom), for objects that move further than
+their size between frames.
 
 All tracks live in arrays (states (T, 6), covariances (T, 6, 6), sizes, counters), so one
 frame is a few batched operations whatever the number of tracks. A track's yaw is that of
@@ -21,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import linear_sum_assignment
 
 from workbench.boxes import iou_3d_upright
 from workbench.fuse import kalman
@@ -54,7 +58,12 @@ class TrackerConfig:
     std (m/s) of a new track. ``association``: "iou" (the paper's, pairs from ``min_iou``),
     "giou" (AB3DMOT's, pairs from the per-class ``min_giou`` in (-1, 1]) or "mahalanobis"
     (the centres' squared Mahalanobis distance under the innovation covariance, gated at
-    ``gate``). ``coasting_frames``: the tracker's output also holds confirmed tracks that
+    ``gate``). ``young_max_speed`` (m/s per class, with a "default" entry; empty: off): a
+    track seen once has no velocity yet, so its second detection may lie beyond any box
+    overlap; such tracks are also matched to a left-over detection of their class within
+    this speed times the time since, by centre distance, and a track's second detection
+    starts its velocity from the two positions (two-point initialisation).
+    ``coasting_frames``: the tracker's output also holds confirmed tracks that
     missed up to this many frames in a row, at their predicted boxes (AB3DMOT reports them
     until it drops them; the paper's tracker reports matched tracks only: 0)."""
 
@@ -65,6 +74,7 @@ class TrackerConfig:
     gate: float = CHI2_3DOF_99
     min_giou: dict[str, float] = field(default_factory=_default_min_giou)
     coasting_frames: int = 0
+    young_max_speed: dict[str, float] = field(default_factory=dict)
     acceleration_std: dict[str, float] = field(default_factory=_default_acceleration)
     measurement_std: dict[str, float] = field(default_factory=_default_measurement)
     initial_velocity_std: dict[str, float] = field(default_factory=_default_velocity)
@@ -72,6 +82,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_misses < 1:
             raise ValueError("TrackerConfig: min_hits and max_misses must be >= 1")
+        if self.young_max_speed and ("default" not in self.young_max_speed or not all(np.isfinite(v) and v > 0 for v in self.young_max_speed.values())):  # fmt: skip
+            raise ValueError(f"TrackerConfig.young_max_speed needs a 'default' entry and positive values, got {self.young_max_speed}")  # fmt: skip
         if self.coasting_frames < 0:
             raise ValueError(
                 f"TrackerConfig.coasting_frames must be >= 0, got {self.coasting_frames}"
@@ -167,6 +179,7 @@ class Tracker:
         self.hits = np.zeros(0, np.int64)
         self.misses = np.zeros(0, np.int64)
         self.matched = np.zeros(0, bool)
+        self.updated = np.zeros(0)  # the time of each track's latest detection
         self.next_id = 0
         self.time: float | None = None
 
@@ -218,15 +231,23 @@ class Tracker:
             matches, _ = assign_mahalanobis(self.x[:, :3], S, self.label, detections.center, detections.label, c.gate)  # fmt: skip
             a, b = matches[:, 0], matches[:, 1]
             ious = iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b]) if len(matches) else np.zeros(0)  # fmt: skip
+        if c.young_max_speed:
+            matches, ious = self._match_young(detections, matches, ious)
         t_idx, d_idx = matches[:, 0], matches[:, 1]
         was_confirmed = self.confirmed.copy()
         if len(matches):
             sigma = c.noise("measurement_std", self.label[t_idx])
             R = np.eye(3)[None] * (sigma**2)[:, None, None]
+            second = self.hits[t_idx] == 1
+            # A track seen once has no velocity, so its predicted position is its first one.
+            first_position = self.x[t_idx[second], :3].copy()
             self.x[t_idx], self.P[t_idx] = kalman.update(
                 self.x[t_idx], self.P[t_idx], detections.center[d_idx],
                 kalman.position_observation(), R,
             )  # fmt: skip
+            if c.young_max_speed and second.any():
+                self._two_point_start(t_idx[second], first_position, detections.center[d_idx[second]], sigma[second])  # fmt: skip
+            self.updated[t_idx] = self.time
             self.size_sum[t_idx] += detections.size[d_idx]
             self.yaw[t_idx] = detections.yaw[d_idx]
             self.hits[t_idx] += 1
@@ -246,8 +267,58 @@ class Tracker:
             newly_confirmed = np.concatenate([newly_confirmed, self.ids[-len(new) :][self.confirmed[-len(new) :]]])  # fmt: skip
         return StepResult(det_track, ~np.isin(np.arange(n_det), new), det_iou, newly_confirmed, dropped)  # fmt: skip
 
+    def _match_young(self, detections: Detections3D, matches: np.ndarray, ious: np.ndarray):
+        """Add matches of unmatched tracks seen once to unmatched detections of their class,
+        by centre distance within ``young_max_speed`` times the time since (Hungarian)."""
+        young = np.flatnonzero(self.hits == 1)
+        young = young[~np.isin(young, matches[:, 0])]
+        free = np.setdiff1d(np.arange(len(detections)), matches[:, 1])
+        if not len(young) or not len(free):
+            return matches, ious
+        reach = self.config.noise("young_max_speed", self.label[young]) * (self.time - self.updated[young])  # fmt: skip
+        distance = np.linalg.norm(self.x[young, None, :3] - detections.center[None, free], axis=2)
+        allowed = (self.label[young, None] == detections.label[None, free]) & (distance <= reach[:, None])  # fmt: skip
+        if not allowed.any():
+            return matches, ious
+        rows, cols = linear_sum_assignment(np.where(allowed, distance, 1e12))
+        keep = allowed[rows, cols]
+        extra = np.column_stack([young[rows[keep]], free[cols[keep]]]).astype(np.int64)
+        a, b = extra[:, 0], extra[:, 1]
+        extra_iou = iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b])  # fmt: skip
+        matches, ious = np.vstack([matches, extra]), np.concatenate([ious, extra_iou])
+        order = np.argsort(matches[:, 0], kind="stable")
+        return matches[order], ious[order]
+
+    def _two_point_start(self, tracks: np.ndarray, first: np.ndarray, second: np.ndarray, sigma: np.ndarray) -> None:  # fmt: skip
+        """A track's second detection: position from it, velocity from the two positions over
+        the time between, and their covariance (each position with variance sigma^2)."""
+        dt = self.time - self.updated[tracks]
+        ok = dt > 0
+        tracks, first, second, sigma, dt = tracks[ok], first[ok], second[ok], sigma[ok], dt[ok]
+        previous = first
+        var = sigma**2
+        self.x[tracks, :3] = second
+        self.x[tracks, 3:] = (second - previous) / dt[:, None]
+        P = np.zeros((len(tracks), 6, 6))
+        i3 = np.arange(3)
+        P[:, i3, i3] = var[:, None]
+        P[:, i3, i3 + 3] = P[:, i3 + 3, i3] = (var / dt)[:, None]
+        P[:, i3 + 3, i3 + 3] = (2 * var / dt**2)[:, None]
+        self.P[tracks] = P
+
     def _keep(self, keep: np.ndarray) -> None:
-        for name in ("ids", "label", "x", "P", "size_sum", "yaw", "hits", "misses", "matched"):
+        for name in (
+            "ids",
+            "label",
+            "x",
+            "P",
+            "size_sum",
+            "yaw",
+            "hits",
+            "misses",
+            "matched",
+            "updated",
+        ):
             setattr(self, name, getattr(self, name)[keep])
 
     def _start(self, detections: Detections3D, new: np.ndarray) -> np.ndarray:
@@ -272,6 +343,9 @@ class Tracker:
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
         self.misses = np.concatenate([self.misses, np.zeros(k, np.int64)])
         self.matched = np.concatenate([self.matched, np.ones(k, bool)])
+        self.updated = np.concatenate(
+            [self.updated, np.full(k, self.time if self.time is not None else 0.0)]
+        )
         return ids
 
     def state_table(self, frame_id: int) -> pd.DataFrame:
@@ -299,9 +373,12 @@ PRESETS = {
     # camera at up to ~15 m/s, so the filter expects large accelerations and a fast start.
     # Association by GIoU (AB3DMOT's thresholds): seen from a car moving ~1 m a frame, a
     # pedestrian's box rarely overlaps its own previous one, so IoU would lose it.
+    # A new track's second box is matched within 30 m/s (108 km/h) of relative speed and
+    # starts its velocity: a car crossing the view moves 2.5 m a frame.
     "kitti": TrackerConfig(
         association="giou",
         min_giou={"default": -0.2, "Pedestrian": -0.4, "Cyclist": -0.4},
+        young_max_speed={"default": 30.0},
         acceleration_std={"default": 4.0},
         measurement_std={"default": 0.3},
         initial_velocity_std={"default": 5.0},
