@@ -17,7 +17,9 @@ says so and exits 0.
 
 The workbench rows: the ``kitti`` preset (GIoU association, matched tracks reported) and the
 same with one coasting frame reported (``coasting_frames=1``), since AB3DMOT reports a
-track's predicted box until it drops it.
+track's predicted box until it drops it; and the preset with one-frame gaps filled
+(``track_boxes(..., fill_gaps=1)``), a tracker that reports one frame late, which AB3DMOT
+does not.
 """
 
 from __future__ import annotations
@@ -123,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kitti", type=Path, required=True, help="KITTI tracking folder (label_02/0001.txt)")  # fmt: skip
     parser.add_argument("--ab3dmot", type=Path, default=os.environ.get("AB3DMOT_DIR"), help="a checkout of AB3DMOT (or $AB3DMOT_DIR)")  # fmt: skip
     parser.add_argument("--classes", nargs="+", default=["Car", "Pedestrian"])
+    parser.add_argument("--repeat", type=int, default=3, help="runs per tracker for its speed (the fastest counts)")  # fmt: skip
     parser.add_argument("--noise", nargs="+", default=["none", "low", "medium"], choices=list(NOISE_LEVELS))  # fmt: skip
     args = parser.parse_args(argv)
     if args.ab3dmot is None or not (Path(args.ab3dmot) / "AB3DMOT_libs" / "model.py").is_file():
@@ -139,11 +142,15 @@ def main(argv: list[str] | None = None) -> int:
         for level in args.noise:
             detections = noisy_detections(truth, NOISE_LEVELS[level], seed=0)
             rows = []
-            output, seconds = run_ab3dmot(AB3DMOT, detections, name, frames)
-            rows.append(("AB3DMOT", score(truth, output), len(frames) / seconds))
-            for label, config in ours.items():
-                result = track_boxes(detections, config, fps=10.0, frames=frames)
-                rows.append((f"workbench `{label}`", score(truth, result.output), result.frames_per_second))  # fmt: skip
+            # Each tracker runs --repeat times on a machine whose speed varies: its fastest.
+            runs = [run_ab3dmot(AB3DMOT, detections, name, frames) for _ in range(args.repeat)]
+            rows.append(("AB3DMOT", score(truth, runs[0][0]), len(frames) / min(r[1] for r in runs)))  # fmt: skip
+            variants = [(f"`{label}`", config, 0) for label, config in ours.items()]
+            variants.append(("`kitti`, gaps of 1 filled (1 frame of latency)", PRESETS["kitti"], 1))
+            for label, config, fill in variants:
+                results = [track_boxes(detections, config, 10.0, frames, fill_gaps=fill) for _ in range(args.repeat)]  # fmt: skip
+                fps = max(r.frames_per_second for r in results)
+                rows.append((f"workbench {label}", score(truth, results[0].output), fps))
             for tracker, m, fps in rows:
                 print(f"| {name}, {level} | {tracker} | {m.mota:.3f} | {m.idf1:.3f} | {int(m.num_switches)} | "
                       f"{int(m.num_false_positives)} | {int(m.num_misses)} | {fps:.0f} |")  # fmt: skip

@@ -2,7 +2,7 @@
 polytope IoU and scipy's Qhull of the footprints); its reach bound; the per-class GIoU
 assignment against a dense Hungarian on every pair; the tracker keeping a pedestrian that
 moves further than its size each frame (by GIoU, or by the young tracks' speed gate and
-two-point start), and reporting coasting tracks.
+two-point start), reporting coasting tracks, and filling the gaps a match closes.
 
 Cost: about 3 s on one test worker."""
 
@@ -170,6 +170,31 @@ def test_coasting_tracks_are_reported_at_their_prediction_when_asked():
     assert len(at_6) == 1 and not at_6["matched"].iloc[0]
     assert at_6["cx"].iloc[0] == pytest.approx(1.2, abs=0.1)  # predicted along its path
     assert len(set(coasting.output["track_id"])) == 1
+
+
+def test_gaps_closed_by_a_match_are_filled_and_track_ends_are_not():
+    import pandas as pd
+
+    frames = _walker(14, step=0.2)
+    missing = {6, 9, 10}  # a gap of one frame, then one of two; the track ends after frame 13
+    rows = [
+        {"frame_id": k, "class": "Pedestrian", "cx": d.center[0, 0], "cy": d.center[0, 1], "cz": d.center[0, 2],
+         "sx": 0.6, "sy": 0.6, "sz": 1.8, "yaw": 0.0}
+        for k, d in enumerate(frames) if k not in missing
+    ]  # fmt: skip
+    detections = pd.DataFrame(rows)
+    every = list(range(17))
+    reported = {}
+    for gaps in (0, 1, 2):
+        result = track_boxes(detections, PRESETS["kitti"], fps=10.0, frames=every, fill_gaps=gaps)
+        reported[gaps] = sorted(result.output["frame_id"])
+        assert len(set(result.output["track_id"])) == 1
+    confirmed = [k for k in range(2, 14) if k not in missing]
+    assert reported[0] == confirmed
+    assert reported[1] == sorted(confirmed + [6])
+    assert reported[2] == sorted(confirmed + [6, 9, 10])  # never frames 14-16, past its end
+    with pytest.raises(ValueError, match="fill_gaps must be >= 0"):
+        track_boxes(detections, PRESETS["kitti"], fill_gaps=-1)
 
 
 @pytest.mark.parametrize(

@@ -102,7 +102,10 @@ def footprint_hull_area(
 
     Args: centres (P, 3), full sizes (P, 3), yaws (P,). Returns (P,) areas (m^2).
     """
-    ca, sa, ya, cb, sb, yb = _pairs(center_a, size_a, yaw_a, center_b, size_b, yaw_b)
+    return _hull_areas(*_pairs(center_a, size_a, yaw_a, center_b, size_b, yaw_b))
+
+
+def _hull_areas(ca, sa, ya, cb, sb, yb) -> np.ndarray:
     # Relative to a's centre, so large coordinates cancel before the products.
     corners = np.concatenate(
         [footprint_corners(np.zeros_like(ca), sa, ya), footprint_corners(cb - ca, sb, yb)], axis=1
@@ -131,7 +134,7 @@ def giou_and_iou_3d_upright(
     union = (vol_a + vol_b) / (1.0 + iou)  # U = Va + Vb - I and I = IoU * U
     top = np.maximum(ca[:, 2] + 0.5 * sa[:, 2], cb[:, 2] + 0.5 * sb[:, 2])
     bottom = np.minimum(ca[:, 2] - 0.5 * sa[:, 2], cb[:, 2] - 0.5 * sb[:, 2])
-    hull = footprint_hull_area(ca, sa, ya, cb, sb, yb) * (top - bottom)
+    hull = _hull_areas(ca, sa, ya, cb, sb, yb) * (top - bottom)
     ok = hull > 0
     giou = np.where(ok, iou - (hull - union) / np.where(ok, hull, 1.0), iou)
     return np.clip(giou, -1.0, 1.0), iou

@@ -215,7 +215,11 @@ class Tracker:
         n_det = len(detections)
         det_track = np.full(n_det, -1, np.int64)
         det_iou = np.zeros(n_det)
-        if c.association == "iou":
+        if not len(self) and not n_det:  # nothing to track: the clock moves on
+            return StepResult(det_track, np.zeros(0, bool), det_iou, np.zeros(0, np.int64), np.zeros(0, np.int64))  # fmt: skip
+        if not len(self) or not n_det:
+            matches, ious = np.zeros((0, 2), np.int64), np.zeros(0)
+        elif c.association == "iou":
             matches, ious = assign_per_class(
                 self.x[:, :3], self.size, self.yaw, self.label,
                 detections.center, detections.size, detections.yaw, detections.label, c.min_iou,
@@ -231,7 +235,7 @@ class Tracker:
             matches, _ = assign_mahalanobis(self.x[:, :3], S, self.label, detections.center, detections.label, c.gate)  # fmt: skip
             a, b = matches[:, 0], matches[:, 1]
             ious = iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b]) if len(matches) else np.zeros(0)  # fmt: skip
-        if c.young_max_speed:
+        if c.young_max_speed and len(self) and n_det:
             matches, ious = self._match_young(detections, matches, ious)
         t_idx, d_idx = matches[:, 0], matches[:, 1]
         was_confirmed = self.confirmed.copy()
@@ -265,14 +269,19 @@ class Tracker:
         if len(new):
             det_track[new] = self._start(detections, new)
             newly_confirmed = np.concatenate([newly_confirmed, self.ids[-len(new) :][self.confirmed[-len(new) :]]])  # fmt: skip
-        return StepResult(det_track, ~np.isin(np.arange(n_det), new), det_iou, newly_confirmed, dropped)  # fmt: skip
+        joined = np.ones(n_det, bool)
+        joined[new] = False
+        return StepResult(det_track, joined, det_iou, newly_confirmed, dropped)
 
     def _match_young(self, detections: Detections3D, matches: np.ndarray, ious: np.ndarray):
         """Add matches of unmatched tracks seen once to unmatched detections of their class,
         by centre distance within ``young_max_speed`` times the time since (Hungarian)."""
-        young = np.flatnonzero(self.hits == 1)
-        young = young[~np.isin(young, matches[:, 0])]
-        free = np.setdiff1d(np.arange(len(detections)), matches[:, 1])
+        young_mask = self.hits == 1
+        young_mask[matches[:, 0]] = False
+        young = np.flatnonzero(young_mask)
+        free_mask = np.ones(len(detections), bool)
+        free_mask[matches[:, 1]] = False
+        free = np.flatnonzero(free_mask)
         if not len(young) or not len(free):
             return matches, ious
         reach = self.config.noise("young_max_speed", self.label[young]) * (self.time - self.updated[young])  # fmt: skip

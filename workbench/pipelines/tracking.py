@@ -39,10 +39,18 @@ def track_boxes(
     config: TrackerConfig | None = None,
     fps: float = 10.0,
     frames: list[int] | None = None,
+    fill_gaps: int = 0,
 ) -> TrackingResult:
     """Run the tracker over ``detections`` (frame_id, class, cx..sz, yaw) at ``fps`` frames
     per second, over ``frames`` (default: 0 .. the last frame with a detection), timing the
-    tracker alone (the tables are built outside the timed part)."""
+    tracker alone (the tables are built outside the timed part).
+
+    ``fill_gaps``: also report a confirmed track's predicted boxes in runs of up to this
+    many missed frames after which the same track is matched again: the output of a tracker
+    that reports with that many frames of latency (fixed-lag), unlike ``coasting_frames``,
+    which reports at once and so also past a track's end."""
+    if fill_gaps < 0:
+        raise ValueError(f"track_boxes: fill_gaps must be >= 0, got {fill_gaps}")
     if fps <= 0:
         raise ValueError(f"track_boxes: fps must be positive, got {fps}")
     tracker = Tracker(config)
@@ -61,8 +69,23 @@ def track_boxes(
     tracks = pd.concat(states, ignore_index=True) if states else pd.DataFrame()
     if len(tracks):
         coasting = tracks["misses"] <= tracker.config.coasting_frames
-        reported = tracks["confirmed"] & (tracks["matched"] | coasting)
+        reported = tracks["confirmed"] & (tracks["matched"] | coasting | _filled_gaps(tracks, fill_gaps))  # fmt: skip
         output = tracks[reported].reset_index(drop=True)
     else:
         output = tracks
     return TrackingResult(tracks, output, seconds, len(frames))
+
+
+def _filled_gaps(tracks: pd.DataFrame, longest: int) -> pd.Series:
+    """Per row of ``tracks`` (every live track after each frame, in frame order): whether it
+    lies in a run of at most ``longest`` unmatched frames of its track that a match of the
+    same track closes."""
+    if longest == 0:
+        return pd.Series(False, index=tracks.index)
+    by_track = tracks.groupby("track_id", sort=False)["matched"]
+    matched_before = by_track.cumsum()  # runs of unmatched rows share this count
+    matched_in_all = by_track.transform("sum")
+    unmatched = ~tracks["matched"]
+    run_length = unmatched.groupby([tracks["track_id"], matched_before]).transform("sum")
+    closed = matched_in_all > matched_before
+    return unmatched & closed & (matched_before > 0) & (run_length <= longest)
