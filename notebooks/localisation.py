@@ -82,9 +82,11 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
 
 @app.cell
 def _(gate, labels, mo, model, ransac, scene, train_config):
+    from workbench.dataio.summary_json import measured
     from workbench.pipelines.localisation import (
         KeypointPredictor,
         LocalisationConfig,
+        errors_text,
         localize_scene,
     )
     from workbench.pose.localize import LocalizeConfig
@@ -94,10 +96,9 @@ def _(gate, labels, mo, model, ransac, scene, train_config):
     result = localize_scene(scene, labels, KeypointPredictor(model, train_config), config, match_px=train_config.match_px)
     s = result.summary
     mo.vstack([
-        mo.md(f"## Localised {s['n_localised']} of {s['n_frames']} frames: median error "
-              f"{s['median_rotation_error_deg']:.2f} deg, {s['median_translation_error_cm']:.1f} cm"),
-        mo.md(f"5-px accuracy {s['acc5_mesh']:.3f} (mesh vertices), {s['acc5_points']:.3f} (9 points); "
-              f"refused: {s['refusals'] or 'none'}"),
+        mo.md(f"## Localised {s['n_localised']} of {s['n_frames']} frames: {errors_text(s)}"),
+        mo.md(f"5-px accuracy {measured(s['acc5_mesh'], '.3f')} (mesh vertices), "
+              f"{measured(s['acc5_points'], '.3f')} (9 points); refused: {s['refusals'] or 'none'}"),
         mo.ui.table(result.poses.drop(columns=["T_world_from_cam"]).round(3).to_dict("records"), selection=None),
     ])
     return (result,)

@@ -75,6 +75,8 @@ def _(Path, data_recipes, mo, read_scene, scene_path, tempfile):
 def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, refine_path, scene, tracking, truth_2d, ws):
     from dataclasses import replace
 
+    from workbench.dataio.summary_json import measured
+
     refiner = None
     if refine_path.value.strip():
         from workbench.pipelines.refine3d import load_refiner
@@ -90,8 +92,8 @@ def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, refine_
     s = result.summary
     mo.vstack([
         mo.md(f"## Model: {s['n_objects']} objects from {s['n_lifted']} lifted detections, {s['n_tracks']} tracks"),
-        mo.md(f"precision {s.get('precision', float('nan')):.3f}, recall {s.get('recall', float('nan')):.3f}, "
-              f"F1 {s.get('f1', float('nan')):.3f} at IoU_vol 0.5; refused: {s['refusals'] or 'none'}"),
+        mo.md(f"precision {measured(s.get('precision'), '.3f')}, recall {measured(s.get('recall'), '.3f')}, "
+              f"F1 {measured(s.get('f1'), '.3f')} at IoU_vol 0.5; refused: {s['refusals'] or 'none'}"),
         mo.ui.table(result.evaluation.round(3).to_dict("records") if result.evaluation is not None else [], selection=None),
     ])
     return config, refiner, result

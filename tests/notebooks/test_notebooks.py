@@ -48,7 +48,7 @@ EXPECTED = {
                   r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed"],
     "sfm": [r"These settings: \d+ matches, \d+ inliers, \d+ points kept; rotation error \d+\.\d\d deg",
             r"Matches: RANSAC's inliers"],
-    "localisation": [r"Localised \d+ of \d+ frames: median error", r"Frame \d+: labelled points"],
+    "localisation": [r"Localised \d+ of \d+ frames: (median error \d|no frame localised)", r"Frame \d+: labelled points"],
     "worksite": [r"Model: \d+ objects from \d+ lifted detections", r"Frame \d+: detections in their track"],
     "mono3d": [r"Lifted \d+ of \d+ detections: camera, lidar and fused", r"Frame \d+: 2D boxes, the camera's 3D boxes"],
 }  # fmt: skip

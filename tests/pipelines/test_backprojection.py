@@ -211,6 +211,7 @@ def test_main_reads_runs_and_writes_what_the_command_writes(tmp_path, capsys):
 
     from workbench.cli import main as cli
     from workbench.dataio.backprojection import read_backprojection
+    from workbench.dataio.summary_json import json_ready
     from workbench.pipelines import backprojection as bp
     from workbench.pipelines.sources import DetectionSource
 
@@ -218,7 +219,7 @@ def test_main_reads_runs_and_writes_what_the_command_writes(tmp_path, capsys):
     config = BackprojectConfig(LiftConfig(method="core"), 0.6, box_fit="aabb")
     run = bp.main(config, scene_dir, tmp_path / "main", DetectionSource(oracle="perfect"))
     written = read_backprojection(tmp_path / "main")
-    assert written.summary == json.loads(json.dumps(run.result.summary(), default=float))
+    assert written.summary == json_ready(run.result.summary())
     assert run.inputs.scene.name == read_scene(scene_dir).name
     (tmp_path / "config.json").write_text(json.dumps({"lift": {"method": "faces"}, "box_fit": "aabb"}))  # fmt: skip
     args = ["backproject", str(scene_dir), "--oracle", "perfect", "--config", str(tmp_path / "config.json")]  # fmt: skip

@@ -15,6 +15,7 @@ from workbench.dataio.camera_file import camera_json_text
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.reconstruction import read_reconstruction, write_reconstruction
 from workbench.dataio.scene_folder import read_scene
+from workbench.dataio.summary_json import json_ready
 from workbench.detect.oracle import NoisyOracle
 from workbench.evaluate.poses import (
     aligned_pose_errors,
@@ -62,7 +63,7 @@ def test_two_views_half_a_metre_apart_in_metres(reef, tmp_path):
         tmp_path / "recon", result.scene, images, result.points, result.images, result.report
     )
     back = read_reconstruction(out)
-    assert back.report == json.loads(json.dumps(result.report)) and len(back.images) == 2
+    assert back.report == json_ready(result.report) and len(back.images) == 2
     scene = read_scene(out)
     assert [f.frame_id for f in scene.frames] == [0, 1] and scene.mesh.n_faces > 50
     points = pd.read_parquet(out / "reconstruction" / "points.parquet")

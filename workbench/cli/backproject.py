@@ -26,6 +26,7 @@ from workbench.cli.common import (
     step,
     workflow_config,
 )
+from workbench.dataio.summary_json import measured
 from workbench.pipelines import backprojection as bp
 
 BACKPROJECT_FLAGS = {
@@ -62,7 +63,11 @@ def print_summary(summary: dict, keys) -> None:
     for key in keys:
         if key in summary:
             value = summary[key]
-            print(f"{key:<16} {value:.4f}" if isinstance(value, float) else f"{key:<16} {value}")
+            print(
+                f"{key:<16} {measured(value, '.4f')}"
+                if isinstance(value, float)
+                else f"{key:<16} {value}"
+            )
     print(f"rays             {summary['rays']}")
     if "counts" in summary:
         print(f"objects          {summary['counts']}")

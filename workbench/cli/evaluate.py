@@ -4,12 +4,12 @@ AP@[.5:.95], VOC 11-point or all-point AP at given IoUs)."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from workbench.cli.common import UNIT, say
 from workbench.dataio.atomic import check_output_file, is_workbench_json, owned_file
 from workbench.dataio.coco import coco_to_voc_tables, read_coco, read_coco_results
+from workbench.dataio.summary_json import summary_text
 from workbench.evaluate.coco import CocoEvalConfig, evaluate_coco
 from workbench.evaluate.voc import mean_ap_over_thresholds
 
@@ -52,7 +52,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         }
     if args.out:
         with owned_file(args.out, inputs, is_workbench_json, "--out", "summary JSON") as tmp:
-            tmp.write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+            tmp.write_text(summary_text(summary))
         say(f"wrote {args.out}")
     return 0
 

@@ -21,6 +21,7 @@ from workbench.cli.common import (
 )
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
+from workbench.dataio.summary_json import measured
 from workbench.pipelines import localisation
 
 LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.pnp.reprojection_px": "ransac_px"}
@@ -36,13 +37,11 @@ def cmd_localisation(args: argparse.Namespace) -> int:
         config, args.scene, args.out, source, labels_dir=args.labels, progress=progress_of(args)
     )
     s = run.summary
+    print(f"localised {s['n_localised']} of {s['n_frames']} frames: {localisation.errors_text(s)} -> {args.out}")  # fmt: skip
     print(
-        f"localised {s['n_localised']} of {s['n_frames']} frames: median error "
-        f"{s['median_rotation_error_deg']:.2f} deg, {s['median_translation_error_cm']:.1f} cm -> {args.out}"
-    )
-    print(
-        f"objects: 5-px accuracy {s['acc5_mesh']:.3f} (mesh vertices), {s['acc5_points']:.3f} "
-        f"(9 points), mean 9-point error {s['mean_points_px']:.2f} px, found {s['found']:.3f}"
+        f"objects: 5-px accuracy {measured(s['acc5_mesh'], '.3f')} (mesh vertices), "
+        f"{measured(s['acc5_points'], '.3f')} (9 points), mean 9-point error "
+        f"{measured(s['mean_points_px'], '.2f', ' px')}, found {measured(s['found'], '.3f')}"
     )
     if s["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in s["refusals"].items()))

@@ -21,6 +21,7 @@ from workbench.cli.common import (
 )
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
+from workbench.dataio.summary_json import measured
 from workbench.pipelines import worksite as ws
 from workbench.pipelines.worksite import WorksiteConfig, seen_truth
 
@@ -54,14 +55,14 @@ def cmd_worksite(args: argparse.Namespace) -> int:
     s = run.summary
     print(
         f"lifted {s['n_lifted']} of {s['n_detections']} detections, {s['n_tracks']} tracks, "
-        f"{s['n_objects']} objects in the model ({s['frames_per_second']:.1f} frames/s) -> {args.out}"
+        f"{s['n_objects']} objects in the model ({measured(s['frames_per_second'], '.1f', ' frames/s')}) -> {args.out}"
     )
     if s["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in s["refusals"].items()))
     if "precision" in s:
         print(
-            f"model vs truth (IoU_vol {config.eval_iou}): precision {s['precision']:.3f}, "
-            f"recall {s['recall']:.3f}, F1 {s['f1']:.3f} (tp {s['tp']}, fp {s['fp']}, fn {s['fn']})"
+            f"model vs truth (IoU_vol {config.eval_iou}): precision {measured(s['precision'], '.3f')}, "
+            f"recall {measured(s['recall'], '.3f')}, F1 {measured(s['f1'], '.3f')} (tp {s['tp']}, fp {s['fp']}, fn {s['fn']})"
         )
     if args.record:
         _record(args, run, config, inputs)

@@ -4,7 +4,6 @@ written atomically as an owned output (``dataio.atomic``) and read back."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import pandas as pd
 from workbench.dataio.atomic import atomic_directory, output_kind
 from workbench.dataio.errors import DataFormatError, read_json
 from workbench.dataio.scene_folder import read_parquet
+from workbench.dataio.summary_json import summary_text
 
 TABLES = ("view_boxes", "objects", "map_2d", "map_reprojected", "map_reprojected_visible", "ap_3d")
 
@@ -38,7 +38,7 @@ def write_backprojection(
         for name, table in (evaluation or {}).items():
             if isinstance(table, pd.DataFrame):
                 table.to_parquet(tmp / f"{name}.parquet", index=False)
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+        (tmp / "summary.json").write_text(summary_text(summary))
     return Path(out_dir)
 
 

@@ -13,7 +13,6 @@ tables (the faces of view boxes, a scene folder).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import pandas as pd
 from workbench.dataio.atomic import atomic_directory, output_kind
 from workbench.dataio.errors import DataFormatError, read_json
 from workbench.dataio.scene_folder import read_parquet
+from workbench.dataio.summary_json import summary_text
 
 # The tables of each output kind, in the order they are written; a table given as None
 # (an evaluation without truth) is left out.
@@ -59,7 +59,7 @@ def write_output_folder(
             table = tables.get(name)
             if table is not None:
                 table.to_parquet(tmp / f"{name}.parquet", index=False)
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        (tmp / "summary.json").write_text(summary_text(summary))
     return Path(out_dir)
 
 

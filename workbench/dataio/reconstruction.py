@@ -6,7 +6,6 @@ read back."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.errors import DataFormatError, read_json
 from workbench.dataio.images import write_color
 from workbench.dataio.scene_folder import read_parquet, read_scene, write_scene_files
+from workbench.dataio.summary_json import summary_text
 from workbench.structs import Scene
 
 
@@ -42,7 +42,7 @@ def write_reconstruction(
         folder.mkdir()
         points.to_parquet(folder / "points.parquet", index=False)
         image_table.to_parquet(folder / "images.parquet", index=False)
-        (folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        (folder / "report.json").write_text(summary_text(report))
     return out_dir
 
 

@@ -36,6 +36,7 @@ from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import LabelDataset, read_label_dataset
 from workbench.dataio.outputs import write_localisation
 from workbench.dataio.scene_folder import read_scene
+from workbench.dataio.summary_json import measured
 from workbench.evaluate.poses import rotation_angle_deg
 from workbench.models.data import resize_for_network
 from workbench.models.keypoint_train import (
@@ -268,6 +269,17 @@ def summarize(poses: pd.DataFrame, objects: pd.DataFrame) -> dict:
         .value_counts()
         .to_dict(),
     }
+
+
+def errors_text(summary: dict) -> str:
+    """The median camera errors of ``summarize``'s summary for a person: "median error
+    1.23 deg, 4.5 cm", or why there is none."""
+    if not summary["n_localised"]:
+        return "no frame localised, so no camera error to measure"
+    return (
+        f"median error {measured(summary['median_rotation_error_deg'], '.2f', ' deg')}, "
+        f"{measured(summary['median_translation_error_cm'], '.1f', ' cm')}"
+    )
 
 
 @dataclass(frozen=True, eq=False)
