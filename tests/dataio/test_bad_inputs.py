@@ -702,6 +702,13 @@ def colmap_point_id_text(tmp_path):
     return lambda: read_colmap_model(model)
 
 
+@case("points3D.txt:2", "point colour R G B must be integers in 0-255")
+def colmap_colour_out_of_range(tmp_path):
+    model = colmap_model(tmp_path)
+    (model / "points3D.txt").write_text("# points\n3 0.5 1.5 2.5 300 128 0 0.7 7 0\n")
+    return lambda: read_colmap_model(model)
+
+
 @case("images.txt:2", "leaves its folder")
 def colmap_image_name_escapes(tmp_path):
     model = colmap_model(tmp_path, "7 1 0 0 0 0 0 0 1 ../../../etc/hostname")
@@ -732,6 +739,13 @@ def kitti_occluded_fraction(tmp_path):
     fields = KITTI_LINE.split()
     fields[2] = "0.5"
     path.write_text(" ".join(fields) + "\n")
+    return lambda: read_object_labels(path)
+
+
+@case("label.txt:1", "Car: dimension h must be positive, got -1.67")
+def kitti_negative_height(tmp_path):
+    path = tmp_path / "label.txt"
+    path.write_text(KITTI_LINE.replace(" 1.67 ", " -1.67 ") + "\n")
     return lambda: read_object_labels(path)
 
 

@@ -82,3 +82,14 @@ def test_the_command_writes_both_files_readable_back(board, tmp_path, capsys):
     foreign.write_text("{}")
     assert main(["calibrate", *map(str, paths[:6]), "--out", str(foreign), "--quiet"]) == 2
     assert foreign.read_text() == "{}"
+    # The same view given twice, or a copy of it, is not a second view (it would count as
+    # one and shift the focal length); a sub-pixel window larger than the image is named.
+    copy = tmp_path / "copy.jpg"
+    copy.write_bytes(paths[0].read_bytes())
+    capsys.readouterr()
+    for repeated in ([paths[0], paths[0]], [paths[0], copy]):
+        assert main(["calibrate", *map(str, paths[1:5]), *map(str, repeated), "--out", str(tmp_path / "dup.json"), "--quiet"]) == 2  # fmt: skip
+        assert "every view must be an image of its own" in capsys.readouterr().err
+    assert main(["calibrate", *map(str, paths[:6]), "--subpix-window", "100000", "--out", str(tmp_path / "w.json"), "--quiet"]) == 2  # fmt: skip
+    assert "--subpix-window) 100000 is too large for a 640x480 image" in capsys.readouterr().err
+    assert not (tmp_path / "dup.json").exists() and not (tmp_path / "w.json").exists()

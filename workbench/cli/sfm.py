@@ -22,7 +22,7 @@ from workbench.cli.common import (
 )
 from workbench.dataio.atomic import check_output_file, owned_file
 from workbench.dataio.camera_file import camera_json_text, is_camera_file, opencv_yaml_text
-from workbench.dataio.images import read_gray
+from workbench.dataio.images import check_distinct_images, read_gray
 from workbench.pipelines.reconstruct import ReconstructConfig, main
 from workbench.sfm.calibrate import ChessboardConfig, calibrate, find_corners
 from workbench.sfm.two_view import TwoViewConfig
@@ -53,6 +53,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         zero_tangential=args.zero_tangential, fix_k3=args.fix_k3,
         subpix_half_window=args.subpix_window,
     )  # fmt: skip
+    check_distinct_images(inputs)
     corners, sizes = [], []
     with step(f"chessboard corners in {len(inputs)} images"):
         for path in inputs:

@@ -176,6 +176,9 @@ def read_points3d_txt(path: str | Path) -> pd.DataFrame:
                 line=line,
             )
         values = parse_floats(path, line, fields[1:8], "point", finite=True)
+        colour = values[3:6]
+        if np.any((colour < 0) | (colour > 255) | (colour != np.round(colour))):
+            raise DataFormatError(path, f"point colour R G B must be integers in 0-255, got {fields[4:7]}", line=line)  # fmt: skip
         rows.append(
             (
                 parse_int(path, line, fields[0], "point id"),

@@ -4,6 +4,7 @@ is "no instance"; read back as int32 with -1 for none)."""
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import cv2
@@ -30,6 +31,23 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
         if not ok:
             raise DataFormatError(path, "OpenCV could not encode the image")
         tmp.write_bytes(buffer.tobytes())
+
+
+def check_distinct_images(paths) -> None:
+    """Refuse the same image given twice (by path or as a byte-identical copy): each view of
+    a calibration or a reconstruction must be a view of its own. ValueError naming both."""
+    seen: dict[str, Path] = {}
+    for path in map(Path, paths):
+        try:
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError as error:
+            raise DataFormatError(
+                path, f"cannot read the image ({error.strerror or error})"
+            ) from None
+        if digest in seen:
+            same = "given twice" if seen[digest].resolve() == path.resolve() else f"the same bytes as {seen[digest]}"  # fmt: skip
+            raise ValueError(f"{path}: {same}; every view must be an image of its own")
+        seen[digest] = path
 
 
 def read_color(path: str | Path) -> np.ndarray:

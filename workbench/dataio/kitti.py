@@ -47,6 +47,10 @@ def _object_row(path: Path, line: int, fields: list[str]) -> dict:
     row["score"] = float(values[14]) if len(values) == 15 else math.nan
     if row["type"] != "DontCare" and (row["x2"] < row["x1"] or row["y2"] < row["y1"]):
         raise DataFormatError(path, "2D box has x2 < x1 or y2 < y1", line=line)
+    if row["type"] != "DontCare":  # DontCare regions carry -1 dimensions by convention
+        for name in ("h", "w", "l"):
+            if not row[name] > 0:
+                raise DataFormatError(path, f"{row['type']}: dimension {name} must be positive, got {row[name]}", line=line)  # fmt: skip
     return row
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from workbench.dataio.atomic import MARKER, atomic_directory, output_kind
@@ -158,7 +159,35 @@ def read_label_dataset(folder: str | Path) -> LabelDataset:
             folder / "manifest.json", f"not a {MANIFEST_FORMAT} manifest", key="format"
         )
     tables = {name: read_parquet(folder / f"{name}.parquet") for name in TABLES}
+    for name, columns in KEPT_FINITE.items():
+        _check_kept_finite(folder / f"{name}.parquet", tables[name], columns)
     return LabelDataset(**tables, manifest=manifest)
+
+
+# What a kept label must have as finite numbers (a model trains on them): the 9 projected
+# points and the 2D box of a frame label, the box of an object.
+KEPT_FINITE = {
+    "frame_labels": [*(f"{a}{k}" for k in range(9) for a in "uv"), "x1", "y1", "x2", "y2"],
+    "objects": ["cx", "cy", "cz", "sx", "sy", "sz", "yaw"],
+}
+
+
+def _check_kept_finite(path: Path, table: pd.DataFrame, columns: list[str]) -> None:
+    """DataFormatError naming the column and the first row of a kept label whose value in
+    ``columns`` is missing or not finite."""
+    missing = [c for c in [*columns, "kept"] if c not in table.columns]
+    if missing:
+        raise DataFormatError(path, f"missing columns {missing}")
+    kept = table[table["kept"].astype(bool)]
+    for column in columns:
+        values = pd.to_numeric(kept[column], errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            row = kept.iloc[int(np.flatnonzero(bad)[0])]
+            where = ", ".join(
+                f"{k} {row[k]}" for k in ("frame_id", "object_id") if k in kept.columns
+            )
+            raise DataFormatError(path, f"{column} of a kept label ({where}) is {values[bad][0]}, expected a finite number", key=column)  # fmt: skip
 
 
 def read_manifest(folder: str | Path) -> dict | None:

@@ -119,6 +119,12 @@ def find_corners(image: np.ndarray, config: ChessboardConfig) -> np.ndarray | No
     integers, as OpenCV), or None when the whole board is not found."""
 
     gray = as_gray(image)
+    half = config.subpix_half_window
+    if 2 * half + 5 > min(gray.shape):  # cornerSubPix needs its window inside the image
+        raise ValueError(
+            f"the sub-pixel window (subpix_half_window, --subpix-window) {half} is too large for a {gray.shape[1]}x{gray.shape[0]} "
+            f"image (the window, 2 * {half} + 1 pixels, must fit inside it)"
+        )  # fmt: skip
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(gray, config.pattern, flags=flags)
     if not found:
@@ -128,7 +134,6 @@ def find_corners(image: np.ndarray, config: ChessboardConfig) -> np.ndarray | No
         config.subpix_iterations,
         config.subpix_eps,
     )
-    half = config.subpix_half_window
     corners = cv2.cornerSubPix(gray, corners, (half, half), (-1, -1), criteria)
     return corners.reshape(-1, 2).astype(np.float64)
 
