@@ -763,6 +763,20 @@ def kitti_not_utf8(tmp_path):
     return lambda: read_object_labels(path)
 
 
+# --------------------------------------------------------------------- models
+
+
+@case("model.safetensors [head.weight]", "1 of 6 values are not finite")
+def model_weights_nan(tmp_path):
+    import torch
+
+    from workbench.dataio.models import read_model, write_model
+
+    weights = {"head.weight": torch.tensor([[1.0, 2.0, float("nan")], [0.0, 1.0, 2.0]]), "head.bias": torch.zeros(2)}  # fmt: skip
+    write_model(tmp_path / "m", weights, {"task": "detector", "config": {}, "classes": ["a", "b"]})
+    return lambda: read_model(tmp_path / "m")
+
+
 # --------------------------------------------------------------------- BOP
 
 

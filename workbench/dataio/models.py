@@ -79,6 +79,11 @@ def read_model(folder: str | Path, with_optimizer: bool = False) -> tuple[dict, 
     folder = Path(folder)
     manifest = read_model_manifest(folder)
     weights = _load(folder / WEIGHTS)
+    for name, tensor in weights.items():
+        # A diverged training saves NaN weights, which would load and predict nothing.
+        if tensor.is_floating_point() and not bool(tensor.isfinite().all()):
+            count = int((~tensor.isfinite()).sum())
+            raise DataFormatError(folder / WEIGHTS, f"{count} of {tensor.numel()} values are not finite (a training that diverged?)", key=name)  # fmt: skip
     optimizer = None
     if with_optimizer and (folder / OPTIMIZER).is_file():
         optimizer = _load(folder / OPTIMIZER)
