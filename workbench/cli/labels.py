@@ -28,14 +28,7 @@ from workbench.pipelines.labels import read_labels
 
 
 def cmd_labels(args: argparse.Namespace) -> int:
-
-    config = LabelConfig()
-    if args.config:
-        data = read_json(args.config)
-        try:
-            config = LabelConfig.from_dict(data)
-        except (TypeError, ValueError, KeyError, AttributeError) as err:
-            raise DataFormatError(args.config, f"not a LabelConfig: {err}") from err
+    config = _label_config(args.config)
     if args.record:  # refused before any work, as labels.main refuses bad outputs
         for path in _label_recording_paths(args.scenes, Path(args.record)).values():
             _check_record(path, list(args.scenes))
@@ -57,19 +50,33 @@ def cmd_labels(args: argparse.Namespace) -> int:
         if recorder:
             recorder.close()
     print(result.summary.to_string(index=False))
-    failed = result.summary[result.summary["status"].str.startswith("failed")]
-    if len(failed):
-        # Each failure on one line, also under --quiet, as bad input always is (exit 2).
-        for scene, status in zip(failed["scene"], failed["status"], strict=True):
-            print(
-                f"workbench labels: error: {scene}: {status.removeprefix('failed: ')}",
-                file=sys.stderr,
-            )
-        say(f"{len(failed)} of {len(result.summary)} scenes failed; the others are written")
+    if _report_failures(result.summary):
         return 2
     if args.record:
         record_label_runs(args.scenes, result.folders, Path(args.record), args.record_frame_step)
     return 0
+
+
+def _label_config(path: Path | None) -> LabelConfig:
+    """``LabelConfig`` from ``--config FILE`` (the defaults without one)."""
+    if not path:
+        return LabelConfig()
+    data = read_json(path)
+    try:
+        return LabelConfig.from_dict(data)
+    except (TypeError, ValueError, KeyError, AttributeError) as err:
+        raise DataFormatError(path, f"not a LabelConfig: {err}") from err
+
+
+def _report_failures(summary) -> bool:
+    """Each failed scene on one line of stderr, also under --quiet, as bad input always is
+    (the command then exits 2); whether any failed."""
+    failed = summary[summary["status"].str.startswith("failed")]
+    for scene, status in zip(failed["scene"], failed["status"], strict=True):
+        print(f"workbench labels: error: {scene}: {status.removeprefix('failed: ')}", file=sys.stderr)  # fmt: skip
+    if len(failed):
+        say(f"{len(failed)} of {len(summary)} scenes failed; the others are written")
+    return bool(len(failed))
 
 
 def _label_recording_paths(scene_dirs, record: Path) -> dict:

@@ -17,14 +17,11 @@ from workbench.cli.common import (
     config_default,
     progress_of,
     say,
-    step,
     workflow_config,
 )
-from workbench.dataio.atomic import check_output_file, owned_file
-from workbench.dataio.camera_file import camera_json_text, is_camera_file, opencv_yaml_text
-from workbench.dataio.images import check_distinct_images, read_gray
+from workbench.pipelines import calibration
 from workbench.pipelines.reconstruct import ReconstructConfig, main
-from workbench.sfm.calibrate import ChessboardConfig, calibrate, find_corners
+from workbench.sfm.calibrate import ChessboardConfig
 from workbench.sfm.two_view import TwoViewConfig
 
 
@@ -41,46 +38,19 @@ def _board(text: str) -> tuple[int, int]:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-
-    yaml_path = args.yaml or args.out.with_suffix(".yml")
-    if yaml_path.resolve() == args.out.resolve():
-        raise ValueError(f"--yaml and --out are the same file ({yaml_path}); --out is camera.json")
-    inputs = list(args.images)
-    for path, option in ((args.out, "--out"), (yaml_path, "--yaml")):
-        check_output_file(path, inputs, is_camera_file, option, "camera file")
     config = ChessboardConfig(
         *args.board, args.square, fix_aspect_ratio=args.fix_aspect_ratio,
         zero_tangential=args.zero_tangential, fix_k3=args.fix_k3,
         subpix_half_window=args.subpix_window,
     )  # fmt: skip
-    check_distinct_images(inputs)
-    corners, sizes = [], []
-    with step(f"chessboard corners in {len(inputs)} images"):
-        for path in inputs:
-            gray = read_gray(path)
-            sizes.append((gray.shape[1], gray.shape[0]))
-            corners.append(find_corners(gray, config))
-    names = [str(p) for p in inputs]
-    result = calibrate(corners, sizes, names, config)
+    yaml_path = calibration.yaml_path_for(args.out, args.yaml)
+    result = calibration.main(config, list(args.images), args.out, yaml_path, progress=progress_of(args))  # fmt: skip
     K, d = result.camera.intrinsics, result.camera.distortion
     print(f"fx {K.fx:.4f}  fy {K.fy:.4f}  cx {K.cx:.4f}  cy {K.cy:.4f}  ({K.width}x{K.height})")
     print(f"k1 {d.k1:.6f}  k2 {d.k2:.6f}  p1 {d.p1:.6f}  p2 {d.p2:.6f}  k3 {d.k3:.6f}")
     print(f"RMS reprojection error {result.rms:.4f} px over {len(result.used)} images")
     table = result.per_image[["name", "found", "error_px", "reason"]]
     print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
-    board = {
-        "cols": config.cols,
-        "rows": config.rows,
-        "square": config.square,
-        "flags": config.flags,
-    }
-    with owned_file(args.out, inputs, is_camera_file, "--out", "camera file") as tmp:
-        tmp.write_text(camera_json_text(result.camera, result.rms, result.per_image, board=board))
-    yaml_text = opencv_yaml_text(
-        result.camera, result.rms, result.per_image, config.pattern, config.square, config.flags
-    )
-    with owned_file(yaml_path, inputs, is_camera_file, "--yaml", "camera file") as tmp:
-        tmp.write_text(yaml_text)
     say(f"wrote {args.out} and {yaml_path}")
     return 0
 

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from workbench.dataio.atomic import owned_file
 from workbench.dataio.checks import as_dict, as_float, as_int
 from workbench.dataio.errors import DataFormatError, read_json
 from workbench.structs import Camera, Distortion, Intrinsics
@@ -181,3 +182,16 @@ def read_camera(path: str | Path) -> Camera:
     if path.suffix.lower() in (".yml", ".yaml"):
         return _camera_from_yaml(path)
     return _camera_from_json(path)
+
+
+def write_calibration(out: str | Path, yaml_path: str | Path, result, config, inputs=()) -> None:
+    """A calibration (``sfm.calibrate.Calibration`` of a ``ChessboardConfig``) as camera.json
+    at ``out`` and OpenCV's YAML at ``yaml_path``, each owned and atomic."""
+    board = {"cols": config.cols, "rows": config.rows, "square": config.square, "flags": config.flags}  # fmt: skip
+    with owned_file(out, inputs, is_camera_file, "--out", "camera file") as tmp:
+        tmp.write_text(camera_json_text(result.camera, result.rms, result.per_image, board=board))
+    yaml_text = opencv_yaml_text(
+        result.camera, result.rms, result.per_image, config.pattern, config.square, config.flags
+    )
+    with owned_file(yaml_path, inputs, is_camera_file, "--yaml", "camera file") as tmp:
+        tmp.write_text(yaml_text)
