@@ -38,18 +38,34 @@ def candidate_pairs(
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     reach_a = 0.5 * np.hypot(size_a[:, 0], size_a[:, 1])
     reach_b = 0.5 * np.hypot(size_b[:, 0], size_b[:, 1])
-    radius = float(reach_a.max() + reach_b.max())
+    i, j = pairs_within(center_a, center_b, float(reach_a.max() + reach_b.max()))
+    near = np.hypot(*(center_a[i, :2] - center_b[j, :2]).T) < reach_a[i] + reach_b[j]
+    return i[near], j[near]
+
+
+def pairs_within(
+    center_a: np.ndarray, center_b: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j), sorted, that hold every pair of centres within ``radius`` in the
+    ground plane: all pairs when there are few, else those a k-d tree finds."""
     if len(center_a) * len(center_b) <= 4096:
         i, j = np.meshgrid(np.arange(len(center_a)), np.arange(len(center_b)), indexing="ij")
-        i, j = i.ravel(), j.ravel()
-    else:
-        pairs = cKDTree(center_a[:, :2]).query_ball_tree(cKDTree(center_b[:, :2]), radius)
-        counts = np.fromiter((len(p) for p in pairs), np.int64, len(pairs))
-        i = np.repeat(np.arange(len(center_a)), counts)
-        j = np.fromiter((k for p in pairs for k in p), np.int64, int(counts.sum()))
-    near = np.hypot(*(center_a[i, :2] - center_b[j, :2]).T) < reach_a[i] + reach_b[j]
-    order = np.lexsort((j[near], i[near]))
-    return i[near][order], j[near][order]
+        return i.ravel(), j.ravel()
+    pairs = cKDTree(center_a[:, :2]).query_ball_tree(cKDTree(center_b[:, :2]), radius)
+    counts = np.fromiter((len(p) for p in pairs), np.int64, len(pairs))
+    i = np.repeat(np.arange(len(center_a)), counts)
+    j = np.fromiter((k for p in pairs for k in p), np.int64, int(counts.sum()))
+    order = np.lexsort((j, i))
+    return i[order], j[order]
+
+
+def _upright(center, size, yaw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (N, 3), sizes (N, 3) and yaws (N,) as float arrays."""
+    return (
+        np.asarray(center, np.float64).reshape(-1, 3),
+        np.asarray(size, np.float64).reshape(-1, 3),
+        np.asarray(yaw, np.float64).reshape(-1),
+    )
 
 
 def assign_max_iou(
@@ -112,12 +128,8 @@ def assign_per_class(
     Returns:
         matches (K, 2) (a index, b index) and their IoUs (K,).
     """
-    center_a = np.asarray(center_a, np.float64).reshape(-1, 3)
-    center_b = np.asarray(center_b, np.float64).reshape(-1, 3)
-    size_a = np.asarray(size_a, np.float64).reshape(-1, 3)
-    size_b = np.asarray(size_b, np.float64).reshape(-1, 3)
-    yaw_a = np.asarray(yaw_a, np.float64).reshape(-1)
-    yaw_b = np.asarray(yaw_b, np.float64).reshape(-1)
+    center_a, size_a, yaw_a = _upright(center_a, size_a, yaw_a)
+    center_b, size_b, yaw_b = _upright(center_b, size_b, yaw_b)
     class_a, class_b = np.asarray(class_a), np.asarray(class_b)
     groups = []
     for name in np.intersect1d(class_a, class_b):
@@ -174,28 +186,15 @@ def assign_per_class_giou(
     Args: centres (N, 3) / (M, 3), sizes (full extents), yaws, class labels (N,) / (M,).
     Returns: matches (K, 2) (a index, b index), sorted by a, their GIoUs (K,) and IoUs (K,).
     """
-    center_a = np.asarray(center_a, np.float64).reshape(-1, 3)
-    center_b = np.asarray(center_b, np.float64).reshape(-1, 3)
-    size_a = np.asarray(size_a, np.float64).reshape(-1, 3)
-    size_b = np.asarray(size_b, np.float64).reshape(-1, 3)
-    yaw_a = np.asarray(yaw_a, np.float64).reshape(-1)
-    yaw_b = np.asarray(yaw_b, np.float64).reshape(-1)
+    center_a, size_a, yaw_a = _upright(center_a, size_a, yaw_a)
+    center_b, size_b, yaw_b = _upright(center_b, size_b, yaw_b)
     class_a, class_b = np.asarray(class_a), np.asarray(class_b)
     out = []
     for name in np.intersect1d(class_a, class_b):
         threshold = float(min_giou.get(str(name), min_giou["default"]))
         ia, ib = np.flatnonzero(class_a == name), np.flatnonzero(class_b == name)
-        if len(ia) * len(ib) <= 4096:
-            i, j = np.meshgrid(np.arange(len(ia)), np.arange(len(ib)), indexing="ij")
-            i, j = i.ravel(), j.ravel()
-        else:
-            radius = _largest_giou_reach(size_a[ia], size_b[ib], threshold)
-            pairs = cKDTree(center_a[ia, :2]).query_ball_tree(cKDTree(center_b[ib, :2]), radius)
-            counts = np.fromiter((len(p) for p in pairs), np.int64, len(pairs))
-            i = np.repeat(np.arange(len(ia)), counts)
-            j = np.fromiter((k for p in pairs for k in p), np.int64, int(counts.sum()))
-            order = np.lexsort((j, i))
-            i, j = i[order], j[order]
+        radius = _largest_giou_reach(size_a[ia], size_b[ib], threshold)
+        i, j = pairs_within(center_a[ia], center_b[ib], radius)
         distance = np.hypot(*(center_a[ia[i], :2] - center_b[ib[j], :2]).T)
         near = distance <= giou_reach(size_a[ia[i]], size_b[ib[j]], threshold)
         i, j = i[near], j[near]

@@ -46,24 +46,15 @@ def _hull_kernel():
                     pts[m + 1, 0], pts[m + 1, 1] = pts[m, 0], pts[m, 1]
                     m -= 1
                 pts[m + 1, 0], pts[m + 1, 1] = x, y
-            count = 0
-            for k in range(8):  # lower hull
+            # Andrew's monotone chain: the lower hull over the sorted points (steps 0-7),
+            # then the upper one back (steps 8-14), never popping into the lower one.
+            count, floor = 0, 2
+            for step in range(15):
+                if step == 8:
+                    floor = count + 1
+                k = step if step < 8 else 14 - step
                 while (
-                    count >= 2
-                    and (
-                        (hull[count - 1, 0] - hull[count - 2, 0]) * (pts[k, 1] - hull[count - 2, 1])
-                        - (hull[count - 1, 1] - hull[count - 2, 1])
-                        * (pts[k, 0] - hull[count - 2, 0])
-                    )
-                    <= 0
-                ):
-                    count -= 1
-                hull[count, 0], hull[count, 1] = pts[k, 0], pts[k, 1]
-                count += 1
-            lower = count + 1
-            for k in range(6, -1, -1):  # upper hull
-                while (
-                    count >= lower
+                    count >= floor
                     and (
                         (hull[count - 1, 0] - hull[count - 2, 0]) * (pts[k, 1] - hull[count - 2, 1])
                         - (hull[count - 1, 1] - hull[count - 2, 1])

@@ -233,8 +233,7 @@ class Tracker:
             sigma = c.noise("measurement_std", self.label)
             S = self.P[:, :3, :3] + np.eye(3)[None] * (sigma**2)[:, None, None]
             matches, _ = assign_mahalanobis(self.x[:, :3], S, self.label, detections.center, detections.label, c.gate)  # fmt: skip
-            a, b = matches[:, 0], matches[:, 1]
-            ious = iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b]) if len(matches) else np.zeros(0)  # fmt: skip
+            ious = self._match_ious(detections, matches)
         if c.young_max_speed and len(self) and n_det:
             matches, ious = self._match_young(detections, matches, ious)
         t_idx, d_idx = matches[:, 0], matches[:, 1]
@@ -292,11 +291,17 @@ class Tracker:
         rows, cols = linear_sum_assignment(np.where(allowed, distance, 1e12))
         keep = allowed[rows, cols]
         extra = np.column_stack([young[rows[keep]], free[cols[keep]]]).astype(np.int64)
-        a, b = extra[:, 0], extra[:, 1]
-        extra_iou = iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b])  # fmt: skip
-        matches, ious = np.vstack([matches, extra]), np.concatenate([ious, extra_iou])
+        matches = np.vstack([matches, extra])
+        ious = np.concatenate([ious, self._match_ious(detections, extra)])
         order = np.argsort(matches[:, 0], kind="stable")
         return matches[order], ious[order]
+
+    def _match_ious(self, detections: Detections3D, matches: np.ndarray) -> np.ndarray:
+        """(K,) IoU_vol of each matched (track, detection) pair."""
+        a, b = matches[:, 0], matches[:, 1]
+        if not len(a):
+            return np.zeros(0)
+        return iou_3d_upright(self.x[a, :3], self.size[a], self.yaw[a], detections.center[b], detections.size[b], detections.yaw[b])  # fmt: skip
 
     def _two_point_start(self, tracks: np.ndarray, first: np.ndarray, second: np.ndarray, sigma: np.ndarray) -> None:  # fmt: skip
         """A track's second detection: position from it, velocity from the two positions over
@@ -352,9 +357,7 @@ class Tracker:
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
         self.misses = np.concatenate([self.misses, np.zeros(k, np.int64)])
         self.matched = np.concatenate([self.matched, np.ones(k, bool)])
-        self.updated = np.concatenate(
-            [self.updated, np.full(k, self.time if self.time is not None else 0.0)]
-        )
+        self.updated = np.concatenate([self.updated, np.full(k, self.time)])  # set by predict
         return ids
 
     def state_table(self, frame_id: int) -> pd.DataFrame:
