@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast test-costs lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite mono3d
+.PHONY: setup test test-fast test-costs lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors mono3d
 
 setup: system-deps $(STAMP)
 
@@ -162,6 +162,11 @@ $(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE_
 	@mkdir -p recordings
 	$(VENV)/bin/workbench train refine3d $(REFINE_SCENES) --val $(DATA)/scenes/worksite_rgbd_s4 \
 		--out $(MODELS_DIR)/worksite_refine3d --epochs 30 --record recordings/train_worksite_refine3d.rrd
+
+# Class size priors of the geometric lifting, from the truth of the refinement's training sequences.
+$(DATA)/worksite_priors.json: $(addsuffix /scene.json,$(REFINE_SCENES)) | setup
+	$(VENV)/bin/workbench priors $(REFINE_SCENES) --out $@
+worksite-priors: $(DATA)/worksite_priors.json
 
 # The worksite system end to end on an unseen sequence (seed 5): the trained detector, the
 # learned refinement, tracking and the model update; the run's recording for review.

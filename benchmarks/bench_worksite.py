@@ -59,7 +59,7 @@ def main(scene_dir: Path, refine: Path | None, n_frames: int) -> None:
             )
         times["carving (one call per detection)"] += time.perf_counter() - t0
         t0 = time.perf_counter()
-        rgbd.geometric_boxes(cubes, carving, config.box_fit)
+        rgbd.carved_boxes(cubes, carving, config.box_fit)
         times["geometric box"] += time.perf_counter() - t0
         if refiner is not None:
             grid = rgbd.carve(cubes, depth, frame.camera, color, ok, grid_size=refiner.grid_size)

@@ -2,16 +2,22 @@
 worksite_rgbd sequences.
 
     python benchmarks/worksite_table.py data/scenes/worksite_rgbd_s0 data/scenes/worksite_rgbd_s5 \\
-        --refine models/worksite_refine3d [--detector models/worksite_rgbd] [--oracle default]
+        --priors data/worksite_priors.json [--refine models/worksite_refine3d] \\
+        [--detector models/worksite_rgbd] [--oracle default]
 
 Per detector (the noisy oracle, and the trained detector when given), pooled over the scenes:
 - Table 2: 2D AP per class (VOC 11-point, IoU 0.5) against the truth boxes of the instance
   masks (objects with 50 pixels or more).
 - Table 3: 3D AP per class (11-point, IoU_vol 0.5) of the per-frame lifted boxes for each
-  lifting (raw anchor, geometric, learned) against the true boxes of the objects the depth
-  sensor can measure in that frame (``pipelines.worksite.measurable``).
+  lifting (raw anchor, carved voxels, geometric object points with the size priors, learned)
+  against the true boxes of the objects the depth sensor can measure in that frame
+  (``pipelines.worksite.measurable``), where that frame's sensor saw them
+  (``truth_boxes_per_frame``: the odometry's drift left out), beside the paper's column.
 - Table 4: the building model's precision / recall / F1 at IoU_vol 0.5 (moving objects
-  ignored) for the full system, without tracking, and without tracking and merging.
+  ignored; objects shown too little to count ignored, ``ignored_truth``) for the full
+  system, without tracking, and without tracking and merging; for the geometric lifting
+  also with the boxes averaged instead of fitted to the fused points; and per class for
+  each lifting's full system.
 """
 
 from __future__ import annotations
@@ -26,8 +32,12 @@ from workbench.evaluate.metrics3d import evaluate_3d, scene_precision_recall
 from workbench.evaluate.voc import evaluate_voc
 from workbench.pipelines import worksite as ws
 
-ABLATIONS = (("full system", True, True), ("without tracking", False, True),
-             ("without tracking / merging", False, False))  # fmt: skip
+ABLATIONS = (("full system", True, True, True), ("full system, boxes averaged", True, True, False),
+             ("without tracking", False, True, True),
+             ("without tracking / merging", False, False, True))  # fmt: skip
+# The worksite paper's Table 3 (Object R-CNN, 3D AP at IoU_vol 0.5), for the side-by-side column.
+PAPER_TABLE3 = {"bucket": 0.65, "gas_canister": 0.81, "hard_hat": 0.76, "person": 0.75,
+                "recycle_bin": 0.80, "safety_cone": 0.88, "safety_gloves": 0.80, "mAP": 0.79}  # fmt: skip
 
 
 def markdown(table: pd.DataFrame) -> str:
@@ -37,13 +47,17 @@ def markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, oracle: str) -> None:
+def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, oracle: str,
+         priors_path: Path | None) -> None:  # fmt: skip
+    from workbench.dataio.size_priors_file import read_size_priors
+
+    priors = read_size_priors(priors_path) if priors_path else None
     refiner = None
     if refine is not None:
         from workbench.pipelines.refine3d import load_refiner
 
         refiner = load_refiner(refine)
-    liftings = ["anchor", "geometric"] + (["learned"] if refiner else [])
+    liftings = ["anchor", "carved", "geometric"] + (["learned"] if refiner else [])
     sources = [f"oracle:{oracle}"] + ([f"detector:{detector}"] if detector else [])
     scenes = []
     for folder in scene_dirs:
@@ -52,7 +66,7 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
         scenes.append((scene, truth_2d))
     for source in sources:
         runs: dict[tuple, list] = {}
-        gt2d, det2d, gt3d, det3d, truths = [], [], [], [], []
+        gt2d, det2d, gt3d, det3d, truths, ignored = [], [], [], [], [], []
         for scene, truth_2d in scenes:
             if source.startswith("oracle"):
                 detections = ws.oracle_detections(scene, oracle, truth_2d)
@@ -65,10 +79,13 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
             det2d.append(detections.assign(image_id=[f"{scene.name}/{f}" for f in detections["frame_id"]]))  # fmt: skip
             gt3d.append(ws.truth_boxes_per_frame(scene, ws.measurable(truth_2d, scene, ws.WorksiteConfig())))  # fmt: skip
             truths.append(ws.seen_truth(scene, truth_2d, ws.WorksiteConfig()))
+            ignored.append(ws.ignored_truth(scene, truth_2d, ws.WorksiteConfig()))
             for lifting in liftings:
-                for name, tracking, merging in ABLATIONS:
-                    config = ws.WorksiteConfig(lifting=lifting, tracking=tracking, merging=merging)
-                    result = ws.run_worksite(scene, detections, config, refiner, truth_2d)
+                for name, tracking, merging, fuse in ABLATIONS:
+                    if not fuse and lifting != "geometric":
+                        continue
+                    config = ws.WorksiteConfig(lifting=lifting, tracking=tracking, merging=merging, fuse_points=fuse)  # fmt: skip
+                    result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors)  # fmt: skip
                     runs.setdefault((lifting, name), []).append(result.model)
                     if name == "full system":
                         det3d.append(ws.lifted_as_detections(scene, result.lifted).assign(lifting=lifting))  # fmt: skip
@@ -86,20 +103,34 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
             columns[lifting] = e
         table3 = pd.DataFrame(columns)
         table3.loc["mAP"] = table3.mean()
+        table3["paper: Object R-CNN"] = [PAPER_TABLE3.get(c, float("nan")) for c in table3.index]
         print("\nTable 3 (3D AP, 11-point, IoU_vol 0.5, measurable objects):\n")
         print(markdown(table3.reset_index().rename(columns={"index": "class"})))
-        rows = []
+        rows, per_class = [], []
         truth = pd.concat(truths, ignore_index=True)
+        ignore = pd.concat(ignored, ignore_index=True)
         for (lifting, name), models in runs.items():
             if lifting == "anchor":
                 continue
-            pr = scene_precision_recall(truth, pd.concat(models, ignore_index=True), 0.5)
+            pr = scene_precision_recall(truth, pd.concat(models, ignore_index=True), 0.5, ignore)
             total = pr[pr["class"] == "all"].iloc[0]
             rows.append({"lifting": lifting, "system": name, "precision": float(total["precision"]),
                          "recall": float(total["recall"]), "F1": float(total["f1"]),
-                         "objects": int(total["tp"] + total["fp"]), "truth": int(total["tp"] + total["fn"])})  # fmt: skip
+                         "objects": int(total["tp"] + total["fp"]), "truth": int(total["tp"] + total["fn"]),
+                         "ignored": int(total["ignored"])})  # fmt: skip
+            if name == "full system":
+                per_class.append(pr.assign(lifting=lifting))
         print("\nTable 4 (building model vs truth, IoU_vol 0.5, moving objects ignored):\n")
         print(markdown(pd.DataFrame(rows)))
+        print("\nTable 4 per class (full system):\n")
+        table = pd.concat(per_class, ignore_index=True)
+        print(
+            markdown(
+                table[
+                    ["lifting", "class", "tp", "fp", "fn", "precision", "recall", "f1", "ignored"]
+                ]
+            )
+        )
 
 
 if __name__ == "__main__":
@@ -108,5 +139,6 @@ if __name__ == "__main__":
     parser.add_argument("--refine", type=Path, default=None, help="trained refine3d model")
     parser.add_argument("--detector", type=Path, default=None, help="trained 2D detector")
     parser.add_argument("--oracle", default="default", help="noisy-oracle preset")
+    parser.add_argument("--priors", type=Path, default=None, help="size priors (workbench priors)")
     args = parser.parse_args()
-    main(args.scenes, args.refine, args.detector, args.oracle)
+    main(args.scenes, args.refine, args.detector, args.oracle, args.priors)

@@ -414,3 +414,24 @@ class CocoDataset:
     images: Any  # DataFrame: id, file_name, width, height
     annotations: Any  # DataFrame: id, image_id, category_id, x, y, w, h, area, iscrowd, ignore
     categories: Any  # DataFrame: id, name, supercategory
+
+
+@dataclass(frozen=True)
+class ClassSize:
+    """Class size priors (``lift.size_priors``): one class's size: mean (3,) and standard deviation (3,) of (length, width, height)
+    in metres, and the number of truth boxes they come from."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    count: int
+
+
+@dataclass(frozen=True)
+class SizePriors:
+    """Per class name, its ``ClassSize``; ``sources``: the scenes they were measured on."""
+
+    classes: dict[str, ClassSize]
+    sources: tuple[str, ...] = ()
+
+    def get(self, name: str) -> ClassSize | None:
+        return self.classes.get(str(name))

@@ -133,7 +133,7 @@ def test_geometric_box_recovers_a_cube_seen_face_on(fit):
     anchors = rgbd.frustum_anchors(box2d, depth, camera)
     cubes = rgbd.anchor_boxes_world(anchors, camera.T_world_from_cam, scale=2.0)
     carving = rgbd.carve(cubes, depth, camera, None, box2d, grid_size=40)
-    boxes, reasons = rgbd.geometric_boxes(cubes, carving, fit, robust_fraction=0.0)
+    boxes, reasons = rgbd.carved_boxes(cubes, carving, fit, robust_fraction=0.0)
     truth = Box3D([cx, 0.0, 1.0 - side / 2], [side] * 3)
     assert reasons[0] == ""
     voxel = carving.voxel_size[0]
@@ -141,7 +141,7 @@ def test_geometric_box_recovers_a_cube_seen_face_on(fit):
     np.testing.assert_allclose(boxes[0].center, truth.center, atol=1.5 * voxel)
     assert iou_3d_matrix([boxes[0]], [truth])[0, 0] > 0.8
     # Without completing the hidden side the box is the front face only.
-    shell, _ = rgbd.geometric_boxes(cubes, carving, fit, robust_fraction=0.0, complete_hidden_side=False)  # fmt: skip
+    shell, _ = rgbd.carved_boxes(cubes, carving, fit, robust_fraction=0.0, complete_hidden_side=False)  # fmt: skip
     assert min(shell[0].size) < 3 * voxel
 
 
@@ -149,7 +149,7 @@ def test_geometric_box_refuses_an_empty_grid():
     camera = _camera()
     cubes = [Box3D([2.0, 0, 1.0], [0.5] * 3)]
     carving = rgbd.carve(cubes, np.zeros((240, 320), np.float32), camera, grid_size=8)
-    boxes, reasons = rgbd.geometric_boxes(cubes, carving)
+    boxes, reasons = rgbd.carved_boxes(cubes, carving)
     assert boxes == [None] and reasons[0].startswith("too few occupied voxels (0 < 8)")
     assert np.all(carving.state == rgbd.UNKNOWN)
 

@@ -46,11 +46,11 @@ def cmd_worksite(args: argparse.Namespace) -> int:
 
     config = worksite_config(args)
     source = detection_source(args, oracle=args.oracle, model=args.model, score=config.min_score)
-    inputs = [args.scene, *source.inputs] + ([args.refine] if args.refine else [])
+    inputs = [args.scene, *source.inputs] + [p for p in (args.refine, args.priors) if p]
     _check_record(args.record, inputs + [args.out])
     run = ws.main(
-        config, args.scene, args.out, source, refine=args.refine, load_mesh=bool(args.record),
-        progress=progress_of(args),
+        config, args.scene, args.out, source, refine=args.refine, priors=args.priors,
+        load_mesh=bool(args.record), progress=progress_of(args),
     )  # fmt: skip
     s = run.summary
     print(
@@ -62,7 +62,8 @@ def cmd_worksite(args: argparse.Namespace) -> int:
     if "precision" in s:
         print(
             f"model vs truth (IoU_vol {config.eval_iou}): precision {measured(s['precision'], '.3f')}, "
-            f"recall {measured(s['recall'], '.3f')}, F1 {measured(s['f1'], '.3f')} (tp {s['tp']}, fp {s['fp']}, fn {s['fn']})"
+            f"recall {measured(s['recall'], '.3f')}, F1 {measured(s['f1'], '.3f')} (tp {s['tp']}, fp {s['fp']}, fn {s['fn']}, "
+            f"{s['ignored']} on objects seen too little to count)"
         )
     if args.record:
         _record(args, run, config, inputs)
@@ -85,6 +86,26 @@ def _record(args, run, config, inputs) -> None:
     )  # fmt: skip
 
 
+def cmd_priors(args: argparse.Namespace) -> int:
+    from workbench.dataio.size_priors_file import write_size_priors
+
+    priors = ws.priors_from_scenes(args.scenes)
+    write_size_priors(args.out, priors, args.scenes)
+    for name, size in sorted(priors.classes.items()):
+        mean, std = size.mean, size.std
+        print(f"{name}: length {mean[0]:.3f} +- {std[0]:.3f}, width {mean[1]:.3f} +- {std[1]:.3f}, "
+              f"height {mean[2]:.3f} +- {std[2]:.3f} m ({size.count} boxes)")  # fmt: skip
+    print(f"-> {args.out}")
+    return 0
+
+
+def add_priors(parser) -> None:
+    """``workbench priors SCENE... --out FILE``."""
+    parser.add_argument("scenes", type=Path, nargs="+", help="training scene folders with truth")
+    parser.add_argument("--out", type=Path, required=True, help="size priors file (.json) to write")
+    parser.set_defaults(func=cmd_priors)
+
+
 def add_worksite(parser) -> None:
     """``workbench worksite SCENE --out DIR``."""
     parser.add_argument("scene", type=Path, help="scene folder (an RGB-D sequence)")
@@ -92,12 +113,17 @@ def add_worksite(parser) -> None:
     source.add_argument("--model", type=Path, default=None, help="trained 2D detector folder")
     source.add_argument("--oracle", default="default", choices=("perfect", "default", "hard"),
                         help="noisy-oracle preset (without --model)")  # fmt: skip
-    parser.add_argument("--lifting", choices=("anchor", "geometric", "learned"), default=None,
-                    help="3D box from the anchor: the raw cube, the carved voxels' extent, or "
-                    "the learned refinement (default: learned with --refine, else geometric)")  # fmt: skip
+    parser.add_argument("--lifting", choices=ws.LIFTINGS, default=None,
+                    help="3D box of a detection: the raw anchor cube, the carved voxels' extent (the "
+                    "paper's geometric baseline), the object points' upright box with its yaw and "
+                    "the class priors' hidden side, or the learned refinement "
+                    "(default: learned with --refine, else geometric)")  # fmt: skip
     parser.add_argument(
         "--refine", type=Path, default=None, help="trained refinement (train refine3d)"
     )
+    parser.add_argument("--priors", type=Path, default=None,
+                    help="class size priors (workbench priors) that complete the hidden side of "
+                    "geometric boxes (default: none, boxes span the points seen)")  # fmt: skip
     parser.add_argument("--no-tracking", action="store_true",
                     help="ablation: every lifted detection goes into the model")  # fmt: skip
     parser.add_argument("--no-merging", action="store_true",

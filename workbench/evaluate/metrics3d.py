@@ -251,13 +251,20 @@ def evaluate_3d(
 
 
 def scene_precision_recall(
-    gt: pd.DataFrame, pred: pd.DataFrame, iou_threshold: float = 0.5
+    gt: pd.DataFrame,
+    pred: pd.DataFrame,
+    iou_threshold: float = 0.5,
+    ignore: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
     """Per class and overall: TP / FP / FN, precision, recall, F1 of reconstructed objects.
 
     Within each scene and class, predictions and truth are paired one-to-one to maximise the
     summed IoU over pairs with IoU > threshold (Hungarian assignment). Undefined ratios
     (no predictions, no truth) are NaN with counts that show why.
+
+    ``ignore``: truth boxes that do not count (objects the data shows too little of to be
+    required, as KITTI's DontCare): a prediction left unpaired that pairs with one of them
+    (the same rule) is neither a TP nor an FP, and is counted in ``ignored``.
     """
 
     gt = gt.reset_index(drop=True)
@@ -265,8 +272,13 @@ def scene_precision_recall(
     gt_boxes = boxes_from_table(gt, "ground truth")
     pred_boxes = boxes_from_table(pred, "predictions")
     rows = []
+    ignore_boxes = []
+    if ignore is not None and len(ignore):
+        ignore = ignore.reset_index(drop=True)
+        boxes = boxes_from_table(ignore, "ignored truth")
+        ignore_boxes = list(zip(boxes, ignore["class"], ignore["scene"], strict=True))
     for name in sorted(set(gt["class"]) | set(pred["class"]), key=str):
-        tp = 0
+        tp, ignored = 0, 0
         n_gt = int((gt["class"] == name).sum())
         n_pred = int((pred["class"] == name).sum())
         scenes = set(gt.loc[gt["class"] == name, "scene"]) | set(
@@ -279,19 +291,35 @@ def scene_precision_recall(
             ps = np.flatnonzero(
                 (pred["class"] == name).to_numpy() & (pred["scene"] == scene).to_numpy()
             )
-            if not len(gs) or not len(ps):
+            if not len(ps):
                 continue
-            ious = iou_3d_matrix([pred_boxes[i] for i in ps], [gt_boxes[i] for i in gs])
-            weights = np.where(ious > iou_threshold, ious, 0.0)
-            r, c = linear_sum_assignment(-weights)
-            tp += int(np.sum(weights[r, c] > 0))
-        rows.append(_prf(name, tp, n_pred - tp, n_gt - tp))
+            left = ps
+            if len(gs):
+                ious = iou_3d_matrix([pred_boxes[i] for i in ps], [gt_boxes[i] for i in gs])
+                weights = np.where(ious > iou_threshold, ious, 0.0)
+                r, c = linear_sum_assignment(-weights)
+                paired = weights[r, c] > 0
+                tp += int(np.sum(paired))
+                left = np.setdiff1d(ps, ps[r[paired]])
+            if ignore_boxes and len(left):
+                ig = [b for b, c_, s_ in ignore_boxes if c_ == name and s_ == scene]
+                if ig:
+                    ious = iou_3d_matrix([pred_boxes[i] for i in left], ig)
+                    weights = np.where(ious > iou_threshold, ious, 0.0)
+                    r, c = linear_sum_assignment(-weights)
+                    ignored += int(np.sum(weights[r, c] > 0))
+        rows.append({**_prf(name, tp, n_pred - tp - ignored, n_gt - tp), "ignored": ignored})
     total = pd.DataFrame(rows)
     if len(total):
         rows.append(
-            _prf("all", int(total["tp"].sum()), int(total["fp"].sum()), int(total["fn"].sum()))
+            {
+                **_prf(
+                    "all", int(total["tp"].sum()), int(total["fp"].sum()), int(total["fn"].sum())
+                ),
+                "ignored": int(total["ignored"].sum()),
+            }  # fmt: skip
         )
-    return pd.DataFrame(rows, columns=["class", "tp", "fp", "fn", "precision", "recall", "f1"])
+    return pd.DataFrame(rows, columns=["class", "tp", "fp", "fn", "precision", "recall", "f1", "ignored"])  # fmt: skip
 
 
 def _prf(name: str, tp: int, fp: int, fn: int) -> dict:

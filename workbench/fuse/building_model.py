@@ -8,7 +8,8 @@ classes (people) are tracked but never enter the model, as in the paper.
 
 Every change is an event: ``spawned`` (a new object), ``merged`` (a spawn joined an existing
 object), ``updated`` (a tracked object's box moved), ``dropped`` (its track ended; the
-object stays in the model).
+object stays in the model), ``fitted`` (the object's box replaced by one fitted to the fused
+points of its tracks, ``fuse.accumulate``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import pandas as pd
 from workbench.boxes import iou_3d_upright
 from workbench.structs import Box3D
 
-EVENTS = ("spawned", "merged", "updated", "dropped")
+EVENTS = ("spawned", "merged", "updated", "dropped", "fitted")
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class BuildingModel:
         self.track_ids: list[list[int]] = []
         self.object_of_track: dict[int, int] = {}
         self.events: list[dict] = []
+        self.removed: set[int] = set()  # objects merged into another after fitting
 
     def __len__(self) -> int:
         return len(self.label)
@@ -100,7 +102,7 @@ class BuildingModel:
         size = np.asarray(size, np.float64)
         first = int(frame_id if first_frame is None else first_frame)
         if self.config.merging and len(self):
-            same = [k for k, name in enumerate(self.label) if name == label]
+            same = [k for k in self.live_objects() if self.label[k] == label]
             if same:
                 boxes = [self._box(k) for k in same]
                 iou = iou_3d_upright(
@@ -141,6 +143,51 @@ class BuildingModel:
         self._event(frame_id, "updated", k, track_id)
         return k
 
+    def refit(self, frame_id: int, k: int, center, size, yaw: float) -> None:
+        """Object ``k``'s box replaced by one fitted to its fused points; later updates
+        average with it as with any box."""
+        self.center_sum[k] = np.asarray(center, np.float64) * self.n_boxes[k]
+        self.size_sum[k] = np.asarray(size, np.float64) * self.n_boxes[k]
+        self.yaw[k] = float(yaw)
+        self._event(frame_id, "fitted", k, self.track_ids[k][0])
+
+    def live_objects(self) -> list[int]:
+        """The ids of the objects in the model (not merged into another)."""
+        return [k for k in range(len(self)) if k not in self.removed]
+
+    def best_overlap(self) -> tuple[int, int] | None:
+        """The pair (kept, merged) of same-class objects whose boxes overlap most, if by more
+        than merge_iou; the older object is kept."""
+        live = self.live_objects()
+        best = None
+        for a_i, a in enumerate(live):
+            for b in live[a_i + 1 :]:
+                if self.label[a] != self.label[b]:
+                    continue
+                (ca, sa, ya), (cb, sb, yb) = self._box(a), self._box(b)
+                iou = float(iou_3d_upright(ca[None], sa[None], np.array([ya]), cb[None], sb[None], np.array([yb]))[0])  # fmt: skip
+                if iou > self.config.merge_iou and (best is None or iou > best[0]):
+                    best = (iou, a, b)
+        return None if best is None else (best[1], best[2])
+
+    def merge_objects(self, frame_id: int, keep: int, gone: int) -> None:
+        """Object ``gone`` joins ``keep`` (its tracks, detections and frames; its box is
+        averaged in) and leaves the model: a ``merged`` event on ``keep``."""
+        (ca, sa, ya), (cb, sb, yb) = self._box(keep), self._box(gone)
+        iou = float(iou_3d_upright(ca[None], sa[None], np.array([ya]), cb[None], sb[None], np.array([yb]))[0])  # fmt: skip
+        self.center_sum[keep] = self.center_sum[keep] + self.center_sum[gone]
+        self.size_sum[keep] = self.size_sum[keep] + self.size_sum[gone]
+        self.n_boxes[keep] += self.n_boxes[gone]
+        self.n_detections[keep] += self.n_detections[gone]
+        self.first_frame[keep] = min(self.first_frame[keep], self.first_frame[gone])
+        self.last_frame[keep] = max(self.last_frame[keep], self.last_frame[gone])
+        self.track_ids[keep] += self.track_ids[gone]
+        for track_id in self.track_ids[gone]:
+            if self.object_of_track.get(track_id) == gone:
+                self.object_of_track[track_id] = keep
+        self.removed.add(gone)
+        self._event(frame_id, "merged", keep, self.track_ids[gone][0], iou)
+
     def drop(self, frame_id: int, track_id: int) -> None:
         """A track ended; its object (if any) stays in the model."""
         k = self.object_of_track.pop(int(track_id), None)
@@ -151,7 +198,7 @@ class BuildingModel:
         """The model as a box table (scene, object_id, class, cx..sz, yaw, R) plus
         first_frame, last_frame, n_detections, track_ids."""
         rows = []
-        for k in range(len(self)):
+        for k in self.live_objects():
             centre, size, yaw = self._box(k)
             rows.append(
                 {

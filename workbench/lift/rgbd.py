@@ -23,13 +23,16 @@ here in numpy.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from workbench.camera import project, undistort_pixels
 from workbench.labels.fitting import FitConfig, fit_upright
+from workbench.lift.ground import GroundPlane, depth_points, fit_ground_plane
+from workbench.lift.object_points import PointLiftConfig, object_points, upright_box
+from workbench.lift.size_priors import SizePriors
 from workbench.structs import Box3D, Camera
 
 FREE, OCCUPIED, OCCLUDED, UNKNOWN = 0, 1, 2, 3
@@ -40,8 +43,11 @@ STATE_NAMES = ("free", "occupied", "occluded", "unknown")
 class RgbdLiftConfig:
     """Anchors and carving: the grid's voxels per side, the depth pixels an anchor needs,
     how near the image border (pixels) a detection is refused as truncated (a negative value
-    keeps them), the surface band (in voxels) counted occupied, and how the geometric box is fitted
-    ("min_area": an upright box by rotating calipers; "aabb": axis-aligned with the anchor)."""
+    keeps them), the surface band (in voxels) counted occupied, and how the carved box is fitted
+    ("min_area": an upright box by rotating calipers; "aabb": axis-aligned with the anchor).
+    The geometric lifting's object points and box (``points``), and its ground plane:
+    "ransac" fits one per frame on every ``ground_stride``-th depth pixel within
+    ``ground_threshold`` metres (``lift.ground``), "none" keeps the floor."""
 
     grid_size: int = 24
     min_depth_pixels: int = 20
@@ -50,6 +56,10 @@ class RgbdLiftConfig:
     min_occupied_voxels: int = 8
     box_fit: str = "min_area"
     robust_fraction: float = 0.02
+    points: PointLiftConfig = field(default_factory=PointLiftConfig)
+    ground: str = "ransac"
+    ground_stride: int = 4
+    ground_threshold: float = 0.02
 
     def __post_init__(self) -> None:
         if self.grid_size < 2:
@@ -58,6 +68,10 @@ class RgbdLiftConfig:
             raise ValueError("RgbdLiftConfig.min_depth_pixels must be >= 1")
         if self.surface_band_voxels <= 0:
             raise ValueError("RgbdLiftConfig.surface_band_voxels must be positive")
+        if self.ground not in ("ransac", "none"):
+            raise ValueError(f"RgbdLiftConfig.ground must be 'ransac' or 'none', got {self.ground!r}")  # fmt: skip
+        if int(self.ground_stride) < 1 or not self.ground_threshold > 0:
+            raise ValueError("RgbdLiftConfig: ground_stride must be >= 1 and ground_threshold positive")  # fmt: skip
         if self.box_fit not in ("min_area", "aabb"):
             raise ValueError(
                 f"RgbdLiftConfig.box_fit must be 'min_area' or 'aabb', got {self.box_fit!r}"
@@ -288,7 +302,7 @@ def carve(
     return Carving(state, rgb, inside, voxel)
 
 
-def geometric_boxes(
+def carved_boxes(
     anchor_boxes: list[Box3D],
     carving: Carving,
     box_fit: str = "min_area",
@@ -383,11 +397,26 @@ def decode_box(anchor: Box3D, encoding: np.ndarray) -> Box3D:
 @dataclass(frozen=True)
 class FrameLift:
     """One frame's lifting: the table rows (LIFTED_COLUMNS), the anchor cubes (None where
-    refused) and the carving of the valid ones (for recordings and the notebook)."""
+    refused), the carving of the valid ones (for recordings and the notebook; None for the
+    geometric lifting), and for the geometric lifting the frame's ground plane and each
+    detection's object points ((M, 3) world; None where refused) with the floor's height
+    noise around it (``lift.object_points``), which a track's box is fitted to."""
 
     table: pd.DataFrame
     anchor_boxes: list[Box3D | None]
     carving: Carving | None
+    ground: GroundPlane | None = None
+    points: list[np.ndarray | None] | None = None
+    z_noise: np.ndarray | None = None
+
+
+def frame_ground(camera: Camera, depth: np.ndarray, config: RgbdLiftConfig) -> GroundPlane | None:
+    """The frame's ground plane by ``config.ground`` (None for "none" or when RANSAC finds
+    no horizontal plane)."""
+    if config.ground == "none":
+        return None
+    points, _ = depth_points(camera, depth, int(config.ground_stride))
+    return fit_ground_plane(points, config.ground_threshold)
 
 
 def lift_detections(
@@ -398,11 +427,15 @@ def lift_detections(
     config: RgbdLiftConfig,
     lifting: str = "geometric",
     refiner=None,
+    priors: SizePriors | None = None,
 ) -> FrameLift:
     """One frame's detections (rows of a detection table) lifted to world boxes: the
-    frustum anchors (Eq. 1-3), then for ``lifting`` "anchor" the raw cubes, "geometric" the
-    carved voxels' box, "learned" ``refiner(carving, anchor_boxes, labels) -> list[Box3D]``.
-    ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's input) or None."""
+    frustum anchors (Eq. 1-3), then for ``lifting`` "anchor" the raw cubes, "carved" the
+    carved voxels' box (the paper's geometric baseline), "geometric" the object points' box
+    (``lift.object_points``: floor removed, own cluster, yaw, hidden side from the class's
+    ``priors`` when given), "learned" ``refiner(carving, anchor_boxes, labels) ->
+    list[Box3D]``. ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's
+    input) or None."""
     c = config
     b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
     anchors = frustum_anchors(b2, depth, camera, None, c.min_depth_pixels, c.border_px)
@@ -412,15 +445,29 @@ def lift_detections(
     valid_cubes = [cubes[i] for i in ok]
     reason = anchors.reason.copy()
     boxes: list[Box3D | None] = list(cubes)
-    carving = None
-    if len(ok) and lifting != "anchor":
+    carving, ground, points, z_noise = None, None, None, None
+    if lifting == "geometric":
+        ground = frame_ground(camera, depth, c) if len(ok) else None
+        points = [None] * len(boxes)
+        z_noise = np.full(len(boxes), np.nan)
+        labels = detections["class"].to_numpy()
+        for i in ok:
+            found, noise, why = object_points(camera, depth, b2[i], ground, c.points)
+            reason[i] = why
+            if why:
+                boxes[i] = None
+                continue
+            prior = priors.get(labels[i]) if priors is not None else None
+            boxes[i] = upright_box(found, T[:3, 3][None], ground, prior, c.points, noise)
+            points[i], z_noise[i] = found, noise
+    elif len(ok) and lifting != "anchor":
         # The learned refinement reads grids of the size it was trained on.
         grid = getattr(refiner, "grid_size", c.grid_size) if lifting == "learned" else c.grid_size  # fmt: skip
         carving = carve(
             valid_cubes, depth, camera, color, b2[ok], None, grid, c.surface_band_voxels
         )
-        if lifting == "geometric":
-            fitted, why = geometric_boxes(
+        if lifting == "carved":
+            fitted, why = carved_boxes(
                 valid_cubes, carving, c.box_fit, c.min_occupied_voxels, c.robust_fraction
             )
         else:
@@ -443,4 +490,4 @@ def lift_detections(
     for k, name in enumerate(("cx", "cy", "cz", "sx", "sy", "sz", "yaw")):
         rows[name] = values[:, k]
     rows["reason"] = reason.astype(str)
-    return FrameLift(rows.reset_index(drop=True), cubes, carving)
+    return FrameLift(rows.reset_index(drop=True), cubes, carving, ground, points, z_noise)

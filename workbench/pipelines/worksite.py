@@ -31,12 +31,15 @@ from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.outputs import write_worksite
 from workbench.dataio.scene_folder import read_scene
-from workbench.dataio.truth import with_moving_objects
+from workbench.dataio.size_priors_file import read_size_priors
+from workbench.dataio.truth import read_truth_poses, with_moving_objects
 from workbench.detect.oracle import truth_boxes_2d
 from workbench.evaluate.metrics3d import scene_precision_recall
+from workbench.fuse.accumulate import FusedPoints
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import rgbd
+from workbench.lift.size_priors import SizePriors, priors_from_truth
 from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
 from workbench.pipelines.refine3d import load_refiner
 from workbench.pipelines.scene_inputs import TruthBoxes
@@ -44,7 +47,7 @@ from workbench.pipelines.scene_inputs import oracle_detections as oracle_detecti
 from workbench.pipelines.sources import DetectionSource, detections_for
 from workbench.structs import Box3D, Scene
 
-LIFTINGS = ("anchor", "geometric", "learned")
+LIFTINGS = ("anchor", "carved", "geometric", "learned")
 LIFTED_COLUMNS = (
     "det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2",
     "anchor_x", "anchor_y", "anchor_z", "anchor_side", "n_depth_pixels",
@@ -54,14 +57,21 @@ LIFTED_COLUMNS = (
 
 @dataclass(frozen=True)
 class WorksiteConfig:
-    """The lifting variant ("anchor", "geometric", "learned"), the ablation switches, the
-    least detection score, and the stages' own configs. Truth objects count in the evaluation
-    when seen in ``min_truth_frames`` frames with ``min_truth_pixels`` pixels or more."""
+    """The lifting variant (``LIFTINGS``: the raw anchor, the carved voxels' box of the paper's
+    geometric baseline, the object points' box of ``lift.object_points``, the learned
+    refinement), the ablation switches, the least detection score, and the stages' own
+    configs. With the geometric lifting and ``fuse_points``, a model object's box is fitted
+    to the fused object points of its tracks' detections (``fuse.accumulate``, one point per
+    ``fuse_voxel`` metres) instead of the mean of their boxes. Truth objects count in the
+    evaluation when seen in ``min_truth_frames`` frames with ``min_truth_pixels`` pixels or
+    more."""
 
     lifting: str = "geometric"
     tracking: bool = True
     merging: bool = True
     min_score: float = 0.3
+    fuse_points: bool = True
+    fuse_voxel: float = 0.01
     lift: rgbd.RgbdLiftConfig = field(default_factory=rgbd.RgbdLiftConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     model: ModelUpdateConfig = field(default_factory=ModelUpdateConfig)
@@ -72,6 +82,8 @@ class WorksiteConfig:
     def __post_init__(self) -> None:
         if self.lifting not in LIFTINGS:
             raise ValueError(f"WorksiteConfig.lifting must be one of {LIFTINGS}, got {self.lifting!r}")  # fmt: skip
+        if not self.fuse_voxel > 0:
+            raise ValueError(f"WorksiteConfig.fuse_voxel must be positive, got {self.fuse_voxel!r}")  # fmt: skip
 
     def model_update(self) -> ModelUpdateConfig:
         """The model-update config with this run's merging switch."""
@@ -99,12 +111,13 @@ def lift_frame(
     refiner: Callable | None = None,
     depth: np.ndarray | None = None,
     color: np.ndarray | None = None,
+    priors: SizePriors | None = None,
 ) -> rgbd.FrameLift:
     """``lift.rgbd.lift_detections`` on one frame of the scene folder: its depth (and
     colour, for the learned refinement) read from the folder unless given.
 
     ``refiner(carving, anchor_boxes, labels) -> list[Box3D]`` is the learned refinement
-    (``lifting="learned"``).
+    (``lifting="learned"``); ``priors`` the class sizes of the geometric lifting.
     """
     if depth is None:
         depth, _ = read_frame_images(scene, frame)
@@ -112,7 +125,7 @@ def lift_frame(
         raise ValueError(f"{scene.root}: frame {frame.frame_id} has no depth image")
     if color is None and config.lifting == "learned" and frame.color_path:
         color = read_color(frame_image_path(scene, frame, "color"))
-    return rgbd.lift_detections(frame.camera, detections, depth, color, config.lift, config.lifting, refiner)  # fmt: skip
+    return rgbd.lift_detections(frame.camera, detections, depth, color, config.lift, config.lifting, refiner, priors)  # fmt: skip
 
 
 def run_worksite(
@@ -122,11 +135,13 @@ def run_worksite(
     refiner: Callable | None = None,
     truth_2d: pd.DataFrame | None = None,
     progress: bool = False,
+    priors: SizePriors | None = None,
 ) -> WorksiteResult:
     """Lift, track and update the model over the scene's valid frames in time order.
 
     ``truth_2d`` (``detect.oracle.truth_boxes_2d``) says which truth objects the sequence
-    shows; with it and the scene's truth, the model is evaluated.
+    shows; with it and the scene's truth, the model is evaluated. ``priors``: the class
+    size priors of the geometric lifting (``lift.size_priors``; None: no completion).
     """
     config = config or WorksiteConfig()
     started = time.perf_counter()
@@ -139,6 +154,8 @@ def run_worksite(
     model = BuildingModel(scene.name, config.model_update())
     lifted, tracks = [], []
     first_seen: dict[int, int] = {}  # track id -> the frame of its first detection
+    fusing = config.fuse_points and config.lifting == "geometric"
+    fused: dict[int, FusedPoints] = {}  # track id (or, without tracking, det_id) -> points
     bar = None
     if progress:
         bar = tqdm(total=len(frames), desc=f"{scene.name}: worksite", unit="frame", leave=False)
@@ -146,7 +163,8 @@ def run_worksite(
         dets = by_frame.get(frame.frame_id)
         if dets is None:
             dets = detections.iloc[:0]
-        table = lift_frame(scene, frame, dets, config, refiner).table
+        lift = lift_frame(scene, frame, dets, config, refiner, priors=priors)
+        table = lift.table
         table["track_id"] = -1
         good = table["reason"] == ""
         kept = table[good]
@@ -155,10 +173,14 @@ def run_worksite(
             table.loc[kept.index, "track_id"] = step.det_track
             for track_id in step.det_track.tolist():
                 first_seen.setdefault(track_id, frame.frame_id)
+            if fusing:
+                _fuse(fused, lift, kept.index, step.det_track, frame, config.fuse_voxel)
             state = tracker.state_table(frame.frame_id)
             tracks.append(state)
             _update_model(model, frame.frame_id, state, step, first_seen)
         else:
+            if fusing:
+                _fuse(fused, lift, kept.index, kept["det_id"].to_numpy(), frame, config.fuse_voxel)
             for row in kept.to_dict("records"):
                 model.spawn(frame.frame_id, int(row["det_id"]), row["class"], [row["cx"], row["cy"], row["cz"]],
                             [row["sx"], row["sy"], row["sz"]], row["yaw"])  # fmt: skip
@@ -169,15 +191,59 @@ def run_worksite(
         bar.close()
     lifted = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame(columns=[*LIFTED_COLUMNS, "track_id"])  # fmt: skip
     tracks = pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame()
+    if fusing:
+        _fit_fused(model, fused, priors, config, frames[-1].frame_id)
     model_table = model.table()
     evaluation = None
     if scene.truth is not None and truth_2d is not None:
         evaluation = scene_precision_recall(
-            seen_truth(scene, truth_2d, config), model_table, config.eval_iou
-        )
+            seen_truth(scene, truth_2d, config), model_table, config.eval_iou,
+            ignored_truth(scene, truth_2d, config),
+        )  # fmt: skip
     seconds = time.perf_counter() - started
     summary = _summary(config, frames, lifted, tracks, model_table, model, evaluation, seconds)
     return WorksiteResult(lifted, tracks, model_table, model.event_table(), evaluation, summary)
+
+
+def _fuse(fused: dict, lift: rgbd.FrameLift, rows, keys, frame, voxel: float) -> None:
+    """Add each kept detection's object points to its track's (or detection's) fused set."""
+    origin = frame.camera.T_world_from_cam[:3, 3]
+    for row, key in zip(rows, np.asarray(keys).tolist(), strict=True):
+        points = lift.points[row]
+        if points is None or key < 0:
+            continue
+        fused.setdefault(int(key), FusedPoints()).add(points, origin, lift.z_noise[row], lift.ground, voxel)  # fmt: skip
+
+
+def _fit_fused(model: BuildingModel, fused: dict, priors, config: WorksiteConfig, frame_id: int) -> None:  # fmt: skip
+    """Every model object's box fitted to the fused points of the tracks that reached it,
+    then objects of one class whose fitted boxes overlap by more than the merge IoU merged."""
+    by_object: dict[int, FusedPoints] = {}
+    for k in model.live_objects():
+        points = FusedPoints()
+        for track_id in model.track_ids[k]:
+            if track_id in fused:
+                points.absorb(fused[track_id], config.fuse_voxel)
+        prior = priors.get(model.label[k]) if priors is not None else None
+        box = points.box(prior, config.lift.points)
+        if box is not None:
+            model.refit(frame_id, k, box.center, box.size, box.yaw)
+            by_object[k] = points
+    # The model-update rule once more on the fitted boxes: two tracks of one object whose
+    # boxes overlapped too little to merge when they were spawned may overlap now.
+    while config.merging:
+        pair = model.best_overlap()
+        if pair is None:
+            break
+        keep, gone = pair
+        model.merge_objects(frame_id, keep, gone)
+        points = by_object.setdefault(keep, FusedPoints())
+        if gone in by_object:
+            points.absorb(by_object.pop(gone), config.fuse_voxel)
+        prior = priors.get(model.label[keep]) if priors is not None else None
+        box = points.box(prior, config.lift.points)
+        if box is not None:
+            model.refit(frame_id, keep, box.center, box.size, box.yaw)
 
 
 def _update_model(model: BuildingModel, frame_id: int, state: pd.DataFrame, step, first_seen) -> None:  # fmt: skip
@@ -255,6 +321,17 @@ def seen_truth(scene: Scene, truth_2d: pd.DataFrame, config: WorksiteConfig) -> 
     return truth[keep].reset_index(drop=True)
 
 
+def ignored_truth(scene: Scene, truth_2d: pd.DataFrame, config: WorksiteConfig) -> pd.DataFrame:
+    """The static truth objects the sequence shows (in ``truth_2d``) but too little to be
+    required (not in ``seen_truth``): a model object on one of them is not a false positive
+    (``evaluate.metrics3d.scene_precision_recall``'s ``ignore``)."""
+    seen = set(seen_truth(scene, truth_2d, config)["object_id"].tolist())
+    shown = set(truth_2d["object_id"].tolist()) - seen
+    truth = scene.truth
+    keep = truth["object_id"].isin(shown) & ~truth["class"].isin(config.model.moving_classes)
+    return truth[keep].reset_index(drop=True)
+
+
 def _summary(config, frames, lifted, tracks, model_table, model, evaluation, seconds) -> dict:
     reasons = lifted.loc[lifted["reason"] != "", "reason"].str.replace(r" \(.*\)$", "", regex=True)
     out = {
@@ -275,19 +352,36 @@ def _summary(config, frames, lifted, tracks, model_table, model, evaluation, sec
     if evaluation is not None and len(evaluation):
         total = evaluation[evaluation["class"] == "all"].iloc[0]
         out.update({k: float(total[k]) for k in ("precision", "recall", "f1")})
-        out.update({k: int(total[k]) for k in ("tp", "fp", "fn")})
+        out.update({k: int(total[k]) for k in ("tp", "fp", "fn", "ignored")})
     return out
 
 
-def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame) -> pd.DataFrame:
+def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame, sensor_frame: bool = True) -> pd.DataFrame:  # fmt: skip
     """Per frame, the true world boxes of the objects it shows (truth_2d's objects, by
     ``TruthBoxes``). Columns: the box table's, with ``scene`` = "<scene>/<frame_id>" so that
-    matching stays per frame."""
+    matching stays per frame.
+
+    ``sensor_frame``: where the stored poses drift (odometry; the true ones in
+    truth/poses.parquet), each box is moved by T_stored T_true^-1 of its frame, so that it
+    stands where the frame's sensor sees it in the stored world frame. A lifting is then
+    measured on what it does with one depth image, as per-frame 3D detection is, and not
+    on the drift of the odometry it was given (which the building model's evaluation keeps).
+    """
     lookup = TruthBoxes(scene)
-    rows = [(f, o, lookup(f, o)) for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True)]  # fmt: skip
-    rows = [(f, o, hit) for f, o, hit in rows if hit is not None]
-    table = boxes_to_table([h[0] for _, _, h in rows], scene.name, [o for _, o, _ in rows], [h[1] for _, _, h in rows])  # fmt: skip
-    table["scene"] = [f"{scene.name}/{f}" for f, _, _ in rows]
+    true_poses = read_truth_poses(scene.root) if sensor_frame and scene.root is not None else None
+    stored = {f.frame_id: f.camera.T_world_from_cam for f in scene.frames}
+    rows = []
+    for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True):
+        hit = lookup(f, o)
+        if hit is None:
+            continue
+        box, name = hit
+        if true_poses is not None and f in true_poses:
+            move = stored[f] @ np.linalg.inv(true_poses[f])
+            box = Box3D(move[:3, :3] @ box.center + move[:3, 3], box.size, move[:3, :3] @ box.R)
+        rows.append((f, o, box, name))
+    table = boxes_to_table([r[2] for r in rows], scene.name, [r[1] for r in rows], [r[3] for r in rows])  # fmt: skip
+    table["scene"] = [f"{scene.name}/{r[0]}" for r in rows]
     return table
 
 
@@ -325,6 +419,7 @@ def main(
     source: DetectionSource,
     *,
     refine: str | Path | None = None,
+    priors: str | Path | None = None,
     load_mesh: bool = False,
     progress: Progress | None = None,
 ) -> WorksiteRun:
@@ -332,12 +427,14 @@ def main(
     detections -> lift (``refine``: the trained refinement, run on the source's device and
     threads; needed for ``lifting="learned"``) -> track -> model update -> evaluate ->
     write ``out_dir`` (``dataio.outputs.write_worksite``, refused before any work when it is
-    not the workbench's to replace). ``load_mesh``: read the mesh too (recordings show it)."""
+    not the workbench's to replace). ``priors``: a size priors file (``workbench priors``)
+    for the geometric lifting. ``load_mesh``: read the mesh too (recordings show it)."""
     progress = progress_or_quiet(progress)
     if config.lifting == "learned" and not refine:
         raise ValueError("--lifting learned needs a trained refinement (--refine DIR)")
-    inputs = [Path(scene_dir), *source.inputs, *([Path(refine)] if refine else [])]
+    inputs = [Path(scene_dir), *source.inputs, *(Path(p) for p in (refine, priors) if p)]
     check_output_dir(out_dir, "worksite", inputs)
+    size_priors = read_size_priors(priors) if priors else None
     with progress.step(f"reading {scene_dir}"):
         scene = read_scene(scene_dir, load_mesh=load_mesh)
     truth_2d = None
@@ -348,10 +445,24 @@ def main(
     refiner = load_refiner(refine, source.device, source.threads) if refine else None
     what = f"{config.lifting} lifting" + ("" if config.tracking else ", no tracking") + ("" if config.merging else ", no merging")  # fmt: skip
     with progress.step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
-        result = run_worksite(scene, detections, config, refiner, truth_2d, progress=progress.bars)  # fmt: skip
-    summary = {**result.summary, "scene": scene.name, "detector": source.describe()}
+        result = run_worksite(scene, detections, config, refiner, truth_2d, progress=progress.bars, priors=size_priors)  # fmt: skip
+    summary = {**result.summary, "scene": scene.name, "detector": source.describe(),
+               "priors": {"file": str(priors), "sources": list(size_priors.sources)} if size_priors else None}  # fmt: skip
     write_worksite(out_dir, result_tables(result), summary, inputs)
     return WorksiteRun(scene, truth_2d, detections, result, summary, Path(out_dir))
+
+
+def priors_from_scenes(scene_dirs) -> SizePriors:
+    """Class size priors (``lift.size_priors``) from the truth of scene folders, their
+    moving objects (people) included at their first frame's box."""
+    tables, names = [], []
+    for folder in scene_dirs:
+        scene = read_scene(folder, load_mesh=False)
+        if scene.truth is None:
+            raise ValueError(f"{folder}: the scene has no truth (truth/objects.parquet) to measure sizes on")  # fmt: skip
+        tables.append(with_moving_objects(scene).truth)
+        names.append(scene.name if scene.name else str(folder))
+    return priors_from_truth(tables, tuple(f"{n} ({Path(f).name})" for n, f in zip(names, scene_dirs, strict=True)))  # fmt: skip
 
 
 def result_tables(result: WorksiteResult) -> dict:
