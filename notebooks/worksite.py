@@ -39,7 +39,7 @@ def _(mo):
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
     refine_path = mo.ui.text(value="", label="refine3d model (for learned lifting)", full_width=True)
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="oracle")
-    lifting = mo.ui.dropdown(["anchor", "geometric", "learned"], value="geometric", label="lifting")
+    lifting = mo.ui.dropdown(["anchor", "carved", "geometric", "learned"], value="geometric", label="lifting")
     tracking = mo.ui.switch(value=True, label="tracking")
     merging = mo.ui.switch(value=True, label="merging")
     min_hits = mo.ui.slider(1, 8, value=3, label="detections to confirm", show_value=True)
@@ -143,7 +143,7 @@ def _(config, det_pick, frame, mo, refiner, result, scene, ws):
     mo.stop(det_pick.value is None, mo.md("Pick a detection to see its carved voxels."))
     _rows = result.lifted[result.lifted["frame_id"] == frame.frame_id]
     det = _rows[_rows["det_id"] == int(det_pick.value)]
-    lifted = ws.lift_frame(scene, frame, det, ws.WorksiteConfig(lifting="geometric", lift=config.lift))
+    lifted = ws.lift_frame(scene, frame, det, ws.WorksiteConfig(lifting="carved", lift=config.lift))
     mo.stop(lifted.carving is None, mo.md("This detection has no anchor."))
     cube = [b for b in lifted.anchor_boxes if b is not None]
     centres = voxel_centres(cube, lifted.carving.state.shape[1])[0]
