@@ -168,10 +168,13 @@ $(DATA)/worksite_priors.json: $(addsuffix /scene.json,$(REFINE_SCENES)) | setup
 	$(VENV)/bin/workbench priors $(REFINE_SCENES) --out $@
 worksite-priors: $(DATA)/worksite_priors.json
 
-# The worksite system end to end on an unseen sequence (seed 5): the trained detector, the
-# learned refinement, tracking and the model update; the run's recording for review.
-worksite: $(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/worksite_refine3d/manifest.json $(DATA)/scenes/worksite_rgbd_s5/scene.json
+# The worksite system end to end on an unseen sequence (seed 5) with the trained detector:
+# first the geometric lifting with the size priors, then the learned refinement; tracking and
+# the model update in both; the learned run's recording for review.
+worksite: $(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/worksite_refine3d/manifest.json $(DATA)/scenes/worksite_rgbd_s5/scene.json $(DATA)/worksite_priors.json
 	@mkdir -p recordings
+	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(MODELS_DIR)/worksite_rgbd \
+		--priors $(DATA)/worksite_priors.json --out $(DATA)/worksite/worksite_rgbd_s5_geometric
 	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(MODELS_DIR)/worksite_rgbd \
 		--refine $(MODELS_DIR)/worksite_refine3d --out $(DATA)/worksite/worksite_rgbd_s5 \
 		--record recordings/worksite_rgbd_s5.rrd --record-frame-step 2

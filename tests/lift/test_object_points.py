@@ -149,6 +149,23 @@ def test_the_nearer_of_two_objects_in_one_box_and_the_reasons():
     assert why.startswith("too few depth points (0 < 20)")
 
 
+def test_an_occluder_is_not_taken_for_an_object_beyond_the_sensor_range():
+    occluder = (np.array([2.5, 0.0, 0.35]), np.array([0.4, 0.4, 0.7]), 0.0)
+    hidden = (np.array([5.0, 0.0, 0.6]), np.array([0.8, 0.8, 1.2]), 0.0)
+    depth = _depth_of([occluder, hidden])
+    ground = fit_ground_plane(depth_points(CAMERA, depth, 4)[0])
+    depth[depth > 4.0] = (
+        0  # the sensor's range: the far object and the floor beyond it are not measured
+    )
+    config = PointLiftConfig()
+    _, _, why = object_points(CAMERA, depth, _box_2d(*hidden), ground, config)
+    assert why.startswith("no object at the box's foot (the nearest stands 2.")
+    points, _, why = object_points(CAMERA, depth, _box_2d(*hidden), ground, PointLiftConfig(cluster="mode"))  # fmt: skip
+    assert why == "" and points[:, 0].max() < 2.8  # the depth mode takes the occluder
+    points, _, why = object_points(CAMERA, depth, _box_2d(*occluder), ground, config)
+    assert why == "" and 2.25 < points[:, 0].min() < 2.35
+
+
 def test_lift_detections_geometric_and_carved():
     centre, size, yaw = np.array([3.0, 0.2, 0.45]), np.array([0.6, 0.5, 0.9]), math.radians(35)
     depth = _depth_of([(centre, size, yaw)])
@@ -171,6 +188,8 @@ def test_configs_refuse_bad_values():
         PointLiftConfig(floor_sigmas=float("nan"))
     with pytest.raises(ValueError, match="ground"):
         rgbd.RgbdLiftConfig(ground="plane")
+    with pytest.raises(ValueError, match="cluster"):
+        PointLiftConfig(cluster="largest")
 
 
 def test_priors_from_truth_and_the_file_round_trip(tmp_path):

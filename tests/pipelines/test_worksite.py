@@ -2,7 +2,7 @@
 and model update with the noisy oracle, the Table 4 ablations, the written output, the
 command with its recording, and the learned refinement trained for an epoch.
 
-Cost: about 11 s on one test worker."""
+Cost: about 14 s on one test worker."""
 
 import json
 
@@ -47,7 +47,7 @@ def test_perfect_detections_build_a_model_of_the_seen_objects(sequence):
     # Every refusal says why; every kept detection has a finite box and a track.
     lifted = result.lifted
     refused = lifted[lifted["reason"] != ""]
-    assert refused["reason"].str.match(r"(too few|truncated)").all()
+    assert refused["reason"].str.match(r"(too few|truncated|no object at the box's foot)").all()
     kept = lifted[lifted["reason"] == ""]
     assert np.isfinite(kept[["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]].to_numpy()).all()
     assert (kept["track_id"] >= 0).all() and (refused["track_id"] == -1).all()
@@ -125,6 +125,37 @@ def test_truth_boxes_per_frame_are_the_lifting_reference(sequence):
     people = gt[gt["class"] == "person"]
     assert len(people) and people["scene"].nunique() > 1  # moving: one box per frame
     assert gt["scene"].str.startswith(f"{scene.name}/").all()
+    # In the sensor's frame: each box moved by T_stored T_true^-1 of its frame (odometry drift).
+    from workbench.dataio.truth import read_truth_poses
+
+    true = read_truth_poses(scene.root)
+    world = ws.truth_boxes_per_frame(scene, truth_2d, sensor_frame=False)
+    row = int(np.argmax(gt["scene"].str.endswith("/29").to_numpy()))
+    frame = scene.frames[29]
+    move = frame.camera.T_world_from_cam @ np.linalg.inv(true[29])
+    centre = world.loc[row, ["cx", "cy", "cz"]].to_numpy(float)
+    np.testing.assert_allclose(gt.loc[row, ["cx", "cy", "cz"]].to_numpy(float), move[:3, :3] @ centre + move[:3, 3], atol=1e-9)  # fmt: skip
+    assert not np.allclose(move, np.eye(4))
+
+
+def test_the_default_path_with_priors_fits_the_model_to_fused_points(sequence, tmp_path):
+    root, folder, scene, truth_2d = sequence
+    other = data_recipes.run("worksite_rgbd", root / "s1", preset="tiny", seed=1, n_frames=2, progress=False)  # fmt: skip
+    priors = tmp_path / "priors.json"
+    assert main(["priors", str(other), "--out", str(priors), "--quiet"]) == 0
+    out = tmp_path / "out"
+    assert main(["worksite", str(folder), "--oracle", "default", "--priors", str(priors), "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    written = read_worksite(out)
+    summary = written.summary
+    assert summary["lifting"] == "geometric" and summary["priors"]["file"] == str(priors)
+    assert "ignored" in summary and "ignored" in written.tables["evaluation"].columns
+    events = written.tables["events"]
+    fitted = events[events["event"] == "fitted"]
+    assert set(fitted["object_id"]) == set(written.tables["model"]["object_id"])
+    # The fitted boxes have their own yaw, not the robot's heading.
+    assert written.tables["model"]["yaw"].round(2).nunique() > 1
+    # The priors file is an input: never an output.
+    assert main(["worksite", str(folder), "--priors", str(priors), "--out", str(priors), "--quiet"]) == 2  # fmt: skip
 
 
 def test_the_command_writes_records_and_refuses(sequence, tmp_path):

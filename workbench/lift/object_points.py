@@ -9,9 +9,14 @@ Per detection (``object_points``):
    plane inside the same box, so a far, noisy floor gets a wider band);
 3. the object's own cluster: the remaining points' voxel occupancy split into connected
    components (26-neighbourhood, voxels of ``cluster_voxel`` metres or wider where the pixel
-   stride spaces the points wider), and the component holding most points at the depth
-   mode (the most common depth along the optical axis in ``mode_bin`` bins): a detection's
-   box is mostly its object, while the background behind it spreads over many depths.
+   stride spaces the points wider). With ``cluster="foot"`` (and a ground plane), the
+   component whose foot stands where the ray through the middle of the box's lower edge
+   meets the floor (an occluder in front stands nearer); when even that one stands more
+   than ``foot_tolerance`` metres (or ``foot_tolerance_share`` of the range) off, the
+   detection is refused: its object is beyond the sensor's range or not there. With
+   ``cluster="mode"`` (or no ground), the component holding most points at the depth mode
+   (the most common depth along the optical axis in ``mode_bin`` bins). The parts stacked
+   on the chosen component join it;
 
 Per object, from one detection's points or from all of a track's (``upright_box``):
 4. the yaw of the footprint by the closeness criterion of L-shape fitting (Zhang et al.,
@@ -43,6 +48,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.special import ndtr
 
+from workbench.camera import undistort_pixels
 from workbench.lift.ground import GroundPlane, depth_points
 from workbench.lift.size_priors import ClassSize
 from workbench.structs import Box3D, Camera
@@ -52,8 +58,9 @@ from workbench.structs import Box3D, Camera
 class PointLiftConfig:
     """The object points and their box: points per detection, the floor band (in floor-noise
     deviations, and its least width in metres), the cluster voxel and depth-mode bin
-    (metres), the fewest object points for a box, and the share of outlying footprint
-    points left out of the yaw and the extents."""
+    (metres), the fewest object points for a box, the share of outlying footprint points
+    left out of the yaw and the extents, how the object's component is chosen (step 3) and
+    the yaw search (step 4)."""
 
     max_points: int = 4000
     floor_sigmas: float = 3.0
@@ -62,16 +69,21 @@ class PointLiftConfig:
     mode_bin: float = 0.1
     min_points: int = 20
     robust_fraction: float = 0.02
+    cluster: str = "foot"
+    foot_tolerance: float = 0.3
+    foot_tolerance_share: float = 0.15
     yaw_step_deg: float = 1.0
     closeness_floor: float = 0.01
 
     def __post_init__(self) -> None:
         if int(self.max_points) < 10:
             raise ValueError(f"PointLiftConfig.max_points must be >= 10, got {self.max_points}")
-        for name in ("floor_sigmas", "min_floor_band", "cluster_voxel", "mode_bin", "yaw_step_deg", "closeness_floor"):  # fmt: skip
+        for name in ("floor_sigmas", "min_floor_band", "cluster_voxel", "mode_bin", "yaw_step_deg", "closeness_floor", "foot_tolerance", "foot_tolerance_share"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PointLiftConfig.{name} must be a positive number, got {value!r}")  # fmt: skip
+        if self.cluster not in ("foot", "mode"):
+            raise ValueError(f"PointLiftConfig.cluster must be 'foot' or 'mode', got {self.cluster!r}")  # fmt: skip
         if int(self.min_points) < 3:
             raise ValueError(f"PointLiftConfig.min_points must be >= 3, got {self.min_points}")
         if not 0.0 <= self.robust_fraction < 0.5:
@@ -94,38 +106,62 @@ def floor_noise(heights: np.ndarray, ground: GroundPlane) -> float:
     return float(np.sqrt(np.mean(below**2))) if len(below) >= 10 else ground.noise
 
 
-def largest_mode_component(
-    points: np.ndarray, depth: np.ndarray, voxel: float, mode_bin: float
-) -> np.ndarray:
-    """(N,) bool: the points of the connected voxel component that holds most of the points
-    at the depth mode.
-
-    Args:
-        points: (N, 3) positions; depth: (N,) their depth along the optical axis.
-        voxel: the occupancy grid's cell (metres); mode_bin: the depth histogram's bin.
-    """
-    n = len(points)
-    if n == 0:
-        return np.zeros(0, dtype=bool)
+def voxel_components(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) component labels of (N, 3) points by their voxel occupancy (26-neighbourhood) and
+    (N, 3) their cells; cells grow when the region would need more than 32 M of them."""
     cells = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
     shape = tuple(cells.max(axis=0) + 1)
     if np.prod(shape, dtype=np.float64) > 32e6:  # a region wider than 12 m at 4 cm: coarser cells
         factor = (np.prod(shape, dtype=np.float64) / 32e6) ** (1 / 3)
-        return largest_mode_component(points, depth, voxel * factor * 1.01, mode_bin)
+        return voxel_components(points, voxel * factor * 1.01)
     occupied = np.zeros(shape, dtype=bool)
     occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
     labels, _ = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
-    point_label = labels[cells[:, 0], cells[:, 1], cells[:, 2]]
+    return labels[cells[:, 0], cells[:, 1], cells[:, 2]], cells
+
+
+def mode_component(point_label: np.ndarray, depth: np.ndarray, mode_bin: float) -> int:
+    """The label holding most of the points at the depth mode (``mode_bin`` bins)."""
     bins = np.floor((depth - depth.min()) / mode_bin).astype(np.int64)
-    counts = np.bincount(bins)
-    mode = int(np.argmax(counts))
-    at_mode = np.abs(bins - mode) <= 1
-    votes = np.bincount(point_label[at_mode], minlength=int(point_label.max()) + 1)
-    chosen = point_label == int(np.argmax(votes))
-    # Parts stacked on the chosen one (a head above a body, a valve on a canister) are split
-    # from it by a depth step; with the floor gone, a component that starts where the chosen
-    # one ends in height and whose footprint overlaps its footprint (grown by 3 cells: the
-    # step) is part of the same object.
+    mode = int(np.argmax(np.bincount(bins)))
+    votes = np.bincount(point_label[np.abs(bins - mode) <= 1], minlength=int(point_label.max()) + 1)  # fmt: skip
+    return int(np.argmax(votes))
+
+
+def foot_component(
+    point_label: np.ndarray, ranges: np.ndarray, heights: np.ndarray, foot_range: float, min_share: float = 0.1
+) -> tuple[int, float] | None:  # fmt: skip
+    """The label whose foot stands where the detection's lower edge meets the floor, and how
+    far (metres, in range) its foot is from there.
+
+    An object on the floor shows its foot at the box's lower edge; an object in front of it
+    (an occluder inside the box) stands nearer, with its foot below the edge. Of the
+    components with at least ``min_share`` of the points, the one whose nearest foot point
+    (its points within 0.15 m of its lowest) is nearest in horizontal range (``ranges``,
+    from the camera) to ``foot_range``; None when no component is that large.
+    """
+    labels, counts = np.unique(point_label, return_counts=True)
+    best = None
+    for label, count in zip(labels.tolist(), counts.tolist(), strict=True):
+        if count < min_share * len(point_label):
+            continue
+        mine = point_label == label
+        low = heights[mine] <= heights[mine].min() + 0.15
+        gap = abs(float(ranges[mine][low].min()) - foot_range)
+        if best is None or gap < best[0]:
+            best = (gap, label)
+    return None if best is None else (best[1], best[0])
+
+
+def with_stacked_parts(point_label: np.ndarray, cells: np.ndarray, chosen_label: int) -> np.ndarray:
+    """(N,) bool: the chosen component and the components stacked on it.
+
+    Parts stacked on an object (a head above a body, a valve on a canister) are split from it
+    by a depth step; with the floor gone, a component that starts where the chosen one ends
+    in height and whose footprint overlaps its footprint (grown by 3 cells: the step) is part
+    of the same object.
+    """
+    chosen = point_label == chosen_label
     lo, hi = cells[chosen, :2].min(axis=0) - 3, cells[chosen, :2].max(axis=0) + 3
     top = cells[chosen, 2].max()
     for label in np.unique(point_label[~chosen]):
@@ -136,6 +172,22 @@ def largest_mode_component(
         if touches and overlaps:
             chosen |= part
     return chosen
+
+
+def _foot_range(camera: Camera, box_2d: np.ndarray, ground: GroundPlane) -> float | None:
+    """Horizontal range from the camera to where the ray through the middle of the box's
+    lower edge meets the ground plane (None when it does not, in front of the camera)."""
+    xy = undistort_pixels(camera, np.array([[(box_2d[0] + box_2d[2]) / 2, box_2d[3]]]))[0]
+    T = camera.T_world_from_cam
+    direction = T[:3, :3] @ np.array([xy[0], xy[1], 1.0])
+    origin = T[:3, 3]
+    denominator = float(ground.normal @ direction)
+    if abs(denominator) < 1e-9:
+        return None
+    t = -(float(ground.normal @ origin) + ground.offset) / denominator
+    if t <= 0:
+        return None
+    return float(np.linalg.norm(t * direction[:2]))
 
 
 def object_points(
@@ -181,8 +233,23 @@ def object_points(
     T = camera.T_world_from_cam
     z = (points - T[:3, 3]) @ T[:3, 2]
     spacing = float(np.median(z)) * stride / min(K.fx, K.fy)
-    keep = largest_mode_component(points, z, max(config.cluster_voxel, 2.5 * spacing), config.mode_bin)  # fmt: skip
-    points = points[keep]
+    point_label, cells = voxel_components(points, max(config.cluster_voxel, 2.5 * spacing))
+    chosen = None
+    if config.cluster == "foot" and ground is not None:
+        foot = _foot_range(camera, np.asarray(box_2d, np.float64), ground)
+        found = None
+        if foot is not None:
+            ranges = np.linalg.norm(points[:, :2] - T[:2, 3], axis=1)
+            found = foot_component(point_label, ranges, ground.height(points), foot)
+        if found is not None:
+            chosen, gap = found
+            if gap > max(config.foot_tolerance, config.foot_tolerance_share * foot):
+                # What the depth shows in the box stands elsewhere: the object is beyond the
+                # sensor's range behind an occluder, or the box holds no object.
+                return np.zeros((0, 3)), z_noise, f"no object at the box's foot (the nearest stands {gap:.2f} m off)"  # fmt: skip
+    if chosen is None:
+        chosen = mode_component(point_label, z, config.mode_bin)
+    points = points[with_stacked_parts(point_label, cells, chosen)]
     if len(points) < config.min_points:
         return np.zeros((0, 3)), z_noise, f"too few points in the object's cluster ({len(points)} < {config.min_points})"  # fmt: skip
     return points, z_noise, ""

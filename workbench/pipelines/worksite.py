@@ -62,7 +62,10 @@ class WorksiteConfig:
     refinement), the ablation switches, the least detection score, and the stages' own
     configs. With the geometric lifting and ``fuse_points``, a model object's box is fitted
     to the fused object points of its tracks' detections (``fuse.accumulate``, one point per
-    ``fuse_voxel`` metres) instead of the mean of their boxes. Truth objects count in the
+    ``fuse_voxel`` metres) instead of the mean of their boxes, with ``fuse_robust_fraction`` of
+    the outlying points left out (a union of many frames pools each frame's leftover clutter;
+    0.1 scored best of 0.02-0.15 on seeds 1 and 2, which the README's tables do not score).
+    Truth objects count in the
     evaluation when seen in ``min_truth_frames`` frames with ``min_truth_pixels`` pixels or
     more."""
 
@@ -72,6 +75,7 @@ class WorksiteConfig:
     min_score: float = 0.3
     fuse_points: bool = True
     fuse_voxel: float = 0.01
+    fuse_robust_fraction: float = 0.1
     lift: rgbd.RgbdLiftConfig = field(default_factory=rgbd.RgbdLiftConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     model: ModelUpdateConfig = field(default_factory=ModelUpdateConfig)
@@ -82,6 +86,8 @@ class WorksiteConfig:
     def __post_init__(self) -> None:
         if self.lifting not in LIFTINGS:
             raise ValueError(f"WorksiteConfig.lifting must be one of {LIFTINGS}, got {self.lifting!r}")  # fmt: skip
+        if not 0 <= self.fuse_robust_fraction < 0.5:
+            raise ValueError(f"WorksiteConfig.fuse_robust_fraction must lie in [0, 0.5), got {self.fuse_robust_fraction!r}")  # fmt: skip
         if not self.fuse_voxel > 0:
             raise ValueError(f"WorksiteConfig.fuse_voxel must be positive, got {self.fuse_voxel!r}")  # fmt: skip
 
@@ -218,6 +224,7 @@ def _fuse(fused: dict, lift: rgbd.FrameLift, rows, keys, frame, voxel: float) ->
 def _fit_fused(model: BuildingModel, fused: dict, priors, config: WorksiteConfig, frame_id: int) -> None:  # fmt: skip
     """Every model object's box fitted to the fused points of the tracks that reached it,
     then objects of one class whose fitted boxes overlap by more than the merge IoU merged."""
+    fit_config = replace(config.lift.points, robust_fraction=config.fuse_robust_fraction)
     by_object: dict[int, FusedPoints] = {}
     for k in model.live_objects():
         points = FusedPoints()
@@ -225,7 +232,7 @@ def _fit_fused(model: BuildingModel, fused: dict, priors, config: WorksiteConfig
             if track_id in fused:
                 points.absorb(fused[track_id], config.fuse_voxel)
         prior = priors.get(model.label[k]) if priors is not None else None
-        box = points.box(prior, config.lift.points)
+        box = points.box(prior, fit_config)
         if box is not None:
             model.refit(frame_id, k, box.center, box.size, box.yaw)
             by_object[k] = points
@@ -241,7 +248,7 @@ def _fit_fused(model: BuildingModel, fused: dict, priors, config: WorksiteConfig
         if gone in by_object:
             points.absorb(by_object.pop(gone), config.fuse_voxel)
         prior = priors.get(model.label[keep]) if priors is not None else None
-        box = points.box(prior, config.lift.points)
+        box = points.box(prior, fit_config)
         if box is not None:
             model.refit(frame_id, keep, box.center, box.size, box.yaw)
 
