@@ -24,13 +24,15 @@ def _(mo):
     # The worksite: RGB-D lifting, tracking and building-model update (the worksite paper)
 
     A robot drives through a corridor under construction. Each 2D detection is lifted to
-    3D from the depth image (a frustum anchor, space carving, then a box), tracked over the
+    3D from the depth image (by default the object's own depth points, the floor removed,
+    an upright box with its yaw, the hidden side from the class's size prior), tracked over the
     frames by a constant-velocity Kalman filter per object with per-class Hungarian
     assignment on volumetric IoU, and spawned into (or merged with) the building model once
     three detections confirm it. People are tracked but never enter the model. By default a
     short generated sequence with the noisy oracle as the detector; give a scene folder
-    (`make scenes` writes `data/scenes/worksite_rgbd_s0`) and a refinement model
-    (`make models` trains `models/worksite_refine3d`) for the real thing.
+    (`make scenes` writes `data/scenes/worksite_rgbd_s0`), a size priors file
+    (`make worksite-priors`) and a refinement model (`make models` trains
+    `models/worksite_refine3d`) for the real thing.
     """)
 
 
@@ -38,6 +40,7 @@ def _(mo):
 def _(mo):
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
     refine_path = mo.ui.text(value="", label="refine3d model (for learned lifting)", full_width=True)
+    priors_path = mo.ui.text(value="", label="size priors file (workbench priors)", full_width=True)
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="oracle")
     lifting = mo.ui.dropdown(["anchor", "carved", "geometric", "learned"], value="geometric", label="lifting")
     tracking = mo.ui.switch(value=True, label="tracking")
@@ -46,33 +49,39 @@ def _(mo):
     max_misses = mo.ui.slider(1, 10, value=3, label="misses to drop", show_value=True)
     min_iou = mo.ui.slider(0.0, 0.5, step=0.01, value=0.01, label="least IoU_vol", show_value=True)
     mo.vstack([
-        mo.md("Leave the scene empty for a generated 60-frame sequence."),
-        mo.hstack([scene_path, refine_path]),
+        mo.md("Leave the scene empty for a generated 60-frame sequence (its priors are then measured on another generated one)."),
+        mo.hstack([scene_path, priors_path, refine_path]),
         mo.hstack([oracle, lifting, tracking, merging], justify="start"),
         mo.hstack([min_hits, max_misses, min_iou], justify="start"),
     ])
-    return lifting, max_misses, merging, min_hits, min_iou, oracle, refine_path, scene_path, tracking
+    return lifting, max_misses, merging, min_hits, min_iou, oracle, priors_path, refine_path, scene_path, tracking
 
 
 @app.cell
-def _(Path, data_recipes, mo, read_scene, scene_path, tempfile):
+def _(Path, data_recipes, mo, priors_path, read_scene, scene_path, tempfile):
+    from workbench.dataio.size_priors_file import read_size_priors
     from workbench.pipelines import worksite as ws
 
     try:  # bad paths say why here, instead of blanking the cells below
+        priors = read_size_priors(priors_path.value.strip()) if priors_path.value.strip() else None
         if scene_path.value.strip():
             scene = read_scene(scene_path.value.strip(), load_mesh=True)
         else:
-            folder = data_recipes.run("worksite_rgbd", Path(tempfile.mkdtemp()) / "worksite", preset="tiny",
+            _root = Path(tempfile.mkdtemp())
+            folder = data_recipes.run("worksite_rgbd", _root / "worksite", preset="tiny",
                                       seed=0, n_frames=60, speed=1.0, progress=False)
             scene = read_scene(folder, load_mesh=True)
+            if priors is None:  # the sizes of another sequence's objects, never this one's
+                _other = data_recipes.run("worksite_rgbd", _root / "priors", preset="tiny", seed=1, n_frames=1, progress=False)
+                priors = ws.priors_from_scenes([_other])
         truth_2d = ws.measurable_truth_2d(scene)
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot read this scene.** {error}"), kind="danger"))
-    return scene, truth_2d, ws
+    return priors, scene, truth_2d, ws
 
 
 @app.cell
-def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, refine_path, scene, tracking, truth_2d, ws):
+def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, priors, refine_path, scene, tracking, truth_2d, ws):
     from dataclasses import replace
 
     from workbench.dataio.summary_json import measured
@@ -88,7 +97,7 @@ def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, refine_
     config = ws.WorksiteConfig(lifting=lifting.value, tracking=tracking.value, merging=merging.value)
     config = replace(config, tracker=replace(config.tracker, min_hits=min_hits.value,
                                              max_misses=max_misses.value, min_iou=min_iou.value))
-    result = ws.run_worksite(scene, detections, config, refiner, truth_2d)
+    result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors)
     s = result.summary
     mo.vstack([
         mo.md(f"## Model: {s['n_objects']} objects from {s['n_lifted']} lifted detections, {s['n_tracks']} tracks"),
@@ -96,7 +105,7 @@ def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, refine_
               f"F1 {measured(s.get('f1'), '.3f')} at IoU_vol 0.5; refused: {s['refusals'] or 'none'}"),
         mo.ui.table(result.evaluation.round(3).to_dict("records") if result.evaluation is not None else [], selection=None),
     ])
-    return config, refiner, result
+    return config, detections, refiner, result
 
 
 @app.cell
@@ -126,7 +135,7 @@ def _(frame_pick, mo, result, scene):
     drawn = draw_detections(read_color(frame_image_path(scene, frame, "color")), result.lifted, frame.frame_id)
     _rows = result.lifted[(result.lifted["frame_id"] == frame.frame_id) & (result.lifted["reason"] == "")]
     _options = {f"{r['class']} #{r['track_id']} (det {r['det_id']})": str(r["det_id"]) for r in _rows.to_dict("records")}
-    det_pick = mo.ui.dropdown(_options, value=next(iter(_options), None), label="detection to show carved")
+    det_pick = mo.ui.dropdown(_options, value=next(iter(_options), None), label="detection to show in 3D")
     mo.vstack([
         mo.md(f"## Frame {frame.frame_id}: detections in their track's colour, refused ones grey"),
         mo.image(cv2.imencode(".png", drawn[:, :, ::-1])[1].tobytes()),
@@ -149,6 +158,30 @@ def _(config, det_pick, frame, mo, refiner, result, scene, ws):
     centres = voxel_centres(cube, lifted.carving.state.shape[1])[0]
     voxel_figure(lifted.carving.state[0], lifted.carving.rgb[0], centres,
                  f"carved anchor of det {det_pick.value}: side {cube[0].size[0]:.2f} m")
+
+
+@app.cell
+def _(config, det_pick, detections, frame, mo, priors, result, scene, ws):
+    from workbench.fuse.plots import object_points_figure
+    from workbench.pipelines.scene_inputs import TruthBoxes
+    from workbench.structs import Box3D
+
+    mo.stop(det_pick.value is None, mo.md("Pick a detection to see its object points."))
+    _rows = result.lifted[result.lifted["frame_id"] == frame.frame_id]
+    _det = _rows[_rows["det_id"] == int(det_pick.value)]
+    _lift = ws.lift_frame(scene, frame, _det, ws.WorksiteConfig(lift=config.lift), priors=priors)
+    mo.stop(_lift.points is None or _lift.points[0] is None,
+            mo.md(f"No object points: {_lift.table['reason'][0] or 'no anchor'}."))
+    _r = _lift.table.iloc[0]
+    _box = Box3D.from_upright([_r.cx, _r.cy, _r.cz], [_r.sx, _r.sy, _r.sz], _r.yaw)
+    # The oracle's detections name their truth object; others have none to show.
+    _truth = None
+    _source = detections[detections["det_id"] == int(det_pick.value)]
+    if "truth_object_id" in _source.columns and len(_source) and _source["truth_object_id"].iloc[0] >= 0:
+        _hit = TruthBoxes(scene)(frame.frame_id, int(_source["truth_object_id"].iloc[0]))
+        _truth = _hit[0] if _hit is not None else None
+    object_points_figure(_lift.points[0], _box, _truth,
+                         f"det {det_pick.value}: {len(_lift.points[0])} object points, the geometric box (green) and the truth (blue)")
 
 
 @app.cell

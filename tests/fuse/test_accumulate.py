@@ -1,6 +1,7 @@
 """Accumulation across a track's frames (fuse.accumulate) and the building model's fitted and
 merged objects: thinning against a brute-force voxel count, a box seen from two sides
-against its truth, the post-fit merge's bookkeeping.
+against its truth, the post-fit merge's bookkeeping, and the notebook's picture of a
+detection's object points.
 
 Cost: under 1 s on one test worker."""
 
@@ -65,3 +66,19 @@ def test_refit_and_merge_objects_keep_the_books():
     assert events["iou"].iloc[-1] > 0.8
     model.update(10, 11, [0.0, 0.0, 0.5], [0.5, 0.5, 1.0])  # b's track now updates a
     assert model.event_table()["object_id"].iloc[-1] == a
+
+
+def test_object_points_figure_draws_the_points_and_both_boxes():
+    from workbench.fuse.plots import object_points_figure
+    from workbench.structs import Box3D
+
+    box = Box3D.from_upright([1.0, 2.0, 0.5], [0.4, 0.2, 1.0], 0.3)
+    points = np.random.default_rng(0).normal([1.0, 2.0, 0.5], 0.05, (50, 3))
+    fig = object_points_figure(points, box, box, "t")
+    assert [t.name for t in fig.data] == ["object points", "geometric box", "truth"]
+    edges = np.column_stack([fig.data[1].x, fig.data[1].y, fig.data[1].z]).astype(float)
+    drawn = edges[np.all(np.isfinite(edges), axis=1)]
+    assert len(drawn) == 24  # 12 edges, 2 ends each, each a corner of the box
+    corners = box.corners()
+    assert all(np.min(np.linalg.norm(corners - p, axis=1)) < 1e-9 for p in drawn)
+    assert len(object_points_figure(np.zeros((0, 3)), box).data) == 1

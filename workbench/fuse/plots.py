@@ -1,6 +1,7 @@
 """Pictures of a worksite run for notebooks: a frame with its detections (coloured by the
 track they joined, refused ones grey with the reason), the carved voxel grid of one
-detection (plotly, 3D), and the tracks and model objects over the frames (plotly)."""
+detection and the object points with the geometric box (plotly, 3D), and the tracks and
+model objects over the frames (plotly)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.lift.rgbd import OCCLUDED, OCCUPIED
-from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED, track_color
+from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED, TRUTH, track_color
 
 
 def _css(color: tuple[int, int, int]) -> str:
@@ -57,6 +58,33 @@ def voxel_figure(state: np.ndarray, rgb: np.ndarray, centres: np.ndarray, title:
         fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", opacity=0.08,
                                    marker={"size": 2, "color": _css(PREDICTED)},
                                    name="occluded (behind the surface)"))  # fmt: skip
+    fig.update_layout(title=title, height=420, margin={"l": 0, "r": 0, "t": 40, "b": 0},
+                      scene={"aspectmode": "data"})  # fmt: skip
+    return fig
+
+
+def object_points_figure(points: np.ndarray, box, truth=None, title: str = ""):
+    """A detection's object points (``lift.object_points``, floor removed) as a plotly 3D
+    scatter with the fitted box's edges (and the true box's, when given).
+
+    Args: points (N, 3) world; box, truth: ``Box3D`` or None."""
+    import plotly.graph_objects as go  # heavy: loaded on first use
+
+    fig = go.Figure()
+    if len(points):
+        fig.add_trace(go.Scatter3d(x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="markers",
+                                   marker={"size": 2, "color": _css(NEUTRAL)}, name="object points"))  # fmt: skip
+    for name, b, colour in (("geometric box", box, KEPT), ("truth", truth, TRUTH)):
+        if b is None:
+            continue
+        corners = b.corners()
+        # The 12 edges of Box3D.corners' order: the bottom face, the top face, the uprights.
+        edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]  # fmt: skip
+        xyz = np.full((len(edges) * 3, 3), np.nan)
+        for k, (i, j) in enumerate(edges):
+            xyz[3 * k], xyz[3 * k + 1] = corners[i], corners[j]
+        fig.add_trace(go.Scatter3d(x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], mode="lines",
+                                   line={"color": _css(colour), "width": 4}, name=name))  # fmt: skip
     fig.update_layout(title=title, height=420, margin={"l": 0, "r": 0, "t": 40, "b": 0},
                       scene={"aspectmode": "data"})  # fmt: skip
     return fig
