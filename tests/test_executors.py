@@ -59,3 +59,43 @@ def test_make_executor_names_what_it_needs():
         make_executor("dask", 2)
     with pytest.raises(ValueError, match="--ray-address needs --executor ray"):
         make_executor("local", 2, "127.0.0.1:6379")
+
+
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # closed again when the block ends: nothing listens
+
+
+def test_an_unreachable_ray_address_is_named_at_once():
+    import socket
+    import time
+
+    from workbench.executors import check_ray_address
+
+    port = _closed_port()
+    started = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"--ray-address 127.0.0.1:{port}: no Ray cluster answers there"):  # fmt: skip
+        check_ray_address(f"127.0.0.1:{port}")
+    assert time.perf_counter() - started < 60  # bounded (Ray itself retries for ever)
+    with pytest.raises(ValueError, match="expected HOST:PORT"):
+        check_ray_address("nowhere")
+    with socket.socket() as server:  # something that listens passes
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        check_ray_address(f"ray://127.0.0.1:{server.getsockname()[1]}")
+    check_ray_address("auto")
+
+
+def test_the_command_refuses_an_unreachable_ray_address(tmp_path):
+    pytest.importorskip("ray")
+    import data_recipes
+    from workbench.cli import main
+
+    scene = data_recipes.run("worksite_rgbd", tmp_path / "s", preset="tiny", seed=0, n_frames=1, progress=False)  # fmt: skip
+    args = ["labels", str(scene), "--out", str(tmp_path / "labels"), "--executor", "ray",
+            "--ray-address", f"127.0.0.1:{_closed_port()}", "--quiet"]  # fmt: skip
+    assert main(args) == 2
+    assert not (tmp_path / "labels").exists()

@@ -132,6 +132,8 @@ class RayExecutor:
             options = {"include_dashboard": False, "log_to_driver": False}
             if self.address is None:
                 options["num_cpus"] = self.workers
+            else:
+                check_ray_address(self.address)
             ray.init(address=self.address, **options)
         try:
             remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_call)
@@ -151,6 +153,34 @@ class RayExecutor:
     def map(self, fn, items):
         """Results in item order; the first failure raises TaskError."""
         return _results(self.outcomes(fn, items))
+
+
+RAY_CONNECT_SECONDS = 5.0
+
+
+def check_ray_address(address: str, timeout: float = RAY_CONNECT_SECONDS) -> None:
+    """Refuse a ``HOST:PORT`` (or ``ray://HOST:PORT``) where nothing answers within
+    ``timeout`` seconds: Ray itself retries such an address for ever. "auto" (a local
+    cluster, which Ray looks up at once) is left to Ray.
+
+    Raises:
+        ValueError: naming the address and what the connection said.
+    """
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    where = address.removeprefix("ray://")
+    host, _, port = where.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--ray-address {address!r}: expected HOST:PORT (ray start --head prints it) or 'auto'")  # fmt: skip
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as error:
+        reason = f"no answer within {timeout:g} s" if isinstance(error, TimeoutError) else (error.strerror or str(error)).lower()  # fmt: skip
+        raise ValueError(f"--ray-address {address}: no Ray cluster answers there ({reason}); "
+                         "start one with 'ray start --head', or leave --ray-address out for a local one") from error  # fmt: skip
 
 
 def _call(fn, item):

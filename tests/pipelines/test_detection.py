@@ -20,6 +20,7 @@ from workbench.dataio.errors import DataFormatError
 from workbench.dataio.models import read_model
 from workbench.dataio.scene_folder import read_scene
 from workbench.image_boxes import boxes_from_coco
+from workbench.pipelines import train
 from workbench.pipelines.detection import (
     detect_scene,
     evaluate_scene,
@@ -155,6 +156,11 @@ def test_resume_equals_an_uninterrupted_run(scenes, tmp_path):
     # Another config cannot resume it.
     config.write_text(json.dumps({**QUICK, "learning_rate": 0.001}))
     assert main(base + ["--out", str(tmp_path / "part"), "--epochs", "4", "--resume"]) == 2
+    # Nor the data of another recipe (other classes): named, before a weight is touched.
+    config.write_text(json.dumps(QUICK))
+    other = data_recipes.run("worksite_rgbd", tmp_path / "ws", preset="tiny", seed=0, n_frames=2, progress=False)  # fmt: skip
+    with pytest.raises(DataFormatError, match="trained on the classes .* this run's data has"):
+        train.main("detector", train.config_from_dict("detector", {**QUICK, "epochs": 4}), [other], [], tmp_path / "part", resume=True)  # fmt: skip
 
 
 def test_label_dataset_as_training_data(scenes, tmp_path):

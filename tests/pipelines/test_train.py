@@ -4,7 +4,7 @@ validation copy of the training data, a config of another kind and bad optimisat
 are refused by name. Cost: about 10 s (a refine3d scene of 12 frames, two 1-epoch runs of a
 tiny network).
 
-Cost: about 5 s on one test worker."""
+Cost: about 7 s on one test worker."""
 
 import dataclasses
 import json
@@ -109,6 +109,45 @@ def test_resuming_onto_another_kind_is_refused_before_any_sample_is_read(scenes,
     train.main("refine3d", config, [scenes[0]], [], tmp_path / "m")
     with pytest.raises(DataFormatError, match="a refine3d model, not a multibin"):
         train.main("multibin", None, [scenes[0]], [], tmp_path / "m", resume=True)
+
+
+def _weight(weights):
+    """The name of the first floating-point tensor with a dimension to cut."""
+    return next(k for k, v in weights.items() if v.is_floating_point() and v.ndim and len(v) > 1)
+
+
+def _tampered(folder, target, change):
+    """A copy of the model folder ``folder`` at ``target`` with its weights changed."""
+    from safetensors.torch import save_file
+
+    shutil.copytree(folder, target)
+    weights, _, _ = read_model(target)
+    save_file(change(dict(weights)), str(target / "model.safetensors"))
+    return target
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        (lambda w: {k: v for k, v in w.items() if k != _weight(w)}, "missing: the manifest's config and classes need this tensor"),
+        (lambda w: {**w, "extra.weight": w[_weight(w)].clone()}, "a tensor that the manifest's config and classes do not have"),
+        (lambda w: {**w, _weight(w): w[_weight(w)][:1].clone()}, "shape ("),
+        (lambda w: {**w, _weight(w): w[_weight(w)].double()}, "dtype torch.float64"),
+    ],
+)  # fmt: skip
+def test_weights_that_do_not_fit_the_manifest_are_named(scenes, tmp_path, change, words):
+    from workbench.pipelines.refine3d import load_refiner
+
+    config = train.config_from_dict("refine3d", {**TINY_REFINE, "epochs": 1})
+    train.main("refine3d", config, [scenes[0]], [], tmp_path / "m")
+    bad = _tampered(tmp_path / "m", tmp_path / "bad", change)
+    with pytest.raises(DataFormatError, match=words.replace("(", r"\(")) as err:
+        load_refiner(bad)
+    assert "model.safetensors" in str(err.value) and "[" in str(
+        err.value
+    )  # the file and the tensor
+    # The command says so in one line, exit 2 (not an internal error).
+    assert main(["worksite", str(scenes[0]), "--refine", str(bad), "--out", str(tmp_path / "ws"), "--quiet"]) == 2  # fmt: skip
 
 
 def test_every_kind_takes_the_same_options():

@@ -88,3 +88,30 @@ def read_model(folder: str | Path, with_optimizer: bool = False) -> tuple[dict, 
     if with_optimizer and (folder / OPTIMIZER).is_file():
         optimizer = _load(folder / OPTIMIZER)
     return weights, manifest, optimizer
+
+
+def check_weights(expected: dict, weights: dict, path: str | Path, what: str = "the manifest's config and classes") -> None:  # fmt: skip
+    """Refuse ``weights`` (name -> tensor, as read from ``path``) that do not fit the network
+    built from the manifest: ``expected`` is that network's state dict. One line names the
+    file, the first tensor that is missing, extra, of another shape or of another dtype,
+    and the problem (a model folder whose manifest was edited, or whose weights come from
+    another configuration, otherwise fails inside torch's loader).
+
+    Raises:
+        DataFormatError: keyed by the tensor's name.
+    """
+    path = Path(path)
+    missing = [name for name in expected if name not in weights]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise DataFormatError(path, f"missing: {what} need this tensor{more}", key=missing[0])
+    extra = [name for name in weights if name not in expected]
+    if extra:
+        more = f" (and {len(extra) - 1} more)" if len(extra) > 1 else ""
+        raise DataFormatError(path, f"a tensor that {what} do not have{more}", key=extra[0])
+    for name, tensor in expected.items():
+        got = weights[name]
+        if tuple(got.shape) != tuple(tensor.shape):
+            raise DataFormatError(path, f"shape {tuple(got.shape)}, but {what} give {tuple(tensor.shape)}", key=name)  # fmt: skip
+        if got.dtype != tensor.dtype:
+            raise DataFormatError(path, f"dtype {got.dtype}, but {what} give {tensor.dtype}", key=name)  # fmt: skip

@@ -22,7 +22,6 @@ from workbench.models.data import resize_for_network
 from workbench.models.optimisation import configure_torch
 from workbench.models.train import (
     TrainConfig,
-    build_model,
     detections_table,
     predict_samples,
 )
@@ -47,9 +46,9 @@ class TorchDetector:
         self.batch_size = batch_size
 
     @classmethod
-    def from_weights(
+    def from_model(
         cls,
-        weights: dict,
+        model,
         config: TrainConfig,
         class_names: tuple[str, ...],
         device: str = "cpu",
@@ -57,7 +56,7 @@ class TorchDetector:
         score_threshold: float | None = None,
         batch_size: int = 8,
     ) -> TorchDetector:
-        """Build the network of ``config`` for ``class_names`` and load ``weights``."""
+        """A detector around a network of ``config`` whose weights are loaded."""
         if score_threshold is not None:
             if not 0.0 <= score_threshold <= 1.0:
                 raise ValueError(f"score_threshold must be in [0, 1], got {score_threshold}")
@@ -65,8 +64,6 @@ class TorchDetector:
                 config, detector=replace(config.detector, score_threshold=score_threshold)
             )
         target = configure_torch(threads, device)
-        model = build_model(config, len(class_names))
-        model.load_state_dict(weights)
         return cls(model.to(target), config, class_names, threads, batch_size)
 
     def detect_images(self, images: list[np.ndarray], frame_ids) -> pd.DataFrame:

@@ -38,9 +38,9 @@ from workbench.detection_table import DETECTION_COLUMNS
 from workbench.evaluate.boxes2d import evaluate_boxes, match_detections
 from workbench.image_boxes import boxes_from_coco
 from workbench.models.data import DetectionSamples, resize_for_network, to_network_boxes
-from workbench.models.train import TrainConfig, train_detector
+from workbench.models.train import TrainConfig, build_model, train_detector
 from workbench.pipelines.progress import frames_progress, tasks_progress
-from workbench.pipelines.training import TrainingTask, image_fields, read_task_model
+from workbench.pipelines.training import TrainingTask, image_fields, load_weights, read_task_model
 from workbench.structs import Scene
 
 
@@ -201,9 +201,9 @@ def load_detector(
     weights, manifest, config = read_task_model(
         model_dir, "detector", train_config_from_dict, "detector"
     )
-    return TorchDetector.from_weights(
-        weights, config, tuple(manifest["classes"]), device, threads, score_threshold, batch_size
-    )
+    classes = tuple(manifest["classes"])
+    model = load_weights(build_model(config, len(classes)), weights, model_dir)
+    return TorchDetector.from_model(model, config, classes, device, threads, score_threshold, batch_size)  # fmt: skip
 
 
 def detect_scene(scene: Scene, detector: TorchDetector, progress: bool = False) -> pd.DataFrame:

@@ -34,7 +34,7 @@ from workbench.models.keypoint_train import (
 from workbench.models.keypoints import KeypointNet
 from workbench.models.optimisation import configure_torch
 from workbench.pipelines.detection import labelled_scene
-from workbench.pipelines.training import TrainingTask, image_fields, read_task_model
+from workbench.pipelines.training import TrainingTask, image_fields, load_weights, read_task_model
 from workbench.pose.localize import LABEL_SYMMETRY
 
 POINT_COLUMNS = tuple(f"{axis}{k}" for k in range(9) for axis in ("u", "v"))
@@ -141,11 +141,7 @@ def load_keypoint_model(
         model_dir, "keypoints", keypoint_config_from_dict, "keypoint model"
     )
     torch_device = configure_torch(threads, device)
-    model = build_keypoint_model(config, tuple(manifest["classes"]))
-    try:
-        model.load_state_dict(weights)
-    except RuntimeError as err:
-        raise DataFormatError(
-            model_dir / "model.safetensors", f"weights do not fit: {err}"
-        ) from err
+    model = load_weights(
+        build_keypoint_model(config, tuple(manifest["classes"])), weights, model_dir
+    )
     return model.to(torch_device).eval(), config

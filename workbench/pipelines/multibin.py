@@ -29,7 +29,7 @@ from workbench.lift import monocular as mono
 from workbench.models import multibin as mb
 from workbench.models.optimisation import configure_torch
 from workbench.pipelines.scene_inputs import TruthBoxes, truth_boxes
-from workbench.pipelines.training import TrainingTask, read_task_model, sample_fields
+from workbench.pipelines.training import TrainingTask, load_weights, read_task_model, sample_fields
 from workbench.transforms import invert_pose
 
 
@@ -134,6 +134,5 @@ def load_multibin(model_dir: Path, device: str = "cpu", threads: int = 2) -> Mul
     """The estimator of a model folder (task "multibin")."""
     weights, _, config = read_task_model(Path(model_dir), "multibin", multibin_config_from_dict, "MultiBin model")  # fmt: skip
     torch_device = configure_torch(threads, device)
-    model = mb.MultiBinNet(config)
-    model.load_state_dict(weights)
+    model = load_weights(mb.MultiBinNet(config), weights, model_dir)
     return MultiBinEstimator(model.to(torch_device))

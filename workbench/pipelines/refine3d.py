@@ -33,7 +33,7 @@ from workbench.models.refine3d import (
     train_voxel_refiner,
 )
 from workbench.pipelines.scene_inputs import TruthBoxes, oracle_detections
-from workbench.pipelines.training import TrainingTask, read_task_model, sample_fields
+from workbench.pipelines.training import TrainingTask, load_weights, read_task_model, sample_fields
 from workbench.structs import Box3D, Camera
 
 
@@ -145,6 +145,5 @@ def load_refiner(model_dir: Path, device: str = "cpu", threads: int = 2) -> Refi
     """The refiner of a model folder (task "refine3d")."""
     weights, _, config = read_task_model(Path(model_dir), "refine3d", refine_config_from_dict, "3D refinement")  # fmt: skip
     torch_device = configure_torch(threads, device)
-    model = VoxelRefiner(config)
-    model.load_state_dict(weights)
+    model = load_weights(VoxelRefiner(config), weights, model_dir)
     return Refiner(model.to(torch_device))

@@ -18,7 +18,7 @@ from workbench.config import to_dict
 from workbench.dataio.atomic import check_output_dir, output_kind
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import hash_file, hash_inputs, package_versions
-from workbench.dataio.models import read_model, write_model
+from workbench.dataio.models import WEIGHTS, check_weights, read_model, write_model
 from workbench.models.optimisation import EpochReport, Optimisation, optimizer_tensors
 from workbench.pipelines.progress import Progress, progress_or_quiet
 
@@ -118,6 +118,9 @@ def fit(
     config = task.complete(config, samples)
     state, previous = resume_state(out_dir, config, task.name) if resume else (None, None)
     fields = {**task.fields(config, train_paths, validation_paths, samples, validation), "data_hashes": hashes}  # fmt: skip
+    if previous is not None and list(previous.get("classes", [])) != list(fields["classes"]):
+        raise DataFormatError(Path(out_dir) / "manifest.json", f"trained on the classes {list(previous.get('classes', []))}, "
+                              f"this run's data has {list(fields['classes'])}; resume only on data of the same classes", key="classes")  # fmt: skip
     checkpoint = Checkpointer(out_dir, task.name, config, fields, inputs, previous, on_epoch)
     model = task.train(config, samples, validation, state, checkpoint, progress.bars)
     return TrainResult(task, Path(out_dir), dict(checkpoint.manifest), checkpoint.reports, model)
@@ -221,6 +224,14 @@ def read_task_model(model_dir: Path, task: str, config_from_dict, what: str):
     except ValueError as err:
         raise DataFormatError(Path(model_dir) / "manifest.json", str(err), key="config") from err
     return weights, manifest, config
+
+
+def load_weights(model, weights: dict, model_dir: Path):
+    """``model`` (a torch module built from ``model_dir``'s manifest) with ``weights`` loaded,
+    after ``dataio.models.check_weights`` named any tensor that does not fit."""
+    check_weights(model.state_dict(), weights, Path(model_dir) / WEIGHTS)
+    model.load_state_dict(weights)
+    return model
 
 
 class Checkpointer:
