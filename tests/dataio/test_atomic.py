@@ -28,6 +28,7 @@ from workbench.dataio.atomic import (
     output_lock,
     owned_file,
     recover,
+    tidy,
 )
 from workbench.dataio.errors import OutputError
 
@@ -233,6 +234,22 @@ def test_killed_commit_leaves_a_complete_output_and_the_next_run_cleans_up(tmp_p
     write_output(target, "labels", "next")
     assert (target / "data.txt").read_text() == "next"
     assert listing(tmp_path) == ["out"]
+
+
+def test_the_next_run_of_any_kind_removes_what_a_killed_run_left(tmp_path):
+    target = tmp_path / "out"
+    write_output(target, "labels", "old")
+    run_killed(target, KILLS["while writing"])
+    (tmp_path / ".out.lock").write_text("99999999\n")  # the killed writer's lock file
+    assert any(n.startswith(".out.tmp-") for n in listing(tmp_path))
+    # A run that only checks its output (a labels run that skips an unchanged scene) tidies.
+    with pytest.warns(UserWarning, match="left by a killed run"):
+        check_output_dir(target, "labels")
+    assert listing(tmp_path) == ["out"] and (target / "data.txt").read_text() == "old"
+    # While a live run holds the output, its temporaries are its own: nothing is touched.
+    with atomic.atomic_directory(target, "labels") as tmp:
+        (tmp / "data.txt").write_text("live")
+        assert tidy(target) == [] and tmp.exists()
 
 
 def test_exchange_keeps_the_target_in_place_at_every_instant(tmp_path, monkeypatch):

@@ -629,6 +629,18 @@ def tum_nan_pose(tmp_path):
     return lambda: read_tum_rgbd(root)
 
 
+@case(".png", "depth image must be a 16-bit single-channel PNG (5000 per metre), got mode L")
+def tum_depth_8_bit(tmp_path):
+    import cv2
+
+    root = tum_sequence(tmp_path)
+    first = (root / "depth.txt").read_text().splitlines()
+    rel = next(line.split()[1] for line in first if line and not line.startswith("#"))
+    (root / rel).parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(root / rel), np.full((480, 640), 200, np.uint8))  # an 8-bit depth
+    return lambda: read_tum_rgbd(root)
+
+
 @case("rgb.txt", "not UTF-8")
 def tum_not_utf8(tmp_path):
     root = tum_sequence(tmp_path)

@@ -86,6 +86,9 @@ def test_network_shapes_and_unit_offsets():
 def test_config_errors():
     with pytest.raises(ValueError, match="multiple of 32"):
         mb.MultiBinConfig(crop_size=50)
+    for size in (0, -32):
+        with pytest.raises(ValueError, match=f"crop_size {size} must be a positive multiple of 32"):
+            mb.MultiBinConfig(crop_size=size)
     with pytest.raises(ValueError, match="overlap"):
         mb.MultiBinConfig(overlap=1.5)
     with pytest.raises(ValueError, match="mean"):

@@ -78,7 +78,7 @@ def test_refusals_have_reasons_and_evaluation_has_every_source(harbour):
     assert table.loc[table["class"] == "buoy", "OS"].isna().all()  # round: no orientation
 
 
-def test_the_command_writes_records_refuses_and_repeats(harbour, tmp_path):
+def test_the_command_writes_records_refuses_and_repeats(harbour, tmp_path, capsys):
     root, folder, _ = harbour
     config = tmp_path / "quick.json"
     config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1,
@@ -116,6 +116,11 @@ def test_the_command_writes_records_refuses_and_repeats(harbour, tmp_path):
         assert main(["mono3d", str(folder), "--multibin", str(model), "--lidar", "--out", str(tmp_path / "x"), "--quiet"]) == 2  # fmt: skip
     finally:
         (folder / "lidar" / "index.away").rename(folder / "lidar" / "index.parquet")
+    # A MultiBin of other classes than the scene's is named, not run to lift nothing.
+    worksite = data_recipes.run("worksite_rgbd", root / "ws", preset="tiny", seed=0, n_frames=2, progress=False)  # fmt: skip
+    capsys.readouterr()
+    assert main(["mono3d", str(worksite), "--multibin", str(model), "--oracle", "perfect", "--out", str(tmp_path / "y"), "--quiet"]) == 2  # fmt: skip
+    assert "manifest.json [classes]" in capsys.readouterr().err
 
 
 def test_fusion_follows_tracks_over_frames(harbour):

@@ -150,6 +150,33 @@ def test_weights_that_do_not_fit_the_manifest_are_named(scenes, tmp_path, change
     assert main(["worksite", str(scenes[0]), "--refine", str(bad), "--out", str(tmp_path / "ws"), "--quiet"]) == 2  # fmt: skip
 
 
+def test_a_second_run_on_the_same_folder_stops_at_once(scenes, tmp_path):
+    import subprocess
+    import sys
+
+    from workbench.dataio.errors import OutputError
+
+    out = tmp_path / "m"
+    # Another process holds the folder for its whole run, as a training run does.
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom workbench.dataio.atomic import run_lock\n"
+         f"with run_lock({str(out)!r}):\n    print('held', flush=True)\n    sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        config = train.config_from_dict("refine3d", {**TINY_REFINE, "epochs": 1})
+        with pytest.raises(OutputError, match=rf"another workbench run is writing this output \(pid {holder.pid}\)"):  # fmt: skip
+            train.main("refine3d", config, [scenes[0]], [], out)
+    finally:
+        holder.stdin.close()
+        holder.wait()
+    assert not out.exists()
+    # Once it is gone, the run goes ahead; its own checkpoints commit under its lock.
+    assert train.main("refine3d", config, [scenes[0]], [], out).manifest["epochs_done"] == 1
+    assert not (tmp_path / ".m.lock").exists() and not (tmp_path / ".m.run.lock").exists()
+
+
 def test_every_kind_takes_the_same_options():
     parser = build_parser("train")
     shared = {"--out", "--val", "--config", "--epochs", "--device", "--threads", "--resume", "--record"}  # fmt: skip

@@ -138,6 +138,22 @@ def test_truth_boxes_per_frame_are_the_lifting_reference(sequence):
     assert not np.allclose(move, np.eye(4))
 
 
+def test_a_depth_scale_off_by_1000_is_named(sequence, tmp_path, capsys):
+    import shutil
+
+    _, folder, _, _ = sequence
+    copy = tmp_path / "scene"
+    shutil.copytree(folder, copy)
+    meta = json.loads((copy / "scene.json").read_text())
+    (copy / "scene.json").write_text(
+        json.dumps({**meta, "depth_scale": meta["depth_scale"] / 1000})
+    )
+    assert main(["worksite", str(copy), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    error = capsys.readouterr().err
+    assert "scene.json [depth_scale]" in error and "off by 1000" in error
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_default_path_with_priors_fits_the_model_to_fused_points(sequence, tmp_path):
     root, folder, scene, truth_2d = sequence
     other = data_recipes.run("worksite_rgbd", root / "s1", preset="tiny", seed=1, n_frames=2, progress=False)  # fmt: skip

@@ -83,7 +83,8 @@ def test_fusion_without_colour_and_errors(room):
             frames[:1], lambda f: (None, np.zeros((240, 320))), TsdfConfig(voxel_length=0.05)
         )
     for bad, message in (({"voxel_length": 0}, "voxel_length"), ({"frame_step": 0}, "frame_step"),
-                         ({"min_weight": -1}, "min_weight"), ({"depth_trunc": 0}, "depth_trunc")):  # fmt: skip
+                         ({"min_weight": -1}, "min_weight"), ({"depth_trunc": 0}, "depth_trunc"),
+                         ({"voxel_length": 1e6}, r"voxel_length \(--voxel\) 1e\+06 m must be at most a quarter of depth_trunc")):  # fmt: skip
         with pytest.raises(ValueError, match=message):
             TsdfConfig(**bad)
     with pytest.raises(ValueError, match="no depth frames"):

@@ -115,6 +115,7 @@ def check_output_dir(
                 path, f"{option} lies inside an input of this run ({item}); it would change it"
             )
     if not path.exists():
+        tidy(path)
         return target
     if not path.is_dir():
         raise OutputError(
@@ -122,6 +123,7 @@ def check_output_dir(
         )
     found = output_kind(path)
     if found == kind:
+        tidy(path)
         return target
     if found is not None:
         raise OutputError(
@@ -233,6 +235,14 @@ def output_lock(target: str | Path) -> Iterator[None]:
         os.close(fd)
 
 
+def run_lock(target: str | Path):
+    """The lock a whole run holds on its output (``.NAME.run.lock``), beside the lock each
+    commit takes (``output_lock``): a second run on the same output stops at once, while
+    the run's own commits still lock as every writer does."""
+    target = Path(target)
+    return output_lock(target.with_name(f"{target.name}.run"))
+
+
 # --- commit ---------------------------------------------------------------------------------
 
 
@@ -294,6 +304,30 @@ def recover(target: str | Path) -> list[str]:
         elif p.is_file() and _dead_writer(p):
             p.unlink(missing_ok=True)
             done.append(f"removed {p.name} (left by a killed run)")
+    return done
+
+
+def tidy(target: str | Path) -> list[str]:
+    """``recover`` what killed runs left beside ``target`` (temporaries, an old output, the
+    lock file) when no live run holds it; nothing when one does. Each run that checks its
+    output calls this, so leftovers last only until the next run of any kind on it."""
+    target = Path(target)
+    if not target.parent.is_dir():
+        return []
+    leftovers = re.compile(rf"\.{re.escape(target.name)}\.((tmp|old)-\d+-[0-9a-f]{{8}}|lock|run\.lock)")  # fmt: skip
+    if not any(leftovers.fullmatch(p.name) for p in target.parent.iterdir()):
+        return []
+    try:
+        with output_lock(target):
+            done = recover(target)
+    except OutputError:
+        return []  # a live run writes it: its leftovers are its own
+    if lock_path(target.with_name(f"{target.name}.run")).exists():
+        with contextlib.suppress(OutputError):
+            with run_lock(target):  # a killed run's lock file goes; a live run's stays
+                done.append(f"removed .{target.name}.run.lock (left by a killed run)")
+    for line in done:
+        warnings.warn(f"{target}: {line}", stacklevel=3)
     return done
 
 

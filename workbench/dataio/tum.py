@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from workbench.dataio.checks import confined_path
 from workbench.dataio.errors import DataFormatError
+from workbench.dataio.frame_images import SIXTEEN_BIT_MODES, image_size
 from workbench.dataio.textfiles import expect_fields, parse_floats, read_lines
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Scene
 from workbench.transforms import pose_from_Rt
@@ -162,6 +163,13 @@ def read_tum_rgbd(
     poses, valid = interpolate_poses(trajectory, stamps, max_pose_gap)
     frames = []
     for n, (i, j) in enumerate(pairs):
+        depth_file = root / depth["path"].iloc[j]
+        if depth_file.is_file():
+            # An 8-bit depth (a preview, a converted copy) would import and then be refused by
+            # every reader of the scene; TUM's depth is 16-bit, 5000 per metre.
+            mode = image_size(depth_file)[2]
+            if mode not in SIXTEEN_BIT_MODES:
+                raise DataFormatError(depth_file, f"depth image must be a 16-bit single-channel PNG ({TUM_DEPTH_SCALE:g} per metre), got mode {mode}")  # fmt: skip
         frames.append(
             Frame(
                 frame_id=n,

@@ -95,8 +95,8 @@ class MultiBinConfig(Optimisation):
         super().__post_init__()
         if self.n_bins < 1 or not 0.0 <= self.overlap < 1.0:
             raise ValueError("MultiBinConfig: n_bins must be >= 1 and overlap in [0, 1)")
-        if self.crop_size % 32:
-            raise ValueError(f"MultiBinConfig: crop_size {self.crop_size} must be a multiple of 32")  # fmt: skip
+        if self.crop_size < 32 or self.crop_size % 32:
+            raise ValueError(f"MultiBinConfig: crop_size {self.crop_size} must be a positive multiple of 32")  # fmt: skip
         if self.mean_dims and len(self.mean_dims) != len(self.classes):
             raise ValueError("MultiBinConfig: one mean (h, w, l) per class")
         if self.frame_step < 1:

@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.lidar import read_scan, read_scan_index
@@ -198,6 +199,10 @@ def main(
     truth_2d = truth_boxes(with_moving_objects(scene)) if source.oracle and has_truth else None
     detections = detections_for(scene, source, truth_2d, progress=progress)
     estimator = load_multibin(multibin, source.device, source.threads)
+    known, detected = set(estimator.model.config.classes), set(detections["class"].astype(str))
+    if detected and not detected & known:
+        raise DataFormatError(Path(multibin) / "manifest.json", f"a MultiBin of the classes {sorted(known)}; "
+                              f"the detections are of {sorted(detected)}, none of which it can lift", key="classes")  # fmt: skip
     what = "camera + lidar" if config.use_lidar else "camera only"
     with progress.step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
         result = run_mono3d(scene, detections, estimator, config, progress=progress.bars)

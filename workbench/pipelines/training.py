@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from workbench.config import to_dict
-from workbench.dataio.atomic import check_output_dir, output_kind
+from workbench.dataio.atomic import check_output_dir, output_kind, run_lock
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import hash_file, hash_inputs, package_versions
 from workbench.dataio.models import WEIGHTS, check_weights, read_model, write_model
@@ -106,24 +106,31 @@ def fit(
     progress = progress_or_quiet(progress)
     train_paths, validation_paths = [Path(p) for p in train_paths], [Path(p) for p in validation_paths]  # fmt: skip
     inputs = check_split(train_paths, validation_paths, out_dir)
-    hashes = data_hashes(inputs)
-    check_distinct_data(train_paths, validation_paths, hashes)
-    if resume:
-        read_checkpoint(out_dir, task.name)  # a wrong folder is named before samples are read
-    say = progress.say if progress.messages else None
-    samples = task.samples(config, train_paths, None, say)
-    if not len(samples):
-        raise DataFormatError(train_paths[0], task.nothing_to_train)
-    validation = task.samples(config, validation_paths, samples, say) if validation_paths else None
-    config = task.complete(config, samples)
-    state, previous = resume_state(out_dir, config, task.name) if resume else (None, None)
-    fields = {**task.fields(config, train_paths, validation_paths, samples, validation), "data_hashes": hashes}  # fmt: skip
-    if previous is not None and list(previous.get("classes", [])) != list(fields["classes"]):
-        raise DataFormatError(Path(out_dir) / "manifest.json", f"trained on the classes {list(previous.get('classes', []))}, "
-                              f"this run's data has {list(fields['classes'])}; resume only on data of the same classes", key="classes")  # fmt: skip
-    checkpoint = Checkpointer(out_dir, task.name, config, fields, inputs, previous, on_epoch)
-    model = task.train(config, samples, validation, state, checkpoint, progress.bars)
-    return TrainResult(task, Path(out_dir), dict(checkpoint.manifest), checkpoint.reports, model)
+    # The output's run lock for the whole run: a second run on the same folder stops at once
+    # instead of interleaving its checkpoints with this one's.
+    with run_lock(out_dir):
+        hashes = data_hashes(inputs)
+        check_distinct_data(train_paths, validation_paths, hashes)
+        if resume:
+            read_checkpoint(out_dir, task.name)  # a wrong folder is named before samples are read
+        say = progress.say if progress.messages else None
+        samples = task.samples(config, train_paths, None, say)
+        if not len(samples):
+            raise DataFormatError(train_paths[0], task.nothing_to_train)
+        validation = (
+            task.samples(config, validation_paths, samples, say) if validation_paths else None
+        )
+        config = task.complete(config, samples)
+        state, previous = resume_state(out_dir, config, task.name) if resume else (None, None)
+        fields = {**task.fields(config, train_paths, validation_paths, samples, validation), "data_hashes": hashes}  # fmt: skip
+        if previous is not None and list(previous.get("classes", [])) != list(fields["classes"]):
+            raise DataFormatError(Path(out_dir) / "manifest.json", f"trained on the classes {list(previous.get('classes', []))}, "
+                                  f"this run's data has {list(fields['classes'])}; resume only on data of the same classes", key="classes")  # fmt: skip
+        checkpoint = Checkpointer(out_dir, task.name, config, fields, inputs, previous, on_epoch)
+        model = task.train(config, samples, validation, state, checkpoint, progress.bars)
+        return TrainResult(
+            task, Path(out_dir), dict(checkpoint.manifest), checkpoint.reports, model
+        )
 
 
 def data_hashes(paths: list[Path]) -> dict[str, str]:

@@ -25,27 +25,31 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from workbench.box_table import boxes_to_table
 from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.outputs import write_worksite
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.size_priors_file import read_size_priors
-from workbench.dataio.truth import read_truth_poses, with_moving_objects
-from workbench.detect.oracle import truth_boxes_2d
+from workbench.dataio.truth import with_moving_objects
 from workbench.evaluate.metrics3d import scene_precision_recall
 from workbench.fuse.accumulate import FusedPoints
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import rgbd
 from workbench.lift.size_priors import SizePriors, priors_from_truth
-from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
+from workbench.pipelines.progress import Progress, progress_or_quiet
 from workbench.pipelines.refine3d import load_refiner
-from workbench.pipelines.scene_inputs import TruthBoxes
 from workbench.pipelines.scene_inputs import oracle_detections as oracle_detections
 from workbench.pipelines.sources import DetectionSource, detections_for
-from workbench.structs import Box3D, Scene
+from workbench.pipelines.worksite_truth import ignored_truth as ignored_truth
+from workbench.pipelines.worksite_truth import lifted_as_detections as lifted_as_detections
+from workbench.pipelines.worksite_truth import measurable as measurable
+from workbench.pipelines.worksite_truth import measurable_truth_2d as measurable_truth_2d
+from workbench.pipelines.worksite_truth import seen_truth as seen_truth
+from workbench.pipelines.worksite_truth import truth_boxes_per_frame as truth_boxes_per_frame
+from workbench.structs import Scene
 
 LIFTINGS = ("anchor", "carved", "geometric", "learned")
 LIFTED_COLUMNS = (
@@ -134,6 +138,26 @@ def lift_frame(
     return rgbd.lift_detections(frame.camera, detections, depth, color, config.lift, config.lifting, refiner, priors)  # fmt: skip
 
 
+# An RGB-D sensor measures between a few centimetres and a few tens of metres; a median depth
+# outside this range (metres) means the scene's depth_scale is wrong (by 1000: mm against m).
+PLAUSIBLE_MEDIAN_DEPTH = (0.02, 100.0)
+
+
+def check_depth_units(scene: Scene, frame, depth: np.ndarray) -> None:
+    """Refuse a depth image whose median measured depth (metres, by the scene's
+    ``depth_scale``) no RGB-D sensor gives, naming scene.json's key and the likely cause."""
+    valid = depth[depth > 0]
+    if not len(valid):
+        return
+    median = float(np.median(valid))
+    low, high = PLAUSIBLE_MEDIAN_DEPTH
+    if not low <= median <= high:
+        where = (scene.root / "scene.json") if scene.root is not None else scene.name
+        raise DataFormatError(where, f"frame {frame.frame_id}'s median depth is {median:g} m with depth_scale "
+                              f"{scene.depth_scale:g} units per metre; an RGB-D sensor measures {low:g}-{high:g} m "
+                              "(is depth_scale off by 1000?)", key="depth_scale")  # fmt: skip
+
+
 def run_worksite(
     scene: Scene,
     detections: pd.DataFrame,
@@ -165,6 +189,9 @@ def run_worksite(
     bar = None
     if progress:
         bar = tqdm(total=len(frames), desc=f"{scene.name}: worksite", unit="frame", leave=False)
+    depth, _ = read_frame_images(scene, frames[0])
+    if depth is not None:
+        check_depth_units(scene, frames[0], depth)
     for frame in frames:
         dets = by_frame.get(frame.frame_id)
         if dets is None:
@@ -267,78 +294,6 @@ def _update_model(model: BuildingModel, frame_id: int, state: pd.DataFrame, step
         model.drop(frame_id, track_id)
 
 
-def measurable_truth_2d(scene: Scene, min_pixels: int = 50, progress: bool = False) -> pd.DataFrame:
-    """``detect.oracle.truth_boxes_2d`` plus ``n_depth_pixels``: how many of the object's
-    pixels in the frame have a depth measurement (objects beyond the sensor's range have
-    none), read from the frames' instance masks and depth images in one pass."""
-    counts: dict[tuple[int, int], int] = {}
-
-    def instance(frame):
-        depth, mask = read_frame_images(scene, frame)
-        if mask is None:
-            return None
-        if depth is not None:
-            ids = mask[(mask >= 0) & (depth > 0)]
-            for object_id, n in zip(*np.unique(ids, return_counts=True), strict=True):
-                counts[(frame.frame_id, int(object_id))] = int(n)
-        return mask
-
-    read = frames_progress(instance, len(scene.frames), "instance masks and depth", progress)
-    truth_2d = truth_boxes_2d(with_moving_objects(scene), read, min_pixels)
-    truth_2d["n_depth_pixels"] = [
-        counts.get((f, o), 0)
-        for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True)
-    ]
-    return truth_2d
-
-
-def measurable(truth_2d: pd.DataFrame, scene: Scene, config: WorksiteConfig) -> pd.DataFrame:
-    """The rows of ``measurable_truth_2d`` an RGB-D lifting can measure: at least
-    ``min_truth_pixels`` pixels, half of them with depth, and not cut by the image border."""
-    sizes = {
-        f.frame_id: (f.camera.intrinsics.width, f.camera.intrinsics.height) for f in scene.frames
-    }
-    w = np.array([sizes[f][0] for f in truth_2d["frame_id"]])
-    h = np.array([sizes[f][1] for f in truth_2d["frame_id"]])
-    b = config.lift.border_px
-    inside = (
-        (truth_2d["x1"] > -0.5 + b) & (truth_2d["y1"] > -0.5 + b)
-        & (truth_2d["x2"] < w - 0.5 - b) & (truth_2d["y2"] < h - 0.5 - b)
-    )  # fmt: skip
-    keep = (
-        (truth_2d["n_pixels"] >= config.min_truth_pixels)
-        & (truth_2d["n_depth_pixels"] >= 0.5 * truth_2d["n_pixels"])
-        & inside
-    )
-    return truth_2d[keep].reset_index(drop=True)
-
-
-def seen_truth(scene: Scene, truth_2d: pd.DataFrame, config: WorksiteConfig) -> pd.DataFrame:
-    """The truth objects the sequence shows: measurable (``measurable``, when truth_2d has
-    ``n_depth_pixels``; else by pixel count alone) in ``min_truth_frames`` frames; moving
-    classes left out as in the paper."""
-    if "n_depth_pixels" in truth_2d.columns:
-        visible = measurable(truth_2d, scene, config)
-    else:
-        visible = truth_2d[truth_2d["n_pixels"] >= config.min_truth_pixels]
-    counts = visible.groupby("object_id")["frame_id"].nunique()
-    seen = set(counts[counts >= config.min_truth_frames].index.tolist())
-    truth = scene.truth
-    keep = truth["object_id"].isin(seen) & ~truth["class"].isin(config.model.moving_classes)
-    return truth[keep].reset_index(drop=True)
-
-
-def ignored_truth(scene: Scene, truth_2d: pd.DataFrame, config: WorksiteConfig) -> pd.DataFrame:
-    """The static truth objects the sequence shows (in ``truth_2d``) but too little to be
-    required (not in ``seen_truth``): a model object on one of them is not a false positive
-    (``evaluate.metrics3d.scene_precision_recall``'s ``ignore``)."""
-    seen = set(seen_truth(scene, truth_2d, config)["object_id"].tolist())
-    shown = set(truth_2d["object_id"].tolist()) - seen
-    truth = scene.truth
-    keep = truth["object_id"].isin(shown) & ~truth["class"].isin(config.model.moving_classes)
-    return truth[keep].reset_index(drop=True)
-
-
 def _summary(config, frames, lifted, tracks, model_table, model, evaluation, seconds) -> dict:
     reasons = lifted.loc[lifted["reason"] != "", "reason"].str.replace(r" \(.*\)$", "", regex=True)
     out = {
@@ -361,49 +316,6 @@ def _summary(config, frames, lifted, tracks, model_table, model, evaluation, sec
         out.update({k: float(total[k]) for k in ("precision", "recall", "f1")})
         out.update({k: int(total[k]) for k in ("tp", "fp", "fn", "ignored")})
     return out
-
-
-def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame, sensor_frame: bool = True) -> pd.DataFrame:  # fmt: skip
-    """Per frame, the true world boxes of the objects it shows (truth_2d's objects, by
-    ``TruthBoxes``). Columns: the box table's, with ``scene`` = "<scene>/<frame_id>" so that
-    matching stays per frame.
-
-    ``sensor_frame``: where the stored poses drift (odometry; the true ones in
-    truth/poses.parquet), each box is moved by T_stored T_true^-1 of its frame, so that it
-    stands where the frame's sensor sees it in the stored world frame. A lifting is then
-    measured on what it does with one depth image, as per-frame 3D detection is, and not
-    on the drift of the odometry it was given (which the building model's evaluation keeps).
-    """
-    lookup = TruthBoxes(scene)
-    true_poses = read_truth_poses(scene.root) if sensor_frame and scene.root is not None else None
-    stored = {f.frame_id: f.camera.T_world_from_cam for f in scene.frames}
-    rows = []
-    for f, o in zip(truth_2d["frame_id"], truth_2d["object_id"], strict=True):
-        hit = lookup(f, o)
-        if hit is None:
-            continue
-        box, name = hit
-        if true_poses is not None and f in true_poses:
-            move = stored[f] @ np.linalg.inv(true_poses[f])
-            box = Box3D(move[:3, :3] @ box.center + move[:3, 3], box.size, move[:3, :3] @ box.R)
-        rows.append((f, o, box, name))
-    table = boxes_to_table([r[2] for r in rows], scene.name, [r[1] for r in rows], [r[3] for r in rows])  # fmt: skip
-    table["scene"] = [f"{scene.name}/{r[0]}" for r in rows]
-    return table
-
-
-def lifted_as_detections(scene: Scene, lifted: pd.DataFrame) -> pd.DataFrame:
-    """The lifted boxes as a 3D detection table for ``evaluate.metrics3d.evaluate_3d`` (per
-    frame scenes, as ``truth_boxes_per_frame``); refused detections are left out."""
-    kept = lifted[lifted["reason"] == ""].reset_index(drop=True)
-    boxes = [
-        Box3D.from_upright([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], r.yaw)
-        for r in kept.itertuples(index=False)
-    ]
-    table = boxes_to_table(boxes, scene.name, kept["det_id"].tolist(), kept["class"].tolist(),
-                           score=kept["score"].tolist())  # fmt: skip
-    table["scene"] = [f"{scene.name}/{f}" for f in kept["frame_id"]]
-    return table
 
 
 @dataclass(frozen=True, eq=False)

@@ -45,6 +45,11 @@ class TsdfConfig:
             raise ValueError(f"TsdfConfig.depth_trunc must be > 0, got {self.depth_trunc}")
         if self.frame_step < 1:
             raise ValueError(f"TsdfConfig.frame_step must be >= 1, got {self.frame_step}")
+        if self.voxel_length * 4 > self.depth_trunc:
+            # The signed distance is truncated at 4 voxels: voxels this large hold no surface
+            # within the depth range, and the fusion would end with an empty mesh.
+            raise ValueError(f"TsdfConfig.voxel_length (--voxel) {self.voxel_length:g} m must be at most a "
+                             f"quarter of depth_trunc (--depth-trunc) {self.depth_trunc:g} m")  # fmt: skip
 
 
 def _undistort_maps(camera):
