@@ -2,9 +2,10 @@
 VOC formula, one-line errors, --quiet, --help with defaults, a closed pipe, --config files and
 the earlier command names.
 
-Cost: about 2 s on one test worker."""
+Cost: about 4 s on one test worker."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -222,3 +223,32 @@ def test_an_earlier_command_name_runs_its_command():
         assert name in COMMANDS and alias not in COMMANDS
         args = build_parser(alias).parse_args([alias, "SCENE", "--labels", "L", "--model", "M", "--out", "O"])  # fmt: skip
         assert args.func.__name__ == f"cmd_{name}"
+
+
+def test_a_warning_is_one_line_without_source_code(tmp_path):
+    """numpy's overflow warning prints the line of code that warned; the command prints one
+    line saying what happened (in a process of its own: pytest records warnings)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import sys
+        import numpy as np
+        from workbench import cli
+
+        def overflow(args):
+            with np.errstate(over="warn"):
+                np.float32(3e38) * np.float32(10)  # the line numpy would show
+            return 0
+
+        parser = cli.build_parser("info")
+        real = parser.parse_args
+        parser.parse_args = lambda argv: setattr(args := real(argv), "func", overflow) or args
+        cli.build_parser = lambda command=None: parser
+        sys.exit(cli.main(["info", "."]))
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "WORKBENCH_TRACEBACK"}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == "workbench info: warning: overflow encountered in scalar multiply (RuntimeWarning)\n"  # fmt: skip

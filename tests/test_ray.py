@@ -4,7 +4,7 @@ are byte-identical to the local executor's with one and with two nodes, a worker
 the middle of writing is retried and leaves the same bytes and no partial output, and a
 task that raises is reported with its input while the others finish.
 
-Cost: about 23 s on one test worker."""
+Cost: about 30 s on one test worker."""
 
 import functools
 import os
@@ -133,3 +133,23 @@ def test_backprojection_batches_on_ray_give_the_same_bytes(cluster, tmp_path):
     ray_args = ["--executor", "ray", "--workers", "2", "--frames-per-task", "3"]
     assert main(base + ["--out", str(tmp_path / "ray")] + ray_args) == 0
     assert tree_bytes(tmp_path / "ray") == tree_bytes(tmp_path / "one")
+
+
+def test_quiet_means_quiet_and_the_local_instance_writes_nothing_outside(scenes, tmp_path):
+    """The command's own local Ray instance (no cluster fixture: a subprocess of its own)
+    prints nothing under --quiet and leaves no token in the user's home."""
+    import subprocess
+
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home)}
+    env.pop("RAY_AUTH_MODE", None)
+    env.pop("RAY_ADDRESS", None)  # the cluster fixture of this module sets it
+    result = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "labels", str(scenes[0]), "--out", str(tmp_path / "labels"),
+         "--executor", "ray", "--workers", "1", "--quiet"],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stderr == ""
+    assert not (home / ".ray").exists()

@@ -15,6 +15,7 @@ not retried, it is reported with the task's input.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -117,6 +118,7 @@ class RayExecutor:
     workers: int | None = None
     address: str | None = None
     max_retries: int = 3
+    quiet: bool = False
 
     def outcomes(self, fn, items):
         """Each task's Outcome, in item order (all are submitted at once)."""
@@ -129,12 +131,19 @@ class RayExecutor:
                 # Ray starts its workers niced (RAY_worker_niceness); on a busy machine they
                 # then starve behind everything else. Here they are the run's work.
                 os.environ.setdefault(WORKER_NICENESS, "0")
+                # The run's own local instance (no dashboard, stopped after the run) needs no
+                # token; Ray would otherwise write one to ~/.ray, outside what the run owns.
+                os.environ.setdefault("RAY_AUTH_MODE", "disabled")
             options = {"include_dashboard": False, "log_to_driver": False}
+            if self.quiet:
+                options["logging_level"] = logging.ERROR
             if self.address is None:
                 options["num_cpus"] = self.workers
             else:
                 check_ray_address(self.address)
-            ray.init(address=self.address, **options)
+            # "local": a new instance of the run's own, even where a cluster started with
+            # `ray start` runs on this machine (Ray would join that one otherwise).
+            ray.init(address=self.address or "local", **options)
         try:
             remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_call)
             refs = [remote.remote(fn, item) for item in items]
@@ -188,8 +197,9 @@ def _call(fn, item):
     return fn(item)
 
 
-def make_executor(name: str, workers: int, address: str | None = None) -> Executor:
-    """The executor a command line names: "local" (processes) or "ray"."""
+def make_executor(name: str, workers: int, address: str | None = None, quiet: bool = False) -> Executor:  # fmt: skip
+    """The executor a command line names: "local" (processes) or "ray" (``quiet``: Ray's own
+    status lines silenced, for --quiet)."""
     if name == "local":
         if address:
             raise ValueError("--ray-address needs --executor ray")
@@ -201,5 +211,5 @@ def make_executor(name: str, workers: int, address: str | None = None) -> Execut
             raise ValueError(
                 "--executor ray needs Ray: pip install -e '.[ray]' (make setup installs it)"
             ) from error
-        return RayExecutor(workers, address)
+        return RayExecutor(workers, address, quiet=quiet)
     raise ValueError(f"executor must be one of {EXECUTORS}, got {name!r}")

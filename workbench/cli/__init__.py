@@ -22,6 +22,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 from importlib import metadata
 
 from workbench.cli.common import Parser, add_quiet_everywhere, set_quiet
@@ -76,6 +77,21 @@ def _command_of(argv: list[str]) -> str:
     return next((arg for arg in argv if not arg.startswith("-")), "")
 
 
+def _one_line_warning(prefix: str):
+    """A ``warnings.formatwarning`` of one line, ``prefix message (Category)``: a person reads
+    what happened, not the library's source line that warned (numpy prints ``x = a / b``
+    under an overflow). WORKBENCH_TRACEBACK=1 keeps Python's own format. (The format, not
+    ``showwarning``: recording warnings, as tests do, keeps working.)"""
+    if os.environ.get("WORKBENCH_TRACEBACK"):
+        return warnings.formatwarning
+
+    def format_warning(message, category, filename, lineno, line=None):
+        text = " ".join(str(message).split())
+        return f"{prefix} {text} ({category.__name__})\n"
+
+    return format_warning
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command; bad input, refused outputs and file-system errors end in one line on
     stderr and exit code 2, never a traceback (set WORKBENCH_TRACEBACK=1 to see one)."""
@@ -87,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     prefix = f"workbench {args.command}: error:"
     set_quiet(getattr(args, "quiet", False))
+    formatwarning = warnings.formatwarning
+    warnings.formatwarning = _one_line_warning(f"workbench {args.command}: warning:")
     try:
         code = int(args.func(args))
         sys.stdout.flush()  # inside the try: a closed pipe is found here, not at exit
@@ -123,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 3
+    finally:
+        warnings.formatwarning = formatwarning
 
 
 if __name__ == "__main__":

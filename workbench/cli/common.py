@@ -219,7 +219,9 @@ def executor_of(args: argparse.Namespace):
 
     if args.executor == "local" and args.workers == 1 and not args.ray_address:
         return None
-    return make_executor(args.executor, args.workers, args.ray_address)
+    return make_executor(
+        args.executor, args.workers, args.ray_address, quiet=getattr(args, "quiet", False)
+    )
 
 
 def detection_source(

@@ -33,7 +33,7 @@ def cmd_labels(args: argparse.Namespace) -> int:
         for path in _label_recording_paths(args.scenes, Path(args.record)).values():
             _check_record(path, list(args.scenes))
     try:
-        executor = make_executor(args.executor, args.workers, args.ray_address)
+        executor = make_executor(args.executor, args.workers, args.ray_address, quiet=args.quiet)
     except ValueError as err:
         raise DataFormatError("--executor", str(err)) from err
     recorder = None
