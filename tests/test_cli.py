@@ -143,12 +143,15 @@ def test_every_command_has_quiet_and_help_with_defaults():
     }  # fmt: skip
     for path, parser in leaves:
         assert "--quiet" in parser._option_string_actions, path
-        text = parser.format_help()
+        text = " ".join(parser.format_help().split())
+        # Every default is a value a person can type, or said in words; never a Python repr.
+        assert "(default: ()" not in text and "(default: (" not in text, path
         for action in parser._actions:
             default = action.default
             if action.option_strings and action.nargs != 0 and default is not None:
-                if default is not False and default != "==SUPPRESS==":
-                    assert f"(default: {default})" in " ".join(text.split()), (path, action.dest)
+                if default is not False and default != "==SUPPRESS==" and default != ():
+                    in_words = "default:" in (action.help or "")
+                    assert in_words or f"(default: {default})" in text, (path, action.dest)
 
 
 def test_version(capsys):

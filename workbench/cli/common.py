@@ -27,9 +27,11 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         default = action.default
         if (
             "%(default)" not in text
+            and "default:" not in text  # the help says its default in words
             and action.option_strings
             and default is not None
             and default is not False
+            and default != ()
             and default is not argparse.SUPPRESS
             and action.nargs != 0
         ):

@@ -66,7 +66,12 @@ def add_detect(parser) -> None:
     parser.add_argument("scene", type=Path, help="scene folder")
     parser.add_argument("--model", type=Path, required=True, help="model folder (workbench train)")
     parser.add_argument("--out", type=Path, required=True, help="COCO result file to write")
-    parser.add_argument("--score-threshold", type=UNIT, default=None, help="default: the model's")
+    parser.add_argument(
+        "--score-threshold",
+        type=UNIT,
+        default=None,
+        help="least score of a detection kept (default: the score_threshold the model was trained with, in its manifest)",
+    )
     add_device_options(parser)
     add_executor_options(parser, "detection tasks in parallel (1: in this process)")
     parser.add_argument(

@@ -109,7 +109,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 def add_calibrate(parser) -> None:
     """``workbench calibrate IMAGES... --out camera.json``."""
     parser.add_argument("images", nargs="+", type=Path, help="chessboard images")
-    parser.add_argument("--board", type=_board, default=(9, 6), help="inner corners COLSxROWS")
+    parser.add_argument("--board", type=_board, default="9x6", help="inner corners COLSxROWS")
     parser.add_argument("--square", type=POSITIVE, default=0.025, help="square side (metres)")
     parser.add_argument("--out", type=Path, required=True, help="camera.json to write")
     parser.add_argument("--yaml", type=Path, default=None,
