@@ -34,6 +34,7 @@ from workbench.dataio.errors import DataFormatError, OutputError
 COMMANDS = {
     "info": ("scenes", "add_info", "summarise a scene folder"),
     "import": ("scenes", "add_import", "convert a dataset into a scene folder"),
+    "export": ("scenes", "add_export", "write a scene folder's cameras for another tool (Metashape's cameras.xml)"),
     "recipe": ("scenes", "add_recipe", "generate a procedural scene (the embedded default data)"),
     "labels": ("labels", "add_labels", "label scenes: boxes, 9 control points per frame, filters"),
     "backproject": ("backproject", "add_backproject", "lift 2D detections onto the mesh, merge across views, evaluate"),

@@ -26,7 +26,7 @@ from workbench.dataio.tum import read_tum_rgbd
 from workbench.pipelines.rgbd import mesh_from_depth
 from workbench.sfm.tsdf import TsdfConfig
 
-IMPORT_FORMATS = ("scannet", "tum", "colmap")
+IMPORT_FORMATS = ("scannet", "tum", "colmap", "metashape")
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -38,6 +38,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_import(args: argparse.Namespace) -> int:
 
     src = Path(args.src)
+    if args.mesh_file is not None and args.format != "metashape":
+        raise ValueError(f"--mesh-file is for Metashape projects, not {args.format}")
     if args.mesh != "none" and args.format != "tum":
         raise ValueError(f"--mesh {args.mesh} is for RGB-D sequences (tum), not {args.format}")
     if args.format == "scannet":
@@ -51,9 +53,19 @@ def cmd_import(args: argparse.Namespace) -> int:
                 f"TSDF fusion of {len(scene.frames)} depth frames ({args.voxel * 100:g} cm voxels)"
             ):
                 scene = mesh_from_depth(scene, config, progress=not args.quiet)
+    elif args.format == "metashape":
+        if args.images is None:
+            raise ValueError("import metashape needs --images DIR (the photos the cameras name)")
+        from workbench.dataio.metashape import metashape_scene
+
+        scene, skipped = metashape_scene(src, args.images, args.mesh_file, args.name or Path(args.out).name)  # fmt: skip
+        for label, reason in skipped:
+            say(f"left out {label}: {reason}")
     else:
         scene = read_colmap_model(src).to_scene(args.name or src.name, image_root=args.images)
-    inputs = [src] + ([args.images] if getattr(args, "images", None) else [])
+    inputs = [src] + [
+        p for p in (getattr(args, "images", None), getattr(args, "mesh_file", None)) if p
+    ]
     _check_record(args.record, inputs + [args.out])
     out = write_scene(scene, args.out, inputs=inputs)
     print(describe(scene))
@@ -95,7 +107,9 @@ def add_info(parser) -> None:
 def add_import(parser) -> None:
     """``workbench import FORMAT SRC --out SCENE``."""
     parser.add_argument("format", choices=IMPORT_FORMATS)
-    parser.add_argument("src", type=Path, help="scan / sequence / sparse-model folder")
+    parser.add_argument(
+        "src", type=Path, help="scan / sequence / sparse-model folder, or Metashape's cameras.xml"
+    )
     parser.add_argument("--out", type=Path, required=True, help="scene folder to write")
     parser.add_argument(
         "--frame-step",
@@ -113,14 +127,36 @@ def add_import(parser) -> None:
     parser.add_argument(
         "--depth-trunc", type=POSITIVE, default=4.0, help="--mesh tsdf: farthest depth fused (m)"
     )
-    parser.add_argument("--name", default=None, help="COLMAP: scene name (default: folder name)")
+    parser.add_argument("--name", default=None, help="COLMAP, Metashape: scene name (default: the source folder's name; Metashape: the --out folder's)")  # fmt: skip
     parser.add_argument(
-        "--images", type=Path, default=None, help="COLMAP: folder the image names are relative to"
+        "--images",
+        type=Path,
+        default=None,
+        help="COLMAP, Metashape: folder the image names are relative to",
     )
+    parser.add_argument("--mesh-file", type=Path, default=None,
+                        help="Metashape: the model exported as PLY or OBJ in the cameras' coordinate system (default: none)")  # fmt: skip
     parser.add_argument(
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
     )
     parser.set_defaults(func=cmd_import)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from workbench.dataio.metashape import write_metashape_cameras
+
+    scene = read_scene(args.scene, load_mesh=False)
+    write_metashape_cameras(args.out, scene, [args.scene])
+    print(f"{len(scene.frames)} cameras -> {args.out}")
+    return 0
+
+
+def add_export(parser) -> None:
+    """``workbench export metashape SCENE --out cameras.xml``."""
+    parser.add_argument("format", choices=("metashape",))
+    parser.add_argument("scene", type=Path, help="scene folder")
+    parser.add_argument("--out", type=Path, required=True, help="cameras.xml to write (Metashape: File > Import Cameras)")  # fmt: skip
+    parser.set_defaults(func=cmd_export)
 
 
 def add_recipe(parser) -> None:
