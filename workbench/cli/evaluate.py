@@ -21,6 +21,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         check_output_file(args.out, inputs, is_workbench_json, "--out", "summary JSON")
     gt = read_coco(args.gt)
     results = read_coco_results(args.detections, gt)
+    print(f"truth: {args.gt}'s {len(gt.annotations)} annotations on {len(gt.images)} images "
+          "(a label dataset's coco.json holds only the labels its filters kept)")  # fmt: skip
     if args.metric == "coco":
         config = CocoEvalConfig(iou_thresholds=tuple(args.iou)) if args.iou else CocoEvalConfig()
         result = evaluate_coco(gt, results, config)

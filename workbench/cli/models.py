@@ -45,8 +45,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
     if evaluation is not None:
         stats = evaluation.result.stats
         print(
-            f"AP {stats['AP']:.4f}  AP50 {stats['AP50']:.4f}  AP75 {stats['AP75']:.4f} (truth: instance masks)"
-        )
+            f"AP {stats['AP']:.4f}  AP50 {stats['AP50']:.4f}  AP75 {stats['AP75']:.4f} (truth: the tight boxes of the "
+            f"instance masks, {len(evaluation.truth)} object-frames of 50 pixels or more; a label dataset's coco.json "
+            "holds only the labels its filters kept, so workbench evaluate on it scores another truth)"
+        )  # fmt: skip
         print(evaluation.result.per_class().round(4).to_string(index=False))
     if args.record:
         from workbench.viz.detection import record_detections  # rerun: loaded only when recording
