@@ -101,7 +101,15 @@ def test_detect_writes_coco_results_equal_to_python(trained, scenes, tmp_path, c
         "1",
     ]
     assert main(args) == 0
-    assert "AP50" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "AP50" in printed and "truth: the tight boxes of the instance masks" in printed
+    # evaluate against the scene folder scores the same truth: the same numbers.
+    assert main(["evaluate", str(scenes[1]), str(out), "--out", str(tmp_path / "s.json")]) == 0
+    again = capsys.readouterr().out
+    stats = json.loads((tmp_path / "s.json").read_text())
+    assert f"AP {stats['AP']:.4f}" in printed and f"AP50 {stats['AP50']:.4f}" in printed
+    assert "instance masks" in again and stats["truth"] == "instance masks"
+    assert main(["evaluate", str(scenes[1]), str(out), "--metric", "voc07"]) == 2
     scene = read_scene(scenes[1])
     python = detect_scene(scene, load_detector(trained / "m", threads=1))
     results = read_coco_results(out)
