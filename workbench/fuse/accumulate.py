@@ -64,8 +64,9 @@ class FusedPoints:
 
 
 def thin(points: np.ndarray, voxel: float) -> np.ndarray:
-    """(N, 3) points -> one per occupied voxel of side ``voxel`` (the first in input order), in
-    voxel order (so the result does not depend on the order detections were added)."""
+    """(N, 3) points -> one per occupied voxel of side ``voxel`` (the voxel's first point in
+    input order), sorted by voxel: the set of occupied voxels does not depend on the order
+    the detections were added."""
     if len(points) == 0 or voxel <= 0:
         return points
     keys = np.floor(points / voxel).astype(np.int64)

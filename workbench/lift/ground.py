@@ -37,6 +37,15 @@ class GroundPlane:
         return np.asarray(points, np.float64) @ self.normal + self.offset
 
 
+def box_pixels(box: np.ndarray, width: int, height: int) -> tuple[slice, slice]:
+    """Rows and columns of the pixels whose centres lie inside a box (x1, y1, x2, y2)."""
+    u0 = max(int(math.ceil(box[0])), 0)
+    v0 = max(int(math.ceil(box[1])), 0)
+    u1 = min(int(math.floor(box[2])), width - 1)
+    v1 = min(int(math.floor(box[3])), height - 1)
+    return slice(v0, max(v1 + 1, v0)), slice(u0, max(u1 + 1, u0))
+
+
 def depth_points(
     camera: Camera, depth: np.ndarray, stride: int = 1, rows=slice(None), cols=slice(None)
 ) -> tuple[np.ndarray, np.ndarray]:

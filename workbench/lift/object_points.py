@@ -49,7 +49,7 @@ from scipy import ndimage
 from scipy.special import ndtr
 
 from workbench.camera import undistort_pixels
-from workbench.lift.ground import GroundPlane, depth_points
+from workbench.lift.ground import GroundPlane, box_pixels, depth_points
 from workbench.lift.size_priors import ClassSize
 from workbench.structs import Box3D, Camera
 
@@ -88,14 +88,6 @@ class PointLiftConfig:
             raise ValueError(f"PointLiftConfig.min_points must be >= 3, got {self.min_points}")
         if not 0.0 <= self.robust_fraction < 0.5:
             raise ValueError(f"PointLiftConfig.robust_fraction must lie in [0, 0.5), got {self.robust_fraction}")  # fmt: skip
-
-
-def _pixel_region(box: np.ndarray, width: int, height: int) -> tuple[slice, slice]:
-    u0 = max(int(math.ceil(box[0])), 0)
-    v0 = max(int(math.ceil(box[1])), 0)
-    u1 = min(int(math.floor(box[2])), width - 1)
-    v1 = min(int(math.floor(box[3])), height - 1)
-    return slice(v0, max(v1 + 1, v0)), slice(u0, max(u1 + 1, u0))
 
 
 def floor_noise(heights: np.ndarray, ground: GroundPlane) -> float:
@@ -210,7 +202,7 @@ def object_points(
         mask: (H, W) bool, the detection's mask, or None.
     """
     K = camera.intrinsics
-    rows, cols = _pixel_region(np.asarray(box_2d, np.float64), K.width, K.height)
+    rows, cols = box_pixels(np.asarray(box_2d, np.float64), K.width, K.height)
     area = (rows.stop - rows.start) * (cols.stop - cols.start)
     stride = max(1, int(math.ceil(math.sqrt(area / config.max_points))))
     points, uv = depth_points(camera, depth, stride, rows, cols)

@@ -30,7 +30,7 @@ import pandas as pd
 
 from workbench.camera import project, undistort_pixels
 from workbench.labels.fitting import FitConfig, fit_upright
-from workbench.lift.ground import GroundPlane, depth_points, fit_ground_plane
+from workbench.lift.ground import GroundPlane, box_pixels, depth_points, fit_ground_plane
 from workbench.lift.object_points import PointLiftConfig, object_points, upright_box
 from workbench.lift.size_priors import SizePriors
 from workbench.structs import Box3D, Camera
@@ -100,15 +100,6 @@ class Anchors:
         return len(self.side)
 
 
-def _box_pixels(box: np.ndarray, width: int, height: int) -> tuple[slice, slice]:
-    """Rows and columns of the pixels whose centres lie inside a box (x1, y1, x2, y2)."""
-    u0 = max(int(math.ceil(box[0])), 0)
-    v0 = max(int(math.ceil(box[1])), 0)
-    u1 = min(int(math.floor(box[2])), width - 1)
-    v1 = min(int(math.floor(box[3])), height - 1)
-    return slice(v0, max(v1 + 1, v0)), slice(u0, max(u1 + 1, u0))
-
-
 def frustum_anchors(
     boxes_2d: np.ndarray,
     depth: np.ndarray,
@@ -157,7 +148,7 @@ def frustum_anchors(
         if truncated[i]:
             reason[i] = "truncated (touches the image border)"
             continue
-        rows, cols = _box_pixels(box, K.width, K.height)
+        rows, cols = box_pixels(box, K.width, K.height)
         values = depth[rows, cols]
         valid = values > 0
         if masks is not None and masks[i] is not None:

@@ -189,14 +189,16 @@ def run_worksite(
     bar = None
     if progress:
         bar = tqdm(total=len(frames), desc=f"{scene.name}: worksite", unit="frame", leave=False)
-    depth, _ = read_frame_images(scene, frames[0])
-    if depth is not None:
-        check_depth_units(scene, frames[0], depth)
-    for frame in frames:
+    for index, frame in enumerate(frames):
         dets = by_frame.get(frame.frame_id)
         if dets is None:
             dets = detections.iloc[:0]
-        lift = lift_frame(scene, frame, dets, config, refiner, priors=priors)
+        depth = None
+        if index == 0:  # the depth units, checked once on the frame read anyway
+            depth, _ = read_frame_images(scene, frame)
+            if depth is not None:
+                check_depth_units(scene, frame, depth)
+        lift = lift_frame(scene, frame, dets, config, refiner, depth=depth, priors=priors)
         table = lift.table
         table["track_id"] = -1
         good = table["reason"] == ""
