@@ -1,14 +1,18 @@
-"""The README's localisation table: trained keypoint models on labelled rooms none of them
-was trained on, as the thesis measures (chapter 5).
+"""The localisation table: trained keypoint models on labelled rooms none of them was
+trained on, with every metric of the thesis (chapter 5).
 
     python benchmarks/localisation_table.py --model models/indoor_keypoints \\
-        --model models_out/indoor_keypoints_nosym \\
+        --model models_out/kp_singleshot \\
         --room data/scenes/indoor_rooms_s3 data/labels/indoor_rooms_default_s3
 
-Per model, room and association gate: frames localised (and why not), the median camera rotation (deg) and
-translation (cm) errors against the stored poses, the thesis' 5-px accuracy on the mesh
-vertices and on the 9 points (objects not found count as failures), the mean 9-point error
-of the found objects (all, and per symmetry of the labelled box), and the share found. Prints a Markdown table.
+Per model (its head, training frames and time from its manifest), room and association
+gate (``model``: the model's measured validation error, the default; or pixels): frames
+localised (and why not), the median camera rotation (deg) and translation (cm) errors
+against the stored poses, the 5-px accuracy of the mesh vertices and of the 9 points, the
+ADD accuracy (ADD-S for symmetric objects, under 10 % of the diameter; objects not found
+count as failures in all three), the mean 9-point error, the corner-order error and the
+object pose's median errors over the found objects, and the share found. Then the same
+object metrics per class. Prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -20,40 +24,59 @@ from pathlib import Path
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
-from workbench.pipelines.keypoints import load_keypoint_model
+from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
 from workbench.pipelines.localisation import KeypointPredictor, LocalisationConfig, localize_scene
 from workbench.pose.localize import LocalizeConfig
 
 
+def _object_cells(s: dict) -> str:
+    return (
+        f"{s['acc5_mesh']:.3f} | {s['acc5_points']:.3f} | {s['add_accuracy']:.3f} | "
+        f"{s['mean_points_px']:.1f} | {s['corner_order_error']:.3f} | "
+        f"{s['median_object_rotation_deg']:.1f} / {s['median_object_translation_cm']:.0f} | "
+        f"{s['found']:.3f}"
+    )
+
+
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates) -> None:
-    print("| model | symmetry-aware loss | gate (px) | room | localised | median rotation (deg) | "
-          "median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
-          "mean 9-point error (px): all / none / 2-fold / 4-fold / continuous | found |")  # fmt: skip
-    print("|" + " --- |" * 11)
+    print("| model (head, epochs, training frames, minutes) | gate (px) | room | localised | "
+          "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
+          "ADD 10 % | mean 9-point error (px) | corner-order error | object rotation (deg) / "
+          "translation (cm), medians | found |")  # fmt: skip
+    print("|" + " --- |" * 13)
+    per_class = []
     for model_dir in models:
         model, config = load_keypoint_model(model_dir, threads=threads)
-        epochs = read_model_manifest(model_dir)["epochs_done"]
+        manifest = read_model_manifest(model_dir)
+        minutes = manifest.get("training_seconds", float("nan")) / 60
+        name = (f"{model_dir.name} ({config.keypoints.head}, {manifest['epochs_done']} epochs, "
+                f"{manifest['n_train_images']} frames, {minutes:.0f} min)")  # fmt: skip
+        measured = measured_point_error(model_dir)
         for (scene_dir, labels_dir), gate in itertools.product(rooms, gates):
             scene = read_scene(scene_dir)
+            predictor = KeypointPredictor(model, config, gate_px=measured)
             result = localize_scene(
-                scene, read_label_dataset(labels_dir), KeypointPredictor(model, config),
-                LocalisationConfig(LocalizeConfig(gate)), match_px=config.match_px,
+                scene, read_label_dataset(labels_dir), predictor,
+                LocalisationConfig(LocalizeConfig(None if gate == "model" else float(gate))),
+                match_px=config.match_px,
             )  # fmt: skip
             s = result.summary
             refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
-            by = result.objects.groupby("symmetry")["error_points_px"].mean()
-            kinds = " / ".join(
-                f"{by[k]:.1f}" if k in by and by[k] == by[k] else "-"
-                for k in ("none", "2-fold", "4-fold", "continuous")
-            )
             print(
-                f"| {model_dir.name} ({epochs} epochs) | {config.keypoints.symmetry_aware} | "
-                f"{gate:g} | {scene.name} | {s['n_localised']} / {s['n_frames']} ({refusals}) | "
-                f"{s['median_rotation_error_deg']:.2f} | {s['median_translation_error_cm']:.1f} | "
-                f"{s['acc5_mesh']:.3f} | {s['acc5_points']:.3f} | {s['mean_points_px']:.1f} / "
-                f"{kinds} | {s['found']:.3f} |",
+                f"| {name} | {s['gate_px']:.1f} | {scene.name} | {s['n_localised']} / "
+                f"{s['n_frames']} ({refusals}) | {s['median_rotation_error_deg']:.2f} | "
+                f"{s['median_translation_error_cm']:.1f} | {_object_cells(s)} |",
                 flush=True,
             )
+            if gate == gates[0]:
+                for c, cs in s["per_class"].items():
+                    per_class.append(f"| {model_dir.name} | {scene.name} | {c} | "
+                                     f"{cs['n_objects']} | {_object_cells(cs)} |")  # fmt: skip
+    print("\n| model | room | class | objects | acc 5 px (mesh) | acc 5 px (9 points) | ADD 10 % | "
+          "mean 9-point error (px) | corner-order error | object rotation (deg) / translation "
+          "(cm), medians | found |")  # fmt: skip
+    print("|" + " --- |" * 11)
+    print("\n".join(per_class))
 
 
 if __name__ == "__main__":
@@ -61,7 +84,8 @@ if __name__ == "__main__":
     parser.add_argument("--model", type=Path, action="append", required=True)
     parser.add_argument("--room", type=Path, nargs=2, action="append", required=True,
                         metavar=("SCENE", "LABELS"))  # fmt: skip
-    parser.add_argument("--gate-px", type=float, nargs="+", default=[20.0])
+    parser.add_argument("--gate-px", nargs="+", default=["model"],
+                        help="'model' (the model's measured error) or pixels")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     main(args.model, [tuple(r) for r in args.room], args.threads, args.gate_px)

@@ -119,6 +119,9 @@ PRESETS = {
         n_frames=6, width=320, height=240, subdivisions=2,
     ),
     "default": IndoorRoomsConfig(),
+    # Training data for the keypoint network: many rooms, few frames each (a room's 150
+    # frames of one loop show the same ten objects; new rooms show new ones).
+    "train": IndoorRoomsConfig(n_frames=40),
 }  # fmt: skip
 
 

@@ -38,14 +38,15 @@ def _(mo):
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
     labels_path = mo.ui.text(value="", label="its label dataset", full_width=True)
     model_path = mo.ui.text(value="", label="keypoint model folder", full_width=True)
-    gate = mo.ui.slider(5, 60, step=5, value=20, label="association gate (px)", show_value=True)
+    model_gate = mo.ui.checkbox(value=True, label="association gate from the model's measured error")
+    gate = mo.ui.slider(5, 60, step=5, value=20, label="otherwise this gate (px)", show_value=True)
     ransac = mo.ui.slider(2, 20, step=1, value=8, label="PnP RANSAC threshold (px)", show_value=True)
     mo.vstack([
         mo.md("Leave the paths empty for the generated room and a quickly trained model."),
         mo.hstack([scene_path, labels_path, model_path]),
-        mo.hstack([gate, ransac], justify="start"),
+        mo.hstack([model_gate, gate, ransac], justify="start"),
     ])
-    return gate, labels_path, model_path, ransac, scene_path
+    return gate, labels_path, model_gate, model_path, ransac, scene_path
 
 
 @app.cell
@@ -56,7 +57,7 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
     from workbench.models.keypoint_train import KeypointTrainConfig
     from workbench.models.keypoints import KeypointConfig
     from workbench.pipelines import train
-    from workbench.pipelines.keypoints import load_keypoint_model
+    from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
 
     try:  # bad paths say why here, instead of blanking the cells below
         if scene_path.value.strip():
@@ -69,19 +70,21 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
             labels_dir = root / "labels" / scene.name
         labels = read_label_dataset(labels_dir)
         if model_path.value.strip():
-            model, train_config = load_keypoint_model(Path(model_path.value.strip()))
+            model_dir = Path(model_path.value.strip())
         else:
             small = KeypointConfig(backbone=BackboneConfig(widths=(8, 16, 32, 32), stem_channels=8, pyramid_channels=16), head_channels=32)
             quick = KeypointTrainConfig(keypoints=small, epochs=10, batch_size=6, input_scale=1.0, warmup_steps=10, threads=1)
-            train.main("keypoints", quick, [labels_dir], [], root / "model")
-            model, train_config = load_keypoint_model(root / "model")
+            model_dir = root / "model"
+            train.main("keypoints", quick, [labels_dir], [], model_dir)
+        model, train_config = load_keypoint_model(model_dir)
+        measured_px = measured_point_error(model_dir)
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot read these inputs.** {error}"), kind="danger"))
-    return labels, model, scene, train_config
+    return labels, measured_px, model, scene, train_config
 
 
 @app.cell
-def _(gate, labels, mo, model, ransac, scene, train_config):
+def _(gate, labels, measured_px, mo, model, model_gate, ransac, scene, train_config):
     from workbench.dataio.summary_json import measured
     from workbench.pipelines.localisation import (
         KeypointPredictor,
@@ -92,13 +95,16 @@ def _(gate, labels, mo, model, ransac, scene, train_config):
     from workbench.pose.localize import LocalizeConfig
     from workbench.pose.pnp import PnPConfig
 
-    config = LocalisationConfig(LocalizeConfig(gate.value, PnPConfig(reprojection_px=ransac.value)))
-    result = localize_scene(scene, labels, KeypointPredictor(model, train_config), config, match_px=train_config.match_px)
+    config = LocalisationConfig(LocalizeConfig(None if model_gate.value else gate.value, PnPConfig(reprojection_px=ransac.value)))
+    predictor = KeypointPredictor(model, train_config, gate_px=measured_px)
+    result = localize_scene(scene, labels, predictor, config, match_px=train_config.match_px)
     s = result.summary
     mo.vstack([
         mo.md(f"## Localised {s['n_localised']} of {s['n_frames']} frames: {errors_text(s)}"),
-        mo.md(f"5-px accuracy {measured(s['acc5_mesh'], '.3f')} (mesh vertices), "
-              f"{measured(s['acc5_points'], '.3f')} (9 points); refused: {s['refusals'] or 'none'}"),
+        mo.md(f"Association gate {s['gate_px']:.1f} px ({s['gate_from']}). "
+              f"5-px accuracy {measured(s['acc5_mesh'], '.3f')} (mesh vertices), "
+              f"{measured(s['acc5_points'], '.3f')} (9 points); ADD 10 % {measured(s['add_accuracy'], '.3f')}; "
+              f"corner-order error {measured(s['corner_order_error'], '.3f')}; refused: {s['refusals'] or 'none'}"),
         mo.ui.table(result.poses.drop(columns=["T_world_from_cam"]).round(3).to_dict("records"), selection=None),
     ])
     return (result,)

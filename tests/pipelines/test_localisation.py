@@ -16,7 +16,11 @@ from workbench.cli import main
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.outputs import read_localisation, write_localisation
 from workbench.dataio.scene_folder import read_scene
-from workbench.pipelines.keypoints import label_points, load_keypoint_samples
+from workbench.pipelines.keypoints import (
+    label_points,
+    load_keypoint_samples,
+    measured_point_error,
+)
 from workbench.pipelines.localisation import (
     LocalisationConfig,
     localize_scene,
@@ -74,6 +78,17 @@ def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
     assert refused["status"].str.match("no object predicted|ambiguous").all()
     assert result.summary["acc5_points"] == 1.0 and result.summary["acc5_mesh"] == 1.0
     assert objects["error_mesh_px"].max() < 1e-3 and result.summary["found"] == 1.0
+    # The thesis' other metrics, exact for exact points; per class as over all.
+    assert result.summary["add_accuracy"] == 1.0 and objects["add_fraction"].max() < 1e-6
+    assert result.summary["corner_order_error"] == 0.0
+    assert objects["rotation_error_deg"].max() < 1e-4
+    assert objects["translation_error_cm"].max() < 1e-4
+    per_class = result.summary["per_class"]
+    assert set(per_class) == set(objects["class"])
+    assert sum(c["n_objects"] for c in per_class.values()) == len(objects)
+    assert all(c["add_accuracy"] == 1.0 for c in per_class.values())
+    # An oracle states no measured error: the default gate, and it says so.
+    assert result.summary["gate_px"] == 20.0 and "default" in result.summary["gate_from"]
     kept = result.keypoints[result.keypoints["object_id"] >= 0]
     assert len(kept) >= len(located)
     write_localisation(tmp_path / "out", result_tables(result), result.summary, [scene.root])
@@ -148,3 +163,28 @@ def test_train_and_localize_commands(rooms, capsys):
     err = capsys.readouterr().err
     assert "not a model folder" in err and "labels scene" in err
     assert np.isfinite(json.loads((out / "summary.json").read_text())["n_frames"])
+
+
+def test_the_gate_is_the_models_measured_error_unless_set(rooms, tmp_path):
+    root, scenes, labels = rooms
+    config = tmp_path / "quick.json"
+    config.write_text(json.dumps(QUICK))
+    model = tmp_path / "kp"
+    assert main(["train", "keypoints", str(labels[0]), "--val", str(labels[1]), "--out",
+                 str(model), "--config", str(config), "--quiet"]) == 0  # fmt: skip
+    manifest = json.loads((model / "manifest.json").read_text())
+    # The tiny model's own measurement may find nothing; state one to see it used.
+    manifest["history"][-1]["validation"]["p90_px"] = 12.5
+    (model / "manifest.json").write_text(json.dumps(manifest))
+    assert measured_point_error(model) == 12.5
+    args = ["localisation", str(scenes[1]), "--labels", str(labels[1]), "--model", str(model),
+            "--out", str(tmp_path / "loc"), "--threads", "1", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
+    assert summary["gate_px"] == 12.5 and "validation" in summary["gate_from"]
+    assert main([*args, "--gate-px", "7"]) == 0
+    summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
+    assert summary["gate_px"] == 7.0 and summary["gate_from"] == "config"
+    manifest["history"][-1]["validation"]["p90_px"] = float("nan")
+    (model / "manifest.json").write_text(json.dumps(manifest))
+    assert measured_point_error(model) is None

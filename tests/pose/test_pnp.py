@@ -99,3 +99,27 @@ def test_without_ransac_and_the_object_in_camera_pose(rng):
     corner = 0.5 * boxes[0].size * [-1, -1, -1]
     in_camera = invert_pose(camera.T_world_from_cam) @ np.append(boxes[0].corners()[0], 1.0)
     np.testing.assert_allclose(T @ np.append(corner, 1.0), in_camera, atol=1e-12)
+
+
+def test_the_final_pose_is_least_squares_over_all_its_inliers(rng):
+    """Noisy points and outliers: the pose returned is OpenCV's LM fixed point over exactly
+    the inliers it reports (refining once more over them moves nothing)."""
+    import cv2
+
+    for _ in range(5):
+        boxes, camera = room(rng, 3)
+        keypoints = keypoints_of(boxes, camera) + rng.normal(0, 5.0, (3, 9, 2))
+        keypoints[0, :3] += rng.uniform(30, 60, (3, 2))
+        X = np.concatenate([b.control_points() for b in boxes])
+        uv = keypoints.reshape(-1, 2)
+        result = solve_pnp(X, uv, camera, PnPConfig(iterations=20))
+        assert result.ok
+        T = result.T_cam_from_points
+        rvec, tvec = cv2.Rodrigues(T[:3, :3])[0], T[:3, 3].copy()
+        criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-15)
+        K, dist = camera.intrinsics.K, camera.distortion.coeffs
+        again_r, again_t = cv2.solvePnPRefineLM(
+            X[result.inliers], uv[result.inliers], K, dist, rvec, tvec, criteria
+        )
+        np.testing.assert_allclose(np.ravel(again_t), T[:3, 3], atol=1e-6)
+        np.testing.assert_allclose(np.ravel(again_r), np.ravel(rvec), atol=1e-6)

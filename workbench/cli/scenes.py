@@ -166,7 +166,8 @@ def add_recipe(parser) -> None:
         "--preset",
         choices=("tiny", "default", "train"),
         default="default",
-        help="scene size (train: the harbour's MultiBin training data)",
+        help="scene size (train: training data, many scenes of few frames: the harbour's "
+        "MultiBin crops, the indoor rooms' keypoint network)",
     )
     parser.add_argument("--seed", type=_number(int, minimum=0), default=0, help="random seed")
     parser.add_argument(

@@ -26,6 +26,11 @@ from scipy.optimize import linear_sum_assignment
 
 from workbench.models.augment import AugmentConfig, augment_images
 from workbench.models.data import padded_size, to_batch, to_frame_points
+from workbench.models.keypoint_heatmaps import (
+    KeypointHeatmapNet,
+    decode_keypoint_heatmaps,
+    keypoint_heatmap_loss,
+)
 from workbench.models.keypoints import (
     CENTRE,
     KeypointConfig,
@@ -117,13 +122,32 @@ def augment_keypoint_batch(images, targets, out_size, config: AugmentConfig, gen
 
 def build_keypoint_model(
     config: KeypointTrainConfig, class_names, state: dict | None = None
-) -> KeypointNet:
-    """The network for ``class_names`` with weights seeded from ``config.seed`` (or ``state``)."""
+) -> KeypointHeatmapNet | KeypointNet:
+    """The network of ``config.keypoints.head`` for ``class_names``, with weights seeded
+    from ``config.seed`` (or ``state``)."""
     torch.manual_seed(config.seed)
-    model = KeypointNet(replace(config.keypoints, classes=tuple(class_names)))
+    network = replace(config.keypoints, classes=tuple(class_names))
+    model = KeypointHeatmapNet(network) if network.head == "centernet" else KeypointNet(network)
     if state is not None:
         model.load_state_dict(state)
     return model
+
+
+def network_loss(model, outputs: dict, targets: list[dict]) -> dict:
+    """The loss of the model's head: CenterNet's or the thesis' Eq. 3.3."""
+    if isinstance(model, KeypointHeatmapNet):
+        return keypoint_heatmap_loss(outputs, targets, model.config)
+    return keypoint_loss(outputs, targets, model.config)
+
+
+def decode_network(model, outputs: dict, min_score: float) -> list[list[dict]]:
+    """The decoding of the model's head (points in network pixels)."""
+    if isinstance(model, KeypointHeatmapNet):
+        c = model.config
+        return decode_keypoint_heatmaps(
+            outputs, min_score, refine=c.refine, corner_score=c.corner_score
+        )
+    return decode_keypoint_peaks(outputs, min_score=min_score)
 
 
 def _targets(samples: KeypointSamples, index: list[int]) -> list[dict]:
@@ -142,9 +166,9 @@ def train_keypoints(
     train: KeypointSamples,
     validation: KeypointSamples | None = None,
     resume: dict | None = None,
-    on_epoch: Callable[[EpochReport, KeypointNet, torch.optim.Optimizer], None] | None = None,
+    on_epoch: Callable[[EpochReport, torch.nn.Module, torch.optim.Optimizer], None] | None = None,
     progress: bool = True,
-) -> KeypointNet:
+) -> KeypointHeatmapNet | KeypointNet:
     """Train the keypoint network on ``train``; validate on ``validation`` (5-px accuracy,
     pixel error) after every ``validate_every`` epochs. ``resume``: {"model", "optimizer",
     "epoch"} to go on from. Returns the model in eval mode."""
@@ -166,7 +190,7 @@ def train_keypoints(
             images, targets = augment_keypoint_batch(
                 images, targets, size, config.augment, generator
             )
-        return keypoint_loss(model(images.to(device)), targets, model.config)
+        return network_loss(model, model(images.to(device)), targets)
 
     def validate(report: EpochReport) -> None:
         report.validation = keypoint_accuracy(
@@ -191,7 +215,7 @@ def _describe(report: EpochReport) -> str:
 
 
 def predict_keypoints(
-    model: KeypointNet,
+    model: KeypointHeatmapNet | KeypointNet,
     images: list[np.ndarray],
     frame_sizes,
     min_score: float = 0.1,
@@ -205,7 +229,7 @@ def predict_keypoints(
     with torch.no_grad():
         for start in range(0, len(images), batch_size):
             chunk = images[start : start + batch_size]
-            decoded = decode_keypoint_peaks(model(to_batch(chunk).to(device)), min_score=min_score)
+            decoded = decode_network(model, model(to_batch(chunk).to(device)), min_score)
             for image, size, found in zip(
                 chunk, frame_sizes[start : start + batch_size], decoded, strict=True
             ):
@@ -259,8 +283,9 @@ def keypoint_accuracy(
     predictions: list[list[dict]], samples: KeypointSamples, config: KeypointTrainConfig
 ) -> dict[str, float]:
     """acc5_points (labelled objects whose matched prediction's mean 9-point error is under
-    5 frame pixels; unmatched ones count as failures), mean_px (over the matched), found
-    (matched / labelled) and n_objects."""
+    5 frame pixels; unmatched ones count as failures), mean_px and p90_px (the mean and the
+    90th percentile over the matched; the localisation's association gate), found (matched
+    / labelled) and n_objects."""
     errors, n_objects = [], 0
     for found, points, classes, symmetry, image, size in zip(
         predictions, samples.points, samples.classes, samples.symmetry, samples.images,
@@ -275,6 +300,7 @@ def keypoint_accuracy(
     return {
         "acc5_points": float((errors < 5.0).sum() / n_objects) if n_objects else float("nan"),
         "mean_px": float(errors.mean()) if len(errors) else float("nan"),
+        "p90_px": float(np.percentile(errors, 90)) if len(errors) else float("nan"),
         "found": float(len(errors) / n_objects) if n_objects else float("nan"),
         "n_objects": float(n_objects),
     }

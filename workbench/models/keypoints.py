@@ -38,17 +38,30 @@ from workbench.models.backbone import Backbone, BackboneConfig, conv_bn_relu
 STRIDE = 32
 N_POINTS = 9
 CENTRE = 8  # index of the centre among the 9 control points
+HEADS = ("centernet", "singleshot")
 
 
 @dataclass(frozen=True)
 class KeypointConfig:
-    """The grid network and its loss: classes, the confidence function's sharpness ``alpha``
-    and cut-off ``d_th`` (pixels), the loss weights of Eq. 3.3, and whether the point loss
-    is symmetry-aware."""
+    """The keypoint network and its loss. ``head``: "centernet" (stride 4, the default;
+    ``models.keypoint_heatmaps``) or "singleshot" (the thesis' stride-32 grid, this
+    module). The grid's: the confidence function's sharpness ``alpha`` and cut-off ``d_th``
+    (pixels) and the loss weights of Eq. 3.3. CenterNet's: the Gaussian radius'
+    ``min_overlap``, whether the points are regressed at every cell under the centre's
+    Gaussian (``regression_area``, TTFNet's) or at the centre cell only, the corner
+    heatmaps' loss weight, and whether decoding refines the regressed corners with the
+    corner heatmaps' peaks (``refine``, peaks of at least ``corner_score``). Both: the
+    point loss' weight and whether it is symmetry-aware."""
 
     classes: tuple[str, ...] = ("object",)
+    head: str = "centernet"
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     head_channels: int = 64
+    min_overlap: float = 0.7
+    regression_area: bool = True
+    weight_corner_heatmap: float = 1.0
+    refine: bool = True
+    corner_score: float = 0.1
     alpha: float = 2.0
     d_th: float = 80.0
     weight_points: float = 1.0
@@ -60,6 +73,12 @@ class KeypointConfig:
     def __post_init__(self) -> None:
         if not self.classes:
             raise ValueError("KeypointConfig.classes must name at least one class")
+        if self.head not in HEADS:
+            raise ValueError(f"KeypointConfig.head must be one of {HEADS}, got {self.head!r}")
+        if not 0 < self.min_overlap < 1 or not 0 <= self.corner_score < 1:
+            raise ValueError(
+                "KeypointConfig: min_overlap must be in (0, 1), corner_score in [0, 1)"
+            )
         if not self.alpha > 0 or not self.d_th > 0:
             raise ValueError(
                 f"KeypointConfig: alpha and d_th must be > 0, got {self.alpha}, {self.d_th}"

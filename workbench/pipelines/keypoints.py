@@ -24,7 +24,9 @@ from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path
 from workbench.dataio.images import read_color
 from workbench.dataio.label_dataset import read_label_dataset
+from workbench.dataio.models import read_model_manifest
 from workbench.models.data import resize_for_network, to_network_points
+from workbench.models.keypoint_heatmaps import KeypointHeatmapNet
 from workbench.models.keypoint_train import (
     KeypointSamples,
     KeypointTrainConfig,
@@ -132,9 +134,21 @@ KEYPOINTS = TrainingTask(
 )  # fmt: skip
 
 
+def measured_point_error(model_dir: Path) -> float | None:
+    """The keypoint model's measured 9-point error (frame pixels) that the localisation
+    uses as its association gate: the 90th percentile over the validation objects of its
+    last validated epoch (``p90_px`` in the manifest's history); None when the model was
+    trained without validation."""
+    for entry in reversed(read_model_manifest(model_dir).get("history", [])):
+        value = (entry.get("validation") or {}).get("p90_px")
+        if value is not None and np.isfinite(value) and value > 0:
+            return float(value)
+    return None
+
+
 def load_keypoint_model(
     model_dir: Path, device: str = "cpu", threads: int = 2
-) -> tuple[KeypointNet, KeypointTrainConfig]:
+) -> tuple[KeypointHeatmapNet | KeypointNet, KeypointTrainConfig]:
     """The trained keypoint network in ``model_dir`` (safetensors, no pickle), in eval mode
     on ``device``, and its training config."""
     weights, manifest, config = read_task_model(

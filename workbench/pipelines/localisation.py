@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from workbench.box_table import boxes_from_table
+from workbench.boxes import symmetric_orders as box_symmetric_orders
 from workbench.camera import project
 from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.errors import DataFormatError
@@ -37,6 +38,14 @@ from workbench.dataio.label_dataset import LabelDataset, read_label_dataset
 from workbench.dataio.outputs import write_localisation
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.summary_json import measured
+from workbench.evaluate.object_pose import (
+    ADD_FRACTION,
+    add_error,
+    add_s_error,
+    corner_order_error,
+    object_diameter,
+    object_pose_errors,
+)
 from workbench.evaluate.poses import rotation_angle_deg
 from workbench.models.data import resize_for_network
 from workbench.models.keypoint_train import (
@@ -50,11 +59,12 @@ from workbench.pipelines.keypoints import (
     POINT_COLUMNS,
     label_points,
     load_keypoint_model,
+    measured_point_error,
     object_symmetry,
 )
 from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
 from workbench.pipelines.sources import DetectionSource
-from workbench.pose.localize import LocalizeConfig, localize_from_objects
+from workbench.pose.localize import DEFAULT_GATE_PX, LocalizeConfig, localize_from_objects
 from workbench.pose.pnp import PnPConfig, solve_pnp
 from workbench.structs import Camera, Scene
 from workbench.transforms import invert_pose
@@ -112,30 +122,58 @@ def reprojection_error(vertices: np.ndarray, camera: Camera, T_estimated: np.nda
     return float(np.linalg.norm(a[both] - b[both], axis=1).mean()) if both.any() else np.nan
 
 
-def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, match_px: float):
-    """Per labelled object of the frame: matched prediction, 9-point and mesh errors."""
+def _object_pose(box, points: np.ndarray, labelled: np.ndarray, symmetry: str, camera: Camera):
+    """The camera's T_cam_from_world from one object's predicted points (9, 2) alone (EPnP +
+    LM), in the box's equivalent corner order closest to the labelled points (a symmetric
+    box fits several camera poses exactly; the labels say which is the stored one); None
+    when PnP gives no pose."""
+    orders = box_symmetric_orders(symmetry)
+    distance = np.linalg.norm(points[None] - labelled[orders], axis=-1).mean(axis=1)
+    order = orders[int(np.argmin(distance))]
+    single = PnPConfig(min_points=6, ransac=False, min_inliers=4)
+    pose = solve_pnp(box.control_points()[order], points, camera, single)
+    return pose.T_cam_from_points if pose.ok else None
+
+
+def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameters, match_px):
+    """Per labelled object of the frame: matched prediction, its 9-point error and corner
+    order, and the metrics of the pose from that object alone (mesh reprojection, ADD or
+    ADD-S, rotation and translation)."""
     points, ids, names = label_points(labels.frame_labels, frame.frame_id)
     classes = np.array(names)
     found_classes = [d["class_name"] for d in found]
     keyed = [{"class": found_classes[j], "points": d["points"]} for j, d in enumerate(found)]
     pairs = dict(match_objects(keyed, points, classes, match_px))
-    single = PnPConfig(min_points=6, ransac=False, min_inliers=4)
+    T_true = invert_pose(frame.camera.T_world_from_cam)
     rows = []
     for t, object_id in enumerate(ids):
         sym = symmetry.get(int(object_id), "none")
-        row = {"frame_id": frame.frame_id, "object_id": int(object_id), "class": names[t],
-               "symmetry": sym, "pred_id": -1, "error_points_px": np.nan, "error_mesh_px": np.nan}  # fmt: skip
+        row = dict.fromkeys(OBJECT_COLUMNS, np.nan)
+        row.update(frame_id=frame.frame_id, object_id=int(object_id), symmetry=sym, pred_id=-1)
+        row["class"] = names[t]
         if t in pairs:
             prediction = found[pairs[t]]
             row["pred_id"] = prediction["pred_id"]
             row["error_points_px"] = symmetric_point_error(prediction["points"], points[t], sym)
+            row["corner_order_error"] = corner_order_error(prediction["points"], points[t], sym)
             box = boxes_by_id.get(int(object_id))
-            if box is not None and int(object_id) in vertices:
-                pose = solve_pnp(box.control_points(), prediction["points"], frame.camera, single)
-                if pose.ok:
-                    row["error_mesh_px"] = reprojection_error(
-                        vertices[int(object_id)], frame.camera, invert_pose(pose.T_cam_from_points)
+            mesh = vertices.get(int(object_id))
+            T = (
+                None
+                if box is None
+                else _object_pose(box, prediction["points"], points[t], sym, frame.camera)
+            )
+            if T is not None:
+                row["rotation_error_deg"], translation = object_pose_errors(T_true, T, box.center)
+                row["translation_error_cm"] = 100.0 * translation
+                if mesh is not None and len(mesh):
+                    row["error_mesh_px"] = reprojection_error(mesh, frame.camera, invert_pose(T))
+                    add = (
+                        add_error(mesh, T_true, T)
+                        if sym == "none"
+                        else add_s_error(mesh, T_true, T)
                     )
+                    row["add_fraction"] = add / max(diameters[int(object_id)], 1e-12)
         rows.append(row)
     return rows
 
@@ -143,10 +181,14 @@ def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, match_px
 class KeypointPredictor:
     """The trained network as the localisation's predictor: ``predictor(frames, images)``
     gives, per frame image (H, W, 3) uint8, the decoded objects (class index, score, points
-    (9, 2) frame pixels), resized and batched as in training."""
+    (9, 2) frame pixels), resized and batched as in training. ``gate_px``: its measured
+    9-point error (``pipelines.keypoints.measured_point_error``), the association's gate."""
 
-    def __init__(self, model, train_config: KeypointTrainConfig, min_score: float | None = None):
-        self.model, self.train_config = model, train_config
+    def __init__(
+        self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
+        gate_px: float | None = None,
+    ):  # fmt: skip
+        self.model, self.train_config, self.gate_px = model, train_config, gate_px
         self.class_names = tuple(model.config.classes)
         self.min_score = train_config.min_score if min_score is None else min_score
 
@@ -169,6 +211,10 @@ def localize_scene(
     measure against the scene's stored poses and the labels (a prediction matches a label
     within ``match_px`` of its centre). ``progress(frame)`` after each frame."""
     config = config or LocalisationConfig()
+    gate_px, gate_from = association_gate(
+        config.localize.gate_px, getattr(predictor, "gate_px", None)
+    )
+    localize_config = replace(config.localize, gate_px=gate_px)
     class_names = tuple(predictor.class_names)
     kept = labels.objects[labels.objects["kept"]].sort_values("object_id")
     boxes = boxes_from_table(kept, "objects.parquet")
@@ -178,6 +224,7 @@ def localize_scene(
     box_classes = np.array([index.get(c, -1) for c in kept["class"]], np.int64)
     box_symmetry = [symmetry[int(i)] for i in kept["object_id"]]
     vertices = object_vertices(scene, kept["object_id"].tolist(), config.max_mesh_vertices)
+    diameters = {k: object_diameter(v) for k, v in vertices.items() if len(v)}
     frames = [f for f in scene.frames if f.valid and f.color_path]
     seconds = {"read": 0.0, "network": 0.0, "pnp": 0.0, "evaluate": 0.0}
     keypoint_rows, pose_rows, object_rows = [], [], []
@@ -196,7 +243,7 @@ def localize_scene(
             points = np.array([d["points"] for d in found]).reshape(-1, 9, 2)
             classes = np.array([d["class"] for d in found], np.int64)
             located = localize_from_objects(
-                points, classes, boxes, box_classes, box_symmetry, frame.camera, config.localize
+                points, classes, boxes, box_classes, box_symmetry, frame.camera, localize_config
             )
             t4 = time.perf_counter()
             for k, d in enumerate(found):
@@ -210,7 +257,7 @@ def localize_scene(
                 next_id += 1
             pose_rows.append(_pose_row(frame, located.pose))
             object_rows += _object_rows(
-                frame, found, labels, boxes_by_id, symmetry, vertices, match_px
+                frame, found, labels, boxes_by_id, symmetry, vertices, diameters, match_px
             )
             seconds["pnp"] += t4 - t3
             seconds["evaluate"] += time.perf_counter() - t4
@@ -221,13 +268,25 @@ def localize_scene(
     )  # fmt: skip
     poses = pd.DataFrame(pose_rows, columns=POSE_COLUMNS)
     objects = pd.DataFrame(object_rows, columns=OBJECT_COLUMNS)
-    return LocalisationResult(keypoints, poses, objects, summarize(poses, objects), seconds)
+    summary = {**summarize(poses, objects), "gate_px": gate_px, "gate_from": gate_from}
+    return LocalisationResult(keypoints, poses, objects, summary, seconds)
+
+
+def association_gate(configured: float | None, measured: float | None) -> tuple[float, str]:
+    """The association gate (pixels) and where it comes from: the config's when set, else
+    the predictor's measured 9-point error, else ``DEFAULT_GATE_PX``."""
+    if configured is not None:
+        return float(configured), "config"
+    if measured is not None:
+        return float(measured), "the model's validation error (90th percentile)"
+    return DEFAULT_GATE_PX, "default (the predictor states no measured error)"
 
 
 POSE_COLUMNS = ["frame_id", "T_world_from_cam", "n_objects", "n_points", "n_inliers", "status",
                 "error_px", "rotation_error_deg", "translation_error_cm"]  # fmt: skip
 OBJECT_COLUMNS = ["frame_id", "object_id", "class", "symmetry", "pred_id", "error_points_px",
-                  "error_mesh_px"]  # fmt: skip
+                  "error_mesh_px", "add_fraction", "corner_order_error", "rotation_error_deg",
+                  "translation_error_cm"]  # fmt: skip
 
 
 def _pose_row(frame, pose) -> tuple:
@@ -242,28 +301,50 @@ def _pose_row(frame, pose) -> tuple:
             pose.error_px, rotation, translation)  # fmt: skip
 
 
-def summarize(poses: pd.DataFrame, objects: pd.DataFrame) -> dict:
-    """Frames localised, median camera errors, the thesis' 5-px accuracies (mesh vertices
-    and 9 points; failures included) and mean 9-point error over the matched objects."""
-    located = poses[poses["status"] == ""]
+def object_summary(objects: pd.DataFrame) -> dict:
+    """The thesis' per-object metrics over labelled objects (unmatched ones and refused
+    poses count as failures in the accuracies): 5-px accuracies of the mesh vertices and of
+    the 9 points, ADD (ADD-S for symmetric objects) under 10 % of the diameter, the mean
+    9-point error and corner-order error and the median rotation / translation errors over
+    the matched."""
     n = len(objects)
 
-    def share(column: str) -> float:
-        return float((objects[column] < ACCURATE_PX).sum() / n) if n else float("nan")
+    def share(column: str, limit: float) -> float:
+        return float((objects[column] < limit).sum() / n) if n else float("nan")
+
+    def statistic(column: str, how: str) -> float:
+        values = objects[column].dropna()
+        return float(getattr(values, how)()) if len(values) else float("nan")
+
+    return {
+        "n_objects": n,
+        "found": float((objects["pred_id"] >= 0).sum() / n) if n else float("nan"),
+        "acc5_mesh": share("error_mesh_px", ACCURATE_PX),
+        "acc5_points": share("error_points_px", ACCURATE_PX),
+        "add_accuracy": share("add_fraction", ADD_FRACTION),
+        "mean_points_px": statistic("error_points_px", "mean"),
+        "corner_order_error": statistic("corner_order_error", "mean"),
+        "median_object_rotation_deg": statistic("rotation_error_deg", "median"),
+        "median_object_translation_cm": statistic("translation_error_cm", "median"),
+    }
+
+
+def summarize(poses: pd.DataFrame, objects: pd.DataFrame) -> dict:
+    """Frames localised, median camera errors and the refusals' reasons, the object metrics
+    of ``object_summary`` over all objects and per class ("per_class")."""
+    located = poses[poses["status"] == ""]
 
     def median(column: str) -> float:
         return float(located[column].median()) if len(located) else float("nan")
 
+    per_class = {str(c): object_summary(rows) for c, rows in objects.groupby("class", sort=True)}
     return {
         "n_frames": len(poses),
         "n_localised": len(located),
         "median_rotation_error_deg": median("rotation_error_deg"),
         "median_translation_error_cm": median("translation_error_cm"),
-        "n_objects": n,
-        "found": float((objects["pred_id"] >= 0).sum() / n) if n else float("nan"),
-        "acc5_mesh": share("error_mesh_px"),
-        "acc5_points": share("error_points_px"),
-        "mean_points_px": float(objects["error_points_px"].mean()) if n else float("nan"),
+        **object_summary(objects),
+        "per_class": per_class,
         "refusals": poses.loc[poses["status"] != "", "status"]
         .str.replace(r" \(.*\)$", "", regex=True)
         .value_counts()
@@ -320,7 +401,9 @@ def main(
         raise DataFormatError(labels_dir, f"labels scene {labelled.name!r}, not {scene.name!r}")
     labels = read_label_dataset(labels_dir)
     model, train_config = load_keypoint_model(source.model, source.device, source.threads)
-    predictor = KeypointPredictor(model, train_config, source.score_threshold)
+    predictor = KeypointPredictor(
+        model, train_config, source.score_threshold, measured_point_error(source.model)
+    )
     frames = [f for f in scene.frames if f.valid and f.color_path]
     bar = frames_progress(lambda frame: None, len(frames), "localize", progress.bars)
     with progress.step(f"localising {len(frames)} frames of {scene.name}"):

@@ -38,19 +38,22 @@ NO_OBJECT_POSE = "no single object gives a pose"
 AMBIGUOUS = "ambiguous"
 
 # The label stage's symmetry names -> the keypoint network's.
+DEFAULT_GATE_PX = 20.0  # for predictors that state no measured error (an oracle, old models)
+
 LABEL_SYMMETRY = {"1": "none", "2": "2-fold", "4": "4-fold", "continuous": "continuous"}
 
 
 @dataclass(frozen=True)
 class LocalizeConfig:
     """``gate_px``: a prediction agrees with a pose when its 9 points lie, on average, this
-    close to a box's projection; ``pnp``: the final PnP's settings."""
+    close to a box's projection (None: the predictor's measured error, ``DEFAULT_GATE_PX``
+    when it states none); ``pnp``: the final PnP's settings."""
 
-    gate_px: float = 20.0
+    gate_px: float | None = None
     pnp: PnPConfig = field(default_factory=PnPConfig)
 
     def __post_init__(self) -> None:
-        if not self.gate_px > 0:
+        if self.gate_px is not None and not self.gate_px > 0:
             raise ValueError(f"LocalizeConfig.gate_px must be > 0, got {self.gate_px}")
 
 
@@ -150,6 +153,7 @@ def localize_from_objects(
     indices ``classes`` (K,)) and the scene's boxes (their classes (M,) and symmetries, the
     names of ``models.keypoints.SYMMETRIES``)."""
     config = config or LocalizeConfig()
+    gate_px = DEFAULT_GATE_PX if config.gate_px is None else config.gate_px
     keypoints = np.asarray(keypoints, np.float64).reshape(-1, 9, 2)
     classes = np.asarray(classes, np.int64).reshape(-1)
     box_classes = np.asarray(box_classes, np.int64).reshape(-1)
@@ -170,7 +174,7 @@ def localize_from_objects(
             T = invert_pose(result.T_cam_from_points)
             index, orders, cost = associate(
                 keypoints, classes, _project_points(world, T, camera), box_classes, box_symmetry,
-                config.gate_px,
+                gate_px,
             )  # fmt: skip
             key = tuple((int(i), tuple(o)) for i, o in zip(index, orders, strict=True) if i >= 0)
             hypotheses.append((int((index >= 0).sum()), -cost, key, index, orders))
@@ -188,7 +192,7 @@ def localize_from_objects(
         # Once more under the pose of all associated objects: it may admit more of them.
         again, again_orders, _ = associate(
             keypoints, classes, _project_points(world, pose.T_world_from_cam, camera),
-            box_classes, box_symmetry, config.gate_px,
+            box_classes, box_symmetry, gate_px,
         )  # fmt: skip
         if (again >= 0).sum() > (index >= 0).sum():
             refined = _final_pose(keypoints, again, again_orders, boxes, camera, config)
