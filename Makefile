@@ -115,18 +115,24 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_$$*) $$(VAL_$$*
 	$(VENV)/bin/workbench train detector $(TRAIN_$*) --val $(VAL_$*) --out $(MODELS_DIR)/$* \
 		--epochs $(EPOCHS_$*) --record recordings/train_$*.rrd
 
-# The default keypoint network (the localisation thesis): the label datasets of eight indoor
-# rooms (seeds 0, 1, 4-9), validated on seed 2; seed 3 stays unseen for the README's table.
-# About 45 minutes on 2 cores.
-KEYPOINT_SEEDS := 0 1 4 5 6 7 8 9
-KEYPOINT_SCENES := $(foreach s,$(KEYPOINT_SEEDS) 2 3,$(DATA)/scenes/indoor_rooms_s$(s))
-keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_SCENES))
-	$(VENV)/bin/workbench labels $(KEYPOINT_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
+# The default keypoint network (the localisation thesis): the label datasets of forty indoor
+# rooms of the `train` preset (seeds 10-49, 40 frames each: new rooms show new objects, a
+# room's loop shows the same ten), validated on the default room of seed 2; seed 3 stays
+# unseen for the docs' table. About 45 minutes on 2 cores (its scenes and labels: 8 more).
+KEYPOINT_TRAIN_SCENES := $(foreach s,$(shell seq 10 49),$(DATA)/scenes/indoor_rooms_train_s$(s))
+KEYPOINT_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_s2 $(DATA)/scenes/indoor_rooms_s3
+$(DATA)/scenes/indoor_rooms_train_s%/scene.json: | setup
+	$(VENV)/bin/workbench recipe indoor_rooms --preset train --seed $* --out $(DATA)/scenes/indoor_rooms_train_s$* --quiet
+.PRECIOUS: $(DATA)/scenes/indoor_rooms_train_s%/scene.json
+keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES))
+	@echo "labelling the keypoint network's $(words $(KEYPOINT_TRAIN_SCENES)) training rooms and 2 evaluation rooms (a few minutes)"
+	$(VENV)/bin/workbench labels $(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
 
 $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	@mkdir -p recordings
-	$(VENV)/bin/workbench train keypoints $(foreach s,$(KEYPOINT_SEEDS),$(DATA)/labels/indoor_rooms_default_s$(s)) \
-		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 16 \
+	@echo "training the keypoint network on 1,600 frames (about 45 minutes on 2 cores)"
+	$(VENV)/bin/workbench train keypoints $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
+		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 30 \
 		--record recordings/train_indoor_keypoints.rrd
 
 models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \

@@ -45,6 +45,7 @@ from data_recipes.common import (
     truth_table,
     write_frame_images,
 )
+from data_recipes.indoor_views import clutter_boxes, frame_lighting, object_views
 from workbench.boxes import rotated_rectangle_intersection_area
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
@@ -98,6 +99,21 @@ class IndoorRoomsConfig:
     )
     degradations: IndoorDegradations = IndoorDegradations()
     progress: bool = True
+    # The thesis' single-object renders (SIXD-like) switch these on: "object" views look at
+    # a random object from a random side, height and distance, off the image centre; walls,
+    # floor and furniture get random colours; each frame a random light; unlabelled
+    # clutter boxes stand on the floor.
+    views: str = "loop"  # "loop": the hand-held loop; "object": random views of the objects
+    against_wall: float = 0.8  # probability that a cabinet, bed or couch stands at a wall
+    clutter: int = 0
+    random_appearance: bool = False
+    random_lighting: bool = False
+
+    def __post_init__(self) -> None:
+        if self.views not in ("loop", "object"):
+            raise ValueError(f"views must be 'loop' or 'object', got {self.views!r}")
+        if not 0 <= self.against_wall <= 1 or self.clutter < 0:
+            raise ValueError("against_wall must be in [0, 1] and clutter >= 0")
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -122,6 +138,13 @@ PRESETS = {
     # Training data for the keypoint network: many rooms, few frames each (a room's 150
     # frames of one loop show the same ten objects; new rooms show new ones).
     "train": IndoorRoomsConfig(n_frames=40),
+    # The thesis' own setting (its section 5.1): one couch (its sofa) in random views, random
+    # colours and light, clutter around it; a clean reconstruction, as a known mesh.
+    "single": IndoorRoomsConfig(
+        room_size=(12.0, 12.0), counts={"couch": 1}, n_frames=40, views="object",
+        against_wall=0.0, clutter=8, random_appearance=True, random_lighting=True,
+        degradations=IndoorDegradations().off(),
+    ),
 }  # fmt: skip
 
 
@@ -233,7 +256,7 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
     ]
     for kind in order:
         size = np.array([rng.uniform(*r) for r in SIZE_RANGES[kind]])
-        against_wall = kind in ("cabinet", "bed", "couch") and rng.random() < 0.8
+        against_wall = kind in ("cabinet", "bed", "couch") and rng.random() < config.against_wall
         for _attempt in range(200):
             if against_wall:
                 wall = int(rng.integers(4))
@@ -288,10 +311,15 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
 def build_scene(config: IndoorRoomsConfig):
     """Clean mesh (as MeshBuilder arrays), the degraded reconstruction and the truth boxes."""
     rng = np.random.default_rng(config.seed)
+    # The single-object setting's random draws come from their own stream, so the default
+    # rooms stay byte-identical.
+    look = np.random.default_rng([config.seed, 3])
     palette = class_palette(len(CLASSES))
     builder = MeshBuilder()
     for part, tag in _room_parts(config):
         albedo = (0.55, 0.5, 0.45) if tag == "floor" else (0.8, 0.8, 0.78)
+        if config.random_appearance:
+            albedo = look.uniform(0.15, 0.9, 3)
         builder.add(part, -1, -1, albedo, tag)
     deg = config.degradations
     objects = _place_objects(config, rng)
@@ -304,6 +332,8 @@ def build_scene(config: IndoorRoomsConfig):
         R = rotation_z(obj["yaw"])
         t = np.array([obj["center"][0], obj["center"][1], 0.0])
         albedo = np.clip(palette[class_id] * rng.uniform(0.8, 1.15), 0, 1)
+        if config.random_appearance:
+            albedo = look.uniform(0.1, 0.95, 3)
         local_all = []
         for vertices, faces, tag in parts:
             if extra_levels:
@@ -323,6 +353,8 @@ def build_scene(config: IndoorRoomsConfig):
         rows.append(
             {"shape": shape, "symmetry": str(symmetry), "against_wall": obj["against_wall"]}
         )
+    for part, albedo in clutter_boxes(config, objects, look):
+        builder.add(part, -1, -1, albedo, "clutter")
     clean = builder.build()
     truth = truth_table(
         config.name, truth_boxes, list(range(len(objects))), [o["kind"] for o in objects],
@@ -418,9 +450,13 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     intrinsics = config.intrinsics
     path_rng = np.random.default_rng([config.seed, 1])
     noise_rng = np.random.default_rng([config.seed, 2])
-    poses = camera_path(config, path_rng)
+    if config.views == "object":
+        poses = object_views(config, truth, path_rng)
+    else:
+        poses = camera_path(config, path_rng)
     deg = config.degradations
     shading = ShadingConfig(background=(0.0, 0.0, 0.0))
+    light_rng = np.random.default_rng([config.seed, 4])
     del rng
     with atomic_directory(out_dir, "scene") as tmp:
         frames = []
@@ -428,7 +464,7 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
             range(len(poses)), len(poses), f"{config.name}: rendering", config.progress
         ):
             camera = Camera(intrinsics, Distortion(), poses[i])
-            frame = renderer.render(camera, noise_rng, shading)
+            frame = renderer.render(camera, noise_rng, frame_lighting(shading, config, light_rng))
             rel = write_frame_images(tmp, i, frame.rgb, frame.depth, frame.instance_id)
             stored = poses[i]
             if deg.pose_noise.active:

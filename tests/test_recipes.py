@@ -13,7 +13,7 @@ from data_recipes import harbour, indoor_rooms, reef_survey, worksite_rgbd
 from data_recipes.common import Degradation
 from workbench.box_table import boxes_from_table
 from workbench.dataio.frame_images import frame_image_path
-from workbench.dataio.images import read_depth, read_instance
+from workbench.dataio.images import read_color, read_depth, read_instance
 from workbench.dataio.scene_folder import read_scene
 
 
@@ -120,6 +120,37 @@ def test_indoor_degradations_are_switchable():
     )
     clean_n, degraded_n, _ = indoor_rooms.build_scene(noise)
     assert 0.005 < np.std(degraded_n["vertices"] - clean_n["vertices"]) < 0.015
+
+
+def test_indoor_single_object_setting(tmp_path):
+    """The thesis' SIXD-like renders: one couch seen from a random side in every frame,
+    anywhere in the image, with unlabelled clutter and random light; the default rooms'
+    draws are untouched by the new options."""
+    from workbench.camera import project
+
+    config = replace(indoor_rooms.PRESETS["single"], n_frames=8, width=160, height=120,
+                     subdivisions=1, progress=False)  # fmt: skip
+    clean, _, truth = indoor_rooms.build_scene(config)
+    assert list(truth["class"]) == ["couch"] and not truth["against_wall"].iloc[0]
+    assert (clean["face_instance"] < 0).sum() > 0  # room and clutter, unlabelled
+    scene = read_scene(indoor_rooms.main(config, tmp_path / "single"))
+    centre = truth[["cx", "cy", "cz"]].to_numpy()
+    seen, offsets = [], []
+    for frame in scene.frames:
+        uv, valid = project(frame.camera, centre)
+        seen.append(bool(valid[0]))
+        offsets.append(np.linalg.norm(uv[0] - [79.5, 59.5]))
+        distance = np.linalg.norm(frame.camera.center - centre[0])
+        assert 2.0 < distance < 6.0
+    assert all(seen) and max(offsets) > 5.0  # always in front, not always at the centre
+    images = [read_color(frame_image_path(scene, f, "color")) for f in scene.frames[:2]]
+    assert not np.array_equal(images[0].mean(axis=(0, 1)), images[1].mean(axis=(0, 1)))
+    default = indoor_rooms.PRESETS["tiny"]
+    _, _, base = indoor_rooms.build_scene(default)
+    _, _, same = indoor_rooms.build_scene(replace(default, random_lighting=True))
+    assert base.equals(same)
+    with pytest.raises(ValueError, match="views must be"):
+        replace(default, views="orbit")
 
 
 def test_reef_frames_are_a_distorted_stereo_pair(tmp_path):

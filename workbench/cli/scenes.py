@@ -164,10 +164,11 @@ def add_recipe(parser) -> None:
     parser.add_argument("name", choices=("indoor_rooms", "reef_survey", "worksite_rgbd", "harbour"))
     parser.add_argument(
         "--preset",
-        choices=("tiny", "default", "train"),
+        choices=("tiny", "default", "train", "single"),
         default="default",
         help="scene size (train: training data, many scenes of few frames: the harbour's "
-        "MultiBin crops, the indoor rooms' keypoint network)",
+        "MultiBin crops, the indoor rooms' keypoint network; single: the indoor rooms' "
+        "single-object setting, the localisation thesis' SIXD-like renders)",
     )
     parser.add_argument("--seed", type=_number(int, minimum=0), default=0, help="random seed")
     parser.add_argument(
