@@ -188,3 +188,18 @@ def test_the_gate_is_the_models_measured_error_unless_set(rooms, tmp_path):
     manifest["history"][-1]["validation"]["p90_px"] = float("nan")
     (model / "manifest.json").write_text(json.dumps(manifest))
     assert measured_point_error(model) is None
+
+
+def test_a_label_manifest_whose_scene_is_gone_is_named(rooms, tmp_path, capsys):
+    import shutil
+
+    _, _, labels = rooms
+    copy = tmp_path / "labels"
+    shutil.copytree(labels[0], copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["scene_dir"] = str(tmp_path / "moved_away")
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    assert main(["train", "keypoints", str(copy), "--out", str(tmp_path / "kp"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "manifest.json" in err and "scene_dir" in err and "moved_away" in err
+    assert len(err.strip().splitlines()) == 1

@@ -41,7 +41,9 @@ def cmd_localisation(args: argparse.Namespace) -> int:
     print(
         f"objects: 5-px accuracy {measured(s['acc5_mesh'], '.3f')} (mesh vertices), "
         f"{measured(s['acc5_points'], '.3f')} (9 points), mean 9-point error "
-        f"{measured(s['mean_points_px'], '.2f', ' px')}, found {measured(s['found'], '.3f')}"
+        f"{measured(s['mean_points_px'], '.2f', ' px')}, ADD 10 % {measured(s['add_accuracy'], '.3f')}, "
+        f"corner-order error {measured(s['corner_order_error'], '.3f')}, found "
+        f"{measured(s['found'], '.3f')}; association gate {s['gate_px']:.1f} px ({s['gate_from']})"
     )
     if s["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in s["refusals"].items()))
@@ -74,8 +76,9 @@ def add_localisation(parser) -> None:
         return config_default("workbench.pipelines.localisation", "LocalisationConfig", field)
 
     parser.add_argument("--gate-px", type=POSITIVE, default=None,
-                    help="mean distance of a prediction to a box's projection to associate it"
-                    + default("localize.gate_px"))  # fmt: skip
+                    help="mean distance of a prediction to a box's projection to associate it "
+                    "(default: the model's measured validation error, its 90th percentile; "
+                    "20 for a model trained without validation)")  # fmt: skip
     parser.add_argument("--ransac-px", type=POSITIVE, default=None,
                     help="PnP RANSAC threshold" + default("localize.pnp.reprojection_px"))  # fmt: skip
     add_config_option(parser, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")

@@ -68,7 +68,14 @@ def labelled_scene(folder: Path) -> Scene:
         raise DataFormatError(folder / "manifest.json", "no scene_dir: cannot find the images", key="scene_dir")  # fmt: skip
     # The manifest names the scene folder the labels were made from (the workbench wrote
     # it); it must still be that scene, so a moved or replaced folder is not read instead.
-    scene = read_scene(manifest["scene_dir"])
+    try:
+        scene = read_scene(manifest["scene_dir"])
+    except (DataFormatError, OSError) as error:
+        raise DataFormatError(
+            folder / "manifest.json",
+            f"scene_dir {manifest['scene_dir']!r} cannot be read as the labelled scene: {error}",
+            key="scene_dir",
+        ) from error
     if scene.name != manifest.get("scene"):
         raise DataFormatError(
             folder / "manifest.json",
