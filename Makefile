@@ -132,7 +132,7 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	@mkdir -p recordings
 	@echo "training the keypoint network on 1,600 frames (about 45 minutes on 2 cores)"
 	$(VENV)/bin/workbench train keypoints $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
-		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 30 \
+		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 \
 		--record recordings/train_indoor_keypoints.rrd
 
 models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \

@@ -1,13 +1,14 @@
 """The 9-keypoint network at stride 4, in CenterNet's keypoint design (Zhou et al.,
 "Objects as Points", 2019, section 4 "human pose"): a heatmap of object centres per class,
-the 8 box corners regressed as offsets from the centre, and class-agnostic corner heatmaps
-whose peaks refine the regressed corners to a pixel.
+the 8 box corners regressed as vectors from the centre's cell, and class-agnostic corner
+heatmaps whose peaks can refine the regressed corners to a pixel (``refine``; trained
+always, off at decoding by default since on the validation room it moved corners to the
+wrong peaks more often than to the right ones).
 
 Why this beside the thesis' grid (``models.keypoints``, the ``singleshot`` head): the grid
 regresses every point from a 32-pixel cell, and one object per cell; at stride 4 the
-centre is found to a quarter of a cell by its peak and sub-cell offset, and a corner that
-the image shows (a table's top, a cabinet's edge) is found by its own peak rather than by
-regression alone.
+centre is found to a quarter of a cell by its peak and sub-cell offset, and every cell
+near an object's centre learns its points (the area regression below).
 
 The object's centre is its 3D box centre's projection (control point 8, as the thesis), so
 every labelled object has one, and an object whose centre lies just outside the image is
@@ -257,7 +258,7 @@ def _peaks(heat: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def decode_keypoint_heatmaps(
-    outputs: dict, min_score: float = 0.1, max_per_class: int = 8, refine: bool = True,
+    outputs: dict, min_score: float = 0.1, max_per_class: int = 8, refine: bool = False,
     corner_score: float = 0.1, stride: int = STRIDE,
 ) -> list[list[dict]]:  # fmt: skip
     """Per image: every centre peak of at least ``min_score`` (at most ``max_per_class`` per

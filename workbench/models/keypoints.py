@@ -60,7 +60,7 @@ class KeypointConfig:
     min_overlap: float = 0.7
     regression_area: bool = True
     weight_corner_heatmap: float = 1.0
-    refine: bool = True
+    refine: bool = False  # measured: it lowers the validation room's 9-point accuracy
     corner_score: float = 0.1
     alpha: float = 2.0
     d_th: float = 80.0
