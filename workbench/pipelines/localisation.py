@@ -135,6 +135,21 @@ def _object_pose(box, points: np.ndarray, labelled: np.ndarray, symmetry: str, c
     return pose.T_cam_from_points if pose.ok else None
 
 
+def _pose_metrics(T, T_true, box, mesh, diameter, symmetry: str, camera: Camera) -> dict:
+    """The metrics of an object's pose T (T_cam_from_world from its points alone; None when
+    PnP gave none) against the stored T_true: rotation and translation, and with its mesh
+    vertices the mesh reprojection error and ADD (ADD-S when symmetric) over the diameter."""
+    if T is None:
+        return {}
+    rotation, translation = object_pose_errors(T_true, T, box.center)
+    out = {"rotation_error_deg": rotation, "translation_error_cm": 100.0 * translation}
+    if len(mesh):
+        out["error_mesh_px"] = reprojection_error(mesh, camera, invert_pose(T))
+        add = add_error(mesh, T_true, T) if symmetry == "none" else add_s_error(mesh, T_true, T)
+        out["add_fraction"] = add / max(diameter, 1e-12)
+    return out
+
+
 def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameters, match_px):
     """Per labelled object of the frame: matched prediction, its 9-point error and corner
     order, and the metrics of the pose from that object alone (mesh reprojection, ADD or
@@ -157,23 +172,11 @@ def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameter
             row["error_points_px"] = symmetric_point_error(prediction["points"], points[t], sym)
             row["corner_order_error"] = corner_order_error(prediction["points"], points[t], sym)
             box = boxes_by_id.get(int(object_id))
-            mesh = vertices.get(int(object_id))
-            T = (
-                None
-                if box is None
-                else _object_pose(box, prediction["points"], points[t], sym, frame.camera)
-            )
-            if T is not None:
-                row["rotation_error_deg"], translation = object_pose_errors(T_true, T, box.center)
-                row["translation_error_cm"] = 100.0 * translation
-                if mesh is not None and len(mesh):
-                    row["error_mesh_px"] = reprojection_error(mesh, frame.camera, invert_pose(T))
-                    add = (
-                        add_error(mesh, T_true, T)
-                        if sym == "none"
-                        else add_s_error(mesh, T_true, T)
-                    )
-                    row["add_fraction"] = add / max(diameters[int(object_id)], 1e-12)
+            if box is not None:
+                T = _object_pose(box, prediction["points"], points[t], sym, frame.camera)
+                mesh = vertices.get(int(object_id), np.zeros((0, 3)))
+                row.update(_pose_metrics(T, T_true, box, mesh, diameters.get(int(object_id)),
+                                         sym, frame.camera))  # fmt: skip
         rows.append(row)
     return rows
 
