@@ -10,7 +10,9 @@ gate (``model``: the model's measured validation error, the default; or pixels):
 localised (and why not), the median camera rotation (deg) and translation (cm) errors
 against the stored poses, the 5-px accuracy of the mesh vertices and of the 9 points, the
 ADD accuracy (ADD-S for symmetric objects, under 10 % of the diameter; objects not found
-count as failures in all three), the mean 9-point error, the corner-order error and the
+count as failures in all three), the mean 9-point error, the same against the true boxes'
+projections and the labels' own (generated scenes: how far the labels, made from the
+degraded reconstruction, are from what the image shows), the corner-order error and the
 object pose's median errors over the found objects, and the share found. Then the same
 object metrics per class. Prints Markdown tables.
 """
@@ -32,7 +34,8 @@ from workbench.pose.localize import LocalizeConfig
 def _object_cells(s: dict) -> str:
     return (
         f"{s['acc5_mesh']:.3f} | {s['acc5_points']:.3f} | {s['add_accuracy']:.3f} | "
-        f"{s['mean_points_px']:.1f} | {s['corner_order_error']:.3f} | "
+        f"{s['mean_points_px']:.1f} | {s['mean_points_truth_px']:.1f} / "
+        f"{s['mean_label_error_px']:.1f} | {s['corner_order_error']:.3f} | "
         f"{s['median_object_rotation_deg']:.1f} / {s['median_object_translation_cm']:.0f} | "
         f"{s['found']:.3f}"
     )
@@ -41,9 +44,9 @@ def _object_cells(s: dict) -> str:
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates) -> None:
     print("| model (head, epochs, training frames, minutes) | gate (px) | room | localised | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
-          "ADD 10 % | mean 9-point error (px) | corner-order error | object rotation (deg) / "
-          "translation (cm), medians | found |")  # fmt: skip
-    print("|" + " --- |" * 13)
+          "ADD 10 % | mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
+          "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
+    print("|" + " --- |" * 14)
     per_class = []
     for model_dir in models:
         model, config = load_keypoint_model(model_dir, threads=threads)
@@ -73,9 +76,9 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                     per_class.append(f"| {model_dir.name} | {scene.name} | {c} | "
                                      f"{cs['n_objects']} | {_object_cells(cs)} |")  # fmt: skip
     print("\n| model | room | class | objects | acc 5 px (mesh) | acc 5 px (9 points) | ADD 10 % | "
-          "mean 9-point error (px) | corner-order error | object rotation (deg) / translation "
-          "(cm), medians | found |")  # fmt: skip
-    print("|" + " --- |" * 11)
+          "mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
+          "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
+    print("|" + " --- |" * 12)
     print("\n".join(per_class))
 
 

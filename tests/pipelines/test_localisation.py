@@ -87,6 +87,9 @@ def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
     assert set(per_class) == set(objects["class"])
     assert sum(c["n_objects"] for c in per_class.values()) == len(objects)
     assert all(c["add_accuracy"] == 1.0 for c in per_class.values())
+    # Against the true boxes (the scene's truth), the oracle is as far as its labels are.
+    assert objects["label_error_px"].notna().all() and objects["label_error_px"].max() > 0
+    np.testing.assert_allclose(objects["error_truth_px"], objects["label_error_px"])
     # An oracle states no measured error: the default gate, and it says so.
     assert result.summary["gate_px"] == 20.0 and "default" in result.summary["gate_from"]
     kept = result.keypoints[result.keypoints["object_id"] >= 0]

@@ -14,7 +14,11 @@ Measured as the thesis (chapter 5): per labelled object, its matched prediction'
 error and the 2D reprojection error, the mean distance of the object's mesh vertices
 projected with the pose from the predicted points (that object alone) and with the stored
 pose; accurate when under 5 px. Per frame: the camera's rotation (degrees) and translation
-(cm) error. Unmatched objects and refused poses count as failures.
+(cm) error. Unmatched objects and refused poses count as failures. Besides: ADD / ADD-S,
+the corner-order error, the object pose's errors, and for generated scenes the errors
+against the true boxes' projections (``TrueProjections``), of the predictions and of the
+labels themselves (a degraded reconstruction's labels are not where the image shows the
+object).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from workbench.dataio.label_dataset import LabelDataset, read_label_dataset
 from workbench.dataio.outputs import write_localisation
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.summary_json import measured
+from workbench.dataio.truth import read_truth_poses
 from workbench.evaluate.object_pose import (
     ADD_FRACTION,
     add_error,
@@ -135,6 +140,33 @@ def _object_pose(box, points: np.ndarray, labelled: np.ndarray, symmetry: str, c
     return pose.T_cam_from_points if pose.ok else None
 
 
+class TrueProjections:
+    """The true boxes' control points in each frame's image, for a generated scene whose
+    truth says where the objects and cameras really are (``truth/objects.parquet`` and, when
+    the stored poses are noisy, ``truth/poses.parquet``): what the image shows, against
+    which both the labels (made from the degraded reconstruction with the stored poses) and
+    the predictions are measured. ``points(frame, object_id)`` is (9, 2) or None."""
+
+    def __init__(self, scene: Scene):
+        self.boxes, self.poses = {}, {}
+        if scene.truth is not None and len(scene.truth):
+            ids = scene.truth["object_id"].astype(int)
+            self.boxes = dict(
+                zip(ids, boxes_from_table(scene.truth, "truth/objects.parquet"), strict=True)
+            )
+            self.poses = (read_truth_poses(scene.root) if scene.root is not None else None) or {}
+
+    def points(self, frame, object_id: int) -> np.ndarray | None:
+        box = self.boxes.get(int(object_id))
+        if box is None:
+            return None
+        T = self.poses.get(frame.frame_id, frame.camera.T_world_from_cam)
+        uv, valid = project(
+            Camera(frame.camera.intrinsics, frame.camera.distortion, T), box.control_points()
+        )
+        return uv if valid.all() else None
+
+
 def _pose_metrics(T, T_true, box, mesh, diameter, symmetry: str, camera: Camera) -> dict:
     """The metrics of an object's pose T (T_cam_from_world from its points alone; None when
     PnP gave none) against the stored T_true: rotation and translation, and with its mesh
@@ -150,7 +182,7 @@ def _pose_metrics(T, T_true, box, mesh, diameter, symmetry: str, camera: Camera)
     return out
 
 
-def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameters, match_px):
+def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameters, truth, match_px):
     """Per labelled object of the frame: matched prediction, its 9-point error and corner
     order, and the metrics of the pose from that object alone (mesh reprojection, ADD or
     ADD-S, rotation and translation)."""
@@ -166,11 +198,18 @@ def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameter
         row = dict.fromkeys(OBJECT_COLUMNS, np.nan)
         row.update(frame_id=frame.frame_id, object_id=int(object_id), symmetry=sym, pred_id=-1)
         row["class"] = names[t]
+        true_points = truth.points(frame, object_id)
+        if true_points is not None:
+            row["label_error_px"] = symmetric_point_error(points[t], true_points, sym)
         if t in pairs:
             prediction = found[pairs[t]]
             row["pred_id"] = prediction["pred_id"]
             row["error_points_px"] = symmetric_point_error(prediction["points"], points[t], sym)
             row["corner_order_error"] = corner_order_error(prediction["points"], points[t], sym)
+            if true_points is not None:
+                row["error_truth_px"] = symmetric_point_error(
+                    prediction["points"], true_points, sym
+                )
             box = boxes_by_id.get(int(object_id))
             if box is not None:
                 T = _object_pose(box, prediction["points"], points[t], sym, frame.camera)
@@ -228,6 +267,7 @@ def localize_scene(
     box_symmetry = [symmetry[int(i)] for i in kept["object_id"]]
     vertices = object_vertices(scene, kept["object_id"].tolist(), config.max_mesh_vertices)
     diameters = {k: object_diameter(v) for k, v in vertices.items() if len(v)}
+    truth = TrueProjections(scene)
     frames = [f for f in scene.frames if f.valid and f.color_path]
     seconds = {"read": 0.0, "network": 0.0, "pnp": 0.0, "evaluate": 0.0}
     keypoint_rows, pose_rows, object_rows = [], [], []
@@ -260,7 +300,7 @@ def localize_scene(
                 next_id += 1
             pose_rows.append(_pose_row(frame, located.pose))
             object_rows += _object_rows(
-                frame, found, labels, boxes_by_id, symmetry, vertices, diameters, match_px
+                frame, found, labels, boxes_by_id, symmetry, vertices, diameters, truth, match_px
             )
             seconds["pnp"] += t4 - t3
             seconds["evaluate"] += time.perf_counter() - t4
@@ -289,7 +329,7 @@ POSE_COLUMNS = ["frame_id", "T_world_from_cam", "n_objects", "n_points", "n_inli
                 "error_px", "rotation_error_deg", "translation_error_cm"]  # fmt: skip
 OBJECT_COLUMNS = ["frame_id", "object_id", "class", "symmetry", "pred_id", "error_points_px",
                   "error_mesh_px", "add_fraction", "corner_order_error", "rotation_error_deg",
-                  "translation_error_cm"]  # fmt: skip
+                  "translation_error_cm", "error_truth_px", "label_error_px"]  # fmt: skip
 
 
 def _pose_row(frame, pose) -> tuple:
@@ -309,7 +349,9 @@ def object_summary(objects: pd.DataFrame) -> dict:
     poses count as failures in the accuracies): 5-px accuracies of the mesh vertices and of
     the 9 points, ADD (ADD-S for symmetric objects) under 10 % of the diameter, the mean
     9-point error and corner-order error and the median rotation / translation errors over
-    the matched."""
+    the matched; where the scene has its truth, the mean 9-point error of the matched
+    predictions against the true boxes' projections and that of the labels themselves
+    (NaN without truth)."""
     n = len(objects)
 
     def share(column: str, limit: float) -> float:
@@ -326,6 +368,8 @@ def object_summary(objects: pd.DataFrame) -> dict:
         "acc5_points": share("error_points_px", ACCURATE_PX),
         "add_accuracy": share("add_fraction", ADD_FRACTION),
         "mean_points_px": statistic("error_points_px", "mean"),
+        "mean_points_truth_px": statistic("error_truth_px", "mean"),
+        "mean_label_error_px": statistic("label_error_px", "mean"),
         "corner_order_error": statistic("corner_order_error", "mean"),
         "median_object_rotation_deg": statistic("rotation_error_deg", "median"),
         "median_object_translation_cm": statistic("translation_error_cm", "median"),
