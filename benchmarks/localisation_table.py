@@ -6,7 +6,7 @@ trained on, with every metric of the thesis (chapter 5).
         --room data/scenes/indoor_rooms_s3 data/labels/indoor_rooms_default_s3
 
 Per model (its head, training frames and time from its manifest), room and association
-gate (``model``: the model's measured validation error, the default; or pixels): frames
+gate (``model``: twice the model's measured validation error, the default; or pixels): frames
 localised (and why not), the median camera rotation (deg) and translation (cm) errors
 against the stored poses, the 5-px accuracy of the mesh vertices and of the 9 points, the
 ADD accuracy (ADD-S for symmetric objects, under 10 % of the diameter; objects not found

@@ -38,7 +38,7 @@ def _(mo):
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
     labels_path = mo.ui.text(value="", label="its label dataset", full_width=True)
     model_path = mo.ui.text(value="", label="keypoint model folder", full_width=True)
-    model_gate = mo.ui.checkbox(value=True, label="association gate from the model's measured error")
+    model_gate = mo.ui.checkbox(value=True, label="association gate from the model's measured error (twice its 90th percentile)")
     gate = mo.ui.slider(5, 60, step=5, value=20, label="otherwise this gate (px)", show_value=True)
     ransac = mo.ui.slider(2, 20, step=1, value=8, label="PnP RANSAC threshold (px)", show_value=True)
     mo.vstack([

@@ -184,7 +184,7 @@ def test_the_gate_is_the_models_measured_error_unless_set(rooms, tmp_path):
             "--out", str(tmp_path / "loc"), "--threads", "1", "--quiet"]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
-    assert summary["gate_px"] == 12.5 and "validation" in summary["gate_from"]
+    assert summary["gate_px"] == 25.0 and "validation" in summary["gate_from"]
     assert main([*args, "--gate-px", "7"]) == 0
     summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
     assert summary["gate_px"] == 7.0 and summary["gate_from"] == "config"

@@ -77,7 +77,7 @@ def add_localisation(parser) -> None:
 
     parser.add_argument("--gate-px", type=POSITIVE, default=None,
                     help="mean distance of a prediction to a box's projection to associate it "
-                    "(default: the model's measured validation error, its 90th percentile; "
+                    "(default: twice the model's measured validation error, its 90th percentile; "
                     "20 for a model trained without validation)")  # fmt: skip
     parser.add_argument("--ransac-px", type=POSITIVE, default=None,
                     help="PnP RANSAC threshold" + default("localize.pnp.reprojection_px"))  # fmt: skip

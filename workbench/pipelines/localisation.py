@@ -224,7 +224,8 @@ class KeypointPredictor:
     """The trained network as the localisation's predictor: ``predictor(frames, images)``
     gives, per frame image (H, W, 3) uint8, the decoded objects (class index, score, points
     (9, 2) frame pixels), resized and batched as in training. ``gate_px``: its measured
-    9-point error (``pipelines.keypoints.measured_point_error``), the association's gate."""
+    9-point error (``pipelines.keypoints.measured_point_error``), from which the
+    association's gate comes (``association_gate``)."""
 
     def __init__(
         self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
@@ -315,13 +316,20 @@ def localize_scene(
     return LocalisationResult(keypoints, poses, objects, summary, seconds)
 
 
+# A prediction is compared with a box projected under a pose from another object's predicted
+# points: both carry the model's error, so a right association agrees within about the sum
+# of two. Chosen on the validation room (2x localised more frames, with smaller errors, than
+# 1x), never on the unseen one.
+GATE_ERRORS = 2.0
+
+
 def association_gate(configured: float | None, measured: float | None) -> tuple[float, str]:
     """The association gate (pixels) and where it comes from: the config's when set, else
-    the predictor's measured 9-point error, else ``DEFAULT_GATE_PX``."""
+    ``GATE_ERRORS`` times the predictor's measured 9-point error, else ``DEFAULT_GATE_PX``."""
     if configured is not None:
         return float(configured), "config"
     if measured is not None:
-        return float(measured), "the model's validation error (90th percentile)"
+        return GATE_ERRORS * float(measured), "twice the model's validation error (90th percentile)"
     return DEFAULT_GATE_PX, "default (the predictor states no measured error)"
 
 
