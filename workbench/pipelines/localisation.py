@@ -157,6 +157,8 @@ class TrueProjections:
             self.poses = (read_truth_poses(scene.root) if scene.root is not None else None) or {}
 
     def points(self, frame, object_id: int) -> np.ndarray | None:
+        """(9, 2) pixels of the object's true box seen from the frame's true camera; None
+        without truth for it or when a control point is behind the camera."""
         box = self.boxes.get(int(object_id))
         if box is None:
             return None
