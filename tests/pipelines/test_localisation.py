@@ -206,3 +206,21 @@ def test_a_label_manifest_whose_scene_is_gone_is_named(rooms, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "manifest.json" in err and "scene_dir" in err and "moved_away" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_a_manifest_without_a_head_holds_the_grid_network(rooms, tmp_path):
+    from workbench.models.keypoints import KeypointNet
+    from workbench.pipelines.keypoints import load_keypoint_model
+
+    _, _, labels = rooms
+    grid = {**QUICK, "keypoints": {**QUICK["keypoints"], "head": "singleshot"}}
+    config = tmp_path / "grid.json"
+    config.write_text(json.dumps(grid))
+    model = tmp_path / "kp"
+    assert main(["train", "keypoints", str(labels[0]), "--out", str(model), "--config",
+                 str(config), "--quiet"]) == 0  # fmt: skip
+    manifest = json.loads((model / "manifest.json").read_text())
+    del manifest["config"]["keypoints"]["head"]
+    (model / "manifest.json").write_text(json.dumps(manifest))
+    network, train_config = load_keypoint_model(model, threads=1)
+    assert isinstance(network, KeypointNet) and train_config.keypoints.head == "singleshot"

@@ -128,6 +128,16 @@ def keypoint_config_from_dict(data: dict) -> KeypointTrainConfig:
     return from_dict(KeypointTrainConfig, data)
 
 
+def manifest_keypoint_config(data: dict) -> KeypointTrainConfig:
+    """The training config saved in a keypoint model's manifest. A manifest whose network
+    names no head holds the grid network (models written before the heads had a name), so
+    it reads as ``singleshot``; a config a person writes takes the default head."""
+    network = data.get("keypoints")
+    if isinstance(network, dict) and "head" not in network:
+        data = {**data, "keypoints": {**network, "head": "singleshot"}}
+    return keypoint_config_from_dict(data)
+
+
 KEYPOINTS = TrainingTask(
     "keypoints", KeypointTrainConfig, training_samples, "no frame with a kept label to train on",
     image_fields, train_keypoints, summary=validation_summary,
@@ -152,7 +162,7 @@ def load_keypoint_model(
     """The trained keypoint network in ``model_dir`` (safetensors, no pickle), in eval mode
     on ``device``, and its training config."""
     weights, manifest, config = read_task_model(
-        model_dir, "keypoints", keypoint_config_from_dict, "keypoint model"
+        model_dir, "keypoints", manifest_keypoint_config, "keypoint model"
     )
     torch_device = configure_torch(threads, device)
     model = load_weights(
