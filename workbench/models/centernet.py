@@ -43,6 +43,31 @@ class DetectorConfig:
     nms_iou: float = 0.5
 
 
+PEAK_PRIOR = 0.01  # every heatmap cell's starting probability (RetinaNet / CenterNet)
+
+
+def shared_trunk(pyramid_channels: int, head_channels: int) -> nn.Sequential:
+    """The one 3x3 layer (and ReLU) every stride-4 head's 1x1 outputs share: the 3x3
+    convolutions at stride 4 are most of a head's cost, and sharing one loses nothing
+    measurable here."""
+    return nn.Sequential(nn.Conv2d(pyramid_channels, head_channels, 3, 1, 1), nn.ReLU(inplace=True))
+
+
+def heatmap_layer(head_channels: int, n_maps: int) -> nn.Conv2d:
+    """A 1x1 heatmap output whose sigmoid starts at ``PEAK_PRIOR`` everywhere, so the focal
+    loss of the many background cells does not swamp the first steps."""
+    layer = nn.Conv2d(head_channels, n_maps, 1)
+    nn.init.constant_(layer.bias, -math.log((1 - PEAK_PRIOR) / PEAK_PRIOR))
+    return layer
+
+
+def peak_scores(logits: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) heatmap logits -> sigmoid scores, kept only where they are the maximum
+    of their 3 x 3 neighbourhood (0 elsewhere): CenterNet's peak search."""
+    heat = torch.sigmoid(logits)
+    return heat * (F.max_pool2d(heat, 3, stride=1, padding=1) == heat)
+
+
 class CenterNet(nn.Module):
     """Backbone with feature pyramid, a shared 3x3 layer, then 1x1 outputs: heatmap (one
     channel per class), offset, log size. Runs in channels-last memory order (faster
@@ -52,16 +77,11 @@ class CenterNet(nn.Module):
         super().__init__()
         self.config = config
         self.backbone = Backbone(config.backbone)
-        c, h = config.backbone.pyramid_channels, config.head_channels
-        # One shared 3x3 layer, then a 1x1 per output: the 3x3 convolutions at stride 4 are
-        # most of the head's cost, and sharing one loses nothing measurable here.
-        self.trunk = nn.Sequential(nn.Conv2d(c, h, 3, 1, 1), nn.ReLU(inplace=True))
-        self.heatmap = nn.Conv2d(h, config.n_classes, 1)
+        h = config.head_channels
+        self.trunk = shared_trunk(config.backbone.pyramid_channels, h)
+        self.heatmap = heatmap_layer(h, config.n_classes)
         self.offset = nn.Conv2d(h, 2, 1)
         self.size = nn.Conv2d(h, 2, 1)
-        # Start every centre at probability 0.01 (as RetinaNet / CenterNet), so the focal loss
-        # of the many background cells does not swamp the first steps.
-        nn.init.constant_(self.heatmap.bias, -math.log((1 - 0.01) / 0.01))
 
     def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
         """(B, 3, H, W) in [0, 1] -> {"heatmap": logits, "offset", "size"} at stride 4."""
@@ -242,9 +262,8 @@ def decode_predictions(outputs: dict, config: DetectorConfig, stride: int = STRI
         B dicts of tensors: boxes (K, 4) in input pixels, scores (K,), classes (K,) long,
         sorted by decreasing score.
     """
-    heat = torch.sigmoid(outputs["heatmap"])
-    peaks = heat * (F.max_pool2d(heat, 3, stride=1, padding=1) == heat)
-    batch, n_classes, rows, cols = heat.shape
+    peaks = peak_scores(outputs["heatmap"])
+    batch, n_classes, rows, cols = peaks.shape
     k = min(config.max_detections, n_classes * rows * cols)
     scores, flat = peaks.flatten(1).topk(k, dim=1)
     classes, cell = flat // (rows * cols), flat % (rows * cols)

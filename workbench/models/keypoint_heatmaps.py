@@ -34,7 +34,6 @@ samples. Written by hand: no importable library ships this head for torch 2.13 o
 from __future__ import annotations
 
 import functools
-import math
 
 import torch
 import torch.nn.functional as F
@@ -42,7 +41,13 @@ from torch import nn
 
 from workbench.boxes import symmetric_orders as box_symmetric_orders
 from workbench.models.backbone import Backbone
-from workbench.models.centernet import focal_loss, gaussian_radius
+from workbench.models.centernet import (
+    focal_loss,
+    gaussian_radius,
+    heatmap_layer,
+    peak_scores,
+    shared_trunk,
+)
 
 STRIDE = 4
 N_POINTS = 9
@@ -57,17 +62,13 @@ class KeypointHeatmapNet(nn.Module):
         super().__init__()
         self.config = config
         self.backbone = Backbone(config.backbone)
-        c, h = config.backbone.pyramid_channels, config.head_channels
-        self.trunk = nn.Sequential(nn.Conv2d(c, h, 3, 1, 1), nn.ReLU(inplace=True))
-        self.heatmap = nn.Conv2d(h, config.n_classes, 1)
+        h = config.head_channels
+        self.trunk = shared_trunk(config.backbone.pyramid_channels, h)
+        self.heatmap = heatmap_layer(h, config.n_classes)
         self.offset = nn.Conv2d(h, 2, 1)
         self.corners = nn.Conv2d(h, 16, 1)
-        self.corner_heatmap = nn.Conv2d(h, 2, 1)
+        self.corner_heatmap = heatmap_layer(h, 2)
         self.corner_offset = nn.Conv2d(h, 2, 1)
-        # Start every peak at probability 0.01, as CenterNet, so the many empty cells'
-        # focal loss does not swamp the first steps.
-        for layer in (self.heatmap, self.corner_heatmap):
-            nn.init.constant_(layer.bias, -math.log((1 - 0.01) / 0.01))
 
     def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
         """(B, 3, H, W) -> the five stride-4 outputs of the module docstring."""
@@ -250,12 +251,6 @@ def keypoint_heatmap_loss(outputs: dict, targets: list[dict], config) -> dict:
             "corner_heatmap": corner_heat_loss, "offset": offset + corner_offset}  # fmt: skip
 
 
-def _peaks(heat: torch.Tensor) -> torch.Tensor:
-    """Sigmoid scores kept only where they are the maximum of their 3 x 3 neighbourhood."""
-    p = torch.sigmoid(heat)
-    return p * (F.max_pool2d(p, 3, 1, 1) == p)
-
-
 @torch.no_grad()
 def decode_keypoint_heatmaps(
     outputs: dict, min_score: float = 0.1, max_per_class: int = 8, refine: bool = False,
@@ -271,9 +266,9 @@ def decode_keypoint_heatmaps(
     extent's edges, so the true corner lies outside it half of the time, hence the margin;
     the nearest-corner test because a box's corners can project close together). Entries:
     class, score, cell (row, column), points (9, 2) torch, by score."""
-    heat = _peaks(outputs["heatmap"])
+    heat = peak_scores(outputs["heatmap"])
     b, n_classes, rows, cols = heat.shape
-    corner_heat = _peaks(outputs["corner_heatmap"]) if refine else None
+    corner_heat = peak_scores(outputs["corner_heatmap"]) if refine else None
     out = []
     for i in range(b):
         candidates = []
