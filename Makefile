@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: setup test test-fast test-costs lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors mono3d
+.PHONY: models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors mono3d
 
 setup: system-deps $(STAMP)
 
@@ -70,7 +70,18 @@ $(DATA)/scenes/%/scene.json: | setup
 $(DATA)/scenes/harbour_train_s%/scene.json: | setup
 	$(VENV)/bin/workbench recipe harbour --preset train --seed $* --out $(DATA)/scenes/harbour_train_s$*
 
-scenes: $(addsuffix /scene.json,$(SCENES))
+# Each target that renders or trains says so, with its expected time, before it starts.
+ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, rendered when missing (about 2 minutes on 2 cores)
+ANNOUNCE_labels = renders the $(words $(SCENES)) default scenes when missing and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
+ANNOUNCE_models = the full model set, 7 trainings and about 60 scenes, rendered and trained when missing (about 2.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
+ANNOUNCE_mono3d = harbour seed 5 with the full models, else the quick set, whose missing models and scenes are made first (about 5 minutes on 2 cores)
+ANNOUNCE_worksite = worksite seed 5 with the full models, else the quick set, whose missing models and scenes are made first (about 8 minutes on 2 cores)
+ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
+.PHONY: $(ANNOUNCED)
+$(ANNOUNCED): announce-%:
+	@echo "make $*: $(ANNOUNCE_$*)"
+
+scenes: announce-scenes $(addsuffix /scene.json,$(SCENES))
 
 # Scenes built only as a model's prerequisites are intermediate files to make, which deletes
 # them after the build (leaving folders without scene.json); keep them.
@@ -80,7 +91,7 @@ scenes: $(addsuffix /scene.json,$(SCENES))
 EXECUTOR ?= local
 RAY_ADDRESS ?=
 EXECUTOR_OPTIONS := --executor $(EXECUTOR) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
-labels: scenes
+labels: announce-labels scenes
 	$(VENV)/bin/workbench labels $(SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
 
 # The default back-projection: the reef's oracle detections lifted onto its mesh (casting in
@@ -135,10 +146,65 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 \
 		--record recordings/train_indoor_keypoints.rrd
 
-models: $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
+models: announce-models $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
 	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json \
 	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
 	$(MODELS_DIR)/harbour_multibin/manifest.json
+
+# The quick model set: every learned workflow usable within about 15 minutes on 2 cores
+# (fresh clone, scenes included), each model trained with one thread, two at a time. The
+# configs are configs/quick/*.json; docs/workflows/training.md states what each reaches.
+# `make worksite`, `make mono3d` and the notebooks fall back to models/quick/ when the full
+# model is absent.
+QUICK := $(MODELS_DIR)/quick
+model_of = $(if $(wildcard $(MODELS_DIR)/$(1)/manifest.json),$(MODELS_DIR)/$(1),$(QUICK)/$(1))
+QUICK_MODELS = $(QUICK_STREAM_A) $(QUICK_STREAM_B)
+QUICK_HARBOUR_TRAIN := $(foreach s,10 11 12 13 14 15 16 17,$(DATA)/scenes/harbour_train_s$(s))
+# The keypoint network: two default rooms and ten `train` rooms (700 frames) at a small input
+# scale, validated on the default room of seed 2.
+QUICK_KEYPOINT_TRAIN := $(foreach s,0 1,$(DATA)/labels/indoor_rooms_default_s$(s)) \
+	$(foreach s,$(shell seq 10 19),$(DATA)/labels/indoor_rooms_train_s$(s))
+QUICK_KEYPOINT_VAL := $(DATA)/labels/indoor_rooms_default_s2
+
+# Two streams side by side, each in order (a scene renders on both cores, a training runs on
+# one): the keypoint network, then the reef's detector; the harbour's and the worksite's.
+QUICK_STREAM_A := $(QUICK)/indoor_keypoints $(QUICK)/reef_survey
+QUICK_STREAM_B := $(QUICK)/harbour $(QUICK)/harbour_multibin $(QUICK)/worksite_rgbd $(QUICK)/worksite_refine3d
+models-quick: | setup
+	@echo "make models-quick: 6 small models and their 27 scenes, in two streams (about 12 minutes on 2 cores)"
+	@$(MAKE) --no-print-directory $(addsuffix /manifest.json,$(QUICK_STREAM_A)) & a=$$!; \
+	$(MAKE) --no-print-directory $(addsuffix /manifest.json,$(QUICK_STREAM_B)); b=$$?; \
+	wait $$a && exit $$b
+	@for m in $(QUICK_MODELS); do $(VENV)/bin/workbench info $$m; echo; done
+
+$(QUICK)/reef_survey/manifest.json: $(addsuffix /scene.json,$(DATA)/scenes/reef_survey_s0 $(DATA)/scenes/reef_survey_s1) | setup
+	$(VENV)/bin/workbench train detector $(DATA)/scenes/reef_survey_s0 --val $(DATA)/scenes/reef_survey_s1 \
+		--out $(QUICK)/reef_survey --config configs/quick/detector_reef_survey.json --quiet
+
+$(QUICK)/harbour/manifest.json: $(addsuffix /scene.json,$(DATA)/scenes/harbour_s0 $(wordlist 1,4,$(QUICK_HARBOUR_TRAIN)) $(DATA)/scenes/harbour_s3) | setup
+	$(VENV)/bin/workbench train detector $(DATA)/scenes/harbour_s0 $(wordlist 1,4,$(QUICK_HARBOUR_TRAIN)) \
+		--val $(DATA)/scenes/harbour_s3 --out $(QUICK)/harbour --config configs/quick/detector_harbour.json --quiet
+
+$(QUICK)/harbour_multibin/manifest.json: $(addsuffix /scene.json,$(QUICK_HARBOUR_TRAIN) $(DATA)/scenes/harbour_s3) | setup
+	$(VENV)/bin/workbench train multibin $(QUICK_HARBOUR_TRAIN) --val $(DATA)/scenes/harbour_s3 \
+		--out $(QUICK)/harbour_multibin --config configs/quick/multibin.json --quiet
+
+$(QUICK)/worksite_rgbd/manifest.json: $(addsuffix /scene.json,$(DATA)/scenes/worksite_rgbd_s0 $(DATA)/scenes/worksite_rgbd_s1) | setup
+	$(VENV)/bin/workbench train detector $(DATA)/scenes/worksite_rgbd_s0 --val $(DATA)/scenes/worksite_rgbd_s1 \
+		--out $(QUICK)/worksite_rgbd --config configs/quick/detector_worksite_rgbd.json --quiet
+
+$(QUICK)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(DATA)/scenes/worksite_rgbd_s1 $(DATA)/scenes/worksite_rgbd_s2) | setup
+	$(VENV)/bin/workbench train refine3d $(DATA)/scenes/worksite_rgbd_s1 --val $(DATA)/scenes/worksite_rgbd_s2 \
+		--out $(QUICK)/worksite_refine3d --config configs/quick/refine3d.json --quiet
+
+$(DATA)/labels/indoor_rooms_default_s%/manifest.json: $(DATA)/scenes/indoor_rooms_s%/scene.json | setup
+	$(VENV)/bin/workbench labels $(DATA)/scenes/indoor_rooms_s$* --out $(DATA)/labels --quiet
+$(DATA)/labels/indoor_rooms_train_s%/manifest.json: $(DATA)/scenes/indoor_rooms_train_s%/scene.json | setup
+	$(VENV)/bin/workbench labels $(DATA)/scenes/indoor_rooms_train_s$* --out $(DATA)/labels --quiet
+
+$(QUICK)/indoor_keypoints/manifest.json: $(addsuffix /manifest.json,$(QUICK_KEYPOINT_TRAIN) $(QUICK_KEYPOINT_VAL)) | setup
+	$(VENV)/bin/workbench train keypoints $(QUICK_KEYPOINT_TRAIN) --val $(QUICK_KEYPOINT_VAL) \
+		--out $(QUICK)/indoor_keypoints --config configs/quick/keypoints.json --quiet
 
 # MultiBin of the ship thesis: crops of the fully visible objects in 32 harbour training
 # scenes (seeds 10-41), validated on harbour seed 4; seed 5 stays unseen for the README's
@@ -150,13 +216,17 @@ $(MODELS_DIR)/harbour_multibin/manifest.json: $(addsuffix /scene.json,$(MULTIBIN
 		--out $(MODELS_DIR)/harbour_multibin --epochs 30 --record recordings/train_harbour_multibin.rrd
 
 # The ship thesis end to end on an unseen harbour sequence (seed 5): the trained detector,
-# MultiBin, the translation, and the fusion, camera only and with the lidar.
-mono3d: $(MODELS_DIR)/harbour/manifest.json $(MODELS_DIR)/harbour_multibin/manifest.json $(DATA)/scenes/harbour_s5/scene.json
+# MultiBin, the translation, and the fusion, camera only and with the lidar. The full models
+# when `make models` made them, else the quick set (trained first when absent: minutes).
+MONO3D_DETECTOR = $(call model_of,harbour)
+MONO3D_MULTIBIN = $(call model_of,harbour_multibin)
+mono3d: announce-mono3d $$(MONO3D_DETECTOR)/manifest.json $$(MONO3D_MULTIBIN)/manifest.json $(DATA)/scenes/harbour_s5/scene.json
 	@mkdir -p recordings
-	$(VENV)/bin/workbench mono3d $(DATA)/scenes/harbour_s5 --detector $(MODELS_DIR)/harbour \
-		--multibin $(MODELS_DIR)/harbour_multibin --out $(DATA)/mono3d/harbour_s5_camera
-	$(VENV)/bin/workbench mono3d $(DATA)/scenes/harbour_s5 --detector $(MODELS_DIR)/harbour \
-		--multibin $(MODELS_DIR)/harbour_multibin --lidar --out $(DATA)/mono3d/harbour_s5_lidar \
+	@echo "make mono3d: detector $(MONO3D_DETECTOR), MultiBin $(MONO3D_MULTIBIN)"
+	$(VENV)/bin/workbench mono3d $(DATA)/scenes/harbour_s5 --detector $(MONO3D_DETECTOR) \
+		--multibin $(MONO3D_MULTIBIN) --out $(DATA)/mono3d/harbour_s5_camera
+	$(VENV)/bin/workbench mono3d $(DATA)/scenes/harbour_s5 --detector $(MONO3D_DETECTOR) \
+		--multibin $(MONO3D_MULTIBIN) --lidar --out $(DATA)/mono3d/harbour_s5_lidar \
 		--record recordings/mono3d_harbour_s5.rrd --record-frame-step 2
 
 # The learned 3D refinement of the worksite paper: carved anchors of five worksite sequences
@@ -176,13 +246,21 @@ worksite-priors: $(DATA)/worksite_priors.json
 
 # The worksite system end to end on an unseen sequence (seed 5) with the trained detector:
 # first the geometric lifting with the size priors, then the learned refinement; tracking and
-# the model update in both; the learned run's recording for review.
-worksite: $(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/worksite_refine3d/manifest.json $(DATA)/scenes/worksite_rgbd_s5/scene.json $(DATA)/worksite_priors.json
+# the model update in both; the learned run's recording for review. The full models when
+# `make models` made them, else the quick set (trained first when absent: minutes), whose
+# priors come from its own two sequences.
+WORKSITE_DETECTOR = $(call model_of,worksite_rgbd)
+WORKSITE_REFINE = $(call model_of,worksite_refine3d)
+WORKSITE_PRIORS = $(if $(filter $(QUICK)/%,$(WORKSITE_REFINE)),$(DATA)/worksite_priors_quick.json,$(DATA)/worksite_priors.json)
+$(DATA)/worksite_priors_quick.json: $(addsuffix /scene.json,$(DATA)/scenes/worksite_rgbd_s0 $(DATA)/scenes/worksite_rgbd_s1) | setup
+	$(VENV)/bin/workbench priors $(DATA)/scenes/worksite_rgbd_s0 $(DATA)/scenes/worksite_rgbd_s1 --out $@
+worksite: announce-worksite $$(WORKSITE_DETECTOR)/manifest.json $$(WORKSITE_REFINE)/manifest.json $(DATA)/scenes/worksite_rgbd_s5/scene.json $$(WORKSITE_PRIORS)
 	@mkdir -p recordings
-	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(MODELS_DIR)/worksite_rgbd \
-		--priors $(DATA)/worksite_priors.json --out $(DATA)/worksite/worksite_rgbd_s5_geometric
-	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(MODELS_DIR)/worksite_rgbd \
-		--refine $(MODELS_DIR)/worksite_refine3d --out $(DATA)/worksite/worksite_rgbd_s5 \
+	@echo "make worksite: detector $(WORKSITE_DETECTOR), refinement $(WORKSITE_REFINE), priors $(WORKSITE_PRIORS)"
+	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(WORKSITE_DETECTOR) \
+		--priors $(WORKSITE_PRIORS) --out $(DATA)/worksite/worksite_rgbd_s5_geometric
+	$(VENV)/bin/workbench worksite $(DATA)/scenes/worksite_rgbd_s5 --model $(WORKSITE_DETECTOR) \
+		--refine $(WORKSITE_REFINE) --out $(DATA)/worksite/worksite_rgbd_s5 \
 		--record recordings/worksite_rgbd_s5.rrd --record-frame-step 2
 
 # Review recordings of the default dataset: the labels of every scene and a back-projection

@@ -134,8 +134,9 @@ def _(detections, mo, objects, os, review, scene, view_boxes):
 
 
 @app.cell
-def _(mo):
-    record = mo.ui.run_button(label="write a recording")
+def _(mo, objects):
+    # Made from the run's boxes, so a scene that cannot be back-projected shows no button.
+    record = mo.ui.run_button(label=f"write a recording of these {len(objects)} boxes")
     record
     return (record,)
 

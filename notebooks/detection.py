@@ -22,7 +22,8 @@ def _(mo):
     mo.md(r"""
     # A trained 2D detector against the truth
 
-    Choose a scene and a model: a folder `make models` wrote under `models/`, or a small
+    Choose a scene and a model: a folder `make models` wrote under `models/` (or `make
+    models-quick` under `models/quick/`), any model folder by its path, or a small
     model trained here (60 steps on the 6 frames of another seed of the same tiny recipe,
     about 15 seconds on 2 cores: it finds the large objects, not all of them). Every frame's
     detections are matched to the truth boxes (tight boxes of the instance masks) at IoU 0.5:
@@ -35,12 +36,13 @@ def _(mo):
 @app.cell
 def _(Path, mo):
     repo = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
-    trained = sorted(str(p.parent) for p in (repo / "models").glob("*/manifest.json"))
+    trained = [str(p.parent) for pattern in ("*/manifest.json", "quick/*/manifest.json") for p in sorted((repo / "models").glob(pattern))]
     scenes = sorted(str(p.parent) for p in (repo / "data" / "scenes").glob("*/scene.json"))
     scene_choice = mo.ui.dropdown(["indoor_rooms (tiny)", "reef_survey (tiny)", "worksite_rgbd (tiny)"] + scenes, value="indoor_rooms (tiny)", label="scene")
     model_choice = mo.ui.dropdown(["train a small one here"] + trained, value="train a small one here", label="model")
-    mo.hstack([scene_choice, model_choice], justify="start")
-    return model_choice, scene_choice
+    model_path = mo.ui.text(value="", label="or a model folder (its path)", full_width=True)
+    mo.vstack([mo.hstack([scene_choice, model_choice], justify="start"), model_path])
+    return model_choice, model_path, scene_choice
 
 
 @app.cell
@@ -62,13 +64,15 @@ def _(Path, data_recipes, mo, read_scene, scene_choice, tempfile):
 
 
 @app.cell
-def _(Path, mo, model_choice, recipe, scene, tempfile, tiny_scene):
+def _(Path, mo, model_choice, model_path, recipe, scene, tempfile, tiny_scene):
     from workbench.config import from_dict
     from workbench.models.train import TrainConfig
     from workbench.pipelines import train
     from workbench.pipelines.detection import detect_scene, load_detector
 
-    if model_choice.value == "train a small one here":
+    if model_path.value.strip():
+        model_dir = Path(model_path.value.strip())
+    elif model_choice.value == "train a small one here":
         # One torch thread: beside the notebook server and a browser on a small machine, two
         # OpenMP threads contend and train 7x slower (measured on 2 cores).
         quick = from_dict(TrainConfig, {"epochs": 60, "batch_size": 6, "warmup_steps": 5, "learning_rate": 0.005, "checkpoint_every": 60, "validate_every": 60, "threads": 1})

@@ -138,8 +138,9 @@ def _(frame_ids, frame_pick, mo, result, scene):
 
 
 @app.cell
-def _(mo):
-    record = mo.ui.run_button(label="write a recording")
+def _(mo, result):
+    # Made from the labels, so a scene that cannot be labelled shows no button.
+    record = mo.ui.run_button(label=f"write a recording of these {int(result.frame_labels['kept'].sum())} labels")
     record
     return (record,)
 

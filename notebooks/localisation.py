@@ -34,15 +34,24 @@ def _(mo):
 
 
 @app.cell
-def _(mo):
-    scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
-    labels_path = mo.ui.text(value="", label="its label dataset", full_width=True)
-    model_path = mo.ui.text(value="", label="keypoint model folder", full_width=True)
+def _(Path, mo):
+    from workbench.dataio.models import find_model
+
+    # A trained model (the full set, else the quick set) on the validation room that
+    # `make models-quick` labels; else the tiny room and a model trained here.
+    _repo = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
+    _found, _which = find_model(_repo / "models", "indoor_keypoints")
+    _room, _room_labels = _repo / "data" / "scenes" / "indoor_rooms_s2", _repo / "data" / "labels" / "indoor_rooms_default_s2"
+    _ready = _found is not None and (_room / "scene.json").is_file() and (_room_labels / "manifest.json").is_file()
+    _using = f"The keypoint model `{_found}` (the {_which} set) on `{_room.name}`." if _ready else "No trained keypoint model and labelled room under `models/` and `data/` (`make models-quick`)."
+    scene_path = mo.ui.text(value=str(_room) if _ready else "", label="scene folder", full_width=True)
+    labels_path = mo.ui.text(value=str(_room_labels) if _ready else "", label="its label dataset", full_width=True)
+    model_path = mo.ui.text(value=str(_found) if _ready else "", label="keypoint model folder", full_width=True)
     model_gate = mo.ui.checkbox(value=True, label="association gate from the model's measured error (twice its 90th percentile)")
     gate = mo.ui.slider(5, 60, step=5, value=20, label="otherwise this gate (px)", show_value=True)
     ransac = mo.ui.slider(2, 20, step=1, value=8, label="PnP RANSAC threshold (px)", show_value=True)
     mo.vstack([
-        mo.md("Leave the paths empty for the generated room and a quickly trained model."),
+        mo.md(f"Leave the paths empty for the generated room and a quickly trained model. {_using}"),
         mo.hstack([scene_path, labels_path, model_path]),
         mo.hstack([model_gate, gate, ransac], justify="start"),
     ])

@@ -37,14 +37,19 @@ def _(mo):
 
 
 @app.cell
-def _(mo):
+def _(Path, mo):
+    from workbench.dataio.models import find_model
+
+    _repo = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
+    _found, _which = find_model(_repo / "models", "harbour_multibin")
+    _using = f"MultiBin from `{_found}` (the {_which} set)" if _found else "no MultiBin under `models/` (`make models-quick` trains one in a minute): the truth's yaw and size stand in"
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
-    multibin_path = mo.ui.text(value="", label="MultiBin model (empty: the truth's yaw and size)", full_width=True)
+    multibin_path = mo.ui.text(value=str(_found or ""), label="MultiBin model (empty: the truth's yaw and size)", full_width=True)
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="oracle")
     lidar = mo.ui.switch(value=True, label="lidar")
     configurations = mo.ui.dropdown(["256", "1024", "4096"], value="256", label="configurations")
     mo.vstack([
-        mo.md("Leave the scene empty for a generated 30-frame harbour sequence."),
+        mo.md(f"Leave the scene empty for a generated 30-frame harbour sequence. {_using}."),
         mo.hstack([scene_path, multibin_path]),
         mo.hstack([oracle, lidar, configurations], justify="start"),
     ])

@@ -37,9 +37,14 @@ def _(mo):
 
 
 @app.cell
-def _(mo):
+def _(Path, mo):
+    from workbench.dataio.models import find_model
+
+    _repo = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
+    _found, _which = find_model(_repo / "models", "worksite_refine3d")
+    _using = f"The learned lifting's refinement: `{_found}` (the {_which} set)" if _found else "No refine3d model under `models/` (`make models-quick` trains one in minutes) for the learned lifting"
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
-    refine_path = mo.ui.text(value="", label="refine3d model (for learned lifting)", full_width=True)
+    refine_path = mo.ui.text(value=str(_found or ""), label="refine3d model (for learned lifting)", full_width=True)
     priors_path = mo.ui.text(value="", label="size priors file (workbench priors)", full_width=True)
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="oracle")
     lifting = mo.ui.dropdown(["anchor", "carved", "geometric", "learned"], value="geometric", label="lifting")
@@ -49,7 +54,7 @@ def _(mo):
     max_misses = mo.ui.slider(1, 10, value=3, label="misses to drop", show_value=True)
     min_iou = mo.ui.slider(0.0, 0.5, step=0.01, value=0.01, label="least IoU_vol", show_value=True)
     mo.vstack([
-        mo.md("Leave the scene empty for a generated 60-frame sequence (its priors are then measured on another generated one)."),
+        mo.md(f"Leave the scene empty for a generated 60-frame sequence (its priors are then measured on another generated one). {_using}."),
         mo.hstack([scene_path, priors_path, refine_path]),
         mo.hstack([oracle, lifting, tracking, merging], justify="start"),
         mo.hstack([min_hits, max_misses, min_iou], justify="start"),

@@ -24,7 +24,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "workbench"
 HEAVY = ("cv2", "open3d", "torch", "kornia", "pandas", "scipy", "rerun", "marimo", "pyarrow")
 CORE = {
     "transforms", "structs", "camera", "boxes", "box_table", "detection_table", "render",
-    "palette", "image_boxes", "colmap_cameras", "config",
+    "palette", "captions", "image_boxes", "colmap_cameras", "config",
 }  # fmt: skip
 STAGES = {"labels", "detect", "lift", "fuse", "evaluate", "models", "pose", "sfm"}
 # Which other stages each stage may import: a DAG (labels and evaluate at the bottom, the
@@ -48,6 +48,7 @@ MAX_LINES = 500
 ALLOWED = {
     "transforms": set(),
     "palette": set(),
+    "captions": set(),
     "structs": {"transforms"},
     "camera": {"transforms", "structs"},
     "boxes": {"transforms", "structs", "camera"},

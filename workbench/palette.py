@@ -2,8 +2,6 @@
 plots): the Okabe-Ito palette (Okabe & Ito 2008, "Color universal design"), whose colours
 stay distinct for the common forms of colour blindness. RGB tuples, 0-255."""
 
-import colorsys
-
 TRUTH = (0, 114, 178)  # blue
 KEPT = (0, 158, 115)  # bluish green: kept labels, true positives, merged boxes
 DROPPED = (213, 94, 0)  # vermillion: dropped labels, false positives
@@ -26,7 +24,11 @@ REASON_COLORS = {
 }  # fmt: skip
 
 
+# Tracks cycle through the palette's seven colours (grey stays for what was refused).
+TRACK_COLORS = (PREDICTED, REPROJECTED, KEPT, HIGHLIGHT, TRUTH, DROPPED, MISSED)
+
+
 def track_color(track_id: int) -> tuple[int, int, int]:
-    """A fixed RGB colour per track id (hues a golden angle apart)."""
-    hue = (float(track_id) * 0.618033988749895) % 1.0
-    return tuple(int(round(255 * c)) for c in colorsys.hsv_to_rgb(hue, 0.75, 0.95))
+    """A fixed colour per track id: the palette's colours in turn, so neighbouring ids differ
+    and every colour stays readable with colour blindness."""
+    return TRACK_COLORS[int(track_id) % len(TRACK_COLORS)]

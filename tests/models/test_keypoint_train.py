@@ -116,7 +116,13 @@ def test_accuracy_counts_unmatched_objects_as_failures():
     )  # fmt: skip
     predictions = [[{"class": 0, "score": 0.9, "points": truth[0] + [3.0, 0.0]}]]
     acc = keypoint_accuracy(predictions, samples, KeypointTrainConfig())
-    assert acc == {"acc5_points": 0.5, "mean_px": 3.0, "p90_px": 3.0, "found": 0.5, "n_objects": 2.0}
+    assert acc == {
+        "acc5_points": 0.5,
+        "mean_px": 3.0,
+        "p90_px": 3.0,
+        "found": 0.5,
+        "n_objects": 2.0,
+    }
 
 
 def _squares(n, seed=0):

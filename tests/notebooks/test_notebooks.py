@@ -216,3 +216,5 @@ def test_a_bad_scene_folder_shows_an_error_callout(notebook, tmp_path):
     page = out.read_text()
     assert "Cannot read this scene folder" in page
     assert "not_a_scene/scene.json: file not found" in page
+    # The actions that need a result are not offered.
+    assert "marimo-button" not in page

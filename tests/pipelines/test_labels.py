@@ -141,3 +141,22 @@ def test_a_scene_that_fails_is_reported_and_the_others_are_labelled(tmp_path, ca
         "workbench labels: error: bad: DataFormatError: " in captured.err
         and "mesh.ply" in captured.err
     )
+
+
+def test_the_frames_bar_counts_to_the_scenes_total(tmp_path, capsys):
+    """Over several scenes the frames bar has the scenes' frame total (so an ETA), and a
+    rerun that skips unchanged scenes still reaches it."""
+    from workbench.pipelines.progress import Progress
+
+    scenes = [
+        data_recipes.run("indoor_rooms", tmp_path / "a", preset="tiny", seed=0, progress=False),
+        data_recipes.run("harbour", tmp_path / "b", preset="tiny", seed=0, progress=False),
+    ]
+    total = sum(len(read_scene(d).frames) for d in scenes)
+    for status in ("labelled", "skipped (unchanged)"):
+        summary = label_scenes(
+            scenes, tmp_path / "labels", executor=SerialExecutor(), progress=Progress()
+        )
+        assert set(summary["status"]) == {status}
+        err = capsys.readouterr().err
+        assert "frames labelled: 100%" in err and f"{total}/{total}" in err

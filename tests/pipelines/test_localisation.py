@@ -123,6 +123,12 @@ def check_recording(scene, dataset, result, path):
     kept = dataset.frame_labels[dataset.frame_labels["kept"]]
     for frame_id, count in kept.groupby("frame_id").size().items():
         assert labelled[frame_id] == 9 * count
+    # The notebook's live viewer gets the layout too, on the frames, looking at the room.
+    from tests.viz.opening import check_opening, live_blueprint
+    from workbench.viz.localisation import log_localisation
+
+    found = live_blueprint(lambda rec: log_localisation(rec, scene, dataset, result), path.with_name("live.rrd"))  # fmt: skip
+    check_opening(found, ("3D", "2D", "TimeSeries"))
 
 
 def test_samples_carry_points_classes_and_symmetry(rooms):

@@ -181,3 +181,11 @@ def test_recording_logs_lidar_boxes_and_tracks_per_frame(harbour, tmp_path):
     assert {int(t.split("#")[1]) for t in labels} == set(good["track_id"])
     truth = entity_rows(path, "/world/truth", "Boxes3D:centers")
     assert truth[0] == (read_truth_tracks(scene.root)["frame_id"] == 0).sum()
+    from tests.viz.opening import check_opening, live_blueprint
+    from workbench.viz.mono3d import log_mono3d
+
+    found = live_blueprint(lambda rec: log_mono3d(rec, scene, result, truth=read_truth_tracks(scene.root)), tmp_path / "live.rrd")  # fmt: skip
+    check_opening(found, ("3D", "2D", "TimeSeries"))
+    # The eye looks at the ships (the truth's centres), not along the level horizon's void.
+    truth_centres = read_truth_tracks(scene.root)[["cx", "cy", "cz"]].to_numpy()
+    np.testing.assert_allclose(found["eye"][1], np.median(truth_centres, axis=0))

@@ -70,11 +70,15 @@ def test_two_views_half_a_metre_apart_in_metres(reef, tmp_path):
     assert set(points["reason"]) <= {"", "behind camera", "reprojection", "isolated"}
 
 
-def test_many_views_against_the_true_poses_and_mesh(reef):
+def test_many_views_against_the_true_poses_and_mesh(reef, capsys):
     camera = reef.frame(0).camera
     ids = [0, 2, 4, 6]  # the left camera along the line
-    result, _ = reconstruct(images_of(reef, ids), camera, ReconstructConfig(backend="pycolmap"))
+    result, _ = reconstruct(
+        images_of(reef, ids), camera, ReconstructConfig(backend="pycolmap"), bars=True
+    )
     assert len(result.scene.frames) == 4 and not result.report["unregistered"]
+    # The mapping's bar counted every registered image as it went.
+    assert "images registered: 100%" in capsys.readouterr().err
     estimated = np.array([f.camera.T_world_from_cam for f in result.scene.frames])
     truth = np.array(
         [reef.frame(ids[f.frame_id]).camera.T_world_from_cam for f in result.scene.frames]

@@ -213,6 +213,14 @@ def test_recording_logs_tracks_with_stable_ids(sequence, tmp_path):
     model = entity_rows(path, "/world/model", "Boxes3D:centers")
     assert model[max(f for f in model if f is not None)] == len(result.model)
     np.testing.assert_array_equal(track_colors([3, 7, 3])[0], track_colors([3])[0])
+    from tests.viz.opening import check_opening, live_blueprint
+    from workbench.viz.worksite import log_worksite
+
+    found = live_blueprint(lambda rec: log_worksite(rec, scene, result, truth=scene.truth), tmp_path / "live.rrd")  # fmt: skip
+    check_opening(found, ("3D", "2D", "TimeSeries"))
+    # At the first camera, looking at the objects (this scene's truth).
+    np.testing.assert_allclose(found["eye"][0], scene.frames[0].camera.center)
+    np.testing.assert_allclose(found["eye"][1], np.median(scene.truth[["cx", "cy", "cz"]], axis=0))
     assert not np.array_equal(track_colors([3])[0], track_colors([4])[0])
 
 

@@ -94,6 +94,10 @@ def test_label_recording_layout(labelled):
     assert "vermillion" in about and "structure" in about
     timelines = {str(c) for c in schema.index_columns()}
     assert any("frame" in t for t in timelines) and any("sweep_offset_deg" in t for t in timelines)
+    # Of the two timelines, the recording opens on the frames.
+    from tests.viz.opening import check_opening, read_blueprint
+
+    check_opening(read_blueprint(record), scene=scene)
 
 
 def test_boxes_per_frame_equal_kept_labels(labelled):
@@ -202,6 +206,10 @@ def test_reconstruction_recording(tmp_path):
     kept = result.points[result.points["reason"] == ""]
     colors = column_values(record, "/world/points/kept", "Points3D:colors")
     assert len(colors) == len(kept)
+    from tests.viz.opening import check_opening, live_blueprint
+    from workbench.viz.sfm import log_reconstruction
+
+    check_opening(live_blueprint(lambda rec: log_reconstruction(rec, result, images), tmp_path / "live.rrd"))  # fmt: skip
     # the colour ramp: 0 px green, the scale and beyond orange
     np.testing.assert_array_equal(error_colors(np.array([0.0, 2.0, 9.0, np.nan])),
                                   [[0, 158, 115], [230, 159, 0], [230, 159, 0], [230, 159, 0]])  # fmt: skip

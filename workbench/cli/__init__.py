@@ -1,6 +1,6 @@
 """The `workbench` command.
 
-    workbench info SCENE                       summary of a scene folder
+    workbench info SCENE|MODEL                 summary of a scene or a model folder
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
                                                (TUM: --mesh tsdf fuses the depth frames into a mesh)
     workbench recipe NAME --preset tiny|default --seed N --out DIR
@@ -32,7 +32,7 @@ from workbench.dataio.errors import DataFormatError, OutputError
 # to its parser, its one-line help). A run imports only its own command's module, so each
 # command module imports what it needs at its top and ``workbench --help`` stays fast.
 COMMANDS = {
-    "info": ("scenes", "add_info", "summarise a scene folder"),
+    "info": ("scenes", "add_info", "summarise a scene folder or a model folder"),
     "import": ("scenes", "add_import", "convert a dataset into a scene folder"),
     "export": ("scenes", "add_export", "write a scene folder's cameras for another tool (Metashape's cameras.xml)"),
     "recipe": ("scenes", "add_recipe", "generate a procedural scene (the embedded default data)"),

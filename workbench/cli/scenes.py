@@ -18,7 +18,7 @@ from workbench.cli.common import (
     say,
     step,
 )
-from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.atomic import check_output_dir, output_kind
 from workbench.dataio.colmap import read_colmap_model
 from workbench.dataio.scannet import read_scannet
 from workbench.dataio.scene_folder import describe, read_scene, write_scene
@@ -31,6 +31,11 @@ IMPORT_FORMATS = ("scannet", "tum", "colmap", "metashape")
 
 def cmd_info(args: argparse.Namespace) -> int:
 
+    if output_kind(args.scene) == "model":
+        from workbench.pipelines.train import describe_model
+
+        print(describe_model(Path(args.scene)))
+        return 0
     print(describe(read_scene(args.scene)))
     return 0
 
@@ -99,8 +104,10 @@ def cmd_recipe(args: argparse.Namespace) -> int:
 
 
 def add_info(parser) -> None:
-    """``workbench info SCENE``."""
-    parser.add_argument("scene", type=Path, help="scene folder")
+    """``workbench info SCENE`` (or a model folder)."""
+    parser.add_argument(
+        "scene", type=Path, help="scene folder, or a model folder (workbench train)"
+    )
     parser.set_defaults(func=cmd_info)
 
 

@@ -61,6 +61,19 @@ def read_model_manifest(folder: str | Path) -> dict:
     return manifest
 
 
+QUICK_SET = "quick"  # models/quick/: `make models-quick`'s small models, under the same names
+
+
+def find_model(models_dir: str | Path, name: str) -> tuple[Path | None, str]:
+    """The model ``name`` to use from ``models_dir``: the full set's (``make models``) when
+    it holds a model folder of ours, else the quick set's (``make models-quick``), with
+    which set it is ("full", "quick"); (None, "none") without either."""
+    for folder, which in ((Path(models_dir) / name, "full"), (Path(models_dir) / QUICK_SET / name, "quick")):  # fmt: skip
+        if output_kind(folder) == "model" and (folder / "manifest.json").is_file():
+            return folder, which
+    return None, "none"
+
+
 def _load(path: Path) -> dict:
     # heavy: loaded on first use, so importing this module stays cheap
     from safetensors import SafetensorError

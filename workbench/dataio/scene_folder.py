@@ -371,6 +371,16 @@ def read_scene_name(scene_dir: str | Path) -> str:
     return as_str(meta_path, meta["name"], "name")
 
 
+def read_frame_count(scene_dir: str | Path) -> int | None:
+    """The frame count scene.json states (``n_frames``), without reading anything else: a
+    driver's progress total. None when the file does not say (``read_scene`` then checks)."""
+    try:
+        meta_path, meta = _read_meta(Path(scene_dir))
+        return as_int(meta_path, meta["n_frames"], "n_frames", minimum=0)
+    except (DataFormatError, KeyError):
+        return None
+
+
 def read_parquet(path: Path) -> pd.DataFrame:
     """A parquet table; an unreadable file is a DataFormatError naming it."""
     try:

@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from workbench.captions import Captions
 from workbench.palette import DROPPED, KEPT, MISSED, PREDICTED, REPROJECTED, TRUTH
 
 TRUE_POSITIVE, FALSE_POSITIVE, UNMATCHED = KEPT, DROPPED, PREDICTED
@@ -28,12 +29,12 @@ def draw_detections(
     truth boxes (``found == False``). Returns a new image."""
 
     out = np.ascontiguousarray(image).copy()
+    captions = Captions(out)
     if truth is not None and "found" in truth:
         for row in truth[~truth["found"]].to_dict("records"):
             a, b = _corners(row)
             cv2.rectangle(out, a, b, MISSED, 2)
-            cv2.putText(out, f"missed {row['class']}", (a[0], b[1] - 3),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.4, MISSED, 1, cv2.LINE_AA)  # fmt: skip
+            captions.put(f"missed {row['class']}", a, b, MISSED)
     for row in detections.to_dict("records"):
         outcome = row.get("outcome")
         color = {"true_positive": TRUE_POSITIVE, "false_positive": FALSE_POSITIVE}.get(
@@ -41,8 +42,7 @@ def draw_detections(
         )
         a, b = _corners(row)
         cv2.rectangle(out, a, b, color, 1)
-        cv2.putText(out, f"{row['class']} {row['score']:.2f}", (a[0], max(a[1] - 3, 10)),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, color, 1, cv2.LINE_AA)  # fmt: skip
+        captions.put(f"{row['class']} {row['score']:.2f}", a, b, color)
     return out
 
 
@@ -52,6 +52,7 @@ def draw_boxes(image: np.ndarray, layers) -> np.ndarray:
     Returns a new image."""
 
     out = np.ascontiguousarray(image).copy()
+    captions = Captions(out)
     for table, color, width, caption in layers:
         if table is None:
             continue
@@ -60,8 +61,7 @@ def draw_boxes(image: np.ndarray, layers) -> np.ndarray:
             cv2.rectangle(out, a, b, color, width)
             text = caption(row) if caption else None
             if text:
-                cv2.putText(out, text, (a[0], max(a[1] - 3, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                            color, 1, cv2.LINE_AA)  # fmt: skip
+                captions.put(text, a, b, color)
     return out
 
 

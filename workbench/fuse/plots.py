@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from workbench.captions import Captions
 from workbench.lift.rgbd import OCCLUDED, OCCUPIED
 from workbench.palette import DROPPED, KEPT, NEUTRAL, PREDICTED, TRUTH, track_color
 
@@ -22,6 +23,7 @@ def draw_detections(image: np.ndarray, lifted: pd.DataFrame, frame_id: int) -> n
     their track's colour with class and track id, refused ones grey with the reason."""
 
     out = np.ascontiguousarray(image).copy()
+    captions = Captions(out)
     for row in lifted[lifted["frame_id"] == frame_id].to_dict("records"):
         p1 = (int(round(row["x1"])), int(round(row["y1"])))
         p2 = (int(round(row["x2"])), int(round(row["y2"])))
@@ -33,8 +35,7 @@ def draw_detections(image: np.ndarray, lifted: pd.DataFrame, frame_id: int) -> n
             else f"{row['class']} #{row.get('track_id', -1)}"
         )
         cv2.rectangle(out, p1, p2, color, 2 if not refused else 1, cv2.LINE_AA)
-        cv2.putText(out, text, (p1[0], max(p1[1] - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    color, 1, cv2.LINE_AA)  # fmt: skip
+        captions.put(text, p1, p2, color)
     return out
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.boxes import BOX_EDGES
+from workbench.captions import Captions
 from workbench.palette import DROPPED, HIGHLIGHT, KEPT
 
 
@@ -39,6 +40,7 @@ def draw_labels(frame, frame_labels: pd.DataFrame, image: np.ndarray | None = No
     image = np.zeros((K.height, K.width, 3), np.uint8) if image is None else image
     image = np.ascontiguousarray(image).copy()  # drawn on: never the caller's array
     rows = frame_labels[frame_labels["frame_id"] == frame.frame_id]
+    captions = Captions(image)
     for row in rows.to_dict("records"):
         uv = np.array([[row[f"u{k}"], row[f"v{k}"]] for k in range(9)])
         if not np.all(np.isfinite(uv[8])):
@@ -58,14 +60,6 @@ def draw_labels(frame, frame_labels: pd.DataFrame, image: np.ndarray | None = No
             for p in uv:
                 cv2.circle(image, (int(round(p[0])), int(round(p[1]))), 2, HIGHLIGHT, -1)
         text = f"{row['class']} {row['object_id']}" + ("" if row["kept"] else f": {row['reason']}")
-        cv2.putText(
-            image,
-            text,
-            (int(uv[8, 0]), int(uv[8, 1])),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.4,
-            color,
-            1,
-            cv2.LINE_AA,
-        )
+        centre = (int(uv[8, 0]), int(uv[8, 1]))
+        captions.put(text, centre, centre, color)
     return image

@@ -11,6 +11,7 @@ import pandas as pd
 
 from workbench.boxes import BOX_EDGES
 from workbench.camera import project
+from workbench.captions import Captions
 from workbench.palette import NEUTRAL, PREDICTED, TRUTH, track_color
 from workbench.structs import Box3D
 
@@ -36,6 +37,7 @@ def draw_frame(image: np.ndarray, camera, boxes: pd.DataFrame, frame_id: int, tr
     3D boxes projected (orange, labelled) and the true boxes (blue)."""
 
     out = np.ascontiguousarray(image).copy()
+    captions = Captions(out, scale=0.35)
     if truth is not None:
         for r in truth[truth["frame_id"] == frame_id].to_dict("records"):
             _draw_box(out, camera, Box3D.from_upright([r["cx"], r["cy"], r["cz"]], [r["sx"], r["sy"], r["sz"]], r["yaw"]), TRUTH, 1)  # fmt: skip
@@ -43,10 +45,10 @@ def draw_frame(image: np.ndarray, camera, boxes: pd.DataFrame, frame_id: int, tr
         p1, p2 = (int(r["x1"]), int(r["y1"])), (int(r["x2"]), int(r["y2"]))
         cv2.rectangle(out, p1, p2, NEUTRAL, 1, cv2.LINE_AA)
         if r["reason"]:
-            cv2.putText(out, r["reason"].split(" (")[0], (p1[0], max(p1[1] - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.35, NEUTRAL, 1, cv2.LINE_AA)  # fmt: skip
+            captions.put(r["reason"].split(" (")[0], p1, p2, NEUTRAL)
             continue
         _draw_box(out, camera, Box3D.from_upright([r["cx"], r["cy"], r["cz"]], [r["sx"], r["sy"], r["sz"]], r["yaw"]), PREDICTED, 1)  # fmt: skip
-        cv2.putText(out, f"{r['class']} #{r.get('track_id', -1)}", (p1[0], max(p1[1] - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.35, PREDICTED, 1, cv2.LINE_AA)  # fmt: skip
+        captions.put(f"{r['class']} #{r.get('track_id', -1)}", p1, p2, PREDICTED)
     return out
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from workbench.config import from_dict
 from workbench.dataio.atomic import output_kind
@@ -150,7 +151,7 @@ def load_samples(
         index = {name: k for k, name in enumerate(names)}
         if progress:
             progress(f"reading {len(frames)} frames of {scene.name}")
-        for frame in frames:
+        for frame in tqdm(frames, desc=f"reading {scene.name}", unit="frame", leave=False, disable=not progress):  # fmt: skip
             image = read_color(frame_image_path(scene, frame, "color"))
             small = resize_for_network(image, input_scale)
             size = (image.shape[1], image.shape[0])

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from workbench.config import from_dict
 from workbench.dataio.atomic import output_kind
@@ -93,7 +94,7 @@ def load_keypoint_samples(
         frames = [f for f in scene.frames if f.color_path and f.valid and f.frame_id in seen]
         if progress:
             progress(f"reading {len(frames)} labelled frames of {scene.name}")
-        for frame in frames:
+        for frame in tqdm(frames, desc=f"reading {scene.name}", unit="frame", leave=False, disable=not progress):  # fmt: skip
             image = read_color(frame_image_path(scene, frame, "color"))
             small = resize_for_network(image, input_scale)
             size = (image.shape[1], image.shape[0])

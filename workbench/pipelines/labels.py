@@ -36,7 +36,7 @@ from workbench.dataio.label_dataset import (
     write_label_dataset,
 )
 from workbench.dataio.names import safe_component
-from workbench.dataio.scene_folder import read_scene, read_scene_name
+from workbench.dataio.scene_folder import read_frame_count, read_scene, read_scene_name
 from workbench.executors import Executor, ProcessExecutor, SerialExecutor
 from workbench.labels.export import coco_dict, singleshotpose_lines
 from workbench.labels.pipeline import LabelConfig, LabelResult, label_scene
@@ -131,6 +131,8 @@ def label_one(job: SceneJob) -> dict:
     if not job.force:
         manifest = unchanged(target, input_hash, config_hash(job.config))
         if manifest is not None:
+            if job.frames_done is not None:  # the run's frames bar counts it as done
+                job.frames_done.put(len(scene.frames))
             return {**_summary(manifest), "status": "skipped (unchanged)"}
     on_frame = (lambda: job.frames_done.put(1)) if job.frames_done is not None else None
     result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress, on_frame)
@@ -221,7 +223,9 @@ def main(
     # The frames bar counts through a multiprocessing queue, which Ray's workers cannot
     # reach; there the scenes bar says tasks done and frames per second.
     counted = several and isinstance(executor, ProcessExecutor | SerialExecutor)
-    with frame_counter(counted) as frames_done:
+    frame_counts = [read_frame_count(d) for d in scene_dirs] if counted else []
+    total_frames = None if None in frame_counts else sum(frame_counts)
+    with frame_counter(counted, total_frames) as frames_done:
         jobs = [
             SceneJob(str(d), str(t), config_dict, progress and not several, force, inputs, frames_done)
             for d, t in zip(scene_dirs, targets, strict=True)
@@ -270,9 +274,10 @@ def folder_bytes(folder: Path) -> int:
 
 
 @contextlib.contextmanager
-def frame_counter(enabled: bool):
-    """A queue that worker processes put 1 in per labelled frame, drained by a thread into a
-    "frames" progress bar, so that a run over several scenes is never silent; None when not
+def frame_counter(enabled: bool, total: int | None = None):
+    """A queue that worker processes put a frame count in (1 per labelled frame, a skipped
+    scene's all at once), drained by a thread into a "frames" progress bar of ``total``
+    frames (with its ETA), so that a run over several scenes is never silent; None when not
     ``enabled``."""
     if not enabled:
         yield None
@@ -282,11 +287,11 @@ def frame_counter(enabled: bool):
 
     with multiprocessing.Manager() as manager:
         queue = manager.Queue()
-        bar = tqdm(desc="frames labelled", unit="frame", position=1)
+        bar = tqdm(total=total, desc="frames labelled", unit="frame", position=1)
 
         def drain():
-            while queue.get() is not None:
-                bar.update()
+            while (count := queue.get()) is not None:
+                bar.update(count)
 
         thread = threading.Thread(target=drain, daemon=True)
         thread.start()

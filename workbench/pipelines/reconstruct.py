@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.camera_file import read_camera
@@ -154,8 +156,16 @@ def reconstruct_pair(paths: list[Path], camera: Camera, config: ReconstructConfi
 
 
 def _colmap_run(
-    work: Path, image_dir: Path, names: list[str], camera: Camera, config: ColmapConfig
+    work: Path,
+    image_dir: Path,
+    names: list[str],
+    camera: Camera,
+    config: ColmapConfig,
+    registered: Callable[[int], None] | None = None,
 ):
+    """COLMAP's features, exhaustive matching and incremental mapping in ``work``;
+    ``registered(n)`` is called as the mapping registers n more images (2 for the initial
+    pair, then 1 per image), so that a long mapping shows its progress."""
     import pycolmap  # heavy: loaded on first use, so importing this module stays cheap
 
     database = work / "database.db"
@@ -179,9 +189,29 @@ def _colmap_run(
     options.num_threads = config.threads
     options.random_seed = config.seed
     options.multiple_models = False
-    models = pycolmap.incremental_mapping(database, image_dir, work / "sparse", options)
+    callbacks = {}
+    if registered is not None:
+        callbacks = {
+            "initial_image_pair_callback": lambda: registered(2),
+            "next_image_callback": lambda: registered(1),
+        }
+    models = pycolmap.incremental_mapping(
+        database, image_dir, work / "sparse", options, **callbacks
+    )
     counts = _database_counts(database, names)
     return names, models, counts
+
+
+@contextlib.contextmanager
+def registered_bar(total: int, enabled: bool):
+    """A tqdm bar of the ``total`` images as the mapping registers them, as its ``update``;
+    None when not ``enabled``. The mapping may stop short of the total (images it cannot
+    register), so the bar is left as it stands."""
+    if not enabled:
+        yield None
+        return
+    with tqdm(total=total, desc="images registered", unit="image") as bar:
+        yield bar.update
 
 
 @contextlib.contextmanager
@@ -217,14 +247,19 @@ def _database_counts(database: Path, names: list[str]) -> dict[str, tuple[int, i
     return counts
 
 
-def reconstruct_many(paths: list[Path], camera: Camera, config: ReconstructConfig, name: str):
-    """The pycolmap backend on two or more image files: (Reconstruction, the images)."""
+def reconstruct_many(
+    paths: list[Path], camera: Camera, config: ReconstructConfig, name: str, bars: bool = False
+):
+    """The pycolmap backend on two or more image files: (Reconstruction, the images);
+    ``bars``: a bar of the images registered during the mapping."""
     if len(paths) < 2:
         raise ValueError(f"the pycolmap backend needs at least two images, got {len(paths)}")
     images = _read_images(paths, camera)
-    with colmap_workspace(paths) as (work, image_dir, names):
+    with colmap_workspace(paths) as (work, image_dir, names), registered_bar(len(paths), bars) as registered:  # fmt: skip
         with _colmap_log(not config.colmap.verbose):
-            names, models, counts = _colmap_run(work, image_dir, names, camera, config.colmap)
+            names, models, counts = _colmap_run(
+                work, image_dir, names, camera, config.colmap, registered
+            )
     if not models:
         raise ValueError(
             f"COLMAP registered no image pair out of {len(paths)} images (too few matches; "
@@ -344,11 +379,13 @@ def reconstruct(
     config: ReconstructConfig | None = None,
     name: str = "reconstruction",
     classes: tuple[str, ...] = (),
+    bars: bool = False,
 ) -> tuple[Reconstruction, list[np.ndarray]]:
     """Reconstruct the images at ``image_paths`` taken by ``camera`` (intrinsics and
     distortion; its pose is ignored). ``classes`` names the scene's classes (those of the
     detector whose detections will be back-projected onto it). Returns the reconstruction
-    and the images read (RGB, in input order), for ``dataio.reconstruction.write_reconstruction``."""
+    and the images read (RGB, in input order), for ``dataio.reconstruction.write_reconstruction``.
+    ``bars``: pycolmap's mapping shows the images it registers as a progress bar."""
     config = config or ReconstructConfig()
     paths = [Path(p) for p in image_paths]
     for path in paths:
@@ -356,8 +393,10 @@ def reconstruct(
             raise DataFormatError(path, "image not found")
     if len({p.resolve() for p in paths}) != len(paths):
         raise ValueError("the same image is given twice")
-    run = reconstruct_pair if config.backend == "two_view" else reconstruct_many
-    result, images = run(paths, camera, config, name)
+    if config.backend == "two_view":
+        result, images = reconstruct_pair(paths, camera, config, name)
+    else:
+        result, images = reconstruct_many(paths, camera, config, name, bars)
     if config.known_length is not None:
         result = scaled_to_known_length(result, config.known_length)
     scene = dataclasses.replace(result.scene, classes=tuple(classes))
@@ -385,7 +424,7 @@ def main(
     check_output_dir(out_dir, "scene", inputs)
     with progress.step(f"{config.backend} reconstruction of {len(inputs) - 1} images"):
         result, images = reconstruct(
-            image_paths, camera, config, name or Path(out_dir).name, tuple(classes)
+            image_paths, camera, config, name or Path(out_dir).name, tuple(classes), progress.bars
         )
     write_reconstruction(
         out_dir, result.scene, images, result.points, result.images, result.report, inputs

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from workbench.config import from_dict
+from workbench.dataio.models import read_model_manifest
 from workbench.models.optimisation import EpochReport, Optimisation
 from workbench.pipelines.detection import DETECTOR
 from workbench.pipelines.keypoints import KEYPOINTS
@@ -47,6 +48,35 @@ def config_from_dict(kind: str, data: dict) -> Optimisation:
     """``kind``'s config from a JSON object (nested configs as objects; unknown keys and
     invalid values are ValueErrors)."""
     return from_dict(task_of(kind).config_type, data)
+
+
+def duration(seconds: float) -> str:
+    """A run's length as a person reads it: seconds under two minutes, else minutes."""
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def describe_model(folder: Path) -> str:
+    """A model folder in a few lines, as ``workbench info`` prints it: its kind, classes,
+    training data and time, and its last validation (the task's own summary)."""
+    manifest = read_model_manifest(folder)
+    task = task_of(str(manifest["task"]))
+    validated = [e for e in manifest.get("history", []) if e.get("validation")]
+    counts = ", ".join(
+        f"{v} {k[2:].replace('_', ' ')}" for k, v in manifest.items() if k.startswith("n_")
+    )
+    lines = [
+        f"model      {task.name} ({Path(folder).name})",
+        f"classes    {', '.join(manifest['classes'])}",
+        f"trained on {', '.join(Path(p).name for p in manifest.get('train', []))}",
+        f"validation {', '.join(Path(p).name for p in manifest.get('validation', [])) or 'none'}",
+        f"samples    {counts}",
+        f"epochs     {manifest.get('epochs_done', 0)} in {duration(manifest.get('training_seconds', 0))}",
+    ]
+    if validated:
+        last = validated[-1]
+        summary = task.summary(last["validation"]).removeprefix("validation").lstrip(": ")
+        lines.append(f"validated  at epoch {last['epoch']}: {summary}")
+    return "\n".join(lines)
 
 
 def main(

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from workbench.boxes import BOX_EDGES
+from workbench.captions import Captions
 from workbench.palette import PREDICTED, TRUTH
 
 POINTS = [f"{axis}{k}" for k in range(9) for axis in ("u", "v")]
@@ -20,6 +21,7 @@ def draw_keypoints(
     predictions (orange, their class and score written) as points and box edges."""
 
     out = np.ascontiguousarray(image).copy()
+    captions = Captions(out, scale=0.45)
     labelled = frame_labels[(frame_labels["frame_id"] == frame_id) & frame_labels["kept"]]
     predicted = keypoints[keypoints["frame_id"] == frame_id]
     for table, color in ((labelled, TRUTH), (predicted, PREDICTED)):
@@ -33,8 +35,7 @@ def draw_keypoints(
             for p in pixel:
                 cv2.circle(out, p, 3, color, -1, cv2.LINE_AA)
             if "score" in row:
-                cv2.putText(out, f"{row['class']} {row['score']:.2f}", pixel[8],
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)  # fmt: skip
+                captions.put(f"{row['class']} {row['score']:.2f}", pixel[8], pixel[8], color)
     return out
 
 

@@ -19,6 +19,7 @@ from workbench.viz.common import (
     TRUTH,
     _rr,
     describe_frames,
+    frame_time_panel,
     frustum_length,
     legend,
     log_about,
@@ -61,6 +62,7 @@ def backprojection_blueprint(scene, centres):
             ),
             column_shares=[3, 2],
         ),
+        frame_time_panel(),
         collapse_panels=True,
     )
 

@@ -103,6 +103,16 @@ def scene_eye(scene, targets=None) -> dict | None:
     return {"position": position, "look_target": target, "eye_up": scene.up_vector}
 
 
+def box_centres(table) -> np.ndarray | None:
+    """The finite centres (cx, cy, cz) of a box table as (N, 3) targets for ``scene_eye``
+    (a refused detection's row has none); None without one."""
+    if table is None or not len(table) or not {"cx", "cy", "cz"} <= set(table.columns):
+        return None
+    centres = table[["cx", "cy", "cz"]].to_numpy(np.float64)
+    centres = centres[np.isfinite(centres).all(axis=1)]
+    return centres if len(centres) else None
+
+
 def eye_controls(eye: dict | None):
     """The 3D view's eye (``scene_eye``) as rerun's EyeControls3D, or None (rerun's default)."""
     import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
@@ -115,6 +125,14 @@ def eye_controls(eye: dict | None):
         look_target=[float(v) for v in eye["look_target"]],
         eye_up=[float(v) for v in eye["eye_up"]],
     )
+
+
+def frame_time_panel():
+    """The time panel, collapsed, on the ``frame`` timeline: a recording opens on its frames
+    (not on another timeline it also holds, such as the labels' sweep offsets)."""
+    import rerun.blueprint as rrb  # heavy: loaded on first use, so importing this module stays cheap
+
+    return rrb.TimePanel(state="collapsed", timeline="frame")
 
 
 def image_and_series_blueprint(eye: dict | None, series_origin: str, series_name: str):
@@ -133,6 +151,7 @@ def image_and_series_blueprint(eye: dict | None, series_origin: str, series_name
             ),
             column_shares=[3, 2],
         ),
+        frame_time_panel(),
         collapse_panels=True,
     )
 
@@ -173,6 +192,7 @@ def default_blueprint(eye: dict | None = None):
             ),
             column_shares=[3, 2],
         ),
+        frame_time_panel(),
         collapse_panels=True,
     )
 

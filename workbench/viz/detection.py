@@ -24,6 +24,7 @@ from workbench.viz.common import (
     TRUTH,
     _rr,
     describe_frames,
+    frame_time_panel,
     legend,
     log_about,
     log_images,
@@ -125,6 +126,7 @@ def detections_blueprint():
             ),
             column_shares=[3, 1],
         ),
+        frame_time_panel(),
         collapse_panels=True,
     )
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from workbench.box_table import boxes_from_table
 from workbench.boxes import BOX_EDGES
+from workbench.dataio.summary_json import measured
 from workbench.palette import PREDICTED, TRUTH
 from workbench.viz.common import (
     _rr,
@@ -53,16 +54,17 @@ def log_localisation(rec, scene, labels, result, images=None) -> None:
     """Log a ``pipelines.localisation.LocalisationResult`` of ``scene`` (with its label
     dataset ``labels``) into ``rec``; ``images(frame)`` gives a frame's RGB image."""
     rr = _rr()
+    rec.send_blueprint(localisation_blueprint(scene_eye(scene)))
     summary = result.summary
     log_about(
         rec,
         f"Localisation of {scene.name}",
         [
             f"frames localised: {summary['n_localised']} of {summary['n_frames']}",
-            f"median camera error: {summary['median_rotation_error_deg']:.2f} deg, "
-            f"{summary['median_translation_error_cm']:.1f} cm",
-            f"5-px accuracy: {summary['acc5_mesh']:.3f} (mesh), {summary['acc5_points']:.3f} "
-            "(9 points)",
+            f"median camera error: {measured(summary['median_rotation_error_deg'], '.2f', ' deg')}, "
+            f"{measured(summary['median_translation_error_cm'], '.1f', ' cm')}",
+            f"5-px accuracy: {measured(summary['acc5_mesh'], '.3f')} (mesh), "
+            f"{measured(summary['acc5_points'], '.3f')} (9 points)",
             "blue: stored cameras and labelled points; orange: localised cameras and "
             "predicted points",
         ],

@@ -18,18 +18,21 @@ from workbench.palette import MISSED, NEUTRAL, PREDICTED, TRUTH
 from workbench.structs import Box3D
 from workbench.viz.common import (
     _rr,
+    box_centres,
     image_and_series_blueprint,
     log_about,
     log_boxes,
     log_camera,
     new_recording,
+    scene_eye,
 )
 from workbench.viz.worksite import track_colors
 
 
-def mono3d_blueprint():
-    """The 3D scene with boxes and lidar, the camera image, the counts."""
-    return image_and_series_blueprint(None, "/counts", "detections and lidar points")
+def mono3d_blueprint(eye: dict | None = None):
+    """The 3D scene with boxes and lidar (opening at ``eye``, see ``scene_eye``), the camera
+    image, the counts."""
+    return image_and_series_blueprint(eye, "/counts", "detections and lidar points")
 
 
 def _boxes(rows, columns) -> list[Box3D]:
@@ -42,6 +45,7 @@ def log_mono3d(rec, scene, result, frame_step: int = 1, images=None, scans=None,
     gives a frame's RGB image, ``scans(frame_id)`` its lidar points (world, (k, 3)) or None,
     ``truth`` the true boxes per frame (frame_id, class, cx..sz, yaw)."""
     rr = _rr()
+    rec.send_blueprint(mono3d_blueprint(scene_eye(scene, box_centres(truth if truth is not None else result.boxes))))  # fmt: skip
     boxes = result.boxes
     n_lifted = int((boxes["reason"] == "").sum()) if len(boxes) else 0
     lines = [
@@ -97,7 +101,8 @@ def log_mono3d(rec, scene, result, frame_step: int = 1, images=None, scans=None,
 
 def record_mono3d(scene, result, path, frame_step: int = 1, images=None, scans=None, truth=None) -> Path:  # fmt: skip
     """A recording of a monocular 3D run (``log_mono3d``) in an .rrd file."""
-    rec = new_recording("workbench_mono3d", path, mono3d_blueprint())
+    eye = scene_eye(scene, box_centres(truth if truth is not None else result.boxes))
+    rec = new_recording("workbench_mono3d", path, mono3d_blueprint(eye))
     try:
         log_mono3d(rec, scene, result, frame_step, images, scans, truth)
     finally:

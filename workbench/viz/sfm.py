@@ -16,6 +16,7 @@ import numpy as np
 from workbench.palette import DROPPED, KEPT, PREDICTED
 from workbench.viz.common import (
     _rr,
+    frame_time_panel,
     frustum_length,
     log_about,
     log_camera,
@@ -49,6 +50,7 @@ def sfm_blueprint(eye: dict | None = None):
             ),
             column_shares=[3, 2],
         ),
+        frame_time_panel(),
         collapse_panels=True,
     )
 
@@ -58,6 +60,7 @@ def log_reconstruction(rec, result, images=None) -> None:
     images (RGB, input order) logged on their frame."""
     rr = _rr()
     scene = result.scene
+    rec.send_blueprint(sfm_blueprint(scene_eye(scene)))
     points = result.points
     kept = points[points["reason"] == ""]
     dropped = points[points["reason"] != ""]

@@ -15,11 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from workbench.box_table import boxes_from_table
+from workbench.dataio.summary_json import measured
 from workbench.lift.rgbd import upright_heading
 from workbench.palette import KEPT, NEUTRAL, PREDICTED, TRUTH, track_color
 from workbench.structs import Box3D
 from workbench.viz.common import (
     _rr,
+    box_centres,
     frustum_length,
     image_and_series_blueprint,
     log_about,
@@ -51,6 +53,7 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
     """Log a ``pipelines.worksite.WorksiteResult`` of ``scene`` into ``rec``;
     ``images(frame_id)`` gives a frame's RGB image, ``truth`` the seen truth objects."""
     rr = _rr()
+    rec.send_blueprint(worksite_blueprint(scene_eye(scene, box_centres(truth))))
     s = result.summary
     lines = [
         f"lifting: {s['lifting']}, tracking {'on' if s['tracking'] else 'off'}, merging "
@@ -59,7 +62,7 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
         f"{s['n_objects']} objects in the model",
     ]
     if "precision" in s:
-        lines.append(f"precision {s['precision']:.3f}, recall {s['recall']:.3f}, F1 {s['f1']:.3f}")
+        lines.append(f"precision {measured(s['precision'], '.3f')}, recall {measured(s['recall'], '.3f')}, F1 {measured(s['f1'], '.3f')}")  # fmt: skip
     lines.append("blue: truth; orange: this frame's lifted boxes; bluish green: the model; "
                  "tracks: one colour per track id")  # fmt: skip
     log_about(rec, f"Worksite run on {scene.name}", lines)
@@ -125,7 +128,8 @@ def log_worksite(rec, scene, result, images=None, truth=None, frame_step: int = 
 
 def record_worksite(scene, result, path, images=None, truth=None, frame_step: int = 1) -> Path:
     """A recording of a worksite run (``log_worksite``) in an .rrd file."""
-    rec = new_recording("workbench_worksite", path, worksite_blueprint(scene_eye(scene)))
+    eye = scene_eye(scene, box_centres(truth))
+    rec = new_recording("workbench_worksite", path, worksite_blueprint(eye))
     try:
         log_worksite(rec, scene, result, images, truth, frame_step)
     finally:
