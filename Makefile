@@ -74,8 +74,8 @@ $(DATA)/scenes/harbour_train_s%/scene.json: | setup
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, rendered when missing (about 2 minutes on 2 cores)
 ANNOUNCE_labels = renders the $(words $(SCENES)) default scenes when missing and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
 ANNOUNCE_models = the full model set, 7 trainings and about 60 scenes, rendered and trained when missing (about 2.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
-ANNOUNCE_mono3d = harbour seed 5 with the full models, else the quick set, whose missing models and scenes are made first (about 5 minutes on 2 cores)
-ANNOUNCE_worksite = worksite seed 5 with the full models, else the quick set, whose missing models and scenes are made first (about 8 minutes on 2 cores)
+ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
+ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
 .PHONY: $(ANNOUNCED)
 $(ANNOUNCED): announce-%:
@@ -171,7 +171,7 @@ QUICK_KEYPOINT_VAL := $(DATA)/labels/indoor_rooms_default_s2
 QUICK_STREAM_A := $(QUICK)/indoor_keypoints $(QUICK)/reef_survey
 QUICK_STREAM_B := $(QUICK)/harbour $(QUICK)/harbour_multibin $(QUICK)/worksite_rgbd $(QUICK)/worksite_refine3d
 models-quick: | setup
-	@echo "make models-quick: 6 small models and their 27 scenes, in two streams (about 12 minutes on 2 cores)"
+	@echo "make models-quick: 6 small models and their 28 scenes, in two streams (about 13 minutes on 2 cores)"
 	@$(MAKE) --no-print-directory $(addsuffix /manifest.json,$(QUICK_STREAM_A)) & a=$$!; \
 	$(MAKE) --no-print-directory $(addsuffix /manifest.json,$(QUICK_STREAM_B)); b=$$?; \
 	wait $$a && exit $$b

@@ -255,3 +255,16 @@ def test_a_warning_is_one_line_without_source_code(tmp_path):
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert result.stderr == "workbench info: warning: overflow encountered in scalar multiply (RuntimeWarning)\n"  # fmt: skip
+
+
+def test_a_printed_table_shows_a_dash_where_nothing_was_measured():
+    """A buoy has no yaw to score: its orientation columns read "-", never NaN."""
+    import pandas as pd
+
+    from workbench.cli.common import table_text
+
+    table = pd.DataFrame({"class": ["buoy", "tug"], "n": [3, 4], "OS": [float("nan"), 0.75]})
+    text = table_text(table, 3)
+    assert "NaN" not in text and "nan" not in text
+    assert text.splitlines()[1].split() == ["buoy", "3", "-"]
+    assert text.splitlines()[2].split() == ["tug", "4", "0.750"]

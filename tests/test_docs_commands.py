@@ -4,7 +4,7 @@
 script, module and notebook named is there; and the runnable ones (concrete paths, no
 placeholders) run, in order per page, on the tiny presets of the scenes they name.
 
-Cost: about 40 s on one test worker."""
+Cost: about 65 s on one test worker."""
 
 from __future__ import annotations
 

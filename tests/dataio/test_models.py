@@ -1,7 +1,7 @@
 """Model folders: which one a workflow uses (the full set, else the quick set) and how
 ``workbench info`` describes one.
 
-Cost: about 1 s on one test worker."""
+Cost: about 3 s on one test worker."""
 
 import torch
 

@@ -68,6 +68,17 @@ def set_quiet(quiet: bool) -> None:
     _QUIET = bool(quiet)
 
 
+# The rule, measured on 2 cores: 2 threads are fastest with nothing else running, 1 is
+# fastest (2 can be 1.5x slower) while another process keeps a core busy.
+THREADS_HELP = "torch CPU threads: 2 on a quiet 2-core machine, 1 while other work runs there"
+
+
+def table_text(table, digits: int = 4) -> str:
+    """A results table as a person reads it: no index, floats to ``digits`` places, and "-"
+    where there is nothing to measure (never NaN)."""
+    return table.to_string(index=False, float_format=lambda v: f"{v:.{digits}f}", na_rep="-")
+
+
 def say(message: str) -> None:
     """A progress or status line on stderr (results go to stdout); nothing under --quiet."""
     if not _QUIET:
@@ -150,7 +161,7 @@ def add_executor_options(parser: argparse.ArgumentParser, workers_help: str) -> 
 
 def add_device_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="torch device")
-    parser.add_argument("--threads", type=COUNT, default=2, help="torch CPU threads")
+    parser.add_argument("--threads", type=COUNT, default=2, help=THREADS_HELP)
 
 
 def add_config_option(parser: argparse.ArgumentParser, what: str) -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from workbench.cli.common import UNIT, say
+from workbench.cli.common import UNIT, say, table_text
 from workbench.dataio.atomic import check_output_file, is_workbench_json, owned_file
 from workbench.dataio.coco import coco_to_voc_tables, read_coco, read_coco_results
 from workbench.dataio.summary_json import summary_text
@@ -32,7 +32,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         for name, value in result.stats.items():
             print(f"{name:<6} {value:8.4f}")
         per_class = result.per_class()
-        print(per_class.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+        print(table_text(per_class))
         summary = {
             "written_by": "workbench evaluate",
             "metric": "coco",
@@ -43,7 +43,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         thresholds = tuple(args.iou) if args.iou else (0.5,)
         gt_table, det_table = coco_to_voc_tables(gt, results)
         table = mean_ap_over_thresholds(gt_table, det_table, thresholds, args.metric)
-        print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+        print(table_text(table))
         overall = table[table["class"] == "mAP"].iloc[0]
         per_class = table[table["class"] != "mAP"].set_index("class")
         summary = {
@@ -81,7 +81,7 @@ def _evaluate_on_scene(args: argparse.Namespace, inputs) -> int:
     for name, value in result.stats.items():
         print(f"{name:<6} {value:8.4f}")
     per_class = result.per_class()
-    print(per_class.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    print(table_text(per_class))
     if args.out:
         summary = {"written_by": "workbench evaluate", "metric": "coco", "truth": "instance masks", **result.stats,
                    "per_class": dict(zip(per_class["class"], per_class["AP"], strict=True))}  # fmt: skip

@@ -17,6 +17,7 @@ from workbench.cli.common import (
     executor_of,
     progress_of,
     step,
+    table_text,
 )
 from workbench.dataio.atomic import check_output_file
 from workbench.dataio.coco import is_coco_results, write_coco_results
@@ -49,7 +50,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
             f"instance masks, {len(evaluation.truth)} object-frames of 50 pixels or more; a label dataset's coco.json "
             "holds only the labels its filters kept, so workbench evaluate on it scores another truth)"
         )  # fmt: skip
-        print(evaluation.result.per_class().round(4).to_string(index=False))
+        print(table_text(evaluation.result.per_class()))
     if args.record:
         from workbench.viz.detection import record_detections  # rerun: loaded only when recording
 

@@ -17,6 +17,7 @@ from workbench.cli.common import (
     config_default,
     detection_source,
     progress_of,
+    table_text,
     workflow_config,
 )
 from workbench.dataio.frame_images import frame_image_path
@@ -53,7 +54,7 @@ def cmd_mono3d(args: argparse.Namespace) -> int:
     if summary["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in summary["refusals"].items()))
     if evaluation is not None and len(evaluation):
-        print(evaluation.round(3).to_string(index=False))
+        print(table_text(evaluation, 3))
     if args.record:
         _record(args, run.scene, run.result, inputs, config.use_lidar)
     return 0

@@ -17,6 +17,7 @@ from workbench.cli.common import (
     config_default,
     progress_of,
     say,
+    table_text,
     workflow_config,
 )
 from workbench.pipelines import calibration
@@ -50,7 +51,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"k1 {d.k1:.6f}  k2 {d.k2:.6f}  p1 {d.p1:.6f}  p2 {d.p2:.6f}  k3 {d.k3:.6f}")
     print(f"RMS reprojection error {result.rms:.4f} px over {len(result.used)} images")
     table = result.per_image[["name", "found", "error_px", "reason"]]
-    print(table.to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    print(table_text(table))
     say(f"wrote {args.out} and {yaml_path}")
     return 0
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import cv2
 
-from workbench.cli.common import COUNT, _check_record, progress_of, say
+from workbench.cli.common import COUNT, THREADS_HELP, _check_record, progress_of, say
 from workbench.config import to_dict
 from workbench.dataio.atomic import check_output_dir, is_recording, owned_file
 from workbench.dataio.errors import DataFormatError, read_json
@@ -163,7 +163,13 @@ def add_train(parser) -> None:
                            help=f"JSON object of the {train.TASKS[kind].config_type.__name__}'s fields")  # fmt: skip
         child.add_argument("--epochs", type=COUNT, default=None, help="default: the config's")
         child.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: cpu")
-        child.add_argument("--threads", type=COUNT, default=None, help="torch CPU threads")
+        child.add_argument(
+            "--threads",
+            type=COUNT,
+            default=None,
+            help=THREADS_HELP
+            + " (default: the config's threads, 2 unless --config says otherwise)",
+        )
         child.add_argument("--resume", action="store_true", help="go on from --out's last checkpoint")  # fmt: skip
         child.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")  # fmt: skip
         if kind == "keypoints":
