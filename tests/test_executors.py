@@ -99,3 +99,22 @@ def test_the_command_refuses_an_unreachable_ray_address(tmp_path):
             "--ray-address", f"127.0.0.1:{_closed_port()}", "--quiet"]  # fmt: skip
     assert main(args) == 2
     assert not (tmp_path / "labels").exists()
+
+
+def test_a_ray_session_folder_is_new_and_short_enough_for_ray_sockets(tmp_path, monkeypatch):
+    """Under TMPDIR when its path leaves room for Ray's socket names, else under /tmp."""
+    import os
+    import tempfile
+
+    from workbench.executors import RAY_SOCKET_ROOM, ray_session_dir
+
+    monkeypatch.setattr(tempfile, "tempdir", "/tmp")
+    short = ray_session_dir()
+    assert os.path.dirname(short) == "/tmp" and os.path.isdir(short) and not os.listdir(short)
+    os.rmdir(short)
+    deep = tmp_path / ("d" * 60)
+    deep.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(deep))
+    chosen = ray_session_dir()
+    assert os.path.dirname(chosen) == "/tmp" and len(chosen) <= RAY_SOCKET_ROOM
+    os.rmdir(chosen)

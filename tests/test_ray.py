@@ -137,11 +137,16 @@ def test_backprojection_batches_on_ray_give_the_same_bytes(cluster, tmp_path):
 
 def test_quiet_means_quiet_and_the_local_instance_writes_nothing_outside(scenes, tmp_path):
     """The command's own local Ray instance (no cluster fixture: a subprocess of its own)
-    prints nothing under --quiet and leaves no token in the user's home."""
+    prints nothing under --quiet, leaves no token in the user's home and no session files in
+    /tmp/ray."""
     import subprocess
+    import tempfile
 
     home = tmp_path / "home"
     home.mkdir()
+    ray_root = Path("/tmp/ray")
+    sessions = set(ray_root.iterdir()) if ray_root.is_dir() else set()
+    ours = set(Path(tempfile.gettempdir()).glob("workbench-ray-*"))
     env = {**os.environ, "HOME": str(home)}
     env.pop("RAY_AUTH_MODE", None)
     env.pop("RAY_ADDRESS", None)  # the cluster fixture of this module sets it
@@ -153,3 +158,6 @@ def test_quiet_means_quiet_and_the_local_instance_writes_nothing_outside(scenes,
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stderr == ""
     assert not (home / ".ray").exists()
+    # Its session files went to a folder of the run's own, removed after it.
+    assert (set(ray_root.iterdir()) if ray_root.is_dir() else set()) == sessions
+    assert set(Path(tempfile.gettempdir()).glob("workbench-ray-*")) == ours

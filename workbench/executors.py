@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -126,6 +128,7 @@ class RayExecutor:
 
         items = list(items)
         started = not ray.is_initialized()
+        session_dir = None
         if started:
             if self.address is None:
                 # Ray starts its workers niced (RAY_worker_niceness); on a busy machine they
@@ -139,6 +142,10 @@ class RayExecutor:
                 options["logging_level"] = logging.ERROR
             if self.address is None:
                 options["num_cpus"] = self.workers
+                # The local instance's session files (logs, sockets, spilled objects) go to a
+                # folder of the run's own, removed after it, not /tmp/ray.
+                session_dir = ray_session_dir()
+                options["_temp_dir"] = session_dir
             else:
                 check_ray_address(self.address)
             # "local": a new instance of the run's own, even where a cluster started with
@@ -158,6 +165,8 @@ class RayExecutor:
         finally:
             if started:
                 ray.shutdown()
+            if session_dir is not None:
+                shutil.rmtree(session_dir, ignore_errors=True)
 
     def map(self, fn, items):
         """Results in item order; the first failure raises TaskError."""
@@ -165,6 +174,20 @@ class RayExecutor:
 
 
 RAY_CONNECT_SECONDS = 5.0
+# Ray puts unix sockets at <temp dir>/session_<date>_<pid>/sockets/plasma_store (about 62
+# characters below the folder), and a socket path may not exceed 107 bytes.
+RAY_SOCKET_ROOM = 107 - 62
+
+
+def ray_session_dir() -> str:
+    """A new folder for a local Ray instance's session files, under the temporary folder
+    (TMPDIR), or under /tmp where TMPDIR is too deep for Ray's socket paths."""
+    base = tempfile.gettempdir()
+    if len(os.path.join(base, "workbench-ray-12345678")) > RAY_SOCKET_ROOM and os.path.isdir(
+        "/tmp"
+    ):
+        base = "/tmp"
+    return tempfile.mkdtemp(prefix="workbench-ray-", dir=base)
 
 
 def check_ray_address(address: str, timeout: float = RAY_CONNECT_SECONDS) -> None:

@@ -160,3 +160,33 @@ def test_the_frames_bar_counts_to_the_scenes_total(tmp_path, capsys):
         assert set(summary["status"]) == {status}
         err = capsys.readouterr().err
         assert "frames labelled: 100%" in err and f"{total}/{total}" in err
+
+
+@pytest.mark.parametrize("factor", [1000.0, 1 / 1000.0])
+def test_a_depth_scale_off_by_1000_fails_the_scene_by_name(tmp_path, factor):
+    """Depth in millimetres read as metres (or the reverse) would mark every label visible
+    or occluded; the scene fails with scene.json's key instead, and the others go on."""
+    import shutil
+
+    good = data_recipes.run("indoor_rooms", tmp_path / "good", preset="tiny", progress=False)
+    bad = tmp_path / "bad"
+    shutil.copytree(good, bad)
+    meta = json.loads((bad / "scene.json").read_text())
+    (bad / "scene.json").write_text(json.dumps({**meta, "name": "bad", "depth_scale": meta["depth_scale"] * factor}))  # fmt: skip
+    summary = label_scenes([good, bad], tmp_path / "labels", executor=SerialExecutor())
+    status = dict(zip(summary["scene"], summary["status"], strict=True))
+    assert status[read_scene(good).name] == "labelled"
+    assert "scene.json [depth_scale]" in status["bad"] and "off by 1000" in status["bad"]
+
+
+def test_the_plausible_depths_follow_the_mesh_or_the_sensor():
+    from dataclasses import replace
+
+    from tests.lift.test_backprojection import two_cube_scene
+    from workbench.dataio.frame_images import SENSOR_DEPTH_RANGE, plausible_depth_range
+    from workbench.structs import Mesh
+
+    box = Mesh(np.array([[0, 0, 0], [3, 4, 0], [0, 0, 12]], np.float64), np.array([[0, 1, 2]]))
+    scene = replace(two_cube_scene(), mesh=box)
+    assert plausible_depth_range(scene) == pytest.approx((0.013, 130.0))  # diagonal 13 m
+    assert plausible_depth_range(replace(scene, mesh=None)) == SENSOR_DEPTH_RANGE

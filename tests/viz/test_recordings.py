@@ -139,6 +139,9 @@ def test_scene_recording_from_recipe(tmp_path):
     )
     cameras = entity_rows(record, "/world/camera", "Transform3D:translation")
     assert len(cameras) == len(read_scene(out).frames)
+    from tests.viz.opening import check_opening, read_blueprint
+
+    check_opening(read_blueprint(record), scene=read_scene(out))
 
 
 def test_backprojection_recording(tmp_path):
@@ -170,6 +173,9 @@ def test_backprojection_recording(tmp_path):
     cameras = entity_rows(record, "/world/camera", "Transform3D:translation")
     scene = read_scene(scene_dir)
     assert len(cameras) == sum(f.valid for f in scene.frames)
+    from tests.viz.opening import check_opening, read_blueprint
+
+    check_opening(read_blueprint(record), scene=scene)
     about = " ".join(column_values(record, "/about", "TextDocument:text"))
     assert f"frames recorded: all {len(scene.frames)} frames" in about
 

@@ -81,6 +81,51 @@ def read_frame_images(scene: Scene, frame: Frame) -> tuple[np.ndarray | None, np
     return depth, instance
 
 
+# Without a mesh, what an RGB-D sensor measures (metres); with one, a median depth beyond ten
+# times the mesh's extent or below a thousandth of it means a wrong depth_scale (mm against m).
+SENSOR_DEPTH_RANGE = (0.02, 100.0)
+
+
+def plausible_depth_range(scene: Scene) -> tuple[float, float]:
+    """The median depths (metres) a frame of ``scene`` can have: from its mesh's extent (the
+    bounding box's diagonal) when it has one, else an RGB-D sensor's range."""
+    if scene.mesh is None or not scene.mesh.n_vertices:
+        return SENSOR_DEPTH_RANGE
+    extent = max(float(np.linalg.norm(np.ptp(scene.mesh.vertices, axis=0))), 1.0)
+    return extent / 1000.0, 10.0 * extent
+
+
+def check_depth_units(scene: Scene, frame: Frame, depth: np.ndarray) -> None:
+    """Refuse a depth image whose median measured depth (metres, by the scene's
+    ``depth_scale``) the scene cannot hold (``plausible_depth_range``), naming scene.json's
+    key and the likely cause."""
+    valid = depth[np.isfinite(depth) & (depth > 0)]
+    if not len(valid):
+        return
+    median = float(np.median(valid))
+    low, high = plausible_depth_range(scene)
+    if not low <= median <= high:
+        within = (
+            "the mesh allows"
+            if scene.mesh is not None and scene.mesh.n_vertices
+            else "an RGB-D sensor measures"
+        )
+        where = (scene.root / "scene.json") if scene.root is not None else scene.name
+        raise DataFormatError(where, f"frame {frame.frame_id}'s median depth is {median:g} m with depth_scale "
+                              f"{scene.depth_scale:g} units per metre; {within} {low:g}-{high:g} m "
+                              "(is depth_scale off by 1000?)", key="depth_scale")  # fmt: skip
+
+
+def first_depth_checked(scene: Scene) -> None:
+    """``check_depth_units`` on the scene's first valid frame with a depth image (read from
+    its folder): a stage that reads depth checks its units once before the work."""
+    for frame in scene.frames:
+        if frame.valid and frame.depth_path and scene.root is not None:
+            depth, _ = read_frame_images(scene, frame)
+            check_depth_units(scene, frame, depth)
+            return
+
+
 def read_frame_arrays(scene: Scene, frame: Frame) -> dict[str, np.ndarray]:
     """Every image a frame has, by kind: "color" (H, W, 3) uint8 RGB, "depth" (H, W) metres,
     "instance" (H, W) ids (for recordings and previews)."""

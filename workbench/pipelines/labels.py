@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from workbench.dataio.atomic import check_output_dir, output_kind
 from workbench.dataio.errors import OutputError
-from workbench.dataio.frame_images import read_frame_images
+from workbench.dataio.frame_images import first_depth_checked, read_frame_images
 from workbench.dataio.label_dataset import (
     config_hash,
     hash_inputs,
@@ -134,6 +134,7 @@ def label_one(job: SceneJob) -> dict:
             if job.frames_done is not None:  # the run's frames bar counts it as done
                 job.frames_done.put(len(scene.frames))
             return {**_summary(manifest), "status": "skipped (unchanged)"}
+    first_depth_checked(scene)  # the occlusion test compares depth with the mesh: same units
     on_frame = (lambda: job.frames_done.put(1)) if job.frames_done is not None else None
     result = label_scene_folder(scene, LabelConfig.from_dict(job.config), job.progress, on_frame)
     write_labels(target, scene, result, job.config, input_hash, job.inputs or (scene_dir,))

@@ -26,8 +26,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from workbench.dataio.atomic import check_output_dir
-from workbench.dataio.errors import DataFormatError
-from workbench.dataio.frame_images import frame_image_path, read_frame_images
+from workbench.dataio.frame_images import check_depth_units, frame_image_path, read_frame_images
 from workbench.dataio.images import read_color
 from workbench.dataio.outputs import write_worksite
 from workbench.dataio.scene_folder import read_scene
@@ -136,26 +135,6 @@ def lift_frame(
     if color is None and config.lifting == "learned" and frame.color_path:
         color = read_color(frame_image_path(scene, frame, "color"))
     return rgbd.lift_detections(frame.camera, detections, depth, color, config.lift, config.lifting, refiner, priors)  # fmt: skip
-
-
-# An RGB-D sensor measures between a few centimetres and a few tens of metres; a median depth
-# outside this range (metres) means the scene's depth_scale is wrong (by 1000: mm against m).
-PLAUSIBLE_MEDIAN_DEPTH = (0.02, 100.0)
-
-
-def check_depth_units(scene: Scene, frame, depth: np.ndarray) -> None:
-    """Refuse a depth image whose median measured depth (metres, by the scene's
-    ``depth_scale``) no RGB-D sensor gives, naming scene.json's key and the likely cause."""
-    valid = depth[depth > 0]
-    if not len(valid):
-        return
-    median = float(np.median(valid))
-    low, high = PLAUSIBLE_MEDIAN_DEPTH
-    if not low <= median <= high:
-        where = (scene.root / "scene.json") if scene.root is not None else scene.name
-        raise DataFormatError(where, f"frame {frame.frame_id}'s median depth is {median:g} m with depth_scale "
-                              f"{scene.depth_scale:g} units per metre; an RGB-D sensor measures {low:g}-{high:g} m "
-                              "(is depth_scale off by 1000?)", key="depth_scale")  # fmt: skip
 
 
 def run_worksite(
