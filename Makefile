@@ -151,8 +151,8 @@ models: announce-models $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/r
 	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
 	$(MODELS_DIR)/harbour_multibin/manifest.json
 
-# The quick model set: every learned workflow usable within about 15 minutes on 2 cores
-# (fresh clone, scenes included), each model trained with one thread, two at a time. The
+# The quick model set: every learned workflow usable in about 13 minutes on 2 cores (fresh
+# clone, scenes included), each model trained with one thread, in two streams (below). The
 # configs are configs/quick/*.json; docs/workflows/training.md states what each reaches.
 # `make worksite`, `make mono3d` and the notebooks fall back to models/quick/ when the full
 # model is absent.
