@@ -71,8 +71,10 @@ $(DATA)/scenes/harbour_train_s%/scene.json: | setup
 	$(VENV)/bin/workbench recipe harbour --preset train --seed $* --out $(DATA)/scenes/harbour_train_s$*
 
 # Each target that renders or trains says so, with its expected time, before it starts.
-ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, rendered when missing (about 2 minutes on 2 cores)
-ANNOUNCE_labels = renders the $(words $(SCENES)) default scenes when missing and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
+# (the scenes still to render: each shows its frames with an ETA as it renders)
+missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
+ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
+ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
 ANNOUNCE_models = the full model set, 7 trainings and about 60 scenes, rendered and trained when missing (about 2.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
 ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
@@ -170,8 +172,11 @@ QUICK_KEYPOINT_VAL := $(DATA)/labels/indoor_rooms_default_s2
 # one): the keypoint network, then the reef's detector; the harbour's and the worksite's.
 QUICK_STREAM_A := $(QUICK)/indoor_keypoints $(QUICK)/reef_survey
 QUICK_STREAM_B := $(QUICK)/harbour $(QUICK)/harbour_multibin $(QUICK)/worksite_rgbd $(QUICK)/worksite_refine3d
+QUICK_SCENES := $(foreach s,0 1,$(DATA)/scenes/reef_survey_s$(s)) $(foreach s,0 1 2,$(DATA)/scenes/indoor_rooms_s$(s)) \
+	$(foreach s,$(shell seq 10 19),$(DATA)/scenes/indoor_rooms_train_s$(s)) $(DATA)/scenes/harbour_s0 $(DATA)/scenes/harbour_s3 \
+	$(QUICK_HARBOUR_TRAIN) $(foreach s,0 1 2,$(DATA)/scenes/worksite_rgbd_s$(s))
 models-quick: | setup
-	@echo "make models-quick: 6 small models and their 28 scenes, in two streams (about 13 minutes on 2 cores)"
+	@echo "make models-quick: 6 small models in two streams, $(words $(call missing_scenes,$(QUICK_SCENES))) of their $(words $(QUICK_SCENES)) scenes to render first (about 13 minutes on 2 cores in all)"
 	@$(MAKE) --no-print-directory $(addsuffix /manifest.json,$(QUICK_STREAM_A)) & a=$$!; \
 	$(MAKE) --no-print-directory $(addsuffix /manifest.json,$(QUICK_STREAM_B)); b=$$?; \
 	wait $$a && exit $$b
