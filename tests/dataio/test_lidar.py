@@ -38,3 +38,21 @@ def test_paths_stay_inside_and_bad_scans_are_named(tmp_path):
     pd.DataFrame({"frame_id": [0]}).to_parquet(tmp_path / "lidar" / "index.parquet")
     with pytest.raises(DataFormatError, match="timestamp"):
         read_scan_index(tmp_path)
+
+
+@pytest.mark.parametrize(("scale", "unit"), [(1000.0, "millimetres"), (0.001, "kilometres")])
+def test_a_scan_in_another_unit_is_named(tmp_path, scale, unit):
+    """Points 20-80 m away read back; the same points in millimetres (or kilometres) are
+    refused with the file, the key and the likely cause."""
+    rng = np.random.default_rng(0)
+    directions = rng.normal(size=(200, 3))
+    points = directions / np.linalg.norm(directions, axis=1, keepdims=True) * rng.uniform(20, 80, (200, 1))  # fmt: skip
+    good = write_scan(tmp_path, 0, points)
+    bad = write_scan(tmp_path, 1, points * scale)
+    write_scan_index(tmp_path, [(0, 0.0, good, np.eye(4)), (1, 0.1, bad, np.eye(4))])
+    index = read_scan_index(tmp_path)
+    assert len(read_scan(tmp_path, index.iloc[0]).points) == 200
+    with pytest.raises(
+        DataFormatError, match=rf"000001\.npz.*\[points\].*are the points in {unit}\?"
+    ):
+        read_scan(tmp_path, index.iloc[1])

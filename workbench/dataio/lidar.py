@@ -20,6 +20,10 @@ from workbench.dataio.scene_folder import read_parquet
 
 INDEX = "lidar/index.parquet"
 INDEX_COLUMNS = ("frame_id", "timestamp", "path", "T_world_from_lidar")
+# The median range of a scan's points (metres, from the sensor) that a lidar can give: the
+# longest-range automotive and maritime lidars reach a few hundred metres and none measures
+# its own housing; outside this, the points are in another unit (millimetres, kilometres).
+PLAUSIBLE_MEDIAN_RANGE = (0.1, 2000.0)
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,13 @@ def read_scan(scene_dir: str | Path, row) -> Scan:
         raise DataFormatError(path, f"points must be (k, 3), got {points.shape}", key="points")
     if not np.all(np.isfinite(points)):
         raise DataFormatError(path, "points are not finite", key="points")
+    if len(points):
+        median = float(np.median(np.linalg.norm(points, axis=1)))
+        low, high = PLAUSIBLE_MEDIAN_RANGE
+        if not low <= median <= high:
+            unit = "millimetres" if median > high else "kilometres"
+            raise DataFormatError(path, f"the points' median range is {median:g} m; a lidar measures {low:g}-{high:g} m "
+                                  f"(are the points in {unit}?)", key="points")  # fmt: skip
     if truth is not None and truth.shape != (len(points),):
         raise DataFormatError(path, "truth_instance does not match the points", key="truth_instance")  # fmt: skip
     T = np.asarray(row["T_world_from_lidar"], dtype=np.float64).reshape(4, 4)
