@@ -154,7 +154,7 @@ def test_a_depth_scale_off_by_1000_is_named(sequence, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_the_default_path_with_priors_fits_the_model_to_fused_points(sequence, tmp_path):
+def test_the_default_path_with_priors_fits_the_model_to_fused_points(sequence, tmp_path, capsys):
     root, folder, scene, truth_2d = sequence
     other = data_recipes.run("worksite_rgbd", root / "s1", preset="tiny", seed=1, n_frames=2, progress=False)  # fmt: skip
     priors = tmp_path / "priors.json"
@@ -172,6 +172,17 @@ def test_the_default_path_with_priors_fits_the_model_to_fused_points(sequence, t
     assert written.tables["model"]["yaw"].round(2).nunique() > 1
     # The priors file is an input: never an output.
     assert main(["worksite", str(folder), "--priors", str(priors), "--out", str(priors), "--quiet"]) == 2  # fmt: skip
+    # A priors file in millimetres is refused by name before any work.
+    data = json.loads(priors.read_text())
+    for entry in data["classes"].values():
+        entry["mean"] = [1000 * v for v in entry["mean"]]
+    in_mm = tmp_path / "priors_mm.json"
+    in_mm.write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(["worksite", str(folder), "--priors", str(in_mm), "--out", str(tmp_path / "mm"), "--quiet"]) == 2  # fmt: skip
+    error = capsys.readouterr().err
+    assert "priors_mm.json [classes." in error and "is the file in millimetres?" in error
+    assert not (tmp_path / "mm").exists()
 
 
 def test_the_command_writes_records_and_refuses(sequence, tmp_path):

@@ -26,7 +26,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from workbench.dataio.atomic import check_output_dir
-from workbench.dataio.frame_images import check_depth_units, frame_image_path, read_frame_images
+from workbench.dataio.errors import DataFormatError
+from workbench.dataio.frame_images import (
+    SENSOR_DEPTH_RANGE,
+    check_depth_units,
+    frame_image_path,
+    read_frame_images,
+)
 from workbench.dataio.images import read_color
 from workbench.dataio.outputs import write_worksite
 from workbench.dataio.scene_folder import read_scene
@@ -335,6 +341,8 @@ def main(
     inputs = [Path(scene_dir), *source.inputs, *(Path(p) for p in (refine, priors) if p)]
     check_output_dir(out_dir, "worksite", inputs)
     size_priors = read_size_priors(priors) if priors else None
+    if size_priors is not None:
+        check_priors_units(size_priors, Path(priors))
     with progress.step(f"reading {scene_dir}"):
         scene = read_scene(scene_dir, load_mesh=load_mesh)
     truth_2d = None
@@ -350,6 +358,23 @@ def main(
                "priors": {"file": str(priors), "sources": list(size_priors.sources)} if size_priors else None}  # fmt: skip
     write_worksite(out_dir, result_tables(result), summary, inputs)
     return WorksiteRun(scene, truth_2d, detections, result, summary, Path(out_dir))
+
+
+# The object sizes (metres, the largest side) an RGB-D lifting can measure: above its depth
+# resolution, within its range.
+MEASURABLE_SIZE = (0.005, SENSOR_DEPTH_RANGE[1])
+
+
+def check_priors_units(priors: SizePriors, path: Path) -> None:
+    """Refuse a size priors file whose class sizes no RGB-D sensor could measure (a file
+    written in millimetres or kilometres), naming the file, the class and the likely cause."""
+    low, high = MEASURABLE_SIZE
+    for name, size in priors.classes.items():
+        largest = float(np.max(size.mean))
+        if not low <= largest <= high:
+            unit = "millimetres" if largest > high else "kilometres"
+            raise DataFormatError(path, f"a {name} of {largest:g} m; the RGB-D lifting measures objects of "
+                                  f"{low:g}-{high:g} m (is the file in {unit}?)", key=f"classes.{name}.mean")  # fmt: skip
 
 
 def priors_from_scenes(scene_dirs) -> SizePriors:
