@@ -881,6 +881,36 @@ def scannet_intrinsics_text(tmp_path):
     return lambda: read_scannet(scan)
 
 
+# --------------------------------------------------------------------- units off by 1000
+
+
+@case("000000.npz", "[points]: the points' median range is 50000 m")
+def lidar_scan_in_millimetres(tmp_path):
+    from workbench.dataio.lidar import read_scan, read_scan_index, write_scan, write_scan_index
+
+    rel = write_scan(tmp_path, 0, np.array([[50_000.0, 0, 0], [0, 50_000.0, 0], [0, 0, 50_000.0]]))
+    write_scan_index(tmp_path, [(0, 0.0, rel, np.eye(4))])
+    return lambda: read_scan(tmp_path, read_scan_index(tmp_path).iloc[0])
+
+
+@case("scene.json", "[depth_scale]: frame 0's median depth")
+def depth_in_millimetres_read_as_metres(tmp_path):
+    from workbench.dataio.frame_images import first_depth_checked
+
+    folder = scene_folder(tmp_path)
+    edit_json(folder / "scene.json", set_key("depth_scale", 1e-3))
+    return lambda: first_depth_checked(read_scene(folder))
+
+
+@case("priors.json", "[classes.person.mean]")
+def size_priors_in_millimetres(tmp_path):
+    from workbench.pipelines.worksite import check_priors_units
+    from workbench.structs import ClassSize, SizePriors
+
+    priors = SizePriors({"person": ClassSize(np.array([600.0, 500.0, 1800.0]), np.ones(3), 4)})
+    return lambda: check_priors_units(priors, tmp_path / "priors.json")
+
+
 # --------------------------------------------------------------------- the test
 
 
