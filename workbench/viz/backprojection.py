@@ -18,6 +18,7 @@ from workbench.viz.common import (
     REPROJECTED,
     TRUTH,
     _rr,
+    box_centres,
     describe_frames,
     frame_time_panel,
     frustum_length,
@@ -92,7 +93,7 @@ def log_backprojection(
         if reprojected is not None and len(reprojected)
         else {}
     )
-    centres = objects[["cx", "cy", "cz"]].to_numpy(np.float64) if len(objects) else None
+    centres = box_centres(objects)
     rec.send_blueprint(backprojection_blueprint(scene, centres))
     log_scene_static(rec, scene)
     if len(objects):
@@ -172,7 +173,7 @@ def record_backprojection(
 ) -> Path:
     """``log_backprojection`` into an .rrd file (complete once this returns). The 3D view
     opens at the first camera, looking at the merged boxes."""
-    centres = objects[["cx", "cy", "cz"]].to_numpy(np.float64) if len(objects) else None
+    centres = box_centres(objects)
     rec = new_recording("workbench_backprojection", path, backprojection_blueprint(scene, centres))
     try:
         log_backprojection(

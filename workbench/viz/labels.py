@@ -16,6 +16,7 @@ from workbench.viz.common import (
     KEPT,
     TRUTH,
     _rr,
+    box_centres,
     default_blueprint,
     describe_frames,
     frustum_length,
@@ -82,8 +83,7 @@ def log_sweeps(rec, sweeps, entity: str = "sweeps") -> None:
 
 def label_blueprint(scene, result):
     """The labels layout, its 3D view opening at the first camera and looking at the boxes."""
-    objects = result.objects[result.objects["cx"].notna()]
-    return default_blueprint(scene_eye(scene, objects[["cx", "cy", "cz"]].to_numpy(np.float64)))
+    return default_blueprint(scene_eye(scene, box_centres(result.objects)))
 
 
 def log_labels(

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from workbench.box_table import boxes_from_table
 from workbench.viz.common import (
     TRUTH,
+    box_centres,
     default_blueprint,
     describe_frames,
     frustum_length,
@@ -21,12 +20,6 @@ from workbench.viz.common import (
     new_recording,
     scene_eye,
 )
-
-
-def _truth_centres(scene) -> np.ndarray | None:
-    if scene.truth is None or not len(scene.truth):
-        return None
-    return scene.truth[["cx", "cy", "cz"]].to_numpy(np.float64)
 
 
 def log_scene_static(rec, scene) -> None:
@@ -52,7 +45,7 @@ def log_scene(rec, scene, images=None, max_frames: int | None = None, frame_step
     """Log a scene into ``rec``: mesh parts, truth boxes, an "about" note, and per frame its
     camera and images (``images(frame)``: log_images arguments). Returns which frames were
     recorded."""
-    rec.send_blueprint(default_blueprint(scene_eye(scene, _truth_centres(scene))))
+    rec.send_blueprint(default_blueprint(scene_eye(scene, box_centres(scene.truth))))
     log_scene_static(rec, scene)
     frames = scene.frames[:max_frames:frame_step]
     recorded = describe_frames(len(frames), len(scene.frames), frame_step)
@@ -73,7 +66,7 @@ def record_scene(
     """A recording of a scene (``log_scene``) in an .rrd file. The 3D view opens at the
     first camera, looking at the objects."""
     rec = new_recording(
-        "workbench_scene", path, default_blueprint(scene_eye(scene, _truth_centres(scene)))
+        "workbench_scene", path, default_blueprint(scene_eye(scene, box_centres(scene.truth)))
     )
     try:
         log_scene(rec, scene, images, max_frames, frame_step)
