@@ -19,7 +19,7 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.detect.oracle import NoisyOracle
 from workbench.fuse.merge import merge_views
 from workbench.lift.backproject import backproject
-from workbench.lift.config import LiftConfig
+from workbench.lift.config import METHOD_NAMES, LiftConfig
 from workbench.lift.rays import detection_rays
 from workbench.pipelines.backprojection import mesh_index, truth_boxes
 
@@ -32,7 +32,7 @@ def main(scene_dir: Path | None) -> None:
         scene = read_scene(scene_dir)
         detections = NoisyOracle("default")(scene, truth_boxes(scene))
     mesh = mesh_index(scene)
-    for method in ("core", "dense", "faces", "faces_cc"):
+    for method in METHOD_NAMES:
         config = LiftConfig(method=method)
         start = time.perf_counter()
         backproject(scene, detections, mesh, config)
@@ -52,7 +52,7 @@ def main(scene_dir: Path | None) -> None:
         paired = float(np.median(np.array(t_all) / np.array(t_raw)))
         t_raw, t_all = min(t_raw), min(t_all)
         print(
-            f"{method:<9} {stats['n_rays']:>7} rays: raw cast_rays {stats['n_rays'] / t_raw / 1e6:5.2f} Mrays/s, "
+            f"{method:<15} {stats['n_rays']:>7} rays: raw cast_rays {stats['n_rays'] / t_raw / 1e6:5.2f} Mrays/s, "
             f"whole back-projection {stats['n_rays'] / t_all / 1e6:5.2f} Mrays/s, ratio {t_all / t_raw:5.2f} "
             f"(median of paired runs {paired:5.2f}; target <= 1.25); first call {t_cold:.2f} s"
         )

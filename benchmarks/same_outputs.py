@@ -9,7 +9,7 @@ manifest.json is compared without the fields that name the machine (``scene_dir`
 time (``training_seconds``, each epoch's ``seconds`` and ``images_per_second``);
 summary.json without the run's speed (``frames_per_second``, ``seconds``).
 
-    python benchmarks/same_outputs.py --base REV [--methods core dense faces faces_cc]
+    python benchmarks/same_outputs.py --base REV [--methods METHOD ...]
 """
 
 from __future__ import annotations
@@ -212,6 +212,18 @@ def main(base: str, methods) -> int:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--base", required=True, help="git revision to compare with")
-    parser.add_argument("--methods", nargs="+", default=["core", "dense", "faces", "faces_cc"])
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=[
+            "core",
+            "faces",
+            "faces_cc",
+            "dense",
+            "dense_faces",
+            "dense_faces_cc",
+            "faces_cc_whole",
+        ],
+    )
     args = parser.parse_args()
     sys.exit(main(args.base, args.methods))

@@ -1,16 +1,24 @@
 """reef_survey: a stereo camera pair flown over a coral reef in a lawn-mower pattern.
 
-The seabed is a smooth random height field; on it stand coral colonies of the seven classes
-of the coral paper (section 3.1): Acropora palmata (branching), Orbicella and Siderastrea
-(boulders), Porites astreoides (lumpy boulder), Gorgonia ventalina (sea fan), sea rods and
-Antillogorgia (sea plumes: rods with side branches). A downward-looking stereo pair
+The seabed is a smooth random height field; out of it grow coral colonies of the seven
+classes of the coral paper (section 3.1): Acropora palmata (branching), Orbicella and
+Siderastrea (boulders), Porites astreoides (lumpy boulder), Gorgonia ventalina (sea fan), sea
+rods and Antillogorgia (sea plumes: rods with side branches). A downward-looking stereo pair
 (baseline 0.12 m) flies survey lines at 2 frames/s with a GoPro-like barrel lens; images are
 rendered through that distortion (each pixel's ray is undistorted), with colour attenuated
 through water with distance.
 
+The mesh is one welded surface, as a photogrammetric reef model is: each colony's foot
+shares vertices with the seabed (bridge triangles from its lowest vertices to the nearest
+seabed vertices), and colonies that touch share vertices with each other. Colonies are
+crowded: a share of them (``crowding``) settles beside an earlier colony, often of the same
+class (``same_class_neighbour``), so same-class neighbours touch, as they do on a reef.
+
 mesh_labels.npz carries, besides the true per-vertex labels, per-face class labels as a
-multi-view segmenter would give them (``face_class_id``), with a configurable error rate:
-that fraction of coral faces gets another class or the seabed's -1.
+multi-view segmenter would give them (``face_class_id``), with the coherent errors of
+``reef_labels.SegmentationErrors``: boundary bleeding into the seabed, whole colonies of the
+wrong class, missed patches and a little per-face noise. The ``clean`` presets have
+separated colonies and true labels, for tests that check exactness.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ from data_recipes.common import (
     truth_table,
     write_frame_images,
 )
+from data_recipes.reef_labels import NO_ERRORS, SegmentationErrors, segmenter_labels
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
 from workbench.render import Renderer, ShadingConfig, WaterModel
@@ -54,7 +63,7 @@ class ReefSurveyConfig:
     name: str = "reef_survey"
     seed: int = 0
     area: tuple[float, float] = (12.0, 8.0)  # metres, x by y
-    n_corals: int = 28
+    n_corals: int = 40
     seabed_resolution: float = 0.08  # metres between height-field samples
     altitude: float = 2.2  # camera height above the mean seabed
     line_spacing: float = 1.6
@@ -65,7 +74,16 @@ class ReefSurveyConfig:
     height: int = 480
     focal: float = 420.0  # pixels at 640 wide
     distortion: Distortion = GOPRO_DISTORTION
-    label_error_rate: float = 0.1
+    # Share of colonies that settle beside an earlier one (0: spread out, at least
+    # ``min_spacing`` apart), how often such a colony is of its neighbour's class, and the
+    # gap between their footprint circles (metres; circles bound the colony, so the meshes'
+    # own gap is wider; slightly negative lets boulders touch).
+    crowding: float = 0.75
+    same_class_neighbour: float = 0.6
+    neighbour_gap: tuple[float, float] = (-0.05, 0.05)
+    min_spacing: float = 1.2  # metres between colony centres when not crowded
+    weld: bool = True  # colonies share vertices with the seabed and with colonies they touch
+    segmentation: SegmentationErrors = SegmentationErrors()
     max_frames: int | None = None
     progress: bool = True
 
@@ -78,11 +96,17 @@ class ReefSurveyConfig:
         )
 
 
+_TINY = dict(
+    area=(4.0, 3.0), n_corals=9, seabed_resolution=0.12, width=320, height=240, max_frames=4
+)
+_CLEAN = dict(n_corals=28, crowding=0.0, segmentation=NO_ERRORS)
 PRESETS = {
-    "tiny": ReefSurveyConfig(
-        area=(4.0, 3.0), n_corals=7, seabed_resolution=0.12, width=320, height=240, max_frames=4
-    ),
+    "tiny": ReefSurveyConfig(**_TINY),
     "default": ReefSurveyConfig(),
+    # Separated colonies (1.2 m apart) and true per-face labels: one class component is one
+    # colony, so exact answers are checkable.
+    "clean": ReefSurveyConfig(**_CLEAN),
+    "tiny_clean": ReefSurveyConfig(**{**_TINY, **_CLEAN, "n_corals": 7}),
 }
 
 
@@ -201,47 +225,157 @@ def connect_parts(parts) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(vertices), np.vstack(faces)
 
 
+@dataclass
+class _Colony:
+    kind: str
+    vertices: np.ndarray  # (V, 3) in the colony's frame turned by its yaw, base at z = 0
+    faces: np.ndarray
+    radius: float  # of its footprint's bounding circle about the base centre
+    xy: np.ndarray | None = None
+
+
+def _grown_colony(kind: str, rng: np.random.Generator) -> _Colony:
+    vertices, faces = connect_parts(_coral(kind, rng))
+    vertices = vertices @ rotation_z(rng.uniform(-math.pi, math.pi)).T
+    return _Colony(kind, vertices, faces, float(np.linalg.norm(vertices[:, :2], axis=1).max()))
+
+
+def _settle(colony: _Colony, neighbour, placed, config: ReefSurveyConfig, rng) -> np.ndarray:
+    """A position for the colony: beside ``neighbour`` (footprint circles ``neighbour_gap``
+    apart) when given, else anywhere in the area; never overlapping a placed colony's
+    circle by more than the gap allows, and ``min_spacing`` from every centre when the reef
+    is not crowded. After 200 tries, the candidate with the most room."""
+    Lx, Ly = config.area
+    lo, hi = np.array([-Lx / 2 + 0.6, -Ly / 2 + 0.6]), np.array([Lx / 2 - 0.6, Ly / 2 - 0.6])
+    best, best_room = None, -np.inf
+    for attempt in range(200):
+        if neighbour is not None and attempt < 150:
+            angle = rng.uniform(0, 2 * math.pi)
+            reach = neighbour.radius + colony.radius + rng.uniform(*config.neighbour_gap)
+            xy = neighbour.xy + reach * np.array([math.cos(angle), math.sin(angle)])
+            if not ((xy >= lo) & (xy <= hi)).all():
+                continue
+        else:
+            xy = rng.uniform(lo, hi)
+        room = min(
+            (
+                min(np.linalg.norm(xy - o.xy) - o.radius - colony.radius - config.neighbour_gap[0],
+                    np.linalg.norm(xy - o.xy) - (config.min_spacing if config.crowding == 0 else 0))
+                for o in placed
+            ),
+            default=np.inf,
+        )  # fmt: skip
+        if room >= 0:
+            return xy
+        if room > best_room:
+            best, best_room = xy, room
+    return best
+
+
+def _bridges(vertices, start, stop, targets, target_tree, limit=None):
+    """Triangles joining vertices[start:stop][k] to its two nearest ``targets`` (indices
+    into ``vertices``, searched in ``target_tree``) for the local vertices k given."""
+    local = np.arange(start, stop) if limit is None else start + np.asarray(limit)
+    _, pair = target_tree.query(vertices[local], k=2)
+    return np.column_stack([local, targets[pair[:, 0]], targets[pair[:, 1]]])
+
+
+def _weld(mesh: dict, colonies: list[tuple[int, int]], n_seabed: int, height_at, touch=0.03):
+    """Bridge faces that make the reef one surface: each colony's foot (its vertices less
+    than 3 cm above the seabed, else its 3 lowest) to the nearest seabed vertices, and each
+    colony to every colony it touches (vertices within ``touch`` metres; at most 8 bridges a
+    pair). Foot bridges are seabed (unlabelled, the seabed's colour), so a colony's own faces
+    are exactly its surface; bridges between colonies take the labels and colour of the
+    colony they start from, so touching colonies of one class are one labelled surface."""
+    from scipy.spatial import cKDTree
+
+    vertices = mesh["vertices"]
+    seabed = np.arange(n_seabed)
+    seabed_tree = cKDTree(vertices[:n_seabed])
+    owner = np.full(len(vertices), -1, np.int64)
+    for k, (start, stop) in enumerate(colonies):
+        owner[start:stop] = k
+    coral_tree = cKDTree(vertices[n_seabed:])
+    feet, touching = [], []
+    for k, (start, stop) in enumerate(colonies):
+        v = vertices[start:stop]
+        above = v[:, 2] - height_at(v[:, 0], v[:, 1])
+        foot = np.flatnonzero(above < 0.03)
+        foot = foot if len(foot) else np.argsort(above)[:3]
+        feet.append(_bridges(vertices, start, stop, seabed, seabed_tree, foot))
+        near = coral_tree.query_ball_point(v, touch)
+        for other in sorted({int(owner[n_seabed + j]) for row in near for j in row} - {k}):
+            if other < k:  # one direction per pair: the later colony bridges to the earlier
+                o_start, o_stop = colonies[other]
+                tree = cKDTree(vertices[o_start:o_stop])
+                distance, _ = tree.query(v)
+                closest = np.argsort(distance)[:8]
+                closest = closest[distance[closest] < touch]
+                touching.append(
+                    _bridges(vertices, start, stop, np.arange(o_start, o_stop), tree, closest)
+                )
+    # (seabed, seabed, colony): a seabed vertex first, so that labels read from a face's
+    # first vertex (a scene folder's per-vertex labels) also call the bridge seabed.
+    feet = np.roll(np.vstack(feet), -1, axis=1) if feet else np.zeros((0, 3), np.int64)
+    touching = np.vstack(touching) if touching else np.zeros((0, 3), np.int64)
+    first = touching[:, 0]
+    face_of_vertex = np.zeros(len(vertices), np.int64)  # a face that uses each vertex
+    face_of_vertex[mesh["faces"].ravel()] = np.repeat(np.arange(len(mesh["faces"])), 3)
+    out = dict(mesh)
+    out["faces"] = np.vstack([mesh["faces"], feet, touching])
+    for key, source in (("face_instance", "vertex_instance"), ("face_class", "vertex_class")):
+        out[key] = np.concatenate(
+            [mesh[key], np.full(len(feet), -1, mesh[key].dtype), mesh[source][first]]
+        )
+    out["face_albedo"] = np.vstack(
+        [mesh["face_albedo"], mesh["face_albedo"][face_of_vertex[feet[:, 0]]],
+         mesh["face_albedo"][face_of_vertex[first]]]
+    )  # fmt: skip
+    return out
+
+
 def build_scene(config: ReefSurveyConfig):
     rng = np.random.default_rng(config.seed)
     builder = MeshBuilder()
     seabed, height_at = _seabed(config, rng)
     builder.add(seabed, -1, -1, (0.75, 0.7, 0.55), "seabed")
     palette = class_palette(len(CLASSES), seed=3)
-    Lx, Ly = config.area
-    boxes, classes, centers = [], [], []
+    placed: list[_Colony] = []
     for object_id in range(config.n_corals):
-        kind = (
-            CLASSES[object_id % len(CLASSES)]
-            if object_id < len(CLASSES)
-            else CLASSES[int(rng.integers(len(CLASSES)))]
-        )
-        for _ in range(100):
-            xy = rng.uniform([-Lx / 2 + 0.6, -Ly / 2 + 0.6], [Lx / 2 - 0.6, Ly / 2 - 0.6])
-            if all(np.linalg.norm(xy - c) > 1.2 for c in centers):
-                break
-        centers.append(xy)
-        yaw = rng.uniform(-math.pi, math.pi)
-        R = rotation_z(yaw)
-        t = np.array([xy[0], xy[1], float(height_at(xy[0], xy[1])) - 0.02])
-        parts = _coral(kind, rng)
-        albedo = np.clip(palette[CLASSES.index(kind)] * rng.uniform(0.85, 1.1), 0, 1)
-        builder.add(
-            placed(connect_parts(parts), R, t), object_id, CLASSES.index(kind), albedo, "coral"
-        )
+        neighbour = None
+        if placed and rng.random() < config.crowding:
+            neighbour = placed[int(rng.integers(len(placed)))]
+        if object_id < len(CLASSES):  # every class at least once
+            kind = CLASSES[object_id]
+        elif neighbour is not None and rng.random() < config.same_class_neighbour:
+            kind = neighbour.kind
+        else:
+            kind = CLASSES[int(rng.integers(len(CLASSES)))]
+        colony = _grown_colony(kind, rng)
+        colony.xy = _settle(colony, neighbour, placed, config, rng)
+        placed.append(colony)
+    boxes, classes, ranges = [], [], []
+    from workbench.labels.fitting import FitConfig, fit_upright
+
+    for object_id, colony in enumerate(placed):
+        x, y = colony.xy
+        t = np.array([x, y, float(height_at(x, y)) - 0.02])
+        albedo = np.clip(palette[CLASSES.index(colony.kind)] * rng.uniform(0.85, 1.1), 0, 1)
+        start = builder.n
+        builder.add((colony.vertices + t, colony.faces), object_id, CLASSES.index(colony.kind), albedo, "coral")  # fmt: skip
+        ranges.append((start, builder.n))
         # Colonies have no natural front: the true box is the tightest upright box (minimum
         # footprint area, by rotating calipers) around the colony's vertices.
-        from workbench.labels.fitting import FitConfig, fit_upright
-
-        world = np.vstack([p[0] for p in parts]) @ R.T + t
-        boxes.append(fit_upright(world, FitConfig(method="min_area")).box)
-        classes.append(kind)
+        boxes.append(fit_upright(colony.vertices + t, FitConfig(method="min_area")).box)
+        classes.append(colony.kind)
     mesh = builder.build()
+    if config.weld:
+        mesh = _weld(mesh, ranges, len(seabed[0]), height_at)
     truth = truth_table(config.name, boxes, list(range(len(boxes))), classes)
-    # Segmenter-like per-face labels with errors.
-    face_class = mesh["face_class"].copy()
-    coral = np.flatnonzero(face_class >= 0)
-    wrong = coral[rng.random(len(coral)) < config.label_error_rate]
-    face_class[wrong] = rng.integers(-1, len(CLASSES), len(wrong))
+    face_class = segmenter_labels(
+        mesh["vertices"], mesh["faces"], mesh["face_instance"], mesh["face_class"],
+        len(CLASSES), config.segmentation, np.random.default_rng([config.seed, 3]),
+    )  # fmt: skip
     return mesh, truth, face_class
 
 

@@ -26,9 +26,14 @@ def _(mo):
     Noisy-oracle detections in every image are lifted onto the reconstruction by ray
     casting, merged across views, and evaluated as the paper's Table 2: the merged 3D boxes
     projected back into the images (mAP over IoU 0.2..0.8), plus 3D AP against the truth.
-    The indoor scene's furniture is built of unwelded parts: `faces_cc` finds whole objects
-    there only with a component gap of a few noise sigmas (its vertex noise is 4 mm).
-    Pick a tiny recipe scene or type the path of a scene folder.
+    The reef is one welded surface with crowded colonies and a segmenter's label errors
+    (the viewer below shows its per-face classes and, in their own layer, the errors).
+    `core`, `faces` and `faces_cc` are the paper's methods from the mapped box of the
+    corner rays; the `dense_*` methods start from a ray grid; `faces_cc_whole` takes the
+    whole class component. The indoor scene's furniture is built of unwelded parts:
+    `faces_cc_whole` finds whole objects there only with a component gap of a few noise
+    sigmas (its vertex noise is 4 mm). Pick a tiny recipe scene or type the path of a
+    scene folder.
     """)
 
 
@@ -37,11 +42,13 @@ def _(mo):
     scene_name = mo.ui.dropdown(["reef_survey", "indoor_rooms"], value="reef_survey", label="tiny scene")
     scene_path = mo.ui.text(value="", label="or a scene folder", full_width=True)
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="detector (noisy oracle)")
-    method = mo.ui.dropdown(["core", "dense", "faces", "faces_cc"], value="faces_cc", label="method")
+    from workbench.lift.config import METHOD_NAMES, LiftConfig
+
+    method = mo.ui.dropdown(list(METHOD_NAMES), value=LiftConfig().method, label="method")
     merge = mo.ui.slider(0.3, 0.9, step=0.1, value=0.6, label="merge IoU", show_value=True)
-    gap = mo.ui.number(start=0.0, stop=0.1, step=0.005, value=0.0, label="faces_cc component gap (m)")
+    gap = mo.ui.number(start=0.0, stop=0.1, step=0.005, value=0.0, label="class components' gap (m)")
     mo.vstack([mo.hstack([scene_name, scene_path], widths=[1, 3]), mo.hstack([oracle, method, merge, gap], justify="start")])
-    return gap, merge, method, oracle, scene_name, scene_path
+    return LiftConfig, gap, merge, method, oracle, scene_name, scene_path
 
 
 @app.cell
@@ -58,8 +65,15 @@ def _(Path, data_recipes, mo, read_scene, scene_name, scene_path, tempfile):
 
 
 @app.cell
-def _(gap, merge, method, mo, oracle, scene):
-    from workbench.lift.config import LiftConfig
+def _(mo, scene):
+    from data_recipes.reef_labels import scene_difficulty
+
+    difficulty = scene_difficulty(scene)  # None: the folder has no segmenter labels
+    mo.vstack([mo.md("## How hard this reef is (pieces, crowding, the segmenter's error rates)"), mo.ui.table([{"measure": k, "value": round(v, 3)} for k, v in difficulty.items()], selection=None)]) if difficulty else mo.md("")
+
+
+@app.cell
+def _(LiftConfig, gap, merge, method, mo, oracle, scene):
     from workbench.pipelines import backprojection as bp
     from workbench.pipelines.sources import DetectionSource
 

@@ -163,7 +163,11 @@ def test_reef_frames_are_a_distorted_stereo_pair(tmp_path):
     labels = np.load(out / "mesh_labels.npz")
     coral = labels["face_class_id_true"] >= 0
     error = np.mean(labels["face_class_id"][coral] != labels["face_class_id_true"][coral])
-    assert 0.04 < error < 0.12  # 10 % of coral faces relabelled (some to their own class)
+    config = reef_survey.PRESETS["tiny"]
+    assert error >= config.segmentation.missed_patch_rate  # the missed patches alone
+    mesh, _, predicted = reef_survey.build_scene(config)
+    np.testing.assert_array_equal(labels["face_class_id"], predicted)
+    np.testing.assert_array_equal(labels["face_class_id_true"], mesh["face_class"])
 
 
 def test_worksite_odometry_drifts_and_object_appears(tmp_path):

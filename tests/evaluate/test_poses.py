@@ -55,6 +55,31 @@ def test_aligned_pose_errors_are_zero_for_a_similar_trajectory(rng):
     assert errors["scale"] == pytest.approx(2.5)
 
 
+def test_aligned_pose_errors_on_a_straight_line_use_the_orientations(rng):
+    # Centres on one line fix the similarity only up to a turn about it: a camera rig
+    # turned 180 degrees about that line has the same centres. The orientations decide.
+    true = np.array(
+        [pose_from_Rt(Rotation.random(random_state=rng).as_matrix(), [x, 0.0, 2.0])
+         for x in (0.0, 0.5, 1.0, 1.5)]
+    )  # fmt: skip
+    R = Rotation.from_rotvec([0.2, -0.4, 0.9]).as_matrix()
+    S = np.eye(4)
+    S[:3, :3], S[:3, 3] = 0.5 * R, [1.0, 2.0, 3.0]
+    estimated = np.array(
+        [pose_from_Rt(R @ T[:3, :3], S[:3, :3] @ T[:3, 3] + S[:3, 3]) for T in true]
+    )
+    errors = aligned_pose_errors(estimated, true)
+    assert errors["position"].max() < 1e-9 and errors["rotation_deg"].max() < 1e-5
+    assert errors["scale"] == pytest.approx(2.0)
+    # The rig turned 180 degrees about the line is the same trajectory (a similarity of it)
+    # with the same centres: aligning the centres alone would call every camera 180
+    # degrees off.
+    flip = pose_from_Rt(Rotation.from_rotvec([np.pi, 0.0, 0.0]).as_matrix(), [0.0, 0.0, 4.0])
+    flipped = np.array([flip @ T for T in true])
+    np.testing.assert_allclose(flipped[:, :3, 3], true[:, :3, 3], atol=1e-12)
+    assert aligned_pose_errors(flipped, true)["rotation_deg"].max() < 1e-5
+
+
 def test_surface_distances_to_a_square():
     vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     faces = np.array([[0, 1, 2], [0, 2, 3]])

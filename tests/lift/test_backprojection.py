@@ -11,8 +11,8 @@ from data_recipes.common import look_at, placed
 from workbench.box_table import boxes_from_table
 from workbench.boxes import Box3D, iou_3d
 from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
-from workbench.lift.backproject import backproject
-from workbench.lift.config import LiftConfig
+from workbench.lift.backproject import backproject, hit_slack
+from workbench.lift.config import METHOD_NAMES, LiftConfig
 from workbench.lift.mesh_index import MeshIndex
 from workbench.structs import Camera, Distortion, Frame, Intrinsics, Mesh, Scene
 
@@ -52,7 +52,7 @@ def oracle_detections(scene):
     return truth, NoisyOracle("perfect")(scene, truth)
 
 
-@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc"])
+@pytest.mark.parametrize("method", METHOD_NAMES)
 def test_methods_on_two_cubes(method):
     scene = two_cube_scene()
     truth, det = oracle_detections(scene)
@@ -63,15 +63,34 @@ def test_methods_on_two_cubes(method):
     boxes, stats = backproject(scene, det, index, LiftConfig(method=method, dense_step_px=4))
     assert stats["n_rays"] == stats["n_hits"] + stats["n_miss"]
     assert (boxes["n_rays"] == boxes["n_hits"] + boxes["n_miss"]).all()
+    ok = boxes[boxes["status"] == "ok"]
+    assert (ok[["sx", "sy", "sz"]].to_numpy() >= 0).all()
     cubes = [Box3D([0, 0, 0.5], [1, 1, 1]), Box3D([3, 0, 0.5], [1, 1, 1])]
     best = [
         max(iou_3d(b, c) for c in cubes)
-        for b in boxes_from_table(boxes.assign(R=[np.eye(3).ravel().tolist()] * len(boxes)))
+        for b in boxes_from_table(ok.assign(R=[np.eye(3).ravel().tolist()] * len(ok)))
     ]
-    if method == "faces_cc":
-        assert min(best) > 0.97  # the class-filtered component is the cube itself
+    if method in ("dense_faces_cc", "faces_cc_whole"):
+        assert len(best) == 4 and min(best) > 0.97  # the class component is the cube itself
     elif method == "core":
         assert max(best) < 0.5  # 4 corner rays hit the floor around the cube (the paper's weakness)
+    if method in ("faces", "faces_cc"):
+        assert (ok["sz"] < 0.05).all()  # the mapped box lies flat on the floor: the cube's foot
+    if method == "faces":
+        # The paper's first refinement only shrinks the mapped box (face centres inside it).
+        core, _ = backproject(scene, det, index, LiftConfig(method="core"))
+        core = core.set_index("det_id").loc[ok["det_id"]]
+        for axis in "xyz":
+            lo, hi = (
+                core[f"c{axis}"] - core[f"s{axis}"] / 2,
+                core[f"c{axis}"] + core[f"s{axis}"] / 2,
+            )
+            assert (
+                ok[f"c{axis}"].to_numpy() - ok[f"s{axis}"].to_numpy() / 2 >= lo.to_numpy() - hit_slack(index)
+            ).all()
+            assert (
+                ok[f"c{axis}"].to_numpy() + ok[f"s{axis}"].to_numpy() / 2 <= hi.to_numpy() + hit_slack(index)
+            ).all()
 
 
 def test_rays_that_miss_are_counted():

@@ -1,4 +1,4 @@
-"""faces_cc components across gaps (``LiftConfig.component_gap``, ``lift.components.join_within_gap``):
+"""faces_cc_whole components across gaps (``LiftConfig.component_gap``, ``lift.components.join_within_gap``):
 checked against a brute-force point-to-triangle distance and on objects built of unwelded
 parts, like the indoor recipe's furniture.
 
@@ -145,7 +145,9 @@ def test_faces_cc_with_a_gap_returns_the_whole_object():
     whole = pts.max(axis=0) - pts.min(axis=0)
     sizes = {}
     for gap in (0.0, 0.002):
-        boxes, _ = backproject(scene, det, index, LiftConfig(method="faces_cc", component_gap=gap))
+        boxes, _ = backproject(
+            scene, det, index, LiftConfig(method="faces_cc_whole", component_gap=gap)
+        )
         assert boxes["status"][0] == "ok"
         sizes[gap] = boxes[["sx", "sy", "sz"]].to_numpy()[0]
     np.testing.assert_allclose(sizes[0.0], [1.0, 0.6, 0.04], atol=1e-9)  # the top alone
@@ -171,7 +173,7 @@ def test_cli_component_gap_finds_the_indoor_furniture(tmp_path):
     counts = {}
     for gap in ("0", "0.02"):
         out = tmp_path / f"bp_{gap}"
-        args = ["backproject", str(scene_dir), "--oracle", "perfect", "--method", "faces_cc"]
+        args = ["backproject", str(scene_dir), "--oracle", "perfect", "--method", "faces_cc_whole"]
         assert main([*args, "--component-gap", gap, "--out", str(out)]) == 0
         summary = json.loads((out / "summary.json").read_text())
         assert summary["config"]["lift"]["component_gap"] == float(gap)

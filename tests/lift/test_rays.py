@@ -19,8 +19,8 @@ from workbench.camera import (
     pixel_centre_xy,
     pixel_rays,
 )
-from workbench.lift.backproject import backproject, vote_components
-from workbench.lift.config import LiftConfig
+from workbench.lift.backproject import backproject, hit_slack, vote_components
+from workbench.lift.config import METHOD_NAMES, LiftConfig
 from workbench.lift.mesh_index import MeshIndex
 from workbench.lift.rays import detection_pixels, detection_rays, lattice_pixels
 from workbench.structs import Camera, Distortion, Frame, Intrinsics
@@ -163,15 +163,14 @@ def test_detection_rays_match_pixel_rays(method, rng):
 # ------------------------------------------------------------------------ reductions
 
 
-@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc", "faces_cc_in_box"])
+@pytest.mark.parametrize("method", METHOD_NAMES)
 def test_backproject_matches_per_detection_reference(method):
     scene = two_cube_scene()
     _, det = oracle_detections(scene)
     mesh = scene.mesh
     index = MeshIndex(mesh.vertices, mesh.faces, mesh.class_id[mesh.faces[:, 0]])
-    in_box = method == "faces_cc_in_box"
-    method = "faces_cc" if in_box else method
-    config = LiftConfig(method=method, dense_step_px=3, cc_within_box=in_box)
+    config = LiftConfig(method=method, dense_step_px=3)
+    spec = config.spec
     boxes, stats = backproject(scene, det, index, config)
     frames = {f.frame_id: f for f in scene.frames}
     for row, box in zip(det.to_dict("records"), boxes.to_dict("records"), strict=True):
@@ -183,27 +182,37 @@ def test_backproject_matches_per_detection_reference(method):
         assert box["n_rays"] == len(pixels) and box["n_hits"] == hit.sum()
         points = origins[hit] + directions[hit] * t[hit, None]
         lo, hi = points.min(axis=0), points.max(axis=0)
-        if method in ("faces", "faces_cc"):
-            centres = index.centres
-            inside = np.flatnonzero(np.all((centres >= lo - 1e-6) & (centres <= hi + 1e-6), 1))
-            if method == "faces_cc":
-                # The class's component (over shared vertices) that the rays hit most; with
-                # cc_within_box, among the class's faces inside the box only.
+        if spec.boxes != "hits":
+            centres, slack = index.centres, hit_slack(index)
+            inside = np.flatnonzero(np.all((centres >= lo - slack) & (centres <= hi + slack), 1))
+            if spec.uses_classes:
+                # The class's components over shared vertices: among the faces inside the box
+                # (the largest, or the one the rays hit most), or over the whole mesh (whole).
                 labelled = np.flatnonzero(index.face_class == 0)
-                if in_box:
+                if spec.boxes == "class_faces_in_box":
                     labelled = np.intersect1d(labelled, inside)
-                graph = _face_graph(index.faces[labelled])
-                _, label = connected_components(graph, directed=False)
-                label = label[: len(labelled)]
-                of_face = dict(zip(labelled.tolist(), label.tolist(), strict=True))
-                votes = np.bincount([of_face[f] for f in face[hit] if f in of_face])
-                chosen = labelled[label == votes.argmax()]
+                chosen = np.zeros(0, np.int64)
+                if len(labelled):
+                    graph = _face_graph(index.faces[labelled])
+                    _, label = connected_components(graph, directed=False)
+                    label = label[: len(labelled)]
+                    of_face = dict(zip(labelled.tolist(), label.tolist(), strict=True))
+                    if spec.component == "largest":
+                        sizes = np.bincount(label)
+                        chosen = labelled[label == label[np.argmax(sizes[label] == sizes.max())]]
+                    else:
+                        votes = np.bincount([of_face[f] for f in face[hit] if f in of_face])
+                        if len(votes) and votes.max() > 0:
+                            chosen = labelled[label == votes.argmax()]
                 inside = chosen
                 pts = index.vertices[index.faces[chosen]].reshape(-1, 3)
             else:
                 pts = centres[inside]
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
             assert box["n_faces"] == len(inside)
+            if len(inside) == 0:
+                assert np.isnan(box["cx"]) and box["status"] != "ok"
+                continue
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
         centre = [box["cx"], box["cy"], box["cz"]]
         size = [box["sx"], box["sy"], box["sz"]]
         np.testing.assert_allclose(centre, (lo + hi) / 2, atol=2e-5)
@@ -309,7 +318,9 @@ def test_every_detection_without_a_box_says_why():
     ]
     mesh = scene.mesh
     index = MeshIndex(mesh.vertices, mesh.faces, mesh.class_id[mesh.faces[:, 0]])
-    boxes, stats = backproject(scene, pd.DataFrame(rows), index, LiftConfig(method="faces_cc"))
+    boxes, stats = backproject(
+        scene, pd.DataFrame(rows), index, LiftConfig(method="dense_faces_cc")
+    )
     assert boxes["status"].tolist() == ["ok", "no_frame", "no_rays", "no_hits", "unknown_class"]
     assert boxes["cx"].notna().tolist() == [True, False, False, False, False]
     assert stats["status"] == {
@@ -353,7 +364,7 @@ def test_vote_components_with_many_distinct_components(rng):
     assert best.tolist() == expected
 
 
-@pytest.mark.parametrize("method", ["core", "dense", "faces", "faces_cc"])
+@pytest.mark.parametrize("method", METHOD_NAMES)
 def test_backproject_is_the_same_for_any_thread_count_and_repeat(method):
     import numba
 

@@ -43,7 +43,7 @@ def test_marimo_check():
 EXPECTED = {
     "recipes": [r"The scene in the rerun viewer", r"Frame \d+: colour, depth, instances"],
     "labels": [r"Counts per reason", r"centre_outside", r"Frame \d+: kept labels"],
-    "backprojection": [r"Methods side by side", r"Frame \d+: truth", r"Reprojected mAP per class"],
+    "backprojection": [r"How hard this reef is", r"Methods side by side", r"Frame \d+: truth", r"Reprojected mAP per class"],
     "detection": [r"COCO AP above score 0\.10: AP \d\.\d{3}",
                   r"Frame \d+: \d+ true positives, \d+ false positives, \d+ missed"],
     "sfm": [r"These settings: \d+ matches, \d+ inliers, \d+ points kept; rotation error \d+\.\d\d deg",

@@ -17,19 +17,20 @@ from workbench.pipelines.backprojection import run as run_backprojection
 
 
 @pytest.mark.slow
-def test_reef_default_perfect_oracle_finds_every_object_once(tmp_path):
-    # The default reef (its area, corals and image size), flown over its first survey line
-    # (45 stereo positions, 90 frames) rather than all five: the objects seen there from 3
-    # views or more must each be found once.
+def test_clean_reef_perfect_oracle_finds_every_object_once(tmp_path):
+    # The clean reef (the default's area, image size and 28 colonies, but separated and with
+    # true face labels), flown over its first survey line (45 stereo positions, 90 frames)
+    # rather than all five: the objects seen there from 3 views or more must each be found
+    # once by the whole class component.
     scene = read_scene(
         data_recipes.run(
-            "reef_survey", tmp_path / "reef", preset="default", progress=False, max_frames=45
+            "reef_survey", tmp_path / "reef", preset="clean", progress=False, max_frames=45
         )
     )
     truth = truth_boxes(scene)
     det = NoisyOracle("perfect")(scene, truth)
     result = run_backprojection(
-        BackprojectConfig(LiftConfig(method="faces_cc"), 0.6), scene, det, truth
+        BackprojectConfig(LiftConfig(method="faces_cc_whole"), 0.6), scene, det, truth
     )
     objects, counts = result.objects, result.evaluation.counts
     views = truth.groupby("object_id")["frame_id"].nunique()

@@ -125,14 +125,16 @@ def test_backprojection_runs_on_the_reconstructed_scene(reef, tmp_path, capsys):
     objects = pd.read_parquet(out / "objects.parquet")
     assert len(objects)
     # (dense: the reconstructed mesh has no per-face classes for faces_cc to follow)
-    # each merged box, placed by the true first camera, sits on a true object of its class
+    # each merged box, placed by the true first camera, sits on a true object of its class:
+    # its centre inside that object's bounding sphere
     centres = transform_points(
         reef.frame(0).camera.T_world_from_cam, objects[["cx", "cy", "cz"]].to_numpy()
     )
     for centre, name in zip(centres, objects["class"], strict=True):
         same = reef.truth[reef.truth["class"] == name]
-        nearest = np.min(np.linalg.norm(same[["cx", "cy", "cz"]].to_numpy() - centre, axis=1))
-        assert nearest < 0.3, name
+        distance = np.linalg.norm(same[["cx", "cy", "cz"]].to_numpy() - centre, axis=1)
+        radius = np.linalg.norm(same[["sx", "sy", "sz"]].to_numpy(), axis=1) / 2
+        assert np.any(distance < radius), name
 
 
 def test_bad_inputs_end_in_one_line(reef, tmp_path, capsys):

@@ -164,8 +164,16 @@ def test_backprojection_recording(tmp_path):
     )
     paths = set(rr_chunk.RrdReader(str(record)).store().schema().entity_paths())
     for entity in ("/world/mesh/objects", "/world/truth", "/about", "/world/merged", "/world/rays", "/world/hits", "/world/view_boxes",
-                   "/world/camera/image/detections", "/world/camera/image/reprojected"):  # fmt: skip
+                   "/world/camera/image/detections", "/world/camera/image/reprojected",
+                   "/world/segmentation/classes", "/world/segmentation/errors"):  # fmt: skip
         assert entity in paths, entity
+    # The segmenter's labels and their errors, one triangle per labelled / wrong face.
+    labels = np.load(scene_dir / "mesh_labels.npz")
+    predicted, true = labels["face_class_id"], labels["face_class_id_true"]
+    wrong = ((true >= 0) & (predicted != true)) | ((true < 0) & (predicted >= 0))
+    for entity, n_faces in (("classes", (predicted >= 0).sum()), ("errors", wrong.sum())):
+        rows = entity_rows(record, f"/world/segmentation/{entity}", "Mesh3D:vertex_positions")
+        assert list(rows.values()) == [3 * n_faces], entity
     objects = pd.read_parquet(tmp_path / "bp" / "objects.parquet")
     merged = entity_rows(record, "/world/merged", "Boxes3D:half_sizes")
     assert list(merged.values()) == [len(objects)]

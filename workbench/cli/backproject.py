@@ -27,6 +27,7 @@ from workbench.cli.common import (
     workflow_config,
 )
 from workbench.dataio.summary_json import measured
+from workbench.lift.config import METHOD_NAMES
 from workbench.pipelines import backprojection as bp
 
 BACKPROJECT_FLAGS = {
@@ -116,7 +117,7 @@ def add_backproject(parser) -> None:
 
     parser.add_argument(
         "--method",
-        choices=("core", "dense", "faces", "faces_cc"),
+        choices=METHOD_NAMES,
         default=None,
         help="how a detection becomes a 3D box (docs/workflows/backprojection.md)"
         + default("lift.method"),
@@ -129,7 +130,7 @@ def add_backproject(parser) -> None:
         "--component-gap",
         type=_number(float, minimum=0.0),
         default=None,
-        help="faces_cc: join same-class parts closer than this (scene units; 0: shared "
+        help="the class methods: join same-class parts closer than this (scene units; 0: shared "
         "vertices)" + default("lift.component_gap"),
     )
     add_config_option(parser, "BackprojectConfig (lift, merge_iou, box_fit)")

@@ -63,12 +63,30 @@ def apply_similarity(S: np.ndarray, points: np.ndarray) -> np.ndarray:
 def aligned_pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> dict[str, np.ndarray]:
     """Errors of estimated camera poses (N, 4, 4) T_world_from_cam after the similarity that
     best maps their centres onto the true centres: position (N,) in the truth's units,
-    rotation (N,) degrees, the similarity S and its scale."""
+    rotation (N,) degrees, the similarity S and its scale.
+
+    Centres on one line (a straight survey line) fix the similarity only up to a turn about
+    that line, and centres near one line fix it poorly. When the second axis of the
+    estimated centres' spread is under 5 % of the first, the rotation is the one that best
+    maps the estimated orientations onto the true ones (orthogonal Procrustes over the
+    cameras' rotations), with the scale and translation refitted to the centres under it."""
     T_est, T_true = np.asarray(T_est, np.float64), np.asarray(T_true, np.float64)
-    S = similarity_alignment(T_est[:, :3, 3], T_true[:, :3, 3])
-    scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
-    R_align = S[:3, :3] / scale
-    positions = np.linalg.norm(apply_similarity(S, T_est[:, :3, 3]) - T_true[:, :3, 3], axis=1)
+    source, target = T_est[:, :3, 3], T_true[:, :3, 3]
+    spread = np.linalg.svd(source - source.mean(axis=0), compute_uv=False)
+    if len(source) < 3 or spread[1] <= 0.05 * spread[0]:
+        R_align = _nearest_rotation(
+            sum(t[:3, :3] @ e[:3, :3].T for e, t in zip(T_est, T_true, strict=True))
+        )
+        centred, goal = source - source.mean(axis=0), target - target.mean(axis=0)
+        scale = float(np.sum((centred @ R_align.T) * goal) / max(np.sum(centred**2), 1e-300))
+        S = np.eye(4)
+        S[:3, :3] = scale * R_align
+        S[:3, 3] = target.mean(axis=0) - scale * R_align @ source.mean(axis=0)
+    else:
+        S = similarity_alignment(source, target)
+        scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
+        R_align = S[:3, :3] / scale
+    positions = np.linalg.norm(apply_similarity(S, source) - target, axis=1)
     rotations = np.array(
         [
             rotation_angle_deg((R_align @ e[:3, :3]).T @ t[:3, :3])
@@ -76,6 +94,13 @@ def aligned_pose_errors(T_est: np.ndarray, T_true: np.ndarray) -> dict[str, np.n
         ]
     )
     return {"position": positions, "rotation_deg": rotations, "S": S, "scale": scale}
+
+
+def _nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest to the (3, 3) matrix M in the Frobenius norm (SVD, det +1)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ D @ Vt
 
 
 def surface_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -4,15 +4,20 @@ Each detection's pixels become world rays (``lift.rays``), all detections of a s
 cast in one Open3D call, and a box (axis-aligned in the world, the paper's min / max of
 x, y, z) is built from the hits by the method's box step (``lift.config.METHODS``):
 
-- ``core``: the rays of the 2D box's 4 corners, the extents of their hits (the paper);
-- ``dense``: a grid of rays inside the 2D box, the extents of the hit points
-  (``dense_extent="hits"``) or of the vertices of the faces hit (``"faces"``);
-- ``faces``: the mesh faces whose centres lie inside the dense box, min / max of those
+- ``core``: the rays of the 2D box's 4 corners, the extents of their hits: the paper's
+  mapped box;
+- ``faces``: the mesh faces whose centres lie inside the mapped box, min / max of those
   centres (the paper's first refinement);
-- ``faces_cc``: only faces labelled with the detection's class (the scene's per-face labels,
-  e.g. a segmenter's), split into connected components over shared vertices; the component
-  the rays hit most gives the box (the second refinement); ``cc_within_box`` restricts it to
-  the faces inside the dense box.
+- ``faces_cc``: of the faces inside the mapped box, those labelled with the detection's
+  class (the scene's per-face labels, e.g. a segmenter's), split into connected components
+  over shared vertices; the largest component's vertices give the box (the second
+  refinement);
+- ``dense``, ``dense_faces``, ``dense_faces_cc``: the same steps from the dense box of a
+  grid of rays inside the 2D box (its hit points' extents, ``dense_extent="hits"``, or its
+  faces' vertices', ``"faces"``); ``dense_faces_cc`` keeps the component the rays hit most;
+- ``faces_cc_whole``: the whole connected component of the detection's class that the grid
+  rays hit most, wherever it reaches, so a view that sees part of an object yields all of
+  it (and of any same-class neighbour it touches).
 
 Rays that miss the mesh are counted per detection (``n_miss``), never dropped silently;
 every detection without a box says why (``status``). The per-detection loops (extents,
@@ -77,7 +82,7 @@ class _Hits:
     t: np.ndarray  # (M,) hit distance
     face: np.ndarray  # (M,) face hit, -1 miss
     starts: np.ndarray  # (N,) first ray of each detection
-    det_class: np.ndarray  # (N,) class id (faces_cc), -2 unknown
+    det_class: np.ndarray  # (N,) class id (the class methods), -2 unknown
     mesh: MeshIndex
     config: LiftConfig
 
@@ -120,46 +125,61 @@ def _boxes_from_hits(h: _Hits) -> _Boxes:
     return _Boxes(lo, hi, n_hits, np.zeros(n, np.int64), [NO_FACES] * n)
 
 
+def hit_slack(mesh: MeshIndex) -> float:
+    """How far outside a box of hit points a face centre may lie and still count as inside
+    it: Embree's hits are float32, a few ulps off their face's plane at the mesh's scale (a
+    mapped box on a flat floor is flat: its hits and the floor's centres differ by that)."""
+    extent = np.ptp(mesh.vertices, axis=0).max() if len(mesh.vertices) else 1.0
+    return float(8 * np.finfo(np.float32).eps * max(extent, 1.0))
+
+
 def _boxes_from_faces_in_box(h: _Hits) -> _Boxes:
     """faces: the faces whose centres lie inside the hit box, min / max of those centres."""
     boxes = _boxes_from_hits(h)
     lo, hi = boxes.lo, boxes.hi
     has = boxes.n_hits >= max(h.config.min_hits, 1)
     grid = h.mesh.centre_grid(np.nanmedian(hi - lo) if has.any() else 1.0)
-    inside, n_inside, lo_in, hi_in = grid.query_many(lo, hi)
+    inside, n_inside, lo_in, hi_in = grid.query_many(lo, hi, hit_slack(h.mesh))
     return _Boxes(lo_in, hi_in, boxes.n_hits, n_inside, inside)
 
 
-def _boxes_from_class_components(h: _Hits) -> _Boxes:
-    """faces_cc: the connected component of the detection's class its rays hit most, whole
-    (default) or restricted to the faces inside the hit box (``cc_within_box``)."""
+def _whole_class_components(h: _Hits) -> _Boxes:
+    """faces_cc_whole: the connected component of the detection's class its rays hit most,
+    whole."""
     config, mesh = h.config, h.mesh
     n = len(h.counts)
-    if not config.cc_within_box:
-        parts = mesh.component_parts(config.component_gap)
-        best, n_hits = vote_components(mesh, h.face, h.counts, h.det_class, config.component_gap)
-        best[n_hits < max(config.min_hits, 1)] = -1
-        chosen = best >= 0
-        lo = np.full((n, 3), np.nan)
-        hi = np.full((n, 3), np.nan)
-        n_faces = np.zeros(n, np.int64)
-        lo[chosen] = parts.lo[best[chosen]]
-        hi[chosen] = parts.hi[best[chosen]]
-        n_faces[chosen] = parts.size[best[chosen]]
-        return _Boxes(lo, hi, n_hits, n_faces, parts.member_array[best])  # -1: no faces
+    parts = mesh.component_parts(config.component_gap)
+    best, n_hits = vote_components(mesh, h.face, h.counts, h.det_class, config.component_gap)
+    best[n_hits < max(config.min_hits, 1)] = -1
+    chosen = best >= 0
+    lo = np.full((n, 3), np.nan)
+    hi = np.full((n, 3), np.nan)
+    n_faces = np.zeros(n, np.int64)
+    lo[chosen] = parts.lo[best[chosen]]
+    hi[chosen] = parts.hi[best[chosen]]
+    n_faces[chosen] = parts.size[best[chosen]]
+    return _Boxes(lo, hi, n_hits, n_faces, parts.member_array[best])  # -1: no faces
+
+
+def _class_components_in_box(h: _Hits) -> _Boxes:
+    """faces_cc / dense_faces_cc: of the faces inside the hit box, the detection's class,
+    one connected component (``Method.component``), min / max of its vertices."""
+    config, mesh = h.config, h.mesh
+    n = len(h.counts)
     boxes = _boxes_from_hits(h)
     has = boxes.n_hits >= max(config.min_hits, 1)
     grid = mesh.centre_grid(np.nanmedian(boxes.hi - boxes.lo) if has.any() else 1.0)
-    inside, n_inside, _, _ = grid.query_many(boxes.lo, boxes.hi)
+    inside, n_inside, _, _ = grid.query_many(boxes.lo, boxes.hi, hit_slack(mesh))
     lo = np.full((n, 3), np.nan)
     hi = np.full((n, 3), np.nan)
     used = [NO_FACES] * n
     n_faces = np.zeros(n, np.int64)
+    largest = config.spec.component == "largest"
     for i in np.flatnonzero(n_inside).tolist():
         a = h.starts[i]
         chosen = _best_component(
-            mesh, np.sort(inside[i]), h.face[a : a + h.counts[i]], h.det_class[i],
-            config.component_gap,
+            mesh, np.sort(inside[i]), None if largest else h.face[a : a + h.counts[i]],
+            h.det_class[i], config.component_gap,
         )  # fmt: skip
         if len(chosen):
             pts = mesh.vertices[mesh.faces[chosen]].reshape(-1, 3)
@@ -195,7 +215,8 @@ def vote_components(
 BOX_STEPS = {
     "hits": _boxes_from_hits,
     "faces_in_box": _boxes_from_faces_in_box,
-    "class_component": _boxes_from_class_components,
+    "class_faces_in_box": _class_components_in_box,
+    "class_component": _whole_class_components,
 }
 
 
@@ -205,9 +226,9 @@ def _boxes_of_rays(detections, arrays, mesh, config, class_ids, batch):
     n_det = len(arrays.det_id)
     t, face = mesh.cast_packed(batch.rays)
     counts = batch.counts
-    if spec.boxes == "class_component":
+    if spec.uses_classes:
         det_class = _detection_class_ids(detections, batch.order, class_ids, mesh)
-    else:  # classes matter only to faces_cc; other methods take every face
+    else:  # classes matter only to the class methods; the others take every face
         det_class = np.zeros(len(counts), np.int64)
     hits = _Hits(batch, t, face, np.cumsum(counts) - counts, det_class, mesh, config)
     boxes = BOX_STEPS[spec.boxes](hits)
@@ -279,7 +300,7 @@ def _box_status(batch, n_hits, lo, config, det_class, n_det) -> np.ndarray:
         [code["no_rays"], code["no_hits"], code["too_few_hits"], code["ok"]],
         code[config.spec.no_box],
     )
-    if config.spec.boxes == "class_component":
+    if config.spec.uses_classes:
         reason[(det_class == -2) & ~boxed] = code["unknown_class"]
     status[batch.order] = reason
     return status
@@ -300,17 +321,21 @@ def _detection_class_ids(
 def _best_component(
     mesh: MeshIndex,
     candidate_faces: np.ndarray,
-    hit_faces: np.ndarray,
+    hit_faces: np.ndarray | None,
     class_id: int,
     gap: float = 0.0,
 ) -> np.ndarray:
     """Of ``candidate_faces``, those of ``class_id`` in the connected component that most of
-    ``hit_faces`` fall in (empty when none does)."""
+    ``hit_faces`` fall in (empty when none does), or with ``hit_faces`` None the component
+    with the most faces (ties: the one with the lowest face id)."""
     if mesh.face_class is not None:
         candidate_faces = candidate_faces[mesh.face_class[candidate_faces] == class_id]
     if len(candidate_faces) == 0:
         return candidate_faces
     labels = mesh.components(candidate_faces, gap)
+    if hit_faces is None:  # candidate_faces are sorted: the first of the largest has the lowest id
+        sizes = np.bincount(labels)
+        return candidate_faces[labels == labels[np.argmax(sizes[labels] == sizes.max())]]
     position = {int(f): k for k, f in enumerate(candidate_faces)}
     votes = np.zeros(labels.max() + 1, np.int64)
     for f in hit_faces:

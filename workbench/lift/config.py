@@ -16,13 +16,19 @@ import numpy as np
 class Method:
     """How one back-projection method works.
 
-    rays: "corners" (the 2D box's 4 sub-pixel corners, undistorted exactly) or "grid" (a
-        lattice of pixel centres inside the box, ``lift.rays.lattice_pixels``).
+    rays: "corners" (the 2D box's 4 sub-pixel corners, undistorted exactly: the paper's
+        mapped box) or "grid" (a lattice of pixel centres inside the box,
+        ``lift.rays.lattice_pixels``).
     boxes: "hits" (min / max of the hit points, or of the faces hit), "faces_in_box" (the
-        faces whose centres lie inside that box) or "class_component" (the connected
-        component of the detection's class the rays hit most).
+        faces whose centres lie inside that box), "class_faces_in_box" (of those, the faces
+        of the detection's class, split into connected components, one component kept) or
+        "class_component" (the whole connected component of the detection's class that the
+        rays hit most, wherever it reaches).
     keeps_faces: per-view boxes list the faces they use (the merge refits from them).
     no_box: the status of a detection whose rays hit but give no box.
+    component: which component "class_faces_in_box" keeps: "largest" (most faces; corner
+        rays rarely land on the object, so they cannot vote) or "most_hit" (the one most
+        grid rays hit).
     """
 
     name: str
@@ -30,23 +36,40 @@ class Method:
     boxes: str
     keeps_faces: bool
     no_box: str
+    component: str = ""
+
+    @property
+    def uses_classes(self) -> bool:
+        """Whether the method follows the mesh's per-face classes."""
+        return self.boxes in ("class_faces_in_box", "class_component")
+
+
+def _class_method(name: str, rays: str, boxes: str, component: str = "") -> Method:
+    return Method(name, rays, boxes, True, "no_class_component_hit", component)
 
 
 METHODS = {
+    # The coral paper (4): the mapped box from the corner rays, then its two refinements.
     "core": Method("core", rays="corners", boxes="hits", keeps_faces=False, no_box="no_box"),
-    "dense": Method("dense", rays="grid", boxes="hits", keeps_faces=False, no_box="no_box"),
     "faces": Method(
-        "faces", rays="grid", boxes="faces_in_box", keeps_faces=True, no_box="no_faces_in_box"
+        "faces", rays="corners", boxes="faces_in_box", keeps_faces=True, no_box="no_faces_in_box"
     ),
-    "faces_cc": Method(
-        "faces_cc",
+    "faces_cc": _class_method("faces_cc", "corners", "class_faces_in_box", "largest"),
+    # The same steps from the dense box of a ray grid, and the whole-component variant.
+    "dense": Method("dense", rays="grid", boxes="hits", keeps_faces=False, no_box="no_box"),
+    "dense_faces": Method(
+        "dense_faces",
         rays="grid",
-        boxes="class_component",
+        boxes="faces_in_box",
         keeps_faces=True,
-        no_box="no_class_component_hit",
+        no_box="no_faces_in_box",
     ),  # fmt: skip
+    "dense_faces_cc": _class_method("dense_faces_cc", "grid", "class_faces_in_box", "most_hit"),
+    "faces_cc_whole": _class_method("faces_cc_whole", "grid", "class_component"),
 }
 METHOD_NAMES = tuple(METHODS)
+# The columns of the paper's Table 2, in its order.
+PAPER_METHODS = ("core", "faces", "faces_cc")
 
 # Why a detection has (``ok``) or lacks a box; the ``status`` column of the view boxes.
 STATUS = (
@@ -66,7 +89,7 @@ STATUS = (
 class LiftConfig:
     """The back-projection settings: the method (``METHODS``), the dense ray spacing in pixels and
     its cap per detection, the fewest hits for a box, how dense boxes span their hits, and the
-    component rules of faces_cc."""
+    component rule of the class methods."""
 
     method: str = "faces_cc"
     dense_step_px: float = 8.0
@@ -75,11 +98,7 @@ class LiftConfig:
     # dense: the box spans the hit points ("hits") or the vertices of the faces hit ("faces",
     # larger on coarse meshes whose triangles reach beyond the visible part).
     dense_extent: str = "hits"
-    # faces_cc: by default the whole connected component of the detection's class that the
-    # rays hit most, so a view that sees part of an object still yields the whole object;
-    # True keeps only its faces inside the back-projected box (the paper's wording).
-    cc_within_box: bool = False
-    # faces_cc: components also join same-class surfaces that come within this distance
+    # The class methods: components also join same-class surfaces that come within this distance
     # (metres; a vertex of one within it of the other's surface). 0 keeps the paper's rule,
     # shared vertices only; a few millimetres joins objects built of unwelded parts.
     component_gap: float = 0.0

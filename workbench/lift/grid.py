@@ -1,5 +1,5 @@
 """Face centres in a uniform grid of cubic cells: which faces lie inside each of many boxes
-(the ``faces`` method and ``cc_within_box``), one numba pass over all boxes.
+(the ``faces`` and class-in-box methods), one numba pass over all boxes.
 
 Written by hand because the queries run per detection inside the stage's time budget
 (about 4 ms for 1.3 million face ids on the reef scene); scipy's cKDTree answers balls, not

@@ -24,7 +24,7 @@ import pandas as pd
 from workbench.camera import pixel_rays
 from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.backprojection import write_backprojection
-from workbench.dataio.scene_folder import read_scene
+from workbench.dataio.scene_folder import read_face_labels, read_scene
 from workbench.evaluate.metrics3d import evaluate_3d
 from workbench.evaluate.objects import found_missed_duplicated, reproject
 from workbench.evaluate.voc import mean_ap_over_thresholds
@@ -369,7 +369,9 @@ def review_data(
 ) -> dict:
     """What a review recording shows beyond the tables: per frame a sample of each
     detection's rays (corners and centre) with their hits, and the merged boxes reprojected
-    into the frame. Returns {"rays": {frame_id: (origins, ends, hit)}, "reprojected": table}."""
+    into the frame, and the mesh's per-face classes (a segmenter's) with the true ones, when
+    the scene folder has them. Returns {"rays": {frame_id: (origins, ends, hit)},
+    "reprojected": table, "face_labels": (predicted (F,) or None, true (F,) or None)}."""
     frames = {f.frame_id: f for f in scene.frames}
     rays = {}
     for frame_id, dets in detections.groupby("frame_id"):
@@ -391,4 +393,5 @@ def review_data(
     return {
         "rays": rays,
         "reprojected": reproject(scene, objects) if len(objects) else pd.DataFrame(),
+        "face_labels": (read_face_labels(scene), read_face_labels(scene, "face_class_id_true")),
     }

@@ -12,6 +12,7 @@ from workbench.dataio.frame_images import read_frame_images
 from workbench.dataio.scene_folder import read_face_labels
 from workbench.dataio.truth import read_truth_tracks, with_moving_objects
 from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
+from workbench.lift.config import METHODS
 from workbench.lift.mesh_index import MeshIndex
 from workbench.pipelines.progress import frames_progress
 from workbench.structs import Box3D, Scene
@@ -22,14 +23,14 @@ __all__ = ["TruthBoxes", "check_method_fits", "mesh_index", "oracle_detections",
 def check_method_fits(scene: Scene, method: str) -> None:
     """Refuse (ValueError) a method that follows the mesh's classes on a mesh without any
     (no face_class_id in mesh_labels.npz, no vertex classes: a reconstructed mesh)."""
-    if method not in ("faces", "faces_cc"):
+    if not METHODS[method].uses_classes:
         return
     vertex_classes = scene.mesh.class_id if scene.mesh is not None else None
     if read_face_labels(scene) is None and (vertex_classes is None or (vertex_classes < 0).all()):
         raise ValueError(
             f"{scene.root}: the mesh has no classes (no face_class_id in mesh_labels.npz, no "
             f"vertex classes), which --method {method} follows; a reconstructed mesh has "
-            "none: use --method core or dense"
+            "none: use --method core, faces, dense or dense_faces"
         )
 
 

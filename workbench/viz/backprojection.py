@@ -1,5 +1,6 @@
 """Recording a back-projection run: detections, sampled rays and their hits, per-view and
-merged 3D boxes, the merged boxes reprojected into each frame, and an "about" note with the
+merged 3D boxes, the merged boxes reprojected into each frame, the mesh's per-face classes
+(a segmenter's) and their errors where the scene has both, and an "about" note with the
 frames recorded and the colours."""
 
 from __future__ import annotations
@@ -11,12 +12,15 @@ import numpy as np
 from workbench.box_table import boxes_from_table
 from workbench.structs import Box3D
 from workbench.viz.common import (
+    DROPPED,
     HIGHLIGHT,
     KEPT,
+    MISSED,
     NEUTRAL,
     PREDICTED,
     REPROJECTED,
     TRUTH,
+    _palette,
     _rr,
     box_centres,
     describe_frames,
@@ -46,6 +50,56 @@ def _log_boxes_2d(rec, entity: str, table, labels, color) -> None:
             colors=color,
         ),
     )
+
+
+# What a per-face label error looks like in the recording (``log_face_labels``).
+LABEL_ERROR_COLORS = {
+    "coral labelled another class": DROPPED,
+    "coral labelled seabed (missed)": MISSED,
+    "seabed labelled coral (bleeding)": PREDICTED,
+}
+
+
+def face_label_errors(predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """(F,) index into ``LABEL_ERROR_COLORS`` of each face's error, -1 where the label is
+    right; ``predicted`` and ``true`` are (F,) class ids, -1 unlabelled (seabed)."""
+    kind = np.full(len(true), -1, np.int8)
+    kind[(true >= 0) & (predicted >= 0) & (predicted != true)] = 0
+    kind[(true >= 0) & (predicted < 0)] = 1
+    kind[(true < 0) & (predicted >= 0)] = 2
+    return kind
+
+
+def log_face_labels(rec, mesh, predicted: np.ndarray, true: np.ndarray | None = None) -> None:
+    """The mesh's per-face classes (``predicted``, (F,) ids, -1 none) as static triangles on
+    world/segmentation/classes, in the class palette of ``log_mesh``; with the true classes,
+    the faces whose label is wrong on world/segmentation/errors, coloured by the kind of
+    error (``LABEL_ERROR_COLORS``). Each layer floats a few millimetres above the mesh
+    (along the face normals) so that it is not hidden in it."""
+    rr = _rr()
+    tri = mesh.vertices[mesh.faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    palette = _palette(int(max(predicted.max(initial=-1), -1)) + 2)
+    layers = [("classes", predicted >= 0, palette[np.clip(predicted, -1, None) + 1], 0.002)]
+    if true is not None:
+        kind = face_label_errors(predicted, true)
+        colours = np.array(list(LABEL_ERROR_COLORS.values()), np.uint8)
+        layers.append(("errors", kind >= 0, colours[np.maximum(kind, 0)], 0.004))
+    for name, keep, colour, lift in layers:
+        if not keep.any():
+            rec.log(f"world/segmentation/{name}", rr.Clear(recursive=False), static=True)
+            continue
+        positions = (tri[keep] + lift * normal[keep, None, :]).reshape(-1, 3)
+        rec.log(
+            f"world/segmentation/{name}",
+            rr.Mesh3D(
+                vertex_positions=positions.astype(np.float32),
+                triangle_indices=np.arange(len(positions), dtype=np.uint32).reshape(-1, 3),
+                vertex_colors=np.repeat(colour[keep], 3, axis=0),
+            ),
+            static=True,
+        )
 
 
 def backprojection_blueprint(scene, centres):
@@ -83,7 +137,8 @@ def log_backprojection(
     frame the camera, colour image (``images(frame)``), detections, sampled rays with their
     hits (``review["rays"]``), per-view boxes, and the merged boxes reprojected into the
     frame (``review["reprojected"]``), for every ``frame_step``-th frame (the first
-    ``max_frames``); an "about" note. Returns which frames were recorded."""
+    ``max_frames``); the per-face classes and their errors (``log_face_labels`` of
+    ``review["face_labels"]``: predicted and true ids); an "about" note. Returns which frames were recorded."""
     rr = _rr()
     review = review or {}
     rays = review.get("rays", {})
@@ -96,6 +151,9 @@ def log_backprojection(
     centres = box_centres(objects)
     rec.send_blueprint(backprojection_blueprint(scene, centres))
     log_scene_static(rec, scene)
+    predicted, true = review.get("face_labels", (None, None))
+    if predicted is not None:
+        log_face_labels(rec, scene.mesh, predicted, true)
     if len(objects):
         log_boxes(
             rec,
@@ -115,7 +173,9 @@ def log_backprojection(
         [f"frames recorded: {describe_frames(len(frames), len(scene.frames), frame_step)}",
          f"{len(detections)} detections, {len(objects)} merged objects",
          legend(("truth", TRUTH), ("merged boxes", KEPT), ("detections and per-view boxes", PREDICTED),
-                ("merged boxes reprojected", REPROJECTED), ("ray hits", HIGHLIGHT), ("rays that missed", NEUTRAL))],
+                ("merged boxes reprojected", REPROJECTED), ("ray hits", HIGHLIGHT), ("rays that missed", NEUTRAL)),
+         *([f"world/segmentation: the mesh's per-face classes; errors: {legend(*LABEL_ERROR_COLORS.items())}"]
+           if predicted is not None else [])],
     )  # fmt: skip
     by_frame = dict(tuple(detections.groupby("frame_id")))
     boxes_by_frame = dict(tuple(view_boxes.groupby("frame_id")))
