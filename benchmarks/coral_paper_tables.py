@@ -11,9 +11,15 @@ detector side by side, next to the paper's own numbers.
 - Table 3: the same reprojected AP at IoU 0.5 per class.
 
 The scene's difficulty (``data_recipes.reef_labels.reef_difficulty``) is printed first.
+Merged boxes are axis-aligned as the paper's (``box_fit="aabb"``; ``--box-fit min_area``
+for the workbench's default fit, the tightest upright box).
 
     python benchmarks/coral_paper_tables.py --scene data/scenes/reef_survey_s2 \
-        [--model models/reef_survey] [--oracle default] [--lift-threshold 0.3]
+        [--model models/reef_survey] [--oracle default] [--lift-threshold SCORE]
+
+The trained detector's detections are all those above its decoding threshold (or above
+``--lift-threshold``): Table 1 scores the same detections that Tables 2 and 3 lift, as in
+the paper (its Table 2's 2D mAP is Table 1's mAP50).
 """
 
 from __future__ import annotations
@@ -66,25 +72,28 @@ def pct(value) -> str:
     return "n/a" if value is None or pd.isna(value) or value < 0 else f"{100 * value:.1f}"
 
 
-def detection_sources(scene, truth, oracle: str, model: Path | None, lift_threshold: float):
+def detection_sources(scene, truth, oracle: str, model: Path | None, lift_threshold: float | None):
     sources = {f"oracle {oracle}": NoisyOracle(oracle)(scene, truth)}
     if model is not None:
         from workbench.pipelines.detection import detect_scene, load_detector
 
         detections = detect_scene(scene, load_detector(model))
-        sources["trained"] = detections[detections["score"] >= lift_threshold].reset_index(
-            drop=True
-        )
+        if lift_threshold is not None:
+            detections = detections[detections["score"] >= lift_threshold]
+        sources["trained"] = detections.reset_index(drop=True)
     return sources
 
 
-def main(scene_dir: Path, model: Path | None, oracle: str, lift_threshold: float) -> None:
+def main(
+    scene_dir: Path, model: Path | None, oracle: str, lift_threshold: float | None, box_fit: str
+) -> None:
     started = time.perf_counter()
     scene = read_scene(scene_dir)
     truth = truth_boxes(scene)
     mesh = mesh_index(scene)
     difficulty = scene_difficulty(scene)
-    print(f"scene {scene.name}: {len(scene.frames)} images, {len(scene.truth)} colonies")
+    print(f"scene {scene.name}: {len(scene.frames)} images, {len(scene.truth)} colonies; "
+          f"merged boxes fitted {box_fit!r}")  # fmt: skip
     print_table(["measure", "value"], [[k, f"{v:.3f}" if isinstance(v, float) else v]
                                        for k, v in difficulty.items()])  # fmt: skip
     sources = detection_sources(scene, truth, oracle, model, lift_threshold)
@@ -92,7 +101,7 @@ def main(scene_dir: Path, model: Path | None, oracle: str, lift_threshold: float
     for name, detections in sources.items():
         for merge in MERGES:
             for method in (*PAPER_METHODS, *OURS):
-                config = BackprojectConfig(LiftConfig(method), merge)
+                config = BackprojectConfig(LiftConfig(method), merge, box_fit=box_fit)
                 results[name, merge, method] = run(config, scene, detections, truth, mesh)
     classes = list(scene.classes)
 
@@ -158,7 +167,9 @@ if __name__ == "__main__":
     parser.add_argument("--scene", type=Path, required=True, help="a reef_survey scene folder")
     parser.add_argument("--model", type=Path, help="a trained reef detector (workbench train)")
     parser.add_argument("--oracle", default="default", choices=("perfect", "default", "hard"))
-    parser.add_argument("--lift-threshold", type=float, default=0.3,
-                        help="trained detections below this score are not lifted")  # fmt: skip
+    parser.add_argument("--lift-threshold", type=float, default=None,
+                        help="trained detections below this score are left out (default: none, "
+                        "all above the model's decoding threshold)")  # fmt: skip
+    parser.add_argument("--box-fit", default="aabb", choices=("aabb", "min_area"))
     args = parser.parse_args()
-    main(args.scene, args.model, args.oracle, args.lift_threshold)
+    main(args.scene, args.model, args.oracle, args.lift_threshold, args.box_fit)

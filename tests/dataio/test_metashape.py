@@ -171,3 +171,39 @@ def test_text_is_xml_with_the_marker():
     assert (
         text.startswith("<?xml") and f"written_by: {WRITTEN_BY}" in text and 'label="a.png"' in text
     )
+
+
+def test_face_labels_come_with_the_mesh_and_drive_faces_cc(tmp_path, capsys):
+    from workbench.dataio.scene_folder import read_face_labels
+
+    folder = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
+    reef = read_scene(folder)
+    truth_ids = read_face_labels(reef)
+    xml = tmp_path / "cameras.xml"
+    assert main(["export", "metashape", str(folder), "--out", str(xml), "--quiet"]) == 0
+    labels = tmp_path / "faces.txt"
+    names = [reef.classes[k] if k >= 0 else "-" for k in truth_ids]
+    labels.write_text("class\n" + "\n".join(names) + "\n")
+    photos = folder / Path(reef.frames[0].color_path).parent
+    out = tmp_path / "imported"
+    args = ["import", "metashape", str(xml), "--images", str(photos), "--mesh-file", str(folder / "mesh.ply")]  # fmt: skip
+    assert main([*args, "--face-labels", str(labels), "--out", str(out), "--quiet"]) == 0
+    imported = read_scene(out)
+    ids = read_face_labels(imported)
+    back = np.array([imported.classes[k] if k >= 0 else "-" for k in ids])
+    np.testing.assert_array_equal(back, names)
+    assert set(imported.classes) <= set(reef.classes)
+    # The labels drive the class methods on the imported scene (no instance masks: no truth).
+    detections = tmp_path / "det.json"
+    detections.write_text('[{"image_id": 0, "category_id": 1, "bbox": [100, 80, 60, 50], "score": 0.9}]')  # fmt: skip
+    bp = ["backproject", str(out), "--detections", str(detections), "--method", "faces_cc_whole"]
+    assert main([*bp, "--out", str(tmp_path / "bp"), "--quiet"]) == 0
+    # A file of the wrong length, or labels without the mesh, is refused by name.
+    labels.write_text("class\nsea_rods\n")
+    capsys.readouterr()
+    assert main([*args, "--face-labels", str(labels), "--out", str(tmp_path / "x"), "--quiet"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "faces.txt" in err and f"1 labels for a mesh of {len(reef.mesh.faces)} faces" in err
+    bare = ["import", "metashape", str(xml), "--images", str(photos), "--face-labels", str(labels)]
+    assert main([*bare, "--out", str(tmp_path / "y"), "--quiet"]) == 2
+    assert "need the mesh" in capsys.readouterr().err

@@ -43,8 +43,11 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_import(args: argparse.Namespace) -> int:
 
     src = Path(args.src)
+    face_labels = None
     if args.mesh_file is not None and args.format != "metashape":
         raise ValueError(f"--mesh-file is for Metashape projects, not {args.format}")
+    if args.face_labels is not None and args.format != "metashape":
+        raise ValueError(f"--face-labels is for Metashape projects, not {args.format}")
     if args.mesh != "none" and args.format != "tum":
         raise ValueError(f"--mesh {args.mesh} is for RGB-D sequences (tum), not {args.format}")
     if args.format == "scannet":
@@ -63,16 +66,18 @@ def cmd_import(args: argparse.Namespace) -> int:
             raise ValueError("import metashape needs --images DIR (the photos the cameras name)")
         from workbench.dataio.metashape import metashape_scene
 
-        scene, skipped = metashape_scene(src, args.images, args.mesh_file, args.name or Path(args.out).name)  # fmt: skip
+        scene, skipped, face_class = metashape_scene(
+            src, args.images, args.mesh_file, args.name or Path(args.out).name, args.face_labels
+        )
+        if face_class is not None:
+            face_labels = {"face_class_id": face_class}
         for label, reason in skipped:
             say(f"left out {label}: {reason}")
     else:
         scene = read_colmap_model(src).to_scene(args.name or src.name, image_root=args.images)
-    inputs = [src] + [
-        p for p in (getattr(args, "images", None), getattr(args, "mesh_file", None)) if p
-    ]
+    inputs = [src] + [p for p in (args.images, args.mesh_file, args.face_labels) if p]
     _check_record(args.record, inputs + [args.out])
-    out = write_scene(scene, args.out, inputs=inputs)
+    out = write_scene(scene, args.out, inputs=inputs, face_labels=face_labels)
     print(describe(scene))
     say(f"wrote {out}")
     if args.record:
@@ -143,6 +148,8 @@ def add_import(parser) -> None:
     )
     parser.add_argument("--mesh-file", type=Path, default=None,
                         help="Metashape: the model exported as PLY or OBJ in the cameras' coordinate system (default: none)")  # fmt: skip
+    parser.add_argument("--face-labels", type=Path, default=None,
+                        help="Metashape: the mesh's per-face classes, one class name per line in face order ('-': none; default: none)")  # fmt: skip
     parser.add_argument(
         "--record", type=Path, default=None, help="write a rerun recording (.rrd) of the scene"
     )

@@ -263,10 +263,50 @@ def read_mesh_file(path: str | Path):
     return Mesh(vertices, faces.astype(np.int64), colours)
 
 
-def metashape_scene(cameras_xml: str | Path, images: str | Path, mesh_file: str | Path | None, name: str) -> tuple[Scene, tuple]:  # fmt: skip
+def read_face_label_file(path: str | Path, n_faces: int) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Per-face classes of an exported mesh from a text file: one class name per line, in
+    the mesh's face order (an optional first line ``class``); ``-`` or an empty line leaves
+    a face unlabelled. Returns (F,) int32 class ids (-1 unlabelled) and the class names,
+    sorted. Errors name the file and, for a bad line, its number."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, "face label file not found")
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as err:
+        raise DataFormatError(path, f"not a UTF-8 text file ({err.reason})") from err
+    start = 1 if lines and lines[0].strip() == "class" else 0
+    names = [line.strip() for line in lines[start:]]
+    if len(names) != n_faces:
+        raise DataFormatError(
+            path, f"{len(names)} labels for a mesh of {n_faces} faces (one line per face)"
+        )
+    for number, name in enumerate(names, start + 1):
+        if name not in ("", "-") and not all(c.isalnum() or c in "_-. " for c in name):
+            raise DataFormatError(path, f"line {number}: {name[:40]!r} is not a class name")
+    classes = tuple(sorted({name for name in names if name not in ("", "-")}))
+    index = {name: k for k, name in enumerate(classes)}
+    ids = np.array([index.get(name, -1) for name in names], np.int32)
+    return ids, classes
+
+
+def metashape_scene(
+    cameras_xml: str | Path,
+    images: str | Path,
+    mesh_file: str | Path | None,
+    name: str,
+    face_label_file: str | Path | None = None,
+) -> tuple[Scene, tuple, np.ndarray | None]:
     """A Scene of a Metashape project: its aligned cameras (images from ``images``), its mesh
-    (PLY or OBJ in the same coordinate system) or none; and the cameras left out, with why."""
+    (PLY or OBJ in the same coordinate system) or none, with its classes from a per-face
+    label file (``read_face_label_file``) when given; the cameras left out, with why; and the
+    (F,) per-face class ids (None without a label file)."""
     cameras = read_metashape_cameras(cameras_xml, images)
     mesh = read_mesh_file(mesh_file) if mesh_file else None
-    scene = Scene(name, mesh, cameras.frames, up_axis="+z", source="metashape", root=Path(images))  # fmt: skip
-    return scene, cameras.skipped
+    face_class, classes = None, ()
+    if face_label_file is not None:
+        if mesh is None:
+            raise DataFormatError(face_label_file, "face labels need the mesh (--mesh-file)")
+        face_class, classes = read_face_label_file(face_label_file, mesh.n_faces)
+    scene = Scene(name, mesh, cameras.frames, classes, up_axis="+z", source="metashape", root=Path(images))  # fmt: skip
+    return scene, cameras.skipped, face_class

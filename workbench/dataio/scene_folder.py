@@ -173,6 +173,7 @@ def write_scene(
     out_dir: str | Path,
     images_by_frame: Mapping[int, Mapping[str, np.ndarray]] | None = None,
     inputs=(),
+    face_labels: Mapping[str, np.ndarray] | None = None,
 ) -> Path:
     """Write ``scene`` as a scene folder, atomically.
 
@@ -182,7 +183,8 @@ def write_scene(
     "instance" (H, W ids, -1 = none) are written as PNGs and the frames' paths set to them.
     ``out_dir`` is replaced only when it is a scene folder the workbench wrote (or empty), and
     must not hold or lie inside ``scene.root`` or any of ``inputs``; image paths must stay
-    inside ``scene.root``.
+    inside ``scene.root``. ``face_labels`` adds per-face arrays (``FACE_LABEL_KEYS``, e.g. a
+    segmenter's ``face_class_id``) to mesh_labels.npz.
     """
     out_dir = Path(out_dir)
     images_by_frame = images_by_frame or {}
@@ -230,7 +232,7 @@ def write_scene(
                     paths["color"], paths["depth"], paths["instance"], frame.valid,
                 )
             )  # fmt: skip
-        write_scene_files(tmp, Scene(**{**scene.__dict__, "frames": tuple(frames)}))
+        write_scene_files(tmp, Scene(**{**scene.__dict__, "frames": tuple(frames)}), face_labels)
     return out_dir
 
 

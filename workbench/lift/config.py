@@ -91,7 +91,9 @@ class LiftConfig:
     its cap per detection, the fewest hits for a box, how dense boxes span their hits, and the
     component rule of the class methods."""
 
-    method: str = "faces_cc"
+    # The default: on the welded, crowded reef the whole class component gives the best 3D
+    # boxes by far (docs/results.md, back-projection); the paper's methods are a flag away.
+    method: str = "faces_cc_whole"
     dense_step_px: float = 8.0
     max_rays_per_detection: int = 4096
     min_hits: int = 1
