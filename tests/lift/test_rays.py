@@ -385,3 +385,41 @@ def test_backproject_is_the_same_for_any_thread_count_and_repeat(method):
         pd.testing.assert_frame_equal(first.drop(columns="faces"), other.drop(columns="faces"))
         for a, b in zip(first["faces"], other["faces"], strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("method", ["faces_cc", "dense_faces_cc"])
+def test_compiled_class_components_equal_scipys_on_the_crowded_reef(tmp_path, method):
+    # The compiled union-find over each box's class faces against scipy's connected
+    # components of the same faces (``_best_component``), on a reef whose same-class
+    # colonies touch and whose labels carry a segmenter's errors.
+    import data_recipes
+    from workbench.dataio.scene_folder import read_scene
+    from workbench.detect.oracle import NoisyOracle
+    from workbench.lift.backproject import _best_component
+    from workbench.pipelines.backprojection import mesh_index, truth_boxes
+
+    scene = read_scene(data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False))  # fmt: skip
+    det = NoisyOracle("default")(scene, truth_boxes(scene))
+    index = mesh_index(scene)
+    config = LiftConfig(method=method)
+    boxes, _ = backproject(scene, det, index, config)
+    core, _ = backproject(scene, det, index, LiftConfig(method="core" if method == "faces_cc" else "dense"))  # fmt: skip
+    class_ids = {name: k for k, name in enumerate(scene.classes)}
+    frames = {f.frame_id: f for f in scene.frames}
+    checked = 0
+    for row, box, hit_box in zip(det.to_dict("records"), boxes.to_dict("records"), core.to_dict("records"), strict=True):  # fmt: skip
+        if hit_box["status"] != "ok":
+            continue
+        lo = np.array([hit_box[f"c{a}"] - hit_box[f"s{a}"] / 2 for a in "xyz"])
+        hi = np.array([hit_box[f"c{a}"] + hit_box[f"s{a}"] / 2 for a in "xyz"])
+        slack = hit_slack(index)
+        inside = np.flatnonzero(np.all((index.centres >= lo - slack) & (index.centres <= hi + slack), 1))  # fmt: skip
+        hits = None
+        if method == "dense_faces_cc":
+            camera = frames[row["frame_id"]].camera
+            pixels = detection_pixels(row, config, camera.intrinsics.width, camera.intrinsics.height)  # fmt: skip
+            _, hits = index.cast(*pixel_rays(camera, pixels))
+        expected = _best_component(index, inside, hits, class_ids[row["class"]])
+        np.testing.assert_array_equal(np.sort(box["faces"]), expected)
+        checked += len(expected) > 0
+    assert checked >= 5

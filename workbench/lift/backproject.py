@@ -175,6 +175,21 @@ def _class_components_in_box(h: _Hits) -> _Boxes:
     used = [NO_FACES] * n
     n_faces = np.zeros(n, np.int64)
     largest = config.spec.component == "largest"
+    if config.component_gap == 0:  # shared vertices only: one compiled pass over all boxes
+        flat = np.concatenate(inside) if n else NO_FACES.copy()
+        offsets = np.cumsum(n_inside) - n_inside
+        chosen = np.zeros(len(flat), bool)
+        has_class = mesh.face_class is not None
+        face_class = mesh.face_class if has_class else np.zeros(0, np.int64)
+        kernels.class_components_in_boxes(
+            mesh.vertices, mesh.faces, face_class, has_class, h.det_class, flat, offsets,
+            n_inside, h.face, h.starts, h.counts, largest, chosen, n_faces, lo, hi,
+        )  # fmt: skip
+        for i in np.flatnonzero(n_faces).tolist():
+            a = offsets[i]
+            used[i] = flat[a : a + n_inside[i]][chosen[a : a + n_inside[i]]]
+        lo[n_faces == 0] = hi[n_faces == 0] = np.nan
+        return _Boxes(lo, hi, boxes.n_hits, n_faces, used)
     for i in np.flatnonzero(n_inside).tolist():
         a = h.starts[i]
         chosen = _best_component(

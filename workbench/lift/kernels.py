@@ -282,3 +282,88 @@ def faces_in_boxes(lo, hi, origin, cell, dims, slot, starts, ends, centres, cell
             out[at + n - 1] = last_id
             out_lo[i, 0], out_lo[i, 1], out_lo[i, 2] = b0, b1, b2
             out_hi[i, 0], out_hi[i, 1], out_hi[i, 2] = e0, e1, e2
+
+
+@nb.njit(cache=True)
+def _root(parent, j):
+    while parent[j] != j:
+        parent[j] = parent[parent[j]]
+        j = parent[j]
+    return j
+
+
+@nb.njit(cache=True)
+def class_components_in_boxes(
+    vertices, faces, face_class, has_class, det_class, flat, offsets, counts, hit_face,
+    ray_starts, ray_counts, largest, chosen, n_faces, lo, hi,
+):  # fmt: skip
+    """For each detection i, of its candidate faces ``flat[offsets[i]:][:counts[i]]`` (sorted
+    here in place), those of class ``det_class[i]`` (every one when not ``has_class``) joined
+    over shared vertices (union-find); one component is kept: the largest (``largest``) or
+    the one most of the detection's hit faces fall in (none when no hit falls in any);
+    ties go to the component with the lowest face id. Marks its faces in ``chosen`` (the
+    layout of ``flat``) and writes their count and the min / max of their vertices.
+    Sequential: two scratch maps over all vertices and faces are reused, reset per box."""
+    owner = np.full(len(vertices), -1, np.int64)
+    local_of = np.full(len(faces), -1, np.int64)
+    for i in range(len(offsets)):
+        a, k = offsets[i], counts[i]
+        if k == 0:
+            continue
+        flat[a : a + k] = np.sort(flat[a : a + k])
+        members = np.empty(k, np.int64)
+        m = 0
+        for j in range(k):
+            f = flat[a + j]
+            if not has_class or face_class[f] == det_class[i]:
+                members[m] = j
+                m += 1
+        if m == 0:
+            continue
+        parent = np.arange(m)
+        for q in range(m):
+            f = flat[a + members[q]]
+            for c in range(3):
+                v = faces[f, c]
+                if owner[v] < 0:
+                    owner[v] = q
+                else:
+                    r1, r2 = _root(parent, q), _root(parent, owner[v])
+                    if r1 != r2:
+                        parent[max(r1, r2)] = min(r1, r2)
+        score = np.zeros(m, np.int64)
+        if largest:
+            for q in range(m):
+                score[_root(parent, q)] += 1
+        else:
+            for q in range(m):
+                local_of[flat[a + members[q]]] = q
+            for r in range(ray_starts[i], ray_starts[i] + ray_counts[i]):
+                f = hit_face[r]
+                if f >= 0 and local_of[f] >= 0:
+                    score[_root(parent, local_of[f])] += 1
+            for q in range(m):
+                local_of[flat[a + members[q]]] = -1
+        for q in range(m):
+            f = flat[a + members[q]]
+            for c in range(3):
+                owner[faces[f, c]] = -1
+        best, best_score = -1, 0
+        for q in range(m):  # roots in order of their lowest face: ties go to the first
+            r = _root(parent, q)
+            if r == q and score[r] > best_score:
+                best, best_score = r, score[r]
+        if best < 0:
+            continue
+        for d in range(3):
+            lo[i, d], hi[i, d] = np.inf, -np.inf
+        for q in range(m):
+            if _root(parent, q) == best:
+                chosen[a + members[q]] = True
+                n_faces[i] += 1
+                f = flat[a + members[q]]
+                for c in range(3):
+                    for d in range(3):
+                        x = vertices[faces[f, c], d]
+                        lo[i, d] = min(lo[i, d], x)
+                        hi[i, d] = max(hi[i, d], x)
