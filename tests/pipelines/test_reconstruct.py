@@ -116,15 +116,18 @@ def test_backprojection_runs_on_the_reconstructed_scene(reef, tmp_path, capsys):
     results_file = tmp_path / "detections.json"
     results_file.write_text(json.dumps(results))
     out = tmp_path / "bp"
-    # faces_cc follows the mesh's classes, which a reconstruction has not: refused, by name
+    # the default (faces_cc_whole) follows the mesh's classes, which a reconstruction has
+    # not: refused, by name; the paper's first refinement needs none
     code = main(["backproject", str(recon), "--detections", str(results_file), "--out", str(out)])
     assert code == 2 and "the mesh has no classes" in capsys.readouterr().err
+    code = main(["backproject", str(recon), "--detections", str(results_file), "--method", "faces",
+                 "--out", str(tmp_path / "faces"), "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
     code = main(["backproject", str(recon), "--detections", str(results_file), "--method", "dense",
                  "--out", str(out), "--quiet"])  # fmt: skip
     assert code == 0, capsys.readouterr().err
     objects = pd.read_parquet(out / "objects.parquet")
     assert len(objects)
-    # (dense: the reconstructed mesh has no per-face classes for faces_cc to follow)
     # each merged box, placed by the true first camera, sits on a true object of its class:
     # its centre inside that object's bounding sphere
     centres = transform_points(
