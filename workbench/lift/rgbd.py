@@ -358,33 +358,6 @@ def _with_hidden_side(points: np.ndarray, anchor: Box3D) -> np.ndarray:
 # --------------------------------------------------------------------------- Eq. 4-5
 
 
-def _anchor_axes_size(anchor: Box3D, box: Box3D) -> np.ndarray:
-    """The box's size along the anchor's axes: an upright box is the same box turned by
-    90 degrees with its x and y sizes swapped, so its yaw relative to the anchor is taken
-    into [-45, 45) degrees and the sizes follow."""
-    relative = box.yaw - anchor.yaw
-    quarter = int(np.floor((relative + math.pi / 4) / (math.pi / 2)))
-    size = np.asarray(box.size, np.float64)
-    return size[[1, 0, 2]] if quarter % 2 else size.copy()
-
-
-def encode_box(anchor: Box3D, box: Box3D) -> np.ndarray:
-    """Eq. 4-5: (6,) the box's centre offset from the anchor's, in the anchor's axes, and its
-    size (along the anchor's axes), both divided by the anchor's side H_A."""
-    side = float(anchor.size[0])
-    offset = anchor.R.T @ (np.asarray(box.center) - anchor.center)
-    return np.concatenate([offset / side, _anchor_axes_size(anchor, box) / side])
-
-
-def decode_box(anchor: Box3D, encoding: np.ndarray) -> Box3D:
-    """The inverse of ``encode_box``: a box aligned with the anchor (the paper predicts no
-    orientation); sizes are clipped at zero."""
-    encoding = np.asarray(encoding, np.float64).reshape(6)
-    side = float(anchor.size[0])
-    centre = anchor.center + anchor.R @ (encoding[:3] * side)
-    return Box3D(centre, np.clip(encoding[3:] * side, 0.0, None), anchor.R)
-
-
 @dataclass(frozen=True)
 class FrameLift:
     """One frame's lifting: the table rows (LIFTED_COLUMNS), the anchor cubes (None where

@@ -1,6 +1,8 @@
 """The learned 3D refinement of the worksite paper (section 3.2-3.3): a small VoxNet-like 3D CNN
 over the carved anchor grid regresses the box's position and size encodings (Eq. 4-5,
-``lift.rgbd.encode_box``) with the Huber losses of Eq. 6-7.
+``lift.anchor_coding.encode_box``) with the Huber losses of Eq. 6-7, and (``predict_yaw``, the
+workbench's extension: the paper's boxes keep the anchor's orientation) the box's yaw
+relative to the anchor as (sin 4r, cos 4r), with a third Huber term.
 
 Input channels per voxel (``grid_channels``): the paper's alpha (not free), occupied (on the
 measured surface), unknown (no measurement) and the pixel's RGB in [0, 1]. The paper joins
@@ -9,7 +11,8 @@ features to share, so the detection's class (one-hot) is joined instead, which l
 network learn per-class size priors.
 
 Network: three 3x3x3 conv + batch norm + ReLU + 2x max-pool blocks (G = 24 -> 3), a fully
-connected layer of 128 with the class one-hot, then 6 outputs (3 position, 3 size).
+connected layer of 128 with the class one-hot, then 6 outputs (3 position, 3 size), or 8
+with the yaw.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import torch
 from torch import nn
 
 from workbench.boxes import iou_3d_upright
+from workbench.lift.anchor_coding import decode_yaw
 from workbench.lift.rgbd import FREE, OCCUPIED, UNKNOWN
 from workbench.models.data import one_hot
 from workbench.models.optimisation import (
@@ -38,8 +42,9 @@ N_CHANNELS = 6
 
 @dataclass(frozen=True)
 class Refine3DConfig(Optimisation):
-    """The network (grid size, conv widths, hidden width, classes for the one-hot), the
-    Huber loss' delta and weights of Eq. 6-7, and the training run: the frames trained on,
+    """The network (grid size, conv widths, hidden width, classes for the one-hot, whether it
+    predicts the yaw), the Huber loss' delta and weights of Eq. 6-7 (and of the yaw), and
+    the training run: the frames trained on,
     the flip augmentation and the shared optimisation (30 epochs, batch 32)."""
 
     grid_size: int = 24
@@ -49,6 +54,8 @@ class Refine3DConfig(Optimisation):
     huber_delta: float = 1.0
     position_weight: float = 1.0
     size_weight: float = 1.0
+    predict_yaw: bool = True  # False: the paper's boxes, aligned with the anchor
+    yaw_weight: float = 1.0
     batch_size: int = 32
     warmup_steps: int = 50
     frame_step: int = 2  # training frames: every k-th (30 Hz frames repeat each other)
@@ -77,8 +84,14 @@ def grid_channels(state: np.ndarray, rgb: np.ndarray) -> np.ndarray:
     return out
 
 
+def n_outputs(config: Refine3DConfig) -> int:
+    """The encoding's length: 6 (Eq. 4-5), or 8 with the yaw's (sin 4r, cos 4r)."""
+    return 8 if config.predict_yaw else 6
+
+
 class VoxelRefiner(nn.Module):
-    """(B, 6, G, G, G) grids and (B, n_classes) one-hots -> (B, 6) encodings (Eq. 4-5)."""
+    """(B, 6, G, G, G) grids and (B, n_classes) one-hots -> (B, 6 or 8) encodings (Eq. 4-5,
+    and the yaw with ``predict_yaw``)."""
 
     def __init__(self, config: Refine3DConfig):
         super().__init__()
@@ -98,38 +111,47 @@ class VoxelRefiner(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(width * cells + n_classes, config.hidden),
             nn.ReLU(inplace=True),
-            nn.Linear(config.hidden, 6),
+            nn.Linear(config.hidden, n_outputs(config)),
         )
 
     def forward(self, grids: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
-        """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, 6) encodings."""
+        """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, 6 or 8) encodings."""
         features = self.features(grids).flatten(1)
         return self.head(torch.cat([features, one_hot], dim=1))
 
 
 def refine_loss(pred: torch.Tensor, target: torch.Tensor, config: Refine3DConfig) -> dict:
-    """Eq. 6-7: Huber losses of the position (first 3) and size (last 3) encodings, each the
-    mean over the batch of the per-component sum."""
+    """Eq. 6-7: Huber losses of the position (0-2) and size (3-5) encodings, and of the yaw's
+    (6-7) with ``predict_yaw``, each the mean over the batch of the per-component sum."""
     huber = nn.functional.huber_loss
-    pos = huber(pred[:, :3], target[:, :3], delta=config.huber_delta, reduction="none").sum(1)
-    size = huber(pred[:, 3:], target[:, 3:], delta=config.huber_delta, reduction="none").sum(1)
-    pos, size = pos.mean(), size.mean()
+
+    def term(a: int, b: int) -> torch.Tensor:
+        return huber(pred[:, a:b], target[:, a:b], delta=config.huber_delta, reduction="none").sum(1).mean()  # fmt: skip
+
+    pos, size = term(0, 3), term(3, 6)
     total = config.position_weight * pos + config.size_weight * size
-    return {"total": total, "position": pos, "size": size}
+    out = {"total": total, "position": pos, "size": size}
+    if config.predict_yaw:
+        out["yaw"] = term(6, 8)
+        out["total"] = total + config.yaw_weight * out["yaw"]
+    return out
 
 
 def flip_left_right(grids: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
     """Mirror grids along the anchor's y (left) axis and the targets with them: the y offset
-    changes sign, sizes stay (the anchor frame is x forward, y left, z up)."""
+    changes sign, sizes stay (the anchor frame is x forward, y left, z up), and a relative
+    yaw r becomes -r (sin 4r changes sign)."""
     flipped = targets.clone()
     flipped[:, 1] = -flipped[:, 1]
+    if flipped.shape[1] == 8:
+        flipped[:, 6] = -flipped[:, 6]
     return grids.flip(3), flipped
 
 
 @dataclass
 class RefineSamples:
     """Training samples: state (N, G, G, G) uint8, rgb (N, G, G, G, 3) uint8, labels (N,),
-    targets (N, 6) Eq. 4-5 encodings, the anchor cubes (N, 5: cx, cy, cz, side, yaw) and
+    targets (N, 6 or 8) encodings (``lift.anchor_coding.encode_box``), the anchor cubes (N, 5: cx, cy, cz, side, yaw) and
     truth boxes (N, 7: cx, cy, cz, sx, sy, sz, yaw) for validation, and where each came from
     (scene, frame_id, det_id)."""
 
@@ -158,7 +180,7 @@ class RefineSamples:
 def predict_encodings(
     model: VoxelRefiner, state: np.ndarray, rgb: np.ndarray, labels, batch_size: int = 64
 ) -> np.ndarray:
-    """(N, 6) encodings for carved grids (eval mode, no gradients)."""
+    """(N, 6 or 8) encodings for carved grids (eval mode, no gradients)."""
     model.eval()
     device = next(model.parameters()).device
     out = []
@@ -167,7 +189,7 @@ def predict_encodings(
             grids = torch.from_numpy(grid_channels(state[start : start + batch_size], rgb[start : start + batch_size]))  # fmt: skip
             hot = torch.from_numpy(one_hot(labels[start : start + batch_size], model.config.classes))  # fmt: skip
             out.append(model(grids.to(device), hot.to(device)).cpu().double().numpy())
-    return np.concatenate(out) if out else np.zeros((0, 6))
+    return np.concatenate(out) if out else np.zeros((0, n_outputs(model.config)))
 
 
 def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
@@ -176,9 +198,11 @@ def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
     offset = encodings[:, :3] * a[:, 3:4]  # in the anchor's axes (x forward, y left, z up)
     c, s = np.cos(a[:, 4]), np.sin(a[:, 4])
     centre = a[:, :3] + np.column_stack([c * offset[:, 0] - s * offset[:, 1], s * offset[:, 0] + c * offset[:, 1], offset[:, 2]])  # fmt: skip
-    size = np.clip(encodings[:, 3:] * a[:, 3:4], 1e-6, None)
+    size = np.clip(encodings[:, 3:6] * a[:, 3:4], 1e-6, None)
     t = samples.truth
-    return iou_3d_upright(centre, size, a[:, 4], t[:, :3], t[:, 3:6], t[:, 6])
+    return iou_3d_upright(
+        centre, size, decode_yaw(a[:, 4], encodings), t[:, :3], t[:, 3:6], t[:, 6]
+    )
 
 
 def train_voxel_refiner(
@@ -235,4 +259,5 @@ def train_voxel_refiner(
 def _describe(report: EpochReport) -> str:
     v = report.validation
     val = f"  val mean IoU {v['mean_iou']:.3f}, > 0.5 {v['iou50']:.3f}" if v else ""
-    return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip
+    yaw = f", yaw {report.losses['yaw']:.4f}" if "yaw" in report.losses else ""
+    return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}{yaw}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip

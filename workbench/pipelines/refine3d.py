@@ -24,11 +24,13 @@ from workbench.dataio.images import read_color
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.truth import read_truth_poses
 from workbench.lift import rgbd
+from workbench.lift.anchor_coding import decode_box, encode_box
 from workbench.models.optimisation import configure_torch
 from workbench.models.refine3d import (
     Refine3DConfig,
     RefineSamples,
     VoxelRefiner,
+    n_outputs,
     predict_encodings,
     train_voxel_refiner,
 )
@@ -83,7 +85,7 @@ def refine_samples(
         for k, i in enumerate(ok):
             box = hits[i][0]
             labels.append(str(dets["class"].iloc[i]))
-            targets.append(rgbd.encode_box(valid[k], box))
+            targets.append(encode_box(valid[k], box, config.predict_yaw))
             anchors.append([*valid[k].center, valid[k].size[0], valid[k].yaw])
             truths.append([*box.center, *box.size, box.yaw])
             source.append((scene.name, int(frame.frame_id), int(dets["det_id"].iloc[i])))
@@ -92,7 +94,7 @@ def refine_samples(
         np.concatenate(states) if states else np.zeros((0, G, G, G), np.uint8),
         np.concatenate(rgbs) if rgbs else np.zeros((0, G, G, G, 3), np.uint8),
         np.array(labels, dtype=object),
-        np.array(targets, dtype=np.float64).reshape(-1, 6),
+        np.array(targets, dtype=np.float64).reshape(-1, n_outputs(config)),
         np.array(anchors, dtype=np.float64).reshape(-1, 5),
         np.array(truths, dtype=np.float64).reshape(-1, 7),
         source,
@@ -118,8 +120,9 @@ def validation_summary(v: dict) -> str:
 
 
 def refine_config_from_dict(data: dict) -> Refine3DConfig:
-    """A Refine3DConfig from a manifest's config."""
-    return from_dict(Refine3DConfig, data)
+    """A Refine3DConfig from a manifest's config; a manifest without ``predict_yaw`` was
+    written before the yaw output existed, by a model of 6 outputs."""
+    return from_dict(Refine3DConfig, {"predict_yaw": False, **data})
 
 
 REFINE3D = TrainingTask(
@@ -138,7 +141,7 @@ class Refiner:
 
     def __call__(self, carving: rgbd.Carving, cubes: list[Box3D], labels) -> list[Box3D]:
         encodings = predict_encodings(self.model, carving.state, carving.rgb, np.asarray(labels))
-        return [rgbd.decode_box(cube, e) for cube, e in zip(cubes, encodings, strict=True)]
+        return [decode_box(cube, e) for cube, e in zip(cubes, encodings, strict=True)]
 
 
 def load_refiner(model_dir: Path, device: str = "cpu", threads: int = 2) -> Refiner:
