@@ -86,10 +86,12 @@ def test_methods_on_two_cubes(method):
                 core[f"c{axis}"] + core[f"s{axis}"] / 2,
             )
             assert (
-                ok[f"c{axis}"].to_numpy() - ok[f"s{axis}"].to_numpy() / 2 >= lo.to_numpy() - hit_slack(index)
+                ok[f"c{axis}"].to_numpy() - ok[f"s{axis}"].to_numpy() / 2
+                >= lo.to_numpy() - hit_slack(index)
             ).all()
             assert (
-                ok[f"c{axis}"].to_numpy() + ok[f"s{axis}"].to_numpy() / 2 <= hi.to_numpy() + hit_slack(index)
+                ok[f"c{axis}"].to_numpy() + ok[f"s{axis}"].to_numpy() / 2
+                <= hi.to_numpy() + hit_slack(index)
             ).all()
 
 

@@ -11,6 +11,7 @@ import json
 import math
 import shutil
 
+import pandas as pd
 import pytest
 
 import data_recipes
@@ -201,3 +202,20 @@ def test_the_command_prints_the_validation_and_refuses_a_bad_config(scenes, tmp_
     err = capsys.readouterr().err
     assert code == 2 and str(config) in err and "learning_rate" in err
     assert not (tmp_path / "m2").exists()
+
+
+def test_a_refinement_that_predicts_the_yaw_runs_in_the_worksite(scenes, tmp_path):
+    # predict_yaw: eight outputs trained, saved, loaded and used by the learned lifting,
+    # whose boxes then carry yaws of their own, not the anchors'.
+    from workbench.pipelines.refine3d import load_refiner
+
+    config = train.config_from_dict("refine3d", {**TINY_REFINE, "epochs": 1, "predict_yaw": True})
+    result = train.main("refine3d", config, [scenes[0]], [scenes[1]], tmp_path / "m")
+    assert result.manifest["config"]["predict_yaw"] is True
+    refiner = load_refiner(tmp_path / "m")
+    assert refiner.model.head[-1].out_features == 8
+    out = tmp_path / "ws"
+    args = ["worksite", str(scenes[0]), "--oracle", "perfect", "--refine", str(tmp_path / "m")]
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
+    lifted = pd.read_parquet(out / "lifted.parquet")
+    assert len(lifted) and lifted["yaw"].notna().any()

@@ -55,7 +55,7 @@ class Refine3DConfig(Optimisation):
     position_weight: float = 1.0
     size_weight: float = 1.0
     predict_yaw: bool = True  # False: the paper's boxes, aligned with the anchor
-    yaw_weight: float = 1.0
+    yaw_weight: float = 0.1  # the best of 0.1, 0.3 and 1 on the validation sequence
     batch_size: int = 32
     warmup_steps: int = 50
     frame_step: int = 2  # training frames: every k-th (30 Hz frames repeat each other)
