@@ -272,12 +272,11 @@ def _settle(colony: _Colony, neighbour, placed, config: ReefSurveyConfig, rng) -
     return best
 
 
-def _bridges(vertices, start, stop, targets, target_tree, limit=None):
-    """Triangles joining vertices[start:stop][k] to its two nearest ``targets`` (indices
-    into ``vertices``, searched in ``target_tree``) for the local vertices k given."""
-    local = np.arange(start, stop) if limit is None else start + np.asarray(limit)
-    _, pair = target_tree.query(vertices[local], k=2)
-    return np.column_stack([local, targets[pair[:, 0]], targets[pair[:, 1]]])
+def _bridges(vertices, sources, targets, target_tree):
+    """(K, 3) triangles joining each of the vertices ``sources`` (indices into ``vertices``)
+    to its two nearest ``targets`` (indices into ``vertices``, searched in ``target_tree``)."""
+    _, pair = target_tree.query(vertices[sources], k=2)
+    return np.column_stack([sources, targets[pair[:, 0]], targets[pair[:, 1]]])
 
 
 def _weld(mesh: dict, colonies: list[tuple[int, int]], n_seabed: int, height_at, touch=0.03):
@@ -302,7 +301,7 @@ def _weld(mesh: dict, colonies: list[tuple[int, int]], n_seabed: int, height_at,
         above = v[:, 2] - height_at(v[:, 0], v[:, 1])
         foot = np.flatnonzero(above < 0.03)
         foot = foot if len(foot) else np.argsort(above)[:3]
-        feet.append(_bridges(vertices, start, stop, seabed, seabed_tree, foot))
+        feet.append(_bridges(vertices, start + foot, seabed, seabed_tree))
         near = coral_tree.query_ball_point(v, touch)
         for other in sorted({int(owner[n_seabed + j]) for row in near for j in row} - {k}):
             if other < k:  # one direction per pair: the later colony bridges to the earlier
@@ -312,7 +311,7 @@ def _weld(mesh: dict, colonies: list[tuple[int, int]], n_seabed: int, height_at,
                 closest = np.argsort(distance)[:8]
                 closest = closest[distance[closest] < touch]
                 touching.append(
-                    _bridges(vertices, start, stop, np.arange(o_start, o_stop), tree, closest)
+                    _bridges(vertices, start + closest, np.arange(o_start, o_stop), tree)
                 )
     # (seabed, seabed, colony): a seabed vertex first, so that labels read from a face's
     # first vertex (a scene folder's per-vertex labels) also call the bridge seabed.

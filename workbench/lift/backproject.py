@@ -21,8 +21,8 @@ x, y, z) is built from the hits by the method's box step (``lift.config.METHODS`
 
 Rays that miss the mesh are counted per detection (``n_miss``), never dropped silently;
 every detection without a box says why (``status``). The per-detection loops (extents,
-votes, face-in-box queries) are numba kernels (``lift.kernels``) over the detection-ordered
-ray blocks.
+votes, face-in-box queries, the class components inside each box) are numba kernels
+(``lift.kernels``) over the detection-ordered ray blocks.
 """
 
 from __future__ import annotations
