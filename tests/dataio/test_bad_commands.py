@@ -97,30 +97,32 @@ def validation_copy_of_the_training_data(inputs, tmp):
     return ["train", "keypoints", str(inputs["labels"]), "--val", str(twin), "--epochs", "1", "--out", str(out)], out  # fmt: skip
 
 
-@command_case("model.safetensors", "not finite")
-def model_weights_nan(inputs, tmp):
+def localise_with_tampered_weights(inputs, tmp, pick, change):
+    """Localise with a copy of the keypoint model whose first tensor ``pick`` accepts (by
+    sorted name) is replaced by ``change(tensor)``."""
     from safetensors.numpy import load_file, save_file
 
     model = copied(inputs["keypoints"], tmp / "model")
     tensors = load_file(model / "model.safetensors")
-    name = sorted(k for k, v in tensors.items() if v.dtype.kind == "f")[0]
-    tensors[name] = np.full_like(tensors[name], np.nan)
+    name = sorted(k for k, v in tensors.items() if pick(v))[0]
+    tensors[name] = change(tensors[name])
     save_file(tensors, model / "model.safetensors")
     out = tmp / "loc"
     return ["localisation", str(inputs["room"]), "--labels", str(inputs["labels"]), "--model", str(model), "--out", str(out)], out  # fmt: skip
+
+
+@command_case("model.safetensors", "not finite")
+def model_weights_nan(inputs, tmp):
+    return localise_with_tampered_weights(
+        inputs, tmp, lambda v: v.dtype.kind == "f", lambda v: np.full_like(v, np.nan)
+    )
 
 
 @command_case("model.safetensors", "shape")
 def model_tensor_reshaped(inputs, tmp):
-    from safetensors.numpy import load_file, save_file
-
-    model = copied(inputs["keypoints"], tmp / "model")
-    tensors = load_file(model / "model.safetensors")
-    name = sorted(k for k, v in tensors.items() if v.ndim == 4)[0]
-    tensors[name] = tensors[name][:, :1].copy()
-    save_file(tensors, model / "model.safetensors")
-    out = tmp / "loc"
-    return ["localisation", str(inputs["room"]), "--labels", str(inputs["labels"]), "--model", str(model), "--out", str(out)], out  # fmt: skip
+    return localise_with_tampered_weights(
+        inputs, tmp, lambda v: v.ndim == 4, lambda v: v[:, :1].copy()
+    )
 
 
 @command_case("crop.json", "crop_size")
@@ -172,8 +174,10 @@ def backproject_class_method_on_a_mesh_without_classes(inputs, tmp):
 
 
 def test_command_corpus_covers_the_commands(inputs, tmp_path):
-    commands = {build(inputs, tmp_path / name)[0][0] for name, (build, _) in COMMANDS.items()
-                if not (tmp_path / name).mkdir()}  # fmt: skip
+    commands = set()
+    for name, (build, _) in COMMANDS.items():
+        (tmp_path / name).mkdir()
+        commands.add(build(inputs, tmp_path / name)[0][0])
     assert {"train", "localisation", "calibrate", "backproject"} <= commands
 
 
