@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors mono3d
+.PHONY: models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors mono3d
 
 setup: system-deps $(STAMP)
 
@@ -61,17 +61,14 @@ DATA ?= data
 SCENES := $(DATA)/scenes/indoor_rooms_s0 $(DATA)/scenes/indoor_rooms_s1 $(DATA)/scenes/indoor_rooms_s2 \
 	$(DATA)/scenes/reef_survey_s0 $(DATA)/scenes/worksite_rgbd_s0
 
+# A scene folder's name says what it holds: RECIPE[_PRESET]_sSEED (no preset: default), such
+# as reef_survey_s0, or harbour_train_s12 (the harbour's MultiBin training scenes: many
+# objects, one view per second).
 $(DATA)/scenes/%/scene.json: | setup
-	@name=$*; recipe=$${name%_s*}; seed=$${name##*_s}; \
-	echo "generating $$name (recipe $$recipe, seed $$seed)"; \
-	$(VENV)/bin/workbench recipe $$recipe --preset default --seed $$seed --out $(DATA)/scenes/$$name
-
-# The harbour's MultiBin training scenes: many objects, one view per second.
-$(DATA)/scenes/harbour_train_s%/scene.json: | setup
-	$(VENV)/bin/workbench recipe harbour --preset train --seed $* --out $(DATA)/scenes/harbour_train_s$*
+	$(VENV)/bin/workbench scenes $(DATA)/scenes/$*
 
 # Each target that renders or trains says so, with its expected time, before it starts.
-# (the scenes still to render: each shows its frames with an ETA as it renders)
+# (the scenes still to render: one bar over all their frames with an ETA, and each scene's)
 missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
 ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
@@ -83,11 +80,13 @@ ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d ann
 $(ANNOUNCED): announce-%:
 	@echo "make $*: $(ANNOUNCE_$*)"
 
-scenes: announce-scenes $(addsuffix /scene.json,$(SCENES))
+# One command for them all: one bar over every frame to render, with its ETA, above each scene's.
+scenes: announce-scenes | setup
+	$(VENV)/bin/workbench scenes $(SCENES)
 
 # Scenes built only as a model's prerequisites are intermediate files to make, which deletes
 # them after the build (leaving folders without scene.json); keep them.
-.PRECIOUS: $(DATA)/scenes/%/scene.json $(DATA)/scenes/harbour_train_s%/scene.json
+.PRECIOUS: $(DATA)/scenes/%/scene.json
 
 # EXECUTOR=ray runs the scenes as Ray tasks (a local Ray, or RAY_ADDRESS's cluster).
 EXECUTOR ?= local
@@ -134,9 +133,6 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_$$*) $$(VAL_$$*
 # unseen for the docs' table. About 30 minutes on 2 cores (its scenes and labels: about 8 more).
 KEYPOINT_TRAIN_SCENES := $(foreach s,$(shell seq 10 49),$(DATA)/scenes/indoor_rooms_train_s$(s))
 KEYPOINT_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_s2 $(DATA)/scenes/indoor_rooms_s3
-$(DATA)/scenes/indoor_rooms_train_s%/scene.json: | setup
-	$(VENV)/bin/workbench recipe indoor_rooms --preset train --seed $* --out $(DATA)/scenes/indoor_rooms_train_s$* --quiet
-.PRECIOUS: $(DATA)/scenes/indoor_rooms_train_s%/scene.json
 keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES))
 	@echo "labelling the keypoint network's $(words $(KEYPOINT_TRAIN_SCENES)) training rooms and 2 evaluation rooms (a few minutes)"
 	$(VENV)/bin/workbench labels $(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
@@ -148,7 +144,14 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 \
 		--record recordings/train_indoor_keypoints.rrd
 
-models: announce-models $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
+# Every scene the full set trains or validates on, rendered first under one bar.
+MODEL_SCENES = $(sort $(foreach r,reef_survey indoor_rooms worksite_rgbd harbour,$(TRAIN_$(r)) $(VAL_$(r))) \
+	$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) $(MULTIBIN_SCENES) $(DATA)/scenes/harbour_s4 \
+	$(REFINE_SCENES) $(DATA)/scenes/worksite_rgbd_s4)
+model-scenes: | setup
+	$(VENV)/bin/workbench scenes $(MODEL_SCENES)
+
+models: announce-models model-scenes $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
 	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json \
 	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
 	$(MODELS_DIR)/harbour_multibin/manifest.json

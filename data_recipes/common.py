@@ -3,6 +3,7 @@ truth boxes, camera helpers and the frame-writing loop."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -208,13 +209,42 @@ def perturb_pose(
     return out
 
 
+# The bar over every frame of a batch of scenes (``all_scenes_progress``), while one runs.
+_ALL_SCENES: list = []
+
+
+@contextlib.contextmanager
+def all_scenes_progress(total: int, desc: str = "all scenes"):
+    """A tqdm bar of ``total`` frames that every scene's ``progress`` bar inside the block
+    also advances: frames done out of all with an ETA, under each scene's own bar."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="frame", position=0)
+    _ALL_SCENES.append(bar)
+    try:
+        yield bar
+    finally:
+        _ALL_SCENES.remove(bar)
+        bar.close()
+
+
 def progress(iterable, total: int, desc: str, enabled: bool = True):
-    """tqdm progress bar (to stderr), or the plain iterable when disabled."""
+    """tqdm progress bar (to stderr) of one scene's ``total`` frames, advancing the batch's
+    bar too inside ``all_scenes_progress``; the plain iterable when disabled."""
     if not enabled:
         return iterable
     from tqdm import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+    if not _ALL_SCENES:
+        return tqdm(iterable, total=total, desc=desc, unit="frame", leave=False)
+    return _counted(tqdm(iterable, total=total, desc=desc, unit="frame", leave=False, position=1), _ALL_SCENES[-1])  # fmt: skip
+
+
+def _counted(items, bar):
+    """``items``, advancing ``bar`` by one after each."""
+    for item in items:
+        yield item
+        bar.update()
 
 
 def class_palette(n: int, seed: int = 7) -> np.ndarray:

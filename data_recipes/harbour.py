@@ -279,6 +279,11 @@ def lidar_scan(renderer, movable, T_world_from_lidar, directions, config, rng):
     return points.astype(np.float32), instance[keep].astype(np.int32)
 
 
+def frame_count(config) -> int:
+    """The frames ``main`` renders with ``config``."""
+    return config.n_frames
+
+
 def main(config: HarbourConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     mesh, truth, objects = build_scene(config)

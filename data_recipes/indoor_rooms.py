@@ -441,6 +441,11 @@ def camera_path(config: IndoorRoomsConfig, rng: np.random.Generator) -> list[np.
     return poses
 
 
+def frame_count(config) -> int:
+    """The frames ``main`` renders with ``config``."""
+    return config.n_frames
+
+
 def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     """Generate the scene folder at ``out_dir`` (replaced atomically) and return its path."""
     out_dir = Path(out_dir)

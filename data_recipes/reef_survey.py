@@ -400,6 +400,11 @@ def survey_poses(config: ReefSurveyConfig) -> list[tuple[float, np.ndarray, np.n
     return out
 
 
+def frame_count(config) -> int:
+    """The frames ``main`` renders with ``config``."""
+    return len(survey_poses(config))
+
+
 def main(config: ReefSurveyConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     mesh, truth, face_class = build_scene(config)

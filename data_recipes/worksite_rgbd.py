@@ -239,6 +239,11 @@ def sensor_depth(depth: np.ndarray, config: WorksiteConfig, rng: np.random.Gener
     return np.where(valid & ~holes, noisy, 0.0).astype(np.float32)
 
 
+def frame_count(config) -> int:
+    """The frames ``main`` renders with ``config``."""
+    return config.n_frames
+
+
 def main(config: WorksiteConfig, out_dir: str | Path) -> Path:
     out_dir = Path(out_dir)
     mesh, truth, added, people = build_scene(config)

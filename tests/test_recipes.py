@@ -24,6 +24,44 @@ def folder_bytes(root: Path) -> dict[str, bytes]:
 
 
 @pytest.mark.parametrize("name", data_recipes.RECIPES)
+def test_frame_count_is_the_frames_a_recipe_renders(name, tmp_path):
+    config = data_recipes.config_for(name, "tiny", 3, progress=False)
+    scene = read_scene(data_recipes.load(name).main(config, tmp_path / "scene"))
+    views = len({frame.timestamp for frame in scene.frames})  # a stereo pair is one view
+    assert data_recipes.frame_count(name, config) == views
+
+
+def test_render_scenes_makes_only_the_missing_ones_as_a_recipe_run_does(tmp_path, capsys):
+    present = data_recipes.run("harbour", tmp_path / "harbour_tiny_s1", preset="tiny", seed=1, progress=False)  # fmt: skip
+    before = folder_bytes(present)
+    missing = tmp_path / "worksite_rgbd_tiny_s2"
+    messages = []
+    assert data_recipes.render_scenes([present, missing], say=messages.append) == [missing]
+    assert folder_bytes(present) == before
+    direct = data_recipes.run("worksite_rgbd", tmp_path / "direct", preset="tiny", seed=2, progress=False)  # fmt: skip
+    assert folder_bytes(missing) == folder_bytes(direct)
+    # One bar over all the frames to render (the tiny worksite's 8), beside the scene's own.
+    bars = capsys.readouterr().err
+    assert "1 scene: 100%" in bars and "8/8" in bars, bars[-500:]
+    assert messages[0].endswith("up to date (scene.json present)")
+    assert "rendered (1 of 1, 8 frames)" in messages[1]
+
+
+def test_render_scenes_checks_every_name_before_the_first_render(tmp_path):
+    with pytest.raises(ValueError, match="harbour_big_s1: recipe 'harbour' has no preset 'big'"):
+        data_recipes.render_scenes([tmp_path / "harbour_tiny_s0", tmp_path / "harbour_big_s1"])
+    with pytest.raises(ValueError, match="reef_s0: not a scene name"):
+        data_recipes.scene_of_folder("reef_s0")
+    assert not (tmp_path / "harbour_tiny_s0").exists()
+    assert data_recipes.scene_of_folder("data/indoor_rooms_train_s12") == (
+        "indoor_rooms",
+        "train",
+        12,
+    )
+    assert data_recipes.scene_of_folder("reef_survey_s0") == ("reef_survey", "default", 0)
+
+
+@pytest.mark.parametrize("name", data_recipes.RECIPES)
 def test_same_seed_same_bytes_different_seed_differs(name, tmp_path):
     a = data_recipes.run(name, tmp_path / "a", preset="tiny", seed=1, progress=False)
     b = data_recipes.run(name, tmp_path / "b", preset="tiny", seed=1, progress=False)

@@ -90,6 +90,12 @@ def label_manifest_scene_dir_elsewhere(inputs, tmp):
     return ["localisation", str(inputs["room"]), "--labels", str(labels), "--model", str(inputs["keypoints"]), "--out", str(out)], out  # fmt: skip
 
 
+@command_case("harbour_big_s1", "no preset 'big'")
+def scene_name_without_its_preset(inputs, tmp):
+    good = tmp / "harbour_tiny_s0"
+    return ["scenes", str(good), str(tmp / "harbour_big_s1")], good
+
+
 @command_case("twin", "holds the same data as the training folder")
 def validation_copy_of_the_training_data(inputs, tmp):
     twin = copied(inputs["labels"], tmp / "twin")
@@ -178,7 +184,7 @@ def test_command_corpus_covers_the_commands(inputs, tmp_path):
     for name, (build, _) in COMMANDS.items():
         (tmp_path / name).mkdir()
         commands.add(build(inputs, tmp_path / name)[0][0])
-    assert {"train", "localisation", "calibrate", "backproject"} <= commands
+    assert {"train", "localisation", "calibrate", "backproject", "scenes"} <= commands
 
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))

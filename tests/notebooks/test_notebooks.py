@@ -1,18 +1,24 @@
 """Every notebook passes `marimo check`, runs in a real browser without a failing cell and
-shows its results, a picture and the rerun viewer; bad input shows an error callout.
+shows its results, a picture and the rerun viewer, whose layout (views, panels, 3D eye) and
+timeline are read back from the viewer itself; bad input shows an error callout.
 
 Cost: about 123 s on one test worker."""
 
 import contextlib
+import functools
+import http.server
+import json
 import os
 import re
 import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
@@ -21,9 +27,10 @@ MARIMO = Path(sys.executable).with_name("marimo")
 ARTIFACTS = REPO / "test-artifacts"
 
 
-def env():
+def env(**extra):
     out = dict(os.environ)
     out.setdefault("RERUN_NOTEBOOK_ASSET", "inline")
+    out.update(extra)
     return out
 
 
@@ -67,10 +74,82 @@ PICTURES = """() => Array.from(document.querySelectorAll('img')).filter(
     i => i.complete && i.naturalWidth >= 100 && i.naturalHeight >= 100).length"""
 
 
+# The views each notebook's viewer must show, as (class, origin): its blueprint's, not the
+# grid rerun makes up for a recording without one.
+VIEWS = {
+    "recipes": {("3D", "/world"), ("2D", "/world/camera/image"), ("TimeSeries", "/counts"), ("TextDocument", "/about")},
+    "labels": {("3D", "/world"), ("2D", "/world/camera/image"), ("TimeSeries", "/counts"), ("TextDocument", "/about")},
+    "backprojection": {("3D", "/world"), ("2D", "/world/camera/image"), ("TextDocument", "/about")},
+    "detection": {("2D", "/camera"), ("TextDocument", "/ap"), ("TextDocument", "/about")},
+    "sfm": {("3D", "/world"), ("2D", "/world/camera/image"), ("TextDocument", "/about")},
+    "localisation": {("3D", "/world"), ("2D", "/world/camera/image"), ("TimeSeries", "/errors"), ("TextDocument", "/about")},
+    "worksite": {("3D", "/world"), ("2D", "/world/camera/image"), ("TimeSeries", "/counts"), ("TextDocument", "/about")},
+    "mono3d": {("3D", "/world"), ("2D", "/world/camera/image"), ("TimeSeries", "/counts"), ("TextDocument", "/about")},
+}  # fmt: skip
+# The viewer's own account (rerun's viewer-control API) as JSON text; null while it starts.
+READ_VIEWER = """async (what) => { const viewer = (globalThis.__workbenchViewers ?? [])[0];
+    if (!viewer) return null;
+    try { return JSON.stringify(what === "state" ? await viewer.get_state() : await viewer.get_blueprint()); }
+    catch (error) { return null; } }"""
+
+
+def view_errors(state: dict) -> list[str]:
+    """The errors the viewer's views report, as 'origin: summary'."""
+    return [f"{v['origin']}: {r['summary']}" for v in state["views"] for r in v["reports"] if r["severity"] == "error"]  # fmt: skip
+
+
+def viewer_settled(state: dict | None, name: str) -> bool:
+    """Whether the viewer shows the notebook's recording, on its ``frame`` timeline, in the
+    expected views, none of them reporting an error (some do while the data streams in)."""
+    if not state or not state["recordings"]:
+        return False
+    recording = state["recordings"][0]
+    return (
+        "frame" in {t["name"] for t in recording["timelines"]}
+        and {(v["class"], v["origin"]) for v in state["views"]} == VIEWS[name]
+        and not view_errors(state)
+    )
+
+
+def check_viewer_layout(page, name: str) -> None:
+    """The embedded viewer opens with the notebook's blueprint: its views, the side panels
+    collapsed, the time cursor on the ``frame`` timeline, every 3D view with its own eye."""
+    deadline = time.perf_counter() + 600  # generous: a loaded machine streams slowly
+    while True:
+        text = page.evaluate(READ_VIEWER, "state")
+        state = json.loads(text) if text else None
+        if viewer_settled(state, name) or time.perf_counter() > deadline:
+            break
+        time.sleep(1)
+    assert state is not None, f"{name}: the embedded viewer never started"
+    shown = {(v["class"], v["origin"]) for v in state["views"]}
+    assert shown == VIEWS[name], (
+        f"{name}: the viewer shows {sorted(shown)}, not its blueprint's views"
+    )
+    assert not view_errors(state), f"{name}: {view_errors(state)}"
+    assert len(state["recordings"]) == 1, state["recordings"]
+    assert state["recordings"][0]["current_time"]["timeline"] == "frame", state["recordings"]
+    blueprint = json.loads(page.evaluate(READ_VIEWER, "blueprint"))["blueprint"]
+    for panel in ("/blueprint_panel", "/selection_panel"):
+        assert blueprint[panel]["PanelBlueprint"]["state"] == "Collapsed", (
+            name,
+            panel,
+            blueprint.get(panel),
+        )
+    assert blueprint["/time_panel"]["TimePanelBlueprint"]["timeline"] == "frame", blueprint[
+        "/time_panel"
+    ]
+    for view in state["views"]:
+        if view["class"] == "3D":
+            eye = blueprint.get(f"/view/{view['view_id']}/EyeControls3D", {}).get("EyeControls3D")
+            assert eye is not None, f"{name}: the 3D view has no eye of its own (rerun's default)"
+            position, target = np.array(eye["position"]), np.array(eye["look_target"])
+            assert np.isfinite(position).all() and np.isfinite(target).all(), eye
+            assert np.linalg.norm(target - position) > 1e-3, eye
+
+
 def colourful_fraction(image) -> float:
     """The share of pixels with saturated colour (max - min channel > 40 of 255)."""
-    import numpy as np
-
     spread = image.max(axis=2).astype(np.int16) - image.min(axis=2).astype(np.int16)
     return float((spread > 40).mean())
 
@@ -81,14 +160,58 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# The embedded viewer's JavaScript, as the browser loads it, keeps its WebViewer where the
+# test can ask it what it shows (`get_state`, `get_blueprint`: rerun's viewer-control API).
+VIEWER_MADE = "this.viewer = new WebViewer();"
+VIEWER_KEPT = VIEWER_MADE + " (globalThis.__workbenchViewers ??= []).push(this.viewer);"
+
+
 @contextlib.contextmanager
-def served(notebook: Path, log_path: Path):
+def viewer_assets(folder: Path):
+    """rerun's notebook widget (its JavaScript with ``VIEWER_KEPT``, and its Wasm) served over
+    HTTP on a free local port; the widget's URL, for ``RERUN_NOTEBOOK_ASSET``. Served, the
+    67 MB viewer loads in seconds; inlined (the default offline mode) it takes about 45 s on
+    2 cores, in every notebook."""
+    import rerun_notebook
+
+    static = Path(rerun_notebook.__file__).parent / "static"
+    script = (static / "widget.js").read_text()
+    assert script.count(VIEWER_MADE) == 1, (
+        f"rerun_notebook {rerun_notebook.__version__}: its widget no longer makes its viewer "
+        f"with {VIEWER_MADE!r}; update VIEWER_MADE"
+    )
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "widget.js").write_text(script.replace(VIEWER_MADE, VIEWER_KEPT))
+    shutil.copyfile(static / "re_viewer_bg.wasm", folder / "re_viewer_bg.wasm")
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        def end_headers(self):
+            self.send_header("Access-Control-Allow-Origin", "*")  # the notebook is another origin
+            super().end_headers()
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(
+        ("127.0.0.1", 0), functools.partial(Handler, directory=str(folder))
+    )
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}/widget.js"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+@contextlib.contextmanager
+def served(notebook: Path, log_path: Path, **extra_env):
     """``marimo run`` on a free port, its output in ``log_path``; the URL."""
     port = free_port()
     with log_path.open("wb") as log:
         server = subprocess.Popen(
             [str(MARIMO), "run", str(notebook), "--headless", "--host", "127.0.0.1", "--port", str(port), "--no-token"],
-            stdout=log, stderr=subprocess.STDOUT, env=env(),
+            stdout=log, stderr=subprocess.STDOUT, env=env(**extra_env),
         )  # fmt: skip
         try:
             while True:  # no short deadline: a loaded machine starts slowly
@@ -107,13 +230,10 @@ def served(notebook: Path, log_path: Path):
             server.wait()
 
 
-# Where the viewer must show the recording's data, not only mount: the labels notebook (its
-# recording is the one reviewers open). On 2 cores the WebGL viewer (a software rasterizer
-# here) takes about 40 s from mounting to its first paint, in every notebook; `make test`
-# cannot afford that five times, so the other notebooks' viewers must mount at full size
-# (the canvas the embedded viewer draws into) and their data is checked by the recording
-# tests (tests/viz/test_recordings.py), which read the same log_* output back.
-DATA_DRAWN = {"labels"}
+# Where the viewer must show the recording's data in pixels, not only in its state: every
+# notebook (the WebGL viewer, a software rasterizer here, paints seconds after its layout
+# once its assets are served rather than inlined).
+DATA_DRAWN = set(EXPECTED)
 
 
 def check_page(page, name: str, start: float) -> None:
@@ -126,6 +246,8 @@ def check_page(page, name: str, start: float) -> None:
     page.wait_for_function(f"() => ({PICTURES})() >= 1")
     page.wait_for_function(FIND_VIEWER)
     print(f"{name}: cells shown after {time.perf_counter() - start:.0f} s")
+    check_viewer_layout(page, name)
+    print(f"{name}: viewer layout read back after {time.perf_counter() - start:.0f} s")
     if name in DATA_DRAWN:
         viewer_png = ARTIFACTS / f"{name}_notebook_viewer.png"
         # The recording streams in after the cell has run. Until it has, the viewer shows
@@ -144,8 +266,7 @@ def check_page(page, name: str, start: float) -> None:
             )
             time.sleep(2)
         print(f"{name}: viewer drawn after {time.perf_counter() - start:.0f} s")
-        # A screenshot waits for the viewer's first paint (tens of seconds), so only the
-        # notebook that waits for it anyway keeps one of the whole page.
+        # The whole page, for a person to look at (test-artifacts/).
         page.evaluate("() => window.scrollTo(0, 0)")
         page.screenshot(path=str(ARTIFACTS / f"{name}_notebook.png"), full_page=True)
         assert (ARTIFACTS / f"{name}_notebook.png").stat().st_size > 10_000
@@ -169,8 +290,8 @@ def test_notebook_in_a_real_browser(notebook, tmp_path):
 def open_in_browser(notebook: Path, tmp_path: Path) -> None:
     """Served by ``marimo run`` and opened in Chromium: every cell runs without an error (the
     server logs none), the expected results render, at least one picture shows, and the
-    embedded rerun viewer mounts (and draws its data, for ``DATA_DRAWN``, whose screenshots
-    are kept in test-artifacts/)."""
+    embedded rerun viewer mounts with its blueprint and timeline (``check_viewer_layout``) and
+    draws its data, for ``DATA_DRAWN``, whose screenshots are kept in test-artifacts/."""
     playwright = pytest.importorskip("playwright.sync_api")
     chromium = shutil.which("chromium")
     if chromium is None:
@@ -182,7 +303,10 @@ def open_in_browser(notebook: Path, tmp_path: Path) -> None:
         )
     ARTIFACTS.mkdir(exist_ok=True)
     log_path = tmp_path / "server.log"
-    with served(notebook, log_path) as url:
+    with (
+        viewer_assets(tmp_path / "viewer") as widget,
+        served(notebook, log_path, RERUN_NOTEBOOK_ASSET=widget) as url,
+    ):
         args = ["--no-sandbox", "--disable-gpu-compositing", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
         with playwright.sync_playwright() as p:

@@ -4,6 +4,7 @@
     workbench import FORMAT SRC --out SCENE    convert ScanNet / TUM RGB-D / COLMAP into a scene folder
                                                (TUM: --mesh tsdf fuses the depth frames into a mesh)
     workbench recipe NAME --preset tiny|default --seed N --out DIR
+    workbench scenes FOLDER...                 render the missing ones of scenes named RECIPE[_PRESET]_sSEED
     workbench labels SCENE_DIR... --out DIR [--config FILE] [--workers N] [--force]
     workbench backproject SCENE (--detections FILE | --model DIR | --oracle PRESET) --method M --merge-iou X --out DIR
     workbench train detector DATA... --out DIR [--val DATA...] [--config FILE] [--epochs N] [--device cpu|cuda]
@@ -36,6 +37,7 @@ COMMANDS = {
     "import": ("scenes", "add_import", "convert a dataset into a scene folder"),
     "export": ("scenes", "add_export", "write a scene folder's cameras for another tool (Metashape's cameras.xml)"),
     "recipe": ("scenes", "add_recipe", "generate a procedural scene (the embedded default data)"),
+    "scenes": ("scenes", "add_scenes", "render the missing scenes of folders named RECIPE[_PRESET]_sSEED, one bar over all"),
     "labels": ("labels", "add_labels", "label scenes: boxes, 9 control points per frame, filters"),
     "backproject": ("backproject", "add_backproject", "lift 2D detections onto the mesh, merge across views, evaluate"),
     "evaluate": ("evaluate", "add_evaluate", "AP of COCO-format detections against COCO ground truth"),

@@ -1,11 +1,15 @@
 """``workbench info``, ``workbench import`` (ScanNet, TUM RGB-D, COLMAP into a scene
-folder) and ``workbench recipe`` (a procedural scene)."""
+folder), ``workbench recipe`` (a procedural scene) and ``workbench scenes`` (the missing
+ones of a list of procedural scenes, under one progress bar)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
+
+from tqdm import tqdm
 
 import data_recipes
 from workbench.cli.common import (
@@ -106,6 +110,33 @@ def cmd_recipe(args: argparse.Namespace) -> int:
 
         _write_recording(args.record, [out], lambda path: record_scene(scene, path, _media(scene)))
     return 0
+
+
+def cmd_scenes(args: argparse.Namespace) -> int:
+    for folder in args.folders:
+        data_recipes.scene_of_folder(folder)  # every name checked before the first render
+        if not (folder / "scene.json").is_file():
+            check_output_dir(folder, "scene")
+    start = time.perf_counter()
+    # Messages above the bars, not through them.
+    write = (lambda message: None) if args.quiet else (lambda message: tqdm.write(message, file=sys.stderr))  # fmt: skip
+    rendered = data_recipes.render_scenes(args.folders, progress=not args.quiet, say=write)
+    print(f"{len(rendered)} of {len(args.folders)} scenes rendered in {time.perf_counter() - start:.0f} s")  # fmt: skip
+    return 0
+
+
+def add_scenes(parser) -> None:
+    """``workbench scenes FOLDER...``."""
+    parser.add_argument(
+        "folders",
+        nargs="+",
+        type=Path,
+        metavar="FOLDER",
+        help="scene folders named RECIPE[_PRESET]_sSEED (no preset: default), such as "
+        "data/scenes/reef_survey_s0 or data/scenes/harbour_train_s12; those with a scene.json "
+        "are left as they are",
+    )
+    parser.set_defaults(func=cmd_scenes)
 
 
 def add_info(parser) -> None:
