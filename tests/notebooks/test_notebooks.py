@@ -2,7 +2,7 @@
 shows its results, a picture and the rerun viewer, whose layout (views, panels, 3D eye) and
 timeline are read back from the viewer itself; bad input shows an error callout.
 
-Cost: about 123 s on one test worker."""
+Cost: about 175 s on one test worker."""
 
 import contextlib
 import functools
@@ -234,6 +234,8 @@ def served(notebook: Path, log_path: Path, **extra_env):
 # notebook (the WebGL viewer, a software rasterizer here, paints seconds after its layout
 # once its assets are served rather than inlined).
 DATA_DRAWN = set(EXPECTED)
+# The notebooks whose whole page is kept as a picture: the one reviewers open.
+WHOLE_PAGE = {"labels"}
 
 
 def check_page(page, name: str, start: float) -> None:
@@ -266,7 +268,9 @@ def check_page(page, name: str, start: float) -> None:
             )
             time.sleep(2)
         print(f"{name}: viewer drawn after {time.perf_counter() - start:.0f} s")
-        # The whole page, for a person to look at (test-artifacts/).
+    if name in WHOLE_PAGE:
+        # The whole page, for a person to look at (test-artifacts/); a screenshot of a tall
+        # page with the WebGL viewer on it takes seconds on 2 cores.
         page.evaluate("() => window.scrollTo(0, 0)")
         page.screenshot(path=str(ARTIFACTS / f"{name}_notebook.png"), full_page=True)
         assert (ARTIFACTS / f"{name}_notebook.png").stat().st_size > 10_000

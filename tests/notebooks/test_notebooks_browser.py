@@ -1,7 +1,7 @@
 """The second half of the notebooks in a real browser (the first is in test_notebooks.py):
 a file of its own, so that the other test worker runs these.
 
-Cost: about 114 s on one test worker."""
+Cost: about 180 s on one test worker."""
 
 import pytest
 
