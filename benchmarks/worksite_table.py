@@ -12,7 +12,12 @@ Per detector (the noisy oracle, and the trained detector when given), pooled ove
   lifting (raw anchor, carved voxels, geometric object points with the size priors, learned)
   against the true boxes of the objects the depth sensor can measure in that frame
   (``pipelines.worksite.measurable``), where that frame's sensor saw them
-  (``truth_boxes_per_frame``: the odometry's drift left out), beside the paper's column.
+  (``truth_boxes_per_frame``: the odometry's drift left out), beside the paper's column and
+  two references: "true boxes", each detection with depth given its object's true box
+  (detections of no measurable object keep their anchor cube), and "upper bound", what any
+  lifting of these detections can reach: the true box for the best-scored detection of
+  each measurable object in a frame, every other detection refused (the 2D detector's
+  misses and its scores' order stay).
 - Table 4: the building model's precision / recall / F1 at IoU_vol 0.5 (moving objects
   ignored; objects shown too little to count ignored, ``ignored_truth``) for the full
   system, without tracking, and without tracking and merging; for the geometric lifting
@@ -25,6 +30,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from workbench.dataio.scene_folder import read_scene
@@ -45,6 +51,26 @@ def markdown(table: pd.DataFrame) -> str:
     for row in table.itertuples(index=False):
         lines.append("| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in row) + " |")  # fmt: skip
     return "\n".join(lines)
+
+
+def with_true_boxes(lifted: pd.DataFrame, detections: pd.DataFrame, truth: pd.DataFrame):
+    """Every detection with depth (``lifted``, the anchor lifting's rows) given its object's
+    true box in that frame where ``truth`` (the measurable objects) has one, with a
+    ``truth_object`` column; and which rows got one. The others (the oracle's false
+    positives, objects the sensor cannot measure) keep their anchor cube."""
+    truth_of = dict(zip(detections["det_id"], detections["truth_object_id"], strict=True))
+    true_rows = {(s, o): row for s, o, row in zip(truth["scene"], truth["object_id"], truth.to_dict("records"), strict=True)}  # fmt: skip
+    out = lifted.copy()
+    out["truth_object"] = [truth_of.get(d, -1) for d in lifted["object_id"]]
+    matched = np.zeros(len(out), bool)
+    columns = ["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]
+    for k, key in enumerate(zip(out["scene"], out["truth_object"], strict=True)):
+        row = true_rows.get(key)
+        if row is not None:
+            out.loc[out.index[k], columns] = [row[c] for c in columns]
+            out.at[out.index[k], "R"] = row["R"]
+            matched[k] = True
+    return out, matched
 
 
 def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, oracle: str,
@@ -89,6 +115,14 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
                     runs.setdefault((lifting, name), []).append(result.model)
                     if name == "full system":
                         det3d.append(ws.lifted_as_detections(scene, result.lifted).assign(lifting=lifting))  # fmt: skip
+                        if lifting == "anchor":
+                            true, matched = with_true_boxes(det3d[-1], detections, gt3d[-1])
+                            det3d.append(true.assign(lifting="true boxes"))
+                            best = true[matched].sort_values(
+                                "score", ascending=False, kind="stable"
+                            )
+                            best = best[~best.duplicated(["scene", "truth_object"])]
+                            det3d.append(best.assign(lifting="upper bound"))
         print(f"\n### {source}, scenes: {', '.join(s.name for s, _ in scenes)}\n")
         voc = evaluate_voc(pd.concat(gt2d), pd.concat(det2d), 0.5, "voc07").per_class
         table2 = voc[["class", "ap", "n_gt"]].rename(columns={"ap": "2D AP", "n_gt": "truth boxes"})
@@ -97,7 +131,7 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
         gt = pd.concat(gt3d, ignore_index=True)
         det = pd.concat(det3d, ignore_index=True)
         columns = {}
-        for lifting in liftings:
+        for lifting in [*liftings, "true boxes", "upper bound"]:
             e = evaluate_3d(gt, det[det["lifting"] == lifting], (0.5,), "voc07").per_class
             e = e[e["n_gt"] > 0].set_index("class")["ap"]
             columns[lifting] = e

@@ -159,3 +159,25 @@ def test_config_errors():
         rgbd.RgbdLiftConfig(box_fit="obb")
     with pytest.raises(ValueError, match="grid_size"):
         rgbd.RgbdLiftConfig(grid_size=1)
+
+
+def test_cube_around_a_box_keeps_its_centre_and_yaw():
+    box = Box3D.from_upright([1.0, -2.0, 0.4], [0.6, 0.3, 0.8], 0.7)
+    cube = rgbd.cube_around(box, 1.5)
+    np.testing.assert_allclose(cube.center, box.center)
+    np.testing.assert_allclose(cube.size, [1.2, 1.2, 1.2])
+    assert math.isclose(cube.yaw, 0.7)
+    # Every corner of the box lies inside the cube (1.5 x its largest side).
+    local = (box.corners() - cube.center) @ cube.R
+    assert np.all(np.abs(local) <= 0.6 + 1e-12)
+
+
+def test_refine3d_config_checks_its_anchors():
+    from workbench.models.refine3d import Refine3DConfig
+
+    with pytest.raises(ValueError, match="anchors must be 'frustum' or 'geometric'"):
+        Refine3DConfig(anchors="mesh")
+    with pytest.raises(ValueError, match="anchor_margin must be a number >= 1"):
+        Refine3DConfig(anchor_margin=0.8)
+    with pytest.raises(ValueError, match="anchor_margin"):
+        Refine3DConfig(anchor_margin=float("nan"))

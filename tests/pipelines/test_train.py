@@ -92,7 +92,13 @@ def test_a_run_and_its_resumption_give_the_uninterrupted_weights(scenes, tmp_pat
         "task": "refine3d", "out_dir": str(tmp_path / "whole"), "epochs_done": 2,
         "validation": whole.manifest["history"][-1]["validation"],
     }  # fmt: skip
-    assert set(whole.summary["validation"]) == {"mean_iou", "iou50"}
+    # The default geometric anchors also report the geometric boxes' own IoU, the start.
+    assert set(whole.summary["validation"]) == {
+        "mean_iou",
+        "iou50",
+        "start_mean_iou",
+        "start_iou50",
+    }
     assert whole.validation_line().startswith("validation: mean IoU_vol")
     json.dumps(whole.summary)
     first = dataclasses.replace(config, epochs=1)
@@ -219,3 +225,13 @@ def test_a_refinement_that_predicts_the_yaw_runs_in_the_worksite(scenes, tmp_pat
     assert main([*args, "--out", str(out), "--quiet"]) == 0
     lifted = pd.read_parquet(out / "lifted.parquet")
     assert len(lifted) and lifted["yaw"].notna().any()
+
+
+def test_an_older_refinement_manifest_loads_as_the_papers_network():
+    # Written before the yaw output and the geometric anchors: six outputs on frustum cubes.
+    from workbench.pipelines.refine3d import refine_config_from_dict
+
+    old = refine_config_from_dict({"epochs": 30, "grid_size": 24})
+    assert old.predict_yaw is False and old.anchors == "frustum" and old.size_priors == ()
+    new = refine_config_from_dict({"predict_yaw": True, "anchors": "geometric"})
+    assert new.predict_yaw is True and new.anchors == "geometric"

@@ -239,8 +239,8 @@ def test_refine3d_trains_and_lifts(sequence, tmp_path):
     root, folder, _, _ = sequence
     other = data_recipes.run("worksite_rgbd", root / "s1", preset="tiny", seed=1, n_frames=12, speed=1.0, progress=False)  # fmt: skip
     config = tmp_path / "quick.json"
-    config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1,
-                                  "grid_size": 16, "channels": [4, 8], "hidden": 16, "frame_step": 4}))  # fmt: skip
+    config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
+                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": "frustum"}))  # fmt: skip
     model = tmp_path / "refine"
     code = main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model),
                  "--config", str(config), "--quiet", "--record", str(tmp_path / "train.rrd")])  # fmt: skip
@@ -255,3 +255,61 @@ def test_refine3d_trains_and_lifts(sequence, tmp_path):
     )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["lifting"] == "learned" and summary["n_lifted"] > 0
+
+
+def test_refine3d_on_geometric_anchors_refines_the_geometric_boxes(sequence, tmp_path):
+    """A refinement trained on geometric anchors keeps its training scenes' size priors and
+    refines, in each frame, cubes around exactly the boxes the geometric lifting gives."""
+    from workbench.lift.rgbd import cube_around
+    from workbench.models.refine3d import VoxelRefiner
+    from workbench.pipelines.refine3d import Refiner, load_refiner, priors_config
+    from workbench.structs import Box3D
+
+    root, folder, scene, _ = sequence
+    other = data_recipes.run("worksite_rgbd", root / "s2", preset="tiny", seed=2, n_frames=12, speed=1.0, progress=False)  # fmt: skip
+    config = tmp_path / "geometric.json"
+    config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
+                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": "geometric"}))  # fmt: skip
+    model = tmp_path / "refine"
+    assert main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model), "--config", str(config), "--quiet"]) == 0  # fmt: skip
+    refiner = load_refiner(model, threads=1)
+    training_priors = ws.priors_from_scenes([other])
+    saved = json.loads((model / "manifest.json").read_text())["config"]["size_priors"]
+    assert [tuple(row) for row in saved] == list(priors_config(training_priors))
+    assert refiner.anchors == "geometric" and refiner.priors.classes.keys() == training_priors.classes.keys()  # fmt: skip
+
+    seen = []
+
+    def spy(carving, cubes, labels, start_boxes):
+        seen.append(cubes)
+        return refiner(carving, cubes, labels, start_boxes)
+
+    spy.anchors, spy.anchor_margin, spy.grid_size, spy.priors = "geometric", refiner.anchor_margin, refiner.grid_size, refiner.priors  # fmt: skip
+    detections = ws.oracle_detections(scene, "default")
+    learned, geometric = ws.WorksiteConfig(lifting="learned"), ws.WorksiteConfig(lifting="geometric")  # fmt: skip
+    for frame in scene.frames:  # the first frame where the geometric lifting lifts two or more
+        dets = detections[detections["frame_id"] == frame.frame_id].reset_index(drop=True)
+        plain = ws.lift_frame(scene, frame, dets, geometric, priors=refiner.priors)
+        lifted = plain.table["reason"] == ""
+        if lifted.sum() >= 2:
+            break
+    assert lifted.sum() >= 2
+    refined = ws.lift_frame(scene, frame, dets, learned, spy)
+    assert len(seen) == 1
+    # The geometric rows' boxes (the table), not the frustum cubes, are what is refined.
+    geo_rows = plain.table[lifted][["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]].to_numpy()
+    around = [cube_around(Box3D.from_upright(r[:3], r[3:6], r[6]), refiner.anchor_margin) for r in geo_rows]  # fmt: skip
+    assert len(seen[0]) == len(around)
+    for got, want in zip(seen[0], around, strict=True):
+        np.testing.assert_allclose(got.center, want.center, atol=1e-9)
+        np.testing.assert_allclose(got.size, want.size, atol=1e-9)
+        np.testing.assert_allclose(got.R, want.R, atol=1e-9)
+    assert (refined.table["reason"] == plain.table["reason"]).all()
+    assert np.isfinite(refined.table.loc[lifted, ["cx", "sx", "yaw"]].to_numpy()).all()
+    # Untrained, the network predicts no correction: the geometric boxes come back.
+    untrained = Refiner(VoxelRefiner(refiner.model.config))
+    same = ws.lift_frame(scene, frame, dets, learned, untrained)
+    columns = ["cx", "cy", "cz", "sx", "sy", "sz"]
+    np.testing.assert_allclose(same.table.loc[lifted, columns].to_numpy(), plain.table.loc[lifted, columns].to_numpy(), atol=1e-9)  # fmt: skip
+    turn = np.angle(np.exp(4j * (same.table.loc[lifted, "yaw"] - plain.table.loc[lifted, "yaw"])))
+    np.testing.assert_allclose(turn, 0.0, atol=1e-9)  # the same upright box, up to a quarter turn

@@ -383,6 +383,32 @@ def frame_ground(camera: Camera, depth: np.ndarray, config: RgbdLiftConfig) -> G
     return fit_ground_plane(points, config.ground_threshold)
 
 
+def geometric_lift(camera, depth, b2, labels, candidates, config: RgbdLiftConfig, priors, boxes, reason):  # fmt: skip
+    """The geometric lifting of the detections ``candidates`` (indices into ``b2`` (N, 4)
+    and ``labels``): each one's object points and upright box (hidden side from its class's
+    ``priors`` when given), written into ``boxes`` (None where refused) and ``reason``.
+    Returns the frame's ground plane, the points and the floor's height noise per detection."""
+    ground = frame_ground(camera, depth, config) if len(candidates) else None
+    points, z_noise = [None] * len(boxes), np.full(len(boxes), np.nan)
+    eye = camera.T_world_from_cam[:3, 3][None]
+    for i in candidates:
+        found, noise, why = object_points(camera, depth, b2[i], ground, config.points)
+        reason[i] = why
+        if why:
+            boxes[i] = None
+            continue
+        prior = priors.get(labels[i]) if priors is not None else None
+        boxes[i] = upright_box(found, eye, ground, prior, config.points, noise)
+        points[i], z_noise[i] = found, noise
+    return ground, points, z_noise
+
+
+def cube_around(box: Box3D, margin: float) -> Box3D:
+    """The upright cube on ``box``'s centre and yaw, ``margin`` times its largest side: the
+    learned refinement's anchor when it refines the geometric lifting."""
+    return Box3D.from_upright(box.center, [margin * float(np.max(box.size))] * 3, box.yaw)
+
+
 def lift_detections(
     camera: Camera,
     detections: pd.DataFrame,
@@ -398,7 +424,8 @@ def lift_detections(
     carved voxels' box (the paper's geometric baseline), "geometric" the object points' box
     (``lift.object_points``: floor removed, own cluster, yaw, hidden side from the class's
     ``priors`` when given), "learned" ``refiner(carving, anchor_boxes, labels) ->
-    list[Box3D]``. ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's
+    list[Box3D]`` on the frustum cubes, or, for a refiner whose ``anchors`` are
+    "geometric", on cubes around the geometric boxes (``cube_around``; its own priors). ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's
     input) or None."""
     c = config
     b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
@@ -410,21 +437,22 @@ def lift_detections(
     reason = anchors.reason.copy()
     boxes: list[Box3D | None] = list(cubes)
     carving, ground, points, z_noise = None, None, None, None
-    if lifting == "geometric":
-        ground = frame_ground(camera, depth, c) if len(ok) else None
-        points = [None] * len(boxes)
-        z_noise = np.full(len(boxes), np.nan)
-        labels = detections["class"].to_numpy()
-        for i in ok:
-            found, noise, why = object_points(camera, depth, b2[i], ground, c.points)
-            reason[i] = why
-            if why:
-                boxes[i] = None
-                continue
-            prior = priors.get(labels[i]) if priors is not None else None
-            boxes[i] = upright_box(found, T[:3, 3][None], ground, prior, c.points, noise)
-            points[i], z_noise[i] = found, noise
-    elif len(ok) and lifting != "anchor":
+    labels = detections["class"].to_numpy()
+    on_geometry = lifting == "learned" and getattr(refiner, "anchors", "frustum") == "geometric"
+    if lifting == "geometric" or on_geometry:
+        if on_geometry:  # the boxes it was trained to refine: its own priors' geometric ones
+            priors = refiner.priors
+        ground, points, z_noise = geometric_lift(camera, depth, b2, labels, ok, c, priors, boxes, reason)  # fmt: skip
+    if on_geometry:
+        found = [i for i in ok if boxes[i] is not None]
+        if found:
+            around = [cube_around(boxes[i], refiner.anchor_margin) for i in found]
+            carving = carve(around, depth, camera, color, b2[found], None, refiner.grid_size, c.surface_band_voxels)  # fmt: skip
+            refined = refiner(carving, around, labels[found], [boxes[i] for i in found])
+            for i, cube, box in zip(found, around, refined, strict=True):
+                cubes[i], boxes[i] = cube, box
+        ground, points, z_noise = None, None, None
+    elif len(ok) and lifting in ("carved", "learned"):
         # The learned refinement reads grids of the size it was trained on.
         grid = getattr(refiner, "grid_size", c.grid_size) if lifting == "learned" else c.grid_size  # fmt: skip
         carving = carve(

@@ -13,10 +13,15 @@ network learn per-class size priors.
 Network: three 3x3x3 conv + batch norm + ReLU + 2x max-pool blocks (G = 24 -> 3), a fully
 connected layer of 128 with the class one-hot, then 6 outputs (3 position, 3 size), or 8
 with the yaw.
+
+Anchors (``anchors``): the paper's frustum cubes, or (the workbench's extension) cubes
+around the geometric lifting's boxes, so that the network corrects a box that already
+overlaps its object, in a grid on the object at a finer scale and turned to its yaw.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -60,6 +65,14 @@ class Refine3DConfig(Optimisation):
     warmup_steps: int = 50
     frame_step: int = 2  # training frames: every k-th (30 Hz frames repeat each other)
     flip_augment: bool = True  # mirror grids left-right (y), with their targets
+    # "frustum": the paper's anchor cubes (Eq. 1-3); "geometric" (the default: better on the
+    # validation sequence and on the unseen ones): cubes around the geometric lifting's boxes
+    # (``lift.rgbd.cube_around``, ``anchor_margin`` times their largest side), completed with
+    # ``size_priors``: (class, length, width, height, their standard deviations, count),
+    # filled from the training scenes' truth; the network predicts the box's correction.
+    anchors: str = "geometric"
+    anchor_margin: float = 1.5
+    size_priors: tuple[tuple[str, float, float, float, float, float, float, int], ...] = ()
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -70,6 +83,10 @@ class Refine3DConfig(Optimisation):
             )
         if self.frame_step < 1:
             raise ValueError(f"Refine3DConfig: frame_step must be >= 1, got {self.frame_step}")
+        if self.anchors not in ("frustum", "geometric"):
+            raise ValueError(f"Refine3DConfig: anchors must be 'frustum' or 'geometric', got {self.anchors!r}")  # fmt: skip
+        if not math.isfinite(self.anchor_margin) or self.anchor_margin < 1.0:
+            raise ValueError(f"Refine3DConfig: anchor_margin must be a number >= 1, got {self.anchor_margin}")  # fmt: skip
 
 
 def grid_channels(state: np.ndarray, rgb: np.ndarray) -> np.ndarray:
@@ -113,6 +130,11 @@ class VoxelRefiner(nn.Module):
             nn.ReLU(inplace=True),
             nn.Linear(config.hidden, n_outputs(config)),
         )
+        if config.anchors == "geometric":
+            # It predicts a correction of the geometric box: zero at the start, so that an
+            # untrained network gives the geometric lifting's boxes.
+            nn.init.zeros_(self.head[-1].weight)
+            nn.init.zeros_(self.head[-1].bias)
 
     def forward(self, grids: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
         """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, 6 or 8) encodings."""
@@ -152,8 +174,11 @@ def flip_left_right(grids: torch.Tensor, targets: torch.Tensor) -> tuple[torch.T
 class RefineSamples:
     """Training samples: state (N, G, G, G) uint8, rgb (N, G, G, G, 3) uint8, labels (N,),
     targets (N, 6 or 8) encodings (``lift.anchor_coding.encode_box``), the anchor cubes (N, 5: cx, cy, cz, side, yaw) and
-    truth boxes (N, 7: cx, cy, cz, sx, sy, sz, yaw) for validation, and where each came from
-    (scene, frame_id, det_id)."""
+    truth boxes (N, 7: cx, cy, cz, sx, sy, sz, yaw) for validation, where each came from
+    (scene, frame_id, det_id); for geometric anchors, the size priors they were completed
+    with (``lift.size_priors.SizePriors``) and ``starts`` (N, 6 or 8), the geometric box's
+    encoding in its anchor, which the targets are relative to (target = the truth's
+    encoding - start); None for frustum anchors."""
 
     state: np.ndarray
     rgb: np.ndarray
@@ -162,6 +187,8 @@ class RefineSamples:
     anchors: np.ndarray
     truth: np.ndarray
     source: list[tuple] = field(default_factory=list)
+    priors: object = None
+    starts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -173,7 +200,8 @@ class RefineSamples:
             np.concatenate([p.state for p in parts]), np.concatenate([p.rgb for p in parts]),
             np.concatenate([p.labels for p in parts]), np.concatenate([p.targets for p in parts]),
             np.concatenate([p.anchors for p in parts]), np.concatenate([p.truth for p in parts]),
-            [s for p in parts for s in p.source],
+            [s for p in parts for s in p.source], parts[0].priors if parts else None,
+            None if any(p.starts is None for p in parts) else np.concatenate([p.starts for p in parts]),
         )  # fmt: skip
 
 
@@ -246,7 +274,12 @@ def train_voxel_refiner(
     def validate(report: EpochReport):
         if validation is None or not len(validation):
             return
-        iou = decoded_iou(validation, predict_encodings(model, validation.state, validation.rgb, validation.labels))  # fmt: skip
+        encodings = predict_encodings(model, validation.state, validation.rgb, validation.labels)
+        if validation.starts is not None:  # corrections of the geometric boxes
+            start = decoded_iou(validation, validation.starts)
+            report.validation.update({"start_mean_iou": float(start.mean()), "start_iou50": float((start > 0.5).mean())})  # fmt: skip
+            encodings = encodings + validation.starts
+        iou = decoded_iou(validation, encodings)
         report.validation.update({"mean_iou": float(iou.mean()), "iou50": float((iou > 0.5).mean())})  # fmt: skip
 
     run_epochs(
@@ -259,5 +292,7 @@ def train_voxel_refiner(
 def _describe(report: EpochReport) -> str:
     v = report.validation
     val = f"  val mean IoU {v['mean_iou']:.3f}, > 0.5 {v['iou50']:.3f}" if v else ""
+    if "start_mean_iou" in v:
+        val += f" (geometric boxes: {v['start_mean_iou']:.3f}, > 0.5 {v['start_iou50']:.3f})"
     yaw = f", yaw {report.losses['yaw']:.4f}" if "yaw" in report.losses else ""
     return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}{yaw}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip

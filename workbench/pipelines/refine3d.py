@@ -34,9 +34,22 @@ from workbench.models.refine3d import (
     predict_encodings,
     train_voxel_refiner,
 )
-from workbench.pipelines.scene_inputs import TruthBoxes, oracle_detections
+from workbench.pipelines.scene_inputs import TruthBoxes, oracle_detections, priors_from_scenes
 from workbench.pipelines.training import TrainingTask, load_weights, read_task_model, sample_fields
-from workbench.structs import Box3D, Camera
+from workbench.structs import Box3D, Camera, ClassSize, SizePriors
+
+
+def priors_config(priors: SizePriors) -> tuple:
+    """Size priors as ``Refine3DConfig.size_priors`` holds them."""
+    return tuple((name, *map(float, size.mean), *map(float, size.std), int(size.count))
+                 for name, size in sorted(priors.classes.items()))  # fmt: skip
+
+
+def config_priors(config: Refine3DConfig) -> SizePriors | None:
+    """The size priors of a config (None when it holds none)."""
+    if not config.size_priors:
+        return None
+    return SizePriors({row[0]: ClassSize(np.array(row[1:4]), np.array(row[4:7]), int(row[7])) for row in config.size_priors})  # fmt: skip
 
 
 def refine_samples(
@@ -45,9 +58,12 @@ def refine_samples(
     lift: rgbd.RgbdLiftConfig | None = None,
     oracle: str = "default",
     progress: bool = False,
+    priors: SizePriors | None = None,
 ) -> RefineSamples:
     """Carved grids and Eq. 4-5 targets of the noisy oracle's true detections in every
-    ``config.frame_step``-th frame of a generated scene (truth objects and true poses)."""
+    ``config.frame_step``-th frame of a generated scene (truth objects and true poses), on
+    the frustum cubes or (``config.anchors`` "geometric") on cubes around the geometric
+    lifting's boxes with ``priors`` (detections it refuses are left out)."""
     lift = replace(lift or rgbd.RgbdLiftConfig(), grid_size=config.grid_size)
     scene = read_scene(scene_dir, load_mesh=False)
     if scene.truth is None:
@@ -59,7 +75,7 @@ def refine_samples(
     detections = oracle_detections(replace(scene, frames=tuple(frames)), oracle)
     detections = detections[detections["frame_id"].isin(keep_ids) & (detections["truth_object_id"] >= 0)]  # fmt: skip
     by_frame = dict(list(detections.groupby("frame_id")))
-    states, rgbs, labels, targets, anchors, truths, source = [], [], [], [], [], [], []
+    states, rgbs, labels, targets, anchors, truths, source, starts = [], [], [], [], [], [], [], []
     iterator = frames
     if progress:
         iterator = tqdm(frames, desc=f"{scene.name}: carving", unit="frame", leave=False)
@@ -73,8 +89,17 @@ def refine_samples(
         b2 = dets[["x1", "y1", "x2", "y2"]].to_numpy(float)
         a = rgbd.frustum_anchors(b2, depth, camera, None, lift.min_depth_pixels, lift.border_px)
         cubes = rgbd.anchor_boxes_world(a, camera.T_world_from_cam)
+        candidates = np.flatnonzero(a.valid)
+        geometric = {}
+        if config.anchors == "geometric":
+            labels_here, reason = dets["class"].to_numpy(), a.reason.copy()
+            rgbd.geometric_lift(camera, depth, b2, labels_here, candidates, lift, priors, cubes, reason)  # fmt: skip
+            candidates = [i for i in candidates if cubes[i] is not None]
+            for i in candidates:
+                geometric[i] = cubes[i]
+                cubes[i] = rgbd.cube_around(cubes[i], config.anchor_margin)
         truth_ids = dets["truth_object_id"].to_numpy()
-        hits = {i: truth_box(frame.frame_id, int(truth_ids[i])) for i in np.flatnonzero(a.valid)}
+        hits = {i: truth_box(frame.frame_id, int(truth_ids[i])) for i in candidates}
         ok = [i for i, hit in hits.items() if hit is not None]
         if not ok:
             continue
@@ -85,7 +110,11 @@ def refine_samples(
         for k, i in enumerate(ok):
             box = hits[i][0]
             labels.append(str(dets["class"].iloc[i]))
-            targets.append(encode_box(valid[k], box, config.predict_yaw))
+            target = encode_box(valid[k], box, config.predict_yaw)
+            if geometric:  # a correction of the geometric box
+                starts.append(encode_box(valid[k], geometric[i], config.predict_yaw))
+                target = target - starts[-1]
+            targets.append(target)
             anchors.append([*valid[k].center, valid[k].size[0], valid[k].yaw])
             truths.append([*box.center, *box.size, box.yaw])
             source.append((scene.name, int(frame.frame_id), int(dets["det_id"].iloc[i])))
@@ -98,20 +127,31 @@ def refine_samples(
         np.array(anchors, dtype=np.float64).reshape(-1, 5),
         np.array(truths, dtype=np.float64).reshape(-1, 7),
         source,
-    )
+        priors,
+        np.array(starts, dtype=np.float64).reshape(-1, n_outputs(config)) if config.anchors == "geometric" else None,
+    )  # fmt: skip
 
 
 def training_samples(config: Refine3DConfig, paths: list[Path], like=None, progress=None) -> RefineSamples:  # fmt: skip
     """The refinement's samples of the scenes ``paths`` (a progress bar per scene when
-    ``progress``)."""
-    return RefineSamples.concat([refine_samples(p, config, progress=progress is not None) for p in paths])  # fmt: skip
+    ``progress``). Geometric anchors are completed with the config's size priors, else with
+    the training scenes' (``like``'s, for the validation scenes), measured on their truth."""
+    priors = None
+    if config.anchors == "geometric":
+        priors = config_priors(config) or (like.priors if like is not None else priors_from_scenes(paths))  # fmt: skip
+    samples = RefineSamples.concat([refine_samples(p, config, progress=progress is not None, priors=priors) for p in paths])  # fmt: skip
+    samples.priors = priors
+    return samples
 
 
 def with_classes(config: Refine3DConfig, samples: RefineSamples) -> Refine3DConfig:
-    """``config`` with the training data's classes when it names none."""
-    if config.classes:
-        return config
-    return replace(config, classes=tuple(sorted(set(samples.labels.tolist()))))
+    """``config`` with the training data's classes when it names none, and the size priors
+    its geometric anchors were completed with."""
+    if not config.classes:
+        config = replace(config, classes=tuple(sorted(set(samples.labels.tolist()))))
+    if config.anchors == "geometric" and not config.size_priors:
+        config = replace(config, size_priors=priors_config(samples.priors))
+    return config
 
 
 def validation_summary(v: dict) -> str:
@@ -121,8 +161,9 @@ def validation_summary(v: dict) -> str:
 
 def refine_config_from_dict(data: dict) -> Refine3DConfig:
     """A Refine3DConfig from a manifest's config; a manifest without ``predict_yaw`` was
-    written before the yaw output existed, by a model of 6 outputs."""
-    return from_dict(Refine3DConfig, {"predict_yaw": False, **data})
+    written before the yaw output existed, by a model of 6 outputs, and one without
+    ``anchors`` by a model of the frustum anchors."""
+    return from_dict(Refine3DConfig, {"predict_yaw": False, "anchors": "frustum", **data})
 
 
 REFINE3D = TrainingTask(
@@ -138,9 +179,19 @@ class Refiner:
     def __init__(self, model: VoxelRefiner):
         self.model = model.eval()
         self.grid_size = model.config.grid_size
+        # What ``lift.rgbd.lift_detections`` builds its anchors from.
+        self.anchors, self.anchor_margin = model.config.anchors, model.config.anchor_margin
+        self.priors = config_priors(model.config)
 
-    def __call__(self, carving: rgbd.Carving, cubes: list[Box3D], labels) -> list[Box3D]:
+    def __call__(self, carving: rgbd.Carving, cubes: list[Box3D], labels, start_boxes=None) -> list[Box3D]:  # fmt: skip
+        """The refined boxes of the carved ``cubes``; for geometric anchors, the corrections
+        of ``start_boxes`` (the geometric boxes the cubes are around)."""
         encodings = predict_encodings(self.model, carving.state, carving.rgb, np.asarray(labels))
+        if self.anchors == "geometric":
+            if start_boxes is None:
+                raise ValueError("a refinement of geometric anchors needs the geometric boxes (start_boxes)")  # fmt: skip
+            with_yaw = self.model.config.predict_yaw
+            encodings = encodings + np.array([encode_box(c, b, with_yaw) for c, b in zip(cubes, start_boxes, strict=True)]).reshape(encodings.shape)  # fmt: skip
         return [decode_box(cube, e) for cube, e in zip(cubes, encodings, strict=True)]
 
 

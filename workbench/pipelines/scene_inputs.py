@@ -1,23 +1,34 @@
 """What several drivers derive from a scene folder before their stages run: the truth 2D
 boxes from its instance masks, the mesh index with its face classes (the segmenter's when
 mesh_labels.npz has them), whether a back-projection method fits its mesh, the oracle's
-detections with moving objects, and the true box of an object in a frame."""
+detections with moving objects, the true box of an object in a frame, and the class size
+priors of scenes' truth."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from workbench.dataio.frame_images import read_frame_images
-from workbench.dataio.scene_folder import read_face_labels
+from workbench.dataio.scene_folder import read_face_labels, read_scene
 from workbench.dataio.truth import read_truth_tracks, with_moving_objects
 from workbench.detect.oracle import NoisyOracle, truth_boxes_2d
 from workbench.lift.config import METHODS
 from workbench.lift.mesh_index import MeshIndex
+from workbench.lift.size_priors import SizePriors, priors_from_truth
 from workbench.pipelines.progress import frames_progress
 from workbench.structs import Box3D, Scene
 
-__all__ = ["TruthBoxes", "check_method_fits", "mesh_index", "oracle_detections", "truth_boxes"]
+__all__ = [
+    "TruthBoxes",
+    "check_method_fits",
+    "mesh_index",
+    "oracle_detections",
+    "priors_from_scenes",
+    "truth_boxes",
+]
 
 
 def check_method_fits(scene: Scene, method: str) -> None:
@@ -87,3 +98,16 @@ class TruthBoxes:
             t = self.static.loc[object_id]
             return Box3D([t.cx, t.cy, t.cz], [t.sx, t.sy, t.sz], np.reshape(t.R, (3, 3))), t["class"]  # fmt: skip
         return None
+
+
+def priors_from_scenes(scene_dirs) -> SizePriors:
+    """Class size priors (``lift.size_priors``) from the truth of scene folders, their
+    moving objects (people) included at their first frame's box."""
+    tables, names = [], []
+    for folder in scene_dirs:
+        scene = read_scene(folder, load_mesh=False)
+        if scene.truth is None:
+            raise ValueError(f"{folder}: the scene has no truth (truth/objects.parquet) to measure sizes on")  # fmt: skip
+        tables.append(with_moving_objects(scene).truth)
+        names.append(scene.name if scene.name else str(folder))
+    return priors_from_truth(tables, tuple(f"{n} ({Path(f).name})" for n, f in zip(names, scene_dirs, strict=True)))  # fmt: skip

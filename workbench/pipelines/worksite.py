@@ -37,16 +37,16 @@ from workbench.dataio.images import read_color
 from workbench.dataio.outputs import write_worksite
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.size_priors_file import read_size_priors
-from workbench.dataio.truth import with_moving_objects
 from workbench.evaluate.metrics3d import scene_precision_recall
 from workbench.fuse.accumulate import FusedPoints
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import rgbd
-from workbench.lift.size_priors import SizePriors, priors_from_truth
+from workbench.lift.size_priors import SizePriors
 from workbench.pipelines.progress import Progress, progress_or_quiet
 from workbench.pipelines.refine3d import load_refiner
 from workbench.pipelines.scene_inputs import oracle_detections as oracle_detections
+from workbench.pipelines.scene_inputs import priors_from_scenes as priors_from_scenes
 from workbench.pipelines.sources import DetectionSource, detections_for
 from workbench.pipelines.worksite_truth import ignored_truth as ignored_truth
 from workbench.pipelines.worksite_truth import lifted_as_detections as lifted_as_detections
@@ -375,19 +375,6 @@ def check_priors_units(priors: SizePriors, path: Path) -> None:
             unit = "millimetres" if largest > high else "kilometres"
             raise DataFormatError(path, f"a {name} of {largest:g} m; the RGB-D lifting measures objects of "
                                   f"{low:g}-{high:g} m (is the file in {unit}?)", key=f"classes.{name}.mean")  # fmt: skip
-
-
-def priors_from_scenes(scene_dirs) -> SizePriors:
-    """Class size priors (``lift.size_priors``) from the truth of scene folders, their
-    moving objects (people) included at their first frame's box."""
-    tables, names = [], []
-    for folder in scene_dirs:
-        scene = read_scene(folder, load_mesh=False)
-        if scene.truth is None:
-            raise ValueError(f"{folder}: the scene has no truth (truth/objects.parquet) to measure sizes on")  # fmt: skip
-        tables.append(with_moving_objects(scene).truth)
-        names.append(scene.name if scene.name else str(folder))
-    return priors_from_truth(tables, tuple(f"{n} ({Path(f).name})" for n, f in zip(names, scene_dirs, strict=True)))  # fmt: skip
 
 
 def result_tables(result: WorksiteResult) -> dict:
