@@ -239,7 +239,7 @@ mono3d: announce-mono3d $$(MONO3D_DETECTOR)/manifest.json $$(MONO3D_MULTIBIN)/ma
 
 # The learned 3D refinement of the worksite paper: carved anchors of five worksite sequences
 # (seeds 1-3, 6, 7), validated on seed 4; seeds 0 and 5 stay unseen for the README's tables.
-# About 7 minutes on one core, carving included.
+# About 5 minutes on two cores, carving and the geometric anchors included.
 REFINE_SEEDS := 1 2 3 6 7
 REFINE_SCENES := $(foreach s,$(REFINE_SEEDS),$(DATA)/scenes/worksite_rgbd_s$(s))
 $(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE_SCENES) $(DATA)/scenes/worksite_rgbd_s4) | setup
