@@ -1,8 +1,9 @@
 """The worksite pipeline end to end on a short generated RGB-D sequence: lifting, tracking
 and model update with the noisy oracle, the Table 4 ablations, the written output, the
-command with its recording, and the learned refinement trained for an epoch.
+command with its recording, and the learned refinement trained for an epoch (on the frustum
+cubes, and on the geometric lifting's boxes).
 
-Cost: about 14 s on one test worker."""
+Cost: about 18 s on one test worker."""
 
 import json
 
@@ -14,7 +15,11 @@ import data_recipes
 from workbench.cli import main
 from workbench.dataio.outputs import read_worksite, write_worksite
 from workbench.dataio.scene_folder import read_scene
+from workbench.lift.rgbd import cube_around
+from workbench.models.refine3d import VoxelRefiner
 from workbench.pipelines import worksite as ws
+from workbench.pipelines.refine3d import Refiner, load_refiner, priors_config
+from workbench.structs import Box3D
 
 
 @pytest.fixture(scope="module")
@@ -235,16 +240,23 @@ def test_recording_logs_tracks_with_stable_ids(sequence, tmp_path):
     assert not np.array_equal(track_colors([3])[0], track_colors([4])[0])
 
 
-def test_refine3d_trains_and_lifts(sequence, tmp_path):
+def tiny_refinement(sequence, tmp_path, seed: int, anchors: str, *options: str):
+    """A refinement of ``anchors`` trained for one epoch on a 12-frame sequence of ``seed``
+    and validated on the module's sequence: (its training scene, its model folder)."""
     root, folder, _, _ = sequence
-    other = data_recipes.run("worksite_rgbd", root / "s1", preset="tiny", seed=1, n_frames=12, speed=1.0, progress=False)  # fmt: skip
-    config = tmp_path / "quick.json"
+    other = data_recipes.run("worksite_rgbd", root / f"s{seed}", preset="tiny", seed=seed, n_frames=12, speed=1.0, progress=False)  # fmt: skip
+    config = tmp_path / f"{anchors}.json"
     config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
-                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": "frustum"}))  # fmt: skip
+                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": anchors}))  # fmt: skip
     model = tmp_path / "refine"
-    code = main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model),
-                 "--config", str(config), "--quiet", "--record", str(tmp_path / "train.rrd")])  # fmt: skip
+    code = main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model), "--config", str(config), "--quiet", *options])  # fmt: skip
     assert code == 0 and (model / "manifest.json").is_file()
+    return other, model
+
+
+def test_refine3d_trains_and_lifts(sequence, tmp_path):
+    folder = sequence[1]
+    _, model = tiny_refinement(sequence, tmp_path, 1, "frustum", "--record", str(tmp_path / "train.rrd"))  # fmt: skip
     assert (tmp_path / "train.rrd").stat().st_size > 0
     manifest = json.loads((model / "manifest.json").read_text())
     assert manifest["task"] == "refine3d" and manifest["n_train_samples"] > 0
@@ -260,18 +272,8 @@ def test_refine3d_trains_and_lifts(sequence, tmp_path):
 def test_refine3d_on_geometric_anchors_refines_the_geometric_boxes(sequence, tmp_path):
     """A refinement trained on geometric anchors keeps its training scenes' size priors and
     refines, in each frame, cubes around exactly the boxes the geometric lifting gives."""
-    from workbench.lift.rgbd import cube_around
-    from workbench.models.refine3d import VoxelRefiner
-    from workbench.pipelines.refine3d import Refiner, load_refiner, priors_config
-    from workbench.structs import Box3D
-
-    root, folder, scene, _ = sequence
-    other = data_recipes.run("worksite_rgbd", root / "s2", preset="tiny", seed=2, n_frames=12, speed=1.0, progress=False)  # fmt: skip
-    config = tmp_path / "geometric.json"
-    config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
-                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": "geometric"}))  # fmt: skip
-    model = tmp_path / "refine"
-    assert main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model), "--config", str(config), "--quiet"]) == 0  # fmt: skip
+    scene = sequence[2]
+    other, model = tiny_refinement(sequence, tmp_path, 2, "geometric")
     refiner = load_refiner(model, threads=1)
     training_priors = ws.priors_from_scenes([other])
     saved = json.loads((model / "manifest.json").read_text())["config"]["size_priors"]
