@@ -425,8 +425,8 @@ def lift_detections(
     (``lift.object_points``: floor removed, own cluster, yaw, hidden side from the class's
     ``priors`` when given), "learned" ``refiner(carving, anchor_boxes, labels) ->
     list[Box3D]`` on the frustum cubes, or, for a refiner whose ``anchors`` are
-    "geometric", on cubes around the geometric boxes (``cube_around``; its own priors). ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's
-    input) or None."""
+    "geometric", on cubes around the geometric boxes (``cube_around``; its own priors).
+    ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's input) or None."""
     c = config
     b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
     anchors = frustum_anchors(b2, depth, camera, None, c.min_depth_pixels, c.border_px)

@@ -111,7 +111,7 @@ def refine_samples(
             box = hits[i][0]
             labels.append(str(dets["class"].iloc[i]))
             target = encode_box(valid[k], box, config.predict_yaw)
-            if geometric:  # a correction of the geometric box
+            if config.anchors == "geometric":  # a correction of the geometric box
                 starts.append(encode_box(valid[k], geometric[i], config.predict_yaw))
                 target = target - starts[-1]
             targets.append(target)
