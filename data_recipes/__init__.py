@@ -84,11 +84,12 @@ def render_scenes(folders, progress: bool = True, say=print) -> list[Path]:
         say(f"{folder}: up to date (scene.json present)")
     configs = [(folder, recipe, config_for(recipe, preset, seed, progress=progress))
                for folder, recipe, preset, seed in missing]  # fmt: skip
-    total = sum(frame_count(recipe, config) for _, recipe, config in configs)
+    frames = [frame_count(recipe, config) for _, recipe, config in configs]
+    total = sum(frames)
     bar = all_scenes_progress(total, f"{len(configs)} scene{'s' * (len(configs) != 1)}") if progress and configs else nullcontext()  # fmt: skip
     with bar:
         for k, (folder, recipe, config) in enumerate(configs, 1):
             start = time.perf_counter()
             load(recipe).main(config, folder)
-            say(f"{folder}: rendered ({k} of {len(configs)}, {frame_count(recipe, config)} frames) in {time.perf_counter() - start:.0f} s")  # fmt: skip
+            say(f"{folder}: rendered ({k} of {len(configs)}, {frames[k - 1]} frames) in {time.perf_counter() - start:.0f} s")  # fmt: skip
     return [folder for folder, _, _ in configs]

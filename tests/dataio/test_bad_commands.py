@@ -56,18 +56,22 @@ def copied(source: Path, target: Path) -> Path:
     return target
 
 
+def training_with_config(tmp: Path, name: str, text: str, task: str, data: Path):
+    """``train TASK DATA --config NAME`` with the config file ``name`` holding ``text``:
+    (its arguments, the model folder that must not appear)."""
+    (tmp / name).write_text(text)
+    out = tmp / "model"
+    return ["train", task, str(data), "--config", str(tmp / name), "--out", str(out)], out
+
+
 @command_case("nan.json", "learning_rate")
 def config_learning_rate_nan(inputs, tmp):
-    (tmp / "nan.json").write_text('{"learning_rate": NaN}')
-    out = tmp / "model"
-    return ["train", "keypoints", str(inputs["labels"]), "--config", str(tmp / "nan.json"), "--out", str(out)], out  # fmt: skip
+    return training_with_config(tmp, "nan.json", '{"learning_rate": NaN}', "keypoints", inputs["labels"])  # fmt: skip
 
 
 @command_case("huge.json", "learning_rate")
 def config_learning_rate_overflow(inputs, tmp):
-    (tmp / "huge.json").write_text('{"learning_rate": 1e999}')
-    out = tmp / "model"
-    return ["train", "keypoints", str(inputs["labels"]), "--config", str(tmp / "huge.json"), "--out", str(out)], out  # fmt: skip
+    return training_with_config(tmp, "huge.json", '{"learning_rate": 1e999}', "keypoints", inputs["labels"])  # fmt: skip
 
 
 @command_case("frame_labels.parquet", "[u3]")
@@ -133,16 +137,12 @@ def model_tensor_reshaped(inputs, tmp):
 
 @command_case("crop.json", "crop_size")
 def multibin_crop_negative(inputs, tmp):
-    (tmp / "crop.json").write_text('{"crop_size": -5}')
-    out = tmp / "model"
-    return ["train", "multibin", str(inputs["room"]), "--config", str(tmp / "crop.json"), "--out", str(out)], out  # fmt: skip
+    return training_with_config(tmp, "crop.json", '{"crop_size": -5}', "multibin", inputs["room"])
 
 
 @command_case("dims.json", "one mean (h, w, l) per class")
 def multibin_mean_dims_a_class_short(inputs, tmp):
-    (tmp / "dims.json").write_text('{"mean_dims": [[1.0, 1.0, 1.0]]}')
-    out = tmp / "model"
-    return ["train", "multibin", str(inputs["room"]), "--config", str(tmp / "dims.json"), "--out", str(out)], out  # fmt: skip
+    return training_with_config(tmp, "dims.json", '{"mean_dims": [[1.0, 1.0, 1.0]]}', "multibin", inputs["room"])  # fmt: skip
 
 
 @command_case("given twice")

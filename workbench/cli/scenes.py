@@ -113,8 +113,7 @@ def cmd_recipe(args: argparse.Namespace) -> int:
 
 
 def cmd_scenes(args: argparse.Namespace) -> int:
-    for folder in args.folders:
-        data_recipes.scene_of_folder(folder)  # every name checked before the first render
+    for folder in args.folders:  # render_scenes checks every name before its first render
         if not (folder / "scene.json").is_file():
             check_output_dir(folder, "scene")
     start = time.perf_counter()
