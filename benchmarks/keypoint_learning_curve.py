@@ -17,6 +17,8 @@ from workbench.dataio.models import read_model_manifest
 
 
 def _name(manifest: dict, folder: Path) -> str:
+    if "crops" in manifest["config"]:  # a crop stage (train keypoint-crops)
+        return f"{folder.name} (crop stage)"
     head = manifest["config"].get("keypoints", {}).get("head", "singleshot")
     return f"{folder.name} ({head})"
 

@@ -3,10 +3,12 @@ trained on, with every metric of the thesis (chapter 5).
 
     python benchmarks/localisation_table.py --model models/indoor_keypoints \\
         --model models_out/kp_singleshot \\
-        --room data/scenes/indoor_rooms_s3 data/labels/indoor_rooms_default_s3
+        --room data/scenes/indoor_rooms_s3 data/labels/indoor_rooms_default_s3 \\
+        --crops models/indoor_keypoint_crops
 
-Per model (its head, training frames and time from its manifest), room and association
-gate (``model``: twice the model's measured validation error, the default; or pixels): frames
+Per model, alone and followed by each ``--crops`` stage (its head, training frames and
+time from its manifest), room and association gate (``model``: twice the last stage's
+measured validation error, the default; or pixels): frames
 localised (and why not), the median camera rotation (deg) and translation (cm) errors
 against the stored poses, the 5-px accuracy of the mesh vertices and of the 9 points, the
 ADD accuracy (ADD-S for symmetric objects, under 10 % of the diameter; objects not found
@@ -26,6 +28,7 @@ from pathlib import Path
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
+from workbench.pipelines.keypoint_crops import load_crop_model
 from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
 from workbench.pipelines.localisation import KeypointPredictor, LocalisationConfig, localize_scene
 from workbench.pose.localize import LocalizeConfig
@@ -41,23 +44,31 @@ def _object_cells(s: dict) -> str:
     )
 
 
-def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates) -> None:
+def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path]) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | room | localised | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
           "ADD 10 % | mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
     print("|" + " --- |" * 14)
     per_class = []
-    for model_dir in models:
+    stages = [(m, None) for m in models] + [(m, c) for m in models for c in crops]
+    for model_dir, crops_dir in stages:
         model, config = load_keypoint_model(model_dir, threads=threads)
         manifest = read_model_manifest(model_dir)
         minutes = manifest.get("training_seconds", float("nan")) / 60
         name = (f"{model_dir.name} ({config.keypoints.head}, {manifest['epochs_done']} epochs, "
                 f"{manifest['n_train_images']} frames, {minutes:.0f} min)")  # fmt: skip
-        measured = measured_point_error(model_dir)
+        crop_model = None
+        if crops_dir is not None:
+            crop_model = load_crop_model(crops_dir, threads=threads)[0]
+            crop_manifest = read_model_manifest(crops_dir)
+            name += (f" + crops {crops_dir.name} ({crop_manifest['epochs_done']} epochs, "
+                     f"{crop_manifest['n_train_objects']} objects, "
+                     f"{crop_manifest.get('training_seconds', float('nan')) / 60:.0f} min)")  # fmt: skip
+        measured = measured_point_error(crops_dir or model_dir)
         for (scene_dir, labels_dir), gate in itertools.product(rooms, gates):
             scene = read_scene(scene_dir)
-            predictor = KeypointPredictor(model, config, gate_px=measured)
+            predictor = KeypointPredictor(model, config, gate_px=measured, crops=crop_model)
             result = localize_scene(
                 scene, read_label_dataset(labels_dir), predictor,
                 LocalisationConfig(LocalizeConfig(None if gate == "model" else float(gate))),
@@ -72,8 +83,9 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 flush=True,
             )
             if gate == gates[0]:
+                label = model_dir.name + (f" + {crops_dir.name}" if crops_dir else "")
                 for c, cs in s["per_class"].items():
-                    per_class.append(f"| {model_dir.name} | {scene.name} | {c} | "
+                    per_class.append(f"| {label} | {scene.name} | {c} | "
                                      f"{cs['n_objects']} | {_object_cells(cs)} |")  # fmt: skip
     print("\n| model | room | class | objects | acc 5 px (mesh) | acc 5 px (9 points) | ADD 10 % | "
           "mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
@@ -89,6 +101,8 @@ if __name__ == "__main__":
                         metavar=("SCENE", "LABELS"))  # fmt: skip
     parser.add_argument("--gate-px", nargs="+", default=["model"],
                         help="'model' (the model's measured error) or pixels")  # fmt: skip
+    parser.add_argument("--crops", type=Path, action="append", default=[],
+                        help="a crop stage (train keypoint-crops): every model is also run with it")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    main(args.model, [tuple(r) for r in args.room], args.threads, args.gate_px)
+    main(args.model, [tuple(r) for r in args.room], args.threads, args.gate_px, args.crops)

@@ -3,7 +3,7 @@ prediction (an oracle) every unambiguous frame gets its stored pose back and eve
 is accurate; the commands train a keypoint model, localise with it, record, and refuse
 what they must.
 
-Cost: about 2 s on one test worker."""
+Cost: about 6 s on one test worker."""
 
 import json
 
@@ -230,3 +230,42 @@ def test_a_manifest_without_a_head_holds_the_grid_network(rooms, tmp_path):
     (model / "manifest.json").write_text(json.dumps(manifest))
     network, train_config = load_keypoint_model(model, threads=1)
     assert isinstance(network, KeypointNet) and train_config.keypoints.head == "singleshot"
+
+
+CROPS = {
+    "epochs": 1, "batch_size": 4, "warmup_steps": 2, "threads": 1,
+    "crops": {"crop_size": 32, "head_channels": 8, "backbone": {"widths": [8, 16, 16, 16],
+              "stem_channels": 8, "pyramid_channels": 8}},
+}  # fmt: skip
+
+
+def test_the_crop_stage_trains_and_refines_the_localisation(rooms, tmp_path, capsys):
+    _, scenes, labels = rooms
+    for name, config in (("kp", QUICK), ("crops", CROPS)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(config))
+    kind = {"kp": "keypoints", "crops": "keypoint-crops"}
+    for name in ("kp", "crops"):
+        assert main(["train", kind[name], str(labels[0]), "--val", str(labels[1]), "--out",
+                     str(tmp_path / name), "--config", str(tmp_path / f"{name}.json"),
+                     "--quiet"]) == 0  # fmt: skip
+    manifest = json.loads((tmp_path / "crops" / "manifest.json").read_text())
+    dataset = read_label_dataset(labels[0])
+    assert manifest["task"] == "keypoint-crops"
+    assert manifest["n_train_objects"] == int(dataset.frame_labels["kept"].sum())
+    assert {"mean_px", "p90_px", "start_mean_px"} <= set(manifest["history"][-1]["validation"])
+    # The gate comes from the last stage: state the crop stage's error to see it used.
+    manifest["history"][-1]["validation"]["p90_px"] = 9.5
+    (tmp_path / "crops" / "manifest.json").write_text(json.dumps(manifest))
+    args = ["localisation", str(scenes[1]), "--labels", str(labels[1]), "--model",
+            str(tmp_path / "kp"), "--crops", str(tmp_path / "crops"), "--out",
+            str(tmp_path / "loc"), "--threads", "1", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
+    assert summary["gate_px"] == 19.0 and summary["crops"] == str(tmp_path / "crops")
+    # A crop stage of other classes is named, in one line.
+    manifest["classes"] = ["other"] * len(manifest["classes"])
+    (tmp_path / "crops" / "manifest.json").write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "crop stage's classes" in err and "manifest.json" in err

@@ -68,7 +68,9 @@ def test_bad_optimisation_fields_are_named_for_every_kind(kind, field, value, wo
 
 
 def test_an_unknown_kind_and_a_config_of_another_kind_are_refused(scenes, tmp_path):
-    with pytest.raises(ValueError, match="known: detector, keypoints, refine3d, multibin"):
+    with pytest.raises(
+        ValueError, match="known: detector, keypoints, keypoint-crops, refine3d, multibin"
+    ):
         train.main("segmenter", None, scenes[:1], [], tmp_path / "m")
     with pytest.raises(TypeError, match="a refine3d run takes a Refine3DConfig"):
         train.main("refine3d", train.TASKS["multibin"].config_type(), scenes[:1], [], tmp_path / "m")  # fmt: skip

@@ -31,11 +31,12 @@ def cmd_localisation(args: argparse.Namespace) -> int:
 
     config = workflow_config(args, localisation.LocalisationConfig, LOCALIZE_FLAGS)
     source = detection_source(args, model=args.model, score=args.min_score)
-    inputs = [args.scene, args.labels, args.model]
+    inputs = [args.scene, args.labels, args.model] + ([args.crops] if args.crops else [])
     _check_record(args.record, inputs + [args.out])
     run = localisation.main(
-        config, args.scene, args.out, source, labels_dir=args.labels, progress=progress_of(args)
-    )
+        config, args.scene, args.out, source, labels_dir=args.labels, crops_dir=args.crops,
+        progress=progress_of(args),
+    )  # fmt: skip
     s = run.summary
     print(f"localised {s['n_localised']} of {s['n_frames']} frames: {localisation.errors_text(s)} -> {args.out}")  # fmt: skip
     print(
@@ -63,12 +64,15 @@ def cmd_localisation(args: argparse.Namespace) -> int:
 
 
 def add_localisation(parser) -> None:
-    """``workbench localisation SCENE --labels DIR --model DIR --out DIR``."""
+    """``workbench localisation SCENE --labels DIR --model DIR [--crops DIR] --out DIR``."""
     parser.add_argument("scene", type=Path, help="scene folder")
     parser.add_argument("--labels", type=Path, required=True, help="the scene's label dataset")
     parser.add_argument(
         "--model", type=Path, required=True, help="keypoint model (train keypoints)"
     )
+    parser.add_argument("--crops", type=Path, default=None,
+                        help="crop stage (train keypoint-crops) that refines each object's points "
+                        "in its crop; its validation error then sets the gate")  # fmt: skip
     parser.add_argument("--out", type=Path, required=True, help="output folder to write")
     parser.add_argument("--min-score", type=UNIT, default=None, help="default: the model's")
 

@@ -1,6 +1,6 @@
-"""``workbench train KIND DATA... --out DIR``: one command for the four models the workbench
-learns (``pipelines.train``): the detector, the keypoint network, the 3D refinement and
-MultiBin. Every kind takes the same options: ``--config FILE`` (the kind's config, which
+"""``workbench train KIND DATA... --out DIR``: one command for the five models the workbench
+learns (``pipelines.train``): the detector, the keypoint network and its crop stage, the 3D
+refinement and MultiBin. Every kind takes the same options: ``--config FILE`` (the kind's config, which
 extends the shared ``Optimisation``), ``--epochs`` / ``--device`` / ``--threads`` on top,
 ``--val``, ``--resume`` and ``--record``."""
 
@@ -31,6 +31,10 @@ KINDS = {
     ),  # fmt: skip
     "keypoints": (
         "the 9-keypoint network (localisation thesis)",
+        "label datasets (workbench labels)",
+    ),  # fmt: skip
+    "keypoint-crops": (
+        "the keypoint network's crop stage: the 9 points again in each object's crop",
         "label datasets (workbench labels)",
     ),  # fmt: skip
     "refine3d": (

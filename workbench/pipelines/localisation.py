@@ -53,6 +53,7 @@ from workbench.evaluate.object_pose import (
 )
 from workbench.evaluate.poses import rotation_angle_deg
 from workbench.models.data import resize_for_network
+from workbench.models.keypoint_crop_train import refine_keypoints
 from workbench.models.keypoint_train import (
     KeypointTrainConfig,
     match_objects,
@@ -60,6 +61,7 @@ from workbench.models.keypoint_train import (
     symmetric_point_error,
 )
 from workbench.pipelines.detection import labelled_scene
+from workbench.pipelines.keypoint_crops import load_crop_model
 from workbench.pipelines.keypoints import (
     POINT_COLUMNS,
     label_points,
@@ -225,22 +227,30 @@ def _object_rows(frame, found, labels, boxes_by_id, symmetry, vertices, diameter
 class KeypointPredictor:
     """The trained network as the localisation's predictor: ``predictor(frames, images)``
     gives, per frame image (H, W, 3) uint8, the decoded objects (class index, score, points
-    (9, 2) frame pixels), resized and batched as in training. ``gate_px``: its measured
-    9-point error (``pipelines.keypoints.measured_point_error``), from which the
-    association's gate comes (``association_gate``)."""
+    (9, 2) frame pixels), resized and batched as in training. ``crops``: a crop stage
+    (``models.keypoint_crops``, trained for the same classes) that regresses each object's
+    points again in its crop of the full-resolution frame (the first stage's points kept
+    as ``first_points``). ``gate_px``: the measured 9-point error of the last stage
+    (``pipelines.keypoints.measured_point_error``), from which the association's gate
+    comes (``association_gate``)."""
 
     def __init__(
         self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
-        gate_px: float | None = None,
+        gate_px: float | None = None, crops=None,
     ):  # fmt: skip
         self.model, self.train_config, self.gate_px = model, train_config, gate_px
         self.class_names = tuple(model.config.classes)
         self.min_score = train_config.min_score if min_score is None else min_score
+        self.crops = crops
+        if crops is not None and tuple(crops.config.classes) != self.class_names:
+            raise ValueError(f"the crop stage's classes {list(crops.config.classes)} differ "
+                             f"from the keypoint model's {list(self.class_names)}")  # fmt: skip
 
     def __call__(self, frames, images) -> list[list[dict]]:
         small = [resize_for_network(im, self.train_config.input_scale) for im in images]
         sizes = [(im.shape[1], im.shape[0]) for im in images]
-        return predict_keypoints(self.model, small, sizes, self.min_score, len(small))
+        found = predict_keypoints(self.model, small, sizes, self.min_score, len(small))
+        return found if self.crops is None else refine_keypoints(self.crops, images, found)
 
 
 def localize_scene(
@@ -439,18 +449,21 @@ def main(
     source: DetectionSource,
     *,
     labels_dir: str | Path,
+    crops_dir: str | Path | None = None,
     progress: Progress | None = None,
 ) -> LocalisationRun:
     """The localisation workflow: read the scene and its label dataset (``labels_dir``,
     which must be of this scene) -> the keypoint model (``source.model``, on its device and
     threads, keeping predictions of ``source.score_threshold``; None: the model's) predicts
-    every valid frame's control points -> association and PnP -> measured against the
+    every valid frame's control points (refined by the crop stage in ``crops_dir`` when
+    given) -> association and PnP -> measured against the
     stored poses -> write ``out_dir`` (``dataio.outputs.write_localisation``; refused before
     any work when it is not the workbench's to replace)."""
     progress = progress_or_quiet(progress)
     if not source.model:
         raise ValueError("localisation needs a keypoint model (train keypoints) as its source")
     inputs = [Path(scene_dir), Path(labels_dir), Path(source.model)]
+    inputs += [Path(crops_dir)] if crops_dir is not None else []
     check_output_dir(out_dir, "localisation", inputs)
     scene = read_scene(scene_dir)
     labelled = labelled_scene(Path(labels_dir))
@@ -458,14 +471,22 @@ def main(
         raise DataFormatError(labels_dir, f"labels scene {labelled.name!r}, not {scene.name!r}")
     labels = read_label_dataset(labels_dir)
     model, train_config = load_keypoint_model(source.model, source.device, source.threads)
-    predictor = KeypointPredictor(
-        model, train_config, source.score_threshold, measured_point_error(source.model)
-    )
+    crops = None
+    if crops_dir is not None:
+        crops = load_crop_model(Path(crops_dir), source.device, source.threads)[0]
+    last_stage = source.model if crops_dir is None else Path(crops_dir)
+    try:
+        predictor = KeypointPredictor(
+            model, train_config, source.score_threshold, measured_point_error(last_stage), crops
+        )
+    except ValueError as err:
+        raise DataFormatError(Path(crops_dir) / "manifest.json", str(err), key="classes") from err
     frames = [f for f in scene.frames if f.valid and f.color_path]
     bar = frames_progress(lambda frame: None, len(frames), "localize", progress.bars)
     with progress.step(f"localising {len(frames)} frames of {scene.name}"):
         result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
-    summary = {**result.summary, "scene": scene.name, "model": str(source.model)}
+    summary = {**result.summary, "scene": scene.name, "model": str(source.model),
+               "crops": str(crops_dir) if crops_dir is not None else None}  # fmt: skip
     write_localisation(out_dir, result_tables(result), summary, inputs)
     return LocalisationRun(scene, labels, result, summary, Path(out_dir))
 

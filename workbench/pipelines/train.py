@@ -1,5 +1,5 @@
 """The one training driver: ``main(kind, config, train_paths, validation_paths, out_dir)``
-trains one of the four models the workbench learns and writes its model folder.
+trains one of the five models the workbench learns and writes its model folder.
 
     config = config_from_dict("refine3d", {"epochs": 30})
     result = main("refine3d", config, [Path("scenes/worksite_rgbd_s1")],
@@ -11,6 +11,7 @@ trains one of the four models the workbench learns and writes its model folder.
 |---|---|---|---|
 | detector | the 2D box detector (CenterNet-style) | label datasets or scene folders | ``detection.DETECTOR`` |
 | keypoints | the 9-keypoint network (localisation) | label datasets | ``keypoints.KEYPOINTS`` |
+| keypoint-crops | its crop stage: the 9 points again in each object's crop | label datasets | ``keypoint_crops.KEYPOINT_CROPS`` |
 | refine3d | the learned 3D box refinement (worksite) | generated RGB-D scenes | ``refine3d.REFINE3D`` |
 | multibin | MultiBin orientation and size (mono3d) | generated level-camera scenes | ``multibin.MULTIBIN`` |
 
@@ -28,13 +29,14 @@ from workbench.config import from_dict
 from workbench.dataio.models import read_model_manifest
 from workbench.models.optimisation import EpochReport, Optimisation
 from workbench.pipelines.detection import DETECTOR
+from workbench.pipelines.keypoint_crops import KEYPOINT_CROPS
 from workbench.pipelines.keypoints import KEYPOINTS
 from workbench.pipelines.multibin import MULTIBIN
 from workbench.pipelines.progress import Progress
 from workbench.pipelines.refine3d import REFINE3D
 from workbench.pipelines.training import TrainingTask, TrainResult, fit
 
-TASKS: dict[str, TrainingTask] = {task.name: task for task in (DETECTOR, KEYPOINTS, REFINE3D, MULTIBIN)}  # fmt: skip
+TASKS: dict[str, TrainingTask] = {task.name: task for task in (DETECTOR, KEYPOINTS, KEYPOINT_CROPS, REFINE3D, MULTIBIN)}  # fmt: skip
 
 
 def task_of(kind: str) -> TrainingTask:

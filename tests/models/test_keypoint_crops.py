@@ -1,0 +1,188 @@
+"""The crop stage of the keypoint localisation: the soft-argmax against its closed form, the
+window's matrix against cv2.resize's mapping and a bright pixel, round trips between frame
+and crop pixels, the symmetric loss against brute force, config errors, and a short seeded
+run that is reproducible and undoes its windows' jitter.
+
+Cost: about 8 s on one test worker."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from tests.models.test_keypoint_train import _squares
+from tests.models.test_keypoints import SMALL
+from workbench.models.augment import AugmentConfig
+from workbench.models.keypoint_crop_train import (
+    CropTrainConfig,
+    crop_validation,
+    object_index,
+    refine_keypoints,
+    train_crop_keypoints,
+)
+from workbench.models.keypoint_crops import (
+    CropConfig,
+    CropKeypointNet,
+    CropWindow,
+    crop_point_loss,
+    crop_window,
+    cut_crop,
+    heatmap_cross_entropy,
+    soft_argmax,
+)
+from workbench.models.keypoints import symmetric_orders
+
+
+def test_soft_argmax_of_a_sharp_peak_is_its_cell_centre():
+    logits = torch.full((1, 2, 8, 10), -1e4)
+    logits[0, 0, 3, 7] = 0.0
+    logits[0, 1, 0, 0] = 0.0
+    points = soft_argmax(logits, stride=4)
+    np.testing.assert_allclose(points[0].numpy(), [[7.5 * 4 - 0.5, 3.5 * 4 - 0.5], [1.5, 1.5]])
+
+
+def test_soft_argmax_of_flat_logits_is_the_map_centre():
+    points = soft_argmax(torch.zeros(2, 9, 8, 8), stride=4)
+    np.testing.assert_allclose(points.numpy(), np.full((2, 9, 2), 15.5), atol=1e-5)
+
+
+def test_network_shapes():
+    config = CropConfig(classes=("a", "b"), crop_size=64, backbone=SMALL, head_channels=8)
+    out = CropKeypointNet(config)(torch.rand(3, 3, 64, 64), torch.tensor([0, 1, 1]))
+    assert out.shape == (3, 9, 2)
+    assert ((out > -0.5) & (out < 63.5)).all()
+
+
+def test_window_matrix_is_cv2_resize_mapping():
+    """A bright pixel of the frame lands where the window's matrix puts it, for windows
+    larger (area-resized) and smaller (bilinear) than the crop."""
+    frame = np.zeros((200, 300, 3), np.uint8)
+    frame[118:123, 148:153] = 255  # a 5 x 5 blob centred on (150, 120)
+    for side in (40, 100, 160):
+        window = CropWindow(x0=150 - side // 2 + 3, y0=120 - side // 2 - 2, side=side, size=64)
+        crop = cut_crop(frame, window).astype(np.float64)[..., 0]
+        rows, cols = np.mgrid[0:64, 0:64]
+        centroid = np.array([(crop * cols).sum(), (crop * rows).sum()]) / crop.sum()
+        np.testing.assert_allclose(centroid, window.to_crop(np.array([150.0, 120.0])), atol=0.05)
+        # cv2.resize of the same slice is the crop (inside the frame).
+        reference = cv2.resize(
+            frame[window.y0 : window.y0 + side, window.x0 : window.x0 + side], (64, 64),
+            interpolation=cv2.INTER_AREA if side > 64 else cv2.INTER_LINEAR,
+        )  # fmt: skip
+        np.testing.assert_array_equal(cut_crop(frame, window), reference)
+
+
+def test_window_outside_the_frame_is_zero_there():
+    frame = np.full((50, 50, 3), 200, np.uint8)
+    crop = cut_crop(frame, CropWindow(x0=-25, y0=-25, side=50, size=32))
+    assert crop[:14, :14].max() == 0 and crop[18:, 18:].min() == 200
+
+
+def test_frame_and_crop_points_round_trip(rng):
+    window = CropWindow(x0=-13, y0=40, side=217, size=128)
+    points = rng.uniform(-50, 400, (9, 2))
+    np.testing.assert_allclose(window.to_frame(window.to_crop(points)), points)
+    # The window's outer pixel edges are the crop's.
+    np.testing.assert_allclose(window.to_crop(np.array([-13.5, 39.5])), [-0.5, -0.5])
+    np.testing.assert_allclose(window.to_crop(np.array([203.5, 256.5])), [127.5, 127.5])
+
+
+def test_crop_window_is_centred_on_the_points_extent():
+    config = CropConfig(crop_size=64, context=1.5)
+    points = np.array([[100.0, 50.0], [200.0, 50.0], [200.0, 110.0]] * 3)
+    window = crop_window(points, config)
+    assert window.side == 150
+    np.testing.assert_allclose(window.to_frame(np.array([31.5, 31.5])), [150.0, 80.0], atol=0.5)
+    shifted = crop_window(points, config, shift=(0.1, 0.0), scale=2.0)
+    assert shifted.side == 300
+    np.testing.assert_allclose(shifted.to_frame(np.array([31.5, 31.5])), [160.0, 80.0], atol=0.5)
+    with pytest.raises(ValueError, match=r"\(9, 2\)"):
+        crop_window(np.zeros((8, 2)), config)
+    with pytest.raises(ValueError, match="finite"):
+        crop_window(np.full((9, 2), np.nan), config)
+
+
+def _peaks(cells: np.ndarray, rows: int = 16, cols: int = 16) -> torch.Tensor:
+    """(B, 9, 2) integer (column, row) cells -> (B, 9, rows, cols) logits peaked there."""
+    logits = torch.full((*cells.shape[:2], rows, cols), -1e4, dtype=torch.float64)
+    for b in range(cells.shape[0]):
+        for k in range(cells.shape[1]):
+            logits[b, k, cells[b, k, 1], cells[b, k, 0]] = 0.0
+    return logits
+
+
+def test_symmetric_loss_is_the_brute_force_minimum(rng):
+    config = CropConfig()
+    cells = rng.integers(0, 16, (3, 9, 2))
+    predicted = (cells + 0.5) * 4 - 0.5  # the peaks' soft-argmax
+    target = torch.from_numpy(rng.uniform(0, 64, (3, 9, 2)))
+    symmetry = ["none", "2-fold", "4-fold"]
+    expected = np.mean([
+        min(float(np.abs(predicted[i] - target[i][o].numpy()).sum(-1).mean()) for o in symmetric_orders(s))
+        for i, s in enumerate(symmetry)
+    ])  # fmt: skip
+    loss = crop_point_loss(_peaks(cells), target, symmetry, config)
+    assert float(loss["points"]) == pytest.approx(expected)
+    assert float(loss["total"]) == pytest.approx(expected + float(loss["heatmap"]))
+    # An equivalent corner order costs nothing; without the symmetry it does.
+    turned = torch.from_numpy(predicted[2][symmetric_orders("4-fold")[1]][None])
+    assert float(crop_point_loss(_peaks(cells[2:]), turned, ["4-fold"], config)["points"]) == 0.0
+    plain = CropConfig(symmetry_aware=False)
+    assert float(crop_point_loss(_peaks(cells[2:]), turned, ["4-fold"], plain)["points"]) > 1.0
+
+
+def test_heatmap_cross_entropy_known_values():
+    # A flat map against any target: log of the cell count.
+    flat = heatmap_cross_entropy(torch.zeros(2, 9, 8, 8), torch.full((2, 9, 2), 13.0), 1.5)
+    assert float(flat) == pytest.approx(np.log(64))
+    # A map equal to the target's Gaussian has the Gaussian's entropy, the minimum.
+    target = torch.tensor([[[13.5, 21.5]]])
+    cells = (target + 0.5) / 4 - 0.5
+    ys, xs = torch.meshgrid(torch.arange(8.0), torch.arange(8.0), indexing="ij")
+    g = torch.exp(-((xs - cells[0, 0, 0]) ** 2 + (ys - cells[0, 0, 1]) ** 2) / (2 * 1.5**2))
+    g = g / g.sum()
+    best = heatmap_cross_entropy(torch.log(g)[None, None], target, 1.5)
+    assert float(best) == pytest.approx(float(-(g * torch.log(g)).sum()), rel=1e-6)
+    worse = heatmap_cross_entropy(torch.log(g).roll(2, 1)[None, None], target, 1.5)
+    assert float(worse) > float(best)
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="multiple of 32"):
+        CropConfig(crop_size=100)
+    with pytest.raises(ValueError, match="context"):
+        CropConfig(context=0.5)
+    with pytest.raises(ValueError, match="jitter"):
+        CropConfig(jitter_shift=0.6)
+    with pytest.raises(ValueError, match="iterations"):
+        CropConfig(iterations=0)
+    with pytest.raises(ValueError, match="flip"):
+        CropTrainConfig(augment=AugmentConfig(flip=0.5))
+
+
+TINY = CropTrainConfig(
+    crops=CropConfig(crop_size=64, backbone=SMALL, head_channels=16, jitter_shift=0.3),
+    augment=AugmentConfig(enabled=False, flip=0.0), epochs=24, batch_size=8,
+    learning_rate=5e-3, warmup_steps=5, threads=1,
+)  # fmt: skip
+
+
+def test_a_short_run_is_reproducible_and_undoes_the_jitter():
+    train, validation = _squares(32), _squares(8, seed=1)
+    reports = []
+    first = train_crop_keypoints(TINY, train, validation, on_epoch=lambda r, m, o: reports.append(r), progress=False)  # fmt: skip
+    second = train_crop_keypoints(TINY, train, progress=False)
+    for (name, a), b in zip(first.state_dict().items(), second.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b, msg=name)
+    assert len(object_index(train)) == 32
+    last = reports[-1].validation
+    assert last == crop_validation(first, validation, TINY)  # validation windows are fixed
+    assert last["n_objects"] == 8
+    assert last["mean_px"] < reports[0].validation["mean_px"]
+    assert last["mean_px"] < last["start_mean_px"]
+    # On a first stage's predictions: points replaced, the first stage's kept.
+    predictions = [[{"class": 0, "score": 0.8, "points": validation.points[0][0] + 2.0}], []]
+    refined = refine_keypoints(first, validation.images[:2], predictions)
+    assert len(refined[0]) == 1 and refined[1] == []
+    np.testing.assert_array_equal(refined[0][0]["first_points"], predictions[0][0]["points"])
+    assert refined[0][0]["score"] == 0.8 and refined[0][0]["points"].shape == (9, 2)

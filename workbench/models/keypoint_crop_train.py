@@ -1,0 +1,229 @@
+"""Training and inference of the crop stage of the 9-keypoint localisation
+(``models.keypoint_crops``) on in-memory samples: full-resolution frames with the 9 control
+points of every labelled object (``KeypointSamples`` at input scale 1).
+
+``train_crop_keypoints`` is the shared loop (``models.optimisation``). One sample is one
+labelled object: each epoch cuts its window from the labels' points with a random shift and
+scale and the photometric jitter of the first stage (``models.augment.photometric``).
+Validation cuts every validation object's window with a fixed draw of the same jitter
+(seeded, so every epoch sees the same windows), refines it ``iterations`` times and
+reports the 9-point error in frame pixels as the first stage's validation does
+(``acc5_points``, ``mean_px``, ``p90_px``), with ``start_mean_px``: the error of the
+jittered windows' own points, the labels moved with the window, which the network must
+undo. ``refine_keypoints`` runs on a first stage's predictions.
+
+Shapes: points (N, 9, 2) frame pixels, pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from workbench.models.augment import AugmentConfig, photometric
+from workbench.models.keypoint_crops import (
+    CropConfig,
+    CropKeypointNet,
+    crop_batch,
+    crop_point_loss,
+    crop_window,
+    cut_crop,
+)
+from workbench.models.keypoint_train import KeypointSamples, symmetric_point_error
+from workbench.models.optimisation import (
+    EpochReport,
+    Optimisation,
+    configure_torch,
+    load_optimizer_tensors,
+    make_optimizer,
+    run_epochs,
+)
+
+
+@dataclass(frozen=True)
+class CropTrainConfig(Optimisation):
+    """Everything a crop-stage training run depends on (saved in the model's manifest): the
+    network and its windows, the photometric jitter (``augment``: only its brightness,
+    contrast, saturation and hue are used) and the shared optimisation (60 epochs, batch
+    32: a sample is one object's 128-pixel crop, an eighth of a frame's cost)."""
+
+    epochs: int = 60
+    batch_size: int = 32
+    crops: CropConfig = field(default_factory=CropConfig)
+    augment: AugmentConfig = field(default_factory=lambda: AugmentConfig(flip=0.0))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.augment.flip != 0:
+            raise ValueError("augment.flip must be 0 for keypoints (a flip mirrors the corners)")
+
+
+def object_index(samples: KeypointSamples) -> list[tuple[int, int]]:
+    """(frame, object) of every labelled object of the samples, in order."""
+    return [(i, k) for i, points in enumerate(samples.points) for k in range(len(points))]
+
+
+def build_crop_model(config: CropTrainConfig, class_names, state: dict | None = None) -> CropKeypointNet:  # fmt: skip
+    """The crop network for ``class_names``, weights seeded from ``config.seed`` (or
+    ``state``)."""
+    torch.manual_seed(config.seed)
+    model = CropKeypointNet(replace(config.crops, classes=tuple(class_names)))
+    if state is not None:
+        model.load_state_dict(state)
+    return model
+
+
+def jittered_windows(samples: KeypointSamples, objects, crops: CropConfig, generator: torch.Generator):  # fmt: skip
+    """One window per (frame, object): around the object's labelled points, shifted by up
+    to ``jitter_shift`` of its extent and scaled log-uniformly by 1 +- ``jitter_scale``."""
+    u = torch.rand(len(objects), 3, generator=generator, dtype=torch.float64).numpy()
+    shift = (u[:, :2] * 2 - 1) * crops.jitter_shift
+    lo, hi = np.log(1 - crops.jitter_scale), np.log(1 + crops.jitter_scale)
+    scale = np.exp(lo + (hi - lo) * u[:, 2])
+    return [
+        crop_window(samples.points[i][k], crops, shift[j], scale[j])
+        for j, (i, k) in enumerate(objects)
+    ]
+
+
+def _cut(samples: KeypointSamples, objects, windows) -> torch.Tensor:
+    return crop_batch([cut_crop(samples.images[i], w) for (i, _), w in zip(objects, windows, strict=True)])  # fmt: skip
+
+
+def train_crop_keypoints(
+    config: CropTrainConfig,
+    train: KeypointSamples,
+    validation: KeypointSamples | None = None,
+    resume: dict | None = None,
+    on_epoch: Callable[[EpochReport, torch.nn.Module, torch.optim.Optimizer], None] | None = None,
+    progress: bool = True,
+) -> CropKeypointNet:
+    """Train the crop network on every labelled object of ``train`` (full-resolution
+    samples); validate on ``validation`` after every ``validate_every`` epochs. ``resume``:
+    {"model", "optimizer", "epoch"} to go on from. Returns the model in eval mode."""
+    objects = object_index(train)
+    if not objects:
+        raise ValueError("no labelled object to train on")
+    device = configure_torch(config.threads, config.device)
+    model = build_crop_model(config, train.class_names, resume["model"] if resume else None)
+    model = model.to(device)
+    optimizer = make_optimizer(model, config)
+    if resume and resume.get("optimizer"):
+        load_optimizer_tensors(optimizer, resume["optimizer"])
+    start = int(resume["epoch"]) if resume else 0
+
+    def batch_loss(idx: list[int], generator: torch.Generator) -> dict:
+        chosen = [objects[j] for j in idx]
+        windows = jittered_windows(train, chosen, config.crops, generator)
+        crops = _cut(train, chosen, windows)
+        if config.augment.enabled:
+            crops = photometric(crops, config.augment, generator)
+        target = torch.from_numpy(np.stack([
+            w.to_crop(train.points[i][k]) for (i, k), w in zip(chosen, windows, strict=True)
+        ])).float()  # fmt: skip
+        classes = torch.as_tensor([int(train.classes[i][k]) for i, k in chosen])
+        logits = model.heatmap_logits(crops.to(device), classes)
+        symmetry = [train.symmetry[i][k] for i, k in chosen]
+        return crop_point_loss(logits, target.to(device), symmetry, model.config)
+
+    def validate(report: EpochReport) -> None:
+        report.validation = crop_validation(model, validation, config)
+
+    run_epochs(
+        config, model, optimizer, len(objects), batch_loss, start,
+        validate if validation is not None and object_index(validation) else None,
+        on_epoch, _describe if progress else None,
+    )  # fmt: skip
+    return model.eval()
+
+
+def _describe(report: EpochReport) -> str:
+    v = report.validation
+    val = f"  val err {v['mean_px']:.1f} px (from {v['start_mean_px']:.1f}) acc5 {v['acc5_points']:.3f}" if v else ""  # fmt: skip
+    return f"epoch {report.epoch}: points {report.losses['points']:.2f} px, heatmap {report.losses['heatmap']:.2f} {report.images_per_second:.0f} crops/s{val}"  # fmt: skip
+
+
+@torch.no_grad()
+def refine_points(
+    model: CropKeypointNet,
+    images: list[np.ndarray],
+    points: list[np.ndarray],
+    classes: list[int],
+    iterations: int | None = None,
+    batch_size: int = 64,
+) -> list[np.ndarray]:
+    """Each object's (9, 2) frame points refined in its crop: the window around its points,
+    the network's points back in frame pixels, ``iterations`` times (None: the model's).
+    ``images[j]`` is object j's full-resolution frame (H, W, 3) uint8."""
+    model.eval()
+    device = next(model.parameters()).device
+    config = model.config
+    current = [np.asarray(p, np.float64) for p in points]
+    for _ in range(config.iterations if iterations is None else iterations):
+        refined = []
+        for start in range(0, len(current), batch_size):
+            chunk = range(start, min(start + batch_size, len(current)))
+            windows = [crop_window(current[j], config) for j in chunk]
+            crops = crop_batch([cut_crop(images[j], w) for j, w in zip(chunk, windows, strict=True)])  # fmt: skip
+            cls = torch.as_tensor([int(classes[j]) for j in chunk])
+            out = model(crops.to(device), cls).cpu().double().numpy()
+            refined += [w.to_frame(p) for w, p in zip(windows, out, strict=True)]
+        current = refined
+    return current
+
+
+def refine_keypoints(
+    model: CropKeypointNet, images: list[np.ndarray], predictions: list[list[dict]],
+    iterations: int | None = None,
+) -> list[list[dict]]:  # fmt: skip
+    """A first stage's predictions per frame (dicts of class, score, points (9, 2) frame
+    pixels) with their points refined in their crops; the first stage's points are kept
+    as ``first_points``. ``images``: the full-resolution frames."""
+    flat = [(i, d) for i, found in enumerate(predictions) for d in found]
+    refined = refine_points(
+        model, [images[i] for i, _ in flat], [d["points"] for _, d in flat],
+        [d["class"] for _, d in flat], iterations,
+    )  # fmt: skip
+    out: list[list[dict]] = [[] for _ in predictions]
+    for (i, d), points in zip(flat, refined, strict=True):
+        out[i].append({**d, "points": points, "first_points": d["points"]})
+    return out
+
+
+def crop_validation(
+    model: CropKeypointNet, samples: KeypointSamples, config: CropTrainConfig
+) -> dict[str, float]:
+    """The crop stage on every validation object from a fixed jittered window (seeded by
+    ``config.seed``): acc5_points, mean_px and p90_px of the refined 9 points (frame
+    pixels, closest equivalent corner order), start_mean_px of the window's own points,
+    found (1: every object is refined) and n_objects."""
+    objects = object_index(samples)
+    generator = torch.Generator().manual_seed(config.seed + 7919)
+    windows = jittered_windows(samples, objects, config.crops, generator)
+    # The jittered window's own points: the labels moved as the window moved, so the
+    # start's error is what a first stage that misplaced the window by as much would make.
+    starts = []
+    for (i, k), w in zip(objects, windows, strict=True):
+        centred = crop_window(samples.points[i][k], config.crops)
+        starts.append(w.to_frame(centred.to_crop(samples.points[i][k])))
+    refined = refine_points(
+        model, [samples.images[i] for i, _ in objects], starts,
+        [int(samples.classes[i][k]) for i, k in objects],
+    )  # fmt: skip
+    errors, start_errors = [], []
+    for (i, k), p, s in zip(objects, refined, starts, strict=True):
+        truth, symmetry = samples.points[i][k], samples.symmetry[i][k]
+        errors.append(symmetric_point_error(p, truth, symmetry))
+        start_errors.append(symmetric_point_error(s, truth, symmetry))
+    errors = np.asarray(errors)
+    return {
+        "acc5_points": float((errors < 5.0).mean()) if len(errors) else float("nan"),
+        "mean_px": float(errors.mean()) if len(errors) else float("nan"),
+        "p90_px": float(np.percentile(errors, 90)) if len(errors) else float("nan"),
+        "start_mean_px": float(np.mean(start_errors)) if len(errors) else float("nan"),
+        "found": 1.0 if len(errors) else float("nan"),
+        "n_objects": float(len(errors)),
+    }
