@@ -18,16 +18,21 @@ from data_recipes.common import scene_mesh
 from workbench.box_table import boxes_from_table
 from workbench.boxes import iou_3d
 from workbench.labels.fitting import FitConfig
+from workbench.labels.floor import FloorConfig
 from workbench.labels.pipeline import LabelConfig, extract_objects, fit_objects
 from workbench.pipelines.labels import label_scene_folder
 from workbench.structs import Scene
 
+# (fit, floor): the boxes as fitted (floor None), or with the floor-standing classes'
+# boxes extended down to the reconstruction's floor (the label stage's default).
 METHODS = {
-    "PCA": FitConfig(method="pca"),
-    "sweep 5 deg": FitConfig(method="sweep", sweep_step_deg=5),
-    "exact calipers": FitConfig(method="min_area"),
-    "robust calipers (2 %)": FitConfig(method="min_area", robust_fraction=0.02),
-    "robust sweep (2 %)": FitConfig(method="sweep", robust_fraction=0.02),
+    "PCA": (FitConfig(method="pca"), None),
+    "sweep 5 deg": (FitConfig(method="sweep", sweep_step_deg=5), None),
+    "exact calipers": (FitConfig(method="min_area"), None),
+    "robust calipers (2 %)": (FitConfig(method="min_area", robust_fraction=0.02), None),
+    "robust sweep (2 %)": (FitConfig(method="sweep", robust_fraction=0.02), None),
+    "sweep 5 deg + floor": (FitConfig(method="sweep", sweep_step_deg=5), FloorConfig()),
+    "exact calipers + floor (default)": (FitConfig(method="min_area"), FloorConfig()),
 }
 
 
@@ -47,12 +52,12 @@ def degradation_settings(base):
     return settings
 
 
-def ious_for(config, fit: FitConfig) -> tuple[list[float], list[float]]:
+def ious_for(config, fit: FitConfig, floor: FloorConfig | None) -> tuple[list[float], list[float]]:
     clean, degraded, truth = indoor_rooms.build_scene(config)
     mesh = scene_mesh(degraded)
     scene = Scene("t", mesh, (), indoor_rooms.CLASSES, "+z")
     objects = extract_objects(scene)
-    fit_objects(objects, scene, LabelConfig(fit=fit, size_ratio_range=(0.01, 100)))
+    fit_objects(objects, scene, LabelConfig(fit=fit, floor=floor, size_ratio_range=(0.01, 100)))
     ours = {o.object_id: o for o in objects}
     out, footprints = [], []
     for object_id, box in zip(truth["object_id"], boxes_from_table(truth), strict=True):
@@ -71,10 +76,10 @@ def main(seeds: int) -> None:
     for label, degradations in settings.items():
         cells = []
         per_method_area = {}
-        for name, fit in METHODS.items():
+        for name, (fit, floor) in METHODS.items():
             values, areas = [], []
             for seed in range(seeds):
-                v, a = ious_for(replace(base, seed=seed, degradations=degradations), fit)
+                v, a = ious_for(replace(base, seed=seed, degradations=degradations), fit, floor)
                 values += v
                 areas += a
             per_method_area[name] = np.array(areas)

@@ -1,5 +1,5 @@
 """The label pipeline's reasons, each with its value, occlusion measured both ways, and labels
-against the generator's truth on clean and degraded scenes.
+against the generator's truth on clean and degraded scenes, with and without the floor.
 
 Cost: about 2 s on one test worker."""
 
@@ -121,18 +121,21 @@ def test_depth_estimate_matches_true_visible_fraction_on_clean_scene(tmp_path):
 
 
 def test_against_generator_truth_clean_and_degraded():
-    """Calipers on the default room (seed 0), without and with the degradations."""
+    """The default fit (calipers, floor-standing boxes extended to the floor) on the default
+    room (seed 0), without and with the degradations, and without the floor extension."""
     base = indoor_rooms.PRESETS["default"]
     ious = {}
-    for label, degradations in (
-        ("clean", base.degradations.off()),
-        ("degraded", base.degradations),
+    for label, degradations, config in (
+        ("clean", base.degradations.off(), LabelConfig()),
+        ("degraded", base.degradations, LabelConfig()),
+        ("degraded, no floor", base.degradations, LabelConfig(floor=None)),
+        ("thin legs", base.degradations.only("thin_legs"), LabelConfig()),
     ):
-        config = replace(base, degradations=degradations, n_frames=1, progress=False)
-        clean, degraded, truth = indoor_rooms.build_scene(config)
+        room = replace(base, degradations=degradations, n_frames=1, progress=False)
+        clean, degraded, truth = indoor_rooms.build_scene(room)
         mesh = scene_mesh(degraded)
         scene = Scene("truth-check", mesh, (), indoor_rooms.CLASSES, "+z")
-        result = label_scene(scene, LabelConfig(fit=replace(LabelConfig().fit, method="min_area")))
+        result = label_scene(scene, config)
         ours = dict(zip(result.objects["object_id"], boxes_from_table(result.objects), strict=True))
         ious[label] = [
             iou_3d(ours[o], b)
@@ -140,9 +143,12 @@ def test_against_generator_truth_clean_and_degraded():
         ]
     # Clean: the reconstruction is the generator's mesh, so calipers give the true box.
     assert min(ious["clean"]) > 0.999
-    # All degradations on (README table: calipers median 0.68-0.77 over seeds 0-4, 0.733 for
-    # seed 0; the loss is mostly the legs' missing lower half, which shortens every box).
-    assert 0.65 < np.median(ious["degraded"]) < 0.8
+    # All degradations on, boxes as fitted (README table: calipers median 0.68-0.77 over
+    # seeds 0-4; the loss is mostly the legs' missing lower half, which shortens every box).
+    assert 0.65 < np.median(ious["degraded, no floor"]) < 0.8
+    # Down to the floor, the legs' loss is undone entirely, and most of the rest with it.
+    assert min(ious["thin legs"]) > 0.99
+    assert np.median(ious["degraded"]) > np.median(ious["degraded, no floor"]) + 0.08
 
 
 def test_calipers_survive_missing_bottoms_and_uneven_density_pca_does_not():

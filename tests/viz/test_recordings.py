@@ -59,6 +59,8 @@ def labelled(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rec")
     scene_dir = data_recipes.run("indoor_rooms", tmp / "scene", preset="tiny", progress=False)
     record = tmp / "labels.rrd"
+    # The thesis' yaw sweep (not the default calipers), whose table gets its own timeline.
+    (tmp / "sweep.json").write_text('{"fit": {"method": "sweep"}}')
     assert (
         cli(
             [
@@ -66,6 +68,8 @@ def labelled(tmp_path_factory):
                 str(scene_dir),
                 "--out",
                 str(tmp / "labels"),
+                "--config",
+                str(tmp / "sweep.json"),
                 "--quiet",
                 "--record",
                 str(record),

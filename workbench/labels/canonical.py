@@ -33,20 +33,22 @@ from workbench.boxes import Box3D
 @dataclass(frozen=True)
 class ClassSpec:
     """How a class is boxed and filtered: its template size (metres, for the size-ratio filter),
-    how its front is found and its symmetry."""
+    how its front is found, its symmetry, and whether it stands on the floor (its box is then
+    extended down to the floor, ``labels.floor``)."""
 
     name: str
     front_cue: str | None = None  # "tall_side" or None
     symmetry: str = "1"  # "1", "2", "4", "continuous" or "auto"
     template_size: tuple[float, float, float] | None = None  # for the size-ratio filter
+    on_floor: bool = False
 
 
 DEFAULT_CLASS_SPECS = (
-    ClassSpec("chair", "tall_side", "1", (0.5, 0.5, 0.9)),
-    ClassSpec("couch", "tall_side", "1", (1.95, 0.9, 0.82)),
-    ClassSpec("bed", "tall_side", "1", (2.05, 1.6, 0.95)),
-    ClassSpec("cabinet", None, "2", (0.8, 0.48, 1.4)),
-    ClassSpec("table", None, "auto", (1.4, 0.8, 0.74)),
+    ClassSpec("chair", "tall_side", "1", (0.5, 0.5, 0.9), on_floor=True),
+    ClassSpec("couch", "tall_side", "1", (1.95, 0.9, 0.82), on_floor=True),
+    ClassSpec("bed", "tall_side", "1", (2.05, 1.6, 0.95), on_floor=True),
+    ClassSpec("cabinet", None, "2", (0.8, 0.48, 1.4), on_floor=True),
+    ClassSpec("table", None, "auto", (1.4, 0.8, 0.74), on_floor=True),
 )
 
 

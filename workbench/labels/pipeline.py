@@ -23,7 +23,7 @@ measured for candidates that pass the geometric checks (NaN otherwise).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -34,6 +34,7 @@ from workbench.camera import in_image, project
 from workbench.image_boxes import mask_boxes
 from workbench.labels.canonical import DEFAULT_CLASS_SPECS, ClassSpec, canonicalize, spec_for
 from workbench.labels.fitting import Fit, FitConfig, fit_upright
+from workbench.labels.floor import FloorConfig, extend_to_floor, fit_floor
 from workbench.labels.visibility import (
     SilhouetteCaster,
     visible_fraction_depth,
@@ -51,10 +52,12 @@ REASONS = (
 
 @dataclass(frozen=True)
 class LabelConfig:
-    """The label stage's settings: box fit, the thesis' filters (size ratio, corners in image,
-    occluded fraction, minimum box size in pixels) and the occlusion test."""
+    """The label stage's settings: box fit, the floor the boxes of floor-standing classes are
+    extended to (``floor``; None: boxes as fitted), the thesis' filters (size ratio, corners
+    in image, occluded fraction, minimum box size in pixels) and the occlusion test."""
 
-    fit: FitConfig = FitConfig()
+    fit: FitConfig = FitConfig(method="min_area")
+    floor: FloorConfig | None = FloorConfig()
     class_specs: tuple[ClassSpec, ...] = DEFAULT_CLASS_SPECS
     min_vertices: int = 20
     size_ratio_range: tuple[float, float] = (0.5, 2.0)
@@ -86,7 +89,9 @@ class LabelConfig:
     def from_dict(cls, data: dict) -> LabelConfig:
         """The config a ``to_dict`` (or a user's JSON) describes; unknown keys are an error."""
         data = dict(data)
-        fit = FitConfig(**data.pop("fit", {}))
+        fit = FitConfig(**{"method": "min_area", **data.pop("fit", {})})
+        floor = data.pop("floor", {})
+        floor = None if floor is None else FloorConfig(**floor)
         specs = tuple(
             ClassSpec(
                 **{
@@ -102,7 +107,7 @@ class LabelConfig:
         unknown = set(data) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"label config: unknown keys {sorted(unknown)}")
-        return cls(fit=fit, class_specs=specs, **data)
+        return cls(fit=fit, floor=floor, class_specs=specs, **data)
 
 
 @dataclass
@@ -116,6 +121,7 @@ class SceneObject:
     faces: np.ndarray  # (F, 3) indices into vertices
     fit: Fit | None = None
     box: Box3D | None = None
+    floor_gap_m: float = 0.0
     symmetry: str = "1"
     reason: str = "kept"
     reason_value: float = math.nan
@@ -191,8 +197,12 @@ def extract_objects(scene: Scene) -> list[SceneObject]:
 
 
 def fit_objects(objects: list[SceneObject], scene: Scene, config: LabelConfig) -> pd.DataFrame:
-    """Fit, canonicalise and size-filter each object in place; returns the sweep table."""
+    """Fit, extend to the floor (floor-standing classes), canonicalise and size-filter each
+    object in place; returns the sweep table."""
     R_up = _up_rotation(scene.up_axis)
+    floor = None
+    if config.floor is not None and scene.mesh is not None and scene.mesh.instance_id is not None:
+        floor = fit_floor(scene.mesh.vertices @ R_up.T, scene.mesh.faces, scene.mesh.instance_id < 0, config.floor)  # fmt: skip
     sweeps = []
     for obj in objects:
         if len(obj.vertices) < config.min_vertices:
@@ -201,6 +211,9 @@ def fit_objects(objects: list[SceneObject], scene: Scene, config: LabelConfig) -
         levelled = obj.vertices @ R_up.T
         fit = fit_upright(levelled, config.fit)
         spec = spec_for(obj.class_name, config.class_specs)
+        if floor is not None and spec.on_floor and fit.box.is_upright():
+            extended, obj.floor_gap_m = extend_to_floor(fit.box, floor, config.floor)
+            fit = replace(fit, box=extended)
         box, symmetry = (
             canonicalize(fit.box, levelled, spec)
             if fit.box.is_upright()
@@ -235,6 +248,7 @@ def objects_table(scene: Scene, objects: list[SceneObject], config: LabelConfig)
         symmetry=[o.symmetry for o in rows],
         n_vertices=[len(o.vertices) for o in rows],
         footprint_area=[o.fit.footprint_area for o in rows],
+        floor_gap_m=[o.floor_gap_m for o in rows],
         kept=[o.kept for o in rows],
         reason=[o.reason for o in rows],
         reason_value=[o.reason_value for o in rows],
