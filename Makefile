@@ -130,7 +130,8 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_$$*) $$(VAL_$$*
 # The default keypoint network (the localisation thesis): the label datasets of forty indoor
 # rooms of the `train` preset (seeds 10-49, 40 frames each: new rooms show new objects, a
 # room's loop shows the same ten), validated on the default room of seed 2; seed 3 stays
-# unseen for the docs' table. About 30 minutes on 2 cores (its scenes and labels: about 8 more).
+# unseen for the docs' table. About 45 minutes on 2 cores (16 frames/s, 110 s an epoch with its
+# validation; its scenes and labels: about 8 more).
 KEYPOINT_TRAIN_SCENES := $(foreach s,$(shell seq 10 49),$(DATA)/scenes/indoor_rooms_train_s$(s))
 KEYPOINT_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_s2 $(DATA)/scenes/indoor_rooms_s3
 keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES))
@@ -139,7 +140,7 @@ keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVA
 
 $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	@mkdir -p recordings
-	@echo "training the keypoint network on 1,600 frames (about 30 minutes on 2 cores)"
+	@echo "training the keypoint network on 1,600 frames (about 45 minutes on 2 cores)"
 	$(VENV)/bin/workbench train keypoints $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 \
 		--record recordings/train_indoor_keypoints.rrd

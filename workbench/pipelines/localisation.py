@@ -474,11 +474,9 @@ def main(
     crops = None
     if crops_dir is not None:
         crops = load_crop_model(Path(crops_dir), source.device, source.threads)[0]
-    last_stage = source.model if crops_dir is None else Path(crops_dir)
+    gate_px = measured_point_error(source.model if crops_dir is None else Path(crops_dir))
     try:
-        predictor = KeypointPredictor(
-            model, train_config, source.score_threshold, measured_point_error(last_stage), crops
-        )
+        predictor = KeypointPredictor(model, train_config, source.score_threshold, gate_px, crops)
     except ValueError as err:
         raise DataFormatError(Path(crops_dir) / "manifest.json", str(err), key="classes") from err
     frames = [f for f in scene.frames if f.valid and f.color_path]
