@@ -201,7 +201,8 @@ def fit_objects(objects: list[SceneObject], scene: Scene, config: LabelConfig) -
     object in place; returns the sweep table."""
     R_up = _up_rotation(scene.up_axis)
     floor = None
-    if config.floor is not None and scene.mesh is not None and scene.mesh.instance_id is not None:
+    standing = any(spec_for(o.class_name, config.class_specs).on_floor for o in objects)
+    if standing and config.floor is not None and scene.mesh is not None and scene.mesh.instance_id is not None:  # fmt: skip
         floor = fit_floor(scene.mesh.vertices @ R_up.T, scene.mesh.faces, scene.mesh.instance_id < 0, config.floor)  # fmt: skip
     sweeps = []
     for obj in objects:

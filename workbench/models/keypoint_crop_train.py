@@ -32,7 +32,11 @@ from workbench.models.keypoint_crops import (
     crop_window,
     cut_crop,
 )
-from workbench.models.keypoint_train import KeypointSamples, symmetric_point_error
+from workbench.models.keypoint_train import (
+    KeypointSamples,
+    point_error_summary,
+    symmetric_point_error,
+)
 from workbench.models.optimisation import (
     EpochReport,
     Optimisation,
@@ -218,12 +222,6 @@ def crop_validation(
         truth, symmetry = samples.points[i][k], samples.symmetry[i][k]
         errors.append(symmetric_point_error(p, truth, symmetry))
         start_errors.append(symmetric_point_error(s, truth, symmetry))
-    errors = np.asarray(errors)
-    return {
-        "acc5_points": float((errors < 5.0).mean()) if len(errors) else float("nan"),
-        "mean_px": float(errors.mean()) if len(errors) else float("nan"),
-        "p90_px": float(np.percentile(errors, 90)) if len(errors) else float("nan"),
-        "start_mean_px": float(np.mean(start_errors)) if len(errors) else float("nan"),
-        "found": 1.0 if len(errors) else float("nan"),
-        "n_objects": float(len(errors)),
-    }
+    summary = point_error_summary(np.asarray(errors), len(errors))
+    summary["start_mean_px"] = float(np.mean(start_errors)) if len(errors) else float("nan")
+    return summary

@@ -296,7 +296,13 @@ def keypoint_accuracy(
         n_objects += len(truth)
         for t, f in match_objects(found, truth, classes, config.match_px):
             errors.append(symmetric_point_error(found[f]["points"], truth[t], symmetry[t]))
-    errors = np.asarray(errors)
+    return point_error_summary(np.asarray(errors), n_objects)
+
+
+def point_error_summary(errors: np.ndarray, n_objects: int) -> dict[str, float]:
+    """The validation's statistics of the (M,) 9-point errors (pixels) of the M found among
+    ``n_objects`` labelled objects: acc5_points (under 5 px, over all labelled), mean_px,
+    p90_px (over the found), found (M / n_objects) and n_objects; NaN where undefined."""
     return {
         "acc5_points": float((errors < 5.0).sum() / n_objects) if n_objects else float("nan"),
         "mean_px": float(errors.mean()) if len(errors) else float("nan"),
