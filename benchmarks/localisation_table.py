@@ -7,8 +7,11 @@ trained on, with every metric of the thesis (chapter 5).
         --crops models/indoor_keypoint_crops
 
 Per model, alone and followed by each ``--crops`` stage (its head, training frames and
-time from its manifest), room and association gate (``model``: twice the last stage's
-measured validation error, the default; or pixels): frames
+time from its manifest), room, association gate (``model``: twice the last stage's
+measured validation error, the default; or pixels), ambiguity margin (``--ambiguity-margin``,
+a fraction of the gate; a large one, 1e9, refuses every frame another association fits as
+well) and final RANSAC threshold (``model``: the last stage's measured mean error; or
+pixels): frames
 localised (and why not), the median camera rotation (deg) and translation (cm) errors
 against the stored poses, the 5-px accuracy of the mesh vertices and of the 9 points, the
 ADD accuracy (ADD-S for symmetric objects, under 10 % of the diameter; objects not found
@@ -44,12 +47,14 @@ def _object_cells(s: dict) -> str:
     )
 
 
-def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path]) -> None:  # fmt: skip
-    print("| model (head, epochs, training frames, minutes) | gate (px) | room | localised | "
+def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path],
+         margins: list[float], ransacs: list[str]) -> None:  # fmt: skip
+    print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
+          "RANSAC threshold (px) | room | localised | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
           "ADD 10 % | mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
-    print("|" + " --- |" * 14)
+    print("|" + " --- |" * 16)
     per_class = []
     stages = [(m, None) for m in models] + [(m, c) for m in models for c in crops]
     for model_dir, crops_dir in stages:
@@ -66,23 +71,28 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                      f"{crop_manifest['n_train_objects']} objects, "
                      f"{crop_manifest.get('training_seconds', float('nan')) / 60:.0f} min)")  # fmt: skip
         measured = measured_point_error(crops_dir or model_dir)
-        for (scene_dir, labels_dir), gate in itertools.product(rooms, gates):
+        mean = measured_point_error(crops_dir or model_dir, "mean_px")
+        cases = itertools.product(rooms, gates, margins, ransacs)
+        for first, ((scene_dir, labels_dir), gate, margin, ransac) in enumerate(cases):
             scene = read_scene(scene_dir)
-            predictor = KeypointPredictor(model, config, gate_px=measured, crops=crop_model)
+            predictor = KeypointPredictor(model, config, gate_px=measured, crops=crop_model,
+                                          ransac_px=mean)  # fmt: skip
+            localize = LocalizeConfig(None if gate == "model" else float(gate), margin,
+                                      None if ransac == "model" else float(ransac))  # fmt: skip
             result = localize_scene(
-                scene, read_label_dataset(labels_dir), predictor,
-                LocalisationConfig(LocalizeConfig(None if gate == "model" else float(gate))),
+                scene, read_label_dataset(labels_dir), predictor, LocalisationConfig(localize),
                 match_px=config.match_px,
             )  # fmt: skip
             s = result.summary
             refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
             print(
-                f"| {name} | {s['gate_px']:.1f} | {scene.name} | {s['n_localised']} / "
+                f"| {name} | {s['gate_px']:.1f} | {margin:g} | {s['ransac_px']:.1f} | "
+                f"{scene.name} | {s['n_localised']} / "
                 f"{s['n_frames']} ({refusals}) | {s['median_rotation_error_deg']:.2f} | "
                 f"{s['median_translation_error_cm']:.1f} | {_object_cells(s)} |",
                 flush=True,
             )
-            if gate == gates[0]:
+            if first % (len(gates) * len(margins) * len(ransacs)) == 0:
                 label = model_dir.name + (f" + {crops_dir.name}" if crops_dir else "")
                 for c, cs in s["per_class"].items():
                     per_class.append(f"| {label} | {scene.name} | {c} | "
@@ -101,8 +111,20 @@ if __name__ == "__main__":
                         metavar=("SCENE", "LABELS"))  # fmt: skip
     parser.add_argument("--gate-px", nargs="+", default=["model"],
                         help="'model' (the model's measured error) or pixels")  # fmt: skip
+    parser.add_argument("--ambiguity-margin", type=float, nargs="+", default=[0.3],
+                        help="fractions of the gate (LocalizeConfig.ambiguity_margin)")  # fmt: skip
+    parser.add_argument("--ransac-px", nargs="+", default=["model"],
+                        help="'model' (the model's measured mean error) or pixels")  # fmt: skip
     parser.add_argument("--crops", type=Path, action="append", default=[],
                         help="a crop stage (train keypoint-crops): every model is also run with it")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    main(args.model, [tuple(r) for r in args.room], args.threads, args.gate_px, args.crops)
+    main(
+        args.model,
+        [tuple(r) for r in args.room],
+        args.threads,
+        args.gate_px,
+        args.crops,
+        args.ambiguity_margin,
+        args.ransac_px,
+    )

@@ -47,9 +47,9 @@ def _(Path, mo):
     scene_path = mo.ui.text(value=str(_room) if _ready else "", label="scene folder", full_width=True)
     labels_path = mo.ui.text(value=str(_room_labels) if _ready else "", label="its label dataset", full_width=True)
     model_path = mo.ui.text(value=str(_found) if _ready else "", label="keypoint model folder", full_width=True)
-    model_gate = mo.ui.checkbox(value=True, label="association gate from the model's measured error (twice its 90th percentile)")
+    model_gate = mo.ui.checkbox(value=True, label="association gate and RANSAC threshold from the model's measured error (twice its 90th percentile; its mean)")
     gate = mo.ui.slider(5, 60, step=5, value=20, label="otherwise this gate (px)", show_value=True)
-    ransac = mo.ui.slider(2, 20, step=1, value=8, label="PnP RANSAC threshold (px)", show_value=True)
+    ransac = mo.ui.slider(2, 60, step=2, value=8, label="otherwise this PnP RANSAC threshold (px)", show_value=True)
     mo.vstack([
         mo.md(f"Leave the paths empty for the generated room and a quickly trained model. {_using}"),
         mo.hstack([scene_path, labels_path, model_path]),
@@ -87,13 +87,14 @@ def _(Path, data_recipes, labels_path, mo, model_path, read_scene, scene_path, t
             train.main("keypoints", quick, [labels_dir], [], model_dir)
         model, train_config = load_keypoint_model(model_dir)
         measured_px = measured_point_error(model_dir)
+        mean_px = measured_point_error(model_dir, "mean_px")
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot read these inputs.** {error}"), kind="danger"))
-    return labels, measured_px, model, scene, train_config
+    return labels, mean_px, measured_px, model, scene, train_config
 
 
 @app.cell
-def _(gate, labels, measured_px, mo, model, model_gate, ransac, scene, train_config):
+def _(gate, labels, mean_px, measured_px, mo, model, model_gate, ransac, scene, train_config):
     from workbench.dataio.summary_json import measured
     from workbench.pipelines.localisation import (
         KeypointPredictor,
@@ -102,15 +103,15 @@ def _(gate, labels, measured_px, mo, model, model_gate, ransac, scene, train_con
         localize_scene,
     )
     from workbench.pose.localize import LocalizeConfig
-    from workbench.pose.pnp import PnPConfig
 
-    config = LocalisationConfig(LocalizeConfig(None if model_gate.value else gate.value, PnPConfig(reprojection_px=ransac.value)))
-    predictor = KeypointPredictor(model, train_config, gate_px=measured_px)
+    from_model = model_gate.value
+    config = LocalisationConfig(LocalizeConfig(gate_px=None if from_model else gate.value, ransac_px=None if from_model else ransac.value))
+    predictor = KeypointPredictor(model, train_config, gate_px=measured_px, ransac_px=mean_px)
     result = localize_scene(scene, labels, predictor, config, match_px=train_config.match_px)
     s = result.summary
     mo.vstack([
         mo.md(f"## Localised {s['n_localised']} of {s['n_frames']} frames: {errors_text(s)}"),
-        mo.md(f"Association gate {s['gate_px']:.1f} px ({s['gate_from']}). "
+        mo.md(f"Association gate {s['gate_px']:.1f} px ({s['gate_from']}), RANSAC threshold {s['ransac_px']:.1f} px. "
               f"5-px accuracy {measured(s['acc5_mesh'], '.3f')} (mesh vertices), "
               f"{measured(s['acc5_points'], '.3f')} (9 points); ADD 10 % {measured(s['add_accuracy'], '.3f')}; "
               f"corner-order error {measured(s['corner_order_error'], '.3f')}; refused: {s['refusals'] or 'none'}"),

@@ -92,6 +92,7 @@ def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
     np.testing.assert_allclose(objects["error_truth_px"], objects["label_error_px"])
     # An oracle states no measured error: the default gate, and it says so.
     assert result.summary["gate_px"] == 20.0 and "default" in result.summary["gate_from"]
+    assert result.summary["ransac_px"] == 8.0  # and the PnP config's threshold
     kept = result.keypoints[result.keypoints["object_id"] >= 0]
     assert len(kept) >= len(located)
     write_localisation(tmp_path / "out", result_tables(result), result.summary, [scene.root])
@@ -183,17 +184,20 @@ def test_the_gate_is_the_models_measured_error_unless_set(rooms, tmp_path):
                  str(model), "--config", str(config), "--quiet"]) == 0  # fmt: skip
     manifest = json.loads((model / "manifest.json").read_text())
     # The tiny model's own measurement may find nothing; state one to see it used.
-    manifest["history"][-1]["validation"]["p90_px"] = 12.5
+    manifest["history"][-1]["validation"].update(p90_px=12.5, mean_px=9.5)
     (model / "manifest.json").write_text(json.dumps(manifest))
     assert measured_point_error(model) == 12.5
+    assert measured_point_error(model, "mean_px") == 9.5
     args = ["localisation", str(scenes[1]), "--labels", str(labels[1]), "--model", str(model),
             "--out", str(tmp_path / "loc"), "--threads", "1", "--quiet"]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
     assert summary["gate_px"] == 25.0 and "validation" in summary["gate_from"]
-    assert main([*args, "--gate-px", "7"]) == 0
+    assert summary["ransac_px"] == 9.5  # the final PnP's threshold: the measured mean error
+    assert main([*args, "--gate-px", "7", "--ransac-px", "4"]) == 0
     summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
     assert summary["gate_px"] == 7.0 and summary["gate_from"] == "config"
+    assert summary["ransac_px"] == 4.0
     manifest["history"][-1]["validation"]["p90_px"] = float("nan")
     (model / "manifest.json").write_text(json.dumps(manifest))
     assert measured_point_error(model) is None

@@ -94,3 +94,34 @@ def test_associate_respects_the_gate_and_is_one_to_one(rng):
     assert index.tolist() == [-1]
     with pytest.raises(ValueError, match="gate_px"):
         LocalizeConfig(gate_px=0.0)
+    with pytest.raises(ValueError, match="ransac_px"):
+        LocalizeConfig(ransac_px=float("nan"))
+    with pytest.raises(ValueError, match="ambiguity_margin"):
+        LocalizeConfig(ambiguity_margin=-0.1)
+
+
+def test_a_rival_association_is_ambiguous_only_within_the_margin(rng):
+    boxes, classes, symmetry, camera = upright_room(rng)
+    points = keypoints_of(boxes, camera)[:2]  # two chairs of four, exact
+    # A gate this wide lets the swapped and shifted associations fit both chairs too, at a
+    # cost of tens of pixels; the right one costs nothing.
+    clear = LocalizeConfig(gate_px=400.0, ambiguity_margin=0.0)
+    found = localize_from_objects(points, classes[:2], boxes, classes, symmetry, camera, clear)
+    assert found.pose.status == "" and found.box_index.tolist() == [0, 1]
+    np.testing.assert_allclose(found.pose.T_world_from_cam, camera.T_world_from_cam, atol=1e-6)
+    strict = LocalizeConfig(gate_px=400.0, ambiguity_margin=1e9)
+    refused = localize_from_objects(points, classes[:2], boxes, classes, symmetry, camera, strict)
+    assert refused.pose.status.startswith(AMBIGUOUS) and (refused.box_index == -1).all()
+
+
+def test_the_final_pnp_keeps_the_points_within_its_ransac_threshold(rng):
+    boxes, classes, symmetry, camera = upright_room(rng)
+    points = keypoints_of(boxes, camera) + rng.normal(0.0, 4.0, (len(boxes), 9, 2))
+    inliers = {}
+    for threshold in (4.0, 40.0):
+        config = LocalizeConfig(gate_px=60.0, ransac_px=threshold)
+        found = localize_from_objects(points, classes, boxes, classes, symmetry, camera, config)
+        assert found.pose.status == ""
+        inliers[threshold] = found.pose.n_inliers
+    # 4 px noise: a 4 px threshold leaves out a share of the points, 40 px (10 sigma) every one of them.
+    assert inliers[4.0] < 0.8 * 9 * len(boxes) and inliers[40.0] == 9 * len(boxes)

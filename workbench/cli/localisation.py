@@ -24,7 +24,7 @@ from workbench.dataio.images import read_color
 from workbench.dataio.summary_json import measured
 from workbench.pipelines import localisation
 
-LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.pnp.reprojection_px": "ransac_px"}
+LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.ransac_px": "ransac_px"}
 
 
 def cmd_localisation(args: argparse.Namespace) -> int:
@@ -44,7 +44,8 @@ def cmd_localisation(args: argparse.Namespace) -> int:
         f"{measured(s['acc5_points'], '.3f')} (9 points), mean 9-point error "
         f"{measured(s['mean_points_px'], '.2f', ' px')}, ADD 10 % {measured(s['add_accuracy'], '.3f')}, "
         f"corner-order error {measured(s['corner_order_error'], '.3f')}, found "
-        f"{measured(s['found'], '.3f')}; association gate {s['gate_px']:.1f} px ({s['gate_from']})"
+        f"{measured(s['found'], '.3f')}; association gate {s['gate_px']:.1f} px ({s['gate_from']}), "
+        f"RANSAC threshold {s['ransac_px']:.1f} px"
     )
     if s["refusals"]:
         print("refused: " + ", ".join(f"{k} {v}" for k, v in s["refusals"].items()))
@@ -84,7 +85,9 @@ def add_localisation(parser) -> None:
                     "(default: twice the model's measured validation error, its 90th percentile; "
                     "20 for a model trained without validation)")  # fmt: skip
     parser.add_argument("--ransac-px", type=POSITIVE, default=None,
-                    help="PnP RANSAC threshold" + default("localize.pnp.reprojection_px"))  # fmt: skip
+                    help="the final PnP's RANSAC threshold (default: the model's measured mean "
+                    "validation error; for a model trained without validation"
+                    + default("localize.pnp.reprojection_px")[len(" (default:"):])  # fmt: skip
     add_config_option(parser, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")
     add_device_options(parser)
     parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")

@@ -2,7 +2,8 @@
 singleshotpose's protocol): the 3D-vertex error ADD (mean distance of the object's mesh
 vertices under the estimated and the true pose; ADD-S, the mean distance to the nearest
 vertex, for symmetric objects) against 10 % of the object's diameter, the rotation and
-translation errors of the object in the camera, and the corner-order error.
+translation errors of the object in the camera, the mesh vertices' reprojection error
+(the 5-px measure) and the corner-order error.
 
 Shapes: vertices (N, 3) world; poses (4, 4) T_cam_from_world; points (9, 2) pixels in the
 workbench's control-point order (8 box corners, the centre).
@@ -20,7 +21,9 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.distance import pdist
 
 from workbench.boxes import symmetric_orders
+from workbench.camera import project
 from workbench.evaluate.poses import rotation_angle_deg
+from workbench.structs import Camera
 from workbench.transforms import as_points
 
 ADD_FRACTION = 0.1  # of the diameter: the thesis' and singleshotpose's threshold
@@ -86,3 +89,12 @@ def corner_order_error(predicted, truth, symmetry: str = "none") -> float:
     _, assigned = linear_sum_assignment(cost)  # predicted corner i -> label corner assigned[i]
     best = min(int((assigned != order[:8]).sum()) for order in symmetric_orders(symmetry))
     return best / 8.0
+
+
+def mesh_reprojection_error(vertices: np.ndarray, camera: Camera, T_estimated: np.ndarray) -> float:
+    """Mean pixel distance of ``vertices`` (N, 3) projected by ``camera`` and by the same
+    camera at ``T_estimated`` (world from camera); NaN when none projects in both."""
+    a, va = project(camera, vertices)
+    b, vb = project(Camera(camera.intrinsics, camera.distortion, T_estimated), vertices)
+    both = va & vb
+    return float(np.linalg.norm(a[both] - b[both], axis=1).mean()) if both.any() else np.nan

@@ -145,13 +145,14 @@ KEYPOINTS = TrainingTask(
 )  # fmt: skip
 
 
-def measured_point_error(model_dir: Path) -> float | None:
-    """The keypoint model's measured 9-point error (frame pixels) that the localisation
-    uses as its association gate: the 90th percentile over the validation objects of its
-    last validated epoch (``p90_px`` in the manifest's history); None when the model was
-    trained without validation."""
+def measured_point_error(model_dir: Path, statistic: str = "p90_px") -> float | None:
+    """The keypoint model's measured 9-point error (frame pixels) over the validation
+    objects of its last validated epoch, from the manifest's history: ``p90_px`` (the 90th
+    percentile, from which the localisation's association gate comes) or ``mean_px`` (the
+    mean, its final PnP's RANSAC threshold); None when the model was trained without
+    validation."""
     for entry in reversed(read_model_manifest(model_dir).get("history", [])):
-        value = (entry.get("validation") or {}).get("p90_px")
+        value = (entry.get("validation") or {}).get(statistic)
         if value is not None and np.isfinite(value) and value > 0:
             return float(value)
     return None

@@ -48,6 +48,7 @@ from workbench.evaluate.object_pose import (
     add_error,
     add_s_error,
     corner_order_error,
+    mesh_reprojection_error,
     object_diameter,
     object_pose_errors,
 )
@@ -120,15 +121,6 @@ def object_vertices(scene: Scene, object_ids, limit: int, seed: int = 0) -> dict
     return out
 
 
-def reprojection_error(vertices: np.ndarray, camera: Camera, T_estimated: np.ndarray) -> float:
-    """Mean pixel distance of ``vertices`` (N, 3) projected by ``camera`` and by the same
-    camera at ``T_estimated`` (world from camera); NaN when none projects in both."""
-    a, va = project(camera, vertices)
-    b, vb = project(Camera(camera.intrinsics, camera.distortion, T_estimated), vertices)
-    both = va & vb
-    return float(np.linalg.norm(a[both] - b[both], axis=1).mean()) if both.any() else np.nan
-
-
 def _object_pose(box, points: np.ndarray, labelled: np.ndarray, symmetry: str, camera: Camera):
     """The camera's T_cam_from_world from one object's predicted points (9, 2) alone (EPnP +
     LM), in the box's equivalent corner order closest to the labelled points (a symmetric
@@ -180,7 +172,7 @@ def _pose_metrics(T, T_true, box, mesh, diameter, symmetry: str, camera: Camera)
     rotation, translation = object_pose_errors(T_true, T, box.center)
     out = {"rotation_error_deg": rotation, "translation_error_cm": 100.0 * translation}
     if len(mesh):
-        out["error_mesh_px"] = reprojection_error(mesh, camera, invert_pose(T))
+        out["error_mesh_px"] = mesh_reprojection_error(mesh, camera, invert_pose(T))
         add = add_error(mesh, T_true, T) if symmetry == "none" else add_s_error(mesh, T_true, T)
         out["add_fraction"] = add / max(diameter, 1e-12)
     return out
@@ -230,15 +222,17 @@ class KeypointPredictor:
     (9, 2) frame pixels), resized and batched as in training. ``crops``: a crop stage
     (``models.keypoint_crops``, trained for the same classes) that regresses each object's
     points again in its crop of the full-resolution frame (the first stage's points kept
-    as ``first_points``). ``gate_px``: the measured 9-point error of the last stage
-    (``pipelines.keypoints.measured_point_error``), from which the association's gate
-    comes (``association_gate``)."""
+    as ``first_points``). ``gate_px`` and ``ransac_px``: the last stage's measured 90th
+    percentile and mean 9-point errors (``pipelines.keypoints.measured_point_error``), from
+    which the association's gate (``association_gate``) and the final PnP's RANSAC
+    threshold come."""
 
     def __init__(
         self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
-        gate_px: float | None = None, crops=None,
+        gate_px: float | None = None, crops=None, ransac_px: float | None = None,
     ):  # fmt: skip
         self.model, self.train_config, self.gate_px = model, train_config, gate_px
+        self.ransac_px = ransac_px
         self.class_names = tuple(model.config.classes)
         self.min_score = train_config.min_score if min_score is None else min_score
         self.crops = crops
@@ -269,7 +263,9 @@ def localize_scene(
     gate_px, gate_from = association_gate(
         config.localize.gate_px, getattr(predictor, "gate_px", None)
     )
-    localize_config = replace(config.localize, gate_px=gate_px)
+    # A RANSAC threshold under the points' own error would keep a few of them by chance.
+    ransac_px = config.localize.ransac_px or getattr(predictor, "ransac_px", None)
+    localize_config = replace(config.localize, gate_px=gate_px, ransac_px=ransac_px)
     class_names = tuple(predictor.class_names)
     kept = labels.objects[labels.objects["kept"]].sort_values("object_id")
     boxes = boxes_from_table(kept, "objects.parquet")
@@ -324,7 +320,8 @@ def localize_scene(
     )  # fmt: skip
     poses = pd.DataFrame(pose_rows, columns=POSE_COLUMNS)
     objects = pd.DataFrame(object_rows, columns=OBJECT_COLUMNS)
-    summary = {**summarize(poses, objects), "gate_px": gate_px, "gate_from": gate_from}
+    summary = {**summarize(poses, objects), "gate_px": gate_px, "gate_from": gate_from,
+               "ransac_px": ransac_px or config.localize.pnp.reprojection_px}  # fmt: skip
     return LocalisationResult(keypoints, poses, objects, summary, seconds)
 
 
@@ -474,9 +471,12 @@ def main(
     crops = None
     if crops_dir is not None:
         crops = load_crop_model(Path(crops_dir), source.device, source.threads)[0]
-    gate_px = measured_point_error(source.model if crops_dir is None else Path(crops_dir))
+    last_stage = source.model if crops_dir is None else Path(crops_dir)
+    gate_px, ransac_px = (measured_point_error(last_stage, s) for s in ("p90_px", "mean_px"))
     try:
-        predictor = KeypointPredictor(model, train_config, source.score_threshold, gate_px, crops)
+        predictor = KeypointPredictor(
+            model, train_config, source.score_threshold, gate_px, crops, ransac_px
+        )
     except ValueError as err:
         raise DataFormatError(Path(crops_dir) / "manifest.json", str(err), key="classes") from err
     frames = [f for f in scene.frames if f.valid and f.color_path]

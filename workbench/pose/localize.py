@@ -9,8 +9,9 @@ projected control points in one of its orders. The best pose's associations go i
 PnP with RANSAC (``pose.pnp.localize_camera``) and are re-associated once under it.
 
 A pose is refused, with the reason, when nothing is predicted, when no single object gives
-a pose, or when the best score is shared by different associations ("ambiguous": one chair
-of four, or a lone symmetric cabinet, fits several camera poses equally well).
+a pose, or when another association agrees with as many objects at a mean cost per object
+within ``ambiguity_margin`` times the gate of the best's ("ambiguous": one chair of four,
+or a lone symmetric cabinet, fits several camera poses equally well).
 
 Written here: the consensus over associations is the localisation's own logic (a RANSAC
 over correspondences of objects rather than points); OpenCV solves each PnP.
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -47,14 +48,28 @@ LABEL_SYMMETRY = {"1": "none", "2": "2-fold", "4": "4-fold", "continuous": "cont
 class LocalizeConfig:
     """``gate_px``: a prediction agrees with a pose when its 9 points lie, on average, this
     close to a box's projection (None: the predictor's measured error, ``DEFAULT_GATE_PX``
-    when it states none); ``pnp``: the final PnP's settings."""
+    when it states none); ``ambiguity_margin``: a different association that agrees with
+    as many objects leaves the frame ambiguous unless its mean cost per object exceeds the
+    best's by this fraction of the gate (0: only exact ties; the default chosen on the
+    validation room, ``docs/results.md``); ``ransac_px``: the final PnP's RANSAC threshold
+    (None: ``pnp.reprojection_px``; the localisation workflow sets the predictor's measured
+    mean error); ``pnp``: the final PnP's other settings."""
 
     gate_px: float | None = None
+    ambiguity_margin: float = 0.3
+    ransac_px: float | None = None
     pnp: PnPConfig = field(default_factory=PnPConfig)
 
     def __post_init__(self) -> None:
-        if self.gate_px is not None and not self.gate_px > 0:
-            raise ValueError(f"LocalizeConfig.gate_px must be > 0, got {self.gate_px}")
+        for name in ("gate_px", "ransac_px"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"LocalizeConfig.{name} must be a finite number > 0, got {value}")
+        if not (np.isfinite(self.ambiguity_margin) and self.ambiguity_margin >= 0):
+            raise ValueError(
+                f"LocalizeConfig.ambiguity_margin must be a finite number >= 0, "
+                f"got {self.ambiguity_margin}"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,7 +152,10 @@ def _final_pose(keypoints, box_index, orders, boxes, camera, config) -> CameraPo
     ordered = np.empty((len(chosen), 9, 2))
     for row, k in enumerate(chosen):
         ordered[row, orders[k]] = keypoints[k]  # back into the box's corner order
-    return localize_camera([boxes[box_index[k]] for k in chosen], ordered, camera, config.pnp)
+    pnp = config.pnp
+    if config.ransac_px is not None:
+        pnp = replace(pnp, reprojection_px=config.ransac_px)
+    return localize_camera([boxes[box_index[k]] for k in chosen], ordered, camera, pnp)
 
 
 def localize_from_objects(
@@ -182,7 +200,9 @@ def localize_from_objects(
         return Localization(CameraPose(None, 0, 0, 0, NO_OBJECT_POSE, np.nan), *none, 0)
     hypotheses.sort(key=lambda h: (h[0], h[1]), reverse=True)
     best = hypotheses[0]
-    rivals = {h[2] for h in hypotheses if h[0] == best[0]}
+    # Costs are sums over the agreeing objects: a rival must cost more per object by the margin.
+    within = best[0] * config.ambiguity_margin * gate_px
+    rivals = {h[2] for h in hypotheses if h[0] == best[0] and best[1] - h[1] <= within}
     if best[0] == 0 or len(rivals) > 1:
         status = f"{AMBIGUOUS} ({len(rivals)} associations fit {best[0]} objects)"
         return Localization(CameraPose(None, 0, 0, 0, status, np.nan), *none, len(hypotheses))
