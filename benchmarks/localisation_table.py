@@ -12,7 +12,8 @@ measured validation error, the default; or pixels), ambiguity margin (``--ambigu
 a fraction of the gate; a large one, 1e9, refuses every frame another association fits as
 well) and final RANSAC threshold (``model``: the last stage's measured mean error; or
 pixels): frames
-localised (and why not), the median camera rotation (deg) and translation (cm) errors
+localised (and why not), how many of them lie within 10 degrees and 50 cm of the stored
+pose, the median camera rotation (deg) and translation (cm) errors
 against the stored poses, the 5-px accuracy of the mesh vertices and of the 9 points, the
 ADD accuracy (ADD-S for symmetric objects, under 10 % of the diameter; objects not found
 count as failures in all three), the mean 9-point error, the same against the true boxes'
@@ -31,7 +32,7 @@ from pathlib import Path
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
-from workbench.pipelines.keypoint_crops import load_crop_model
+from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
 from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
 from workbench.pipelines.localisation import KeypointPredictor, LocalisationConfig, localize_scene
 from workbench.pose.localize import LocalizeConfig
@@ -47,14 +48,36 @@ def _object_cells(s: dict) -> str:
     )
 
 
+class PredictOnce:
+    """A predictor that runs its network once per frame of one room and hands back the
+    same predictions to every association rule measured after."""
+
+    def __init__(self, predictor: KeypointPredictor):
+        self.predictor, self.cache = predictor, {}
+        self.class_names, self.gate_px = predictor.class_names, predictor.gate_px
+        self.ransac_px = predictor.ransac_px
+
+    def __call__(self, frames, images):
+        keys = [frame.frame_id for frame in frames]
+        missing = [j for j, key in enumerate(keys) if key not in self.cache]
+        if missing:
+            found = self.predictor([frames[j] for j in missing], [images[j] for j in missing])
+            self.cache.update({keys[j]: f for j, f in zip(missing, found, strict=True)})
+        return [[dict(d) for d in self.cache[key]] for key in keys]
+
+
+# A localised frame counts as close to its stored pose within the four-room target's bars.
+CLOSE_DEG, CLOSE_CM = 10.0, 50.0
+
+
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path],
          margins: list[float], ransacs: list[str]) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
-          "RANSAC threshold (px) | room | localised | "
+          "RANSAC threshold (px) | room | localised | within 10 deg and 50 cm | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
           "ADD 10 % | mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
-    print("|" + " --- |" * 16)
+    print("|" + " --- |" * 17)
     per_class = []
     stages = [(m, None) for m in models] + [(m, c) for m in models for c in crops]
     for model_dir, crops_dir in stages:
@@ -63,20 +86,25 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
         minutes = manifest.get("training_seconds", float("nan")) / 60
         name = (f"{model_dir.name} ({config.keypoints.head}, {manifest['epochs_done']} epochs, "
                 f"{manifest['n_train_images']} frames, {minutes:.0f} min)")  # fmt: skip
-        crop_model = None
+        crop_model = crop_classes = None
         if crops_dir is not None:
             crop_model = load_crop_model(crops_dir, threads=threads)[0]
+            crop_classes = crop_stage_classes(crops_dir, model_dir)
             crop_manifest = read_model_manifest(crops_dir)
             name += (f" + crops {crops_dir.name} ({crop_manifest['epochs_done']} epochs, "
                      f"{crop_manifest['n_train_objects']} objects, "
-                     f"{crop_manifest.get('training_seconds', float('nan')) / 60:.0f} min)")  # fmt: skip
+                     f"{crop_manifest.get('training_seconds', float('nan')) / 60:.0f} min, "
+                     f"refining {'every class' if crop_classes is None else ', '.join(crop_classes) or 'no class'})")  # fmt: skip
         measured = measured_point_error(crops_dir or model_dir)
         mean = measured_point_error(crops_dir or model_dir, "mean_px")
         cases = itertools.product(rooms, gates, margins, ransacs)
         for first, ((scene_dir, labels_dir), gate, margin, ransac) in enumerate(cases):
             scene = read_scene(scene_dir)
-            predictor = KeypointPredictor(model, config, gate_px=measured, crops=crop_model,
-                                          ransac_px=mean)  # fmt: skip
+            if first % (len(gates) * len(margins) * len(ransacs)) == 0:  # a new room
+                predictor = PredictOnce(KeypointPredictor(
+                    model, config, gate_px=measured, crops=crop_model, ransac_px=mean,
+                    crop_classes=crop_classes,
+                ))  # fmt: skip
             localize = LocalizeConfig(None if gate == "model" else float(gate), margin,
                                       None if ransac == "model" else float(ransac))  # fmt: skip
             result = localize_scene(
@@ -85,10 +113,13 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
             )  # fmt: skip
             s = result.summary
             refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
+            poses = result.poses[result.poses["status"] == ""]
+            close = int(((poses["rotation_error_deg"] < CLOSE_DEG)
+                         & (poses["translation_error_cm"] < CLOSE_CM)).sum())  # fmt: skip
             print(
                 f"| {name} | {s['gate_px']:.1f} | {margin:g} | {s['ransac_px']:.1f} | "
                 f"{scene.name} | {s['n_localised']} / "
-                f"{s['n_frames']} ({refusals}) | {s['median_rotation_error_deg']:.2f} | "
+                f"{s['n_frames']} ({refusals}) | {close} | {s['median_rotation_error_deg']:.2f} | "
                 f"{s['median_translation_error_cm']:.1f} | {_object_cells(s)} |",
                 flush=True,
             )

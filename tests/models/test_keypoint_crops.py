@@ -1,7 +1,8 @@
 """The crop stage of the keypoint localisation: the soft-argmax against its closed form, the
 window's matrix against cv2.resize's mapping and a bright pixel, round trips between frame
 and crop pixels, the symmetric loss against brute force, config errors, and a short seeded
-run that is reproducible and undoes its windows' jitter.
+run that is reproducible and undoes its windows' jitter, and the two stages validated
+together keeping, per class, the better of the first stage's points and the refined ones.
 
 Cost: about 8 s on one test worker."""
 
@@ -19,6 +20,7 @@ from workbench.models.keypoint_crop_train import (
     object_index,
     refine_keypoints,
     train_crop_keypoints,
+    two_stage_validation,
 )
 from workbench.models.keypoint_crops import (
     CropConfig,
@@ -158,6 +160,8 @@ def test_config_errors():
         CropConfig(iterations=0)
     with pytest.raises(ValueError, match="flip"):
         CropTrainConfig(augment=AugmentConfig(flip=0.5))
+    with pytest.raises(ValueError, match="match_px"):
+        CropTrainConfig(match_px=0.0)
 
 
 TINY = CropTrainConfig(
@@ -186,3 +190,32 @@ def test_a_short_run_is_reproducible_and_undoes_the_jitter():
     assert len(refined[0]) == 1 and refined[1] == []
     np.testing.assert_array_equal(refined[0][0]["first_points"], predictions[0][0]["points"])
     assert refined[0][0]["score"] == 0.8 and refined[0][0]["points"].shape == (9, 2)
+    # Only the classes asked for are refined; the others keep the first stage's points.
+    kept = refine_keypoints(first, validation.images[:2], predictions, classes=set())
+    np.testing.assert_array_equal(kept[0][0]["points"], predictions[0][0]["points"])
+    np.testing.assert_array_equal(refine_keypoints(first, validation.images[:2], predictions,
+                                                   classes={0})[0][0]["points"], refined[0][0]["points"])  # fmt: skip
+    _two_stages_choose_the_better_per_class(first, validation)
+
+
+def _two_stages_choose_the_better_per_class(model, validation):
+    """A first stage whose points are all off by (6, 8) px (10 px, known) is refined; an
+    exact one is kept as it is. A far prediction matches nothing."""
+    from dataclasses import replace
+
+    shifted = [[{"class": 0, "score": 0.9, "points": p[0] + [6.0, 8.0]}] for p in validation.points]  # fmt: skip
+    shifted[0].append({"class": 0, "score": 0.5, "points": np.full((9, 2), 500.0)})
+    result = two_stage_validation(model, replace(validation, first_stage=shifted), TINY)
+    np.testing.assert_allclose(result["per_class"]["square"]["first_stage_px"], 10.0)
+    assert result["per_class"]["square"]["n_objects"] == 8 and result["found"] == 1.0
+    assert result["refine_classes"] == ["square"]  # the tiny model undoes 10 px of shift
+    assert result["mean_px"] == result["per_class"]["square"]["refined_px"]
+    exact = [[{"class": 0, "score": 0.9, "points": p[0]}] for p in validation.points]
+    result = two_stage_validation(model, replace(validation, first_stage=exact), TINY)
+    assert result["refine_classes"] == [] and result["mean_px"] == 0.0
+    assert result["per_class"]["square"]["refined_px"] > 0
+    # The crop stage's validation after a first stage: the two stages' error, and the
+    # windows' own beside it.
+    together = crop_validation(model, replace(validation, first_stage=exact), TINY)
+    assert together["mean_px"] == 0.0 and together["refine_classes"] == []
+    assert together["window_mean_px"] == crop_validation(model, validation, TINY)["mean_px"]

@@ -273,3 +273,35 @@ def test_the_crop_stage_trains_and_refines_the_localisation(rooms, tmp_path, cap
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "crop stage's classes" in err and "manifest.json" in err
+
+
+def test_a_crop_stage_validated_after_its_first_stage_refines_only_what_it_improves(
+    rooms, tmp_path, capsys
+):
+    _, scenes, labels = rooms
+    (tmp_path / "kp.json").write_text(json.dumps(QUICK))
+    assert main(["train", "keypoints", str(labels[0]), "--val", str(labels[1]), "--out",
+                 str(tmp_path / "kp"), "--config", str(tmp_path / "kp.json"), "--quiet"]) == 0  # fmt: skip
+    paired = {**CROPS, "first_stage": str(tmp_path / "kp")}
+    (tmp_path / "crops.json").write_text(json.dumps(paired))
+    assert main(["train", "keypoint-crops", str(labels[0]), "--val", str(labels[1]), "--out",
+                 str(tmp_path / "crops"), "--config", str(tmp_path / "crops.json"), "--quiet"]) == 0  # fmt: skip
+    manifest = json.loads((tmp_path / "crops" / "manifest.json").read_text())
+    assert manifest["first_stage"]["model"] == str(tmp_path / "kp")
+    assert len(manifest["first_stage"]["weights_sha256"]) == 64
+    validation = manifest["history"][-1]["validation"]
+    assert {"refine_classes", "per_class", "window_mean_px", "mean_px"} <= set(validation)
+    assert set(validation["refine_classes"]) <= set(manifest["classes"])
+    args = ["localisation", str(scenes[1]), "--labels", str(labels[1]), "--model",
+            str(tmp_path / "kp"), "--crops", str(tmp_path / "crops"), "--out",
+            str(tmp_path / "loc"), "--threads", "1", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
+    assert summary["crop_classes"] == validation["refine_classes"]
+    # After another first stage its classes and error do not hold: refused, and said why.
+    manifest["first_stage"]["weights_sha256"] = "0" * 64
+    (tmp_path / "crops" / "manifest.json").write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "first_stage" in err and "weights differ" in err

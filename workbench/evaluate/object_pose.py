@@ -23,7 +23,7 @@ from scipy.spatial.distance import pdist
 from workbench.boxes import symmetric_orders
 from workbench.camera import project
 from workbench.evaluate.poses import rotation_angle_deg
-from workbench.structs import Camera
+from workbench.structs import Camera, Scene
 from workbench.transforms import as_points
 
 ADD_FRACTION = 0.1  # of the diameter: the thesis' and singleshotpose's threshold
@@ -98,3 +98,19 @@ def mesh_reprojection_error(vertices: np.ndarray, camera: Camera, T_estimated: n
     b, vb = project(Camera(camera.intrinsics, camera.distortion, T_estimated), vertices)
     both = va & vb
     return float(np.linalg.norm(a[both] - b[both], axis=1).mean()) if both.any() else np.nan
+
+
+def object_vertices(scene: Scene, object_ids, limit: int, seed: int = 0) -> dict:
+    """object_id -> (<= limit, 3) world vertices of its instance in the scene mesh (an
+    evenly seeded subset when larger); empty when the mesh has no instance labels."""
+    mesh = scene.mesh
+    if mesh is None or mesh.instance_id is None:
+        return {}
+    rng = np.random.default_rng(seed)
+    out = {}
+    for object_id in object_ids:
+        idx = np.flatnonzero(mesh.instance_id == object_id)
+        if len(idx) > limit:
+            idx = np.sort(rng.choice(idx, limit, replace=False))
+        out[int(object_id)] = mesh.vertices[idx]
+    return out

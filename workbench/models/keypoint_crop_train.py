@@ -10,7 +10,12 @@ Validation cuts every validation object's window with a fixed draw of the same j
 reports the 9-point error in frame pixels as the first stage's validation does
 (``acc5_points``, ``mean_px``, ``p90_px``), with ``start_mean_px``: the error of the
 jittered windows' own points, the labels moved with the window, which the network must
-undo. ``refine_keypoints`` runs on a first stage's predictions.
+undo. With ``first_stage`` set, the samples carry that model's predictions on the
+validation frames and the validation is the two stages' together
+(``two_stage_validation``): per class the first stage's error and the refined one, the
+classes the crop stage improves (``refine_classes``, the only ones the localisation then
+refines), and the error of the two together, from which the localisation's gate comes.
+``refine_keypoints`` runs on a first stage's predictions.
 
 Shapes: points (N, 9, 2) frame pixels, pixel centres at integers.
 """
@@ -34,6 +39,7 @@ from workbench.models.keypoint_crops import (
 )
 from workbench.models.keypoint_train import (
     KeypointSamples,
+    match_objects,
     point_error_summary,
     symmetric_point_error,
 )
@@ -52,17 +58,24 @@ class CropTrainConfig(Optimisation):
     """Everything a crop-stage training run depends on (saved in the model's manifest): the
     network and its windows, the photometric jitter (``augment``: only its brightness,
     contrast, saturation and hue are used) and the shared optimisation (60 epochs, batch
-    32: a sample is one object's 128-pixel crop, an eighth of a frame's cost)."""
+    32: a sample is one object's 128-pixel crop, an eighth of a frame's cost).
+    ``first_stage``: a trained keypoint model's folder to validate after (None: the crop
+    stage alone, from jittered windows); its predictions match a label within ``match_px``
+    of its centre (frame pixels)."""
 
     epochs: int = 60
     batch_size: int = 32
     crops: CropConfig = field(default_factory=CropConfig)
     augment: AugmentConfig = field(default_factory=lambda: AugmentConfig(flip=0.0))
+    first_stage: str | None = None
+    match_px: float = 64.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.augment.flip != 0:
             raise ValueError("augment.flip must be 0 for keypoints (a flip mirrors the corners)")
+        if not self.match_px > 0:
+            raise ValueError(f"match_px must be > 0, got {self.match_px}")
 
 
 def object_index(samples: KeypointSamples) -> list[tuple[int, int]]:
@@ -147,6 +160,10 @@ def train_crop_keypoints(
 def _describe(report: EpochReport) -> str:
     v = report.validation
     val = f"  val err {v['mean_px']:.1f} px (from {v['start_mean_px']:.1f}) acc5 {v['acc5_points']:.3f}" if v else ""  # fmt: skip
+    if "refine_classes" in v:
+        val = (f"  val err {v['mean_px']:.1f} px after the first stage, refining "
+               f"{', '.join(v['refine_classes']) or 'no class'} (windows {v['window_mean_px']:.1f} "
+               f"px from {v['start_mean_px']:.1f})")  # fmt: skip
     return f"epoch {report.epoch}: points {report.losses['points']:.2f} px, heatmap {report.losses['heatmap']:.2f} {report.images_per_second:.0f} crops/s{val}"  # fmt: skip
 
 
@@ -181,20 +198,54 @@ def refine_points(
 
 def refine_keypoints(
     model: CropKeypointNet, images: list[np.ndarray], predictions: list[list[dict]],
-    iterations: int | None = None,
+    iterations: int | None = None, classes=None,
 ) -> list[list[dict]]:  # fmt: skip
     """A first stage's predictions per frame (dicts of class, score, points (9, 2) frame
-    pixels) with their points refined in their crops; the first stage's points are kept
-    as ``first_points``. ``images``: the full-resolution frames."""
-    flat = [(i, d) for i, found in enumerate(predictions) for d in found]
-    refined = refine_points(
+    pixels) with their points refined in their crops, only those of ``classes`` (class
+    indices; None: all); the first stage's points are kept as ``first_points``.
+    ``images``: the full-resolution frames."""
+    chosen = lambda d: classes is None or int(d["class"]) in classes  # noqa: E731
+    flat = [(i, d) for i, found in enumerate(predictions) for d in found if chosen(d)]
+    refined = iter(refine_points(
         model, [images[i] for i, _ in flat], [d["points"] for _, d in flat],
         [d["class"] for _, d in flat], iterations,
-    )  # fmt: skip
-    out: list[list[dict]] = [[] for _ in predictions]
-    for (i, d), points in zip(flat, refined, strict=True):
-        out[i].append({**d, "points": points, "first_points": d["points"]})
-    return out
+    ))  # fmt: skip
+    return [
+        [{**d, "points": next(refined) if chosen(d) else d["points"], "first_points": d["points"]}
+         for d in found]
+        for found in predictions
+    ]  # fmt: skip
+
+
+def two_stage_validation(
+    model: CropKeypointNet, samples: KeypointSamples, config: CropTrainConfig
+) -> dict:
+    """The first stage's predictions on the validation frames (``samples.first_stage``) as
+    they are and refined in their crops, matched to the labels (centres within
+    ``config.match_px``): ``per_class`` {name: first_stage_px, refined_px (mean 9-point
+    errors), n_objects matched}, ``refine_classes`` (the names whose mean error the crop
+    stage lowers) and ``point_error_summary`` of the two stages together, each class
+    taking its better stage (what the localisation then does)."""
+    refined = refine_keypoints(model, samples.images, samples.first_stage)
+    first: dict[int, list] = {}
+    second: dict[int, list] = {}
+    n_objects = 0
+    for i, (found, better) in enumerate(zip(samples.first_stage, refined, strict=True)):
+        truth, classes = samples.points[i], samples.classes[i]
+        n_objects += len(truth)
+        for t, f in match_objects(found, truth, classes, config.match_px):
+            c, symmetry = int(classes[t]), samples.symmetry[i][t]
+            first.setdefault(c, []).append(symmetric_point_error(found[f]["points"], truth[t], symmetry))  # fmt: skip
+            second.setdefault(c, []).append(symmetric_point_error(better[f]["points"], truth[t], symmetry))  # fmt: skip
+    chosen = sorted(c for c in first if np.mean(second[c]) < np.mean(first[c]))
+    errors = np.asarray([e for c in first for e in (second[c] if c in chosen else first[c])])
+    per_class = {
+        samples.class_names[c]: {"first_stage_px": float(np.mean(first[c])),
+                                 "refined_px": float(np.mean(second[c])), "n_objects": len(first[c])}
+        for c in sorted(first)
+    }  # fmt: skip
+    return {**point_error_summary(errors, n_objects), "per_class": per_class,
+            "refine_classes": [samples.class_names[c] for c in chosen]}  # fmt: skip
 
 
 def crop_validation(
@@ -224,4 +275,8 @@ def crop_validation(
         start_errors.append(symmetric_point_error(s, truth, symmetry))
     summary = point_error_summary(np.asarray(errors), len(errors))
     summary["start_mean_px"] = float(np.mean(start_errors)) if len(errors) else float("nan")
-    return summary
+    if samples.first_stage is None:
+        return summary
+    windows = {f"window_{k}": summary[k] for k in ("acc5_points", "mean_px", "p90_px")}
+    return {**two_stage_validation(model, samples, config), **windows,
+            "start_mean_px": summary["start_mean_px"]}  # fmt: skip

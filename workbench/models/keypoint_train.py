@@ -53,10 +53,12 @@ from workbench.models.optimisation import (
 class KeypointTrainConfig(Optimisation):
     """Everything a keypoint training run depends on (saved in the model's manifest): the
     network, the augmentation (no flip), the input scale, the decoding's score and the
-    validation's match distance, with the shared optimisation (40 epochs, batch 8).
-    ``input_scale`` 0.65 brings 640 x 480 frames to 416 x 312, the thesis' 416 wide."""
+    validation's match distance, with the shared optimisation (32 epochs, batch 8: four
+    rooms' 600 frames train in under 30 minutes on 2 CPU cores, past the epoch where their
+    validation error levels off). ``input_scale`` 0.65 brings 640 x 480 frames to 416 x
+    312, the thesis' 416 wide."""
 
-    epochs: int = 40
+    epochs: int = 32
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
     augment: AugmentConfig = field(default_factory=lambda: AugmentConfig(flip=0.0))
     input_scale: float = 0.65
@@ -87,6 +89,9 @@ class KeypointSamples:
     frame_sizes: list[tuple[int, int]]  # original (width, height)
     origin: list[tuple[str, int]]
     class_names: tuple[str, ...]
+    # A first stage's predictions per frame (dicts of class index, score, points (9, 2)
+    # frame pixels), when a crop stage is validated after it; None otherwise.
+    first_stage: list[list[dict]] | None = None
 
     def __len__(self) -> int:
         return len(self.images)

@@ -7,14 +7,23 @@ loading it back.
 
 The data are the first stage's (``pipelines.keypoints``: every kept label's 9 points, the
 objects' classes and symmetries), read at full resolution, since a crop is cut from the
-frame as the camera saw it.
+frame as the camera saw it. With ``first_stage`` set (a keypoint model's folder), that
+model predicts the validation frames once and every validation measures the two stages
+together; the manifest then names the first stage and the hash of its weights, and
+``crop_stage_classes`` gives the localisation the classes the crop stage improved, only
+after that same first stage.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from workbench.config import from_dict
+from workbench.dataio.errors import DataFormatError
+from workbench.dataio.label_dataset import hash_file
+from workbench.dataio.models import read_model_manifest
+from workbench.models.data import resize_for_network
 from workbench.models.keypoint_crop_train import (
     CropTrainConfig,
     build_crop_model,
@@ -22,32 +31,84 @@ from workbench.models.keypoint_crop_train import (
     train_crop_keypoints,
 )
 from workbench.models.keypoint_crops import CropKeypointNet
-from workbench.models.keypoint_train import KeypointSamples
+from workbench.models.keypoint_train import KeypointSamples, predict_keypoints
 from workbench.models.optimisation import configure_torch
-from workbench.pipelines.keypoints import load_keypoint_samples
+from workbench.pipelines.keypoints import load_keypoint_model, load_keypoint_samples
 from workbench.pipelines.training import TrainingTask, image_fields, load_weights, read_task_model
 
 
 def crop_samples(config: CropTrainConfig, paths: list[Path], like: KeypointSamples | None, progress=None) -> KeypointSamples:  # fmt: skip
     """The label datasets' frames at full resolution with their kept objects' points
-    (``like``: the training samples, whose class names the validation samples keep)."""
-    return load_keypoint_samples(paths, 1.0, like.class_names if like else None, progress)
+    (``like``: the training samples, whose class names the validation samples keep); the
+    validation samples carry ``config.first_stage``'s predictions when it is set."""
+    samples = load_keypoint_samples(paths, 1.0, like.class_names if like else None, progress)
+    if like is None or config.first_stage is None:
+        return samples
+    found = first_stage_predictions(Path(config.first_stage), samples, config)
+    return replace(samples, first_stage=found)
+
+
+def first_stage_predictions(model_dir: Path, samples: KeypointSamples, config) -> list[list[dict]]:  # fmt: skip
+    """The keypoint model in ``model_dir`` on the samples' full-resolution frames, as the
+    localisation runs it (its input scale and score threshold), its classes renumbered to
+    the samples' (predictions of other classes left out)."""
+    model, train_config = load_keypoint_model(model_dir, config.device, config.threads)
+    small = [resize_for_network(im, train_config.input_scale) for im in samples.images]
+    sizes = [(im.shape[1], im.shape[0]) for im in samples.images]
+    found = predict_keypoints(model, small, sizes, train_config.min_score)
+    index = {name: k for k, name in enumerate(samples.class_names)}
+    names = model.config.classes
+    return [[{**d, "class": index[names[d["class"]]]} for d in frame if names[d["class"]] in index]
+            for frame in found]  # fmt: skip
 
 
 def crop_fields(config, train_paths, validation_paths, samples, validation) -> dict:
-    """The manifest's counts: the frames' and the objects' (a crop is one object)."""
-    return {
+    """The manifest's counts: the frames' and the objects' (a crop is one object); with a
+    first stage, its folder and the SHA-256 of its weights."""
+    fields = {
         **image_fields(config, train_paths, validation_paths, samples, validation),
         "n_train_objects": len(object_index(samples)),
         "n_validation_objects": len(object_index(validation)) if validation is not None else 0,
     }
+    if config.first_stage is not None:
+        weights = hash_file(Path(config.first_stage) / "model.safetensors")
+        fields["first_stage"] = {"model": config.first_stage, "weights_sha256": weights}
+    return fields
 
 
 def crop_validation_summary(v: dict) -> str:
     """The crop stage's validation in one line."""
+    if "refine_classes" in v:
+        return (f"validation after the first stage: mean 9-point error {v['mean_px']:.2f} px, "
+                f"refining {', '.join(v['refine_classes']) or 'no class'}; from jittered windows "
+                f"{v['window_mean_px']:.2f} px, {int(v['n_objects'])} objects")  # fmt: skip
     return (f"validation: mean 9-point error {v['mean_px']:.2f} px from jittered windows "
             f"{v['start_mean_px']:.2f} px, 5-px accuracy {v['acc5_points']:.4f}, "
             f"{int(v['n_objects'])} objects")  # fmt: skip
+
+
+def crop_stage_classes(crops_dir: Path, first_stage_dir: Path) -> tuple[str, ...] | None:
+    """The classes the crop stage in ``crops_dir`` refines after the keypoint model in
+    ``first_stage_dir``: those whose error it lowered in its last two-stage validation
+    (``refine_classes``); None (every class) when it was validated alone. Refused when it
+    was validated after another first stage (the weights' hashes differ)."""
+    manifest = read_model_manifest(crops_dir)
+    paired = manifest.get("first_stage")
+    if not paired:
+        return None
+    if hash_file(Path(first_stage_dir) / "model.safetensors") != paired.get("weights_sha256"):
+        raise DataFormatError(
+            Path(crops_dir) / "manifest.json",
+            f"the crop stage was validated after the first stage {paired.get('model')!r}, whose "
+            f"weights differ from {str(first_stage_dir)!r}'s: the classes it refines and its "
+            "error hold for that pairing; run it after that model or train it again",
+            key="first_stage",
+        )  # fmt: skip
+    for entry in reversed(manifest.get("history", [])):
+        classes = (entry.get("validation") or {}).get("refine_classes")
+        if classes is not None:
+            return tuple(classes)
+    return None
 
 
 KEYPOINT_CROPS = TrainingTask(

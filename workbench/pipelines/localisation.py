@@ -51,6 +51,7 @@ from workbench.evaluate.object_pose import (
     mesh_reprojection_error,
     object_diameter,
     object_pose_errors,
+    object_vertices,
 )
 from workbench.evaluate.poses import rotation_angle_deg
 from workbench.models.data import resize_for_network
@@ -62,7 +63,7 @@ from workbench.models.keypoint_train import (
     symmetric_point_error,
 )
 from workbench.pipelines.detection import labelled_scene
-from workbench.pipelines.keypoint_crops import load_crop_model
+from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
 from workbench.pipelines.keypoints import (
     POINT_COLUMNS,
     label_points,
@@ -103,22 +104,6 @@ class LocalisationResult:
     objects: pd.DataFrame
     summary: dict
     seconds: dict
-
-
-def object_vertices(scene: Scene, object_ids, limit: int, seed: int = 0) -> dict:
-    """object_id -> (≤ limit, 3) world vertices of its instance in the scene mesh (an evenly
-    seeded subset when larger); empty when the mesh has no instance labels."""
-    mesh = scene.mesh
-    if mesh is None or mesh.instance_id is None:
-        return {}
-    rng = np.random.default_rng(seed)
-    out = {}
-    for object_id in object_ids:
-        idx = np.flatnonzero(mesh.instance_id == object_id)
-        if len(idx) > limit:
-            idx = np.sort(rng.choice(idx, limit, replace=False))
-        out[int(object_id)] = mesh.vertices[idx]
-    return out
 
 
 def _object_pose(box, points: np.ndarray, labelled: np.ndarray, symmetry: str, camera: Camera):
@@ -222,17 +207,19 @@ class KeypointPredictor:
     (9, 2) frame pixels), resized and batched as in training. ``crops``: a crop stage
     (``models.keypoint_crops``, trained for the same classes) that regresses each object's
     points again in its crop of the full-resolution frame (the first stage's points kept
-    as ``first_points``). ``gate_px`` and ``ransac_px``: the last stage's measured 90th
-    percentile and mean 9-point errors (``pipelines.keypoints.measured_point_error``), from
-    which the association's gate (``association_gate``) and the final PnP's RANSAC
-    threshold come."""
+    as ``first_points``), only those of ``crop_classes`` (names; None: every class,
+    ``pipelines.keypoint_crops.crop_stage_classes``). ``gate_px`` and ``ransac_px``: the
+    last stage's measured 90th percentile and mean 9-point errors
+    (``pipelines.keypoints.measured_point_error``), from which the association's gate
+    (``association_gate``) and the final PnP's RANSAC threshold come."""
 
     def __init__(
         self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
         gate_px: float | None = None, crops=None, ransac_px: float | None = None,
+        crop_classes: tuple[str, ...] | None = None,
     ):  # fmt: skip
         self.model, self.train_config, self.gate_px = model, train_config, gate_px
-        self.ransac_px = ransac_px
+        self.ransac_px, self.crop_classes = ransac_px, crop_classes
         self.class_names = tuple(model.config.classes)
         self.min_score = train_config.min_score if min_score is None else min_score
         self.crops = crops
@@ -244,7 +231,11 @@ class KeypointPredictor:
         small = [resize_for_network(im, self.train_config.input_scale) for im in images]
         sizes = [(im.shape[1], im.shape[0]) for im in images]
         found = predict_keypoints(self.model, small, sizes, self.min_score, len(small))
-        return found if self.crops is None else refine_keypoints(self.crops, images, found)
+        if self.crops is None:
+            return found
+        chosen = self.crop_classes
+        classes = None if chosen is None else {self.class_names.index(c) for c in chosen}
+        return refine_keypoints(self.crops, images, found, classes=classes)
 
 
 def localize_scene(
@@ -468,14 +459,15 @@ def main(
         raise DataFormatError(labels_dir, f"labels scene {labelled.name!r}, not {scene.name!r}")
     labels = read_label_dataset(labels_dir)
     model, train_config = load_keypoint_model(source.model, source.device, source.threads)
-    crops = None
+    crops = crop_classes = None
     if crops_dir is not None:
         crops = load_crop_model(Path(crops_dir), source.device, source.threads)[0]
+        crop_classes = crop_stage_classes(Path(crops_dir), Path(source.model))
     last_stage = source.model if crops_dir is None else Path(crops_dir)
     gate_px, ransac_px = (measured_point_error(last_stage, s) for s in ("p90_px", "mean_px"))
     try:
         predictor = KeypointPredictor(
-            model, train_config, source.score_threshold, gate_px, crops, ransac_px
+            model, train_config, source.score_threshold, gate_px, crops, ransac_px, crop_classes
         )
     except ValueError as err:
         raise DataFormatError(Path(crops_dir) / "manifest.json", str(err), key="classes") from err
@@ -484,7 +476,8 @@ def main(
     with progress.step(f"localising {len(frames)} frames of {scene.name}"):
         result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
     summary = {**result.summary, "scene": scene.name, "model": str(source.model),
-               "crops": str(crops_dir) if crops_dir is not None else None}  # fmt: skip
+               "crops": str(crops_dir) if crops_dir is not None else None,
+               "crop_classes": list(crop_classes) if crop_classes is not None else None}  # fmt: skip
     write_localisation(out_dir, result_tables(result), summary, inputs)
     return LocalisationRun(scene, labels, result, summary, Path(out_dir))
 
