@@ -284,8 +284,11 @@ def test_a_crop_stage_validated_after_its_first_stage_refines_only_what_it_impro
                  str(tmp_path / "kp"), "--config", str(tmp_path / "kp.json"), "--quiet"]) == 0  # fmt: skip
     paired = {**CROPS, "first_stage": str(tmp_path / "kp")}
     (tmp_path / "crops.json").write_text(json.dumps(paired))
+    # Recorded too: the validation's per-class table and class list are not curves.
     assert main(["train", "keypoint-crops", str(labels[0]), "--val", str(labels[1]), "--out",
-                 str(tmp_path / "crops"), "--config", str(tmp_path / "crops.json"), "--quiet"]) == 0  # fmt: skip
+                 str(tmp_path / "crops"), "--config", str(tmp_path / "crops.json"), "--record",
+                 str(tmp_path / "crops.rrd"), "--quiet"]) == 0  # fmt: skip
+    assert (tmp_path / "crops.rrd").stat().st_size > 0
     manifest = json.loads((tmp_path / "crops" / "manifest.json").read_text())
     assert manifest["first_stage"]["model"] == str(tmp_path / "kp")
     assert len(manifest["first_stage"]["weights_sha256"]) == 64

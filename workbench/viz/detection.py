@@ -91,13 +91,16 @@ class TrainingRecorder:
             _boxes(self.rec, f"{entity}/truth", truth, labels, TRUTH)
 
     def log_epoch(self, epoch: int, losses: dict, validation: dict, predictions=()) -> None:
-        """Scalars of one epoch and, per sample, (boxes (K, 4), labels) predicted."""
+        """Scalars of one epoch (a validation's per-class tables and class lists, as the
+        crop stage's after its first stage, are the manifest's, not curves) and, per sample,
+        (boxes (K, 4), labels) predicted."""
         rr = _rr()
         self.rec.set_time("epoch", sequence=epoch)
         for name, value in losses.items():
             self.rec.log(f"train/loss/{name}", rr.Scalars(float(value)))
         for name, value in validation.items():
-            self.rec.log(f"validation/{self.metrics}/{name}", rr.Scalars(float(value)))
+            if isinstance(value, int | float):
+                self.rec.log(f"validation/{self.metrics}/{name}", rr.Scalars(float(value)))
         for k, (boxes, labels) in enumerate(predictions):
             _boxes(self.rec, f"validation/samples/{k}/predicted", boxes, labels, PREDICTED)
 
