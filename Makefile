@@ -29,6 +29,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PIP) install -q -c constraints.txt torch==2.13.0
 	$(PIP) install -q -c constraints.txt -e '.[dev,ray]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
+	@echo "compiling the sequence tracker (numba, cached on disk; about half a minute)"
+	$(PY) -c "from workbench.fuse.sequence import compile_kernel; compile_kernel()"
 	@touch $(STAMP)
 
 # Tests keep caches out of $$HOME and embed the rerun viewer offline.

@@ -19,7 +19,9 @@ The workbench rows: the ``kitti`` preset (GIoU association, matched tracks repor
 same with one coasting frame reported (``coasting_frames=1``), since AB3DMOT reports a
 track's predicted box until it drops it; and the preset with one-frame gaps filled
 (``track_boxes(..., fill_gaps=1)``), a tracker that reports one frame late, which AB3DMOT
-does not.
+does not. The workbench's frames/s are those of its compiled whole-sequence loop
+(``fuse.sequence``, what ``track_boxes`` runs) and, for the ``kitti`` row, also of the
+stepwise ``Tracker.step`` (the online interface): the same tracks either way.
 """
 
 from __future__ import annotations
@@ -135,8 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     table = upright_tracking_table(read_tracking_labels(args.kitti / "label_02" / "0001.txt"))
     frames = list(range(int(table["frame_id"].max()) + 1))
     ours = {"kitti": PRESETS["kitti"], "kitti, 1 coasting frame": replace(PRESETS["kitti"], coasting_frames=1)}  # fmt: skip
-    print("| class, noise | tracker | MOTA | IDF1 | ID switches | false positives | misses | frames/s |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|")
+    print("| class, noise | tracker | MOTA | IDF1 | ID switches | false positives | misses | frames/s | x AB3DMOT |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in args.classes:
         truth = table[table["class"] == name]
         for level in args.noise:
@@ -147,13 +149,14 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(("AB3DMOT", score(truth, runs[0][0]), len(frames) / min(r[1] for r in runs)))  # fmt: skip
             variants = [(f"`{label}`", config, 0) for label, config in ours.items()]
             variants.append(("`kitti`, gaps of 1 filled (1 frame of latency)", PRESETS["kitti"], 1))
-            for label, config, fill in variants:
-                results = [track_boxes(detections, config, 10.0, frames, fill_gaps=fill) for _ in range(args.repeat)]  # fmt: skip
+            variants.append(("`kitti`, stepwise (`Tracker.step`)", PRESETS["kitti"], 0, "stepwise"))
+            for label, config, fill, *engine in variants:
+                results = [track_boxes(detections, config, 10.0, frames, fill_gaps=fill, engine=(engine or ["auto"])[0]) for _ in range(args.repeat)]  # fmt: skip
                 fps = max(r.frames_per_second for r in results)
                 rows.append((f"workbench {label}", score(truth, results[0].output), fps))
             for tracker, m, fps in rows:
                 print(f"| {name}, {level} | {tracker} | {m.mota:.3f} | {m.idf1:.3f} | {int(m.num_switches)} | "
-                      f"{int(m.num_false_positives)} | {int(m.num_misses)} | {fps:.0f} |")  # fmt: skip
+                      f"{int(m.num_false_positives)} | {int(m.num_misses)} | {fps:.0f} | {fps / rows[0][2]:.1f} |")  # fmt: skip
     return 0
 
 

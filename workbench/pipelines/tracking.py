@@ -1,7 +1,9 @@
-"""Tracking a sequence of 3D box detections with the worksite tracker (``fuse.tracker``),
-frame by frame: the driver that the KITTI tracking check and the tracker benchmark share
-with ``pipelines.worksite`` (which adds lifting and the model update around the same
-tracker).
+"""Tracking a sequence of 3D box detections with the worksite tracker (``fuse.tracker``):
+the driver that the KITTI tracking check and the tracker benchmarks share with
+``pipelines.worksite`` (which adds lifting and the model update around the same tracker,
+stepwise). The whole sequence runs in one compiled call (``fuse.sequence``) where the
+association is compiled (IoU, GIoU), else frame by frame (``Tracker.step``); both give the
+same tracks.
 
     result = track_boxes(detections, TrackerConfig(), fps=10.0)
     result.output    # per frame, the confirmed tracks that had a detection (the MOT output)
@@ -15,7 +17,10 @@ from dataclasses import dataclass
 
 import pandas as pd
 
+from workbench.fuse.sequence import COMPILED_ASSOCIATIONS, track_sequence
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
+
+ENGINES = ("auto", "compiled", "stepwise")
 
 
 @dataclass(frozen=True)
@@ -40,6 +45,7 @@ def track_boxes(
     fps: float = 10.0,
     frames: list[int] | None = None,
     fill_gaps: int = 0,
+    engine: str = "auto",
 ) -> TrackingResult:
     """Run the tracker over ``detections`` (frame_id, class, cx..sz, yaw) at ``fps`` frames
     per second, over ``frames`` (default: 0 .. the last frame with a detection), timing the
@@ -48,27 +54,38 @@ def track_boxes(
     ``fill_gaps``: also report a confirmed track's predicted boxes in runs of up to this
     many missed frames after which the same track is matched again: the output of a tracker
     that reports with that many frames of latency (fixed-lag), unlike ``coasting_frames``,
-    which reports at once and so also past a track's end."""
+    which reports at once and so also past a track's end.
+
+    ``engine``: "compiled" (the whole sequence in one call, ``fuse.sequence``), "stepwise"
+    (``Tracker.step`` per frame) or "auto" (compiled where the association is)."""
+    if engine not in ENGINES:
+        raise ValueError(f"track_boxes: engine must be one of {ENGINES}, got {engine!r}")
     if fill_gaps < 0:
         raise ValueError(f"track_boxes: fill_gaps must be >= 0, got {fill_gaps}")
     if fps <= 0:
         raise ValueError(f"track_boxes: fps must be positive, got {fps}")
-    tracker = Tracker(config)
+    config = config or TrackerConfig()
     by_frame = dict(list(detections.groupby("frame_id")))
     if frames is None:
         last = int(detections["frame_id"].max()) if len(detections) else -1
         frames = list(range(last + 1))
     empty = detections.iloc[:0]
     inputs = {f: Detections3D.from_table(by_frame.get(f, empty)) for f in frames}
-    states, seconds = [], 0.0
-    for frame_id in frames:
-        started = time.perf_counter()
-        tracker.step(frame_id / fps, inputs[frame_id])
-        seconds += time.perf_counter() - started
-        states.append(tracker.state_table(frame_id))
-    tracks = pd.concat(states, ignore_index=True) if states else pd.DataFrame()
+    if engine == "compiled" or (engine == "auto" and config.association in COMPILED_ASSOCIATIONS):
+        timestamps = [f / fps for f in frames]
+        sequence = track_sequence([inputs[f] for f in frames], timestamps, frames, config)
+        tracks, seconds = sequence.tracks, sequence.seconds
+    else:
+        tracker = Tracker(config)
+        states, seconds = [], 0.0
+        for frame_id in frames:
+            started = time.perf_counter()
+            tracker.step(frame_id / fps, inputs[frame_id])
+            seconds += time.perf_counter() - started
+            states.append(tracker.state_table(frame_id))
+        tracks = pd.concat(states, ignore_index=True) if states else pd.DataFrame()
     if len(tracks):
-        coasting = tracks["misses"] <= tracker.config.coasting_frames
+        coasting = tracks["misses"] <= config.coasting_frames
         reported = tracks["confirmed"] & (tracks["matched"] | coasting | _filled_gaps(tracks, fill_gaps))  # fmt: skip
         output = tracks[reported].reset_index(drop=True)
     else:
