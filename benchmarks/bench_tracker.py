@@ -1,6 +1,7 @@
-"""Tracker speed: the workbench's batched tracker (``fuse.tracker``) against a per-object
+"""Tracker speed: the workbench's batched tracker (``fuse.tracker``, stepwise) and its
+compiled whole-sequence loop (``fuse.sequence``, the same tracks) against a per-object
 tracker built the AB3DMOT way (one filterpy KalmanFilter per track, IoU per pair, one
-Hungarian per class), both in this process on the same detections.
+Hungarian per class), all in this process on the same detections.
 
     python benchmarks/bench_tracker.py [--kitti DIR] [--tracks 10 100 1000 3000]
 
@@ -24,6 +25,7 @@ import pandas as pd
 from workbench.dataio.kitti import read_tracking_labels, upright_tracking_table
 from workbench.evaluate.mot import NOISE_LEVELS, noisy_detections
 from workbench.fuse import kalman
+from workbench.fuse.sequence import track_sequence
 from workbench.fuse.tracker import PRESETS, Detections3D, Tracker, TrackerConfig
 from workbench.structs import Box3D
 
@@ -128,10 +130,18 @@ def kitti(folder: Path) -> None:
     frames = [Detections3D.from_table(by.get(f, det.iloc[:0])) for f in range(int(table["frame_id"].max()) + 1)]  # fmt: skip
     run(Tracker(PRESETS["kitti"]), frames[:5], 10.0)  # imports and first calls
     ours = min(run(Tracker(PRESETS["kitti"]), frames, 10.0) for _ in range(3))
+    compiled = min(compiled_seconds(frames, PRESETS["kitti"], 10.0) for _ in range(3))
     base = min(run(PerObjectTracker(PRESETS["kitti"]), frames, 10.0) for _ in range(2))
     n = len(frames)
     print(f"KITTI 0001 ({n} frames, {len(det)} detections, medium noise): batched "
-          f"{n / ours:.0f} frames/s, per-object {n / base:.0f} frames/s, ratio {base / ours:.2f}x")  # fmt: skip
+          f"{n / ours:.0f} frames/s, compiled sequence {n / compiled:.0f} frames/s, per-object "
+          f"{n / base:.0f} frames/s; per-object / batched {base / ours:.2f}x, per-object / compiled {base / compiled:.1f}x")  # fmt: skip
+
+
+def compiled_seconds(frames: list[Detections3D], config: TrackerConfig, fps: float) -> float:
+    """Seconds of the compiled loop over the frames (``fuse.sequence``)."""
+    k = np.arange(len(frames))
+    return track_sequence(frames, k / fps, k, config).seconds
 
 
 def synthetic(n_tracks: int, n_frames: int = 30, seed: int = 0) -> list[Detections3D]:
@@ -160,17 +170,17 @@ def main() -> None:
         kitti(args.kitti)
     else:
         print(f"KITTI: {args.kitti}/label_02/0001.txt not found, skipped (--kitti DIR)")
-    print("| tracks | batched ms/frame | per-object ms/frame | ratio |")
-    print("| --- | --- | --- | --- |")
+    print("| tracks | batched ms/frame | compiled ms/frame | per-object ms/frame | per-object / batched | per-object / compiled |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- |")
     run(Tracker(PRESETS["worksite"]), synthetic(10, 5), 30.0)  # imports and first calls
+    compiled_seconds(synthetic(10, 5), PRESETS["worksite"], 30.0)
     for n in args.tracks:
         frames = synthetic(n)
         ours = run(Tracker(PRESETS["worksite"]), frames, 30.0) / len(frames)
+        compiled = compiled_seconds(frames, PRESETS["worksite"], 30.0) / len(frames)
         base = run(PerObjectTracker(PRESETS["worksite"]), frames, 30.0) / len(frames) if n <= 300 else float("nan")  # fmt: skip
-        ratio = f"{base / ours:.1f}x" if np.isfinite(base) else "-"
-        print(
-            f"| {n} | {1000 * ours:.2f} | {1000 * base:.2f} | {ratio} |".replace("| nan |", "| - |")
-        )
+        ratios = [f"{base / t:.1f}x" if np.isfinite(base) else "-" for t in (ours, compiled)]
+        print(f"| {n} | {1000 * ours:.2f} | {1000 * compiled:.3f} | {1000 * base:.2f} | {ratios[0]} | {ratios[1]} |".replace("| nan |", "| - |"))  # fmt: skip
 
 
 if __name__ == "__main__":

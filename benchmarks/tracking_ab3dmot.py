@@ -19,9 +19,14 @@ The workbench rows: the ``kitti`` preset (GIoU association, matched tracks repor
 same with one coasting frame reported (``coasting_frames=1``), since AB3DMOT reports a
 track's predicted box until it drops it; and the preset with one-frame gaps filled
 (``track_boxes(..., fill_gaps=1)``), a tracker that reports one frame late, which AB3DMOT
-does not. The workbench's frames/s are those of its compiled whole-sequence loop
+does not; and one coasting frame reported only while the predicted box is inside camera 2's
+view (``track_boxes(..., coasting_view=camera_view(camera))``, from ``calib/0001.txt`` and
+the image size of ``image_02/0001``), which drops the coasting boxes of tracks that left
+the image (they will not be matched again) and keeps those of dropouts. The workbench's frames/s are those of its compiled whole-sequence loop
 (``fuse.sequence``, what ``track_boxes`` runs) and, for the ``kitti`` row, also of the
-stepwise ``Tracker.step`` (the online interface): the same tracks either way.
+stepwise ``Tracker.step`` (the online interface): the same tracks either way. "whole call" is
+``track_boxes`` from the box table to the reported tracks (the table read, the loop, the
+output table and its rules); AB3DMOT's frames/s, like the loop's, leave its inputs out.
 """
 
 from __future__ import annotations
@@ -37,10 +42,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from workbench.dataio.kitti import read_tracking_labels, upright_tracking_table
+from workbench.dataio.kitti import (
+    RECT_FROM_UPRIGHT,
+    camera_from_projection,
+    read_calib,
+    read_tracking_labels,
+    upright_tracking_table,
+)
 from workbench.evaluate.mot import NOISE_LEVELS, iou_distance_frames, noisy_detections
 from workbench.fuse.tracker import PRESETS
-from workbench.pipelines.tracking import track_boxes
+from workbench.pipelines.tracking import camera_view, track_boxes
 
 METRICS = ["mota", "idf1", "num_switches", "num_false_positives", "num_misses"]
 
@@ -113,6 +124,16 @@ def run_ab3dmot(AB3DMOT, detections: pd.DataFrame, name: str, frames: list[int])
     return pd.concat(out, ignore_index=True), seconds
 
 
+def kitti_camera_view(folder: Path):
+    """The ``coasting_view`` of KITTI 0001's camera 2: its projection from the calibration,
+    its image size from a frame, in the upright tables' frame."""
+    import cv2
+
+    height, width = cv2.imread(str(folder / "image_02" / "0001" / "000010.png")).shape[:2]
+    camera = camera_from_projection(read_calib(folder / "calib" / "0001.txt")["P2"], width, height)
+    return camera_view(camera, RECT_FROM_UPRIGHT)
+
+
 def score(truth: pd.DataFrame, output: pd.DataFrame) -> pd.Series:
     import motmetrics as mm
 
@@ -134,11 +155,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"skipped: no AB3DMOT checkout at {args.ab3dmot} (give --ab3dmot or AB3DMOT_DIR)")
         return 0
     AB3DMOT = load_ab3dmot(Path(args.ab3dmot))
+    view = kitti_camera_view(args.kitti)
     table = upright_tracking_table(read_tracking_labels(args.kitti / "label_02" / "0001.txt"))
     frames = list(range(int(table["frame_id"].max()) + 1))
     ours = {"kitti": PRESETS["kitti"], "kitti, 1 coasting frame": replace(PRESETS["kitti"], coasting_frames=1)}  # fmt: skip
-    print("| class, noise | tracker | MOTA | IDF1 | ID switches | false positives | misses | frames/s | x AB3DMOT |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| class, noise | tracker | MOTA | IDF1 | ID switches | false positives | misses | frames/s | x AB3DMOT | whole call frames/s |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in args.classes:
         truth = table[table["class"] == name]
         for level in args.noise:
@@ -146,17 +168,26 @@ def main(argv: list[str] | None = None) -> int:
             rows = []
             # Each tracker runs --repeat times on a machine whose speed varies: its fastest.
             runs = [run_ab3dmot(AB3DMOT, detections, name, frames) for _ in range(args.repeat)]
-            rows.append(("AB3DMOT", score(truth, runs[0][0]), len(frames) / min(r[1] for r in runs)))  # fmt: skip
+            rows.append(("AB3DMOT", score(truth, runs[0][0]), len(frames) / min(r[1] for r in runs), float("nan")))  # fmt: skip
             variants = [(f"`{label}`", config, 0) for label, config in ours.items()]
             variants.append(("`kitti`, gaps of 1 filled (1 frame of latency)", PRESETS["kitti"], 1))
-            variants.append(("`kitti`, stepwise (`Tracker.step`)", PRESETS["kitti"], 0, "stepwise"))
-            for label, config, fill, *engine in variants:
-                results = [track_boxes(detections, config, 10.0, frames, fill_gaps=fill, engine=(engine or ["auto"])[0]) for _ in range(args.repeat)]  # fmt: skip
+            variants.append(("`kitti`, 1 coasting frame inside the camera's view", ours["kitti, 1 coasting frame"], 0, "auto", view))  # fmt: skip
+            variants.append(
+                ("`kitti`, stepwise (`Tracker.step`)", PRESETS["kitti"], 0, "stepwise", None)
+            )
+            for label, config, fill, *options in variants:
+                engine, coasting_view = options or ("auto", None)
+                results, whole = [], float("inf")
+                for _ in range(args.repeat):
+                    started = time.perf_counter()
+                    results.append(track_boxes(detections, config, 10.0, frames, fill_gaps=fill, engine=engine, coasting_view=coasting_view))  # fmt: skip
+                    whole = min(whole, time.perf_counter() - started)
                 fps = max(r.frames_per_second for r in results)
-                rows.append((f"workbench {label}", score(truth, results[0].output), fps))
-            for tracker, m, fps in rows:
+                rows.append((f"workbench {label}", score(truth, results[0].output), fps, len(frames) / whole))  # fmt: skip
+            for tracker, m, fps, whole_fps in rows:
                 print(f"| {name}, {level} | {tracker} | {m.mota:.3f} | {m.idf1:.3f} | {int(m.num_switches)} | "
-                      f"{int(m.num_false_positives)} | {int(m.num_misses)} | {fps:.0f} | {fps / rows[0][2]:.1f} |")  # fmt: skip
+                      f"{int(m.num_false_positives)} | {int(m.num_misses)} | {fps:.0f} | {fps / rows[0][2]:.1f} | "
+                      f"{whole_fps:.0f} |".replace("| nan |", "| - |"))  # fmt: skip
     return 0
 
 

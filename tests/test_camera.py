@@ -1,5 +1,5 @@
 """The camera model against OpenCV: projection, undistortion run to convergence, rays and their
-round trips, and errors.
+round trips, and errors; the boxes-in-view test against points sampled in each box.
 
 Cost: about 15 s on one test worker."""
 
@@ -8,8 +8,16 @@ import numpy as np
 import pytest
 
 from tests.helpers import image_grid_with_corners, random_camera, random_pose
-from workbench.camera import pixel_rays, project, transform_points, undistort_pixels
-from workbench.structs import Camera, Distortion, Intrinsics
+from workbench.camera import (
+    boxes_in_view,
+    in_image,
+    pixel_rays,
+    project,
+    transform_points,
+    undistort_pixels,
+)
+from workbench.fuse.giou import upright_corners
+from workbench.structs import Box3D, Camera, Distortion, Intrinsics
 
 STRONG_BARREL = Distortion(k1=-0.4)
 
@@ -171,3 +179,40 @@ def test_project_to_frames_equals_project_per_camera(rng):
         one_uv, one_valid = project(Camera(intr, dist, T), points)
         np.testing.assert_array_equal(valid[k], one_valid)
         np.testing.assert_allclose(uv[k][one_valid], one_uv[one_valid], rtol=0, atol=1e-9)
+
+
+def test_boxes_in_view_against_points_sampled_in_the_boxes(rng):
+    """Every box with a sampled point in the image is in view (the test is conservative), and
+    the boxes it calls out of view have none; most of those out of view are found."""
+    camera = Camera(Intrinsics(500.0, 480.0, 310.0, 250.0, 640, 480), T_world_from_cam=random_pose(rng))  # fmt: skip
+    n = 600
+    centres_cam = rng.uniform([-20, -15, -6], [20, 15, 25], (n, 3))
+    sizes, yaws = rng.uniform(0.3, 5.0, (n, 3)), rng.uniform(-np.pi, np.pi, n)
+    corners_cam = upright_corners(centres_cam, sizes, yaws)
+    corners = transform_points(camera.T_world_from_cam, corners_cam.reshape(-1, 3)).reshape(n, 8, 3)
+    ours = boxes_in_view(camera, corners)
+    local = rng.uniform(-0.5, 0.5, (4000, 3))
+    seen = np.zeros(n, bool)
+    for k in range(n):
+        box = Box3D.from_upright(centres_cam[k], sizes[k], yaws[k])
+        inside = box.center + (local * box.size) @ box.R.T
+        uv, valid = project(camera, transform_points(camera.T_world_from_cam, inside))
+        seen[k] = np.any(valid & in_image(uv, 640, 480))
+    assert seen.sum() > 100 and (~seen).sum() > 100
+    assert np.all(ours[seen])
+    assert (~ours[~seen]).mean() > 0.8
+    # The corners' order is irrelevant; a box around the camera is in view.
+    np.testing.assert_array_equal(boxes_in_view(camera, corners[:, ::-1]), ours)
+    around = upright_corners(np.zeros((1, 3)), np.full((1, 3), 4.0), np.zeros(1))
+    assert boxes_in_view(camera, transform_points(camera.T_world_from_cam, around[0])[None])[0]
+
+
+def test_boxes_in_view_errors():
+    camera = Camera(Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480))
+    with pytest.raises(ValueError, match=r"corners must be \(N, 8, 3\)"):
+        boxes_in_view(camera, np.zeros((2, 4, 3)))
+    with pytest.raises(ValueError, match="corners are not finite"):
+        boxes_in_view(camera, np.full((1, 8, 3), np.nan))
+    distorted = Camera(Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480), Distortion(k1=0.1))
+    with pytest.raises(ValueError, match="has distortion"):
+        boxes_in_view(distorted, np.zeros((1, 8, 3)))

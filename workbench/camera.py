@@ -73,6 +73,7 @@ __all__ = [
     "pixel_centre_rays_complete",
     "pixel_centre_xy",
     "in_image",
+    "boxes_in_view",
 ]
 
 
@@ -89,6 +90,31 @@ def in_image(uv: Any, width: int, height: int) -> np.ndarray:
     uv = np.asarray(uv, np.float64)
     u, v = uv[..., 0], uv[..., 1]
     return (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+
+
+def boxes_in_view(camera: Camera, corners_world: Any) -> np.ndarray:
+    """(N, 8, 3) box corners in the world -> (N,) bool: whether part of each box may be in
+    the image, the frustum culling test: a box is out of view when all its corners lie
+    outside one of the five planes of the image's pinhole frustum (left, right, top and
+    bottom edges, and the camera plane). Conservative: a box in view is always True; a box
+    just outside near an edge of the frustum can be True too. The frustum is the pinhole
+    one, so the camera must have no distortion."""
+    if not camera.distortion.is_zero:
+        raise ValueError("boxes_in_view: the camera has distortion; the test is for pinhole (rectified) cameras")  # fmt: skip
+    corners = np.asarray(corners_world, np.float64)
+    if corners.ndim != 3 or corners.shape[1:] != (8, 3):
+        raise ValueError(f"boxes_in_view: corners must be (N, 8, 3), got {corners.shape}")
+    if not np.all(np.isfinite(corners)):
+        raise ValueError("boxes_in_view: corners are not finite")
+    T = camera.T_world_from_cam
+    points = (corners - T[:3, 3]) @ T[:3, :3]  # in the camera frame
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    K = camera.intrinsics
+    # The image covers u in [-0.5, width - 0.5), v in [-0.5, height - 0.5) (``in_image``).
+    left, right = (-0.5 - K.cx) / K.fx, (K.width - 0.5 - K.cx) / K.fx
+    top, bottom = (-0.5 - K.cy) / K.fy, (K.height - 0.5 - K.cy) / K.fy
+    outside = [x < left * z, x > right * z, y < top * z, y > bottom * z, z <= 0]
+    return ~np.any([side.all(axis=1) for side in outside], axis=0)
 
 
 # --------------------------------------------------------------------------- distortion

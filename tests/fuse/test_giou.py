@@ -15,7 +15,13 @@ from scipy.spatial import ConvexHull
 
 from workbench.boxes import iou_3d, iou_3d_upright
 from workbench.fuse.association import assign_per_class_giou
-from workbench.fuse.giou import footprint_corners, footprint_hull_area, giou_3d_upright, giou_reach
+from workbench.fuse.giou import (
+    footprint_corners,
+    footprint_hull_area,
+    giou_3d_upright,
+    giou_reach,
+    upright_corners,
+)
 from workbench.fuse.tracker import PRESETS, Detections3D, Tracker, TrackerConfig
 from workbench.pipelines.tracking import track_boxes
 from workbench.structs import Box3D
@@ -65,6 +71,18 @@ def test_matches_the_reference_on_random_pairs(rng):
     # Symmetric, and far from the origin the same as near it.
     np.testing.assert_allclose(giou_3d_upright(cb, sb, yb, ca, sa, ya), ours, atol=1e-9)
     np.testing.assert_allclose(giou_3d_upright(ca + 1e5, sa, ya, cb + 1e5, sb, yb), ours, atol=1e-6)
+
+
+def test_upright_corners_are_the_boxes_corners(rng):
+    centre, size, yaw = rng.normal(size=(5, 3)), rng.uniform(0.2, 3, (5, 3)), rng.uniform(-3, 3, 5)
+    corners = upright_corners(centre, size, yaw)
+    assert corners.shape == (5, 8, 3)
+    for k in range(5):
+        expected = Box3D.from_upright(centre[k], size[k], yaw[k]).corners()
+        assert sorted(map(tuple, np.round(corners[k], 9))) == sorted(
+            map(tuple, np.round(expected, 9))
+        )
+    np.testing.assert_allclose(corners[:, :4, :2], footprint_corners(centre, size, yaw))
 
 
 def test_shapes_and_errors():
@@ -170,6 +188,32 @@ def test_coasting_tracks_are_reported_at_their_prediction_when_asked():
     assert len(at_6) == 1 and not at_6["matched"].iloc[0]
     assert at_6["cx"].iloc[0] == pytest.approx(1.2, abs=0.1)  # predicted along its path
     assert len(set(coasting.output["track_id"])) == 1
+
+
+def test_coasting_is_reported_only_inside_the_cameras_view():
+    """A pedestrian walking out of a camera's view, missed once inside it (frame 4) and last
+    seen at frame 9: with one coasting frame, the dropout's prediction is reported, and the
+    one past its end only without the view rule (it lies outside the image by then)."""
+    import pandas as pd
+
+    from workbench.dataio.kitti import RECT_FROM_UPRIGHT
+    from workbench.pipelines.tracking import camera_view
+    from workbench.structs import Camera, Intrinsics
+
+    rows = [
+        {"frame_id": k, "class": "Pedestrian", "cx": 0.5 * k, "cy": 5.0, "cz": 0.9, "sx": 0.6, "sy": 0.6, "sz": 1.8, "yaw": 0.0}
+        for k in range(10) if k != 4
+    ]  # fmt: skip
+    detections, every = pd.DataFrame(rows), list(range(13))
+    camera = Camera(Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480))  # looking along +y
+    view = camera_view(camera, RECT_FROM_UPRIGHT)
+    assert list(view(detections.assign(cx=[0.0, 3.0, 3.6, 3.9, 4.5, 5.0, 6.0, -3.6, -4.0]))) == [True] * 3 + [False] * 3 + [False, True, False]  # fmt: skip
+    config = replace(PRESETS["kitti"], coasting_frames=1)
+    confirmed = [k for k in range(2, 10) if k != 4]
+    everywhere = track_boxes(detections, config, fps=10.0, frames=every)
+    in_view = track_boxes(detections, config, fps=10.0, frames=every, coasting_view=view)
+    assert sorted(everywhere.output["frame_id"]) == sorted(confirmed + [4, 10])
+    assert sorted(in_view.output["frame_id"]) == sorted(confirmed + [4])
 
 
 def test_gaps_closed_by_a_match_are_filled_and_track_ends_are_not():

@@ -15,7 +15,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from workbench.fuse import _assignment_kernel as assignment
-from workbench.fuse.sequence import track_sequence
+from workbench.fuse.sequence import track_sequence, track_table
 from workbench.fuse.tracker import PRESETS, Detections3D, Tracker
 from workbench.pipelines.tracking import track_boxes
 
@@ -158,13 +158,33 @@ def test_errors():
         track_sequence([one], [np.nan], [0])
 
 
-def test_track_boxes_engines_agree(rng):
-    frames = _random_sequence(rng, n_frames=25)
-    table = pd.concat(
+def test_a_box_table_is_its_frames(rng):
+    frames = _random_sequence(rng, n_frames=12)
+    table = _table(frames).sample(frac=1.0, random_state=0)  # rows in any order
+    table = pd.concat([table, table.iloc[:3].assign(frame_id=99)])  # a frame not tracked
+    ids = np.arange(12)
+    result = track_table(table, ids, fps=10.0, config=PRESETS["kitti"])
+    in_order = table.sort_values("frame_id", kind="stable")
+    by_frame = [Detections3D.from_table(in_order[in_order["frame_id"] == k]) for k in ids]
+    _assert_same_tracks(result.tracks, _stepwise(by_frame, ids / 10.0, ids, PRESETS["kitti"]))
+    with pytest.raises(ValueError, match="frame_ids must be increasing"):
+        track_table(table, [0, 2, 1], fps=10.0)
+    with pytest.raises(ValueError, match=r"lack the columns \['yaw'\]"):
+        track_table(table.drop(columns="yaw"), ids, fps=10.0)
+    with pytest.raises(ValueError, match="column 'cx' is not finite"):
+        track_table(table.assign(cx=np.nan), ids, fps=10.0)
+
+
+def _table(frames) -> pd.DataFrame:
+    return pd.concat(
         [pd.DataFrame({"frame_id": k, "class": d.label, "cx": d.center[:, 0], "cy": d.center[:, 1], "cz": d.center[:, 2],
                        "sx": d.size[:, 0], "sy": d.size[:, 1], "sz": d.size[:, 2], "yaw": d.yaw}) for k, d in enumerate(frames)],
         ignore_index=True,
     )  # fmt: skip
+
+
+def test_track_boxes_engines_agree(rng):
+    table = _table(_random_sequence(rng, n_frames=25))
     for config in (PRESETS["kitti"], replace(PRESETS["kitti"], coasting_frames=1)):
         compiled = track_boxes(table, config, fps=10.0, fill_gaps=1, engine="compiled")
         stepwise = track_boxes(table, config, fps=10.0, fill_gaps=1, engine="stepwise")

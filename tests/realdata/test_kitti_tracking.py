@@ -81,3 +81,34 @@ def test_tracker_on_kitti_0001_with_noise_levels(truth):
         values = [scores[k][metric] for k in ("none", "low", "medium", "high")]
         assert values == sorted(values, reverse=True)  # more noise, worse tracking
     assert scores["high"]["num_switches"] > scores["low"]["num_switches"]
+
+
+def test_coasting_inside_the_cameras_view(truth, shared_data):
+    """One coasting frame reported everywhere fills dropouts and adds a false positive past
+    each track's end; reported only inside camera 2's view, it keeps the fills (the same
+    misses) and drops the ends that left the image."""
+    from dataclasses import replace
+
+    import cv2
+
+    from workbench.dataio.kitti import RECT_FROM_UPRIGHT, camera_from_projection, read_calib
+    from workbench.pipelines.tracking import camera_view
+
+    _, table = truth
+    folder = shared_data / "kitti_tracking"
+    height, width = cv2.imread(str(folder / "image_02" / "0001" / "000010.png")).shape[:2]
+    camera = camera_from_projection(read_calib(folder / "calib" / "0001.txt")["P2"], width, height)
+    view = camera_view(camera, RECT_FROM_UPRIGHT)
+    assert view(table).mean() > 0.99  # the labelled boxes are in the image
+    cars = table[table["class"] == "Car"]
+    frames = list(range(int(table["frame_id"].max()) + 1))
+    config = replace(PRESETS["kitti"], coasting_frames=1)
+    for level in ("low", "medium"):
+        detections = noisy_detections(cars, NOISE_LEVELS[level], seed=0)
+        everywhere, _ = _score(
+            cars, track_boxes(detections, config, fps=10.0, frames=frames), level
+        )
+        in_view, _ = _score(cars, track_boxes(detections, config, fps=10.0, frames=frames, coasting_view=view), level)  # fmt: skip
+        assert in_view["num_misses"] == everywhere["num_misses"]
+        assert in_view["num_false_positives"] < 0.7 * everywhere["num_false_positives"]
+        assert in_view["mota"] > everywhere["mota"]

@@ -146,6 +146,11 @@ def camera_from_projection(P: np.ndarray, width: int, height: int) -> Camera:
     )
 
 
+# The rectified camera frame (x right, y down, z forward) from the upright tables' frame
+# (x right, y forward, z up): (x, y, z)_rect = (x, -z, y)_up.
+RECT_FROM_UPRIGHT = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+
+
 def upright_tracking_table(labels: pd.DataFrame) -> pd.DataFrame:
     """Tracking labels (non-DontCare rows) as upright boxes in a z-up frame, the convention of
     the workbench's box tables and tracker: (x, y, z)_up = (x, z, -y)_camera (right-handed),

@@ -86,6 +86,16 @@ def footprint_corners(center: np.ndarray, size: np.ndarray, yaw: np.ndarray) -> 
     return np.stack([x, y], axis=-1)
 
 
+def upright_corners(center: np.ndarray, size: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(P, 8, 3) the corners of P upright boxes (centres (P, 3), full sizes (P, 3), yaws
+    (P,)): the footprint's four at the bottom, then the same four at the top."""
+    center, size = np.asarray(center, np.float64), np.asarray(size, np.float64)
+    footprint = footprint_corners(center, size, np.asarray(yaw, np.float64))
+    bottom = (center[:, 2] - 0.5 * size[:, 2])[:, None, None] * np.ones((1, 4, 1))
+    top = bottom + size[:, None, 2:3]
+    return np.concatenate([np.concatenate([footprint, bottom], 2), np.concatenate([footprint, top], 2)], 1)  # fmt: skip
+
+
 def footprint_hull_area(
     center_a: Any, size_a: Any, yaw_a: Any, center_b: Any, size_b: Any, yaw_b: Any
 ) -> np.ndarray:

@@ -5,6 +5,7 @@ dropping), frame after frame, each frame seeing only the frames before it, so it
 the stepwise tracker's (zero latency), computed without a Python call per frame.
 
     result = track_sequence(frames, timestamps, frame_ids, PRESETS["kitti"])
+    result = track_table(table, frame_ids, fps=10.0, config=PRESETS["kitti"])  # a box table
     result.tracks     # every live track after each frame (``Tracker.state_table``'s columns)
     result.det_track  # per frame, the track id each detection went to
 
@@ -54,28 +55,67 @@ def track_sequence(
     """Track F frames of detections at ``timestamps`` (F,) (seconds, non-decreasing);
     ``frame_ids`` (F,) label the rows of the returned tracks. Equal to ``Tracker.step``
     over the same frames, up to floating-point rounding."""
+    if len(frames) != len(timestamps) or len(frames) != len(frame_ids):
+        raise ValueError(f"track_sequence: {len(frames)} frames, {len(timestamps)} timestamps and {len(frame_ids)} frame ids differ")  # fmt: skip
+    counts = np.array([len(f) for f in frames], np.int64)
+
+    def stacked(name: str, width: int) -> np.ndarray:
+        parts = [getattr(f, name).reshape(len(f), width) for f in frames]
+        return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros((0, width)))
+
+    labels = np.concatenate([f.label.astype(str) for f in frames]) if len(frames) else np.zeros(0, str)  # fmt: skip
+    return _run(counts, stacked("center", 3), stacked("size", 3), stacked("yaw", 1)[:, 0], labels, timestamps, frame_ids, config)  # fmt: skip
+
+
+def track_table(
+    detections: pd.DataFrame,
+    frame_ids: Sequence[int],
+    fps: float,
+    config: TrackerConfig | None = None,
+) -> SequenceTracks:
+    """``track_sequence`` of a box table (frame_id, class, cx, cy, cz, sx, sy, sz, yaw) over
+    ``frame_ids`` (increasing) at ``fps``, the table read as whole columns (no table per
+    frame); rows of other frames are left out. ``det_track`` lists each frame's rows in
+    the table's order."""
+    frame_ids = np.asarray(frame_ids, np.int64).reshape(-1)
+    if np.any(np.diff(frame_ids) <= 0):
+        raise ValueError("track_table: frame_ids must be increasing")
+    missing = [c for c in ("frame_id", "class", "cx", "cy", "cz", "sx", "sy", "sz", "yaw") if c not in detections.columns]  # fmt: skip
+    if missing:
+        raise ValueError(f"track_table: the detections lack the columns {missing}")
+    frame = detections["frame_id"].to_numpy(np.int64)
+    position = np.searchsorted(frame_ids, frame)
+    kept = position < len(frame_ids)
+    kept[kept] = frame_ids[position[kept]] == frame[kept]
+    order = np.flatnonzero(kept)[np.argsort(position[kept], kind="stable")]
+    columns = {}
+    for name in ("cx", "cy", "cz", "sx", "sy", "sz", "yaw"):
+        columns[name] = detections[name].to_numpy(np.float64)[order]
+        if not np.all(np.isfinite(columns[name])):
+            raise ValueError(f"track_table: detections column {name!r} is not finite")
+    counts = np.bincount(position[order], minlength=len(frame_ids)).astype(np.int64)
+    center = np.column_stack([columns["cx"], columns["cy"], columns["cz"]])
+    size = np.column_stack([columns["sx"], columns["sy"], columns["sz"]])
+    labels = detections["class"].to_numpy(object)[order].astype(str)
+    return _run(counts, center, size, columns["yaw"], labels, frame_ids / float(fps), frame_ids, config)  # fmt: skip
+
+
+def _run(counts, center, size, yaw, labels, timestamps, frame_ids, config) -> SequenceTracks:
+    """The compiled loop over detections given as (N, ...) arrays in frame order, ``counts``
+    (F,) of them per frame; the tracks as a table."""
     config = config or TrackerConfig()
     if config.association not in COMPILED_ASSOCIATIONS:
         raise ValueError(f"track_sequence: association {config.association!r} is not compiled (use fuse.tracker.Tracker); compiled: {COMPILED_ASSOCIATIONS}")  # fmt: skip
     timestamps = np.asarray(timestamps, np.float64).reshape(-1)
     frame_ids = np.asarray(frame_ids, np.int64).reshape(-1)
-    if not len(timestamps) == len(frame_ids) == len(frames):
-        raise ValueError(f"track_sequence: {len(frames)} frames, {len(timestamps)} timestamps and {len(frame_ids)} frame ids differ")  # fmt: skip
     if not np.all(np.isfinite(timestamps)):
         raise ValueError("track_sequence: timestamps are not finite")
     backwards = np.flatnonzero(np.diff(timestamps) < 0)
     if len(backwards):
         k = backwards[0]
         raise ValueError(f"Tracker: time went backwards ({timestamps[k]} -> {timestamps[k + 1]})")
-    counts = np.array([len(f) for f in frames], np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    labels = np.concatenate([f.label.astype(str) for f in frames]) if len(frames) else np.zeros(0, str)  # fmt: skip
     names, codes = np.unique(labels, return_inverse=True)
-
-    def stacked(name: str, width: int) -> np.ndarray:
-        parts = [getattr(f, name).reshape(len(f), width) for f in frames]
-        return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros((0, width)))
-
     young = config.young_max_speed
     per_class = {
         "accel_std": config.noise("acceleration_std", names),
@@ -92,23 +132,23 @@ def track_sequence(
     # after frame f are at most the detections of the max_misses frames up to f.
     window = np.convolve(counts, np.ones(config.max_misses, np.int64))[: len(counts)] if len(counts) else counts  # fmt: skip
     association = kernel.ASSOCIATION_IOU if config.association == "iou" else kernel.ASSOCIATION_GIOU
+    arrays = [np.ascontiguousarray(a, np.float64) for a in (center, size, yaw)]
     started = time.perf_counter()
     out = kernel.track_sequence_kernel(
-        timestamps, offsets, stacked("center", 3), stacked("size", 3), stacked("yaw", 1)[:, 0].copy(),
-        codes.astype(np.int64), len(names), *per_class.values(), bool(young),
+        timestamps, offsets, *arrays, codes.astype(np.int64), len(names), *per_class.values(), bool(young),
         association, float(config.min_iou), int(config.min_hits), int(config.max_misses),
         int(window.max(initial=0)), int(window.sum()),
     )  # fmt: skip
     seconds = time.perf_counter() - started
-    frame_index, track_id, code, x, size, yaw, hits, misses, matched, det_track = out
+    frame_index, track_id, code, x, mean_size, track_yaw, hits, misses, matched, det_track = out
     tracks = pd.DataFrame(
         {
             "frame_id": frame_ids[frame_index],
             "track_id": track_id,
             "class": names[code].astype(str) if len(names) else np.zeros(0, str),
             "cx": x[:, 0], "cy": x[:, 1], "cz": x[:, 2],
-            "sx": size[:, 0], "sy": size[:, 1], "sz": size[:, 2],
-            "yaw": yaw,
+            "sx": mean_size[:, 0], "sy": mean_size[:, 1], "sz": mean_size[:, 2],
+            "yaw": track_yaw,
             "vx": x[:, 3], "vy": x[:, 4], "vz": x[:, 5],
             "hits": hits, "misses": misses,
             "matched": matched, "confirmed": hits >= config.min_hits,

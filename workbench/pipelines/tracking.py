@@ -13,12 +13,18 @@ same tracks.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
 
-from workbench.fuse.sequence import COMPILED_ASSOCIATIONS, track_sequence
+from workbench.camera import boxes_in_view
+from workbench.fuse.giou import upright_corners
+from workbench.fuse.sequence import COMPILED_ASSOCIATIONS, track_table
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
+from workbench.structs import Camera
+from workbench.transforms import transform_points
 
 ENGINES = ("auto", "compiled", "stepwise")
 
@@ -46,6 +52,7 @@ def track_boxes(
     frames: list[int] | None = None,
     fill_gaps: int = 0,
     engine: str = "auto",
+    coasting_view: Callable[[pd.DataFrame], np.ndarray] | None = None,
 ) -> TrackingResult:
     """Run the tracker over ``detections`` (frame_id, class, cx..sz, yaw) at ``fps`` frames
     per second, over ``frames`` (default: 0 .. the last frame with a detection), timing the
@@ -57,7 +64,12 @@ def track_boxes(
     which reports at once and so also past a track's end.
 
     ``engine``: "compiled" (the whole sequence in one call, ``fuse.sequence``), "stepwise"
-    (``Tracker.step`` per frame) or "auto" (compiled where the association is)."""
+    (``Tracker.step`` per frame) or "auto" (compiled where the association is).
+
+    ``coasting_view``: with ``TrackerConfig.coasting_frames``, a coasting track is reported
+    only where this predicate of its rows (the columns of ``tracks``) is True, e.g.
+    ``camera_view(camera)``: a track that left the sensor's view will not be matched again,
+    while one missed inside it is likely a dropout."""
     if engine not in ENGINES:
         raise ValueError(f"track_boxes: engine must be one of {ENGINES}, got {engine!r}")
     if fill_gaps < 0:
@@ -65,32 +77,49 @@ def track_boxes(
     if fps <= 0:
         raise ValueError(f"track_boxes: fps must be positive, got {fps}")
     config = config or TrackerConfig()
-    by_frame = dict(list(detections.groupby("frame_id")))
     if frames is None:
         last = int(detections["frame_id"].max()) if len(detections) else -1
         frames = list(range(last + 1))
-    empty = detections.iloc[:0]
-    inputs = {f: Detections3D.from_table(by_frame.get(f, empty)) for f in frames}
     if engine == "compiled" or (engine == "auto" and config.association in COMPILED_ASSOCIATIONS):
-        timestamps = [f / fps for f in frames]
-        sequence = track_sequence([inputs[f] for f in frames], timestamps, frames, config)
+        sequence = track_table(detections, frames, fps, config)
         tracks, seconds = sequence.tracks, sequence.seconds
     else:
+        by_frame = dict(list(detections.groupby("frame_id")))
+        empty = detections.iloc[:0]
         tracker = Tracker(config)
         states, seconds = [], 0.0
         for frame_id in frames:
+            inputs = Detections3D.from_table(by_frame.get(frame_id, empty))
             started = time.perf_counter()
-            tracker.step(frame_id / fps, inputs[frame_id])
+            tracker.step(frame_id / fps, inputs)
             seconds += time.perf_counter() - started
             states.append(tracker.state_table(frame_id))
         tracks = pd.concat(states, ignore_index=True) if states else pd.DataFrame()
     if len(tracks):
-        coasting = tracks["misses"] <= config.coasting_frames
+        coasting = (tracks["misses"] <= config.coasting_frames) & ~tracks["matched"]
+        if coasting_view is not None and coasting.any():
+            visible = np.asarray(coasting_view(tracks[coasting]), bool)
+            coasting[coasting.to_numpy()] = visible
         reported = tracks["confirmed"] & (tracks["matched"] | coasting | _filled_gaps(tracks, fill_gaps))  # fmt: skip
         output = tracks[reported].reset_index(drop=True)
     else:
         output = tracks
     return TrackingResult(tracks, output, seconds, len(frames))
+
+
+def camera_view(camera: Camera, world_from_tracks: np.ndarray | None = None) -> Callable[[pd.DataFrame], np.ndarray]:  # fmt: skip
+    """A ``coasting_view`` predicate: the rows' upright boxes (cx..sz, yaw) may be seen by
+    ``camera`` (``camera.boxes_in_view``); ``world_from_tracks`` (4, 4) maps the tracks'
+    frame to the camera's world (default: the same frame), e.g.
+    ``dataio.kitti.RECT_FROM_UPRIGHT`` for KITTI's upright tables."""
+    T = np.eye(4) if world_from_tracks is None else np.asarray(world_from_tracks, np.float64)
+
+    def visible(rows: pd.DataFrame) -> np.ndarray:
+        corners = upright_corners(rows[["cx", "cy", "cz"]].to_numpy(float), rows[["sx", "sy", "sz"]].to_numpy(float), rows["yaw"].to_numpy(float))  # fmt: skip
+        world = transform_points(T, corners.reshape(-1, 3)).reshape(-1, 8, 3)
+        return boxes_in_view(camera, world)
+
+    return visible
 
 
 def _filled_gaps(tracks: pd.DataFrame, longest: int) -> pd.Series:
