@@ -3,9 +3,10 @@
 sequences with motion, dropouts, false positives, gaps and repeated timestamps, for the
 IoU and GIoU associations with and without the young tracks' gate; its Hungarian against
 scipy's ``linear_sum_assignment``; its assignment per component against a dense one; the
-``track_boxes`` engines; and its errors.
+``track_boxes`` engines; and its errors. The loop compiled and cached by ``make setup``
+loads in a fraction of a second; a first compilation adds about 30 s.
 
-Cost: about 6 s on one test worker (a cached compilation; a first one adds about 30 s)."""
+Cost: about 6 s on one test worker."""
 
 from dataclasses import replace
 
