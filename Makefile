@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors mono3d
+.PHONY: models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors worksite-box-quality mono3d
 
 setup: system-deps $(STAMP)
 
@@ -254,6 +254,12 @@ $(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE_
 $(DATA)/worksite_priors.json: $(addsuffix /scene.json,$(REFINE_SCENES)) | setup
 	$(VENV)/bin/workbench priors $(REFINE_SCENES) --out $@
 worksite-priors: $(DATA)/worksite_priors.json
+
+# The learned box quality of the geometric lifting: fitted on the same five sequences'
+# lifted boxes, its regularisation chosen on seed 4 (about 2 minutes on 2 cores).
+$(DATA)/worksite_box_quality.json: $(DATA)/worksite_priors.json $(addsuffix /scene.json,$(REFINE_SCENES) $(DATA)/scenes/worksite_rgbd_s4) | setup
+	$(VENV)/bin/workbench box-quality $(REFINE_SCENES) --val $(DATA)/scenes/worksite_rgbd_s4 --priors $(DATA)/worksite_priors.json --out $@
+worksite-box-quality: $(DATA)/worksite_box_quality.json
 
 # The worksite system end to end on an unseen sequence (seed 5) with the trained detector:
 # first the geometric lifting with the size priors, then the learned refinement; tracking and

@@ -3,13 +3,14 @@ worksite_rgbd sequences.
 
     python benchmarks/worksite_table.py data/scenes/worksite_rgbd_s0 data/scenes/worksite_rgbd_s5 \\
         --priors data/worksite_priors.json [--refine models/worksite_refine3d] \\
-        [--detector models/worksite_rgbd] [--oracle default]
+        [--box-quality data/worksite_box_quality.json] [--detector models/worksite_rgbd] [--oracle default]
 
 Per detector (the noisy oracle, and the trained detector when given), pooled over the scenes:
 - Table 2: 2D AP per class (VOC 11-point, IoU 0.5) against the truth boxes of the instance
   masks (objects with 50 pixels or more).
 - Table 3: 3D AP per class (11-point, IoU_vol 0.5) of the per-frame lifted boxes for each
-  lifting (raw anchor, carved voxels, geometric object points with the size priors, learned)
+  lifting (raw anchor, carved voxels, geometric object points with the size priors, learned;
+  with ``--box-quality`` also the geometric boxes ranked by the learned box quality)
   against the true boxes of the objects the depth sensor can measure in that frame
   (``pipelines.worksite.measurable``), where that frame's sensor saw them
   (``truth_boxes_per_frame``: the odometry's drift left out), beside the paper's column and
@@ -74,16 +75,18 @@ def with_true_boxes(lifted: pd.DataFrame, detections: pd.DataFrame, truth: pd.Da
 
 
 def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, oracle: str,
-         priors_path: Path | None) -> None:  # fmt: skip
+         priors_path: Path | None, quality_path: Path | None = None) -> None:  # fmt: skip
+    from workbench.dataio.box_quality_file import read_box_quality
     from workbench.dataio.size_priors_file import read_size_priors
 
     priors = read_size_priors(priors_path) if priors_path else None
+    quality = read_box_quality(quality_path) if quality_path else None
     refiner = None
     if refine is not None:
         from workbench.pipelines.refine3d import load_refiner
 
         refiner = load_refiner(refine)
-    liftings = ["anchor", "carved", "geometric"] + (["learned"] if refiner else [])
+    liftings = ["anchor", "carved", "geometric"] + (["learned"] if refiner else []) + (["geometric, learned score"] if quality else [])  # fmt: skip
     sources = [f"oracle:{oracle}"] + ([f"detector:{detector}"] if detector else [])
     scenes = []
     for folder in scene_dirs:
@@ -110,8 +113,11 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
                 for name, tracking, merging, fuse in ABLATIONS:
                     if not fuse and lifting != "geometric":
                         continue
-                    config = ws.WorksiteConfig(lifting=lifting, tracking=tracking, merging=merging, fuse_points=fuse)  # fmt: skip
-                    result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors)  # fmt: skip
+                    scored = lifting == "geometric, learned score"
+                    if not fuse and scored:
+                        continue
+                    config = ws.WorksiteConfig(lifting="geometric" if scored else lifting, tracking=tracking, merging=merging, fuse_points=fuse)  # fmt: skip
+                    result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors, box_quality=quality if scored else None)  # fmt: skip
                     runs.setdefault((lifting, name), []).append(result.model)
                     if name == "full system":
                         det3d.append(ws.lifted_as_detections(scene, result.lifted).assign(lifting=lifting))  # fmt: skip
@@ -174,5 +180,6 @@ if __name__ == "__main__":
     parser.add_argument("--detector", type=Path, default=None, help="trained 2D detector")
     parser.add_argument("--oracle", default="default", help="noisy-oracle preset")
     parser.add_argument("--priors", type=Path, default=None, help="size priors (workbench priors)")
+    parser.add_argument("--box-quality", type=Path, default=None, help="learned box quality (workbench box-quality)")  # fmt: skip
     args = parser.parse_args()
-    main(args.scenes, args.refine, args.detector, args.oracle, args.priors)
+    main(args.scenes, args.refine, args.detector, args.oracle, args.priors, args.box_quality)

@@ -435,3 +435,34 @@ class SizePriors:
 
     def get(self, name: str) -> ClassSize | None:
         return self.classes.get(str(name))
+
+
+@dataclass(frozen=True)
+class BoxQuality:
+    """A learned quality score of lifted 3D boxes (``lift.box_quality``): the logistic
+    probability that a box overlaps its object by ``iou`` or more, from the named
+    ``features`` standardised by ``mean`` and ``std`` (F,), with ``weights`` (F,) and
+    ``bias``; ``classes`` in the order of the class one-hot features and ``size_means``
+    (C, 3) the class sizes the size features are relative to; ``sources`` and
+    ``validation`` say what it was fitted and checked on."""
+
+    classes: tuple[str, ...]
+    features: tuple[str, ...]
+    mean: np.ndarray
+    std: np.ndarray
+    weights: np.ndarray
+    bias: float
+    size_means: np.ndarray
+    iou: float = 0.5
+    regularisation: float = 1.0
+    sources: tuple[str, ...] = ()
+    validation: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.features)
+        for name in ("mean", "std", "weights"):
+            object.__setattr__(self, name, _frozen_array(getattr(self, name), (n,), f"BoxQuality.{name}"))  # fmt: skip
+        object.__setattr__(self, "size_means", _frozen_array(self.size_means, (len(self.classes), 3), "BoxQuality.size_means"))  # fmt: skip
+        if not np.all(self.std > 0) or not np.all(self.size_means > 0):
+            raise ValueError("BoxQuality: std and size_means must be positive")
+        object.__setattr__(self, "bias", _require_finite(self.bias, "BoxQuality.bias"))

@@ -1,9 +1,9 @@
 """The worksite pipeline end to end on a short generated RGB-D sequence: lifting, tracking
 and model update with the noisy oracle, the Table 4 ablations, the written output, the
-command with its recording, and the learned refinement trained for an epoch (on the frustum
-cubes, and on the geometric lifting's boxes).
+command with its recording, the learned refinement trained for an epoch (on the frustum
+cubes, and on the geometric lifting's boxes), and the learned box quality fitted and used.
 
-Cost: about 18 s on one test worker."""
+Cost: about 32 s on one test worker."""
 
 import json
 
@@ -315,3 +315,39 @@ def test_refine3d_on_geometric_anchors_refines_the_geometric_boxes(sequence, tmp
     np.testing.assert_allclose(same.table.loc[lifted, columns].to_numpy(), plain.table.loc[lifted, columns].to_numpy(), atol=1e-9)  # fmt: skip
     turn = np.angle(np.exp(4j * (same.table.loc[lifted, "yaw"] - plain.table.loc[lifted, "yaw"])))
     np.testing.assert_allclose(turn, 0.0, atol=1e-9)  # the same upright box, up to a quarter turn
+
+
+def test_box_quality_fits_on_scenes_and_scores_the_lifted_boxes(sequence, tmp_path):
+    root, folder, scene, truth_2d = sequence
+    other = data_recipes.run("worksite_rgbd", root / "s3", preset="tiny", seed=3, n_frames=12, speed=1.0, progress=False)  # fmt: skip
+    priors, quality = tmp_path / "priors.json", tmp_path / "quality.json"
+    assert main(["priors", str(folder), str(other), "--out", str(priors), "--quiet"]) == 0
+    assert main(["box-quality", str(folder), "--val", str(other), "--priors", str(priors), "--out", str(quality), "--quiet"]) == 0  # fmt: skip
+    data = json.loads(quality.read_text())
+    v = data["validation"]
+    assert v["train_boxes"] > v["train_hits"] > 0 and set(v["map_per_regularisation"]) == {"0.03", "0.1", "0.3", "1.0", "3.0", "10.0"}  # fmt: skip
+    assert v["map_quality"] == max(v["map_per_regularisation"].values())
+    out = tmp_path / "out"
+    assert main(["worksite", str(folder), "--priors", str(priors), "--box-quality", str(quality), "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    written = read_worksite(out)
+    lifted = written.tables["lifted"]
+    kept = lifted[lifted["reason"] == ""]
+    assert kept["score_3d"].between(0, 1).all() and lifted.loc[lifted["reason"] != "", "score_3d"].isna().all()  # fmt: skip
+    assert written.summary["box_quality"]["file"] == str(quality)
+    # It scores the geometric lifting's boxes only.
+    assert main(["worksite", str(folder), "--lifting", "carved", "--box-quality", str(quality), "--out", str(tmp_path / "carved"), "--quiet"]) == 2  # fmt: skip
+    # The lifting's range is the camera-to-box distance; the per-frame table ranks by score_3d.
+    frame = next(f for f in scene.frames if f.frame_id == kept["frame_id"].iloc[0])
+    row = kept.iloc[0]
+    assert row["range_m"] == pytest.approx(np.linalg.norm([row.cx, row.cy, row.cz] - frame.camera.T_world_from_cam[:3, 3]))  # fmt: skip
+    table = ws.lifted_as_detections(scene, kept)
+    np.testing.assert_allclose(table["score"], kept["score_3d"])
+    # Priors without a class the scenes show are refused by name.
+    data = json.loads(priors.read_text())
+    data["classes"].pop("safety_cone")
+    partial = tmp_path / "partial.json"
+    partial.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"no class \['safety_cone'\]"):
+        from workbench.pipelines.box_quality import main as fit_quality
+
+        fit_quality([folder], [other], partial, tmp_path / "q2.json")

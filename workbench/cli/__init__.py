@@ -45,6 +45,7 @@ COMMANDS = {
     "localisation": ("localisation", "add_localisation", "camera poses from predicted control points + PnP"),
     "worksite": ("worksite", "add_worksite", "RGB-D lifting, tracking and building-model update"),
     "priors": ("worksite", "add_priors", "class size priors from scenes' truth (for the geometric lifting)"),
+    "box-quality": ("worksite", "add_box_quality", "a learned quality score of lifted 3D boxes, fitted on scenes' truth"),
     "mono3d": ("mono3d", "add_mono3d", "monocular 3D boxes, camera only or fused with lidar"),
     "detect": ("models", "add_detect", "run a trained detector on a scene -> COCO results"),
     "calibrate": ("sfm", "add_calibrate", "calibrate a camera from chessboard images"),

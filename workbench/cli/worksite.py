@@ -46,10 +46,10 @@ def cmd_worksite(args: argparse.Namespace) -> int:
 
     config = worksite_config(args)
     source = detection_source(args, oracle=args.oracle, model=args.model, score=config.min_score)
-    inputs = [args.scene, *source.inputs] + [p for p in (args.refine, args.priors) if p]
+    inputs = [args.scene, *source.inputs] + [p for p in (args.refine, args.priors, args.box_quality) if p]  # fmt: skip
     _check_record(args.record, inputs + [args.out])
     run = ws.main(
-        config, args.scene, args.out, source, refine=args.refine, priors=args.priors,
+        config, args.scene, args.out, source, refine=args.refine, priors=args.priors, box_quality=args.box_quality,
         load_mesh=bool(args.record), progress=progress_of(args),
     )  # fmt: skip
     s = run.summary
@@ -99,6 +99,28 @@ def cmd_priors(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_box_quality(args: argparse.Namespace) -> int:
+    from workbench.pipelines import box_quality
+
+    config = box_quality.BoxQualityConfig(oracle=args.oracle)
+    quality = box_quality.main(args.scenes, args.val, args.priors, args.out, config, progress=progress_of(args) is not None)  # fmt: skip
+    v = quality.validation
+    print(f"{v['train_boxes']} training boxes ({v['train_hits']} at IoU_vol >= {quality.iou}); validation "
+          f"per-frame 3D mAP {v['map_quality']:.3f} ranked by the quality, {v['map_2d_score']:.3f} by the 2D score "
+          f"(regularisation {quality.regularisation:g}) -> {args.out}")  # fmt: skip
+    return 0
+
+
+def add_box_quality(parser) -> None:
+    """``workbench box-quality SCENE... --val SCENE... --priors FILE --out FILE``."""
+    parser.add_argument("scenes", type=Path, nargs="+", help="training scene folders with truth")
+    parser.add_argument("--val", type=Path, nargs="+", required=True, help="validation scene folders (choose the regularisation)")  # fmt: skip
+    parser.add_argument("--priors", type=Path, required=True, help="class size priors (workbench priors) of the geometric lifting")  # fmt: skip
+    parser.add_argument("--oracle", default="default", choices=("perfect", "default", "hard"), help="noisy-oracle preset whose detections are lifted")  # fmt: skip
+    parser.add_argument("--out", type=Path, required=True, help="box quality file (.json) to write")
+    parser.set_defaults(func=cmd_box_quality)
+
+
 def add_priors(parser) -> None:
     """``workbench priors SCENE... --out FILE``."""
     parser.add_argument("scenes", type=Path, nargs="+", help="training scene folders with truth")
@@ -124,6 +146,9 @@ def add_worksite(parser) -> None:
     parser.add_argument("--priors", type=Path, default=None,
                     help="class size priors (workbench priors) that complete the hidden side of "
                     "geometric boxes (default: none, boxes span the points seen)")  # fmt: skip
+    parser.add_argument("--box-quality", type=Path, default=None,
+                    help="learned box quality (workbench box-quality): each lifted box's score_3d, "
+                    "the score per-frame 3D AP ranks by")  # fmt: skip
     parser.add_argument("--no-tracking", action="store_true",
                     help="ablation: every lifted detection goes into the model")  # fmt: skip
     parser.add_argument("--no-merging", action="store_true",

@@ -481,5 +481,9 @@ def lift_detections(
             values[i] = [*b.center, *b.size, b.yaw]
     for k, name in enumerate(("cx", "cy", "cz", "sx", "sy", "sz", "yaw")):
         rows[name] = values[:, k]
+    # What a box's quality score reads besides the box: its range, and a 2D box at the border.
+    rows["range_m"] = np.linalg.norm(values[:, :3] - T[:3, 3], axis=1)
+    w, h, edge = camera.intrinsics.width - 0.5 - c.border_px, camera.intrinsics.height - 0.5 - c.border_px, c.border_px - 0.5  # fmt: skip
+    rows["at_border"] = (b2[:, 0] <= edge) | (b2[:, 1] <= edge) | (b2[:, 2] >= w) | (b2[:, 3] >= h)
     rows["reason"] = reason.astype(str)
     return FrameLift(rows.reset_index(drop=True), cubes, carving, ground, points, z_noise)

@@ -26,6 +26,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from workbench.dataio.atomic import check_output_dir
+from workbench.dataio.box_quality_file import read_box_quality
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import (
     SENSOR_DEPTH_RANGE,
@@ -42,6 +43,7 @@ from workbench.fuse.accumulate import FusedPoints
 from workbench.fuse.building_model import BuildingModel, ModelUpdateConfig
 from workbench.fuse.tracker import Detections3D, Tracker, TrackerConfig
 from workbench.lift import rgbd
+from workbench.lift.box_quality import predict_quality
 from workbench.lift.size_priors import SizePriors
 from workbench.pipelines.progress import Progress, progress_or_quiet
 from workbench.pipelines.refine3d import load_refiner
@@ -54,13 +56,13 @@ from workbench.pipelines.worksite_truth import measurable as measurable
 from workbench.pipelines.worksite_truth import measurable_truth_2d as measurable_truth_2d
 from workbench.pipelines.worksite_truth import seen_truth as seen_truth
 from workbench.pipelines.worksite_truth import truth_boxes_per_frame as truth_boxes_per_frame
-from workbench.structs import Scene
+from workbench.structs import BoxQuality, Scene
 
 LIFTINGS = ("anchor", "carved", "geometric", "learned")
 LIFTED_COLUMNS = (
     "det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2",
     "anchor_x", "anchor_y", "anchor_z", "anchor_side", "n_depth_pixels",
-    "cx", "cy", "cz", "sx", "sy", "sz", "yaw", "reason",
+    "cx", "cy", "cz", "sx", "sy", "sz", "yaw", "range_m", "at_border", "reason",
 )  # fmt: skip
 
 
@@ -151,12 +153,15 @@ def run_worksite(
     truth_2d: pd.DataFrame | None = None,
     progress: bool = False,
     priors: SizePriors | None = None,
+    box_quality: BoxQuality | None = None,
 ) -> WorksiteResult:
     """Lift, track and update the model over the scene's valid frames in time order.
 
     ``truth_2d`` (``detect.oracle.truth_boxes_2d``) says which truth objects the sequence
     shows; with it and the scene's truth, the model is evaluated. ``priors``: the class
     size priors of the geometric lifting (``lift.size_priors``; None: no completion).
+    ``box_quality``: a learned quality score (``lift.box_quality``) given to every lifted
+    box as ``score_3d``, the score per-frame 3D AP ranks them by (``lifted_as_detections``).
     """
     config = config or WorksiteConfig()
     started = time.perf_counter()
@@ -187,6 +192,10 @@ def run_worksite(
         table = lift.table
         table["track_id"] = -1
         good = table["reason"] == ""
+        if box_quality is not None:
+            table["score_3d"] = np.nan
+            if good.any():
+                table.loc[good, "score_3d"] = predict_quality(box_quality, table[good])
         kept = table[good]
         if config.tracking:
             step = tracker.step(frame.timestamp, Detections3D.from_table(kept))
@@ -209,7 +218,7 @@ def run_worksite(
             bar.update()
     if bar is not None:
         bar.close()
-    lifted = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame(columns=[*LIFTED_COLUMNS, "track_id"])  # fmt: skip
+    lifted = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame(columns=[*LIFTED_COLUMNS, "track_id", *(["score_3d"] if box_quality else [])])  # fmt: skip
     tracks = pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame()
     if fusing:
         _fit_fused(model, fused, priors, config, frames[-1].frame_id)
@@ -326,6 +335,7 @@ def main(
     *,
     refine: str | Path | None = None,
     priors: str | Path | None = None,
+    box_quality: str | Path | None = None,
     load_mesh: bool = False,
     progress: Progress | None = None,
 ) -> WorksiteRun:
@@ -334,13 +344,22 @@ def main(
     threads; needed for ``lifting="learned"``) -> track -> model update -> evaluate ->
     write ``out_dir`` (``dataio.outputs.write_worksite``, refused before any work when it is
     not the workbench's to replace). ``priors``: a size priors file (``workbench priors``)
-    for the geometric lifting. ``load_mesh``: read the mesh too (recordings show it)."""
+    for the geometric lifting; ``box_quality``: a box quality file (``workbench
+    box-quality``) that scores the lifted boxes. ``load_mesh``: read the mesh too
+    (recordings show it)."""
     progress = progress_or_quiet(progress)
     if config.lifting == "learned" and not refine:
         raise ValueError("--lifting learned needs a trained refinement (--refine DIR)")
-    inputs = [Path(scene_dir), *source.inputs, *(Path(p) for p in (refine, priors) if p)]
+    if box_quality and config.lifting != "geometric":
+        raise ValueError(f"--box-quality scores the geometric lifting's boxes; the lifting is {config.lifting!r}")  # fmt: skip
+    inputs = [
+        Path(scene_dir),
+        *source.inputs,
+        *(Path(p) for p in (refine, priors, box_quality) if p),
+    ]
     check_output_dir(out_dir, "worksite", inputs)
     size_priors = read_size_priors(priors) if priors else None
+    quality = read_box_quality(box_quality) if box_quality else None
     if size_priors is not None:
         check_priors_units(size_priors, Path(priors))
     with progress.step(f"reading {scene_dir}"):
@@ -353,8 +372,9 @@ def main(
     refiner = load_refiner(refine, source.device, source.threads) if refine else None
     what = f"{config.lifting} lifting" + ("" if config.tracking else ", no tracking") + ("" if config.merging else ", no merging")  # fmt: skip
     with progress.step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
-        result = run_worksite(scene, detections, config, refiner, truth_2d, progress=progress.bars, priors=size_priors)  # fmt: skip
+        result = run_worksite(scene, detections, config, refiner, truth_2d, progress=progress.bars, priors=size_priors, box_quality=quality)  # fmt: skip
     summary = {**result.summary, "scene": scene.name, "detector": source.describe(),
+               "box_quality": {"file": str(box_quality), "sources": list(quality.sources)} if quality else None,
                "priors": {"file": str(priors), "sources": list(size_priors.sources)} if size_priors else None}  # fmt: skip
     write_worksite(out_dir, result_tables(result), summary, inputs)
     return WorksiteRun(scene, truth_2d, detections, result, summary, Path(out_dir))

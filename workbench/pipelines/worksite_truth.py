@@ -122,13 +122,16 @@ def truth_boxes_per_frame(scene: Scene, truth_2d: pd.DataFrame, sensor_frame: bo
 
 def lifted_as_detections(scene: Scene, lifted: pd.DataFrame) -> pd.DataFrame:
     """The lifted boxes as a 3D detection table for ``evaluate.metrics3d.evaluate_3d`` (per
-    frame scenes, as ``truth_boxes_per_frame``); refused detections are left out."""
+    frame scenes, as ``truth_boxes_per_frame``); refused detections are left out. Their
+    score is the learned box quality (``score_3d``) where the lifting gave one, else the
+    detection's."""
     kept = lifted[lifted["reason"] == ""].reset_index(drop=True)
     boxes = [
         Box3D.from_upright([r.cx, r.cy, r.cz], [r.sx, r.sy, r.sz], r.yaw)
         for r in kept.itertuples(index=False)
     ]
+    score = kept["score_3d"] if "score_3d" in kept.columns else kept["score"]
     table = boxes_to_table(boxes, scene.name, kept["det_id"].tolist(), kept["class"].tolist(),
-                           score=kept["score"].tolist())  # fmt: skip
+                           score=score.tolist())  # fmt: skip
     table["scene"] = [f"{scene.name}/{f}" for f in kept["frame_id"]]
     return table
