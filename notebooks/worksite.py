@@ -46,6 +46,7 @@ def _(Path, mo):
     scene_path = mo.ui.text(value="", label="scene folder", full_width=True)
     refine_path = mo.ui.text(value=str(_found or ""), label="refine3d model (for learned lifting)", full_width=True)
     priors_path = mo.ui.text(value="", label="size priors file (workbench priors)", full_width=True)
+    quality_path = mo.ui.text(value="", label="box quality file (workbench box-quality; geometric lifting)", full_width=True)
     oracle = mo.ui.dropdown(["perfect", "default", "hard"], value="default", label="oracle")
     lifting = mo.ui.dropdown(["anchor", "carved", "geometric", "learned"], value="geometric", label="lifting")
     tracking = mo.ui.switch(value=True, label="tracking")
@@ -55,20 +56,22 @@ def _(Path, mo):
     min_iou = mo.ui.slider(0.0, 0.5, step=0.01, value=0.01, label="least IoU_vol", show_value=True)
     mo.vstack([
         mo.md(f"Leave the scene empty for a generated 60-frame sequence (its priors are then measured on another generated one). {_using}."),
-        mo.hstack([scene_path, priors_path, refine_path]),
+        mo.hstack([scene_path, priors_path, refine_path, quality_path]),
         mo.hstack([oracle, lifting, tracking, merging], justify="start"),
         mo.hstack([min_hits, max_misses, min_iou], justify="start"),
     ])
-    return lifting, max_misses, merging, min_hits, min_iou, oracle, priors_path, refine_path, scene_path, tracking
+    return lifting, max_misses, merging, min_hits, min_iou, oracle, priors_path, quality_path, refine_path, scene_path, tracking
 
 
 @app.cell
-def _(Path, data_recipes, mo, priors_path, read_scene, scene_path, tempfile):
+def _(Path, data_recipes, mo, priors_path, quality_path, read_scene, scene_path, tempfile):
+    from workbench.dataio.box_quality_file import read_box_quality
     from workbench.dataio.size_priors_file import read_size_priors
     from workbench.pipelines import worksite as ws
 
     try:  # bad paths say why here, instead of blanking the cells below
         priors = read_size_priors(priors_path.value.strip()) if priors_path.value.strip() else None
+        quality = read_box_quality(quality_path.value.strip()) if quality_path.value.strip() else None
         if scene_path.value.strip():
             scene = read_scene(scene_path.value.strip(), load_mesh=True)
         else:
@@ -82,11 +85,11 @@ def _(Path, data_recipes, mo, priors_path, read_scene, scene_path, tempfile):
         truth_2d = ws.measurable_truth_2d(scene)
     except (ValueError, OSError) as error:
         mo.stop(True, mo.callout(mo.md(f"**Cannot read this scene.** {error}"), kind="danger"))
-    return priors, scene, truth_2d, ws
+    return priors, quality, scene, truth_2d, ws
 
 
 @app.cell
-def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, priors, refine_path, scene, tracking, truth_2d, ws):
+def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, priors, quality, refine_path, scene, tracking, truth_2d, ws):
     from dataclasses import replace
 
     from workbench.dataio.summary_json import measured
@@ -102,12 +105,14 @@ def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, priors,
     config = ws.WorksiteConfig(lifting=lifting.value, tracking=tracking.value, merging=merging.value)
     config = replace(config, tracker=replace(config.tracker, min_hits=min_hits.value,
                                              max_misses=max_misses.value, min_iou=min_iou.value))
-    result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors)
+    scoring = quality if lifting.value == "geometric" else None  # it scores the geometric boxes
+    result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors, box_quality=scoring)
     s = result.summary
     mo.vstack([
         mo.md(f"## Model: {s['n_objects']} objects from {s['n_lifted']} lifted detections, {s['n_tracks']} tracks"),
         mo.md(f"precision {measured(s.get('precision'), '.3f')}, recall {measured(s.get('recall'), '.3f')}, "
-              f"F1 {measured(s.get('f1'), '.3f')} at IoU_vol 0.5; refused: {s['refusals'] or 'none'}"),
+              f"F1 {measured(s.get('f1'), '.3f')} at IoU_vol 0.5; refused: {s['refusals'] or 'none'}"
+              + (f"; learned box quality (score_3d) median {result.lifted['score_3d'].median():.2f}" if scoring else "")),
         mo.ui.table(result.evaluation.round(3).to_dict("records") if result.evaluation is not None else [], selection=None),
     ])
     return config, detections, refiner, result
