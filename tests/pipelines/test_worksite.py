@@ -332,7 +332,14 @@ def test_box_quality_fits_on_scenes_and_scores_the_lifted_boxes(sequence, tmp_pa
     written = read_worksite(out)
     lifted = written.tables["lifted"]
     kept = lifted[lifted["reason"] == ""]
-    assert kept["score_3d"].between(0, 1).all() and lifted.loc[lifted["reason"] != "", "score_3d"].isna().all()  # fmt: skip
+    # Every kept box is scored at or above the least quality; the ones below are refused, saying so.
+    assert kept["score_3d"].between(0.2, 1).all()
+    low = lifted["reason"].str.startswith("box quality below 0.2 (")
+    assert low.any()
+    assert (lifted.loc[low, "score_3d"] < 0.2).all() and lifted.loc[(lifted["reason"] != "") & ~low, "score_3d"].isna().all()  # fmt: skip
+    everything = tmp_path / "everything"
+    assert main(["worksite", str(folder), "--priors", str(priors), "--box-quality", str(quality), "--min-box-quality", "0", "--out", str(everything), "--quiet"]) == 0  # fmt: skip
+    assert (read_worksite(everything).tables["lifted"]["reason"] == "").sum() == len(kept) + low.sum()
     assert written.summary["box_quality"]["file"] == str(quality)
     # It scores the geometric lifting's boxes only.
     assert main(["worksite", str(folder), "--lifting", "carved", "--box-quality", str(quality), "--out", str(tmp_path / "carved"), "--quiet"]) == 2  # fmt: skip

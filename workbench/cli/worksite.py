@@ -27,6 +27,7 @@ from workbench.pipelines.worksite import WorksiteConfig, seen_truth
 
 WORKSITE_FLAGS = {
     "lifting": "lifting", "tracking": "tracking", "merging": "merging", "min_score": "min_score",
+    "min_box_quality": "min_box_quality",
     "tracker.min_hits": "min_hits", "tracker.max_misses": "max_misses",
     "tracker.min_iou": "min_iou",
 }  # fmt: skip
@@ -159,6 +160,8 @@ def add_worksite(parser) -> None:
 
     parser.add_argument("--min-score", type=UNIT, default=None,
                     help="least detection score" + default("min_score"))  # fmt: skip
+    parser.add_argument("--min-box-quality", type=UNIT, default=None,
+                    help="with --box-quality: boxes scored below it are refused" + default("min_box_quality"))  # fmt: skip
     parser.add_argument("--min-hits", type=COUNT, default=None,
                     help="detections that confirm a track" + default("tracker.min_hits"))  # fmt: skip
     parser.add_argument("--max-misses", type=COUNT, default=None,

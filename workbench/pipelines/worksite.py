@@ -76,6 +76,9 @@ class WorksiteConfig:
     ``fuse_voxel`` metres) instead of the mean of their boxes, with ``fuse_robust_fraction`` of
     the outlying points left out (a union of many frames pools each frame's leftover clutter;
     0.1 scored best of 0.02-0.15 on seeds 1 and 2, which the README's tables do not score).
+    With a learned box quality (``run_worksite(box_quality=...)``), a box scored below
+    ``min_box_quality`` is refused before tracking (0.2: on validation seed 4 it raised the
+    model's F1 from 0.79 to 0.96, and 0.2-0.5 tied; 0 keeps every box).
     Truth objects count in the
     evaluation when seen in ``min_truth_frames`` frames with ``min_truth_pixels`` pixels or
     more."""
@@ -84,6 +87,7 @@ class WorksiteConfig:
     tracking: bool = True
     merging: bool = True
     min_score: float = 0.3
+    min_box_quality: float = 0.2
     fuse_points: bool = True
     fuse_voxel: float = 0.01
     fuse_robust_fraction: float = 0.1
@@ -99,6 +103,8 @@ class WorksiteConfig:
             raise ValueError(f"WorksiteConfig.lifting must be one of {LIFTINGS}, got {self.lifting!r}")  # fmt: skip
         if not 0 <= self.fuse_robust_fraction < 0.5:
             raise ValueError(f"WorksiteConfig.fuse_robust_fraction must lie in [0, 0.5), got {self.fuse_robust_fraction!r}")  # fmt: skip
+        if not 0 <= self.min_box_quality < 1:
+            raise ValueError(f"WorksiteConfig.min_box_quality must lie in [0, 1), got {self.min_box_quality!r}")  # fmt: skip
         if not self.fuse_voxel > 0:
             raise ValueError(f"WorksiteConfig.fuse_voxel must be positive, got {self.fuse_voxel!r}")  # fmt: skip
 
@@ -196,6 +202,9 @@ def run_worksite(
             table["score_3d"] = np.nan
             if good.any():
                 table.loc[good, "score_3d"] = predict_quality(box_quality, table[good])
+                low = good & (table["score_3d"] < config.min_box_quality)
+                table.loc[low, "reason"] = [f"box quality below {config.min_box_quality:g} ({q:.2f})" for q in table.loc[low, "score_3d"]]  # fmt: skip
+                good = table["reason"] == ""
         kept = table[good]
         if config.tracking:
             step = tracker.step(frame.timestamp, Detections3D.from_table(kept))
