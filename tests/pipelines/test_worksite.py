@@ -339,8 +339,15 @@ def test_box_quality_fits_on_scenes_and_scores_the_lifted_boxes(sequence, tmp_pa
     assert (lifted.loc[low, "score_3d"] < 0.2).all() and lifted.loc[(lifted["reason"] != "") & ~low, "score_3d"].isna().all()  # fmt: skip
     everything = tmp_path / "everything"
     assert main(["worksite", str(folder), "--priors", str(priors), "--box-quality", str(quality), "--min-box-quality", "0", "--out", str(everything), "--quiet"]) == 0  # fmt: skip
-    assert (read_worksite(everything).tables["lifted"]["reason"] == "").sum() == len(kept) + low.sum()
+    assert (read_worksite(everything).tables["lifted"]["reason"] == "").sum() == len(
+        kept
+    ) + low.sum()
     assert written.summary["box_quality"]["file"] == str(quality)
+    # A file without weights for a class the detections have is refused before lifting.
+    renamed = tmp_path / "renamed.json"
+    renamed.write_text(quality.read_text().replace("safety_cone", "traffic_barrel"))
+    assert main(["worksite", str(folder), "--priors", str(priors), "--box-quality", str(renamed), "--out", str(tmp_path / "renamed"), "--quiet"]) == 2  # fmt: skip
+    assert not (tmp_path / "renamed").exists()
     # It scores the geometric lifting's boxes only.
     assert main(["worksite", str(folder), "--lifting", "carved", "--box-quality", str(quality), "--out", str(tmp_path / "carved"), "--quiet"]) == 2  # fmt: skip
     # The lifting's range is the camera-to-box distance; the per-frame table ranks by score_3d.

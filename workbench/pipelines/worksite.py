@@ -167,7 +167,8 @@ def run_worksite(
     shows; with it and the scene's truth, the model is evaluated. ``priors``: the class
     size priors of the geometric lifting (``lift.size_priors``; None: no completion).
     ``box_quality``: a learned quality score (``lift.box_quality``) given to every lifted
-    box as ``score_3d``, the score per-frame 3D AP ranks them by (``lifted_as_detections``).
+    box as ``score_3d``, the score per-frame 3D AP ranks them by (``lifted_as_detections``);
+    boxes scored below ``config.min_box_quality`` are refused, saying so.
     """
     config = config or WorksiteConfig()
     started = time.perf_counter()
@@ -378,6 +379,9 @@ def main(
         with progress.step(f"truth boxes from {len(scene.frames)} instance masks"):
             truth_2d = measurable_truth_2d(scene, progress=progress.bars)
     detections = detections_for(scene, source, truth_2d, progress=progress)
+    unknown = sorted(set(detections["class"].astype(str)) - set(quality.classes)) if quality else []
+    if unknown:
+        raise DataFormatError(Path(box_quality), f"no weights for the detections' classes {unknown} (the file knows {list(quality.classes)})", key="classes")  # fmt: skip
     refiner = load_refiner(refine, source.device, source.threads) if refine else None
     what = f"{config.lifting} lifting" + ("" if config.tracking else ", no tracking") + ("" if config.merging else ", no merging")  # fmt: skip
     with progress.step(f"{len(detections)} detections on {len(scene.frames)} frames ({what})"):
