@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from workbench.dataio.box_quality_file import read_box_quality, write_box_quality
-from workbench.dataio.errors import DataFormatError
+from workbench.dataio.errors import DataFormatError, OutputError
 from workbench.lift.box_quality import (
     BASE_FEATURES,
     feature_names,
@@ -69,8 +69,9 @@ def test_a_fit_learns_that_far_boxes_miss_and_survives_its_file(rng, tmp_path):
     # Only a box quality file the workbench wrote is replaced.
     other = tmp_path / "other.json"
     other.write_text("{}")
-    with pytest.raises(Exception, match="other.json"):
+    with pytest.raises(OutputError, match="other.json"):
         write_box_quality(other, quality)
+    assert other.read_text() == "{}"
 
 
 def test_errors(rng, tmp_path):
