@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors worksite-box-quality mono3d
+.PHONY: single-object single-object-labels models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors worksite-box-quality mono3d
 
 setup: system-deps $(STAMP)
 
@@ -146,6 +146,31 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	$(VENV)/bin/workbench train keypoints $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 \
 		--record recordings/train_indoor_keypoints.rrd
+
+# The localisation thesis' single-object setting (its SIXD-like renders of one sofa): forty
+# scenes of the `single` preset (seeds 100-139, 40 frames each: one couch of known mesh in
+# random views, colours and light) train the keypoint network at input scale 0.4 and its
+# crop stage, seed 140 validates, seed 141 stays unseen for the docs' table. The two
+# trainings run side by side with one thread each (configs/single/*.json): about 25
+# minutes on 2 cores, the scenes and labels about 5 more.
+SINGLE_TRAIN_SCENES := $(foreach s,$(shell seq 100 139),$(DATA)/scenes/indoor_rooms_single_s$(s))
+SINGLE_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_single_s140 $(DATA)/scenes/indoor_rooms_single_s141
+SINGLE_TRAIN_LABELS := $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(SINGLE_TRAIN_SCENES))
+single-object-labels: $(addsuffix /scene.json,$(SINGLE_TRAIN_SCENES) $(SINGLE_EVAL_SCENES))
+	$(VENV)/bin/workbench labels $(SINGLE_TRAIN_SCENES) $(SINGLE_EVAL_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
+
+$(MODELS_DIR)/single_keypoints/manifest.json: | single-object-labels
+	$(VENV)/bin/workbench train keypoints $(SINGLE_TRAIN_LABELS) --val $(DATA)/labels/indoor_rooms_single_s140 \
+		--out $(MODELS_DIR)/single_keypoints --config configs/single/keypoints.json
+
+$(MODELS_DIR)/single_keypoint_crops/manifest.json: | single-object-labels
+	$(VENV)/bin/workbench train keypoint-crops $(SINGLE_TRAIN_LABELS) --val $(DATA)/labels/indoor_rooms_single_s140 \
+		--out $(MODELS_DIR)/single_keypoint_crops --config configs/single/crops.json
+
+single-object:
+	@echo "make single-object: the single-object setting's 42 scenes and labels, then its keypoint network and crop stage side by side (about 30 minutes on 2 cores)"
+	$(MAKE) single-object-labels
+	$(MAKE) -j2 $(MODELS_DIR)/single_keypoints/manifest.json $(MODELS_DIR)/single_keypoint_crops/manifest.json
 
 # Every scene the full set trains or validates on, rendered first under one bar.
 MODEL_SCENES = $(sort $(foreach r,reef_survey indoor_rooms worksite_rgbd harbour,$(TRAIN_$(r)) $(VAL_$(r))) \

@@ -32,7 +32,7 @@ from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.scene_folder import read_scene
 from workbench.models.keypoint_train import symmetric_point_error
 from workbench.pipelines.keypoints import label_points, object_symmetry
-from workbench.pipelines.localisation import TrueProjections
+from workbench.pipelines.localisation_truth import TrueProjections
 
 SOURCES = ("labels", "box", "pose", "labels vs own box")
 

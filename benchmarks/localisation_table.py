@@ -21,6 +21,12 @@ projections and the labels' own (generated scenes: how far the labels, made from
 degraded reconstruction, are from what the image shows), the corner-order error and the
 object pose's median errors over the found objects, and the share found. Then the same
 object metrics per class. Prints Markdown tables.
+
+``--true-points`` adds a row for the image's own points: every labelled object at its true
+box's projection under the true camera (generated scenes), what a perfect network would
+predict from the image. Its errors against the labels are the floor the labels set under
+every model's (the labels come from the degraded reconstruction and the stored, noisy
+poses), and its accuracies are the most a network can reach by these measures.
 """
 
 from __future__ import annotations
@@ -34,7 +40,12 @@ from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
 from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
 from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
-from workbench.pipelines.localisation import KeypointPredictor, LocalisationConfig, localize_scene
+from workbench.pipelines.localisation import (
+    KeypointPredictor,
+    LocalisationConfig,
+    localize_scene,
+)
+from workbench.pipelines.localisation_truth import TruePointsPredictor
 from workbench.pose.localize import LocalizeConfig
 
 
@@ -66,12 +77,32 @@ class PredictOnce:
         return [[dict(d) for d in self.cache[key]] for key in keys]
 
 
+def _print_row(name: str, margin: float, scene, result) -> None:
+    s = result.summary
+    refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
+    poses = result.poses[result.poses["status"] == ""]
+    close = int(((poses["rotation_error_deg"] < CLOSE_DEG)
+                 & (poses["translation_error_cm"] < CLOSE_CM)).sum())  # fmt: skip
+    print(
+        f"| {name} | {s['gate_px']:.1f} | {margin:g} | {s['ransac_px']:.1f} | "
+        f"{scene.name} | {s['n_localised']} / "
+        f"{s['n_frames']} ({refusals}) | {close} | {s['median_rotation_error_deg']:.2f} | "
+        f"{s['median_translation_error_cm']:.1f} | {_object_cells(s)} |",
+        flush=True,
+    )
+
+
+def _class_rows(label: str, scene, result) -> list[str]:
+    return [f"| {label} | {scene.name} | {c} | {cs['n_objects']} | {_object_cells(cs)} |"
+            for c, cs in result.summary["per_class"].items()]  # fmt: skip
+
+
 # A localised frame counts as close to its stored pose within the four-room target's bars.
 CLOSE_DEG, CLOSE_CM = 10.0, 50.0
 
 
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path],
-         margins: list[float], ransacs: list[str]) -> None:  # fmt: skip
+         margins: list[float], ransacs: list[str], true_points: bool = False) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
           "RANSAC threshold (px) | room | localised | within 10 deg and 50 cm | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
@@ -80,6 +111,20 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
     print("|" + " --- |" * 17)
     per_class = []
     stages = [(m, None) for m in models] + [(m, c) for m in models for c in crops]
+    if true_points:
+        for scene_dir, labels_dir in rooms:
+            scene, labels = read_scene(scene_dir), read_label_dataset(labels_dir)
+            predictor = TruePointsPredictor(
+                scene, labels, tuple(read_model_manifest(models[0])["classes"])
+            )
+            for gate, margin, ransac in itertools.product(gates, margins, ransacs):
+                localize = LocalizeConfig(None if gate == "model" else float(gate), margin,
+                                          None if ransac == "model" else float(ransac))  # fmt: skip
+                result = localize_scene(scene, labels, predictor, LocalisationConfig(localize))
+                _print_row(
+                    "the image's own points (true boxes, true cameras)", margin, scene, result
+                )
+                per_class += _class_rows("true points", scene, result)
     for model_dir, crops_dir in stages:
         model, config = load_keypoint_model(model_dir, threads=threads)
         manifest = read_model_manifest(model_dir)
@@ -111,23 +156,10 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 scene, read_label_dataset(labels_dir), predictor, LocalisationConfig(localize),
                 match_px=config.match_px,
             )  # fmt: skip
-            s = result.summary
-            refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
-            poses = result.poses[result.poses["status"] == ""]
-            close = int(((poses["rotation_error_deg"] < CLOSE_DEG)
-                         & (poses["translation_error_cm"] < CLOSE_CM)).sum())  # fmt: skip
-            print(
-                f"| {name} | {s['gate_px']:.1f} | {margin:g} | {s['ransac_px']:.1f} | "
-                f"{scene.name} | {s['n_localised']} / "
-                f"{s['n_frames']} ({refusals}) | {close} | {s['median_rotation_error_deg']:.2f} | "
-                f"{s['median_translation_error_cm']:.1f} | {_object_cells(s)} |",
-                flush=True,
-            )
+            _print_row(name, margin, scene, result)
             if first % (len(gates) * len(margins) * len(ransacs)) == 0:
                 label = model_dir.name + (f" + {crops_dir.name}" if crops_dir else "")
-                for c, cs in s["per_class"].items():
-                    per_class.append(f"| {label} | {scene.name} | {c} | "
-                                     f"{cs['n_objects']} | {_object_cells(cs)} |")  # fmt: skip
+                per_class += _class_rows(label, scene, result)
     print("\n| model | room | class | objects | acc 5 px (mesh) | acc 5 px (9 points) | ADD 10 % | "
           "mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
@@ -149,6 +181,8 @@ if __name__ == "__main__":
     parser.add_argument("--crops", type=Path, action="append", default=[],
                         help="a crop stage (train keypoint-crops): every model is also run with it")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--true-points", action="store_true",
+                        help="add the image's own points (true boxes, true cameras) as a row")  # fmt: skip
     args = parser.parse_args()
     main(
         args.model,
@@ -158,4 +192,5 @@ if __name__ == "__main__":
         args.crops,
         args.ambiguity_margin,
         args.ransac_px,
+        args.true_points,
     )

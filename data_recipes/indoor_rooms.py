@@ -45,7 +45,7 @@ from data_recipes.common import (
     truth_table,
     write_frame_images,
 )
-from data_recipes.indoor_views import clutter_boxes, frame_lighting, object_views
+from data_recipes.indoor_views import FrameColours, clutter_boxes, frame_lighting, object_views
 from workbench.boxes import rotated_rectangle_intersection_area
 from workbench.dataio.atomic import atomic_directory
 from workbench.dataio.scene_folder import write_scene_files
@@ -101,13 +101,20 @@ class IndoorRoomsConfig:
     progress: bool = True
     # The thesis' single-object renders (SIXD-like) switch these on: "object" views look at
     # a random object from a random side, height and distance, off the image centre; walls,
-    # floor and furniture get random colours; each frame a random light; unlabelled
-    # clutter boxes stand on the floor.
+    # floor and furniture get random colours (new ones in every frame with
+    # appearance_per_frame); each frame a random light; unlabelled clutter boxes stand on
+    # the floor.
     views: str = "loop"  # "loop": the hand-held loop; "object": random views of the objects
     against_wall: float = 0.8  # probability that a cabinet, bed or couch stands at a wall
     clutter: int = 0
     random_appearance: bool = False
+    appearance_per_frame: bool = False  # with random_appearance: new colours in every frame
     random_lighting: bool = False
+    # One known mesh (the thesis' setting: one object model in random textures): with a
+    # seed, every scene's objects take their size and shape from it (the n-th object of a
+    # class is the same mesh in every scene), while placement, colour, views and the room
+    # still vary.
+    object_seed: int | None = None
 
     def __post_init__(self) -> None:
         if self.views not in ("loop", "object"):
@@ -143,7 +150,7 @@ PRESETS = {
     "single": IndoorRoomsConfig(
         room_size=(12.0, 12.0), counts={"couch": 1}, n_frames=40, views="object",
         against_wall=0.0, clutter=8, random_appearance=True, random_lighting=True,
-        degradations=IndoorDegradations().off(),
+        degradations=IndoorDegradations().off(), object_seed=0, appearance_per_frame=True,
     ),
 }  # fmt: skip
 
@@ -232,6 +239,12 @@ def _furniture_parts(kind: str, size: np.ndarray, rng: np.random.Generator, sub:
     return parts, shape, symmetry
 
 
+def known_object_rng(config: IndoorRoomsConfig, index: int, stream: int = 0):
+    """The random stream of the known object ``index`` (its size or its shape), the same in
+    every scene of ``config.object_seed``."""
+    return np.random.default_rng([config.object_seed, index, stream])
+
+
 def _room_parts(config: IndoorRoomsConfig):
     L, W = config.room_size
     H, t = config.wall_height, 0.1
@@ -254,8 +267,11 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
         for k in ("bed", "couch", "cabinet", "table", "chair")
         for _ in range(config.counts.get(k, 0))
     ]
-    for kind in order:
+    for index, kind in enumerate(order):
         size = np.array([rng.uniform(*r) for r in SIZE_RANGES[kind]])
+        if config.object_seed is not None:
+            known = known_object_rng(config, index)
+            size = np.array([known.uniform(*r) for r in SIZE_RANGES[kind]])
         against_wall = kind in ("cabinet", "bed", "couch") and rng.random() < config.against_wall
         for _attempt in range(200):
             if against_wall:
@@ -299,6 +315,7 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
                         "yaw": yaw,
                         "center": center,
                         "against_wall": against_wall,
+                        "index": index,
                     }
                 )
                 break
@@ -328,7 +345,8 @@ def build_scene(config: IndoorRoomsConfig):
     for object_id, obj in enumerate(objects):
         kind = obj["kind"]
         class_id = CLASSES.index(kind)
-        parts, shape, symmetry = _furniture_parts(kind, obj["size"], rng, config.subdivisions)
+        shape_rng = rng if config.object_seed is None else known_object_rng(config, obj["index"], 1)
+        parts, shape, symmetry = _furniture_parts(kind, obj["size"], shape_rng, config.subdivisions)
         R = rotation_z(obj["yaw"])
         t = np.array([obj["center"][0], obj["center"][1], 0.0])
         albedo = np.clip(palette[class_id] * rng.uniform(0.8, 1.15), 0, 1)
@@ -462,6 +480,8 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     deg = config.degradations
     shading = ShadingConfig(background=(0.0, 0.0, 0.0))
     light_rng = np.random.default_rng([config.seed, 4])
+    colour_rng = np.random.default_rng([config.seed, 5])
+    recolour = FrameColours(renderer, clean["face_albedo"])
     del rng
     with atomic_directory(out_dir, "scene") as tmp:
         frames = []
@@ -469,6 +489,8 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
             range(len(poses)), len(poses), f"{config.name}: rendering", config.progress
         ):
             camera = Camera(intrinsics, Distortion(), poses[i])
+            if config.random_appearance and config.appearance_per_frame:
+                recolour(colour_rng)
             frame = renderer.render(camera, noise_rng, frame_lighting(shading, config, light_rng))
             rel = write_frame_images(tmp, i, frame.rgb, frame.depth, frame.instance_id)
             stored = poses[i]

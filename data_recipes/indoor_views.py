@@ -74,3 +74,20 @@ def frame_lighting(shading: ShadingConfig, config, rng: np.random.Generator):
     direction[2] = abs(direction[2]) + 0.3  # travelling away from the camera, into the scene
     return replace(shading, light_dir_cam=tuple(direction / np.linalg.norm(direction)),
                    ambient=float(rng.uniform(0.15, 0.45)), diffuse=float(rng.uniform(0.45, 0.85)))  # fmt: skip
+
+
+class FrameColours:
+    """New random colours for every part of one colour (an object, a wall, a clutter box)
+    of a renderer's mesh, drawn anew at each call: the thesis' random textures in every
+    view. The renderer's procedural texture is kept (it multiplies the colour)."""
+
+    def __init__(self, renderer, face_albedo: np.ndarray):
+        base = np.asarray(face_albedo, np.float32)
+        self.renderer, self.baked = renderer, renderer.face_albedo[:-1].copy()
+        colours, self.group = np.unique(base, axis=0, return_inverse=True)
+        self.group = self.group.reshape(-1)
+        self.base = np.maximum(colours, 1e-3)
+
+    def __call__(self, rng: np.random.Generator) -> None:
+        colours = rng.uniform(0.1, 0.95, self.base.shape).astype(np.float32)
+        self.renderer.face_albedo[:-1] = self.baked * (colours / self.base)[self.group]

@@ -191,6 +191,54 @@ def test_indoor_single_object_setting(tmp_path):
         replace(default, views="orbit")
 
 
+def test_indoor_single_object_is_one_known_object():
+    """The thesis' setting is one object of known mesh in random textures: another seed
+    moves and recolours the couch but keeps its size and its mesh in its own frame."""
+    config = replace(indoor_rooms.PRESETS["single"], n_frames=2, width=80, height=60,
+                     subdivisions=1, progress=False)  # fmt: skip
+
+    def couch(seed):
+        clean, _, truth = indoor_rooms.build_scene(replace(config, seed=seed))
+        row = truth.iloc[0]
+        mine = clean["vertex_instance"] == 0
+        R = np.asarray(row["R"]).reshape(3, 3)
+        local = (clean["vertices"][mine] - row[["cx", "cy", "cz"]].to_numpy(float)) @ R
+        return row, local, clean["face_albedo"][clean["face_instance"] == 0]
+
+    (a, local_a, colour_a), (b, local_b, colour_b) = couch(1), couch(2)
+    np.testing.assert_allclose(
+        a[["sx", "sy", "sz"]].to_numpy(float), b[["sx", "sy", "sz"]].to_numpy(float)
+    )
+    np.testing.assert_allclose(local_a, local_b, atol=1e-9)
+    assert not np.array_equal(colour_a, colour_b)
+    assert abs(a["cx"] - b["cx"]) + abs(a["yaw"] - b["yaw"]) > 0.1  # placed anew
+    _, _, category = indoor_rooms.build_scene(replace(config, seed=2, object_seed=None))
+    assert abs(category["sx"].iloc[0] - b["sx"]) > 1e-6  # without a seed, a new couch
+
+
+def test_indoor_single_object_colours_change_every_frame(tmp_path):
+    """The thesis renders its object in a random texture in every view: the couch's
+    chromaticity (the light is white, so it changes only with the colour) differs from
+    frame to frame, and stays put without ``appearance_per_frame``."""
+    config = replace(indoor_rooms.PRESETS["single"], n_frames=3, width=160, height=120,
+                     subdivisions=1, progress=False)  # fmt: skip
+
+    def chromaticities(config, name):
+        scene = read_scene(indoor_rooms.main(config, tmp_path / name))
+        out = []
+        for frame in scene.frames:
+            rgb = read_color(frame_image_path(scene, frame, "color")).astype(float)
+            mine = read_instance(frame_image_path(scene, frame, "instance")) == 0
+            mean = rgb[mine].mean(axis=0)
+            out.append(mean / mean.sum())
+        return np.array(out)
+
+    per_frame = chromaticities(config, "per_frame")
+    assert np.abs(np.diff(per_frame, axis=0)).max() > 0.02
+    per_scene = chromaticities(replace(config, appearance_per_frame=False), "per_scene")
+    assert np.abs(np.diff(per_scene, axis=0)).max() < 0.01
+
+
 def test_reef_frames_are_a_distorted_stereo_pair(tmp_path):
     out = data_recipes.run("reef_survey", tmp_path / "reef", preset="tiny", progress=False)
     scene = read_scene(out)

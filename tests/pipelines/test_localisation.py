@@ -26,6 +26,7 @@ from workbench.pipelines.localisation import (
     localize_scene,
     result_tables,
 )
+from workbench.pipelines.localisation_truth import TruePointsPredictor
 
 QUICK = {
     "epochs": 1, "batch_size": 4, "warmup_steps": 2, "input_scale": 1.0, "threads": 1,
@@ -104,6 +105,29 @@ def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["n_frames"] == len(poses)
     check_recording(scene, dataset, result, tmp_path / "loc.rrd")
+
+
+def test_the_true_points_are_the_truth_and_as_far_from_the_labels_as_they_are(rooms):
+    """The perfect network's points lie on the true boxes' projections (0 px from them), so
+    their error against the labels is the labels' own; the poses they give are within the
+    stored poses' noise, not exact as the labels' own points give."""
+    _, scenes, labels = rooms
+    scene, dataset = read_scene(scenes[1]), read_label_dataset(labels[1])
+    predictor = TruePointsPredictor(scene, dataset, scene.classes)
+    assert predictor.gate_px is None and predictor.ransac_px is None
+    result = localize_scene(scene, dataset, predictor, LocalisationConfig())
+    objects = result.objects
+    assert result.summary["found"] == 1.0
+    assert objects["error_truth_px"].max() < 1e-9
+    np.testing.assert_allclose(objects["error_points_px"], objects["label_error_px"])
+    assert objects["error_points_px"].min() > 0  # degraded labels: not the image's points
+    frame = scene.frames[0]
+    found = predictor([frame], [None])[0]
+    _, ids, names = label_points(dataset.frame_labels, frame.frame_id)
+    assert [scene.classes[d["class"]] for d in found] == names and len(found) == len(ids)
+    located = result.poses[result.poses["status"] == ""]
+    assert len(located) >= 1 and located["rotation_error_deg"].max() > 1e-3
+    assert TruePointsPredictor(scene, dataset, ("no such class",))([frame], [None]) == [[]]
 
 
 def check_recording(scene, dataset, result, path):

@@ -33,7 +33,6 @@ import pandas as pd
 
 from workbench.box_table import boxes_from_table
 from workbench.boxes import symmetric_orders as box_symmetric_orders
-from workbench.camera import project
 from workbench.dataio.atomic import check_output_dir
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.frame_images import frame_image_path
@@ -42,7 +41,6 @@ from workbench.dataio.label_dataset import LabelDataset, read_label_dataset
 from workbench.dataio.outputs import write_localisation
 from workbench.dataio.scene_folder import read_scene
 from workbench.dataio.summary_json import measured
-from workbench.dataio.truth import read_truth_poses
 from workbench.evaluate.object_pose import (
     ADD_FRACTION,
     add_error,
@@ -71,6 +69,7 @@ from workbench.pipelines.keypoints import (
     measured_point_error,
     object_symmetry,
 )
+from workbench.pipelines.localisation_truth import TrueProjections
 from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
 from workbench.pipelines.sources import DetectionSource
 from workbench.pose.localize import DEFAULT_GATE_PX, LocalizeConfig, localize_from_objects
@@ -117,35 +116,6 @@ def _object_pose(box, points: np.ndarray, labelled: np.ndarray, symmetry: str, c
     single = PnPConfig(min_points=6, ransac=False, min_inliers=4)
     pose = solve_pnp(box.control_points()[order], points, camera, single)
     return pose.T_cam_from_points if pose.ok else None
-
-
-class TrueProjections:
-    """The true boxes' control points in each frame's image, for a generated scene whose
-    truth says where the objects and cameras really are (``truth/objects.parquet`` and, when
-    the stored poses are noisy, ``truth/poses.parquet``): what the image shows, against
-    which both the labels (made from the degraded reconstruction with the stored poses) and
-    the predictions are measured. ``points(frame, object_id)`` is (9, 2) or None."""
-
-    def __init__(self, scene: Scene):
-        self.boxes, self.poses = {}, {}
-        if scene.truth is not None and len(scene.truth):
-            ids = scene.truth["object_id"].astype(int)
-            self.boxes = dict(
-                zip(ids, boxes_from_table(scene.truth, "truth/objects.parquet"), strict=True)
-            )
-            self.poses = (read_truth_poses(scene.root) if scene.root is not None else None) or {}
-
-    def points(self, frame, object_id: int) -> np.ndarray | None:
-        """(9, 2) pixels of the object's true box seen from the frame's true camera; None
-        without truth for it or when a control point is behind the camera."""
-        box = self.boxes.get(int(object_id))
-        if box is None:
-            return None
-        T = self.poses.get(frame.frame_id, frame.camera.T_world_from_cam)
-        uv, valid = project(
-            Camera(frame.camera.intrinsics, frame.camera.distortion, T), box.control_points()
-        )
-        return uv if valid.all() else None
 
 
 def _pose_metrics(T, T_true, box, mesh, diameter, symmetry: str, camera: Camera) -> dict:
