@@ -74,7 +74,7 @@ $(DATA)/scenes/%/scene.json: | setup
 missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
 ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
-ANNOUNCE_models = the full model set, 7 trainings and about 60 scenes, rendered and trained when missing (about 2.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
+ANNOUNCE_models = the full model set, 8 trainings and about 60 scenes, rendered and trained when missing (about 3 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
 ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
@@ -151,8 +151,8 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 # scenes of the `single` preset (seeds 100-139, 40 frames each: one couch of known mesh in
 # random views, colours and light) train the keypoint network at input scale 0.4 and its
 # crop stage, seed 140 validates, seed 141 stays unseen for the docs' table. The two
-# trainings run side by side with one thread each (configs/single/*.json): about 25
-# minutes on 2 cores, the scenes and labels about 5 more.
+# trainings run side by side with one thread each (configs/single/*.json): about 45
+# minutes on 2 cores (the crop stage's 120 epochs), the scenes and labels about 5 more.
 SINGLE_TRAIN_SCENES := $(foreach s,$(shell seq 100 139),$(DATA)/scenes/indoor_rooms_single_s$(s))
 SINGLE_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_single_s140 $(DATA)/scenes/indoor_rooms_single_s141
 SINGLE_TRAIN_LABELS := $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(SINGLE_TRAIN_SCENES))
@@ -168,9 +168,16 @@ $(MODELS_DIR)/single_keypoint_crops/manifest.json: | single-object-labels
 		--out $(MODELS_DIR)/single_keypoint_crops --config configs/single/crops.json
 
 single-object:
-	@echo "make single-object: the single-object setting's 42 scenes and labels, then its keypoint network and crop stage side by side (about 30 minutes on 2 cores)"
+	@echo "make single-object: the single-object setting's 42 scenes and labels, then its keypoint network and crop stage side by side (about 50 minutes on 2 cores)"
 	$(MAKE) single-object-labels
 	$(MAKE) -j2 $(MODELS_DIR)/single_keypoints/manifest.json $(MODELS_DIR)/single_keypoint_crops/manifest.json
+
+# The keypoint network's crop stage (BB8's second stage) on the same forty rooms' labels,
+# validated after the network above (configs/keypoint_crops.json names it as first_stage),
+# so that it refines only the classes it improves there: 50 epochs, about 28 minutes.
+$(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json
+	$(VENV)/bin/workbench train keypoint-crops $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
+		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json
 
 # Every scene the full set trains or validates on, rendered first under one bar.
 MODEL_SCENES = $(sort $(foreach r,reef_survey indoor_rooms worksite_rgbd harbour,$(TRAIN_$(r)) $(VAL_$(r))) \
@@ -181,6 +188,7 @@ model-scenes: | setup
 
 models: announce-models model-scenes $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
 	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json \
+	$(MODELS_DIR)/indoor_keypoint_crops/manifest.json \
 	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
 	$(MODELS_DIR)/harbour_multibin/manifest.json
 

@@ -481,7 +481,8 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
     shading = ShadingConfig(background=(0.0, 0.0, 0.0))
     light_rng = np.random.default_rng([config.seed, 4])
     colour_rng = np.random.default_rng([config.seed, 5])
-    recolour = FrameColours(renderer, clean["face_albedo"])
+    per_frame = config.random_appearance and config.appearance_per_frame
+    recolour = FrameColours(renderer, clean["face_albedo"]) if per_frame else None
     del rng
     with atomic_directory(out_dir, "scene") as tmp:
         frames = []
@@ -489,7 +490,7 @@ def main(config: IndoorRoomsConfig, out_dir: str | Path) -> Path:
             range(len(poses)), len(poses), f"{config.name}: rendering", config.progress
         ):
             camera = Camera(intrinsics, Distortion(), poses[i])
-            if config.random_appearance and config.appearance_per_frame:
+            if recolour is not None:
                 recolour(colour_rng)
             frame = renderer.render(camera, noise_rng, frame_lighting(shading, config, light_rng))
             rel = write_frame_images(tmp, i, frame.rgb, frame.depth, frame.instance_id)
