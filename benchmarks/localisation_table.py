@@ -77,6 +77,13 @@ class PredictOnce:
         return [[dict(d) for d in self.cache[key]] for key in keys]
 
 
+def _localize_config(gate: str, margin: float, ransac: str) -> LocalizeConfig:
+    """The association rules of one case: 'model' leaves the gate or the RANSAC threshold to
+    the predictor's measured error, else pixels."""
+    return LocalizeConfig(None if gate == "model" else float(gate), margin,
+                          None if ransac == "model" else float(ransac))  # fmt: skip
+
+
 def _print_row(name: str, margin: float, scene, result) -> None:
     s = result.summary
     refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
@@ -118,8 +125,7 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 scene, labels, tuple(read_model_manifest(models[0])["classes"])
             )
             for gate, margin, ransac in itertools.product(gates, margins, ransacs):
-                localize = LocalizeConfig(None if gate == "model" else float(gate), margin,
-                                          None if ransac == "model" else float(ransac))  # fmt: skip
+                localize = _localize_config(gate, margin, ransac)
                 result = localize_scene(scene, labels, predictor, LocalisationConfig(localize))
                 _print_row(
                     "the image's own points (true boxes, true cameras)", margin, scene, result
@@ -150,8 +156,7 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                     model, config, gate_px=measured, crops=crop_model, ransac_px=mean,
                     crop_classes=crop_classes,
                 ))  # fmt: skip
-            localize = LocalizeConfig(None if gate == "model" else float(gate), margin,
-                                      None if ransac == "model" else float(ransac))  # fmt: skip
+            localize = _localize_config(gate, margin, ransac)
             result = localize_scene(
                 scene, read_label_dataset(labels_dir), predictor, LocalisationConfig(localize),
                 match_px=config.match_px,

@@ -269,7 +269,7 @@ def _place_objects(config: IndoorRoomsConfig, rng: np.random.Generator):
     ]
     for index, kind in enumerate(order):
         size = np.array([rng.uniform(*r) for r in SIZE_RANGES[kind]])
-        if config.object_seed is not None:
+        if config.object_seed is not None:  # the draw above still keeps the scene's stream
             known = known_object_rng(config, index)
             size = np.array([known.uniform(*r) for r in SIZE_RANGES[kind]])
         against_wall = kind in ("cabinet", "bed", "couch") and rng.random() < config.against_wall
