@@ -6,6 +6,8 @@ together keeping, per class, the better of the first stage's points and the refi
 
 Cost: about 8 s on one test worker."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from tests.models.test_keypoints import SMALL
 from workbench.models.augment import AugmentConfig
 from workbench.models.keypoint_crop_train import (
     CropTrainConfig,
+    build_crop_model,
     crop_validation,
     object_index,
     refine_keypoints,
@@ -53,6 +56,19 @@ def test_network_shapes():
     out = CropKeypointNet(config)(torch.rand(3, 3, 64, 64), torch.tensor([0, 1, 1]))
     assert out.shape == (3, 9, 2)
     assert ((out > -0.5) & (out < 63.5)).all()
+
+
+def test_a_given_backbone_replaces_the_seeded_one_and_leaves_the_head_seeded():
+    config = CropTrainConfig(crops=CropConfig(crop_size=64, backbone=SMALL, head_channels=8))
+    seeded = build_crop_model(config, ("a",))
+    torch.manual_seed(123)
+    other = CropKeypointNet(replace(config.crops, classes=("a",))).backbone.state_dict()
+    started = build_crop_model(config, ("a",), backbone=other)
+    for key, value in started.backbone.state_dict().items():
+        assert torch.equal(value, other[key]), key
+    assert not torch.equal(started.backbone.stem[0].weight, seeded.backbone.stem[0].weight)
+    for key, value in started.heatmaps.state_dict().items():
+        assert torch.equal(value, seeded.heatmaps.state_dict()[key]), key
 
 
 def test_window_matrix_is_cv2_resize_mapping():

@@ -1,15 +1,16 @@
 """Localisation end to end on tiny recipe rooms: with the labels' own points as the
 prediction (an oracle) every unambiguous frame gets its stored pose back and every object
-is accurate; the commands train a keypoint model, localise with it, record, and refuse
-what they must.
+is accurate; the commands train a keypoint model and its crop stage (from scratch or from
+the first stage's backbone), localise with them, record, and refuse what they must.
 
-Cost: about 6 s on one test worker."""
+Cost: about 7 s on one test worker."""
 
 import json
 
 import numpy as np
 import pandas as pd
 import pytest
+from safetensors.torch import load_file
 
 import data_recipes
 from workbench.cli import main
@@ -332,3 +333,37 @@ def test_a_crop_stage_validated_after_its_first_stage_refines_only_what_it_impro
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "first_stage" in err and "weights differ" in err
+
+
+def test_a_crop_stage_started_from_the_first_stages_backbone(rooms, tmp_path, capsys):
+    _, _, labels = rooms
+    (tmp_path / "kp.json").write_text(json.dumps(QUICK))
+    assert main(["train", "keypoints", str(labels[0]), "--out", str(tmp_path / "kp"),
+                 "--config", str(tmp_path / "kp.json"), "--quiet"]) == 0  # fmt: skip
+    # A rate of 1e-12 leaves every trained weight where it started: the first stage's.
+    started = {**CROPS, "init_backbone": str(tmp_path / "kp"), "learning_rate": 1e-12}
+    (tmp_path / "crops.json").write_text(json.dumps(started))
+    assert main(["train", "keypoint-crops", str(labels[0]), "--out", str(tmp_path / "crops"),
+                 "--config", str(tmp_path / "crops.json"), "--quiet"]) == 0  # fmt: skip
+    first = load_file(tmp_path / "kp" / "model.safetensors")
+    crops = load_file(tmp_path / "crops" / "model.safetensors")
+    weights = [k for k in crops if k.startswith("backbone.") and k.endswith(".weight")]
+    assert weights
+    for key in weights:
+        np.testing.assert_allclose(crops[key].numpy(), first[key].numpy(), atol=1e-8, err_msg=key)
+    manifest = json.loads((tmp_path / "crops" / "manifest.json").read_text())
+    assert manifest["init_backbone"]["model"] == str(tmp_path / "kp")
+    assert len(manifest["init_backbone"]["weights_sha256"]) == 64
+    # A first stage of another backbone is refused by name, before any training.
+    other = {**QUICK, "keypoints": {**QUICK["keypoints"], "backbone": {
+        **QUICK["keypoints"]["backbone"], "pyramid_channels": 16}}}  # fmt: skip
+    (tmp_path / "kp2.json").write_text(json.dumps(other))
+    assert main(["train", "keypoints", str(labels[0]), "--out", str(tmp_path / "kp2"),
+                 "--config", str(tmp_path / "kp2.json"), "--quiet"]) == 0  # fmt: skip
+    (tmp_path / "crops2.json").write_text(json.dumps({**started, "init_backbone": str(tmp_path / "kp2")}))  # fmt: skip
+    capsys.readouterr()
+    assert main(["train", "keypoint-crops", str(labels[0]), "--out", str(tmp_path / "crops2"),
+                 "--config", str(tmp_path / "crops2.json"), "--quiet"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "kp2" in err and "manifest.json" in err and "backbone" in err
+    assert not (tmp_path / "crops2").exists()

@@ -61,7 +61,9 @@ class CropTrainConfig(Optimisation):
     32: a sample is one object's 128-pixel crop, an eighth of a frame's cost).
     ``first_stage``: a trained keypoint model's folder to validate after (None: the crop
     stage alone, from jittered windows); its predictions match a label within ``match_px``
-    of its centre (frame pixels)."""
+    of its centre (frame pixels). ``init_backbone``: a trained keypoint model's folder
+    whose backbone (the same ``BackboneConfig``) starts the crop network's, the rest
+    seeded as usual (None: all from ``seed``)."""
 
     epochs: int = 60
     batch_size: int = 32
@@ -69,6 +71,7 @@ class CropTrainConfig(Optimisation):
     augment: AugmentConfig = field(default_factory=lambda: AugmentConfig(flip=0.0))
     first_stage: str | None = None
     match_px: float = 64.0
+    init_backbone: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -83,13 +86,18 @@ def object_index(samples: KeypointSamples) -> list[tuple[int, int]]:
     return [(i, k) for i, points in enumerate(samples.points) for k in range(len(points))]
 
 
-def build_crop_model(config: CropTrainConfig, class_names, state: dict | None = None) -> CropKeypointNet:  # fmt: skip
+def build_crop_model(
+    config: CropTrainConfig, class_names, state: dict | None = None, backbone: dict | None = None
+) -> CropKeypointNet:
     """The crop network for ``class_names``, weights seeded from ``config.seed`` (or
-    ``state``)."""
+    ``state``); ``backbone``: a backbone's state (its keys without the ``backbone.``
+    prefix) that replaces the seeded backbone."""
     torch.manual_seed(config.seed)
     model = CropKeypointNet(replace(config.crops, classes=tuple(class_names)))
     if state is not None:
         model.load_state_dict(state)
+    elif backbone is not None:
+        model.backbone.load_state_dict(backbone)
     return model
 
 
@@ -117,15 +125,18 @@ def train_crop_keypoints(
     resume: dict | None = None,
     on_epoch: Callable[[EpochReport, torch.nn.Module, torch.optim.Optimizer], None] | None = None,
     progress: bool = True,
+    backbone: dict | None = None,
 ) -> CropKeypointNet:
     """Train the crop network on every labelled object of ``train`` (full-resolution
     samples); validate on ``validation`` after every ``validate_every`` epochs. ``resume``:
-    {"model", "optimizer", "epoch"} to go on from. Returns the model in eval mode."""
+    {"model", "optimizer", "epoch"} to go on from; ``backbone``: the state the backbone
+    starts from when not resuming (``build_crop_model``). Returns the model in eval mode."""
     objects = object_index(train)
     if not objects:
         raise ValueError("no labelled object to train on")
     device = configure_torch(config.threads, config.device)
-    model = build_crop_model(config, train.class_names, resume["model"] if resume else None)
+    state = resume["model"] if resume else None
+    model = build_crop_model(config, train.class_names, state, backbone)
     model = model.to(device)
     optimizer = make_optimizer(model, config)
     if resume and resume.get("optimizer"):

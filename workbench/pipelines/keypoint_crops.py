@@ -11,7 +11,9 @@ frame as the camera saw it. With ``first_stage`` set (a keypoint model's folder)
 model predicts the validation frames once and every validation measures the two stages
 together; the manifest then names the first stage and the hash of its weights, and
 ``crop_stage_classes`` gives the localisation the classes the crop stage improved, only
-after that same first stage.
+after that same first stage. With ``init_backbone`` set (a keypoint model's folder, usually
+the first stage), the crop network's backbone starts from that model's, trained on the
+same labels' whole frames, and the manifest names it and its weights' hash too.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from workbench.config import from_dict
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import hash_file
 from workbench.dataio.models import read_model_manifest
+from workbench.models.backbone import BackboneConfig
 from workbench.models.data import resize_for_network
 from workbench.models.keypoint_crop_train import (
     CropTrainConfig,
@@ -70,10 +73,35 @@ def crop_fields(config, train_paths, validation_paths, samples, validation) -> d
         "n_train_objects": len(object_index(samples)),
         "n_validation_objects": len(object_index(validation)) if validation is not None else 0,
     }
-    if config.first_stage is not None:
-        weights = hash_file(Path(config.first_stage) / "model.safetensors")
-        fields["first_stage"] = {"model": config.first_stage, "weights_sha256": weights}
+    for name in ("first_stage", "init_backbone"):
+        folder = getattr(config, name)
+        if folder is not None:
+            weights = hash_file(Path(folder) / "model.safetensors")
+            fields[name] = {"model": folder, "weights_sha256": weights}
     return fields
+
+
+def keypoint_backbone(model_dir: Path, backbone: BackboneConfig) -> dict:
+    """The backbone weights of the keypoint model in ``model_dir`` (keys without the
+    ``backbone.`` prefix), refused when its ``BackboneConfig`` is not ``backbone``."""
+    model, _ = load_keypoint_model(model_dir)
+    if model.config.backbone != backbone:
+        raise DataFormatError(
+            Path(model_dir) / "manifest.json",
+            f"its backbone {model.config.backbone} is not the crop network's {backbone}: "
+            "init_backbone needs the same widths, blocks and channels",
+            key="config.keypoints.backbone",
+        )  # fmt: skip
+    return {k: v.clone() for k, v in model.backbone.state_dict().items()}
+
+
+def train_crops(config: CropTrainConfig, samples, validation, resume, on_epoch, progress):
+    """``train_crop_keypoints``, its backbone started from ``config.init_backbone``'s
+    (unless resuming, when the checkpoint has every weight)."""
+    backbone = None
+    if config.init_backbone is not None and resume is None:
+        backbone = keypoint_backbone(Path(config.init_backbone), config.crops.backbone)
+    return train_crop_keypoints(config, samples, validation, resume, on_epoch, progress, backbone)
 
 
 def crop_validation_summary(v: dict) -> str:
@@ -113,7 +141,7 @@ def crop_stage_classes(crops_dir: Path, first_stage_dir: Path) -> tuple[str, ...
 
 KEYPOINT_CROPS = TrainingTask(
     "keypoint-crops", CropTrainConfig, crop_samples, "no frame with a kept label to train on",
-    crop_fields, train_crop_keypoints, summary=crop_validation_summary,
+    crop_fields, train_crops, summary=crop_validation_summary,
 )  # fmt: skip
 
 
