@@ -150,11 +150,13 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 # The localisation thesis' single-object setting (its SIXD-like renders of one sofa): forty
 # scenes of the `single` preset (seeds 100-139, 40 frames each: one couch of known mesh in
 # random views, colours and light) train the keypoint network at input scale 0.4 and its
-# crop stage, seed 140 validates, seed 141 stays unseen for the docs' table. The two
-# trainings run side by side with one thread each (configs/single/*.json): about 45
-# minutes on 2 cores (the crop stage's 120 epochs), the scenes and labels about 5 more.
+# crop stage, seed 140 validates, seeds 141-149 stay unseen for the docs' tables. The crop stage
+# starts from the keypoint network's backbone (configs/single/crops.json: init_backbone),
+# so the two train one after the other (configs/single/*.json): the network about 23
+# minutes, the crop stage (192-pixel crops, 80 epochs) about 70, the scenes and labels about
+# 5 more.
 SINGLE_TRAIN_SCENES := $(foreach s,$(shell seq 100 139),$(DATA)/scenes/indoor_rooms_single_s$(s))
-SINGLE_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_single_s140 $(DATA)/scenes/indoor_rooms_single_s141
+SINGLE_EVAL_SCENES := $(foreach s,$(shell seq 140 149),$(DATA)/scenes/indoor_rooms_single_s$(s))
 SINGLE_TRAIN_LABELS := $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(SINGLE_TRAIN_SCENES))
 single-object-labels: $(addsuffix /scene.json,$(SINGLE_TRAIN_SCENES) $(SINGLE_EVAL_SCENES))
 	$(VENV)/bin/workbench labels $(SINGLE_TRAIN_SCENES) $(SINGLE_EVAL_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
@@ -163,14 +165,14 @@ $(MODELS_DIR)/single_keypoints/manifest.json: | single-object-labels
 	$(VENV)/bin/workbench train keypoints $(SINGLE_TRAIN_LABELS) --val $(DATA)/labels/indoor_rooms_single_s140 \
 		--out $(MODELS_DIR)/single_keypoints --config configs/single/keypoints.json
 
-$(MODELS_DIR)/single_keypoint_crops/manifest.json: | single-object-labels
+$(MODELS_DIR)/single_keypoint_crops/manifest.json: $(MODELS_DIR)/single_keypoints/manifest.json | single-object-labels
 	$(VENV)/bin/workbench train keypoint-crops $(SINGLE_TRAIN_LABELS) --val $(DATA)/labels/indoor_rooms_single_s140 \
 		--out $(MODELS_DIR)/single_keypoint_crops --config configs/single/crops.json
 
 single-object:
-	@echo "make single-object: the single-object setting's 42 scenes and labels, then its keypoint network and crop stage side by side (about 50 minutes on 2 cores)"
+	@echo "make single-object: the single-object setting's 50 scenes and labels, then its keypoint network and its crop stage (about 100 minutes on 2 cores)"
 	$(MAKE) single-object-labels
-	$(MAKE) -j2 $(MODELS_DIR)/single_keypoints/manifest.json $(MODELS_DIR)/single_keypoint_crops/manifest.json
+	$(MAKE) $(MODELS_DIR)/single_keypoint_crops/manifest.json
 
 # The keypoint network's crop stage (BB8's second stage) on the same forty rooms' labels,
 # validated after the network above (configs/keypoint_crops.json names it as first_stage),

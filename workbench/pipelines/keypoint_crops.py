@@ -81,10 +81,11 @@ def crop_fields(config, train_paths, validation_paths, samples, validation) -> d
     return fields
 
 
-def keypoint_backbone(model_dir: Path, backbone: BackboneConfig) -> dict:
+def keypoint_backbone(model_dir: Path, backbone: BackboneConfig, threads: int = 2) -> dict:
     """The backbone weights of the keypoint model in ``model_dir`` (keys without the
-    ``backbone.`` prefix), refused when its ``BackboneConfig`` is not ``backbone``."""
-    model, _ = load_keypoint_model(model_dir)
+    ``backbone.`` prefix, on the CPU), refused when its ``BackboneConfig`` is not
+    ``backbone``."""
+    model, _ = load_keypoint_model(model_dir, "cpu", threads)
     if model.config.backbone != backbone:
         raise DataFormatError(
             Path(model_dir) / "manifest.json",
@@ -100,7 +101,9 @@ def train_crops(config: CropTrainConfig, samples, validation, resume, on_epoch, 
     (unless resuming, when the checkpoint has every weight)."""
     backbone = None
     if config.init_backbone is not None and resume is None:
-        backbone = keypoint_backbone(Path(config.init_backbone), config.crops.backbone)
+        backbone = keypoint_backbone(
+            Path(config.init_backbone), config.crops.backbone, config.threads
+        )
     return train_crop_keypoints(config, samples, validation, resume, on_epoch, progress, backbone)
 
 
