@@ -150,11 +150,11 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 # The localisation thesis' single-object setting (its SIXD-like renders of one sofa): forty
 # scenes of the `single` preset (seeds 100-139, 40 frames each: one couch of known mesh in
 # random views, colours and light) train the keypoint network at input scale 0.4 and its
-# crop stage, seed 140 validates, seeds 141-149 stay unseen for the docs' tables. The crop stage
-# starts from the keypoint network's backbone (configs/single/crops.json: init_backbone),
-# so the two train one after the other (configs/single/*.json): the network about 23
-# minutes, the crop stage (192-pixel crops, 80 epochs) about 70, the scenes and labels about
-# 5 more.
+# crop stage, seed 140 validates, seeds 141-149 stay unseen for the docs' tables. The
+# crop stage starts from the keypoint network's backbone (configs/single/crops.json:
+# init_backbone), so the two train one after the other (configs/single/*.json): the
+# network about 23 minutes, the crop stage (192-pixel crops, 80 epochs) about 70, the
+# scenes and labels about 5 more.
 SINGLE_TRAIN_SCENES := $(foreach s,$(shell seq 100 139),$(DATA)/scenes/indoor_rooms_single_s$(s))
 SINGLE_EVAL_SCENES := $(foreach s,$(shell seq 140 149),$(DATA)/scenes/indoor_rooms_single_s$(s))
 SINGLE_TRAIN_LABELS := $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(SINGLE_TRAIN_SCENES))
