@@ -20,7 +20,10 @@ count as failures in all three), the mean 9-point error, the same against the tr
 projections and the labels' own (generated scenes: how far the labels, made from the
 degraded reconstruction, are from what the image shows), the corner-order error and the
 object pose's median errors over the found objects, and the share found. Then the same
-object metrics per class. Prints Markdown tables.
+object metrics per class. With several ``--room``, each stage and association rule also
+gets a row pooled over the rooms (``all N rooms``: every frame and labelled object of them
+together). ``--test-windows`` runs each crop stage with each number of windows its last pass
+averages (``CropConfig.test_windows``; default: the stage's own). Prints Markdown tables.
 
 ``--true-points`` adds a row for the image's own points: every labelled object at its true
 box's projection under the true camera (generated scenes), what a perfect network would
@@ -33,17 +36,22 @@ from __future__ import annotations
 
 import argparse
 import itertools
+from dataclasses import replace
 from pathlib import Path
+
+import pandas as pd
 
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
+from workbench.models.keypoint_crops import TEST_WINDOWS
 from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
 from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
 from workbench.pipelines.localisation import (
     KeypointPredictor,
     LocalisationConfig,
     localize_scene,
+    summarize,
 )
 from workbench.pipelines.localisation_truth import TruePointsPredictor
 from workbench.pose.localize import LocalizeConfig
@@ -84,24 +92,41 @@ def _localize_config(gate: str, margin: float, ransac: str) -> LocalizeConfig:
                           None if ransac == "model" else float(ransac))  # fmt: skip
 
 
-def _print_row(name: str, margin: float, scene, result) -> None:
-    s = result.summary
+def _print_row(name: str, margin: float, room: str, s: dict) -> None:
     refusals = ", ".join(f"{k} {v}" for k, v in s["refusals"].items())
-    poses = result.poses[result.poses["status"] == ""]
+    poses = s["poses"][s["poses"]["status"] == ""]
     close = int(((poses["rotation_error_deg"] < CLOSE_DEG)
                  & (poses["translation_error_cm"] < CLOSE_CM)).sum())  # fmt: skip
     print(
         f"| {name} | {s['gate_px']:.1f} | {margin:g} | {s['ransac_px']:.1f} | "
-        f"{scene.name} | {s['n_localised']} / "
+        f"{room} | {s['n_localised']} / "
         f"{s['n_frames']} ({refusals}) | {close} | {s['median_rotation_error_deg']:.2f} | "
         f"{s['median_translation_error_cm']:.1f} | {_object_cells(s)} |",
         flush=True,
     )
 
 
-def _class_rows(label: str, scene, result) -> list[str]:
-    return [f"| {label} | {scene.name} | {c} | {cs['n_objects']} | {_object_cells(cs)} |"
-            for c, cs in result.summary["per_class"].items()]  # fmt: skip
+def _class_rows(label: str, room: str, summary: dict) -> list[str]:
+    return [f"| {label} | {room} | {c} | {cs['n_objects']} | {_object_cells(cs)} |"
+            for c, cs in summary["per_class"].items()]  # fmt: skip
+
+
+def _windows(n: int) -> str:
+    return f"{n} test window" + ("s" if n != 1 else "")
+
+
+def _with_poses(result) -> dict:
+    return {**result.summary, "poses": result.poses}
+
+
+def _pooled(results: list) -> dict:
+    """One summary over several rooms' results of the same stage and rules: every frame
+    and labelled object together (the gate and RANSAC threshold are the stage's, the same
+    in every room)."""
+    poses = pd.concat([r.poses for r in results], ignore_index=True)
+    summary = summarize(poses, pd.concat([r.objects for r in results], ignore_index=True))
+    return {**summary, "poses": poses, "gate_px": results[0].summary["gate_px"],
+            "ransac_px": results[0].summary["ransac_px"]}  # fmt: skip
 
 
 # A localised frame counts as close to its stored pose within the four-room target's bars.
@@ -109,7 +134,8 @@ CLOSE_DEG, CLOSE_CM = 10.0, 50.0
 
 
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path],
-         margins: list[float], ransacs: list[str], true_points: bool = False) -> None:  # fmt: skip
+         margins: list[float], ransacs: list[str], true_points: bool = False,
+         test_windows: list[int | None] = (None,)) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
           "RANSAC threshold (px) | room | localised | within 10 deg and 50 cm | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
@@ -117,7 +143,8 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
     print("|" + " --- |" * 17)
     per_class = []
-    stages = [(m, None) for m in models] + [(m, c) for m in models for c in crops]
+    stages = [(m, None, None) for m in models]
+    stages += [(m, c, w) for m in models for c in crops for w in test_windows]
     if true_points:
         for scene_dir, labels_dir in rooms:
             scene, labels = read_scene(scene_dir), read_label_dataset(labels_dir)
@@ -127,11 +154,10 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
             for gate, margin, ransac in itertools.product(gates, margins, ransacs):
                 localize = _localize_config(gate, margin, ransac)
                 result = localize_scene(scene, labels, predictor, LocalisationConfig(localize))
-                _print_row(
-                    "the image's own points (true boxes, true cameras)", margin, scene, result
-                )
-                per_class += _class_rows("true points", scene, result)
-    for model_dir, crops_dir in stages:
+                name = "the image's own points (true boxes, true cameras)"
+                _print_row(name, margin, scene.name, _with_poses(result))
+                per_class += _class_rows("true points", scene.name, result.summary)
+    for model_dir, crops_dir, windows in stages:
         model, config = load_keypoint_model(model_dir, threads=threads)
         manifest = read_model_manifest(model_dir)
         minutes = manifest.get("training_seconds", float("nan")) / 60
@@ -140,15 +166,22 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
         crop_model = crop_classes = None
         if crops_dir is not None:
             crop_model = load_crop_model(crops_dir, threads=threads)[0]
+            if windows is not None:
+                crop_model.config = replace(crop_model.config, test_windows=windows)
             crop_classes = crop_stage_classes(crops_dir, model_dir)
             crop_manifest = read_model_manifest(crops_dir)
             name += (f" + crops {crops_dir.name} ({crop_manifest['epochs_done']} epochs, "
                      f"{crop_manifest['n_train_objects']} objects, "
                      f"{crop_manifest.get('training_seconds', float('nan')) / 60:.0f} min, "
-                     f"refining {'every class' if crop_classes is None else ', '.join(crop_classes) or 'no class'})")  # fmt: skip
+                     f"refining {'every class' if crop_classes is None else ', '.join(crop_classes) or 'no class'}, "
+                     f"{_windows(crop_model.config.test_windows)})")  # fmt: skip
         measured = measured_point_error(crops_dir or model_dir)
         mean = measured_point_error(crops_dir or model_dir, "mean_px")
         cases = itertools.product(rooms, gates, margins, ransacs)
+        by_rules: dict[tuple, list] = {}
+        label = model_dir.name + (f" + {crops_dir.name}" if crops_dir else "")
+        if windows is not None:
+            label += f" ({_windows(windows)})"
         for first, ((scene_dir, labels_dir), gate, margin, ransac) in enumerate(cases):
             scene = read_scene(scene_dir)
             if first % (len(gates) * len(margins) * len(ransacs)) == 0:  # a new room
@@ -161,10 +194,16 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 scene, read_label_dataset(labels_dir), predictor, LocalisationConfig(localize),
                 match_px=config.match_px,
             )  # fmt: skip
-            _print_row(name, margin, scene, result)
+            _print_row(name, margin, scene.name, _with_poses(result))
+            by_rules.setdefault((gate, margin, ransac), []).append(result)
             if first % (len(gates) * len(margins) * len(ransacs)) == 0:
-                label = model_dir.name + (f" + {crops_dir.name}" if crops_dir else "")
-                per_class += _class_rows(label, scene, result)
+                per_class += _class_rows(label, scene.name, result.summary)
+        if len(rooms) > 1:
+            pooled_room = f"all {len(rooms)} rooms"
+            for rules, results in by_rules.items():
+                _print_row(name, rules[1], pooled_room, _pooled(results))
+            first_rules = next(iter(by_rules.values()))
+            per_class += _class_rows(label, pooled_room, _pooled(first_rules))
     print("\n| model | room | class | objects | acc 5 px (mesh) | acc 5 px (9 points) | ADD 10 % | "
           "mean 9-point error (px) | against the true boxes: predictions / labels (px) | "
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
@@ -185,6 +224,8 @@ if __name__ == "__main__":
                         help="'model' (the model's measured mean error) or pixels")  # fmt: skip
     parser.add_argument("--crops", type=Path, action="append", default=[],
                         help="a crop stage (train keypoint-crops): every model is also run with it")  # fmt: skip
+    parser.add_argument("--test-windows", type=int, nargs="+", choices=TEST_WINDOWS,
+                        help="run each crop stage with each number of test windows (default: its own)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--true-points", action="store_true",
                         help="add the image's own points (true boxes, true cameras) as a row")  # fmt: skip
@@ -198,4 +239,5 @@ if __name__ == "__main__":
         args.ambiguity_margin,
         args.ransac_px,
         args.true_points,
+        args.test_windows or [None],
     )

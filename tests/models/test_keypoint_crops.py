@@ -2,7 +2,9 @@
 window's matrix against cv2.resize's mapping and a bright pixel, round trips between frame
 and crop pixels, the symmetric loss against brute force, config errors, and a short seeded
 run that is reproducible and undoes its windows' jitter, and the two stages validated
-together keeping, per class, the better of the first stage's points and the refined ones.
+together keeping, per class, the better of the first stage's points and the refined ones;
+the last pass's test windows (their offsets' known values, the alignment of quarter-turned
+orders, and the average against each window's points mapped back by hand).
 
 Cost: about 8 s on one test worker."""
 
@@ -22,6 +24,7 @@ from workbench.models.keypoint_crop_train import (
     crop_validation,
     object_index,
     refine_keypoints,
+    refine_points,
     train_crop_keypoints,
     two_stage_validation,
 )
@@ -29,6 +32,8 @@ from workbench.models.keypoint_crops import (
     CropConfig,
     CropKeypointNet,
     CropWindow,
+    align_to,
+    averaged_window_offsets,
     crop_point_loss,
     crop_window,
     cut_crop,
@@ -174,6 +179,10 @@ def test_config_errors():
         CropConfig(jitter_shift=0.6)
     with pytest.raises(ValueError, match="iterations"):
         CropConfig(iterations=0)
+    with pytest.raises(ValueError, match="test_windows"):
+        CropConfig(test_windows=3)
+    with pytest.raises(ValueError, match="test_shift"):
+        CropConfig(test_shift=0.0)
     with pytest.raises(ValueError, match="flip"):
         CropTrainConfig(augment=AugmentConfig(flip=0.5))
     with pytest.raises(ValueError, match="match_px"):
@@ -235,3 +244,57 @@ def _two_stages_choose_the_better_per_class(model, validation):
     together = crop_validation(model, replace(validation, first_stage=exact), TINY)
     assert together["mean_px"] == 0.0 and together["refine_classes"] == []
     assert together["window_mean_px"] == crop_validation(model, validation, TINY)["mean_px"]
+
+
+def test_averaged_window_offsets_known_values():
+    np.testing.assert_array_equal(averaged_window_offsets(CropConfig()), [[0, 0]])
+    five = averaged_window_offsets(CropConfig(test_windows=5, test_shift=0.1))
+    np.testing.assert_allclose(five, [[0, 0], [0.1, 0], [-0.1, 0], [0, 0.1], [0, -0.1]])
+    nine = averaged_window_offsets(CropConfig(test_windows=9, test_shift=0.1))
+    np.testing.assert_allclose(nine[:5], five)
+    np.testing.assert_allclose(np.abs(nine[5:]), 0.1)  # the four diagonals
+    assert len({tuple(o) for o in nine[5:]}) == 4
+
+
+def test_align_to_undoes_a_quarter_turn_and_keeps_an_unturned_order(rng):
+    reference = rng.uniform(0, 200, (9, 2))
+    for turn in symmetric_orders("4-fold").numpy():
+        noisy = reference + rng.normal(0, 0.5, (9, 2))
+        np.testing.assert_array_equal(align_to(reference, noisy[turn]), noisy)
+
+
+class _FixedOutputs(torch.nn.Module):
+    """A stand-in crop network whose k-th call returns outputs[k] (B, 9, 2) crop pixels."""
+
+    def __init__(self, config, outputs):
+        super().__init__()
+        self.config, self.outputs, self.calls = config, list(outputs), 0
+        self.anchor = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, crops, classes):
+        out = self.outputs[self.calls]
+        self.calls += 1
+        return torch.as_tensor(out, dtype=torch.float32).expand(len(crops), 9, 2)
+
+
+def test_the_last_pass_averages_its_windows_points_mapped_back_by_hand(rng):
+    config = CropConfig(crop_size=64, test_windows=5, test_shift=0.1)
+    image = np.zeros((240, 320, 3), np.uint8)
+    points = np.array([[100, 60], [180, 60], [180, 140], [100, 140], [110, 50], [190, 50],
+                       [190, 130], [110, 130], [145, 95]], np.float64)  # fmt: skip
+    crop_points = rng.uniform(5, 59, (9, 2))
+    turned = crop_points[symmetric_orders("4-fold").numpy()[1]]
+    # The fourth window names the corners a quarter turn on: aligned back before the mean.
+    outputs = [crop_points, crop_points, crop_points, turned, crop_points]
+    model = _FixedOutputs(config, outputs)
+    refined = refine_points(model, [image], [points], [0], iterations=1)[0]
+    by_hand = [crop_window(points, config, shift).to_frame(crop_points)
+               for shift in averaged_window_offsets(config)]  # fmt: skip
+    np.testing.assert_allclose(refined, np.mean(by_hand, axis=0), atol=1e-5)
+    assert model.calls == 5
+    # One window (the override), and only the last pass averages: 2 passes, 1 + 5 calls.
+    single = refine_points(_FixedOutputs(config, outputs), [image], [points], [0], 1, test_windows=1)  # fmt: skip
+    np.testing.assert_allclose(single[0], by_hand[0], atol=1e-5)
+    twice = _FixedOutputs(config, [crop_points] * 6)
+    refine_points(twice, [image], [points], [0], iterations=2)
+    assert twice.calls == 6

@@ -32,6 +32,8 @@ from workbench.models.augment import AugmentConfig, photometric
 from workbench.models.keypoint_crops import (
     CropConfig,
     CropKeypointNet,
+    align_to,
+    averaged_window_offsets,
     crop_batch,
     crop_point_loss,
     crop_window,
@@ -186,25 +188,43 @@ def refine_points(
     classes: list[int],
     iterations: int | None = None,
     batch_size: int = 64,
+    test_windows: int | None = None,
 ) -> list[np.ndarray]:
     """Each object's (9, 2) frame points refined in its crop: the window around its points,
-    the network's points back in frame pixels, ``iterations`` times (None: the model's).
-    ``images[j]`` is object j's full-resolution frame (H, W, 3) uint8."""
+    the network's points back in frame pixels, ``iterations`` times (None: the model's);
+    the last pass averages the points of ``test_windows`` windows (None: the model's;
+    ``keypoint_crops.averaged_window_offsets``), each aligned to the centred window's corner
+    order. ``images[j]`` is object j's full-resolution frame (H, W, 3) uint8."""
     model.eval()
-    device = next(model.parameters()).device
     config = model.config
+    if test_windows is not None:
+        config = replace(config, test_windows=test_windows)
+    passes = config.iterations if iterations is None else iterations
     current = [np.asarray(p, np.float64) for p in points]
-    for _ in range(config.iterations if iterations is None else iterations):
-        refined = []
-        for start in range(0, len(current), batch_size):
-            chunk = range(start, min(start + batch_size, len(current)))
-            windows = [crop_window(current[j], config) for j in chunk]
-            crops = crop_batch([cut_crop(images[j], w) for j, w in zip(chunk, windows, strict=True)])  # fmt: skip
-            cls = torch.as_tensor([int(classes[j]) for j in chunk])
-            out = model(crops.to(device), cls).cpu().double().numpy()
-            refined += [w.to_frame(p) for w, p in zip(windows, out, strict=True)]
-        current = refined
+    for k in range(passes):
+        offsets = averaged_window_offsets(config) if k == passes - 1 else np.zeros((1, 2))
+        per_window = [_refine_once(model, images, current, classes, shift, batch_size)
+                      for shift in offsets]  # fmt: skip
+        current = [
+            np.mean([align_to(first, other[j]) for other in per_window[1:]] + [first], axis=0)
+            for j, first in enumerate(per_window[0])
+        ]
     return current
+
+
+def _refine_once(model, images, current, classes, shift, batch_size: int) -> list[np.ndarray]:
+    """One pass: each object's window around its points moved by ``shift`` (fractions of
+    the extent), the network's points back in frame pixels."""
+    device = next(model.parameters()).device
+    refined = []
+    for start in range(0, len(current), batch_size):
+        chunk = range(start, min(start + batch_size, len(current)))
+        windows = [crop_window(current[j], model.config, shift) for j in chunk]
+        crops = crop_batch([cut_crop(images[j], w) for j, w in zip(chunk, windows, strict=True)])
+        cls = torch.as_tensor([int(classes[j]) for j in chunk])
+        out = model(crops.to(device), cls).cpu().double().numpy()
+        refined += [w.to_frame(p) for w, p in zip(windows, out, strict=True)]
+    return refined
 
 
 def refine_keypoints(

@@ -26,7 +26,12 @@ area-resized to ``crop_size`` (``cv2.resize``; ``cv2.warpAffine`` would alias a 
 window brought to 128). Training windows come from the labels with a random shift and
 scale (``jitter_shift``, ``jitter_scale``), so the network learns to correct a first
 stage's misplaced window; at test time the window comes from the first stage's points,
-and ``iterations`` > 1 cuts it again around the refined points.
+and ``iterations`` > 1 cuts it again around the refined points. The last pass may average
+the points of ``test_windows`` windows (``test_windows_offsets``: the centred one and
+windows moved by ``test_shift`` of the extent along each axis, 5, or also diagonally, 9),
+test-time augmentation as pose networks average flipped or shifted inputs: the network's
+error in one window is partly the window's own sampling of the image, which the others
+sample differently.
 
 Shapes: ``CropKeypointNet(crops, classes)`` takes (B, 3, S, S) in [0, 1] (S a multiple of
 32) and (B,) class indices and returns (B, 9, 2) points in crop pixels. Pixel centres are
@@ -50,6 +55,8 @@ from workbench.models.keypoints import symmetric_orders
 
 N_POINTS = 9
 STRIDE = 4
+TEST_WINDOWS = (1, 5, 9)
+QUARTER_TURNS = symmetric_orders("4-fold").numpy()  # (4, 9) orders
 
 
 @dataclass(frozen=True)
@@ -57,8 +64,9 @@ class CropConfig:
     """The crop network and its windows: the crop's side in pixels (a multiple of 32), the
     window's side as a multiple of the points' 2D extent (``context``), the training
     windows' random shift (a fraction of the extent's larger side, uniform in +-) and scale
-    (log-uniform in 1 +- ``jitter_scale``), and how often a prediction is cut again
-    (``iterations``)."""
+    (log-uniform in 1 +- ``jitter_scale``), how often a prediction is cut again
+    (``iterations``), and how many windows the last pass averages (``test_windows``: 1, 5
+    or 9, moved by ``test_shift`` of the extent; inference only, training ignores it)."""
 
     classes: tuple[str, ...] = ("object",)
     crop_size: int = 128
@@ -66,6 +74,8 @@ class CropConfig:
     jitter_shift: float = 0.15
     jitter_scale: float = 0.25
     iterations: int = 2
+    test_windows: int = 1
+    test_shift: float = 0.05
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     head_channels: int = 64
     heatmap_sigma: float = 1.5
@@ -85,6 +95,10 @@ class CropConfig:
             raise ValueError("CropConfig: heatmap_sigma must be > 0 and weight_heatmap >= 0")
         if self.iterations < 1:
             raise ValueError(f"CropConfig.iterations must be >= 1, got {self.iterations}")
+        if self.test_windows not in TEST_WINDOWS:
+            raise ValueError(f"CropConfig.test_windows must be one of {TEST_WINDOWS}, got {self.test_windows}")  # fmt: skip
+        if not (math.isfinite(self.test_shift) and 0 < self.test_shift < 0.5):
+            raise ValueError(f"CropConfig.test_shift must be in (0, 0.5), got {self.test_shift}")
 
 
 class CropKeypointNet(nn.Module):
@@ -165,6 +179,25 @@ def crop_window(
     # Corner coordinates: the window covers [x0 - 0.5, x0 + side - 0.5) in pixel centres.
     x0, y0 = (int(round(c + 0.5 - side / 2)) for c in centre)
     return CropWindow(x0, y0, side, config.crop_size)
+
+
+def averaged_window_offsets(config: CropConfig) -> np.ndarray:
+    """(test_windows, 2) shifts of the last pass's windows, fractions of the extent: the
+    centred window first, then +-``test_shift`` along x and y (5), then the diagonals (9)."""
+    d = config.test_shift
+    offsets = [(0, 0), (d, 0), (-d, 0), (0, d), (0, -d), (d, d), (-d, d), (d, -d), (-d, -d)]
+    return np.array(offsets[: config.test_windows], np.float64)
+
+
+def align_to(reference: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(9, 2) points in the order of the box's quarter turns closest to the (9, 2)
+    reference: two windows' predictions of one object may name a symmetric box's corners
+    from different turns, and averaging them unaligned would pull corners to the middle.
+    The quarter turns hold every symmetry's orders; for an asymmetric box the network keeps
+    one order, whose distance is the noise's, far below a turn's."""
+    candidates = points[QUARTER_TURNS]  # (4, 9, 2)
+    distance = np.linalg.norm(candidates - reference[None], axis=-1).mean(axis=-1)
+    return candidates[int(np.argmin(distance))]
 
 
 def cut_crop(image: np.ndarray, window: CropWindow) -> np.ndarray:
