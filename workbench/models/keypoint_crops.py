@@ -27,7 +27,7 @@ window brought to 128). Training windows come from the labels with a random shif
 scale (``jitter_shift``, ``jitter_scale``), so the network learns to correct a first
 stage's misplaced window; at test time the window comes from the first stage's points,
 and ``iterations`` > 1 cuts it again around the refined points. The last pass may average
-the points of ``test_windows`` windows (``test_windows_offsets``: the centred one and
+the points of ``test_windows`` windows (``averaged_window_offsets``: the centred one and
 windows moved by ``test_shift`` of the extent along each axis, 5, or also diagonally, 9),
 test-time augmentation as pose networks average flipped or shifted inputs: the network's
 error in one window is partly the window's own sampling of the image, which the others
