@@ -74,7 +74,7 @@ $(DATA)/scenes/%/scene.json: | setup
 missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
 ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
-ANNOUNCE_models = the full model set, 8 trainings and about 60 scenes, rendered and trained when missing (about 3 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
+ANNOUNCE_models = the full model set, 8 trainings and about 60 scenes, rendered and trained when missing (about 3.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
 ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
@@ -176,7 +176,7 @@ single-object:
 
 # The keypoint network's crop stage (BB8's second stage) on the same forty rooms' labels,
 # validated after the network above (configs/keypoint_crops.json names it as first_stage),
-# so that it refines only the classes it improves there: 50 epochs, about 28 minutes.
+# so that it refines only the classes it improves there: 100 epochs, about 60 minutes.
 $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json
 	$(VENV)/bin/workbench train keypoint-crops $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json
