@@ -153,7 +153,7 @@ $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 # crop stage, seed 140 validates, seeds 141-149 stay unseen for the docs' tables. The
 # crop stage starts from the keypoint network's backbone (configs/single/crops.json:
 # init_backbone), so the two train one after the other (configs/single/*.json): the
-# network about 23 minutes, the crop stage (192-pixel crops, 80 epochs) about 70, the
+# network about 23 minutes, the crop stage (192-pixel crops, 120 epochs) about 115, the
 # scenes and labels about 5 more.
 SINGLE_TRAIN_SCENES := $(foreach s,$(shell seq 100 139),$(DATA)/scenes/indoor_rooms_single_s$(s))
 SINGLE_EVAL_SCENES := $(foreach s,$(shell seq 140 149),$(DATA)/scenes/indoor_rooms_single_s$(s))
@@ -170,7 +170,7 @@ $(MODELS_DIR)/single_keypoint_crops/manifest.json: $(MODELS_DIR)/single_keypoint
 		--out $(MODELS_DIR)/single_keypoint_crops --config configs/single/crops.json
 
 single-object:
-	@echo "make single-object: the single-object setting's 50 scenes and labels, then its keypoint network and its crop stage (about 100 minutes on 2 cores)"
+	@echo "make single-object: the single-object setting's 50 scenes and labels, then its keypoint network and its crop stage (about 2.5 hours on 2 cores)"
 	$(MAKE) single-object-labels
 	$(MAKE) $(MODELS_DIR)/single_keypoint_crops/manifest.json
 
