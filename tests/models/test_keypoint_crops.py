@@ -292,8 +292,9 @@ def test_the_last_pass_averages_its_windows_points_mapped_back_by_hand(rng):
                for shift in averaged_window_offsets(config)]  # fmt: skip
     np.testing.assert_allclose(refined, np.mean(by_hand, axis=0), atol=1e-5)
     assert model.calls == 5
-    # One window (the override), and only the last pass averages: 2 passes, 1 + 5 calls.
-    single = refine_points(_FixedOutputs(config, outputs), [image], [points], [0], 1, test_windows=1)  # fmt: skip
+    # One window, and only the last pass averages: 2 passes, 1 + 5 calls.
+    one_window = _FixedOutputs(replace(config, test_windows=1), outputs)
+    single = refine_points(one_window, [image], [points], [0], iterations=1)
     np.testing.assert_allclose(single[0], by_hand[0], atol=1e-5)
     twice = _FixedOutputs(config, [crop_points] * 6)
     refine_points(twice, [image], [points], [0], iterations=2)

@@ -188,17 +188,14 @@ def refine_points(
     classes: list[int],
     iterations: int | None = None,
     batch_size: int = 64,
-    test_windows: int | None = None,
 ) -> list[np.ndarray]:
     """Each object's (9, 2) frame points refined in its crop: the window around its points,
     the network's points back in frame pixels, ``iterations`` times (None: the model's);
-    the last pass averages the points of ``test_windows`` windows (None: the model's;
-    ``keypoint_crops.averaged_window_offsets``), each aligned to the centred window's corner
-    order. ``images[j]`` is object j's full-resolution frame (H, W, 3) uint8."""
+    the last pass averages the points of the model's ``test_windows`` windows
+    (``keypoint_crops.averaged_window_offsets``), each aligned to the centred window's
+    corner order. ``images[j]`` is object j's full-resolution frame (H, W, 3) uint8."""
     model.eval()
     config = model.config
-    if test_windows is not None:
-        config = replace(config, test_windows=test_windows)
     passes = config.iterations if iterations is None else iterations
     current = [np.asarray(p, np.float64) for p in points]
     for k in range(passes):
