@@ -184,7 +184,7 @@ $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoint
 # Every scene the full set trains or validates on, rendered first under one bar.
 MODEL_SCENES = $(sort $(foreach r,reef_survey indoor_rooms worksite_rgbd harbour,$(TRAIN_$(r)) $(VAL_$(r))) \
 	$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) $(MULTIBIN_SCENES) $(DATA)/scenes/harbour_s4 \
-	$(REFINE_SCENES) $(DATA)/scenes/worksite_rgbd_s4)
+	$(REFINE3D_SCENES) $(REFINE3D_VAL))
 model-scenes: | setup
 	$(VENV)/bin/workbench scenes $(MODEL_SCENES)
 
@@ -275,14 +275,18 @@ mono3d: announce-mono3d $$(MONO3D_DETECTOR)/manifest.json $$(MONO3D_MULTIBIN)/ma
 		--multibin $(MONO3D_MULTIBIN) --lidar --out $(DATA)/mono3d/harbour_s5_lidar \
 		--record recordings/mono3d_harbour_s5.rrd --record-frame-step 2
 
-# The learned 3D refinement of the worksite paper: carved anchors of five worksite sequences
-# (seeds 1-3, 6, 7), validated on seed 4; seeds 0 and 5 stay unseen for the README's tables.
-# About 5 minutes on two cores, carving and the geometric anchors included.
+# The worksite's training sequences (seeds 1-3, 6, 7) of the size priors and the box quality;
+# seeds 0 and 5 stay unseen for the README's tables.
 REFINE_SEEDS := 1 2 3 6 7
 REFINE_SCENES := $(foreach s,$(REFINE_SEEDS),$(DATA)/scenes/worksite_rgbd_s$(s))
-$(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE_SCENES) $(DATA)/scenes/worksite_rgbd_s4) | setup
+# The learned 3D refinement of the worksite paper: carved anchors of 21 worksite sequences
+# (those five and seeds 8-23), validated on seeds 4, 24 and 25, where each validation also
+# chooses the parts of the correction each class gets. About 45 minutes on two cores.
+REFINE3D_SCENES := $(REFINE_SCENES) $(foreach s,$(shell seq 8 23),$(DATA)/scenes/worksite_rgbd_s$(s))
+REFINE3D_VAL := $(foreach s,4 24 25,$(DATA)/scenes/worksite_rgbd_s$(s))
+$(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE3D_SCENES) $(REFINE3D_VAL)) | setup
 	@mkdir -p recordings
-	$(VENV)/bin/workbench train refine3d $(REFINE_SCENES) --val $(DATA)/scenes/worksite_rgbd_s4 \
+	$(VENV)/bin/workbench train refine3d $(REFINE3D_SCENES) --val $(REFINE3D_VAL) \
 		--out $(MODELS_DIR)/worksite_refine3d --epochs 30 --record recordings/train_worksite_refine3d.rrd
 
 # Class size priors of the geometric lifting, from the truth of the refinement's training sequences.

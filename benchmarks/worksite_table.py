@@ -10,7 +10,8 @@ Per detector (the noisy oracle, and the trained detector when given), pooled ove
   masks (objects with 50 pixels or more).
 - Table 3: 3D AP per class (11-point, IoU_vol 0.5) of the per-frame lifted boxes for each
   lifting (raw anchor, carved voxels, geometric object points with the size priors, learned;
-  with ``--box-quality`` also the geometric boxes ranked by the learned box quality)
+  with ``--box-quality`` also the geometric boxes ranked by the learned box quality; for a
+  refinement that scores its boxes, also its boxes ranked by the 2D score, none refused)
   against the true boxes of the objects the depth sensor can measure in that frame
   (``pipelines.worksite.measurable``), where that frame's sensor saw them
   (``truth_boxes_per_frame``: the odometry's drift left out), beside the paper's column and
@@ -29,6 +30,7 @@ Per detector (the noisy oracle, and the trained detector when given), pooled ove
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +123,10 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
                     runs.setdefault((lifting, name), []).append(result.model)
                     if name == "full system":
                         det3d.append(ws.lifted_as_detections(scene, result.lifted).assign(lifting=lifting))  # fmt: skip
+                        if lifting == "learned" and "score_3d" in result.lifted.columns:
+                            # The same boxes ranked by the 2D score, without the refused ones.
+                            unscored = ws.run_worksite(scene, detections, dataclasses.replace(config, min_box_quality=0.0), refiner, truth_2d, priors=priors)  # fmt: skip
+                            det3d.append(ws.lifted_as_detections(scene, unscored.lifted.drop(columns="score_3d")).assign(lifting="learned, 2D score"))  # fmt: skip
                         if lifting == "anchor":
                             true, matched = with_true_boxes(det3d[-1], detections, gt3d[-1])
                             det3d.append(true.assign(lifting="true boxes"))
@@ -137,7 +143,8 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
         gt = pd.concat(gt3d, ignore_index=True)
         det = pd.concat(det3d, ignore_index=True)
         columns = {}
-        for lifting in [*liftings, "true boxes", "upper bound"]:
+        scored = ["learned, 2D score"] if (det["lifting"] == "learned, 2D score").any() else []
+        for lifting in [*liftings, *scored, "true boxes", "upper bound"]:
             e = evaluate_3d(gt, det[det["lifting"] == lifting], (0.5,), "voc07").per_class
             e = e[e["n_gt"] > 0].set_index("class")["ap"]
             columns[lifting] = e

@@ -237,3 +237,7 @@ def test_an_older_refinement_manifest_loads_as_the_papers_network():
     assert old.predict_yaw is False and old.anchors == "frustum" and old.size_priors == ()
     new = refine_config_from_dict({"predict_yaw": True, "anchors": "geometric"})
     assert new.predict_yaw is True and new.anchors == "geometric"
+    assert new.predict_quality is False  # written before the box-quality output
+    assert refine_config_from_dict(
+        {"anchors": "geometric", "predict_quality": True}
+    ).predict_quality

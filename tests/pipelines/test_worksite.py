@@ -6,19 +6,22 @@ cubes, and on the geometric lifting's boxes), and the learned box quality fitted
 Cost: about 32 s on one test worker."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 import pytest
 
 import data_recipes
+from workbench.boxes import iou_3d
 from workbench.cli import main
 from workbench.dataio.outputs import read_worksite, write_worksite
 from workbench.dataio.scene_folder import read_scene
+from workbench.lift.anchor_coding import decode_box
 from workbench.lift.rgbd import cube_around
-from workbench.models.refine3d import VoxelRefiner
+from workbench.models.refine3d import Refine3DConfig, VoxelRefiner, quality_target
 from workbench.pipelines import worksite as ws
-from workbench.pipelines.refine3d import Refiner, load_refiner, priors_config
+from workbench.pipelines.refine3d import Refiner, load_refiner, priors_config, refine_samples
 from workbench.structs import Box3D
 
 
@@ -247,7 +250,8 @@ def tiny_refinement(sequence, tmp_path, seed: int, anchors: str, *options: str):
     other = data_recipes.run("worksite_rgbd", root / f"s{seed}", preset="tiny", seed=seed, n_frames=12, speed=1.0, progress=False)  # fmt: skip
     config = tmp_path / f"{anchors}.json"
     config.write_text(json.dumps({"epochs": 1, "batch_size": 8, "warmup_steps": 1, "threads": 1, "grid_size": 16,
-                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": anchors}))  # fmt: skip
+                                  "channels": [4, 8], "hidden": 16, "frame_step": 4, "anchors": anchors,
+                                  "predict_quality": anchors == "geometric"}))  # fmt: skip
     model = tmp_path / "refine"
     code = main(["train", "refine3d", str(other), "--val", str(folder), "--out", str(model), "--config", str(config), "--quiet", *options])  # fmt: skip
     assert code == 0 and (model / "manifest.json").is_file()
@@ -308,6 +312,17 @@ def test_refine3d_on_geometric_anchors_refines_the_geometric_boxes(sequence, tmp
         np.testing.assert_allclose(got.R, want.R, atol=1e-9)
     assert (refined.table["reason"] == plain.table["reason"]).all()
     assert np.isfinite(refined.table.loc[lifted, ["cx", "sx", "yaw"]].to_numpy()).all()
+    assert "score_3d" not in refined.table.columns  # a refiner that gives no quality
+    # The trained refiner scores each refined box; refused detections get none.
+    scored = ws.lift_frame(scene, frame, dets, learned, refiner).table
+    np.testing.assert_allclose(scored.loc[lifted, ["cx", "sx", "yaw"]].to_numpy(), refined.table.loc[lifted, ["cx", "sx", "yaw"]].to_numpy())  # fmt: skip
+    assert scored.loc[lifted, "score_3d"].between(0, 1).all() and scored.loc[~lifted, "score_3d"].isna().all()  # fmt: skip
+    validation = json.loads((model / "manifest.json").read_text())["history"][-1]["validation"]
+    assert "quality_ap" in validation and refiner.corrections == validation["corrections"]
+    # Told to correct no class, the trained refiner returns the geometric boxes.
+    kept = ws.lift_frame(scene, frame, dets, learned, Refiner(refiner.model, {})).table
+    columns = ["cx", "cy", "cz", "sx", "sy", "sz", "yaw"]
+    np.testing.assert_allclose(kept.loc[lifted, columns].to_numpy(), plain.table.loc[lifted, columns].to_numpy(), atol=1e-9)  # fmt: skip
     # Untrained, the network predicts no correction: the geometric boxes come back.
     untrained = Refiner(VoxelRefiner(refiner.model.config))
     same = ws.lift_frame(scene, frame, dets, learned, untrained)
@@ -315,6 +330,39 @@ def test_refine3d_on_geometric_anchors_refines_the_geometric_boxes(sequence, tmp
     np.testing.assert_allclose(same.table.loc[lifted, columns].to_numpy(), plain.table.loc[lifted, columns].to_numpy(), atol=1e-9)  # fmt: skip
     turn = np.angle(np.exp(4j * (same.table.loc[lifted, "yaw"] - plain.table.loc[lifted, "yaw"])))
     np.testing.assert_allclose(turn, 0.0, atol=1e-9)  # the same upright box, up to a quarter turn
+
+
+def test_refine_samples_score_the_geometric_boxes_and_keep_detections_of_nothing(sequence):
+    """With the box quality, every geometric box is a sample: a detection of no object has
+    no box to regress and a target of 0; a detection of an object the frame measures has
+    the PV-RCNN target of its geometric box's IoU_vol with the object's true box, others 0."""
+    _, folder, scene, truth_2d = sequence
+    config = Refine3DConfig(grid_size=16, channels=(4, 8), hidden=16, frame_step=2)
+    priors = ws.priors_from_scenes([folder])
+    samples = refine_samples(folder, config, priors=priors)
+    plain = refine_samples(folder, replace(config, predict_quality=False), priors=priors)
+    assert plain.quality is None and plain.regress is None
+    # The oracle's detections of the frames it samples (its noise draws per frame set).
+    frames = tuple(f for f in scene.frames if f.valid and f.depth_path)[::2]
+    detections = ws.oracle_detections(replace(scene, frames=frames), "default")
+    truth_of = {(int(f), int(d)): int(t) for f, d, t in zip(detections["frame_id"], detections["det_id"], detections["truth_object_id"], strict=True)}  # fmt: skip
+    measured = ws.measurable(truth_2d, scene, ws.WorksiteConfig())
+    measured = set(zip(measured["frame_id"].tolist(), measured["object_id"].tolist(), strict=True))
+    object_of = [truth_of[(f, d)] for _, f, d in samples.source]
+    np.testing.assert_array_equal(samples.regress, [o >= 0 for o in object_of])
+    assert (~samples.regress).sum() > 0 and len(plain) == samples.regress.sum()
+    counted = 0
+    for k, (_, frame_id, _) in enumerate(samples.source):
+        if not samples.regress[k] or (frame_id, object_of[k]) not in measured:
+            assert samples.quality[k] == 0.0
+            continue
+        a = samples.anchors[k]
+        start = decode_box(Box3D.from_upright(a[:3], [a[3]] * 3, a[4]), samples.starts[k])
+        t = samples.truth[k]
+        want = quality_target(iou_3d(start, Box3D.from_upright(t[:3], t[3:6], t[6])))
+        assert samples.quality[k] == pytest.approx(want, abs=1e-9)
+        counted += 1
+    assert counted > 0 and (samples.quality[samples.regress] > 0).any()
 
 
 def test_box_quality_fits_on_scenes_and_scores_the_lifted_boxes(sequence, tmp_path):

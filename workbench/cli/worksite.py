@@ -161,7 +161,7 @@ def add_worksite(parser) -> None:
     parser.add_argument("--min-score", type=UNIT, default=None,
                     help="least detection score" + default("min_score"))  # fmt: skip
     parser.add_argument("--min-box-quality", type=UNIT, default=None,
-                    help="with --box-quality: boxes scored below it are refused" + default("min_box_quality"))  # fmt: skip
+                    help="with --box-quality, or a refinement that scores its boxes: boxes scored below it are refused" + default("min_box_quality"))  # fmt: skip
     parser.add_argument("--min-hits", type=COUNT, default=None,
                     help="detections that confirm a track" + default("tracker.min_hits"))  # fmt: skip
     parser.add_argument("--max-misses", type=COUNT, default=None,

@@ -425,7 +425,8 @@ def lift_detections(
     (``lift.object_points``: floor removed, own cluster, yaw, hidden side from the class's
     ``priors`` when given), "learned" ``refiner(carving, anchor_boxes, labels) ->
     list[Box3D]`` on the frustum cubes, or, for a refiner whose ``anchors`` are
-    "geometric", on cubes around the geometric boxes (``cube_around``; its own priors).
+    "geometric", on cubes around the geometric boxes (``cube_around``; its own priors),
+    whose ``refine`` also gives ``score_3d`` when it ``gives_quality``.
     ``depth``: (H, W) metres; ``color``: (H, W, 3) uint8 (the refiner's input) or None."""
     c = config
     b2 = detections[["x1", "y1", "x2", "y2"]].to_numpy(float)
@@ -438,6 +439,7 @@ def lift_detections(
     boxes: list[Box3D | None] = list(cubes)
     carving, ground, points, z_noise = None, None, None, None
     labels = detections["class"].to_numpy()
+    quality = None  # the refiner's box-quality scores, where it gives them
     on_geometry = lifting == "learned" and getattr(refiner, "anchors", "frustum") == "geometric"
     if lifting == "geometric" or on_geometry:
         if on_geometry:  # the boxes it was trained to refine: its own priors' geometric ones
@@ -448,7 +450,13 @@ def lift_detections(
         if found:
             around = [cube_around(boxes[i], refiner.anchor_margin) for i in found]
             carving = carve(around, depth, camera, color, b2[found], None, refiner.grid_size, c.surface_band_voxels)  # fmt: skip
-            refined = refiner(carving, around, labels[found], [boxes[i] for i in found])
+            starts = [boxes[i] for i in found]
+            if getattr(refiner, "gives_quality", False):
+                refined, scores = refiner.refine(carving, around, labels[found], starts)
+                quality = np.full(len(detections), np.nan)
+                quality[found] = scores
+            else:
+                refined = refiner(carving, around, labels[found], starts)
             for i, cube, box in zip(found, around, refined, strict=True):
                 cubes[i], boxes[i] = cube, box
         ground, points, z_noise = None, None, None
@@ -486,4 +494,6 @@ def lift_detections(
     w, h, edge = camera.intrinsics.width - 0.5 - c.border_px, camera.intrinsics.height - 0.5 - c.border_px, c.border_px - 0.5  # fmt: skip
     rows["at_border"] = (b2[:, 0] <= edge) | (b2[:, 1] <= edge) | (b2[:, 2] >= w) | (b2[:, 3] >= h)
     rows["reason"] = reason.astype(str)
+    if on_geometry and getattr(refiner, "gives_quality", False):  # every frame's table has it
+        rows["score_3d"] = quality if quality is not None else np.nan
     return FrameLift(rows.reset_index(drop=True), cubes, carving, ground, points, z_noise)

@@ -12,21 +12,38 @@ network learn per-class size priors.
 
 Network: three 3x3x3 conv + batch norm + ReLU + 2x max-pool blocks (G = 24 -> 3), a fully
 connected layer of 128 with the class one-hot, then 6 outputs (3 position, 3 size), or 8
-with the yaw.
+with the yaw; the box quality's logit comes from a second such fully connected branch.
 
 Anchors (``anchors``): the paper's frustum cubes, or (the workbench's extension) cubes
 around the geometric lifting's boxes, so that the network corrects a box that already
 overlaps its object, in a grid on the object at a finer scale and turned to its yaw.
+
+Box quality (``predict_quality``, geometric anchors only; the workbench's extension): one
+more output, a logit of the geometric box's quality, IoU-guided scoring as in PV-RCNN (Shi
+et al., 2020, section 3.4): its target is the box's IoU_vol with its object, mapped to
+clip(2 IoU - 0.5, 0, 1), trained by binary cross-entropy. The paper scores a 3D box by its
+2D detection; a depth grid shows what the 2D score cannot (an object half hidden, beyond the
+sensor's range, a detection of nothing), so per-frame 3D AP ranks the refined boxes by this
+score instead. Its samples include the detections of no object the sensor measures (target
+0, no box to regress), as the box has to learn to score those low.
+
+Corrections per class (``choose_corrections``, geometric anchors): each validation picks, per
+class, which parts of the predicted correction (position, size, yaw) raise that class's
+validation boxes' mean IoU_vol over the geometric boxes; the refiner applies only those
+(``apply_corrections``), so a class the network does not correct well keeps its geometric
+box, as the keypoint network's crop stage refines only the classes it improves.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from sklearn.metrics import average_precision_score
 from torch import nn
 
 from workbench.boxes import iou_3d_upright
@@ -73,6 +90,8 @@ class Refine3DConfig(Optimisation):
     anchors: str = "geometric"
     anchor_margin: float = 1.5
     size_priors: tuple[tuple[str, float, float, float, float, float, float, int], ...] = ()
+    predict_quality: bool = True  # the box-quality output (geometric anchors only)
+    quality_weight: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -87,6 +106,10 @@ class Refine3DConfig(Optimisation):
             raise ValueError(f"Refine3DConfig: anchors must be 'frustum' or 'geometric', got {self.anchors!r}")  # fmt: skip
         if not math.isfinite(self.anchor_margin) or self.anchor_margin < 1.0:
             raise ValueError(f"Refine3DConfig: anchor_margin must be a number >= 1, got {self.anchor_margin}")  # fmt: skip
+        if self.predict_quality and self.anchors != "geometric":
+            raise ValueError("Refine3DConfig: predict_quality scores the geometric boxes; it needs anchors 'geometric' (set predict_quality false for frustum anchors)")  # fmt: skip
+        if not math.isfinite(self.quality_weight) or self.quality_weight < 0:
+            raise ValueError(f"Refine3DConfig: quality_weight must be a number >= 0, got {self.quality_weight}")  # fmt: skip
 
 
 def grid_channels(state: np.ndarray, rgb: np.ndarray) -> np.ndarray:
@@ -101,14 +124,26 @@ def grid_channels(state: np.ndarray, rgb: np.ndarray) -> np.ndarray:
     return out
 
 
-def n_outputs(config: Refine3DConfig) -> int:
+def n_encoding(config: Refine3DConfig) -> int:
     """The encoding's length: 6 (Eq. 4-5), or 8 with the yaw's (sin 4r, cos 4r)."""
     return 8 if config.predict_yaw else 6
 
 
+def n_outputs(config: Refine3DConfig) -> int:
+    """The network's outputs: the encoding, then the box-quality logit with
+    ``predict_quality``."""
+    return n_encoding(config) + int(config.predict_quality)
+
+
+def quality_target(iou: np.ndarray) -> np.ndarray:
+    """(N,) IoU_vol -> (N,) the box-quality target clip(2 IoU - 0.5, 0, 1) (PV-RCNN's
+    IoU-guided scoring): 0 up to IoU 0.25, 1 from 0.75, linear between."""
+    return np.clip(2.0 * np.asarray(iou, np.float64) - 0.5, 0.0, 1.0)
+
+
 class VoxelRefiner(nn.Module):
     """(B, 6, G, G, G) grids and (B, n_classes) one-hots -> (B, 6 or 8) encodings (Eq. 4-5,
-    and the yaw with ``predict_yaw``)."""
+    and the yaw with ``predict_yaw``), then the box-quality logit with ``predict_quality``."""
 
     def __init__(self, config: Refine3DConfig):
         super().__init__()
@@ -128,8 +163,17 @@ class VoxelRefiner(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(width * cells + n_classes, config.hidden),
             nn.ReLU(inplace=True),
-            nn.Linear(config.hidden, n_outputs(config)),
+            nn.Linear(config.hidden, n_encoding(config)),
         )
+        # The box quality has a branch of its own on the shared features, as PV-RCNN's
+        # confidence and box branches, so that its loss does not bend the encodings' layer.
+        self.quality_head = None
+        if config.predict_quality:
+            self.quality_head = nn.Sequential(
+                nn.Linear(width * cells + n_classes, config.hidden),
+                nn.ReLU(inplace=True),
+                nn.Linear(config.hidden, 1),
+            )
         if config.anchors == "geometric":
             # It predicts a correction of the geometric box: zero at the start, so that an
             # untrained network gives the geometric lifting's boxes.
@@ -137,25 +181,43 @@ class VoxelRefiner(nn.Module):
             nn.init.zeros_(self.head[-1].bias)
 
     def forward(self, grids: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
-        """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, 6 or 8) encodings."""
-        features = self.features(grids).flatten(1)
-        return self.head(torch.cat([features, one_hot], dim=1))
+        """(B, 6, G, G, G) grids and (B, C) class one-hots -> (B, ``n_outputs``)."""
+        joined = torch.cat([self.features(grids).flatten(1), one_hot], dim=1)
+        if self.quality_head is None:
+            return self.head(joined)
+        return torch.cat([self.head(joined), self.quality_head(joined)], dim=1)
 
 
-def refine_loss(pred: torch.Tensor, target: torch.Tensor, config: Refine3DConfig) -> dict:
+def refine_loss(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    config: Refine3DConfig,
+    regress: torch.Tensor | None = None,
+    quality: torch.Tensor | None = None,
+) -> dict:
     """Eq. 6-7: Huber losses of the position (0-2) and size (3-5) encodings, and of the yaw's
-    (6-7) with ``predict_yaw``, each the mean over the batch of the per-component sum."""
+    (6-7) with ``predict_yaw``, each the mean of the per-component sum over the (B,) rows
+    ``regress`` (all when None; 0 when none); with ``predict_quality``, the binary
+    cross-entropy of the last output's logit against the (B,) ``quality`` targets."""
     huber = nn.functional.huber_loss
+    rows = torch.ones(len(pred), dtype=torch.bool, device=pred.device) if regress is None else regress  # fmt: skip
+    weight = rows.to(pred.dtype) / rows.sum().clamp(min=1)
 
     def term(a: int, b: int) -> torch.Tensor:
-        return huber(pred[:, a:b], target[:, a:b], delta=config.huber_delta, reduction="none").sum(1).mean()  # fmt: skip
+        per_row = huber(pred[:, a:b], target[:, a:b], delta=config.huber_delta, reduction="none").sum(1)  # fmt: skip
+        return (per_row * weight).sum()
 
     pos, size = term(0, 3), term(3, 6)
     total = config.position_weight * pos + config.size_weight * size
     out = {"total": total, "position": pos, "size": size}
     if config.predict_yaw:
         out["yaw"] = term(6, 8)
-        out["total"] = total + config.yaw_weight * out["yaw"]
+        out["total"] = out["total"] + config.yaw_weight * out["yaw"]
+    if config.predict_quality:
+        if quality is None:
+            raise ValueError("refine_loss: a network with predict_quality needs the quality targets")  # fmt: skip
+        out["quality"] = nn.functional.binary_cross_entropy_with_logits(pred[:, -1], quality)
+        out["total"] = out["total"] + config.quality_weight * out["quality"]
     return out
 
 
@@ -178,7 +240,11 @@ class RefineSamples:
     (scene, frame_id, det_id); for geometric anchors, the size priors they were completed
     with (``lift.size_priors.SizePriors``) and ``starts`` (N, 6 or 8), the geometric box's
     encoding in its anchor, which the targets are relative to (target = the truth's
-    encoding - start); None for frustum anchors."""
+    encoding - start); None for frustum anchors. With box quality: ``quality`` (N,) its
+    targets (``quality_target`` of the start box's IoU_vol with its object where the sensor
+    measures the object, else 0) and ``regress`` (N,) bool, the rows with a true box
+    (detections of no object have none: their targets and truth rows are zeros); None
+    without (every row regresses)."""
 
     state: np.ndarray
     rgb: np.ndarray
@@ -189,9 +255,15 @@ class RefineSamples:
     source: list[tuple] = field(default_factory=list)
     priors: object = None
     starts: np.ndarray | None = None
+    quality: np.ndarray | None = None
+    regress: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
+
+    def regressed(self) -> np.ndarray:
+        """(N,) bool: the rows with a true box to regress to."""
+        return np.ones(len(self), bool) if self.regress is None else self.regress
 
     @classmethod
     def concat(cls, parts: list[RefineSamples]) -> RefineSamples:
@@ -201,14 +273,16 @@ class RefineSamples:
             np.concatenate([p.labels for p in parts]), np.concatenate([p.targets for p in parts]),
             np.concatenate([p.anchors for p in parts]), np.concatenate([p.truth for p in parts]),
             [s for p in parts for s in p.source], parts[0].priors if parts else None,
-            None if any(p.starts is None for p in parts) else np.concatenate([p.starts for p in parts]),
+            *(None if any(getattr(p, name) is None for p in parts) else np.concatenate([getattr(p, name) for p in parts])
+              for name in ("starts", "quality", "regress")),
         )  # fmt: skip
 
 
-def predict_encodings(
+def predict_refinement(
     model: VoxelRefiner, state: np.ndarray, rgb: np.ndarray, labels, batch_size: int = 64
-) -> np.ndarray:
-    """(N, 6 or 8) encodings for carved grids (eval mode, no gradients)."""
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Carved grids -> (N, 6 or 8) encodings and, with ``predict_quality``, (N,) box-quality
+    scores in [0, 1] (else None); eval mode, no gradients."""
     model.eval()
     device = next(model.parameters()).device
     out = []
@@ -217,7 +291,16 @@ def predict_encodings(
             grids = torch.from_numpy(grid_channels(state[start : start + batch_size], rgb[start : start + batch_size]))  # fmt: skip
             hot = torch.from_numpy(one_hot(labels[start : start + batch_size], model.config.classes))  # fmt: skip
             out.append(model(grids.to(device), hot.to(device)).cpu().double().numpy())
-    return np.concatenate(out) if out else np.zeros((0, n_outputs(model.config)))
+    raw = np.concatenate(out) if out else np.zeros((0, n_outputs(model.config)))
+    encodings = raw[:, : n_encoding(model.config)]
+    if not model.config.predict_quality:
+        return encodings, None
+    return encodings, 1.0 / (1.0 + np.exp(-raw[:, -1]))
+
+
+def predict_encodings(model: VoxelRefiner, state: np.ndarray, rgb: np.ndarray, labels, batch_size: int = 64) -> np.ndarray:  # fmt: skip
+    """(N, 6 or 8) encodings for carved grids (``predict_refinement`` without the quality)."""
+    return predict_refinement(model, state, rgb, labels, batch_size)[0]
 
 
 def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
@@ -258,10 +341,17 @@ def train_voxel_refiner(
     if resume.get("optimizer"):
         load_optimizer_tensors(optimizer, resume["optimizer"])
     hot_all = one_hot(train.labels, config.classes)
+    if config.predict_quality and train.quality is None:
+        raise ValueError("a refinement with predict_quality needs samples with quality targets")
+    regress_all = train.regressed()
 
     def batch_loss(idx, generator):
         grids = torch.from_numpy(grid_channels(train.state[idx], train.rgb[idx]))
         target = torch.from_numpy(train.targets[idx].astype(np.float32))
+        regress = torch.from_numpy(regress_all[idx]).to(device)
+        quality = None
+        if config.predict_quality:
+            quality = torch.from_numpy(train.quality[idx].astype(np.float32)).to(device)
         if config.flip_augment:
             flip = torch.rand(len(idx), generator=generator) < 0.5
             if flip.any():
@@ -269,18 +359,24 @@ def train_voxel_refiner(
                 grids, target = grids.clone(), target.clone()
                 grids[flip], target[flip] = g, t
         hot = torch.from_numpy(hot_all[idx])
-        return refine_loss(model(grids.to(device), hot.to(device)), target.to(device), config)
+        return refine_loss(model(grids.to(device), hot.to(device)), target.to(device), config, regress, quality)  # fmt: skip
 
     def validate(report: EpochReport):
         if validation is None or not len(validation):
             return
-        encodings = predict_encodings(model, validation.state, validation.rgb, validation.labels)
+        encodings, quality = predict_refinement(model, validation.state, validation.rgb, validation.labels)  # fmt: skip
+        rows = validation.regressed()
         if validation.starts is not None:  # corrections of the geometric boxes
-            start = decoded_iou(validation, validation.starts)
+            start = decoded_iou(validation, validation.starts)[rows]
             report.validation.update({"start_mean_iou": float(start.mean()), "start_iou50": float((start > 0.5).mean())})  # fmt: skip
+            chosen = choose_corrections(validation, encodings, correction_parts(config))
+            picked = decoded_iou(validation, apply_corrections(validation.starts, encodings, validation.labels, chosen))[rows]  # fmt: skip
+            report.validation.update({"corrections": chosen, "chosen_mean_iou": float(picked.mean()), "chosen_iou50": float((picked > 0.5).mean())})  # fmt: skip
             encodings = encodings + validation.starts
-        iou = decoded_iou(validation, encodings)
+        iou = decoded_iou(validation, encodings)[rows]
         report.validation.update({"mean_iou": float(iou.mean()), "iou50": float((iou > 0.5).mean())})  # fmt: skip
+        if quality is not None and validation.quality is not None:
+            report.validation["quality_ap"] = quality_average_precision(quality, validation.quality)
 
     run_epochs(
         config, model, optimizer, len(train), batch_loss, resume.get("epoch", 0), validate,
@@ -289,10 +385,64 @@ def train_voxel_refiner(
     return model.eval()
 
 
+def correction_parts(config: Refine3DConfig) -> tuple[str, ...]:
+    """The parts of a correction: position and size, and the yaw with ``predict_yaw``."""
+    return ("position", "size", "yaw") if config.predict_yaw else ("position", "size")
+
+
+PART_COLUMNS = {"position": slice(0, 3), "size": slice(3, 6), "yaw": slice(6, 8)}
+
+
+def apply_corrections(starts: np.ndarray, corrections: np.ndarray, labels, chosen: dict | None) -> np.ndarray:  # fmt: skip
+    """(N, 6 or 8) start encodings plus the (N, 6 or 8) predicted ``corrections``, of each
+    row only the parts ``chosen`` names for its class ({class: [part, ...]}); a class
+    ``chosen`` does not name keeps its start; ``chosen`` None applies every part."""
+    if chosen is None:
+        return starts + corrections
+    out = np.array(starts, np.float64, copy=True)
+    labels = np.asarray(labels)
+    for name, parts in chosen.items():
+        rows = labels == name
+        for part in parts:
+            out[rows, PART_COLUMNS[part]] += corrections[rows, PART_COLUMNS[part]]
+    return out
+
+
+def choose_corrections(samples: RefineSamples, corrections: np.ndarray, parts: tuple[str, ...]) -> dict[str, list[str]]:  # fmt: skip
+    """Per class of the samples' rows with a true box, the subset of ``parts`` whose
+    correction of the start boxes (``samples.starts``) gives that class's boxes the highest
+    mean IoU_vol with their truth; a subset must beat every smaller one to be chosen (the
+    empty subset, the start boxes as they are, wins ties)."""
+    rows = samples.regressed()
+    subsets = [list(c) for k in range(len(parts) + 1) for c in itertools.combinations(parts, k)]
+    ious = []
+    for subset in subsets:
+        encodings = apply_corrections(samples.starts, corrections, samples.labels, {c: subset for c in set(samples.labels.tolist())})  # fmt: skip
+        ious.append(decoded_iou(samples, encodings))
+    chosen = {}
+    for name in sorted(set(samples.labels[rows].tolist())):
+        mine = rows & (samples.labels == name)
+        means = [float(iou[mine].mean()) for iou in ious]
+        chosen[name] = subsets[int(np.argmax(means))]  # the first maximum: the smallest subset
+    return chosen
+
+
+def quality_average_precision(score: np.ndarray, target: np.ndarray) -> float:
+    """How well (N,) box-quality scores rank the boxes whose (N,) ``quality_target`` is 0.5
+    or more (IoU_vol 0.5) first: scikit-learn's average precision (NaN without such a box)."""
+    hits = np.asarray(target) >= 0.5
+    if not hits.any():
+        return float("nan")
+    return float(average_precision_score(hits, score))
+
+
 def _describe(report: EpochReport) -> str:
     v = report.validation
     val = f"  val mean IoU {v['mean_iou']:.3f}, > 0.5 {v['iou50']:.3f}" if v else ""
     if "start_mean_iou" in v:
-        val += f" (geometric boxes: {v['start_mean_iou']:.3f}, > 0.5 {v['start_iou50']:.3f})"
+        val += f" (geometric boxes: {v['start_mean_iou']:.3f}, > 0.5 {v['start_iou50']:.3f}; corrected per class: {v['chosen_mean_iou']:.3f}, > 0.5 {v['chosen_iou50']:.3f})"  # fmt: skip
+    if "quality_ap" in v:
+        val += f", quality AP {v['quality_ap']:.3f}"
     yaw = f", yaw {report.losses['yaw']:.4f}" if "yaw" in report.losses else ""
+    yaw += f", quality {report.losses['quality']:.4f}" if "quality" in report.losses else ""
     return f"epoch {report.epoch}: loss {report.losses['total']:.4f} (position {report.losses['position']:.4f}, size {report.losses['size']:.4f}{yaw}) {report.images_per_second:.0f} grids/s{val}"  # fmt: skip

@@ -76,9 +76,10 @@ class WorksiteConfig:
     ``fuse_voxel`` metres) instead of the mean of their boxes, with ``fuse_robust_fraction`` of
     the outlying points left out (a union of many frames pools each frame's leftover clutter;
     0.1 scored best of 0.02-0.15 on seeds 1 and 2, which the README's tables do not score).
-    With a learned box quality (``run_worksite(box_quality=...)``), a box scored below
+    With a learned box quality (``run_worksite(box_quality=...)``, or the learned
+    refinement's own, ``Refine3DConfig.predict_quality``), a box scored below
     ``min_box_quality`` is refused before tracking (0.2: on validation seed 4 it raised the
-    model's F1 from 0.79 to 0.96, and 0.2-0.5 tied; 0 keeps every box).
+    geometric model's F1 from 0.79 to 0.96, and 0.2-0.5 tied; 0 keeps every box).
     Truth objects count in the
     evaluation when seen in ``min_truth_frames`` frames with ``min_truth_pixels`` pixels or
     more."""
@@ -203,9 +204,10 @@ def run_worksite(
             table["score_3d"] = np.nan
             if good.any():
                 table.loc[good, "score_3d"] = predict_quality(box_quality, table[good])
-                low = good & (table["score_3d"] < config.min_box_quality)
-                table.loc[low, "reason"] = [f"box quality below {config.min_box_quality:g} ({q:.2f})" for q in table.loc[low, "score_3d"]]  # fmt: skip
-                good = table["reason"] == ""
+        if "score_3d" in table.columns and good.any():  # the box quality's, or the refiner's
+            low = good & (table["score_3d"] < config.min_box_quality)
+            table.loc[low, "reason"] = [f"box quality below {config.min_box_quality:g} ({q:.2f})" for q in table.loc[low, "score_3d"]]  # fmt: skip
+            good = table["reason"] == ""
         kept = table[good]
         if config.tracking:
             step = tracker.step(frame.timestamp, Detections3D.from_table(kept))
@@ -228,7 +230,8 @@ def run_worksite(
             bar.update()
     if bar is not None:
         bar.close()
-    lifted = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame(columns=[*LIFTED_COLUMNS, "track_id", *(["score_3d"] if box_quality else [])])  # fmt: skip
+    scored = box_quality is not None or (config.lifting == "learned" and getattr(refiner, "gives_quality", False))  # fmt: skip
+    lifted = pd.concat(lifted, ignore_index=True) if lifted else pd.DataFrame(columns=[*LIFTED_COLUMNS, "track_id", *(["score_3d"] if scored else [])])  # fmt: skip
     tracks = pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame()
     if fusing:
         _fit_fused(model, fused, priors, config, frames[-1].frame_id)

@@ -46,19 +46,26 @@ def measurable_truth_2d(scene: Scene, min_pixels: int = 50, progress: bool = Fal
 
 def measurable(truth_2d: pd.DataFrame, scene: Scene, config) -> pd.DataFrame:
     """The rows of ``measurable_truth_2d`` an RGB-D lifting can measure: at least
-    ``min_truth_pixels`` pixels, half of them with depth, and not cut by the image border."""
+    ``min_truth_pixels`` pixels, half of them with depth, and not cut by the image border
+    (``measurable_by``'s rule with ``config``'s border and pixel count)."""
+    return measurable_by(truth_2d, scene, config.lift.border_px, config.min_truth_pixels)
+
+
+def measurable_by(truth_2d: pd.DataFrame, scene: Scene, border_px: float, min_pixels: int) -> pd.DataFrame:  # fmt: skip
+    """The rows of ``measurable_truth_2d`` with at least ``min_pixels`` pixels, half of them
+    with depth, and a 2D box more than ``border_px`` inside the image."""
     sizes = {
         f.frame_id: (f.camera.intrinsics.width, f.camera.intrinsics.height) for f in scene.frames
     }
     w = np.array([sizes[f][0] for f in truth_2d["frame_id"]])
     h = np.array([sizes[f][1] for f in truth_2d["frame_id"]])
-    b = config.lift.border_px
+    b = border_px
     inside = (
         (truth_2d["x1"] > -0.5 + b) & (truth_2d["y1"] > -0.5 + b)
         & (truth_2d["x2"] < w - 0.5 - b) & (truth_2d["y2"] < h - 0.5 - b)
     )  # fmt: skip
     keep = (
-        (truth_2d["n_pixels"] >= config.min_truth_pixels)
+        (truth_2d["n_pixels"] >= min_pixels)
         & (truth_2d["n_depth_pixels"] >= 0.5 * truth_2d["n_pixels"])
         & inside
     )
