@@ -94,13 +94,20 @@ def test_a_run_and_its_resumption_give_the_uninterrupted_weights(scenes, tmp_pat
         "task": "refine3d", "out_dir": str(tmp_path / "whole"), "epochs_done": 2,
         "validation": whole.manifest["history"][-1]["validation"],
     }  # fmt: skip
-    # The default geometric anchors also report the geometric boxes' own IoU, the start.
+    # The default geometric anchors also report the geometric boxes' own IoU (the start),
+    # the corrections chosen per class with their IoU, and the box quality's AP.
     assert set(whole.summary["validation"]) == {
         "mean_iou",
         "iou50",
         "start_mean_iou",
         "start_iou50",
+        "corrections",
+        "chosen_mean_iou",
+        "chosen_iou50",
+        "quality_ap",
     }
+    chosen = whole.summary["validation"]["corrections"]
+    assert chosen and all(set(parts) <= {"position", "size", "yaw"} for parts in chosen.values())
     assert whole.validation_line().startswith("validation: mean IoU_vol")
     json.dumps(whole.summary)
     first = dataclasses.replace(config, epochs=1)
