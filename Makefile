@@ -74,7 +74,7 @@ $(DATA)/scenes/%/scene.json: | setup
 missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
 ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
-ANNOUNCE_models = the full model set, 8 trainings and about 60 scenes, rendered and trained when missing (about 3.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
+ANNOUNCE_models = the full model set, 8 trainings and about 110 scenes, rendered and trained when missing (about 4 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
 ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
@@ -281,7 +281,8 @@ REFINE_SEEDS := 1 2 3 6 7
 REFINE_SCENES := $(foreach s,$(REFINE_SEEDS),$(DATA)/scenes/worksite_rgbd_s$(s))
 # The learned 3D refinement of the worksite paper: carved anchors of 21 worksite sequences
 # (those five and seeds 8-23), validated on seeds 4, 24 and 25, where each validation also
-# chooses the parts of the correction each class gets. About 45 minutes on two cores.
+# chooses the parts of the correction each class gets. About 45 minutes on one core beside
+# another training; its sequences are rendered first, about 45 s each.
 REFINE3D_SCENES := $(REFINE_SCENES) $(foreach s,$(shell seq 8 23),$(DATA)/scenes/worksite_rgbd_s$(s))
 REFINE3D_VAL := $(foreach s,4 24 25,$(DATA)/scenes/worksite_rgbd_s$(s))
 $(MODELS_DIR)/worksite_refine3d/manifest.json: $(addsuffix /scene.json,$(REFINE3D_SCENES) $(REFINE3D_VAL)) | setup
