@@ -108,11 +108,12 @@ def _(Path, lifting, max_misses, merging, min_hits, min_iou, mo, oracle, priors,
     scoring = quality if lifting.value == "geometric" else None  # it scores the geometric boxes
     result = ws.run_worksite(scene, detections, config, refiner, truth_2d, priors=priors, box_quality=scoring)
     s = result.summary
+    _quality = "learned box quality" if scoring else "the refinement's box quality"
     mo.vstack([
         mo.md(f"## Model: {s['n_objects']} objects from {s['n_lifted']} lifted detections, {s['n_tracks']} tracks"),
         mo.md(f"precision {measured(s.get('precision'), '.3f')}, recall {measured(s.get('recall'), '.3f')}, "
               f"F1 {measured(s.get('f1'), '.3f')} at IoU_vol 0.5; refused: {s['refusals'] or 'none'}"
-              + (f"; learned box quality (score_3d) median {result.lifted['score_3d'].median():.2f}" if scoring else "")),
+              + (f"; {_quality} (score_3d) median {result.lifted['score_3d'].median():.2f}" if "score_3d" in result.lifted.columns else "")),
         mo.ui.table(result.evaluation.round(3).to_dict("records") if result.evaluation is not None else [], selection=None),
     ])
     return config, detections, refiner, result
