@@ -317,6 +317,19 @@ def test_refine3d_on_geometric_anchors_refines_the_geometric_boxes(sequence, tmp
     scored = ws.lift_frame(scene, frame, dets, learned, refiner).table
     np.testing.assert_allclose(scored.loc[lifted, ["cx", "sx", "yaw"]].to_numpy(), refined.table.loc[lifted, ["cx", "sx", "yaw"]].to_numpy())  # fmt: skip
     assert scored.loc[lifted, "score_3d"].between(0, 1).all() and scored.loc[~lifted, "score_3d"].isna().all()  # fmt: skip
+
+    # A correction that shrinks an axis to nothing is refused, saying so, without a score.
+    class Shrinking:
+        anchors, anchor_margin, grid_size, priors, gives_quality = "geometric", refiner.anchor_margin, refiner.grid_size, refiner.priors, True  # fmt: skip
+
+        def refine(self, carving, cubes, labels, start_boxes):
+            flat = Box3D(start_boxes[0].center, [start_boxes[0].size[0], 0.0, start_boxes[0].size[2]], start_boxes[0].R)  # fmt: skip
+            return [flat, *start_boxes[1:]], np.full(len(cubes), 0.7)
+
+    shrunk = ws.lift_frame(scene, frame, dets, learned, Shrinking()).table
+    first = np.flatnonzero(lifted)[0]
+    assert shrunk.loc[first, "reason"] == "the refined box has no volume" and np.isnan(shrunk.loc[first, "score_3d"])  # fmt: skip
+    assert (shrunk.loc[lifted, "score_3d"].drop(first) == 0.7).all()
     validation = json.loads((model / "manifest.json").read_text())["history"][-1]["validation"]
     assert "quality_ap" in validation and refiner.corrections == validation["corrections"]
     # Told to correct no class, the trained refiner returns the geometric boxes.

@@ -451,21 +451,20 @@ def lift_detections(
             around = [cube_around(boxes[i], refiner.anchor_margin) for i in found]
             carving = carve(around, depth, camera, color, b2[found], None, refiner.grid_size, c.surface_band_voxels)  # fmt: skip
             starts = [boxes[i] for i in found]
-            if getattr(refiner, "gives_quality", False):
-                refined, scores = refiner.refine(carving, around, labels[found], starts)
-                quality = np.full(len(detections), np.nan)
-                quality[found] = scores
-            else:
-                refined = refiner(carving, around, labels[found], starts)
-            for i, cube, box in zip(found, around, refined, strict=True):
+            scored = getattr(refiner, "gives_quality", False)
+            refined, scores = refiner.refine(carving, around, labels[found], starts) if scored else (refiner(carving, around, labels[found], starts), None)  # fmt: skip
+            quality = np.full(len(detections), np.nan)
+            for k, (i, cube, box) in enumerate(zip(found, around, refined, strict=True)):
                 cubes[i], boxes[i] = cube, box
+                if not min(box.size) > 0:  # a correction that shrank an axis to nothing
+                    boxes[i], reason[i] = None, "the refined box has no volume"
+                elif scores is not None:
+                    quality[i] = scores[k]
         ground, points, z_noise = None, None, None
     elif len(ok) and lifting in ("carved", "learned"):
         # The learned refinement reads grids of the size it was trained on.
         grid = getattr(refiner, "grid_size", c.grid_size) if lifting == "learned" else c.grid_size  # fmt: skip
-        carving = carve(
-            valid_cubes, depth, camera, color, b2[ok], None, grid, c.surface_band_voxels
-        )
+        carving = carve(valid_cubes, depth, camera, color, b2[ok], None, grid, c.surface_band_voxels)  # fmt: skip
         if lifting == "carved":
             fitted, why = carved_boxes(
                 valid_cubes, carving, c.box_fit, c.min_occupied_voxels, c.robust_fraction
