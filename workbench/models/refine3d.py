@@ -298,11 +298,6 @@ def predict_refinement(
     return encodings, 1.0 / (1.0 + np.exp(-raw[:, -1]))
 
 
-def predict_encodings(model: VoxelRefiner, state: np.ndarray, rgb: np.ndarray, labels, batch_size: int = 64) -> np.ndarray:  # fmt: skip
-    """(N, 6 or 8) encodings for carved grids (``predict_refinement`` without the quality)."""
-    return predict_refinement(model, state, rgb, labels, batch_size)[0]
-
-
 def decoded_iou(samples: RefineSamples, encodings: np.ndarray) -> np.ndarray:
     """(N,) IoU_vol of the boxes decoded from ``encodings`` with the samples' true boxes."""
     a = samples.anchors
