@@ -30,7 +30,6 @@ Per detector (the noisy oracle, and the trained detector when given), pooled ove
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -124,9 +123,12 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
                     if name == "full system":
                         det3d.append(ws.lifted_as_detections(scene, result.lifted).assign(lifting=lifting))  # fmt: skip
                         if lifting == "learned" and "score_3d" in result.lifted.columns:
-                            # The same boxes ranked by the 2D score, without the refused ones.
-                            unscored = ws.run_worksite(scene, detections, dataclasses.replace(config, min_box_quality=0.0), refiner, truth_2d, priors=priors)  # fmt: skip
-                            det3d.append(ws.lifted_as_detections(scene, unscored.lifted.drop(columns="score_3d")).assign(lifting="learned, 2D score"))  # fmt: skip
+                            # The same boxes ranked by the 2D score, none refused for their
+                            # score (a refused box keeps its box; only its reason is set).
+                            unscored = result.lifted.drop(columns="score_3d")
+                            by_score = unscored["reason"].str.startswith("box quality below")
+                            unscored.loc[by_score, "reason"] = ""
+                            det3d.append(ws.lifted_as_detections(scene, unscored).assign(lifting="learned, 2D score"))  # fmt: skip
                         if lifting == "anchor":
                             true, matched = with_true_boxes(det3d[-1], detections, gt3d[-1])
                             det3d.append(true.assign(lifting="true boxes"))

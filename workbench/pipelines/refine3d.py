@@ -84,11 +84,11 @@ def refine_samples(
     truth_box = TruthBoxes(scene)
     frames = [f for f in scene.frames if f.valid and f.depth_path][:: config.frame_step]
     keep_ids = {f.frame_id for f in frames}
-    detections = oracle_detections(replace(scene, frames=tuple(frames)), oracle)
+    kept_frames = replace(scene, frames=tuple(frames))
+    detections = oracle_detections(kept_frames, oracle)
     detections = detections[detections["frame_id"].isin(keep_ids) & (config.predict_quality | (detections["truth_object_id"] >= 0))]  # fmt: skip
     measured = set()
     if config.predict_quality:
-        kept_frames = replace(scene, frames=tuple(frames))
         truth_2d = measurable_by(measurable_truth_2d(kept_frames), kept_frames, lift.border_px, MIN_TRUTH_PIXELS)  # fmt: skip
         measured = set(zip(truth_2d["frame_id"].tolist(), truth_2d["object_id"].tolist(), strict=True))  # fmt: skip
     by_frame = dict(list(detections.groupby("frame_id")))
