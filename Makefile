@@ -176,7 +176,9 @@ single-object:
 
 # The keypoint network's crop stage (BB8's second stage) on the same forty rooms' labels,
 # validated after the network above (configs/keypoint_crops.json names it as first_stage),
-# so that it refines only the classes it improves there: 100 epochs, about 60 minutes.
+# so that it refines only the classes it improves there: 100 epochs, about 60 minutes. Its
+# training windows move by up to 8 % of the object's extent and scale by +-15 % (the
+# default's 15 % and 25 % are for a first stage further off): chosen on the validation room.
 $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json
 	$(VENV)/bin/workbench train keypoint-crops $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json
