@@ -126,7 +126,7 @@ def main(scene_dirs: list[Path], refine: Path | None, detector: Path | None, ora
                             # The same boxes ranked by the 2D score, none refused for their
                             # score (a refused box keeps its box; only its reason is set).
                             unscored = result.lifted.drop(columns="score_3d")
-                            by_score = unscored["reason"].str.startswith("box quality below")
+                            by_score = unscored["reason"].str.startswith(ws.LOW_QUALITY_REASON)
                             unscored.loc[by_score, "reason"] = ""
                             det3d.append(ws.lifted_as_detections(scene, unscored).assign(lifting="learned, 2D score"))  # fmt: skip
                         if lifting == "anchor":

@@ -453,7 +453,7 @@ def lift_detections(
             starts = [boxes[i] for i in found]
             scored = getattr(refiner, "gives_quality", False)
             refined, scores = refiner.refine(carving, around, labels[found], starts) if scored else (refiner(carving, around, labels[found], starts), None)  # fmt: skip
-            quality = np.full(len(detections), np.nan)
+            quality = np.full(len(detections), np.nan) if scored else None
             for k, (i, cube, box) in enumerate(zip(found, around, refined, strict=True)):
                 cubes[i], boxes[i] = cube, box
                 if not min(box.size) > 0:  # a correction that shrank an axis to nothing

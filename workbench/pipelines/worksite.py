@@ -59,6 +59,8 @@ from workbench.pipelines.worksite_truth import truth_boxes_per_frame as truth_bo
 from workbench.structs import BoxQuality, Scene
 
 LIFTINGS = ("anchor", "carved", "geometric", "learned")
+# How a box refused for its score begins its reason (the score and threshold follow).
+LOW_QUALITY_REASON = "box quality below"
 LIFTED_COLUMNS = (
     "det_id", "frame_id", "class", "score", "x1", "y1", "x2", "y2",
     "anchor_x", "anchor_y", "anchor_z", "anchor_side", "n_depth_pixels",
@@ -206,7 +208,7 @@ def run_worksite(
                 table.loc[good, "score_3d"] = predict_quality(box_quality, table[good])
         if "score_3d" in table.columns and good.any():  # the box quality's, or the refiner's
             low = good & (table["score_3d"] < config.min_box_quality)
-            table.loc[low, "reason"] = [f"box quality below {config.min_box_quality:g} ({q:.2f})" for q in table.loc[low, "score_3d"]]  # fmt: skip
+            table.loc[low, "reason"] = [f"{LOW_QUALITY_REASON} {config.min_box_quality:g} ({q:.2f})" for q in table.loc[low, "score_3d"]]  # fmt: skip
             good = table["reason"] == ""
         kept = table[good]
         if config.tracking:
