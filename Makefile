@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 STAMP := $(VENV)/.setup-stamp
 export PIP_CONSTRAINT := $(CURDIR)/constraints.txt
 
-.PHONY: single-object single-object-labels models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors worksite-box-quality mono3d
+.PHONY: single-object single-object-labels keypoint-crop-labels models-quick setup test test-fast test-costs lint bench clean system-deps labels scenes model-scenes recordings notebooks models keypoint-labels backprojection worksite worksite-priors worksite-box-quality mono3d
 
 setup: system-deps $(STAMP)
 
@@ -74,7 +74,7 @@ $(DATA)/scenes/%/scene.json: | setup
 missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
 ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
-ANNOUNCE_models = the full model set, 8 trainings and about 110 scenes, rendered and trained when missing (about 4 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
+ANNOUNCE_models = the full model set, 8 trainings and $(words $(MODEL_SCENES)) scenes, rendered and trained when missing (about 4 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
 ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
@@ -140,6 +140,17 @@ keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVA
 	@echo "labelling the keypoint network's $(words $(KEYPOINT_TRAIN_SCENES)) training rooms and 2 evaluation rooms (a few minutes)"
 	$(VENV)/bin/workbench labels $(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
 
+# The crop stage's training rooms: the forty above and eighty more of the `train` preset
+# (seeds 10-129, 4,800 frames, 7,327 objects). A crop is one object, so a crop stage reads
+# three times the rooms in the time the network reads forty; at the same number of steps
+# it is nearer on the validation room with more rooms (results). Their scenes and labels:
+# about 6 minutes on 2 cores.
+KEYPOINT_CROP_SCENES := $(foreach s,$(shell seq 10 129),$(DATA)/scenes/indoor_rooms_train_s$(s))
+KEYPOINT_CROP_ONLY_SCENES := $(filter-out $(KEYPOINT_TRAIN_SCENES),$(KEYPOINT_CROP_SCENES))
+keypoint-crop-labels: $(addsuffix /scene.json,$(KEYPOINT_CROP_ONLY_SCENES)) | keypoint-labels
+	@echo "labelling the crop stage's $(words $(KEYPOINT_CROP_ONLY_SCENES)) further training rooms (a few minutes)"
+	$(VENV)/bin/workbench labels $(KEYPOINT_CROP_ONLY_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
+
 $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	@mkdir -p recordings
 	@echo "training the keypoint network on 1,600 frames (about 45 minutes on 2 cores)"
@@ -174,18 +185,18 @@ single-object:
 	$(MAKE) single-object-labels
 	$(MAKE) $(MODELS_DIR)/single_keypoint_crops/manifest.json
 
-# The keypoint network's crop stage (BB8's second stage) on the same forty rooms' labels,
-# validated after the network above (configs/keypoint_crops.json names it as first_stage),
-# so that it refines only the classes it improves there: 100 epochs, about 60 minutes. Its
+# The keypoint network's crop stage (BB8's second stage) on the 120 rooms' labels above,
+# validated after the network (configs/keypoint_crops.json names it as first_stage), so
+# that it refines only the classes it improves there: 34 epochs, about 60 minutes. Its
 # training windows move by up to 8 % of the object's extent and scale by +-15 % (the
 # default's 15 % and 25 % are for a first stage further off): chosen on the validation room.
-$(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json
-	$(VENV)/bin/workbench train keypoint-crops $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
+$(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json | keypoint-crop-labels
+	$(VENV)/bin/workbench train keypoint-crops $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(KEYPOINT_CROP_SCENES)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json
 
 # Every scene the full set trains or validates on, rendered first under one bar.
 MODEL_SCENES = $(sort $(foreach r,reef_survey indoor_rooms worksite_rgbd harbour,$(TRAIN_$(r)) $(VAL_$(r))) \
-	$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) $(MULTIBIN_SCENES) $(DATA)/scenes/harbour_s4 \
+	$(KEYPOINT_CROP_SCENES) $(KEYPOINT_EVAL_SCENES) $(MULTIBIN_SCENES) $(DATA)/scenes/harbour_s4 \
 	$(REFINE3D_SCENES) $(REFINE3D_VAL))
 model-scenes: | setup
 	$(VENV)/bin/workbench scenes $(MODEL_SCENES)
