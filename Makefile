@@ -141,10 +141,10 @@ keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVA
 	$(VENV)/bin/workbench labels $(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES) --out $(DATA)/labels --workers 2 $(EXECUTOR_OPTIONS)
 
 # The crop stage's training rooms: the forty above and eighty more of the `train` preset
-# (seeds 10-129, 4,800 frames, 7,327 objects). A crop is one object, so a crop stage reads
-# three times the rooms in the time the network reads forty; at the same number of steps
-# it is nearer on the validation room with more rooms (results). Their scenes and labels:
-# about 6 minutes on 2 cores.
+# (seeds 10-129, 4,800 frames, 7,327 objects). A crop is one object: at the same number of
+# steps (34 epochs of 7,327 crops, 100 of the forty rooms' 2,549) the stage is nearer on
+# the validation room with more rooms (docs/results.md). Their scenes and labels: about 6
+# minutes on 2 cores.
 KEYPOINT_CROP_SCENES := $(foreach s,$(shell seq 10 129),$(DATA)/scenes/indoor_rooms_train_s$(s))
 KEYPOINT_CROP_ONLY_SCENES := $(filter-out $(KEYPOINT_TRAIN_SCENES),$(KEYPOINT_CROP_SCENES))
 keypoint-crop-labels: $(addsuffix /scene.json,$(KEYPOINT_CROP_ONLY_SCENES)) | keypoint-labels
