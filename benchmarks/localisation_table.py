@@ -23,7 +23,9 @@ object pose's median errors over the found objects, and the share found. Then th
 object metrics per class. With several ``--room``, each stage and association rule also
 gets a row pooled over the rooms (``all N rooms``: every frame and labelled object of them
 together). ``--test-windows`` runs each crop stage with each number of windows its last pass
-averages (``CropConfig.test_windows``; default: the stage's own). Prints Markdown tables.
+averages (``CropConfig.test_windows``; default: the stage's own), and ``--flip-classes``
+with each set of classes whose windows it also reads mirrored (``CropConfig.flip_classes``;
+``none``: no class; default: the stage's own). Prints Markdown tables.
 
 ``--true-points`` adds a row for the image's own points: every labelled object at its true
 box's projection under the true camera (generated scenes), what a perfect network would
@@ -44,6 +46,7 @@ import pandas as pd
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
+from workbench.models.keypoint_crop_train import flip_class_indices
 from workbench.models.keypoint_crops import TEST_WINDOWS
 from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
 from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
@@ -111,6 +114,11 @@ def _class_rows(label: str, room: str, summary: dict) -> list[str]:
             for c, cs in summary["per_class"].items()]  # fmt: skip
 
 
+def _flips(classes: tuple[str, ...]) -> str:
+    """The mirrored windows' classes in a table cell."""
+    return f"mirrored: {', '.join(classes)}" if classes else "no mirrored windows"
+
+
 def _windows(n: int) -> str:
     return f"{n} test window" + ("s" if n != 1 else "")
 
@@ -135,7 +143,8 @@ CLOSE_DEG, CLOSE_CM = 10.0, 50.0
 
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path],
          margins: list[float], ransacs: list[str], true_points: bool = False,
-         test_windows: list[int | None] = (None,)) -> None:  # fmt: skip
+         test_windows: list[int | None] = (None,),
+         flip_classes: list[tuple[str, ...] | None] = (None,)) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
           "RANSAC threshold (px) | room | localised | within 10 deg and 50 cm | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
@@ -143,8 +152,10 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
     print("|" + " --- |" * 17)
     per_class = []
-    stages = [(m, None, None) for m in models]
-    stages += [(m, c, w) for m in models for c in crops for w in test_windows]
+    stages = [(m, None, None, None) for m in models]
+    stages += [
+        (m, c, w, f) for m in models for c in crops for w in test_windows for f in flip_classes
+    ]
     if true_points:
         for scene_dir, labels_dir in rooms:
             scene, labels = read_scene(scene_dir), read_label_dataset(labels_dir)
@@ -157,7 +168,7 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 name = "the image's own points (true boxes, true cameras)"
                 _print_row(name, margin, scene.name, _with_poses(result))
                 per_class += _class_rows("true points", scene.name, result.summary)
-    for model_dir, crops_dir, windows in stages:
+    for model_dir, crops_dir, windows, flips in stages:
         model, config = load_keypoint_model(model_dir, threads=threads)
         manifest = read_model_manifest(model_dir)
         minutes = manifest.get("training_seconds", float("nan")) / 60
@@ -168,13 +179,17 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
             crop_model = load_crop_model(crops_dir, threads=threads)[0]
             if windows is not None:
                 crop_model.config = replace(crop_model.config, test_windows=windows)
+            if flips is not None:
+                crop_model.config = replace(crop_model.config, flip_classes=flips)
+                flip_class_indices(crop_model.config)
             crop_classes = crop_stage_classes(crops_dir, model_dir)
             crop_manifest = read_model_manifest(crops_dir)
             name += (f" + crops {crops_dir.name} ({crop_manifest['epochs_done']} epochs, "
                      f"{crop_manifest['n_train_objects']} objects, "
                      f"{crop_manifest.get('training_seconds', float('nan')) / 60:.0f} min, "
                      f"refining {'every class' if crop_classes is None else ', '.join(crop_classes) or 'no class'}, "
-                     f"{_windows(crop_model.config.test_windows)})")  # fmt: skip
+                     f"{_windows(crop_model.config.test_windows)}, "
+                     f"{_flips(crop_model.config.flip_classes)})")  # fmt: skip
         measured = measured_point_error(crops_dir or model_dir)
         mean = measured_point_error(crops_dir or model_dir, "mean_px")
         cases = itertools.product(rooms, gates, margins, ransacs)
@@ -182,6 +197,8 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
         label = model_dir.name + (f" + {crops_dir.name}" if crops_dir else "")
         if windows is not None:
             label += f" ({_windows(windows)})"
+        if flips is not None:
+            label += f" ({_flips(flips)})"
         for first, ((scene_dir, labels_dir), gate, margin, ransac) in enumerate(cases):
             scene = read_scene(scene_dir)
             if first % (len(gates) * len(margins) * len(ransacs)) == 0:  # a new room
@@ -226,6 +243,9 @@ if __name__ == "__main__":
                         help="a crop stage (train keypoint-crops): every model is also run with it")  # fmt: skip
     parser.add_argument("--test-windows", type=int, nargs="+", choices=TEST_WINDOWS,
                         help="run each crop stage with each number of test windows (default: its own)")  # fmt: skip
+    parser.add_argument("--flip-classes", nargs="+", action="append", metavar="CLASS",
+                        help="run each crop stage with these classes' windows also read mirrored "
+                             "('none': no class); repeat for several sets (default: its own)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--true-points", action="store_true",
                         help="add the image's own points (true boxes, true cameras) as a row")  # fmt: skip
@@ -240,4 +260,7 @@ if __name__ == "__main__":
         args.ransac_px,
         args.true_points,
         args.test_windows or [None],
+        [() if f == ["none"] else tuple(f) for f in args.flip_classes]
+        if args.flip_classes
+        else [None],
     )

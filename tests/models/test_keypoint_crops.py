@@ -4,7 +4,9 @@ and crop pixels, the symmetric loss against brute force, config errors, and a sh
 run that is reproducible and undoes its windows' jitter, and the two stages validated
 together keeping, per class, the better of the first stage's points and the refined ones;
 the last pass's test windows (their offsets' known values, the alignment of quarter-turned
-orders, and the average against each window's points mapped back by hand).
+orders, and the average against each window's points mapped back by hand); the mirrored
+windows' reflection of the box against OpenCV's projection of the reflected scene, and their
+average by hand.
 
 Cost: about 8 s on one test worker."""
 
@@ -38,9 +40,11 @@ from workbench.models.keypoint_crops import (
     crop_window,
     cut_crop,
     heatmap_cross_entropy,
+    mirror_crop_points,
     soft_argmax,
 )
 from workbench.models.keypoints import symmetric_orders
+from workbench.structs import Box3D
 
 
 def test_soft_argmax_of_a_sharp_peak_is_its_cell_centre():
@@ -183,8 +187,12 @@ def test_config_errors():
         CropConfig(test_windows=3)
     with pytest.raises(ValueError, match="test_shift"):
         CropConfig(test_shift=0.0)
+    with pytest.raises(ValueError, match="flip_classes"):
+        CropConfig(flip_classes=("",))
     with pytest.raises(ValueError, match="flip"):
         CropTrainConfig(augment=AugmentConfig(flip=0.5))
+    with pytest.raises(ValueError, match=r"flip_classes names \['sofa'\]"):
+        build_crop_model(CropTrainConfig(crops=CropConfig(flip_classes=("sofa",))), ("chair",))
     with pytest.raises(ValueError, match="match_px"):
         CropTrainConfig(match_px=0.0)
 
@@ -299,3 +307,60 @@ def test_the_last_pass_averages_its_windows_points_mapped_back_by_hand(rng):
     twice = _FixedOutputs(config, [crop_points] * 6)
     refine_points(twice, [image], [points], [0], iterations=2)
     assert twice.calls == 6
+
+
+def _project(points_camera: np.ndarray, fx: float, cx: float, cy: float) -> np.ndarray:
+    """OpenCV's pinhole projection of (N, 3) camera-frame points (no distortion)."""
+    k = np.array([[fx, 0, cx], [0, fx, cy], [0, 0, 1]])
+    uv, _ = cv2.projectPoints(points_camera, np.zeros(3), np.zeros(3), k, None)
+    return uv.reshape(-1, 2)
+
+
+def test_mirrored_points_are_the_reflected_scenes_box_renamed(rng):
+    # The frame mirrored left to right is the scene reflected across the camera's x = 0 plane
+    # (principal point at the frame's middle): its box is the box reflected across its own x
+    # axis, M R D with the box's points renamed. Mirroring that box's projected points back
+    # must give the original box's points in their own order.
+    size, fx = 320, 280.0
+    cx = (size - 1) / 2
+    m, d = np.diag([-1.0, 1.0, 1.0]), np.diag([-1.0, 1.0, 1.0])
+    for _ in range(5):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        r = q * np.sign(np.linalg.det(q))
+        box = Box3D(rng.uniform([-0.5, -0.5, 4], [0.5, 0.5, 6]), rng.uniform(0.5, 2, 3), r)
+        reflected = Box3D(m @ box.center, box.size, m @ r @ d)
+        nine = lambda b: _project(np.vstack([b.corners(), b.center]), fx, cx, cx)  # noqa: E731
+        np.testing.assert_allclose(mirror_crop_points(nine(reflected), size), nine(box), atol=1e-9)
+        assert not np.allclose(size - 1 - nine(reflected)[:, 0], nine(box)[:, 0])  # renamed
+
+
+class _RecordingOutputs(_FixedOutputs):
+    """The stand-in that also keeps each call's crops and classes."""
+
+    def forward(self, crops, classes):
+        self.inputs = getattr(self, "inputs", []) + [(crops.clone(), classes.clone())]
+        return super().forward(crops, classes)
+
+
+def test_flip_classes_average_their_mirrored_windows_mapped_back_by_hand(rng):
+    config = CropConfig(classes=("a", "b"), crop_size=64, test_windows=5, flip_classes=("a",))
+    image = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    points = np.array([[100, 60], [180, 60], [180, 140], [100, 140], [110, 50], [190, 50],
+                       [190, 130], [110, 130], [145, 95]], np.float64)  # fmt: skip
+    crop_points = rng.uniform(5, 59, (9, 2))
+    shifted = crop_points + [0.7, -0.3]
+    # The mirrored windows' network points: the shifted points as a mirrored crop shows them.
+    outputs = [crop_points] * 5 + [mirror_crop_points(shifted, 64)] * 5
+    model = _RecordingOutputs(config, outputs)
+    # Object 0 is of class a (mirrored too), object 1 of class b (plain windows only).
+    a, b = refine_points(model, [image, image], [points, points + 20], [0, 1], iterations=1)
+    assert model.calls == 10
+    for (plain, _), (mirrored, classes) in zip(model.inputs[:5], model.inputs[5:], strict=True):
+        assert classes.tolist() == [0]
+        torch.testing.assert_close(mirrored[0], plain[0].flip(-1))
+    offsets = averaged_window_offsets(config)
+    by_hand = [crop_window(points, config, o).to_frame(crop_points) for o in offsets]
+    by_hand += [crop_window(points, config, o).to_frame(shifted) for o in offsets]
+    np.testing.assert_allclose(a, np.mean(by_hand, axis=0), atol=1e-5)
+    plain_b = [crop_window(points + 20, config, o).to_frame(crop_points) for o in offsets]
+    np.testing.assert_allclose(b, np.mean(plain_b, axis=0), atol=1e-5)

@@ -38,6 +38,7 @@ from workbench.models.keypoint_crops import (
     crop_point_loss,
     crop_window,
     cut_crop,
+    mirror_crop_points,
 )
 from workbench.models.keypoint_train import (
     KeypointSamples,
@@ -95,12 +96,24 @@ def build_crop_model(
     ``state``); ``backbone``: a backbone's state (its keys without the ``backbone.``
     prefix) that replaces the seeded backbone."""
     torch.manual_seed(config.seed)
-    model = CropKeypointNet(replace(config.crops, classes=tuple(class_names)))
+    crops = replace(config.crops, classes=tuple(class_names))
+    flip_class_indices(crops)
+    model = CropKeypointNet(crops)
     if state is not None:
         model.load_state_dict(state)
     elif backbone is not None:
         model.backbone.load_state_dict(backbone)
     return model
+
+
+def flip_class_indices(crops: CropConfig) -> set[int]:
+    """The indices in ``crops.classes`` of its ``flip_classes``; refused when one is not a
+    class of the network."""
+    unknown = sorted(set(crops.flip_classes) - set(crops.classes))
+    if unknown:
+        raise ValueError(f"crops.flip_classes names {unknown}, which are not among the network's "
+                         f"classes {list(crops.classes)}")  # fmt: skip
+    return {crops.classes.index(name) for name in crops.flip_classes}
 
 
 def jittered_windows(samples: KeypointSamples, objects, crops: CropConfig, generator: torch.Generator):  # fmt: skip
@@ -192,34 +205,53 @@ def refine_points(
     """Each object's (9, 2) frame points refined in its crop: the window around its points,
     the network's points back in frame pixels, ``iterations`` times (None: the model's);
     the last pass averages the points of the model's ``test_windows`` windows
-    (``keypoint_crops.averaged_window_offsets``), each aligned to the centred window's
-    corner order. ``images[j]`` is object j's full-resolution frame (H, W, 3) uint8."""
+    (``keypoint_crops.averaged_window_offsets``), and for the classes of its
+    ``flip_classes`` those of the same windows mirrored (``mirror_crop_points``), each
+    aligned to the centred window's corner order. ``images[j]`` is object j's
+    full-resolution frame (H, W, 3) uint8."""
     model.eval()
     config = model.config
     passes = config.iterations if iterations is None else iterations
     current = [np.asarray(p, np.float64) for p in points]
+    flip = flip_class_indices(config)
     for k in range(passes):
-        offsets = averaged_window_offsets(config) if k == passes - 1 else np.zeros((1, 2))
+        last = k == passes - 1
+        offsets = averaged_window_offsets(config) if last else np.zeros((1, 2))
         per_window = [_refine_once(model, images, current, classes, shift, batch_size)
                       for shift in offsets]  # fmt: skip
+        mirrored = [j for j in range(len(current)) if last and int(classes[j]) in flip]
+        extra: dict[int, list[np.ndarray]] = {j: [] for j in mirrored}
+        for shift in offsets if mirrored else ():
+            found = _refine_once(model, [images[j] for j in mirrored], [current[j] for j in mirrored],
+                                 [classes[j] for j in mirrored], shift, batch_size, mirror=True)  # fmt: skip
+            for j, p in zip(mirrored, found, strict=True):
+                extra[j].append(p)
         current = [
-            np.mean([align_to(first, other[j]) for other in per_window[1:]] + [first], axis=0)
+            np.mean([first] + [align_to(first, other) for other in
+                               [w[j] for w in per_window[1:]] + extra.get(j, [])], axis=0)
             for j, first in enumerate(per_window[0])
-        ]
+        ]  # fmt: skip
     return current
 
 
-def _refine_once(model, images, current, classes, shift, batch_size: int) -> list[np.ndarray]:
+def _refine_once(
+    model, images, current, classes, shift, batch_size: int, mirror: bool = False
+) -> list[np.ndarray]:
     """One pass: each object's window around its points moved by ``shift`` (fractions of
-    the extent), the network's points back in frame pixels."""
+    the extent), read mirrored left to right with ``mirror``, the network's points back in
+    frame pixels."""
     device = next(model.parameters()).device
     refined = []
     for start in range(0, len(current), batch_size):
         chunk = range(start, min(start + batch_size, len(current)))
         windows = [crop_window(current[j], model.config, shift) for j in chunk]
         crops = crop_batch([cut_crop(images[j], w) for j, w in zip(chunk, windows, strict=True)])
+        if mirror:
+            crops = crops.flip(-1)
         cls = torch.as_tensor([int(classes[j]) for j in chunk])
         out = model(crops.to(device), cls).cpu().double().numpy()
+        if mirror:
+            out = mirror_crop_points(out, model.config.crop_size)
         refined += [w.to_frame(p) for w, p in zip(windows, out, strict=True)]
     return refined
 

@@ -31,7 +31,13 @@ the points of ``test_windows`` windows (``averaged_window_offsets``: the centred
 windows moved by ``test_shift`` of the extent along each axis, 5, or also diagonally, 9),
 test-time augmentation as pose networks average flipped or shifted inputs: the network's
 error in one window is partly the window's own sampling of the image, which the others
-sample differently.
+sample differently. For the classes in ``flip_classes`` the last pass also reads every
+window mirrored left to right (``mirror_crop_points``): the mirror image of a box is the
+box reflected across its own x axis, seen in the mirrored frame, so the network's points
+there, mirrored back and renamed by that reflection (``X_REFLECTION``), are the original
+box's points. That holds for objects that look the same reflected across their box's x
+axis: furniture whose front faces the box's -y side (``labels.canonical``) and whose left
+and right mirror each other.
 
 Shapes: ``CropKeypointNet(crops, classes)`` takes (B, 3, S, S) in [0, 1] (S a multiple of
 32) and (B,) class indices and returns (B, 9, 2) points in crop pixels. Pixel centres are
@@ -52,11 +58,18 @@ from torch import nn
 
 from workbench.models.backbone import Backbone, BackboneConfig, conv_bn_relu
 from workbench.models.keypoints import symmetric_orders
+from workbench.structs import CORNER_SIGNS
 
 N_POINTS = 9
 STRIDE = 4
 TEST_WINDOWS = (1, 5, 9)
 QUARTER_TURNS = symmetric_orders("4-fold").numpy()  # (4, 9) orders
+# X_REFLECTION[k]: the point of a box that its reflection across its x axis has as point k
+# (the corner of the opposite x sign; the centre, last, stays).
+X_REFLECTION = np.array(
+    [int(np.flatnonzero((CORNER_SIGNS == s * [-1, 1, 1]).all(axis=1))[0]) for s in CORNER_SIGNS]
+    + [N_POINTS - 1]
+)
 
 
 @dataclass(frozen=True)
@@ -66,7 +79,9 @@ class CropConfig:
     windows' random shift (a fraction of the extent's larger side, uniform in +-) and scale
     (log-uniform in 1 +- ``jitter_scale``), how often a prediction is cut again
     (``iterations``), and how many windows the last pass averages (``test_windows``: 1, 5
-    or 9, moved by ``test_shift`` of the extent; inference only, training ignores it)."""
+    or 9, moved by ``test_shift`` of the extent; inference only, training ignores it), and
+    the classes whose last pass also reads those windows mirrored (``flip_classes``: class
+    names, each mirror-symmetric across its box's x axis; inference only)."""
 
     classes: tuple[str, ...] = ("object",)
     crop_size: int = 128
@@ -76,6 +91,7 @@ class CropConfig:
     iterations: int = 2
     test_windows: int = 1
     test_shift: float = 0.05
+    flip_classes: tuple[str, ...] = ()
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     head_channels: int = 64
     heatmap_sigma: float = 1.5
@@ -99,6 +115,8 @@ class CropConfig:
             raise ValueError(f"CropConfig.test_windows must be one of {TEST_WINDOWS}, got {self.test_windows}")  # fmt: skip
         if not (math.isfinite(self.test_shift) and 0 < self.test_shift < 0.5):
             raise ValueError(f"CropConfig.test_shift must be in (0, 0.5), got {self.test_shift}")
+        if not all(isinstance(name, str) and name for name in self.flip_classes):
+            raise ValueError(f"CropConfig.flip_classes must be class names, got {self.flip_classes}")  # fmt: skip
 
 
 class CropKeypointNet(nn.Module):
@@ -198,6 +216,15 @@ def align_to(reference: np.ndarray, points: np.ndarray) -> np.ndarray:
     candidates = points[QUARTER_TURNS]  # (4, 9, 2)
     distance = np.linalg.norm(candidates - reference[None], axis=-1).mean(axis=-1)
     return candidates[int(np.argmin(distance))]
+
+
+def mirror_crop_points(points: np.ndarray, size: int) -> np.ndarray:
+    """(..., 9, 2) points found in a crop of side ``size`` mirrored left to right -> the
+    same box's points in the unmirrored crop: x back to ``size - 1 - x``, and each point
+    renamed to the one that the reflection across the box's x axis swaps it with."""
+    back = np.array(points, np.float64)
+    back[..., 0] = size - 1 - back[..., 0]
+    return back[..., X_REFLECTION, :]
 
 
 def cut_crop(image: np.ndarray, window: CropWindow) -> np.ndarray:
