@@ -190,6 +190,8 @@ single-object:
 # that it refines only the classes it improves there: 34 epochs, about 60 minutes. Its
 # training windows move by up to 8 % of the object's extent and scale by +-15 % (the
 # default's 15 % and 25 % are for a first stage further off): chosen on the validation room.
+# Its windows are 1.25 times the extent (the default 1.5) and its last pass also reads the
+# windows of chairs, couches, beds and cabinets mirrored: chosen on five validation rooms.
 $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json | keypoint-crop-labels
 	$(VENV)/bin/workbench train keypoint-crops $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(KEYPOINT_CROP_SCENES)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json
