@@ -181,7 +181,10 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 crop_model.config = replace(crop_model.config, test_windows=windows)
             if flips is not None:
                 crop_model.config = replace(crop_model.config, flip_classes=flips)
-                flip_class_indices(crop_model.config)
+                try:
+                    flip_class_indices(crop_model.config)
+                except ValueError as err:
+                    raise SystemExit(f"--flip-classes for {crops_dir}: {err}") from None
             crop_classes = crop_stage_classes(crops_dir, model_dir)
             crop_manifest = read_model_manifest(crops_dir)
             name += (f" + crops {crops_dir.name} ({crop_manifest['epochs_done']} epochs, "
