@@ -74,7 +74,7 @@ $(DATA)/scenes/%/scene.json: | setup
 missing_scenes = $(filter-out $(wildcard $(addsuffix /scene.json,$(1))),$(addsuffix /scene.json,$(1)))
 ANNOUNCE_scenes = the default dataset's $(words $(SCENES)) scenes, $(words $(call missing_scenes,$(SCENES))) of them to render (about 2 minutes on 2 cores for all)
 ANNOUNCE_labels = renders the default scenes still missing ($(words $(call missing_scenes,$(SCENES))) of $(words $(SCENES))) and labels them (about 2.5 minutes on 2 cores; unchanged scenes are skipped in seconds)
-ANNOUNCE_models = the full model set, 8 trainings and $(words $(MODEL_SCENES)) scenes, rendered and trained when missing (about 4 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
+ANNOUNCE_models = the full model set, 8 trainings and $(words $(MODEL_SCENES)) scenes, rendered and trained when missing (about 3.5 hours on 2 cores; make models-quick gives a usable set in about 15 minutes)
 ANNOUNCE_mono3d = harbour seed 5, camera only and with the lidar (about 5 minutes on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCE_worksite = worksite seed 5, geometric and learned (about 1 minute on 2 cores), with the full models, else the quick set (made first when missing: about 13 minutes)
 ANNOUNCED := announce-scenes announce-labels announce-models announce-mono3d announce-worksite
@@ -132,8 +132,9 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_$$*) $$(VAL_$$*
 # The default keypoint network (the localisation thesis): the label datasets of forty indoor
 # rooms of the `train` preset (seeds 10-49, 40 frames each: new rooms show new objects, a
 # room's loop shows the same ten), validated on the default room of seed 2; seed 3 stays
-# unseen for the docs' table. About 45 minutes on 2 cores (16 frames/s, 110 s an epoch with its
-# validation; its scenes and labels: about 8 more).
+# unseen for the docs' table. 24 epochs on one thread, beside its crop stage (below): about
+# 80 minutes (16 frames/s on two threads alone, 8 on one beside another training); its
+# scenes and labels: about 8 minutes more.
 KEYPOINT_TRAIN_SCENES := $(foreach s,$(shell seq 10 49),$(DATA)/scenes/indoor_rooms_train_s$(s))
 KEYPOINT_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_s2 $(DATA)/scenes/indoor_rooms_s3
 keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES))
@@ -153,9 +154,9 @@ keypoint-crop-labels: $(addsuffix /scene.json,$(KEYPOINT_CROP_ONLY_SCENES)) | ke
 
 $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	@mkdir -p recordings
-	@echo "training the keypoint network on 1,600 frames (about 45 minutes on 2 cores)"
+	@echo "training the keypoint network on 1,600 frames (24 epochs, one thread: about 80 minutes beside its crop stage)"
 	$(VENV)/bin/workbench train keypoints $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
-		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 \
+		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 --threads 1 \
 		--record recordings/train_indoor_keypoints.rrd
 
 # The localisation thesis' single-object setting (its SIXD-like renders of one sofa): forty
@@ -185,16 +186,22 @@ single-object:
 	$(MAKE) single-object-labels
 	$(MAKE) $(MODELS_DIR)/single_keypoint_crops/manifest.json
 
-# The keypoint network's crop stage (BB8's second stage) on the 120 rooms' labels above,
-# validated after the network (configs/keypoint_crops.json names it as first_stage), so
-# that it refines only the classes it improves there: 34 epochs, about 60 minutes. Its
+# The keypoint network's crop stage (BB8's second stage) on the 120 rooms' labels above:
+# 34 epochs on one thread (configs/keypoint_crops.json), trained beside the network, which
+# it needs only to be validated after (workbench pair-crops: the classes it refines there
+# and the localisation's gate). Side by side the two stages take about 80 minutes on 2
+# cores, the network's time (one after the other, on two threads each: about 100). Its
 # training windows move by up to 8 % of the object's extent and scale by +-15 % (the
 # default's 15 % and 25 % are for a first stage further off): chosen on the validation room.
 # Its windows are 1.25 times the extent (the default 1.5) and its last pass also reads the
 # windows of chairs, couches, beds and cabinets mirrored: chosen on five validation rooms.
-$(MODELS_DIR)/indoor_keypoint_crops/manifest.json: $(MODELS_DIR)/indoor_keypoints/manifest.json | keypoint-crop-labels
+$(MODELS_DIR)/indoor_keypoint_crops/manifest.json: | keypoint-crop-labels
+	@echo "training the keypoint network and its crop stage side by side, one thread each (about 80 minutes on 2 cores)"
+	@$(MAKE) --no-print-directory $(MODELS_DIR)/indoor_keypoints/manifest.json & first=$$!; \
 	$(VENV)/bin/workbench train keypoint-crops $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(KEYPOINT_CROP_SCENES)) \
-		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json
+		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json ; \
+	crops=$$?; wait $$first && exit $$crops
+	$(VENV)/bin/workbench pair-crops $(MODELS_DIR)/indoor_keypoint_crops --first-stage $(MODELS_DIR)/indoor_keypoints --threads 2
 
 # Every scene the full set trains or validates on, rendered first under one bar.
 MODEL_SCENES = $(sort $(foreach r,reef_survey indoor_rooms worksite_rgbd harbour,$(TRAIN_$(r)) $(VAL_$(r))) \
@@ -204,8 +211,8 @@ model-scenes: | setup
 	$(VENV)/bin/workbench scenes $(MODEL_SCENES)
 
 models: announce-models model-scenes $(MODELS_DIR)/indoor_rooms/manifest.json $(MODELS_DIR)/reef_survey/manifest.json \
-	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoints/manifest.json \
-	$(MODELS_DIR)/indoor_keypoint_crops/manifest.json \
+	$(MODELS_DIR)/worksite_rgbd/manifest.json $(MODELS_DIR)/indoor_keypoint_crops/manifest.json \
+	$(MODELS_DIR)/indoor_keypoints/manifest.json \
 	$(MODELS_DIR)/worksite_refine3d/manifest.json $(MODELS_DIR)/harbour/manifest.json \
 	$(MODELS_DIR)/harbour_multibin/manifest.json
 

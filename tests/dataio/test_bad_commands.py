@@ -179,6 +179,18 @@ def backproject_class_method_on_a_mesh_without_classes(inputs, tmp):
     return ["backproject", str(room), "--oracle", "perfect", "--method", "dense_faces_cc", "--out", str(out)], out  # fmt: skip
 
 
+@command_case("nowhere", "model folder not found")
+def pair_crops_without_a_crop_stage(inputs, tmp):
+    out = tmp / "nowhere"
+    return ["pair-crops", str(out), "--first-stage", str(inputs["keypoints"])], out
+
+
+@command_case("keypoints", "manifest.json", "not a keypoint crop model")
+def pair_crops_on_a_keypoint_model(inputs, tmp):
+    model = copied(inputs["keypoints"], tmp / "keypoints")
+    return ["pair-crops", str(model), "--first-stage", str(inputs["keypoints"])], tmp / "none"
+
+
 def test_command_corpus_covers_the_commands(inputs, tmp_path):
     commands = set()
     for name, (build, _) in COMMANDS.items():

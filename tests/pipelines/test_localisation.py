@@ -3,7 +3,7 @@ prediction (an oracle) every unambiguous frame gets its stored pose back and eve
 is accurate; the commands train a keypoint model and its crop stage (from scratch or from
 the first stage's backbone), localise with them, record, and refuse what they must.
 
-Cost: about 7 s on one test worker."""
+Cost: about 8 s on one test worker."""
 
 import json
 
@@ -333,6 +333,45 @@ def test_a_crop_stage_validated_after_its_first_stage_refines_only_what_it_impro
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "first_stage" in err and "weights differ" in err
+
+
+def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
+    rooms, tmp_path, capsys
+):
+    _, _, labels = rooms
+    (tmp_path / "kp.json").write_text(json.dumps(QUICK))
+    assert main(["train", "keypoints", str(labels[0]), "--val", str(labels[1]), "--out",
+                 str(tmp_path / "kp"), "--config", str(tmp_path / "kp.json"), "--quiet"]) == 0  # fmt: skip
+    for name, config in (("alone", CROPS), ("paired", {**CROPS, "first_stage": str(tmp_path / "kp")})):  # fmt: skip
+        (tmp_path / f"{name}.json").write_text(json.dumps(config))
+        assert main(["train", "keypoint-crops", str(labels[0]), "--val", str(labels[1]), "--out",
+                     str(tmp_path / name), "--config", str(tmp_path / f"{name}.json"), "--quiet"]) == 0  # fmt: skip
+    before = json.loads((tmp_path / "alone" / "manifest.json").read_text())
+    weights = (tmp_path / "alone" / "model.safetensors").read_bytes()
+    capsys.readouterr()
+    assert main(["pair-crops", str(tmp_path / "alone"), "--first-stage", str(tmp_path / "kp")]) == 0
+    assert "validation after the first stage" in capsys.readouterr().out
+    after = json.loads((tmp_path / "alone" / "manifest.json").read_text())
+    trained = json.loads((tmp_path / "paired" / "manifest.json").read_text())
+    # Training reads first_stage only to validate: the pairing is the paired training's.
+    assert after["history"][-1]["validation"] == trained["history"][-1]["validation"]
+    assert after["config"] == trained["config"] and after["first_stage"] == trained["first_stage"]
+    assert after["history"][-1]["validation_alone"] == before["history"][-1]["validation"]
+    assert (tmp_path / "alone" / "model.safetensors").read_bytes() == weights
+    # Refused, in one line each: a model of another task, a crop stage without validation
+    # data, and one whose validation data changed since it was trained.
+    assert main(["pair-crops", str(tmp_path / "kp"), "--first-stage", str(tmp_path / "kp")]) == 2
+    assert "not a keypoint crop model" in capsys.readouterr().err
+    assert main(["train", "keypoint-crops", str(labels[0]), "--out", str(tmp_path / "noval"),
+                 "--config", str(tmp_path / "alone.json"), "--quiet"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["pair-crops", str(tmp_path / "noval"), "--first-stage", str(tmp_path / "kp")]) == 2
+    assert "without a validation split" in capsys.readouterr().err
+    after["data_hashes"][str(labels[1])] = "0" * 64
+    (tmp_path / "alone" / "manifest.json").write_text(json.dumps(after))
+    assert main(["pair-crops", str(tmp_path / "alone"), "--first-stage", str(tmp_path / "kp")]) == 2
+    err = capsys.readouterr().err
+    assert "changed since" in err and str(labels[1]) in err
 
 
 def test_a_crop_stage_started_from_the_first_stages_backbone(rooms, tmp_path, capsys):

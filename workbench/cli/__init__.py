@@ -8,6 +8,7 @@
     workbench labels SCENE_DIR... --out DIR [--config FILE] [--workers N] [--force]
     workbench backproject SCENE (--detections FILE | --model DIR | --oracle PRESET) --method M --merge-iou X --out DIR
     workbench train detector DATA... --out DIR [--val DATA...] [--config FILE] [--epochs N] [--device cpu|cuda]
+    workbench pair-crops CROPS --first-stage MODEL  a crop stage validated after its first stage
     workbench detect SCENE --model DIR --out results.json
     workbench evaluate GT.json DETECTIONS.json [--metric coco|voc07|voc] [--iou ...] [--out SUMMARY.json]
     workbench calibrate IMAGES... --board COLSxROWS --square SIZE --out camera.json
@@ -42,6 +43,7 @@ COMMANDS = {
     "backproject": ("backproject", "add_backproject", "lift 2D detections onto the mesh, merge across views, evaluate"),
     "evaluate": ("evaluate", "add_evaluate", "AP of COCO-format detections against COCO ground truth"),
     "train": ("train", "add_train", "train a model on label datasets or scene folders"),
+    "pair-crops": ("train", "add_pair_crops", "validate a trained crop stage after a keypoint model; record the pairing"),
     "localisation": ("localisation", "add_localisation", "camera poses from predicted control points + PnP"),
     "worksite": ("worksite", "add_worksite", "RGB-D lifting, tracking and building-model update"),
     "priors": ("worksite", "add_priors", "class size priors from scenes' truth (for the geometric lifting)"),

@@ -2,7 +2,11 @@
 learns (``pipelines.train``): the detector, the keypoint network and its crop stage, the 3D
 refinement and MultiBin. Every kind takes the same options: ``--config FILE`` (the kind's config, which
 extends the shared ``Optimisation``), ``--epochs`` / ``--device`` / ``--threads`` on top,
-``--val``, ``--resume`` and ``--record``."""
+``--val``, ``--resume`` and ``--record``.
+
+``workbench pair-crops CROPS --first-stage MODEL``: a crop stage trained alone, validated
+after a keypoint model (``keypoint_crops.pair_crop_stage``), so that the two can train
+side by side."""
 
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ from workbench.models.data import scale_of, to_frame_boxes
 from workbench.models.train import predict_samples
 from workbench.pipelines import train
 from workbench.pipelines.detection import load_samples
+from workbench.pipelines.keypoint_crops import crop_validation_summary, pair_crop_stage
 
 # kind -> (its help, what DATA is)
 KINDS = {
@@ -180,3 +185,24 @@ def add_train(parser) -> None:
             child.add_argument("--no-symmetry", action="store_true",
                                help="plain point loss, no minimum over symmetric corner orders")  # fmt: skip
         child.set_defaults(func=cmd_train)
+
+
+def cmd_pair_crops(args: argparse.Namespace) -> int:
+    progress = progress_of(args)
+    validation = pair_crop_stage(
+        args.crops, args.first_stage, args.device, args.threads,
+        progress.say if progress is not None else None,
+    )  # fmt: skip
+    say(f"wrote {args.crops / 'manifest.json'} (validated after {args.first_stage})")
+    print(crop_validation_summary(validation))
+    return 0
+
+
+def add_pair_crops(parser) -> None:
+    """``workbench pair-crops CROPS --first-stage MODEL``."""
+    parser.add_argument("crops", type=Path, help="a crop stage's model folder (workbench train keypoint-crops)")  # fmt: skip
+    parser.add_argument("--first-stage", type=Path, required=True,
+                        help="the keypoint model folder it refines (workbench train keypoints)")  # fmt: skip
+    parser.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default: the crop stage's")  # fmt: skip
+    parser.add_argument("--threads", type=COUNT, default=None, help=THREADS_HELP + " (default: the crop stage's)")  # fmt: skip
+    parser.set_defaults(func=cmd_pair_crops)

@@ -14,22 +14,31 @@ together; the manifest then names the first stage and the hash of its weights, a
 after that same first stage. With ``init_backbone`` set (a keypoint model's folder, usually
 the first stage), the crop network's backbone starts from that model's, trained on the
 same labels' whole frames, and the manifest names it and its weights' hash too.
+
+``pair_crop_stage`` gives a crop stage trained alone that same pairing afterwards: the
+first stage on the validation frames, the last validation again, the two stages together.
+Training never reads ``first_stage`` but for its validation, so the pairing is the one a
+training with ``first_stage`` set would have recorded, and the two stages can train side
+by side (``make models``, one thread each) instead of one after the other.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from pathlib import Path
 
-from workbench.config import from_dict
+from workbench.config import from_dict, to_dict
+from workbench.dataio.atomic import run_lock
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import hash_file
-from workbench.dataio.models import read_model_manifest
+from workbench.dataio.models import read_model, read_model_manifest, write_model
 from workbench.models.backbone import BackboneConfig
 from workbench.models.data import resize_for_network
 from workbench.models.keypoint_crop_train import (
     CropTrainConfig,
     build_crop_model,
+    crop_validation,
     object_index,
     train_crop_keypoints,
 )
@@ -37,7 +46,13 @@ from workbench.models.keypoint_crops import CropKeypointNet
 from workbench.models.keypoint_train import KeypointSamples, predict_keypoints
 from workbench.models.optimisation import configure_torch
 from workbench.pipelines.keypoints import load_keypoint_model, load_keypoint_samples
-from workbench.pipelines.training import TrainingTask, image_fields, load_weights, read_task_model
+from workbench.pipelines.training import (
+    TrainingTask,
+    data_hashes,
+    image_fields,
+    load_weights,
+    read_task_model,
+)
 
 
 def crop_samples(config: CropTrainConfig, paths: list[Path], like: KeypointSamples | None, progress=None) -> KeypointSamples:  # fmt: skip
@@ -164,3 +179,67 @@ def load_crop_model(
     torch_device = configure_torch(threads, device)
     model = load_weights(build_crop_model(config, tuple(manifest["classes"])), weights, model_dir)
     return model.to(torch_device).eval(), config
+
+
+def pair_crop_stage(
+    crops_dir: Path, first_stage_dir: Path, device: str | None = None, threads: int | None = None,
+    progress=None,
+) -> dict:  # fmt: skip
+    """Validate the crop stage in ``crops_dir`` after the keypoint model in
+    ``first_stage_dir`` on its own validation datasets, and write the pairing into its
+    manifest: ``first_stage`` (the folder and its weights' hash, in the config and beside
+    it), the last epoch's validation replaced by the two stages' together (the classes it
+    refines, the error the localisation's gate comes from) and ``validation_alone``, the
+    one it replaces. The weights are untouched. Refused when the crop stage has no
+    validation split or its validation datasets changed since it was trained (their data
+    hashes). ``device`` / ``threads``: where it runs (None: the training config's).
+    Returns the new validation."""
+    crops_dir, first_stage_dir = Path(crops_dir), Path(first_stage_dir)
+    # Both folders named before anything is locked or read at length.
+    if read_model_manifest(crops_dir)["task"] != KEYPOINT_CROPS.name:
+        raise DataFormatError(crops_dir / "manifest.json", "not a keypoint crop model "
+                              "(workbench train keypoint-crops)", key="task")  # fmt: skip
+    read_model_manifest(first_stage_dir)
+    # The run lock for the whole pairing: a training writing the same folder stops at once.
+    with run_lock(crops_dir):
+        return _pair(crops_dir, first_stage_dir, device, threads, progress)
+
+
+def _pair(crops_dir: Path, first_stage_dir: Path, device, threads, progress) -> dict:
+    where = crops_dir / "manifest.json"
+    weights, manifest, optimizer = read_model(crops_dir, with_optimizer=True)
+    config = crop_config_from_dict(manifest["config"])
+    paths = [Path(p) for p in manifest.get("validation", [])]
+    history = list(manifest.get("history", []))
+    if not paths or not history or not history[-1].get("validation"):
+        raise DataFormatError(where, "trained without a validation split: nothing to validate "
+                              "after the first stage (train it with --val)", key="validation")  # fmt: skip
+    recorded = manifest.get("data_hashes", {})
+    for path, now in data_hashes(paths).items():
+        if recorded.get(path) != now:
+            raise DataFormatError(where, f"its validation dataset {path} changed since the crop "
+                                  "stage was trained (its data hash differs)", key="data_hashes")  # fmt: skip
+    paired = replace(config, first_stage=str(first_stage_dir))
+    run = replace(paired, device=device or config.device, threads=threads or config.threads)
+    started = time.time()
+    samples = load_keypoint_samples(paths, 1.0, tuple(manifest["classes"]), progress)
+    samples = replace(samples, first_stage=first_stage_predictions(first_stage_dir, samples, run))
+    torch_device = configure_torch(run.threads, run.device)
+    model = load_weights(build_crop_model(config, tuple(manifest["classes"])), weights, crops_dir)
+    validation = crop_validation(model.to(torch_device).eval(), samples, run)
+    last = dict(history[-1])
+    # The crop stage's own validation, kept beside the pairing's (a second pairing keeps it).
+    if "refine_classes" not in last["validation"]:
+        last["validation_alone"] = last["validation"]
+    history[-1] = {**last, "validation": validation}
+    updated = {
+        **{k: v for k, v in manifest.items() if k != "format"},
+        "config": to_dict(paired),
+        "first_stage": {"model": str(first_stage_dir),
+                        "weights_sha256": hash_file(first_stage_dir / "model.safetensors")},
+        "history": history,
+        "pairing_seconds": time.time() - started,
+    }  # fmt: skip
+    inputs = [Path(p) for p in manifest.get("train", [])] + paths + [first_stage_dir]
+    write_model(crops_dir, weights, updated, optimizer, inputs)
+    return validation
