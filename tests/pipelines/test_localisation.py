@@ -358,6 +358,8 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     assert after["config"] == trained["config"] and after["first_stage"] == trained["first_stage"]
     assert after["history"][-1]["validation_alone"] == before["history"][-1]["validation"]
     assert (tmp_path / "alone" / "model.safetensors").read_bytes() == weights
+    assert main(["info", str(tmp_path / "alone")]) == 0
+    assert f"paired     after {tmp_path / 'kp'}" in capsys.readouterr().out
     # Refused, in one line each: a model of another task, a crop stage without validation
     # data, and one whose validation data changed since it was trained.
     assert main(["pair-crops", str(tmp_path / "kp"), "--first-stage", str(tmp_path / "kp")]) == 2

@@ -78,6 +78,10 @@ def describe_model(folder: Path) -> str:
         last = validated[-1]
         summary = task.summary(last["validation"]).removeprefix("validation").lstrip(": ")
         lines.append(f"validated  at epoch {last['epoch']}: {summary}")
+    # A crop stage's pairing: the first stage it was validated after, the backbone it started from.
+    for key, label in (("first_stage", "paired     after"), ("init_backbone", "started    from")):
+        if isinstance(manifest.get(key), dict):
+            lines.append(f"{label} {manifest[key].get('model')}")
     return "\n".join(lines)
 
 
