@@ -374,6 +374,11 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     assert main(["pair-crops", str(tmp_path / "alone"), "--first-stage", str(tmp_path / "kp")]) == 2
     err = capsys.readouterr().err
     assert "changed since" in err and str(labels[1]) in err
+    # A validation path in the manifest that is no label dataset of ours is not opened.
+    after["validation"] = [str(tmp_path)]
+    (tmp_path / "alone" / "manifest.json").write_text(json.dumps(after))
+    assert main(["pair-crops", str(tmp_path / "alone"), "--first-stage", str(tmp_path / "kp")]) == 2
+    assert "not a label dataset" in capsys.readouterr().err
 
 
 def test_a_crop_stage_started_from_the_first_stages_backbone(rooms, tmp_path, capsys):

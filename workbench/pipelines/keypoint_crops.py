@@ -29,7 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from workbench.config import from_dict, to_dict
-from workbench.dataio.atomic import run_lock
+from workbench.dataio.atomic import output_kind, run_lock
 from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import hash_file
 from workbench.dataio.models import read_model, read_model_manifest, write_model
@@ -214,6 +214,11 @@ def _pair(crops_dir: Path, first_stage_dir: Path, device, threads, progress) -> 
     if not paths or not history or not history[-1].get("validation"):
         raise DataFormatError(where, "trained without a validation split: nothing to validate "
                               "after the first stage (train it with --val)", key="validation")  # fmt: skip
+    for path in paths:
+        # Read from the manifest: only a label dataset of ours is opened (then its hash checked).
+        if output_kind(path) != "labels":
+            raise DataFormatError(where, f"its validation dataset {path} is not a label dataset "
+                                  "of the workbench", key="validation")  # fmt: skip
     recorded = manifest.get("data_hashes", {})
     for path, now in data_hashes(paths).items():
         if recorded.get(path) != now:
