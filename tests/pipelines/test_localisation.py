@@ -332,7 +332,7 @@ def test_a_crop_stage_validated_after_its_first_stage_refines_only_what_it_impro
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "first_stage" in err and "weights differ" in err
+    assert "first_stage" in err and "weights differ" in err and "workbench pair-crops" in err
 
 
 def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(

@@ -147,7 +147,8 @@ def crop_stage_classes(crops_dir: Path, first_stage_dir: Path) -> tuple[str, ...
             Path(crops_dir) / "manifest.json",
             f"the crop stage was validated after the first stage {paired.get('model')!r}, whose "
             f"weights differ from {str(first_stage_dir)!r}'s: the classes it refines and its "
-            "error hold for that pairing; run it after that model or train it again",
+            "error hold for that pairing; run it after that model, or pair it with this one "
+            f"(workbench pair-crops {crops_dir} --first-stage {first_stage_dir})",
             key="first_stage",
         )  # fmt: skip
     for entry in reversed(manifest.get("history", [])):
