@@ -197,7 +197,7 @@ single-object:
 # windows of chairs, couches, beds and cabinets mirrored: chosen on five validation rooms.
 $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: | keypoint-crop-labels
 	@echo "training the keypoint network and its crop stage side by side, one thread each (about 80 minutes on 2 cores)"
-	@$(MAKE) --no-print-directory $(MODELS_DIR)/indoor_keypoints/manifest.json & first=$$!; \
+	@$(MAKE) --no-print-directory -f $(firstword $(MAKEFILE_LIST)) $(MODELS_DIR)/indoor_keypoints/manifest.json & first=$$!; \
 	$(VENV)/bin/workbench train keypoint-crops $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(KEYPOINT_CROP_SCENES)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json ; \
 	crops=$$?; wait $$first && exit $$crops

@@ -3,7 +3,7 @@ prediction (an oracle) every unambiguous frame gets its stored pose back and eve
 is accurate; the commands train a keypoint model and its crop stage (from scratch or from
 the first stage's backbone), localise with them, record, and refuse what they must.
 
-Cost: about 8 s on one test worker."""
+Cost: about 13 s on one test worker."""
 
 import json
 
@@ -17,6 +17,7 @@ from workbench.cli import main
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.outputs import read_localisation, write_localisation
 from workbench.dataio.scene_folder import read_scene
+from workbench.pipelines.keypoint_crops import crop_validation_summary
 from workbench.pipelines.keypoints import (
     label_points,
     load_keypoint_samples,
@@ -339,9 +340,11 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     rooms, tmp_path, capsys
 ):
     _, _, labels = rooms
-    (tmp_path / "kp.json").write_text(json.dumps(QUICK))
-    assert main(["train", "keypoints", str(labels[0]), "--val", str(labels[1]), "--out",
-                 str(tmp_path / "kp"), "--config", str(tmp_path / "kp.json"), "--quiet"]) == 0  # fmt: skip
+    # A first stage that finds the validation room's objects (trained on that room for 40
+    # epochs), so that the two-stage validation compares matched objects, not none.
+    (tmp_path / "kp.json").write_text(json.dumps({**QUICK, "epochs": 40, "warmup_steps": 5}))
+    assert main(["train", "keypoints", str(labels[1]), "--out", str(tmp_path / "kp"), "--config",
+                 str(tmp_path / "kp.json"), "--quiet"]) == 0  # fmt: skip
     for name, config in (("alone", CROPS), ("paired", {**CROPS, "first_stage": str(tmp_path / "kp")})):  # fmt: skip
         (tmp_path / f"{name}.json").write_text(json.dumps(config))
         assert main(["train", "keypoint-crops", str(labels[0]), "--val", str(labels[1]), "--out",
@@ -354,7 +357,9 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     after = json.loads((tmp_path / "alone" / "manifest.json").read_text())
     trained = json.loads((tmp_path / "paired" / "manifest.json").read_text())
     # Training reads first_stage only to validate: the pairing is the paired training's.
-    assert after["history"][-1]["validation"] == trained["history"][-1]["validation"]
+    validation = after["history"][-1]["validation"]
+    assert validation["found"] > 0 and validation["per_class"]
+    assert validation == trained["history"][-1]["validation"]
     assert after["config"] == trained["config"] and after["first_stage"] == trained["first_stage"]
     assert after["history"][-1]["validation_alone"] == before["history"][-1]["validation"]
     assert (tmp_path / "alone" / "model.safetensors").read_bytes() == weights
@@ -379,6 +384,17 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     (tmp_path / "alone" / "manifest.json").write_text(json.dumps(after))
     assert main(["pair-crops", str(tmp_path / "alone"), "--first-stage", str(tmp_path / "kp")]) == 2
     assert "not a label dataset" in capsys.readouterr().err
+
+
+def test_the_crop_stages_summary_says_when_its_first_stage_found_nothing():
+    alone = {"mean_px": 12.345, "start_mean_px": 20.0, "acc5_points": 0.25, "n_objects": 8.0}
+    assert crop_validation_summary(alone) == ("validation: mean 9-point error 12.35 px from "
+                                              "jittered windows 20.00 px, 5-px accuracy 0.2500, 8 objects")  # fmt: skip
+    paired = {**alone, "refine_classes": ["chair"], "window_mean_px": 11.0, "found": 0.5}
+    assert "mean 9-point error 12.35 px, refining chair" in crop_validation_summary(paired)
+    nothing = {**paired, "mean_px": float("nan"), "refine_classes": [], "found": 0.0}
+    assert crop_validation_summary(nothing) == ("validation after the first stage: it found none "
+                                                "of the 8 objects; from jittered windows 11.00 px")  # fmt: skip
 
 
 def test_a_crop_stage_started_from_the_first_stages_backbone(rooms, tmp_path, capsys):

@@ -25,6 +25,7 @@ by side (``make models``, one thread each) instead of one after the other.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -124,6 +125,9 @@ def train_crops(config: CropTrainConfig, samples, validation, resume, on_epoch, 
 
 def crop_validation_summary(v: dict) -> str:
     """The crop stage's validation in one line."""
+    if "refine_classes" in v and not v.get("found", 1) > 0:
+        return (f"validation after the first stage: it found none of the {int(v['n_objects'])} "
+                f"objects; from jittered windows {v['window_mean_px']:.2f} px")  # fmt: skip
     if "refine_classes" in v:
         return (f"validation after the first stage: mean 9-point error {v['mean_px']:.2f} px, "
                 f"refining {', '.join(v['refine_classes']) or 'no class'}; from jittered windows "
@@ -233,6 +237,9 @@ def _pair(crops_dir: Path, first_stage_dir: Path, device, threads, progress) -> 
     torch_device = configure_torch(run.threads, run.device)
     model = load_weights(build_crop_model(config, tuple(manifest["classes"])), weights, crops_dir)
     validation = crop_validation(model.to(torch_device).eval(), samples, run)
+    if not validation["found"] > 0:
+        warnings.warn(f"{first_stage_dir} found none of the {int(validation['n_objects'])} validation "
+                      "objects: the crop stage refines no class after it", stacklevel=2)  # fmt: skip
     last = dict(history[-1])
     # The crop stage's own validation, kept beside the pairing's (a second pairing keeps it).
     if "refine_classes" not in last["validation"]:
