@@ -92,9 +92,13 @@ def crop_fields(config, train_paths, validation_paths, samples, validation) -> d
     for name in ("first_stage", "init_backbone"):
         folder = getattr(config, name)
         if folder is not None:
-            weights = hash_file(Path(folder) / "model.safetensors")
-            fields[name] = {"model": folder, "weights_sha256": weights}
+            fields[name] = model_reference(folder)
     return fields
+
+
+def model_reference(folder) -> dict:
+    """How a manifest names another model folder: the folder and its weights' SHA-256."""
+    return {"model": str(folder), "weights_sha256": hash_file(Path(folder) / "model.safetensors")}
 
 
 def keypoint_backbone(model_dir: Path, backbone: BackboneConfig, threads: int = 2) -> dict:
@@ -248,8 +252,7 @@ def _pair(crops_dir: Path, first_stage_dir: Path, device, threads, progress) -> 
     updated = {
         **{k: v for k, v in manifest.items() if k != "format"},
         "config": to_dict(paired),
-        "first_stage": {"model": str(first_stage_dir),
-                        "weights_sha256": hash_file(first_stage_dir / "model.safetensors")},
+        "first_stage": model_reference(first_stage_dir),
         "history": history,
         "pairing_seconds": time.time() - started,
     }  # fmt: skip
