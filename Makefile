@@ -133,8 +133,8 @@ $(MODELS_DIR)/%/manifest.json: $$(addsuffix /scene.json,$$(TRAIN_$$*) $$(VAL_$$*
 # rooms of the `train` preset (seeds 10-49, 40 frames each: new rooms show new objects, a
 # room's loop shows the same ten), validated on the default room of seed 2; seed 3 stays
 # unseen for the docs' table. 24 epochs on one thread, beside its crop stage (below): about
-# 80 minutes (16 frames/s on two threads alone, 8 on one beside another training); its
-# scenes and labels: about 8 minutes more.
+# 40 minutes on a 2-core AVX-512 machine (16-19 frames/s), about 80 on an AVX2 one (8
+# frames/s); its scenes and labels: about 8 minutes more.
 KEYPOINT_TRAIN_SCENES := $(foreach s,$(shell seq 10 49),$(DATA)/scenes/indoor_rooms_train_s$(s))
 KEYPOINT_EVAL_SCENES := $(DATA)/scenes/indoor_rooms_s2 $(DATA)/scenes/indoor_rooms_s3
 keypoint-labels: $(addsuffix /scene.json,$(KEYPOINT_TRAIN_SCENES) $(KEYPOINT_EVAL_SCENES))
@@ -154,7 +154,7 @@ keypoint-crop-labels: $(addsuffix /scene.json,$(KEYPOINT_CROP_ONLY_SCENES)) | ke
 
 $(MODELS_DIR)/indoor_keypoints/manifest.json: | keypoint-labels
 	@mkdir -p recordings
-	@echo "training the keypoint network on 1,600 frames (24 epochs, one thread: about 80 minutes beside its crop stage)"
+	@echo "training the keypoint network on 1,600 frames (24 epochs, one thread beside its crop stage: about 40 minutes with AVX-512, 80 with AVX2)"
 	$(VENV)/bin/workbench train keypoints $(foreach s,$(shell seq 10 49),$(DATA)/labels/indoor_rooms_train_s$(s)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoints --epochs 24 --threads 1 \
 		--record recordings/train_indoor_keypoints.rrd
@@ -189,14 +189,15 @@ single-object:
 # The keypoint network's crop stage (BB8's second stage) on the 120 rooms' labels above:
 # 34 epochs on one thread (configs/keypoint_crops.json), trained beside the network, which
 # it needs only to be validated after (workbench pair-crops: the classes it refines there
-# and the localisation's gate). Side by side the two stages take about 80 minutes on 2
-# cores, the network's time (one after the other, on two threads each: about 100). Its
+# and the localisation's gate). Side by side the two stages take the network's time: 42
+# minutes on a 2-core AVX-512 machine, about 80 on an AVX2 one (one after the other, on
+# two threads each: about 100 there). Its
 # training windows move by up to 8 % of the object's extent and scale by +-15 % (the
 # default's 15 % and 25 % are for a first stage further off): chosen on the validation room.
 # Its windows are 1.25 times the extent (the default 1.5) and its last pass also reads the
 # windows of chairs, couches, beds and cabinets mirrored: chosen on five validation rooms.
 $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: | keypoint-crop-labels
-	@echo "training the keypoint network and its crop stage side by side, one thread each (about 80 minutes on 2 cores)"
+	@echo "training the keypoint network and its crop stage side by side, one thread each (about 40 minutes on 2 cores with AVX-512, 80 with AVX2)"
 	@$(MAKE) --no-print-directory -f $(firstword $(MAKEFILE_LIST)) $(MODELS_DIR)/indoor_keypoints/manifest.json & first=$$!; \
 	$(VENV)/bin/workbench train keypoint-crops $(patsubst $(DATA)/scenes/%,$(DATA)/labels/%,$(KEYPOINT_CROP_SCENES)) \
 		--val $(DATA)/labels/indoor_rooms_default_s2 --out $(MODELS_DIR)/indoor_keypoint_crops --config configs/keypoint_crops.json ; \
