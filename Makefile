@@ -191,9 +191,9 @@ single-object:
 # it needs only to be validated after (workbench pair-crops: the classes it refines there
 # and the localisation's gate). Side by side the two stages take the network's time: 42
 # minutes on a 2-core AVX-512 machine, about 80 on an AVX2 one (one after the other, on
-# two threads each: about 100 there). Its
-# training windows move by up to 8 % of the object's extent and scale by +-15 % (the
-# default's 15 % and 25 % are for a first stage further off): chosen on the validation room.
+# two threads each: about 100 there). Its training windows move by up to 8 % of the
+# object's extent and scale by +-15 % (the default's 15 % and 25 % are for a first stage
+# further off): chosen on the validation room.
 # Its windows are 1.25 times the extent (the default 1.5) and its last pass also reads the
 # windows of chairs, couches, beds and cabinets mirrored: chosen on five validation rooms.
 $(MODELS_DIR)/indoor_keypoint_crops/manifest.json: | keypoint-crop-labels
