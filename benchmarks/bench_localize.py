@@ -3,9 +3,11 @@ run:
 
 - keypoint inference frames/s at 640 x 480 (the network at its input scale), batch of 8:
   the bare forward pass, and with the peak decode and the points back in frame pixels;
+- the box fit per object (``pose.box_fit``), against the bare ``cv2.solvePnP`` (SQPnP)
+  that starts it;
 - association + PnP time per frame (``pose.localize``), against one bare
   ``cv2.solvePnPRansac`` of the same frame's points;
-- the whole ``localize`` stage (PNG reading, resizing, network, decode, association, PnP,
+- the whole ``localize`` stage (PNG reading, resizing, network, decode, box fit, association, PnP,
   evaluation) against the bare forward pass over the same frames.
 
     python benchmarks/bench_localize.py [--model DIR] [--scene DIR --labels DIR] [--threads 2]
@@ -36,7 +38,8 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.models.data import resize_for_network, to_batch
 from workbench.models.keypoint_train import KeypointTrainConfig, build_keypoint_model
 from workbench.pipelines.keypoints import load_keypoint_model, object_symmetry
-from workbench.pipelines.localisation import KeypointPredictor, localize_scene
+from workbench.pipelines.localisation import KeypointPredictor, fitted_to_boxes, localize_scene
+from workbench.pose.box_fit import UNIT_POINTS
 from workbench.pose.localize import localize_from_objects
 
 
@@ -65,7 +68,7 @@ def main(model_dir, scene_dir, labels_dir, threads: int) -> None:
         else:
             config = KeypointTrainConfig()
             model = build_keypoint_model(config, scene.classes).eval()
-        predictor = KeypointPredictor(model, config)
+        predictor = KeypointPredictor(model, config, fit_boxes=False)
         frames = [f for f in scene.frames if f.valid and f.color_path][:24]
         images = [read_color(frame_image_path(scene, f, "color")) for f in frames]
         batch = images[:8]
@@ -91,6 +94,20 @@ def main(model_dir, scene_dir, labels_dir, threads: int) -> None:
         symmetry = object_symmetry(kept, "objects")
         box_symmetry = [symmetry[int(i)] for i in kept["object_id"]]
         found = predictor(frames, images)
+        t_fit = t_start = 0.0
+        for frame, objects in zip(frames, found, strict=True):
+            K, dist = frame.camera.intrinsics.K, frame.camera.distortion.coeffs
+            start = time.perf_counter()
+            fitted_to_boxes(objects, frame.camera)
+            t_fit += time.perf_counter() - start
+            start = time.perf_counter()
+            for d in objects:
+                cv2.solvePnP(UNIT_POINTS, d["points"], K, dist, flags=cv2.SOLVEPNP_SQPNP)
+            t_start += time.perf_counter() - start
+        n_objects = sum(len(f) for f in found)
+        if n_objects:
+            print(f"box fit:                {1000 * t_fit / n_objects:7.2f} ms/object "
+                  f"({t_fit / max(t_start, 1e-12):.0f}x the bare SQPnP that starts it)")  # fmt: skip
         t_pnp, t_bare, n = 0.0, 0.0, 0
         for frame, objects in zip(frames, found, strict=True):
             points = np.array([d["points"] for d in objects]).reshape(-1, 9, 2)
@@ -118,7 +135,9 @@ def main(model_dir, scene_dir, labels_dir, threads: int) -> None:
                   f"(association costs {t_pnp / len(frames) / (t_bare / n):.1f}x it)")  # fmt: skip
 
         def whole():
-            localize_scene(scene, labels, predictor)
+            localize_scene(scene, labels, fitting)
+
+        fitting = KeypointPredictor(model, config)  # the workflow's default: with the box fit
 
         whole_frames = len([f for f in scene.frames if f.valid and f.color_path])
         t_whole = best(whole, repeats=1) / whole_frames

@@ -25,7 +25,9 @@ gets a row pooled over the rooms (``all N rooms``: every frame and labelled obje
 together). ``--test-windows`` runs each crop stage with each number of windows its last pass
 averages (``CropConfig.test_windows``; default: the stage's own), and ``--flip-classes``
 with each set of classes whose windows it also reads mirrored (``CropConfig.flip_classes``;
-``none``: no class; default: the stage's own). Prints Markdown tables.
+``none``: no class; default: the stage's own). ``--fit-boxes on off`` runs every stage with
+and without its points made the projection of the closest box (``pose.box_fit``; default:
+``LocalisationConfig.fit_boxes``). Prints Markdown tables.
 
 ``--true-points`` adds a row for the image's own points: every labelled object at its true
 box's projection under the true camera (generated scenes), what a perfect network would
@@ -144,7 +146,8 @@ CLOSE_DEG, CLOSE_CM = 10.0, 50.0
 def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates, crops: list[Path],
          margins: list[float], ransacs: list[str], true_points: bool = False,
          test_windows: list[int | None] = (None,),
-         flip_classes: list[tuple[str, ...] | None] = (None,)) -> None:  # fmt: skip
+         flip_classes: list[tuple[str, ...] | None] = (None,),
+         fit_boxes: list[bool] = (LocalisationConfig.fit_boxes,)) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
           "RANSAC threshold (px) | room | localised | within 10 deg and 50 cm | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
@@ -152,10 +155,11 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
           "corner-order error | object rotation (deg) / translation (cm), medians | found |")  # fmt: skip
     print("|" + " --- |" * 17)
     per_class = []
-    stages = [(m, None, None, None) for m in models]
+    stages = [(m, None, None, None, b) for m in models for b in fit_boxes]
     stages += [
-        (m, c, w, f) for m in models for c in crops for w in test_windows for f in flip_classes
-    ]
+        (m, c, w, f, b) for m in models for c in crops for w in test_windows
+        for f in flip_classes for b in fit_boxes
+    ]  # fmt: skip
     if true_points:
         for scene_dir, labels_dir in rooms:
             scene, labels = read_scene(scene_dir), read_label_dataset(labels_dir)
@@ -168,7 +172,7 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                 name = "the image's own points (true boxes, true cameras)"
                 _print_row(name, margin, scene.name, _with_poses(result))
                 per_class += _class_rows("true points", scene.name, result.summary)
-    for model_dir, crops_dir, windows, flips in stages:
+    for model_dir, crops_dir, windows, flips, fit in stages:
         model, config = load_keypoint_model(model_dir, threads=threads)
         manifest = read_model_manifest(model_dir)
         minutes = manifest.get("training_seconds", float("nan")) / 60
@@ -193,6 +197,7 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                      f"refining {'every class' if crop_classes is None else ', '.join(crop_classes) or 'no class'}, "
                      f"{_windows(crop_model.config.test_windows)}, "
                      f"{_flips(crop_model.config.flip_classes)})")  # fmt: skip
+        name += " + box fit" if fit else ""
         measured = measured_point_error(crops_dir or model_dir)
         mean = measured_point_error(crops_dir or model_dir, "mean_px")
         cases = itertools.product(rooms, gates, margins, ransacs)
@@ -202,12 +207,13 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
             label += f" ({_windows(windows)})"
         if flips is not None:
             label += f" ({_flips(flips)})"
+        label += " + box fit" if fit else ""
         for first, ((scene_dir, labels_dir), gate, margin, ransac) in enumerate(cases):
             scene = read_scene(scene_dir)
             if first % (len(gates) * len(margins) * len(ransacs)) == 0:  # a new room
                 predictor = PredictOnce(KeypointPredictor(
                     model, config, gate_px=measured, crops=crop_model, ransac_px=mean,
-                    crop_classes=crop_classes,
+                    crop_classes=crop_classes, fit_boxes=fit,
                 ))  # fmt: skip
             localize = _localize_config(gate, margin, ransac)
             result = localize_scene(
@@ -249,6 +255,9 @@ if __name__ == "__main__":
     parser.add_argument("--flip-classes", nargs="+", action="append", metavar="CLASS",
                         help="run each crop stage with these classes' windows also read mirrored "
                              "('none': no class); repeat for several sets (default: its own)")  # fmt: skip
+    parser.add_argument("--fit-boxes", nargs="+", choices=("on", "off"),
+                        help="run each stage with ('on') and without ('off') its points made the "
+                             "closest box's projection (default: LocalisationConfig's)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--true-points", action="store_true",
                         help="add the image's own points (true boxes, true cameras) as a row")  # fmt: skip
@@ -266,4 +275,5 @@ if __name__ == "__main__":
         [() if f == ["none"] else tuple(f) for f in args.flip_classes]
         if args.flip_classes
         else [None],
+        [f == "on" for f in args.fit_boxes] if args.fit_boxes else [LocalisationConfig.fit_boxes],
     )

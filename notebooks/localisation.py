@@ -106,7 +106,7 @@ def _(gate, labels, mean_px, measured_px, mo, model, model_gate, ransac, scene, 
 
     from_model = model_gate.value
     config = LocalisationConfig(LocalizeConfig(gate_px=None if from_model else gate.value, ransac_px=None if from_model else ransac.value))
-    predictor = KeypointPredictor(model, train_config, gate_px=measured_px, ransac_px=mean_px)
+    predictor = KeypointPredictor(model, train_config, gate_px=measured_px, ransac_px=mean_px, fit_boxes=config.fit_boxes)
     result = localize_scene(scene, labels, predictor, config, match_px=train_config.match_px)
     s = result.summary
     mo.vstack([

@@ -6,7 +6,8 @@ together keeping, per class, the better of the first stage's points and the refi
 the last pass's test windows (their offsets' known values, the alignment of quarter-turned
 orders, and the average against each window's points mapped back by hand); the mirrored
 windows' reflection of the box against OpenCV's projection of the reflected scene, and their
-average by hand.
+average by hand; the mirrored training samples against the crop flipped by hand and the
+reflection's points, only for the flip classes.
 
 Cost: about 8 s on one test worker."""
 
@@ -24,6 +25,7 @@ from workbench.models.keypoint_crop_train import (
     CropTrainConfig,
     build_crop_model,
     crop_validation,
+    mirrored_samples,
     object_index,
     refine_keypoints,
     refine_points,
@@ -195,6 +197,8 @@ def test_config_errors():
         build_crop_model(CropTrainConfig(crops=CropConfig(flip_classes=("sofa",))), ("chair",))
     with pytest.raises(ValueError, match="match_px"):
         CropTrainConfig(match_px=0.0)
+    with pytest.raises(ValueError, match="mirror must be a probability"):
+        CropTrainConfig(mirror=1.5)
 
 
 TINY = CropTrainConfig(
@@ -364,3 +368,49 @@ def test_flip_classes_average_their_mirrored_windows_mapped_back_by_hand(rng):
     np.testing.assert_allclose(a, np.mean(by_hand, axis=0), atol=1e-5)
     plain_b = [crop_window(points + 20, config, o).to_frame(crop_points) for o in offsets]
     np.testing.assert_allclose(b, np.mean(plain_b, axis=0), atol=1e-5)
+
+
+def test_mirrored_training_samples_flip_the_crop_and_rename_its_points(rng):
+    crops = torch.from_numpy(rng.uniform(size=(6, 3, 32, 32))).float()
+    target = torch.from_numpy(rng.uniform(2, 30, (6, 9, 2))).float()
+    classes = torch.tensor([0, 1, 0, 1, 0, 1])
+    every = mirrored_samples(crops, target, classes, {0}, 1.0, torch.Generator().manual_seed(0))
+    for j in range(6):
+        if classes[j] == 0:  # a flip class: mirrored, its points those of the reflected box
+            torch.testing.assert_close(every[0][j], crops[j].flip(-1))
+            np.testing.assert_allclose(every[1][j].numpy(),
+                                       mirror_crop_points(target[j].numpy(), 32), atol=1e-5)  # fmt: skip
+        else:  # not a flip class: as it was
+            torch.testing.assert_close(every[0][j], crops[j])
+            torch.testing.assert_close(every[1][j], target[j])
+    # Mirroring twice gives the sample back; chance 0 mirrors nothing; the inputs stay.
+    twice = mirrored_samples(*every, classes, {0}, 1.0, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(twice[0], crops)
+    torch.testing.assert_close(twice[1], target, atol=1e-5, rtol=0)
+    none = mirrored_samples(crops, target, classes, {0}, 0.0, torch.Generator().manual_seed(0))
+    assert none[0] is crops and none[1] is target
+    # A chance of one half mirrors about half of many flip-class samples, seeded.
+    many = torch.zeros(400, dtype=torch.long)
+    big = torch.zeros(400, 1, 1, 2)
+    big[..., 1] = 1.0  # the right column set: a mirrored crop has it on the left
+    half = mirrored_samples(
+        big, torch.zeros(400, 9, 2), many, {0}, 0.5, torch.Generator().manual_seed(1)
+    )
+    flipped = int((half[0][:, 0, 0, 0] == 1).sum())
+    assert 160 < flipped < 240
+    again = mirrored_samples(
+        big, torch.zeros(400, 9, 2), many, {0}, 0.5, torch.Generator().manual_seed(1)
+    )
+    torch.testing.assert_close(again[0], half[0])
+
+
+def test_a_run_with_mirrored_samples_is_reproducible_and_differs_from_one_without():
+    train = _squares(16)
+    mirrored = replace(TINY, epochs=2, mirror=0.5,
+                       crops=replace(TINY.crops, flip_classes=("square",)))  # fmt: skip
+    first = train_crop_keypoints(mirrored, train, progress=False).state_dict()
+    second = train_crop_keypoints(mirrored, train, progress=False).state_dict()
+    plain = train_crop_keypoints(replace(mirrored, mirror=0.0), train, progress=False).state_dict()
+    for name, a in first.items():
+        torch.testing.assert_close(a, second[name], msg=name)
+    assert any(not torch.equal(a, plain[name]) for name, a in first.items())

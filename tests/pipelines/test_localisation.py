@@ -1,7 +1,8 @@
 """Localisation end to end on tiny recipe rooms: with the labels' own points as the
 prediction (an oracle) every unambiguous frame gets its stored pose back and every object
 is accurate; the commands train a keypoint model and its crop stage (from scratch or from
-the first stage's backbone), localise with them, record, and refuse what they must.
+the first stage's backbone), localise with them (with the box fit and without), record, and
+refuse what they must.
 
 Cost: about 13 s on one test worker."""
 
@@ -19,12 +20,14 @@ from workbench.dataio.outputs import read_localisation, write_localisation
 from workbench.dataio.scene_folder import read_scene
 from workbench.pipelines.keypoint_crops import crop_validation_summary
 from workbench.pipelines.keypoints import (
+    POINT_COLUMNS,
     label_points,
     load_keypoint_samples,
     measured_point_error,
 )
 from workbench.pipelines.localisation import (
     LocalisationConfig,
+    fitted_to_boxes,
     localize_scene,
     result_tables,
 )
@@ -64,6 +67,14 @@ class Oracle:
                  for p, n in zip(points, names, strict=True)]
             )  # fmt: skip
         return out
+
+
+class FittedOracle(Oracle):
+    """The oracle's points made the closest box's under each frame's camera."""
+
+    def __call__(self, frames, images):
+        found = super().__call__(frames, images)
+        return [fitted_to_boxes(f, frame.camera) for f, frame in zip(found, frames, strict=True)]
 
 
 def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
@@ -107,6 +118,13 @@ def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["n_frames"] == len(poses)
     check_recording(scene, dataset, result, tmp_path / "loc.rrd")
+    # The labels' points are a box's projection under the stored camera: the box fit leaves
+    # them where they are, and says it moved them by nothing.
+    assert result.keypoints["box_fit_px"].isna().all()  # the oracle's points are not fitted
+    fitted = localize_scene(scene, dataset, FittedOracle(dataset, scene.classes), LocalisationConfig())  # fmt: skip
+    assert fitted.keypoints["box_fit_px"].max() < 1e-6
+    np.testing.assert_allclose(fitted.keypoints[list(POINT_COLUMNS)], result.keypoints[list(POINT_COLUMNS)], atol=1e-6)  # fmt: skip
+    pd.testing.assert_frame_equal(fitted.poses[["frame_id", "status"]], poses[["frame_id", "status"]])  # fmt: skip
 
 
 def test_the_true_points_are_the_truth_and_as_far_from_the_labels_as_they_are(rooms):
@@ -190,6 +208,13 @@ def test_train_and_localize_commands(rooms, capsys):
     for name in ("keypoints", "poses", "objects"):
         assert len(pd.read_parquet(out / f"{name}.parquet").columns) >= 7
     assert (root / "loc.rrd").stat().st_size > 0
+    # The box fit is on by default; --no-fit-boxes turns it off, and the summary says which.
+    assert json.loads((out / "summary.json").read_text())["fit_boxes"] is True
+    plain_args = [a for a in args if a not in ("--record", str(root / "loc.rrd"))]
+    plain_args[plain_args.index("--out") + 1] = str(root / "loc_plain")
+    assert main(plain_args + ["--no-fit-boxes"]) == 0
+    assert json.loads((root / "loc_plain" / "summary.json").read_text())["fit_boxes"] is False
+    assert "box_fit_px" in pd.read_parquet(root / "loc_plain" / "keypoints.parquet").columns
     # A detector is not a keypoint model; another scene's labels are refused; one line each.
     args[args.index("--model") + 1] = str(labels[0])
     assert main(args) == 2

@@ -24,7 +24,11 @@ from workbench.dataio.images import read_color
 from workbench.dataio.summary_json import measured
 from workbench.pipelines import localisation
 
-LOCALIZE_FLAGS = {"localize.gate_px": "gate_px", "localize.ransac_px": "ransac_px"}
+LOCALIZE_FLAGS = {
+    "localize.gate_px": "gate_px",
+    "localize.ransac_px": "ransac_px",
+    "fit_boxes": "fit_boxes",
+}
 
 
 def cmd_localisation(args: argparse.Namespace) -> int:
@@ -88,7 +92,12 @@ def add_localisation(parser) -> None:
                     help="the final PnP's RANSAC threshold (default: the model's measured mean "
                     "validation error; for a model trained without validation"
                     + default("localize.pnp.reprojection_px")[len(" (default:"):])  # fmt: skip
-    add_config_option(parser, "LocalisationConfig (localize, max_mesh_vertices, batch_size)")
+    parser.add_argument("--fit-boxes", action=argparse.BooleanOptionalAction, default=None,
+                        help="replace each object's predicted points by the projection of the box "
+                        "that fits them closest under the frame's camera" + default("fit_boxes"))  # fmt: skip
+    add_config_option(
+        parser, "LocalisationConfig (localize, fit_boxes, max_mesh_vertices, batch_size)"
+    )
     add_device_options(parser)
     parser.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
     parser.set_defaults(func=cmd_localisation)

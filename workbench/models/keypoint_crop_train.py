@@ -66,7 +66,10 @@ class CropTrainConfig(Optimisation):
     stage alone, from jittered windows); its predictions match a label within ``match_px``
     of its centre (frame pixels). ``init_backbone``: a trained keypoint model's folder
     whose backbone (the same ``BackboneConfig``) starts the crop network's, the rest
-    seeded as usual (None: all from ``seed``)."""
+    seeded as usual (None: all from ``seed``). ``mirror``: the chance that a training
+    sample of ``crops.flip_classes`` is read mirrored left to right, its points renamed by
+    the reflection (``mirror_crop_points``), as the last pass reads those classes' windows
+    at test time: the network then learns the mirrored objects it is shown there."""
 
     epochs: int = 60
     batch_size: int = 32
@@ -75,9 +78,12 @@ class CropTrainConfig(Optimisation):
     first_stage: str | None = None
     match_px: float = 64.0
     init_backbone: str | None = None
+    mirror: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not 0 <= self.mirror <= 1:
+            raise ValueError(f"mirror must be a probability in [0, 1], got {self.mirror}")
         if self.augment.flip != 0:
             raise ValueError("augment.flip must be 0 for keypoints (a flip mirrors the corners)")
         if not self.match_px > 0:
@@ -157,6 +163,7 @@ def train_crop_keypoints(
     if resume and resume.get("optimizer"):
         load_optimizer_tensors(optimizer, resume["optimizer"])
     start = int(resume["epoch"]) if resume else 0
+    flip = flip_class_indices(model.config)
 
     def batch_loss(idx: list[int], generator: torch.Generator) -> dict:
         chosen = [objects[j] for j in idx]
@@ -168,6 +175,8 @@ def train_crop_keypoints(
             w.to_crop(train.points[i][k]) for (i, k), w in zip(chosen, windows, strict=True)
         ])).float()  # fmt: skip
         classes = torch.as_tensor([int(train.classes[i][k]) for i, k in chosen])
+        if config.mirror > 0:
+            crops, target = mirrored_samples(crops, target, classes, flip, config.mirror, generator)
         logits = model.heatmap_logits(crops.to(device), classes)
         symmetry = [train.symmetry[i][k] for i, k in chosen]
         return crop_point_loss(logits, target.to(device), symmetry, model.config)
@@ -181,6 +190,28 @@ def train_crop_keypoints(
         on_epoch, _describe if progress else None,
     )  # fmt: skip
     return model.eval()
+
+
+def mirrored_samples(
+    crops: torch.Tensor,
+    target: torch.Tensor,
+    classes: torch.Tensor,
+    flip: set[int],
+    chance: float,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 3, S, S) crops and (B, 9, 2) crop-pixel targets with each sample of a class in
+    ``flip`` mirrored left to right with probability ``chance``: the crop flipped and its
+    points mirrored and renamed (``mirror_crop_points``, its own inverse)."""
+    draw = torch.rand(len(crops), generator=generator, dtype=torch.float64)
+    chosen = (draw < chance) & torch.as_tensor([int(c) in flip for c in classes], dtype=torch.bool)
+    if not chosen.any():
+        return crops, target
+    crops, target = crops.clone(), target.clone()
+    crops[chosen] = crops[chosen].flip(-1)
+    mirrored = mirror_crop_points(target[chosen].numpy(), crops.shape[-1])
+    target[chosen] = torch.from_numpy(mirrored).to(target.dtype)
+    return crops, target
 
 
 def _describe(report: EpochReport) -> str:

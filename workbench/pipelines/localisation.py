@@ -72,6 +72,7 @@ from workbench.pipelines.keypoints import (
 from workbench.pipelines.localisation_truth import TrueProjections
 from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
 from workbench.pipelines.sources import DetectionSource
+from workbench.pose.box_fit import fit_box_points
 from workbench.pose.localize import DEFAULT_GATE_PX, LocalizeConfig, localize_from_objects
 from workbench.pose.pnp import PnPConfig, solve_pnp
 from workbench.structs import Camera, Scene
@@ -82,10 +83,13 @@ ACCURATE_PX = 5.0  # the thesis' threshold
 
 @dataclass(frozen=True)
 class LocalisationConfig:
-    """The association and PnP settings, how many mesh vertices per object the reprojection
-    metric uses, the batch of frames per prediction."""
+    """The association and PnP settings, whether each object's predicted points become the
+    projection of the box that fits them closest (``fit_boxes``, ``pose.box_fit``), how
+    many mesh vertices per object the reprojection metric uses, the batch of frames per
+    prediction."""
 
     localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    fit_boxes: bool = True
     max_mesh_vertices: int = 2000
     batch_size: int = 8
 
@@ -93,7 +97,8 @@ class LocalisationConfig:
 @dataclass
 class LocalisationResult:
     """keypoints: one row per predicted object (frame_id, pred_id, class, score, object_id
-    associated or -1, u0..v8); poses: one row per frame (frame_id, T_world_from_cam 16
+    associated or -1, box_fit_px: the mean distance the box fit moved its points, NaN when
+    not fitted; u0..v8); poses: one row per frame (frame_id, T_world_from_cam 16
     floats, n_objects, n_points, n_inliers, status, error_px, rotation_error_deg,
     translation_error_cm); objects: one row per labelled object and frame with its errors;
     summary: the medians and accuracies; seconds: time per step."""
@@ -181,15 +186,18 @@ class KeypointPredictor:
     ``pipelines.keypoint_crops.crop_stage_classes``). ``gate_px`` and ``ransac_px``: the
     last stage's measured 90th percentile and mean 9-point errors
     (``pipelines.keypoints.measured_point_error``), from which the association's gate
-    (``association_gate``) and the final PnP's RANSAC threshold come."""
+    (``association_gate``) and the final PnP's RANSAC threshold come. ``fit_boxes``: each
+    object's points replaced by the projection of the box that fits them closest under the
+    frame's camera (``pose.box_fit``; the network's kept as ``network_points``), those a box
+    fit refuses left as they are."""
 
     def __init__(
         self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
         gate_px: float | None = None, crops=None, ransac_px: float | None = None,
-        crop_classes: tuple[str, ...] | None = None,
+        crop_classes: tuple[str, ...] | None = None, fit_boxes: bool = True,
     ):  # fmt: skip
         self.model, self.train_config, self.gate_px = model, train_config, gate_px
-        self.ransac_px, self.crop_classes = ransac_px, crop_classes
+        self.ransac_px, self.crop_classes, self.fit_boxes = ransac_px, crop_classes, fit_boxes
         self.class_names = tuple(model.config.classes)
         self.min_score = train_config.min_score if min_score is None else min_score
         self.crops = crops
@@ -201,11 +209,36 @@ class KeypointPredictor:
         small = [resize_for_network(im, self.train_config.input_scale) for im in images]
         sizes = [(im.shape[1], im.shape[0]) for im in images]
         found = predict_keypoints(self.model, small, sizes, self.min_score, len(small))
-        if self.crops is None:
-            return found
-        chosen = self.crop_classes
-        classes = None if chosen is None else {self.class_names.index(c) for c in chosen}
-        return refine_keypoints(self.crops, images, found, classes=classes)
+        if self.crops is not None:
+            chosen = self.crop_classes
+            classes = None if chosen is None else {self.class_names.index(c) for c in chosen}
+            found = refine_keypoints(self.crops, images, found, classes=classes)
+        if self.fit_boxes:
+            found = [fitted_to_boxes(f, frame.camera) for f, frame in zip(found, frames, strict=True)]  # fmt: skip
+        return found
+
+
+def _box_fit_px(prediction: dict) -> float:
+    """The mean distance (pixels) the box fit moved a prediction's points; NaN when it was
+    not fitted."""
+    if "network_points" not in prediction:
+        return float("nan")
+    moved = np.linalg.norm(prediction["points"] - prediction["network_points"], axis=1)
+    return float(moved.mean())
+
+
+def fitted_to_boxes(found: list[dict], camera: Camera) -> list[dict]:
+    """One frame's predictions with each one's points replaced by the projection of the box
+    that fits them closest (``pose.box_fit.fit_box_points``), the network's kept as
+    ``network_points``; a prediction the fit refuses is left as it is."""
+    out = []
+    for prediction in found:
+        fit = fit_box_points(prediction["points"], camera)
+        if fit is None:
+            out.append(prediction)
+        else:
+            out.append({**prediction, "points": fit.points, "network_points": prediction["points"]})
+    return out
 
 
 def localize_scene(
@@ -265,7 +298,7 @@ def localize_scene(
                 keypoint_rows.append(
                     (frame.frame_id, next_id, d["class_name"], d["score"],
                      int(kept["object_id"].iloc[associated]) if associated >= 0 else -1,
-                     *d["points"].reshape(-1).tolist())
+                     _box_fit_px(d), *d["points"].reshape(-1).tolist())
                 )  # fmt: skip
                 next_id += 1
             pose_rows.append(_pose_row(frame, located.pose))
@@ -277,7 +310,8 @@ def localize_scene(
             if progress:
                 progress(frame)
     keypoints = pd.DataFrame(
-        keypoint_rows, columns=["frame_id", "pred_id", "class", "score", "object_id", *POINT_COLUMNS]
+        keypoint_rows,
+        columns=["frame_id", "pred_id", "class", "score", "object_id", "box_fit_px", *POINT_COLUMNS],
     )  # fmt: skip
     poses = pd.DataFrame(pose_rows, columns=POSE_COLUMNS)
     objects = pd.DataFrame(object_rows, columns=OBJECT_COLUMNS)
@@ -437,7 +471,14 @@ def main(
     gate_px, ransac_px = (measured_point_error(last_stage, s) for s in ("p90_px", "mean_px"))
     try:
         predictor = KeypointPredictor(
-            model, train_config, source.score_threshold, gate_px, crops, ransac_px, crop_classes
+            model,
+            train_config,
+            source.score_threshold,
+            gate_px,
+            crops,
+            ransac_px,
+            crop_classes,
+            config.fit_boxes,
         )
     except ValueError as err:
         raise DataFormatError(Path(crops_dir) / "manifest.json", str(err), key="classes") from err
@@ -447,6 +488,7 @@ def main(
         result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
     summary = {**result.summary, "scene": scene.name, "model": str(source.model),
                "crops": str(crops_dir) if crops_dir is not None else None,
+               "fit_boxes": config.fit_boxes,
                "crop_classes": list(crop_classes) if crop_classes is not None else None}  # fmt: skip
     write_localisation(out_dir, result_tables(result), summary, inputs)
     return LocalisationRun(scene, labels, result, summary, Path(out_dir))
