@@ -38,8 +38,8 @@ from workbench.dataio.scene_folder import read_scene
 from workbench.models.data import resize_for_network, to_batch
 from workbench.models.keypoint_train import KeypointTrainConfig, build_keypoint_model
 from workbench.pipelines.keypoints import load_keypoint_model, object_symmetry
-from workbench.pipelines.localisation import KeypointPredictor, fitted_to_boxes, localize_scene
-from workbench.pose.box_fit import UNIT_POINTS
+from workbench.pipelines.localisation import KeypointPredictor, localize_scene
+from workbench.pose.box_fit import UNIT_POINTS, fit_predictions
 from workbench.pose.localize import localize_from_objects
 
 
@@ -98,7 +98,7 @@ def main(model_dir, scene_dir, labels_dir, threads: int) -> None:
         for frame, objects in zip(frames, found, strict=True):
             K, dist = frame.camera.intrinsics.K, frame.camera.distortion.coeffs
             start = time.perf_counter()
-            fitted_to_boxes(objects, frame.camera)
+            fit_predictions(objects, frame.camera)
             t_fit += time.perf_counter() - start
             start = time.perf_counter()
             for d in objects:

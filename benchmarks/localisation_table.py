@@ -25,9 +25,11 @@ gets a row pooled over the rooms (``all N rooms``: every frame and labelled obje
 together). ``--test-windows`` runs each crop stage with each number of windows its last pass
 averages (``CropConfig.test_windows``; default: the stage's own), and ``--flip-classes``
 with each set of classes whose windows it also reads mirrored (``CropConfig.flip_classes``;
-``none``: no class; default: the stage's own). ``--fit-boxes on off`` runs every stage with
-and without its points made the projection of the closest box (``pose.box_fit``; default:
-``LocalisationConfig.fit_boxes``). Prints Markdown tables.
+``none``: no class; default: the stage's own). ``--fit-boxes off equal measured`` runs every
+stage without its points made the projection of the closest box (``pose.box_fit``), with
+the fit weighting every point alike, and weighted by the crop stage's measured error per
+class and point (``measured_point_sigmas``; equal for a first stage alone or a stage
+without them); default: ``LocalisationConfig.fit_boxes``, weighted as the workflow does. Prints Markdown tables.
 
 ``--true-points`` adds a row for the image's own points: every labelled object at its true
 box's projection under the true camera (generated scenes), what a perfect network would
@@ -50,7 +52,11 @@ from workbench.dataio.models import read_model_manifest
 from workbench.dataio.scene_folder import read_scene
 from workbench.models.keypoint_crop_train import flip_class_indices
 from workbench.models.keypoint_crops import TEST_WINDOWS
-from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
+from workbench.pipelines.keypoint_crops import (
+    crop_stage_classes,
+    load_crop_model,
+    measured_point_sigmas,
+)
 from workbench.pipelines.keypoints import load_keypoint_model, measured_point_error
 from workbench.pipelines.localisation import (
     KeypointPredictor,
@@ -147,7 +153,7 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
          margins: list[float], ransacs: list[str], true_points: bool = False,
          test_windows: list[int | None] = (None,),
          flip_classes: list[tuple[str, ...] | None] = (None,),
-         fit_boxes: list[bool] = (LocalisationConfig.fit_boxes,)) -> None:  # fmt: skip
+         fit_boxes: list[str] = ("measured" if LocalisationConfig.fit_boxes else "off",)) -> None:  # fmt: skip
     print("| model (head, epochs, training frames, minutes) | gate (px) | ambiguity margin | "
           "RANSAC threshold (px) | room | localised | within 10 deg and 50 cm | "
           "median rotation (deg) | median translation (cm) | acc 5 px (mesh) | acc 5 px (9 points) | "
@@ -197,7 +203,9 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                      f"refining {'every class' if crop_classes is None else ', '.join(crop_classes) or 'no class'}, "
                      f"{_windows(crop_model.config.test_windows)}, "
                      f"{_flips(crop_model.config.flip_classes)})")  # fmt: skip
-        name += " + box fit" if fit else ""
+        sigmas = measured_point_sigmas(crops_dir) if crops_dir and fit == "measured" else None
+        fit_name = {"off": "", "equal": " + box fit"}.get(fit, " + box fit (measured weights)" if sigmas else " + box fit")  # fmt: skip
+        name += fit_name
         measured = measured_point_error(crops_dir or model_dir)
         mean = measured_point_error(crops_dir or model_dir, "mean_px")
         cases = itertools.product(rooms, gates, margins, ransacs)
@@ -207,13 +215,13 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
             label += f" ({_windows(windows)})"
         if flips is not None:
             label += f" ({_flips(flips)})"
-        label += " + box fit" if fit else ""
+        label += fit_name
         for first, ((scene_dir, labels_dir), gate, margin, ransac) in enumerate(cases):
             scene = read_scene(scene_dir)
             if first % (len(gates) * len(margins) * len(ransacs)) == 0:  # a new room
                 predictor = PredictOnce(KeypointPredictor(
                     model, config, gate_px=measured, crops=crop_model, ransac_px=mean,
-                    crop_classes=crop_classes, fit_boxes=fit,
+                    crop_classes=crop_classes, fit_boxes=fit != "off", point_sigmas=sigmas,
                 ))  # fmt: skip
             localize = _localize_config(gate, margin, ransac)
             result = localize_scene(
@@ -255,9 +263,10 @@ if __name__ == "__main__":
     parser.add_argument("--flip-classes", nargs="+", action="append", metavar="CLASS",
                         help="run each crop stage with these classes' windows also read mirrored "
                              "('none': no class); repeat for several sets (default: its own)")  # fmt: skip
-    parser.add_argument("--fit-boxes", nargs="+", choices=("on", "off"),
-                        help="run each stage with ('on') and without ('off') its points made the "
-                             "closest box's projection (default: LocalisationConfig's)")  # fmt: skip
+    parser.add_argument("--fit-boxes", nargs="+", choices=("off", "equal", "measured"),
+                        help="run each stage without the box fit, with it weighting every point "
+                             "alike, and weighted by the crop stage's measured errors "
+                             "(default: LocalisationConfig's, measured weights)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--true-points", action="store_true",
                         help="add the image's own points (true boxes, true cameras) as a row")  # fmt: skip
@@ -275,5 +284,5 @@ if __name__ == "__main__":
         [() if f == ["none"] else tuple(f) for f in args.flip_classes]
         if args.flip_classes
         else [None],
-        [f == "on" for f in args.fit_boxes] if args.fit_boxes else [LocalisationConfig.fit_boxes],
+        args.fit_boxes or ["measured" if LocalisationConfig.fit_boxes else "off"],
     )

@@ -244,6 +244,7 @@ def _two_stages_choose_the_better_per_class(model, validation):
     shifted[0].append({"class": 0, "score": 0.5, "points": np.full((9, 2), 500.0)})
     result = two_stage_validation(model, replace(validation, first_stage=shifted), TINY)
     np.testing.assert_allclose(result["per_class"]["square"]["first_stage_px"], 10.0)
+    np.testing.assert_allclose(result["per_class"]["square"]["first_stage_point_px"], [10.0] * 9)
     assert result["per_class"]["square"]["n_objects"] == 8 and result["found"] == 1.0
     assert result["refine_classes"] == ["square"]  # the tiny model undoes 10 px of shift
     assert result["mean_px"] == result["per_class"]["square"]["refined_px"]

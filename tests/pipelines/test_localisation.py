@@ -15,10 +15,11 @@ from safetensors.torch import load_file
 
 import data_recipes
 from workbench.cli import main
+from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.outputs import read_localisation, write_localisation
 from workbench.dataio.scene_folder import read_scene
-from workbench.pipelines.keypoint_crops import crop_validation_summary
+from workbench.pipelines.keypoint_crops import crop_validation_summary, measured_point_sigmas
 from workbench.pipelines.keypoints import (
     POINT_COLUMNS,
     label_points,
@@ -27,11 +28,11 @@ from workbench.pipelines.keypoints import (
 )
 from workbench.pipelines.localisation import (
     LocalisationConfig,
-    fitted_to_boxes,
     localize_scene,
     result_tables,
 )
 from workbench.pipelines.localisation_truth import TruePointsPredictor
+from workbench.pose.box_fit import fit_predictions
 
 QUICK = {
     "epochs": 1, "batch_size": 4, "warmup_steps": 2, "input_scale": 1.0, "threads": 1,
@@ -74,7 +75,7 @@ class FittedOracle(Oracle):
 
     def __call__(self, frames, images):
         found = super().__call__(frames, images)
-        return [fitted_to_boxes(f, frame.camera) for f, frame in zip(found, frames, strict=True)]
+        return [fit_predictions(f, frame.camera) for f, frame in zip(found, frames, strict=True)]
 
 
 def test_the_oracle_gets_the_stored_poses_back(rooms, tmp_path):
@@ -385,6 +386,21 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     validation = after["history"][-1]["validation"]
     assert validation["found"] > 0 and validation["per_class"]
     assert validation == trained["history"][-1]["validation"]
+    # Each class's 9 points' mean errors, of the stage the localisation takes for it: the
+    # box fit's weights. Values that are no errors are named.
+    sigmas = measured_point_sigmas(tmp_path / "alone")
+    assert set(sigmas) == set(validation["per_class"])
+    for name, errors in validation["per_class"].items():
+        refined = name in validation["refine_classes"]
+        np.testing.assert_allclose(sigmas[name], errors["refined_point_px" if refined else "first_stage_point_px"])  # fmt: skip
+        np.testing.assert_allclose(np.mean(errors["refined_point_px"]), errors["refined_px"])
+        np.testing.assert_allclose(np.mean(errors["first_stage_point_px"]), errors["first_stage_px"])  # fmt: skip
+    broken = json.loads(json.dumps(trained))
+    for errors in broken["history"][-1]["validation"]["per_class"].values():
+        errors["refined_point_px"] = errors["first_stage_point_px"] = [-1.0] * 9
+    (tmp_path / "paired" / "manifest.json").write_text(json.dumps(broken))
+    with pytest.raises(DataFormatError, match="9 positive numbers"):
+        measured_point_sigmas(tmp_path / "paired")
     assert after["config"] == trained["config"] and after["first_stage"] == trained["first_stage"]
     assert after["history"][-1]["validation_alone"] == before["history"][-1]["validation"]
     assert (tmp_path / "alone" / "model.safetensors").read_bytes() == weights
@@ -396,6 +412,7 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     assert "not a keypoint crop model" in capsys.readouterr().err
     assert main(["train", "keypoint-crops", str(labels[0]), "--out", str(tmp_path / "noval"),
                  "--config", str(tmp_path / "alone.json"), "--quiet"]) == 0  # fmt: skip
+    assert measured_point_sigmas(tmp_path / "noval") is None  # no two-stage validation
     capsys.readouterr()
     assert main(["pair-crops", str(tmp_path / "noval"), "--first-stage", str(tmp_path / "kp")]) == 2
     assert "without a validation split" in capsys.readouterr().err

@@ -44,6 +44,7 @@ from workbench.models.keypoint_train import (
     KeypointSamples,
     match_objects,
     point_error_summary,
+    symmetric_point_distances,
     symmetric_point_error,
 )
 from workbench.models.optimisation import (
@@ -314,9 +315,11 @@ def two_stage_validation(
     """The first stage's predictions on the validation frames (``samples.first_stage``) as
     they are and refined in their crops, matched to the labels (centres within
     ``config.match_px``): ``per_class`` {name: first_stage_px, refined_px (mean 9-point
-    errors), n_objects matched}, ``refine_classes`` (the names whose mean error the crop
-    stage lowers) and ``point_error_summary`` of the two stages together, each class
-    taking its better stage (what the localisation then does)."""
+    errors), first_stage_point_px, refined_point_px (each point's mean error, 9 values,
+    from which the box fit's weights come), n_objects matched}, ``refine_classes`` (the
+    names whose mean error the crop stage lowers) and ``point_error_summary`` of the two
+    stages together, each class taking its better stage (what the localisation then
+    does)."""
     refined = refine_keypoints(model, samples.images, samples.first_stage)
     first: dict[int, list] = {}
     second: dict[int, list] = {}
@@ -326,13 +329,17 @@ def two_stage_validation(
         n_objects += len(truth)
         for t, f in match_objects(found, truth, classes, config.match_px):
             c, symmetry = int(classes[t]), samples.symmetry[i][t]
-            first.setdefault(c, []).append(symmetric_point_error(found[f]["points"], truth[t], symmetry))  # fmt: skip
-            second.setdefault(c, []).append(symmetric_point_error(better[f]["points"], truth[t], symmetry))  # fmt: skip
-    chosen = sorted(c for c in first if np.mean(second[c]) < np.mean(first[c]))
-    errors = np.asarray([e for c in first for e in (second[c] if c in chosen else first[c])])
+            first.setdefault(c, []).append(symmetric_point_distances(found[f]["points"], truth[t], symmetry))  # fmt: skip
+            second.setdefault(c, []).append(symmetric_point_distances(better[f]["points"], truth[t], symmetry))  # fmt: skip
+    mean = {c: float(np.mean(first[c])) for c in first}, {c: float(np.mean(second[c])) for c in second}  # fmt: skip
+    chosen = sorted(c for c in first if mean[1][c] < mean[0][c])
+    errors = np.asarray([np.mean(e) for c in first for e in (second[c] if c in chosen else first[c])])  # fmt: skip
     per_class = {
-        samples.class_names[c]: {"first_stage_px": float(np.mean(first[c])),
-                                 "refined_px": float(np.mean(second[c])), "n_objects": len(first[c])}
+        samples.class_names[c]: {
+            "first_stage_px": mean[0][c], "refined_px": mean[1][c], "n_objects": len(first[c]),
+            "first_stage_point_px": np.mean(first[c], axis=0).tolist(),
+            "refined_point_px": np.mean(second[c], axis=0).tolist(),
+        }
         for c in sorted(first)
     }  # fmt: skip
     return {**point_error_summary(errors, n_objects), "per_class": per_class,

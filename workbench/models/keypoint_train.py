@@ -262,8 +262,15 @@ def predict_keypoint_samples(model, samples: KeypointSamples, config: KeypointTr
 def symmetric_point_error(predicted: np.ndarray, truth: np.ndarray, symmetry: str) -> float:
     """Mean distance (pixels) of (9, 2) predicted points to the truth in the closest of the
     box's equivalent corner orders."""
+    return float(symmetric_point_distances(predicted, truth, symmetry).mean())
+
+
+def symmetric_point_distances(predicted: np.ndarray, truth: np.ndarray, symmetry: str) -> np.ndarray:  # fmt: skip
+    """(9,) distances (pixels) of (9, 2) predicted points to the truth, point by point in
+    the box's equivalent corner order of the lowest mean distance."""
     orders = symmetric_orders(symmetry).numpy()
-    return float(np.linalg.norm(predicted[None] - truth[orders], axis=-1).mean(axis=1).min())
+    distances = np.linalg.norm(predicted[None] - truth[orders], axis=-1)  # (O, 9)
+    return distances[int(np.argmin(distances.mean(axis=1)))]
 
 
 def match_objects(found: list[dict], truth_points, truth_classes, match_px: float):

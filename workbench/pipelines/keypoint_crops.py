@@ -29,6 +29,8 @@ import warnings
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from workbench.config import from_dict, to_dict
 from workbench.dataio.atomic import output_kind, run_lock
 from workbench.dataio.errors import DataFormatError
@@ -163,6 +165,33 @@ def crop_stage_classes(crops_dir: Path, first_stage_dir: Path) -> tuple[str, ...
         classes = (entry.get("validation") or {}).get("refine_classes")
         if classes is not None:
             return tuple(classes)
+    return None
+
+
+def measured_point_sigmas(crops_dir: Path) -> dict[str, np.ndarray] | None:
+    """Per class, each of the 9 points' mean error (frame pixels) that the crop stage in
+    ``crops_dir`` measured after its first stage in its last two-stage validation, of the
+    stage the localisation takes for that class (refined when it refines the class): the
+    box fit's noise per point (``pose.box_fit``). None when the manifest has none (a crop
+    stage validated alone, or one validated before the points' errors were recorded)."""
+    manifest = read_model_manifest(crops_dir)
+    for entry in reversed(manifest.get("history", [])):
+        validation = entry.get("validation") or {}
+        if "refine_classes" not in validation:
+            continue
+        refined = set(validation["refine_classes"])
+        sigmas = {}
+        for name, errors in (validation.get("per_class") or {}).items():
+            values = errors.get("refined_point_px" if name in refined else "first_stage_point_px")
+            if values is None:
+                return None
+            values = np.asarray(values, np.float64)
+            if values.shape != (9,) or not (np.isfinite(values) & (values > 0)).all():
+                raise DataFormatError(Path(crops_dir) / "manifest.json",
+                                      f"class {name!r}: the points' errors must be 9 positive "
+                                      f"numbers, got {values.tolist()}", key="per_class")  # fmt: skip
+            sigmas[name] = values
+        return sigmas
     return None
 
 

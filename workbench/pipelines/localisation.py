@@ -61,7 +61,11 @@ from workbench.models.keypoint_train import (
     symmetric_point_error,
 )
 from workbench.pipelines.detection import labelled_scene
-from workbench.pipelines.keypoint_crops import crop_stage_classes, load_crop_model
+from workbench.pipelines.keypoint_crops import (
+    crop_stage_classes,
+    load_crop_model,
+    measured_point_sigmas,
+)
 from workbench.pipelines.keypoints import (
     POINT_COLUMNS,
     label_points,
@@ -72,7 +76,7 @@ from workbench.pipelines.keypoints import (
 from workbench.pipelines.localisation_truth import TrueProjections
 from workbench.pipelines.progress import Progress, frames_progress, progress_or_quiet
 from workbench.pipelines.sources import DetectionSource
-from workbench.pose.box_fit import fit_box_points
+from workbench.pose.box_fit import fit_predictions, moved_px
 from workbench.pose.localize import DEFAULT_GATE_PX, LocalizeConfig, localize_from_objects
 from workbench.pose.pnp import PnPConfig, solve_pnp
 from workbench.structs import Camera, Scene
@@ -188,17 +192,21 @@ class KeypointPredictor:
     (``pipelines.keypoints.measured_point_error``), from which the association's gate
     (``association_gate``) and the final PnP's RANSAC threshold come. ``fit_boxes``: each
     object's points replaced by the projection of the box that fits them closest under the
-    frame's camera (``pose.box_fit``; the network's kept as ``network_points``), those a box
-    fit refuses left as they are."""
+    frame's camera (``pose.box_fit.fit_predictions``), each point weighted by its class's
+    measured error in ``point_sigmas`` (name -> (9,) pixels,
+    ``pipelines.keypoint_crops.measured_point_sigmas``; None or a class not named: equal)."""
 
     def __init__(
         self, model, train_config: KeypointTrainConfig, min_score: float | None = None,
         gate_px: float | None = None, crops=None, ransac_px: float | None = None,
         crop_classes: tuple[str, ...] | None = None, fit_boxes: bool = True,
+        point_sigmas: dict[str, np.ndarray] | None = None,
     ):  # fmt: skip
         self.model, self.train_config, self.gate_px = model, train_config, gate_px
         self.ransac_px, self.crop_classes, self.fit_boxes = ransac_px, crop_classes, fit_boxes
         self.class_names = tuple(model.config.classes)
+        self.point_sigmas = {self.class_names.index(c): np.asarray(sigma, np.float64)
+                             for c, sigma in (point_sigmas or {}).items() if c in self.class_names}  # fmt: skip
         self.min_score = train_config.min_score if min_score is None else min_score
         self.crops = crops
         if crops is not None and tuple(crops.config.classes) != self.class_names:
@@ -214,31 +222,9 @@ class KeypointPredictor:
             classes = None if chosen is None else {self.class_names.index(c) for c in chosen}
             found = refine_keypoints(self.crops, images, found, classes=classes)
         if self.fit_boxes:
-            found = [fitted_to_boxes(f, frame.camera) for f, frame in zip(found, frames, strict=True)]  # fmt: skip
+            pairs = zip(found, frames, strict=True)
+            found = [fit_predictions(f, frame.camera, self.point_sigmas) for f, frame in pairs]
         return found
-
-
-def _box_fit_px(prediction: dict) -> float:
-    """The mean distance (pixels) the box fit moved a prediction's points; NaN when it was
-    not fitted."""
-    if "network_points" not in prediction:
-        return float("nan")
-    moved = np.linalg.norm(prediction["points"] - prediction["network_points"], axis=1)
-    return float(moved.mean())
-
-
-def fitted_to_boxes(found: list[dict], camera: Camera) -> list[dict]:
-    """One frame's predictions with each one's points replaced by the projection of the box
-    that fits them closest (``pose.box_fit.fit_box_points``), the network's kept as
-    ``network_points``; a prediction the fit refuses is left as it is."""
-    out = []
-    for prediction in found:
-        fit = fit_box_points(prediction["points"], camera)
-        if fit is None:
-            out.append(prediction)
-        else:
-            out.append({**prediction, "points": fit.points, "network_points": prediction["points"]})
-    return out
 
 
 def localize_scene(
@@ -298,7 +284,7 @@ def localize_scene(
                 keypoint_rows.append(
                     (frame.frame_id, next_id, d["class_name"], d["score"],
                      int(kept["object_id"].iloc[associated]) if associated >= 0 else -1,
-                     _box_fit_px(d), *d["points"].reshape(-1).tolist())
+                     moved_px(d), *d["points"].reshape(-1).tolist())
                 )  # fmt: skip
                 next_id += 1
             pose_rows.append(_pose_row(frame, located.pose))
@@ -469,6 +455,7 @@ def main(
         crop_classes = crop_stage_classes(Path(crops_dir), Path(source.model))
     last_stage = source.model if crops_dir is None else Path(crops_dir)
     gate_px, ransac_px = (measured_point_error(last_stage, s) for s in ("p90_px", "mean_px"))
+    sigmas = measured_point_sigmas(Path(crops_dir)) if crops_dir is not None else None
     try:
         predictor = KeypointPredictor(
             model,
@@ -479,6 +466,7 @@ def main(
             ransac_px,
             crop_classes,
             config.fit_boxes,
+            sigmas,
         )
     except ValueError as err:
         raise DataFormatError(Path(crops_dir) / "manifest.json", str(err), key="classes") from err
@@ -488,7 +476,7 @@ def main(
         result = localize_scene(scene, labels, predictor, config, bar, train_config.match_px)
     summary = {**result.summary, "scene": scene.name, "model": str(source.model),
                "crops": str(crops_dir) if crops_dir is not None else None,
-               "fit_boxes": config.fit_boxes,
+               "fit_boxes": config.fit_boxes, "box_fit_weighted": bool(config.fit_boxes and sigmas),
                "crop_classes": list(crop_classes) if crop_classes is not None else None}  # fmt: skip
     write_localisation(out_dir, result_tables(result), summary, inputs)
     return LocalisationRun(scene, labels, result, summary, Path(out_dir))
