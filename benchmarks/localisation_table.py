@@ -29,7 +29,8 @@ with each set of classes whose windows it also reads mirrored (``CropConfig.flip
 stage without its points made the projection of the closest box (``pose.box_fit``), with
 the fit weighting every point alike, and weighted by the crop stage's measured error per
 class and point (``measured_point_sigmas``; equal for a first stage alone or a stage
-without them); default: ``LocalisationConfig.fit_boxes``, weighted as the workflow does. Prints Markdown tables.
+without them); default: ``LocalisationConfig.fit_boxes``, weighted as the workflow does.
+Prints Markdown tables.
 
 ``--true-points`` adds a row for the image's own points: every labelled object at its true
 box's projection under the true camera (generated scenes), what a perfect network would

@@ -19,7 +19,11 @@ from workbench.dataio.errors import DataFormatError
 from workbench.dataio.label_dataset import read_label_dataset
 from workbench.dataio.outputs import read_localisation, write_localisation
 from workbench.dataio.scene_folder import read_scene
-from workbench.pipelines.keypoint_crops import crop_validation_summary, measured_point_sigmas
+from workbench.pipelines.keypoint_crops import (
+    MIN_POINT_SIGMA_PX,
+    crop_validation_summary,
+    measured_point_sigmas,
+)
 from workbench.pipelines.keypoints import (
     POINT_COLUMNS,
     label_points,
@@ -399,8 +403,19 @@ def test_a_crop_stage_paired_after_training_records_what_a_paired_training_does(
     for errors in broken["history"][-1]["validation"]["per_class"].values():
         errors["refined_point_px"] = errors["first_stage_point_px"] = [-1.0] * 9
     (tmp_path / "paired" / "manifest.json").write_text(json.dumps(broken))
-    with pytest.raises(DataFormatError, match="9 positive numbers"):
+    with pytest.raises(DataFormatError, match=r"_point_px must be 9 numbers >= 0, got \[-1.0"):
         measured_point_sigmas(tmp_path / "paired")
+    for errors in broken["history"][-1]["validation"]["per_class"].values():
+        errors["refined_point_px"] = errors["first_stage_point_px"] = ["a"] * 9
+    (tmp_path / "paired" / "manifest.json").write_text(json.dumps(broken))
+    with pytest.raises(DataFormatError, match="must be 9 numbers"):
+        measured_point_sigmas(tmp_path / "paired")
+    # An error measured as 0 (exact points) weighs as a small one, not infinitely.
+    for errors in broken["history"][-1]["validation"]["per_class"].values():
+        errors["refined_point_px"] = errors["first_stage_point_px"] = [0.0] + [2.0] * 8
+    (tmp_path / "paired" / "manifest.json").write_text(json.dumps(broken))
+    for sigma in measured_point_sigmas(tmp_path / "paired").values():
+        np.testing.assert_array_equal(sigma, [MIN_POINT_SIGMA_PX] + [2.0] * 8)
     assert after["config"] == trained["config"] and after["first_stage"] == trained["first_stage"]
     assert after["history"][-1]["validation_alone"] == before["history"][-1]["validation"]
     assert (tmp_path / "alone" / "model.safetensors").read_bytes() == weights

@@ -168,12 +168,17 @@ def crop_stage_classes(crops_dir: Path, first_stage_dir: Path) -> tuple[str, ...
     return None
 
 
+# The least expected error of a point in the box fit (pixels).
+MIN_POINT_SIGMA_PX = 0.01
+
+
 def measured_point_sigmas(crops_dir: Path) -> dict[str, np.ndarray] | None:
     """Per class, each of the 9 points' mean error (frame pixels) that the crop stage in
     ``crops_dir`` measured after its first stage in its last two-stage validation, of the
     stage the localisation takes for that class (refined when it refines the class): the
     box fit's noise per point (``pose.box_fit``). None when the manifest has none (a crop
-    stage validated alone, or one validated before the points' errors were recorded)."""
+    stage validated alone, or one whose validation lacks them). An error measured as 0
+    (exact validation points) weighs as ``MIN_POINT_SIGMA_PX``, not infinitely."""
     manifest = read_model_manifest(crops_dir)
     for entry in reversed(manifest.get("history", [])):
         validation = entry.get("validation") or {}
@@ -182,15 +187,19 @@ def measured_point_sigmas(crops_dir: Path) -> dict[str, np.ndarray] | None:
         refined = set(validation["refine_classes"])
         sigmas = {}
         for name, errors in (validation.get("per_class") or {}).items():
-            values = errors.get("refined_point_px" if name in refined else "first_stage_point_px")
+            key = "refined_point_px" if name in refined else "first_stage_point_px"
+            stated = values = errors.get(key)
             if values is None:
                 return None
-            values = np.asarray(values, np.float64)
-            if values.shape != (9,) or not (np.isfinite(values) & (values > 0)).all():
+            try:
+                values = np.asarray(values, np.float64)
+            except (TypeError, ValueError):
+                values = np.full(0, np.nan)
+            if values.shape != (9,) or not (np.isfinite(values) & (values >= 0)).all():
                 raise DataFormatError(Path(crops_dir) / "manifest.json",
-                                      f"class {name!r}: the points' errors must be 9 positive "
-                                      f"numbers, got {values.tolist()}", key="per_class")  # fmt: skip
-            sigmas[name] = values
+                                      f"class {name!r}: {key} must be 9 numbers >= 0, got "
+                                      f"{stated!r}", key="per_class")  # fmt: skip
+            sigmas[name] = np.maximum(values, MIN_POINT_SIGMA_PX)
         return sigmas
     return None
 
