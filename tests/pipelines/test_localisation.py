@@ -4,7 +4,7 @@ is accurate; the commands train a keypoint model and its crop stage (from scratc
 the first stage's backbone), localise with them (with the box fit and without), record, and
 refuse what they must.
 
-Cost: about 13 s on one test worker."""
+Cost: about 16 s on one test worker."""
 
 import json
 

@@ -5,7 +5,7 @@ out of 18 numbers; a point weighted by a large expected error follows the others
 is refused; the localisation's predictor keeps the network's
 points beside the fitted ones.
 
-Cost: about 2 s on one test worker."""
+Cost: under 1 s on one test worker."""
 
 import cv2
 import numpy as np
