@@ -205,7 +205,9 @@ def main(models: list[Path], rooms: list[tuple[Path, Path]], threads: int, gates
                      f"{_windows(crop_model.config.test_windows)}, "
                      f"{_flips(crop_model.config.flip_classes)})")  # fmt: skip
         sigmas = measured_point_sigmas(crops_dir) if crops_dir and fit == "measured" else None
-        fit_name = {"off": "", "equal": " + box fit"}.get(fit, " + box fit (measured weights)" if sigmas else " + box fit")  # fmt: skip
+        fit_name = (
+            "" if fit == "off" else " + box fit (measured weights)" if sigmas else " + box fit"
+        )
         name += fit_name
         measured = measured_point_error(crops_dir or model_dir)
         mean = measured_point_error(crops_dir or model_dir, "mean_px")

@@ -331,12 +331,13 @@ def two_stage_validation(
             c, symmetry = int(classes[t]), samples.symmetry[i][t]
             first.setdefault(c, []).append(symmetric_point_distances(found[f]["points"], truth[t], symmetry))  # fmt: skip
             second.setdefault(c, []).append(symmetric_point_distances(better[f]["points"], truth[t], symmetry))  # fmt: skip
-    mean = {c: float(np.mean(first[c])) for c in first}, {c: float(np.mean(second[c])) for c in second}  # fmt: skip
-    chosen = sorted(c for c in first if mean[1][c] < mean[0][c])
+    first_mean = {c: float(np.mean(first[c])) for c in first}
+    refined_mean = {c: float(np.mean(second[c])) for c in second}
+    chosen = sorted(c for c in first if refined_mean[c] < first_mean[c])
     errors = np.asarray([np.mean(e) for c in first for e in (second[c] if c in chosen else first[c])])  # fmt: skip
     per_class = {
         samples.class_names[c]: {
-            "first_stage_px": mean[0][c], "refined_px": mean[1][c], "n_objects": len(first[c]),
+            "first_stage_px": first_mean[c], "refined_px": refined_mean[c], "n_objects": len(first[c]),
             "first_stage_point_px": np.mean(first[c], axis=0).tolist(),
             "refined_point_px": np.mean(second[c], axis=0).tolist(),
         }

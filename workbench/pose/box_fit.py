@@ -38,7 +38,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from workbench.camera import distort_normalized
+from workbench.camera import project_camera_points
 from workbench.structs import CORNER_SIGNS, Camera
 
 N_POINTS = 9
@@ -74,12 +74,10 @@ def _box_points_cam(x: np.ndarray) -> np.ndarray:
 def _project(camera: Camera, points_cam: np.ndarray) -> np.ndarray:
     """(..., 3) camera-frame points -> (..., 2) distorted pixels, depths held above
     ``MIN_DEPTH`` so the residual stays finite while the solver passes the camera plane."""
-    shape = points_cam.shape[:-1]
-    flat = points_cam.reshape(-1, 3)
-    z = np.maximum(flat[:, 2], MIN_DEPTH)
-    xy = distort_normalized(flat[:, :2] / z[:, None], camera.distortion)
-    K = camera.intrinsics
-    return np.stack([K.fx * xy[:, 0] + K.cx, K.fy * xy[:, 1] + K.cy], axis=1).reshape(*shape, 2)
+    flat = points_cam.reshape(-1, 3).copy()
+    flat[:, 2] = np.maximum(flat[:, 2], MIN_DEPTH)
+    uv, _ = project_camera_points(camera, flat)
+    return uv.reshape(*points_cam.shape[:-1], 2)
 
 
 # The forward-difference step of the Jacobian, scipy's default for float64.
